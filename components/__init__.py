@@ -1,0 +1,1 @@
+"""Research code of the reproduction: plain Python and torch, never Dagster."""

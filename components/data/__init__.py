@@ -1,0 +1,1 @@
+"""Demonstration collection and the on-disk dataset format."""

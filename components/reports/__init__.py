@@ -1,0 +1,1 @@
+"""Tables (Markdown, CSV, LaTeX) and figures of the paper."""

@@ -1,0 +1,1 @@
+"""Expert selectors: multi-head VBLL, selection rules and the baselines (paper section IV)."""

@@ -1,0 +1,1 @@
+"""Batched Kalman beliefs, tracking metrics (eq. 2) and reward labels (eq. 8)."""

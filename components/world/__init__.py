@@ -1,0 +1,1 @@
+"""Floor plans, robot, field-of-view sensor, targets and the tracking environment (paper section III-A)."""

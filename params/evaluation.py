@@ -1,0 +1,30 @@
+"""Closed-loop evaluation parameters (paper section V; DESIGN.md section 7)."""
+
+from __future__ import annotations
+
+from pydantic import Field, model_validator
+
+from params.base import Section
+
+
+class EvaluationParams(Section):
+    """The paired protocol: every method runs the same episode seeds."""
+
+    episodes: int = Field(5, ge=1)
+    """Episodes per method [P]."""
+    steps: int = Field(1000, ge=1)
+    """Steps per episode [P]."""
+    seed: int = Field(1000, ge=0)
+    """Root of the episode seeds (map, spawns, motion noise) shared by every method [R]."""
+    lam: float = Field(1.0, ge=0.0)
+    """Pessimism coefficient lambda of eq. (16) for every uncertainty-aware method [P]."""
+    lambdas: tuple[float, ...] = (0.0, 0.1, 1.0, 3.0)
+    """Table III sweep of lambda [P]."""
+    bootstrap_samples: int = Field(2000, ge=100)
+    """Paired-bootstrap resamples for the 95 % intervals [R]."""
+
+    @model_validator(mode="after")
+    def _non_negative(self) -> EvaluationParams:
+        if any(lam < 0 for lam in self.lambdas):
+            raise ValueError(f"evaluation.lambdas must be non-negative, got {self.lambdas}")
+        return self

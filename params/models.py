@@ -1,0 +1,91 @@
+"""Encoder, diffusion policy and training parameters (paper sections III-C, III-D; DESIGN.md section 6)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from params.base import Section
+
+
+class EncoderParams(Section):
+    """Observation encoder phi_W, eq. (3) `eq:feature_concat`."""
+
+    d_map: int = Field(256, ge=8)
+    """Map embedding size, d_map [P]."""
+    d_target: int = Field(256, ge=8)
+    """Target embedding size, d_target [P]."""
+    cnn_channels: tuple[int, ...] = (32, 64, 128)
+    """Channels of the strided CNN stem, one stride-2 block each [R]."""
+    performer_layers: int = Field(2, ge=1)
+    """Transformer layers over map tokens [R]."""
+    heads: int = Field(4, ge=1)
+    """Attention heads in the map and target attention [R]."""
+    favor_features: int = Field(64, ge=4)
+    """Random features m of FAVOR+ [R]."""
+    attention: Literal["favor", "exact"] = "favor"
+    """Map-token attention: FAVOR+ linear attention or exact softmax [P][R]."""
+
+    @property
+    def d(self) -> int:
+        """Feature size d = d_map + d_target, eq. (3)."""
+        return self.d_map + self.d_target
+
+
+class PolicyParams(Section):
+    """1-D temporal U-Net noise predictor with FiLM conditioning (Chi et al.) [MD]."""
+
+    d_e: int = Field(32, ge=1)
+    """Expert embedding size d_e, eq. (4) `eq:c_n` [R]."""
+    unet_channels: tuple[int, ...] = (64, 128, 256)
+    """Channels per U-Net level [MD]."""
+    kernel_size: int = Field(5, ge=1)
+    """1-D convolution kernel [MD]."""
+    diffusion_step_embed: int = Field(64, ge=4)
+    """Sinusoidal embedding size of the diffusion step i [MD]."""
+
+
+class DiffusionParams(Section):
+    """DDPM forward process and samplers, eq. (5)-(7)."""
+
+    I_diff: int = Field(100, ge=2)
+    """Diffusion steps I_diff [MD]."""
+    schedule: Literal["cosine", "linear"] = "cosine"
+    """Variance schedule {alpha_i} [MD]."""
+    sampler: Literal["ddpm", "ddim"] = "ddim"
+    """Sampler used at deployment [R]."""
+    ddim_steps: int = Field(10, ge=1)
+    """DDIM steps when sampler is 'ddim' [R]."""
+
+    @model_validator(mode="after")
+    def _ddim_within(self) -> DiffusionParams:
+        if self.ddim_steps > self.I_diff:
+            raise ValueError(f"diffusion.ddim_steps ({self.ddim_steps}) must not exceed I_diff ({self.I_diff})")
+        return self
+
+
+class TrainParams(Section):
+    """Training loop of eq. (6) `eq:diffusion_loss`."""
+
+    steps: int = Field(2000, ge=1)
+    """Optimizer steps [R]."""
+    batch_size: int = Field(64, ge=1)
+    """Mini-batch size [R]."""
+    lr: float = Field(1e-4, gt=0.0)
+    """AdamW learning rate [MD]."""
+    weight_decay: float = Field(1e-6, ge=0.0)
+    """AdamW weight decay [MD]."""
+    ema_decay: float = Field(0.995, ge=0.0, lt=1.0)
+    """EMA decay of the weights that deployment and selectors use [MD]."""
+    seed: int = Field(0, ge=0)
+    """Initialization and batch-order seed [R]."""
+
+
+class ModelParams(Section):
+    """The shared encoder, the policy network, diffusion and training."""
+
+    encoder: EncoderParams = EncoderParams()
+    policy: PolicyParams = PolicyParams()
+    diffusion: DiffusionParams = DiffusionParams()
+    train: TrainParams = TrainParams()

@@ -1,0 +1,75 @@
+"""A profile: every result-changing parameter of one run of the pipeline, loaded from one YAML file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+from pydantic import Field, ValidationError
+
+from params.base import Section
+from params.data import DataParams
+from params.evaluation import EvaluationParams
+from params.experts import ExpertParams
+from params.horizons import HorizonParams
+from params.models import ModelParams
+from params.selectors import SelectorParams
+from params.world import FloorplanParams, WorldParams
+
+PARAMS_DIR = Path(__file__).resolve().parent
+PROJECT_ROOT = PARAMS_DIR.parent
+
+
+class Profile(Section):
+    """One experiment profile (e.g. `smoke`, `paper`)."""
+
+    name: str = Field(min_length=1)
+    """Profile name, the YAML file's stem [R]."""
+    floorplans: FloorplanParams = FloorplanParams()
+    world: WorldParams = WorldParams()
+    horizons: HorizonParams = HorizonParams()
+    experts: ExpertParams = ExpertParams()
+    data: DataParams = DataParams()
+    models: ModelParams = ModelParams()
+    selectors: SelectorParams = SelectorParams()
+    evaluation: EvaluationParams = EvaluationParams()
+
+
+class ProfileError(ValueError):
+    """A params file that cannot be read or fails validation; the message names the file and key."""
+
+
+def _format_errors(path: Path, err: ValidationError) -> str:
+    lines = [f"{path}: {err.error_count()} invalid parameter(s)"]
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "<root>"
+        lines.append(f"  {key}: {e['msg']} (got {e.get('input')!r})")
+    return "\n".join(lines)
+
+
+def load_profile(path: str | Path) -> Profile:
+    """Read and validate a profile YAML; raise ProfileError naming the file and the offending key."""
+    path = Path(path)
+    if not path.is_file():
+        raise ProfileError(f"{path}: params file not found")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ProfileError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(raw, dict):
+        raise ProfileError(f"{path}: expected a mapping of params sections, got {type(raw).__name__}")
+    raw.setdefault("name", path.stem)
+    try:
+        return Profile.model_validate(raw)
+    except ValidationError as exc:
+        raise ProfileError(_format_errors(path, exc)) from exc
+
+
+def profile_path(name: str) -> Path:
+    """Path of a named profile under params/."""
+    return PARAMS_DIR / f"{name}.yaml"
+
+
+def resolve_path(p: Path) -> Path:
+    """Resolve a params path: relative paths are from the project root."""
+    return p if p.is_absolute() else (PROJECT_ROOT / p).resolve()

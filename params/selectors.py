@@ -1,0 +1,52 @@
+"""Expert selector parameters (paper section IV; DESIGN.md section 6)."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from params.base import Section
+
+
+class VBLLParams(Section):
+    """Multi-head VBLL, eq. (9)-(15) [P]."""
+
+    sigma_beta2: float = Field(1.0, gt=0.0)
+    """Prior variance sigma_beta^2 of each head's weights, eq. (9) [P]."""
+    sigma_eta2_init: float = Field(1.0, gt=0.0)
+    """Initial noise variance sigma_eta,k^2 [R]."""
+    epochs: int = Field(200, ge=1)
+    """Passes over the features [R]."""
+    batch_size: int = Field(256, ge=1)
+    """Mini-batch size B of eq. (12) [R]."""
+    lr: float = Field(1e-2, gt=0.0)
+    """Adam learning rate [R]."""
+
+
+class MLPSelectorParams(Section):
+    """Shared settings of the MoE gate, the MLP regressor, MC dropout and NeuraLCB networks [R]."""
+
+    hidden: int = Field(128, ge=1)
+    """Hidden width [R]."""
+    epochs: int = Field(100, ge=1)
+    """Passes over the features [R]."""
+    batch_size: int = Field(256, ge=1)
+    """Mini-batch size [R]."""
+    lr: float = Field(1e-3, gt=0.0)
+    """Adam learning rate [R]."""
+    dropout: float = Field(0.1, ge=0.0, lt=1.0)
+    """Dropout rate of the MC-dropout network [R]."""
+    mc_passes: int = Field(20, ge=2)
+    """MC-dropout forward passes [P]."""
+    neuralcb_beta: float = Field(1.0, gt=0.0)
+    """NeuraLCB confidence width multiplier beta [R]."""
+    neuralcb_reg: float = Field(1.0, gt=0.0)
+    """NeuraLCB ridge regularizer of Lambda [R]."""
+
+
+class SelectorParams(Section):
+    """Every trained selector."""
+
+    vbll: VBLLParams = VBLLParams()
+    mlp: MLPSelectorParams = MLPSelectorParams()
+    seed: int = Field(0, ge=0)
+    """Initialization and batch-order seed [R]."""

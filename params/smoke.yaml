@@ -1,0 +1,49 @@
+# Smoke profile: the whole graph end to end in minutes on 2 CPU cores.
+# Small but not degenerate: every method, every table, real learning.
+floorplans:
+  source: procedural
+  procedural:
+    seeds: [0, 1]
+    width_m: 8.0
+    height_m: 6.0
+    rooms: 4
+world:
+  observation:
+    crop_px: 256
+    map_px: 64
+data:
+  episodes_per_expert: 2
+  steps_per_episode: 200
+  seed: 0
+models:
+  encoder:
+    d_map: 64
+    d_target: 64
+    cnn_channels: [16, 32, 64]
+    performer_layers: 1
+    heads: 2
+    favor_features: 32
+  policy:
+    d_e: 16
+    unet_channels: [32, 64]
+  diffusion:
+    I_diff: 50
+    sampler: ddim
+    ddim_steps: 8
+  train:
+    steps: 300
+    batch_size: 32
+    lr: 0.0003
+selectors:
+  vbll:
+    epochs: 100
+  mlp:
+    hidden: 64
+    epochs: 60
+evaluation:
+  episodes: 2
+  steps: 120
+  seed: 1000
+  lam: 1.0
+  lambdas: [0.0, 0.1, 1.0, 3.0]
+  bootstrap_samples: 500

@@ -1,0 +1,175 @@
+"""World, sensing, belief and observation parameters (DESIGN.md sections 3-4).
+
+Units: px (1 px = 1 cm at 100 px/m), rad, s; one simulator step is one control period tau.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from params.base import Section
+
+
+class ProceduralPlanParams(Section):
+    """Procedurally generated HouseExpo-format plans, so a fresh clone needs no download."""
+
+    seeds: tuple[int, ...] = (0,)
+    """One plan per seed [R]."""
+    width_m: float = Field(10.0, gt=2.0, le=40.0)
+    """Outer width of the house, m [R]."""
+    height_m: float = Field(8.0, gt=2.0, le=40.0)
+    """Outer height of the house, m [R]."""
+    rooms: int = Field(5, ge=2, le=16)
+    """Number of rooms produced by recursive splitting [R]."""
+    wall_m: float = Field(0.12, gt=0.0, le=0.5)
+    """Interior wall thickness, m; HouseExpo notches are 0.11-0.13 m [HE]."""
+    door_m: float = Field(0.9, gt=0.3, le=3.0)
+    """Door gap width, m [R]."""
+
+
+class FloorplanParams(Section):
+    """Where the floor plans come from and how they are rasterized."""
+
+    source: Literal["procedural", "houseexpo", "png"] = "procedural"
+    """Which loader provides the plans [R]."""
+    px_per_m: float = Field(100.0, gt=0.0, le=400.0)
+    """Raster resolution for HouseExpo JSON plans, px per m [MD]."""
+    procedural: ProceduralPlanParams = ProceduralPlanParams()
+    """Generator settings, used when source is 'procedural'."""
+    houseexpo_dir: Path | None = None
+    """Directory of HouseExpo JSON files (relative paths are from the project root) [HE]."""
+    houseexpo_ids: tuple[str, ...] = ()
+    """Plan ids to take from houseexpo_dir; empty takes every file, sorted [R]."""
+    png_paths: tuple[Path, ...] = ()
+    """PNG maps (free iff grey >= 127), relative paths from the project root [MD]."""
+    heldout_ids: tuple[str, ...] = ()
+    """Plan names kept out of demonstrations and used only for the held-out evaluation [R]."""
+
+    @model_validator(mode="after")
+    def _source_has_inputs(self) -> FloorplanParams:
+        if self.source == "houseexpo" and self.houseexpo_dir is None:
+            raise ValueError("floorplans.houseexpo_dir is required when floorplans.source is 'houseexpo'")
+        if self.source == "png" and not self.png_paths:
+            raise ValueError("floorplans.png_paths must list at least one PNG when floorplans.source is 'png'")
+        if self.source == "procedural" and not self.procedural.seeds:
+            raise ValueError("floorplans.procedural.seeds must hold at least one seed")
+        return self
+
+
+class RobotParams(Section):
+    """Unicycle robot [MD]."""
+
+    v_max: float = Field(13.0, gt=0.0)
+    """Largest forward speed, px/s [MD]."""
+    omega_max: float = Field(1.2, gt=0.0)
+    """Largest turn rate, rad/s [MD]."""
+    tau: float = Field(0.8, gt=0.0)
+    """Control period, s [MD]."""
+    footprint_px: int = Field(5, ge=1, le=51)
+    """Side of the square footprint, px; a move that would overlap an obstacle is rejected [MD]."""
+
+
+class SensorParams(Section):
+    """Occluded circular-sector field of view, eq. (1) `eq:sensor_model`."""
+
+    radius_px: float = Field(200.0, gt=0.0)
+    """Sensing range, px [MD]."""
+    fov_rad: float = Field(1.0, gt=0.0, le=2 * math.pi)
+    """Full opening angle of the sector, rad [MD]."""
+    n_rays: int = Field(64, ge=50, le=2048)
+    """Rays cast for occlusion [MD]."""
+    meas_std_px: tuple[float, float] = (0.05, 0.05)
+    """Measurement noise std, R = diag(std^2) px^2 [P]."""
+
+    @model_validator(mode="after")
+    def _positive_noise(self) -> SensorParams:
+        if min(self.meas_std_px) < 0:
+            raise ValueError(f"sensor.meas_std_px must be non-negative, got {self.meas_std_px}")
+        return self
+
+
+class TargetParams(Section):
+    """Random-walk targets and their spawn rules [MD]."""
+
+    n_min: int = Field(3, ge=1, le=6)
+    """Fewest targets in an episode [P]."""
+    n_max: int = Field(6, ge=1, le=6)
+    """Most targets in an episode (also the number of target slots J) [P]."""
+    step_std_px: tuple[float, float] = (0.8, 1.2)
+    """Per-step random-walk std in x and y, px [MD]."""
+    clearance_px: float = Field(6.0, ge=0.0)
+    """Spawn distance from any obstacle, px [MD]."""
+    pairwise_px: float = Field(40.0, ge=0.0)
+    """Spawn distance between targets, px [MD]."""
+    robot_px: float = Field(60.0, ge=0.0)
+    """Spawn distance from the robot, px [MD]."""
+
+    @model_validator(mode="after")
+    def _ordered(self) -> TargetParams:
+        if self.n_min > self.n_max:
+            raise ValueError(f"targets.n_min ({self.n_min}) exceeds targets.n_max ({self.n_max})")
+        if min(self.step_std_px) < 0:
+            raise ValueError(f"targets.step_std_px must be non-negative, got {self.step_std_px}")
+        return self
+
+
+class BeliefParams(Section):
+    """Per-target Kalman filters, F = H = I [P][MD]."""
+
+    Q_diag: tuple[float, float] = (90.0, 40.0)
+    """Process noise per step, px^2 (deliberately conservative) [P][MD]."""
+    P0_std_px: tuple[float, float] = (300.0, 200.0)
+    """Initial belief std at the map centre, px [MD]."""
+    lost_std_px: float = Field(250.0, gt=0.0)
+    """A belief whose larger std exceeds this is 'lost' and its slot is masked [MD]."""
+
+    @model_validator(mode="after")
+    def _positive(self) -> BeliefParams:
+        if min(self.Q_diag) < 0:
+            raise ValueError(f"beliefs.Q_diag must be non-negative, got {self.Q_diag}")
+        if min(self.P0_std_px) <= 0:
+            raise ValueError(f"beliefs.P0_std_px must be positive, got {self.P0_std_px}")
+        return self
+
+
+class MetricParams(Section):
+    """Covariance clipping for NLL and entropy [MD]."""
+
+    eig_min: float = Field(1e-6, gt=0.0)
+    """Smallest covariance eigenvalue kept, px^2 [MD]."""
+    eig_max: float = Field(250.0**2, gt=0.0)
+    """Largest covariance eigenvalue kept, px^2 [MD]."""
+    jitter: float = Field(1e-9, ge=0.0)
+    """Added to the diagonal after clipping, px^2 [MD]."""
+
+
+class ObservationParams(Section):
+    """Egocentric observation: 4-channel map crop and target slots [MD]."""
+
+    crop_px: int = Field(256, ge=16, le=1024)
+    """Side of the egocentric crop around the robot, px [MD]."""
+    map_px: int = Field(128, ge=16, le=256)
+    """Side of the crop after downsampling, px; 64 allowed in small profiles [MD]."""
+    visit_percentile: float = Field(99.0, gt=0.0, le=100.0)
+    """Visit counts are divided by this percentile of the nonzero counts [MD]."""
+
+    @model_validator(mode="after")
+    def _divides(self) -> ObservationParams:
+        if self.crop_px % self.map_px != 0:
+            raise ValueError(f"observation.crop_px ({self.crop_px}) must be a multiple of map_px ({self.map_px})")
+        return self
+
+
+class WorldParams(Section):
+    """Everything the simulator reads."""
+
+    robot: RobotParams = RobotParams()
+    sensor: SensorParams = SensorParams()
+    targets: TargetParams = TargetParams()
+    beliefs: BeliefParams = BeliefParams()
+    metrics: MetricParams = MetricParams()
+    observation: ObservationParams = ObservationParams()
