@@ -1,5 +1,5 @@
 """Versioned experiment parameters: pydantic sections and one YAML file per profile."""
 
-from params.profile import Profile, ProfileError, load_profile, profile_path, resolve_path
+from params.profile import PROJECT_ROOT, Profile, ProfileError, load_profile, profile_path, resolve_path
 
-__all__ = ["Profile", "ProfileError", "load_profile", "profile_path", "resolve_path"]
+__all__ = ["PROJECT_ROOT", "Profile", "ProfileError", "load_profile", "profile_path", "resolve_path"]

@@ -26,6 +26,12 @@ class EncoderParams(Section):
     """Random features m of FAVOR+ [R]."""
     attention: Literal["favor", "exact"] = "favor"
     """Map-token attention: FAVOR+ linear attention or exact softmax [P][R]."""
+    ff_mult: int = Field(2, ge=1)
+    """Hidden size of each transformer feed-forward block, in multiples of the token size [R]."""
+    target_layers: int = Field(1, ge=1)
+    """Masked self-attention layers over target-slot tokens (plus the null token) [R]."""
+    target_attention: Literal["favor", "exact"] = "exact"
+    """Target-token attention; the set is small (T_obs * J + 1 tokens), so exact softmax by default [R]."""
 
     @property
     def d(self) -> int:
@@ -80,6 +86,10 @@ class TrainParams(Section):
     """EMA decay of the weights that deployment and selectors use [MD]."""
     seed: int = Field(0, ge=0)
     """Initialization and batch-order seed [R]."""
+    warmup_steps: int = Field(50, ge=0)
+    """Linear learning-rate warm-up steps, then cosine decay to zero (Chi et al. use 500 of ~1e5) [MD][R]."""
+    favor_redraw_every: int = Field(0, ge=0)
+    """Redraw the FAVOR+ random features every this many steps, seeded from `seed`; 0 = never [R]."""
 
 
 class ModelParams(Section):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from params.base import Section
@@ -13,26 +15,34 @@ class VBLLParams(Section):
     sigma_beta2: float = Field(1.0, gt=0.0)
     """Prior variance sigma_beta^2 of each head's weights, eq. (9) [P]."""
     sigma_eta2_init: float = Field(1.0, gt=0.0)
-    """Initial noise variance sigma_eta,k^2 [R]."""
+    """Initial noise variance sigma_eta,k^2, in standardized reward units if standardized [R]."""
+    learn_noise: bool = True
+    """Learn sigma_eta,k^2 as part of Theta_k, eq. (11) [P]; False keeps it at sigma_eta2_init [R]."""
+    reward_standardization: Literal["global", "per_head", "none"] = "global"
+    """How rewards are centred and scaled before fitting; predictions return original units [R]."""
+    feature_standardization: bool = True
+    """Z-score each feature dimension with its training mean and std before fitting [R]."""
     epochs: int = Field(200, ge=1)
     """Passes over the features [R]."""
     batch_size: int = Field(256, ge=1)
     """Mini-batch size B of eq. (12) [R]."""
     lr: float = Field(1e-2, gt=0.0)
-    """Adam learning rate [R]."""
+    """Adam learning rate, cosine-annealed to zero over training [R]."""
 
 
 class MLPSelectorParams(Section):
     """Shared settings of the MoE gate, the MLP regressor, MC dropout and NeuraLCB networks [R]."""
 
     hidden: int = Field(128, ge=1)
-    """Hidden width [R]."""
+    """Hidden width m of the two hidden layers [R]."""
     epochs: int = Field(100, ge=1)
     """Passes over the features [R]."""
     batch_size: int = Field(256, ge=1)
     """Mini-batch size [R]."""
     lr: float = Field(1e-3, gt=0.0)
     """Adam learning rate [R]."""
+    weight_decay: float = Field(0.0, ge=0.0)
+    """Adam L2 weight decay [R]."""
     dropout: float = Field(0.1, ge=0.0, lt=1.0)
     """Dropout rate of the MC-dropout network [R]."""
     mc_passes: int = Field(20, ge=2)

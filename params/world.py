@@ -29,6 +29,8 @@ class ProceduralPlanParams(Section):
     """Interior wall thickness, m; HouseExpo notches are 0.11-0.13 m [HE]."""
     door_m: float = Field(0.9, gt=0.3, le=3.0)
     """Door gap width, m [R]."""
+    clearance_m: float = Field(0.2, ge=0.0, le=2.0)
+    """Least gap between a door and a wall that meets the same wall, m; keeps doors full width [R]."""
 
 
 class FloorplanParams(Section):
@@ -38,6 +40,10 @@ class FloorplanParams(Section):
     """Which loader provides the plans [R]."""
     px_per_m: float = Field(100.0, gt=0.0, le=400.0)
     """Raster resolution for HouseExpo JSON plans, px per m [MD]."""
+    margin_px: int = Field(2, ge=0, le=100)
+    """Obstacle cells added around a HouseExpo plan's bounding box when rasterized, px [R]."""
+    png_px_per_m: float = Field(100.0, gt=0.0, le=400.0)
+    """Resolution the PNG maps were drawn at, px per m; MATT-Diff maps use 100 [MD]."""
     procedural: ProceduralPlanParams = ProceduralPlanParams()
     """Generator settings, used when source is 'procedural'."""
     houseexpo_dir: Path | None = None
@@ -54,7 +60,9 @@ class FloorplanParams(Section):
         if self.source == "houseexpo" and self.houseexpo_dir is None:
             raise ValueError("floorplans.houseexpo_dir is required when floorplans.source is 'houseexpo'")
         if self.source == "png" and not self.png_paths:
-            raise ValueError("floorplans.png_paths must list at least one PNG when floorplans.source is 'png'")
+            raise ValueError(
+                "floorplans.png_paths must list at least one PNG when floorplans.source is 'png'"
+            )
         if self.source == "procedural" and not self.procedural.seeds:
             raise ValueError("floorplans.procedural.seeds must hold at least one seed")
         return self
@@ -84,6 +92,10 @@ class SensorParams(Section):
     """Rays cast for occlusion [MD]."""
     meas_std_px: tuple[float, float] = (0.05, 0.05)
     """Measurement noise std, R = diag(std^2) px^2 [P]."""
+    ray_step_px: float = Field(0.5, gt=0.0, le=2.0)
+    """Sample spacing along each ray, px; below the thinnest wall so no ray skips one [R]."""
+    heading_bins: int = Field(4096, ge=360, le=65536)
+    """Ray directions are quantized to this many bins per turn (precomputed cell offsets) [R]."""
 
     @model_validator(mode="after")
     def _positive_noise(self) -> SensorParams:

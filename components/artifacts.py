@@ -1,0 +1,109 @@
+"""Folder artifacts: how a materialized value lives on disk, written atomically.
+
+Every value that crosses an asset boundary is a frozen dataclass with `save(folder)` and a classmethod
+`load(folder)`, registered here under a `kind`. On disk an artifact is
+
+    <root>/current -> v-<uuid>/     (a symlink, swapped with one atomic os.replace)
+    <root>/v-<uuid>/artifact.json   (kind, code_version, params of the asset that wrote it)
+    <root>/v-<uuid>/...             (Parquet tables, .npy arrays, torch state dicts, JSON)
+
+A killed write leaves only a stray `tmp-*` folder and the previous `current` intact. Nothing is pickled.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+CURRENT = "current"
+MANIFEST = "artifact.json"
+
+
+class Artifact(Protocol):
+    """A value that can write itself into an empty folder and be rebuilt from that folder alone."""
+
+    KIND: str
+
+    def save(self, folder: Path) -> None: ...
+
+
+class ArtifactError(RuntimeError):
+    """An artifact folder is missing, corrupt or of the wrong kind; the message names the path."""
+
+
+_LOADERS: dict[str, Callable[[Path], Any]] = {}
+
+
+def register(cls: type) -> type:
+    """Class decorator: make `cls` loadable by its KIND."""
+    kind = cls.KIND
+    if kind in _LOADERS and _LOADERS[kind] is not cls.load:
+        raise ValueError(f"artifact kind {kind!r} registered twice")
+    _LOADERS[kind] = cls.load
+    return cls
+
+
+def save_artifact(value: Artifact, root: Path, info: dict[str, Any] | None = None) -> Path:
+    """Write `value` under `root` and atomically make it the current version; return its folder."""
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    tag = uuid.uuid4().hex[:12]
+    tmp = root / f"tmp-{tag}"
+    final = root / f"v-{tag}"
+    tmp.mkdir()
+    try:
+        value.save(tmp)
+        manifest = {"kind": value.KIND, **(info or {})}
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True, default=str))
+        os.rename(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    link_tmp = root / f"current-{tag}"
+    os.symlink(final.name, link_tmp)
+    os.replace(link_tmp, root / CURRENT)
+    for old in root.iterdir():
+        if old.name.startswith("v-") and old != final:
+            shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def artifact_folder(root: Path) -> Path:
+    """The current version folder of an artifact root, or ArtifactError naming the path."""
+    link = Path(root) / CURRENT
+    if not link.exists():
+        raise ArtifactError(f"{link}: no materialized artifact here; materialize the asset first")
+    return link.resolve()
+
+
+def read_manifest(root: Path) -> dict[str, Any]:
+    """The manifest of the current version (kind, code_version, params)."""
+    folder = artifact_folder(root)
+    try:
+        return json.loads((folder / MANIFEST).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ArtifactError(f"{folder / MANIFEST}: unreadable manifest ({exc}); re-materialize the asset") from exc
+
+
+def load_artifact(root: Path, expected_kind: str | None = None) -> Any:
+    """Rebuild the current value under `root`; a corrupt or foreign folder raises ArtifactError."""
+    manifest = read_manifest(root)
+    folder = artifact_folder(root)
+    kind = manifest.get("kind")
+    if expected_kind is not None and kind != expected_kind:
+        raise ArtifactError(f"{folder}: holds a {kind!r} artifact, expected {expected_kind!r}")
+    if kind not in _LOADERS:
+        raise ArtifactError(f"{folder}: unknown artifact kind {kind!r}")
+    try:
+        return _LOADERS[kind](folder)
+    except ArtifactError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - re-raised with the path and the remedy
+        raise ArtifactError(
+            f"{folder}: corrupt {kind!r} artifact ({type(exc).__name__}: {exc}); re-materialize the asset"
+        ) from exc

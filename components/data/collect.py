@@ -1,0 +1,169 @@
+"""Demonstration collection: run each expert on each training plan and record every step (section IV-A).
+
+Seeds: the root `DataParams.seed` is split with `SeedSequence.spawn` into one stream per
+(plan, expert, episode); each stream is split again into the environment's and the expert's, so an
+episode is reproducible on its own and independent of how many workers collect.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from components.data.dataset import ARRAYS, Demonstrations
+from components.experts.experts import EXPERT_NAMES, make_expert
+from components.tracking.metrics import step_metrics
+from components.tracking.rewards import reward_labels
+from components.world.env import TrackingEnv
+from components.world.grid import FloorPlan
+from params.data import DataParams
+from params.experts import ExpertParams
+from params.horizons import HorizonParams
+from params.world import WorldParams
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One demonstration episode to record."""
+
+    episode: int
+    """Global episode index in the dataset."""
+    plan: FloorPlan
+    """Where it runs."""
+    expert: int
+    """Expert k in {0, 1, 2} (pi_1..pi_3) that controls the robot for the whole episode."""
+    seed: np.random.SeedSequence
+    """The episode's own stream."""
+
+
+def episode_specs(plans: tuple[FloorPlan, ...], p: DataParams, n_experts: int = len(EXPERT_NAMES)) -> list[EpisodeSpec]:
+    """Every (plan, expert, episode) of a dataset, with its own seed stream, in a fixed order."""
+    n = len(plans) * n_experts * p.episodes_per_expert
+    seeds = np.random.SeedSequence(p.seed).spawn(n)
+    specs = []
+    i = 0
+    for plan in plans:
+        for k in range(n_experts):
+            for _ in range(p.episodes_per_expert):
+                specs.append(EpisodeSpec(i, plan, k, seeds[i]))
+                i += 1
+    return specs
+
+
+def frame_to_uint8(frame: np.ndarray) -> np.ndarray:
+    """(4, S, S) map frame in [0, 1] -> uint8, the dataset's storage."""
+    return np.clip(np.rint(frame * 255.0), 0, 255).astype(np.uint8)
+
+
+def record_episode(spec: EpisodeSpec, world: WorldParams, horizons: HorizonParams, experts: ExpertParams,
+                   steps: int) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
+    """Run one expert for `steps` steps from the episode's seed and record every state and action.
+
+    Returns:
+        (table, arrays): `steps` rows with the dataset's scalar columns, and per-step arrays keyed by ARRAYS.
+    """
+    env_seed, expert_seed = spec.seed.spawn(2)
+    env = TrackingEnv(spec.plan, world, horizons, env_seed)
+    expert = make_expert(spec.expert, experts, world, np.random.default_rng(expert_seed))
+    expert.reset(env)
+    rows: list[dict] = []
+    buf: dict[str, list[np.ndarray]] = {name: [] for name in ARRAYS}
+    for _ in range(steps):
+        obs = env.observation()
+        m = step_metrics(env.mu, env.Sigma, env.x_true, env.exist, world.metrics)
+        action = np.asarray(expert.act(env), dtype=np.float64)
+        rows.append({
+            "episode": spec.episode, "plan": spec.plan.name, "expert": spec.expert, "t": env.t,
+            "x": env.pose[0], "y": env.pose[1], "theta": env.pose[2], "v": action[0], "omega": action[1],
+            "mode": expert.mode, "n_targets": int(env.exist.sum()),
+            "nll": m["nll"], "rmse": m["rmse"], "entropy": m["entropy"],
+        })
+        buf["frames"].append(frame_to_uint8(obs.map[-1]))
+        buf["targets"].append(obs.targets[-1])
+        buf["target_mask"].append(obs.target_mask[-1])
+        buf["x_true"].append(env.x_true.copy())
+        buf["mu"].append(env.mu.copy())
+        buf["Sigma"].append(env.Sigma.copy())
+        buf["exist"].append(env.exist.copy())
+        buf["detected"].append(env.detected.copy())
+        env.step(action)
+    table = pd.DataFrame(rows)
+    table["reward"] = reward_labels(table["nll"].to_numpy(), horizons.T_act)
+    arrays = {name: np.stack(v) for name, v in buf.items()}
+    arrays["x_true"] = arrays["x_true"].astype(np.float32)
+    arrays["mu"] = arrays["mu"].astype(np.float32)
+    arrays["Sigma"] = arrays["Sigma"].astype(np.float32)
+    return table, arrays
+
+
+def _record(args: tuple) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
+    return record_episode(*args)
+
+
+def collect_demonstrations(plans: tuple[FloorPlan, ...], world: WorldParams, horizons: HorizonParams,
+                           experts: ExpertParams, p: DataParams, workers: int = 1,
+                           log: Callable[[str], None] | None = None) -> Demonstrations:
+    """Record `episodes_per_expert` episodes of every expert on every plan.
+
+    Args:
+        workers: processes to record episodes in parallel; the result does not depend on it.
+        log: called with one line per finished episode (the Dagster run log, say).
+    """
+    if not plans:
+        raise ValueError("collect_demonstrations: no floor plan given")
+    specs = episode_specs(plans, p)
+    jobs = [(s, world, horizons, experts, p.steps_per_episode) for s in specs]
+    results: list[tuple[pd.DataFrame, dict[str, np.ndarray]]] = []
+    bar = tqdm(total=len(jobs), desc="demonstrations", unit="episode")
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            stream = pool.map(_record, jobs)
+            for spec, res in zip(specs, stream, strict=True):
+                results.append(res)
+                _log_episode(spec, res[0], log)
+                bar.update()
+    else:
+        for spec, job in zip(specs, jobs, strict=True):
+            res = _record(job)
+            results.append(res)
+            _log_episode(spec, res[0], log)
+            bar.update()
+    bar.close()
+    steps = pd.concat([r[0] for r in results], ignore_index=True)
+    arrays = {name: np.concatenate([r[1][name] for r in results]) for name in ARRAYS}
+    S = arrays["frames"].shape[-1]
+    J, F = arrays["targets"].shape[1:]
+    meta = {"T_obs": horizons.T_obs, "T_pred": horizons.T_pred, "T_act": horizons.T_act, "S": int(S),
+            "J": int(J), "F": int(F), "v_max": world.robot.v_max, "omega_max": world.robot.omega_max,
+            "experts": list(EXPERT_NAMES), "plans": [pl.name for pl in plans]}
+    return Demonstrations(steps, arrays, meta)
+
+
+def _log_episode(spec: EpisodeSpec, table: pd.DataFrame, log: Callable[[str], None] | None) -> None:
+    if log is None:
+        return
+    modes = table["mode"].value_counts(normalize=True).round(2).to_dict()
+    log(f"episode {spec.episode}: plan {spec.plan.name}, expert {EXPERT_NAMES[spec.expert]}, "
+        f"{len(table)} steps, mean NLL {table['nll'].mean():.2f}, modes {modes}")
+
+
+def summarize(demos: Demonstrations) -> pd.DataFrame:
+    """Per expert: samples, episodes, and the reward distribution (for asset metadata)."""
+    rows = demos.sample_rows()
+    s = demos.steps.iloc[rows]
+    g = s.groupby("expert")["reward"]
+    out = pd.DataFrame({
+        "expert": [EXPERT_NAMES[k] for k in g.mean().index],
+        "samples": g.size().to_numpy(),
+        "episodes": s.groupby("expert")["episode"].nunique().to_numpy(),
+        "reward_mean": g.mean().to_numpy(),
+        "reward_std": g.std().to_numpy(),
+        "reward_p10": g.quantile(0.1).to_numpy(),
+        "reward_p90": g.quantile(0.9).to_numpy(),
+    })
+    return out

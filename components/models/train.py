@@ -1,0 +1,283 @@
+"""Training loop for eq. (6) `eq:diffusion_loss`, self-describing checkpoints, frozen-feature extraction.
+
+`train_policy` jointly optimizes the U-Net theta, the encoder W and the expert embedding E (eq. (4) `eq:c_n`)
+with AdamW, a linear warm-up then cosine learning-rate decay (Chi et al.'s recipe [MD]), and an exponential
+moving average of the weights that deployment and the selectors use. Every random draw comes from torch
+Generators seeded by `TrainParams.seed`: one (CPU) for the initial weights and FAVOR+ features, one (CPU) for
+the batch order, one (on the training device) for diffusion steps and noise, one (CPU) for FAVOR+ redraws.
+
+A checkpoint folder holds `model.pt` (a dict {"ema": state_dict, "raw": state_dict} of tensors only, loadable
+with `torch.load(weights_only=True)`), `config.json` (the params slices as JSON and the input shapes, enough to
+rebuild the network) and `loss_curve.json`. Files are written under a temporary name and moved into place with
+`os.replace`, so a folder never holds a half-written file.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, RandomSampler
+
+from components.models.favor import MultiheadAttention
+from components.models.policy import BATCH_KEYS, K_EXPERTS, OBS_KEYS, ExpertConditionedPolicy
+from params.horizons import HorizonParams
+from params.models import ModelParams
+from params.world import RobotParams
+
+__all__ = [
+    "CONFIG_FILE",
+    "CheckpointError",
+    "LOSS_FILE",
+    "WEIGHTS_FILE",
+    "TrainResult",
+    "extract_features",
+    "load_policy",
+    "policy_from_config",
+    "save_checkpoint",
+    "train_policy",
+]
+
+WEIGHTS_FILE = "model.pt"
+CONFIG_FILE = "config.json"
+LOSS_FILE = "loss_curve.json"
+FORMAT_VERSION = 1
+"""Bumped when the config layout or the state-dict keys change meaning."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint folder is missing files or does not match the network its config describes."""
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """Outcome of `train_policy`."""
+
+    ema_state: dict[str, torch.Tensor]
+    """EMA weights (CPU tensors), the ones deployment and the selectors use."""
+    state: dict[str, torch.Tensor]
+    """Raw weights after the last optimizer step (CPU tensors)."""
+    config: dict[str, Any]
+    """JSON-serialisable: params slices (models, horizons, robot), conditioned, K and input shapes S, J, F."""
+    losses: list[float]
+    """Training loss of every optimizer step."""
+
+
+def policy_from_config(config: dict[str, Any], generator: torch.Generator | None = None) -> ExpertConditionedPolicy:
+    """Build an (untrained) policy from a checkpoint config (see `TrainResult.config`)."""
+    if config.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint format_version {config.get('format_version')} != {FORMAT_VERSION}")
+    return ExpertConditionedPolicy(
+        ModelParams.model_validate(config["models"]),
+        HorizonParams.model_validate(config["horizons"]),
+        RobotParams.model_validate(config["robot"]),
+        S=int(config["S"]),
+        J=int(config["J"]),
+        F=int(config["F"]),
+        conditioned=bool(config["conditioned"]),
+        K=int(config["K"]),
+        generator=generator,
+    )
+
+
+def _input_shapes(dataset: Dataset) -> tuple[int, int, int]:
+    """S, J, F from the first item; raises ValueError naming the expected item layout."""
+    if len(dataset) == 0:  # type: ignore[arg-type]
+        raise ValueError("the training dataset is empty")
+    item = dataset[0]
+    missing = [key for key in BATCH_KEYS if key not in item]
+    if missing:
+        raise ValueError(f"dataset items must be dicts with keys {BATCH_KEYS}; item 0 lacks {missing}")
+    map_shape, tgt_shape = tuple(item["map"].shape), tuple(item["targets"].shape)
+    if len(map_shape) != 4 or map_shape[1] != 4 or map_shape[2] != map_shape[3] or len(tgt_shape) != 3:
+        raise ValueError(f"items need map (T_obs, 4, S, S) and targets (T_obs, J, F), got {map_shape}, {tgt_shape}")
+    return map_shape[-1], tgt_shape[1], tgt_shape[2]
+
+
+def _batches(dataset: Dataset, batch_size: int, generator: torch.Generator) -> Iterator[dict[str, torch.Tensor]]:
+    """Endless shuffled mini-batches (a fresh seeded permutation per epoch)."""
+    sampler = RandomSampler(dataset, generator=generator)
+    loader = DataLoader(dataset, batch_size=batch_size, sampler=sampler, drop_last=len(dataset) >= batch_size)
+    while True:
+        yield from loader
+
+
+def _lr_factor(step: int, warmup: int, total: int) -> float:
+    """Linear warm-up to 1 over `warmup` steps, then cosine decay to 0 at `total`."""
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = (step - warmup) / max(1, total - warmup)
+    return 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+
+
+@torch.no_grad()
+def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    for e, m in zip(ema.parameters(), model.parameters(), strict=True):
+        e.lerp_(m, 1 - decay)
+    for e, m in zip(ema.buffers(), model.buffers(), strict=True):
+        e.copy_(m)
+
+
+def _cpu_state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().to("cpu", copy=True) for k, v in module.state_dict().items()}
+
+
+def train_policy(
+    dataset: Dataset,
+    p: ModelParams,
+    horizons: HorizonParams,
+    robot: RobotParams,
+    conditioned: bool,
+    device: torch.device | str = "cpu",
+    log: Callable[[int, float], None] | None = None,
+) -> TrainResult:
+    """Minimize eq. (6) `eq:diffusion_loss` over the demonstrations with AdamW and an EMA of the weights.
+
+    Args:
+        dataset: items are dicts (unbatched) with map (T_obs, 4, S, S), targets (T_obs, J, F),
+            target_mask (T_obs, J) bool, actions (T_pred, 2) raw (v px/s, omega rad/s), expert () int in {0, 1, 2}.
+        p: model params (encoder, policy, diffusion, train).
+        horizons: T_obs and T_pred must match the items.
+        robot: action limits for the [-1, 1] scaling.
+        conditioned: True trains the expert-conditioned policy, False the MATT-Diff baseline.
+        device: 'cpu' or a CUDA device.
+        log: called as log(step, loss) about 20 times over the run.
+
+    Returns:
+        TrainResult with EMA and raw state dicts on CPU, the rebuild config and the per-step loss curve.
+
+    Raises:
+        ValueError: on malformed items, or when the loss becomes non-finite (naming the step).
+    """
+    tp = p.train
+    device = torch.device(device)
+    S, J, F = _input_shapes(dataset)
+    config = {
+        "format_version": FORMAT_VERSION,
+        "models": p.model_dump(mode="json"),
+        "horizons": horizons.model_dump(mode="json"),
+        "robot": robot.model_dump(mode="json"),
+        "conditioned": conditioned,
+        "K": K_EXPERTS,
+        "S": S,
+        "J": J,
+        "F": F,
+    }
+    seeds = np.random.SeedSequence(tp.seed).generate_state(4)
+    init_gen = torch.Generator().manual_seed(int(seeds[0]))
+    order_gen = torch.Generator().manual_seed(int(seeds[1]))
+    noise_gen = torch.Generator(device=device).manual_seed(int(seeds[2]))
+    redraw_gen = torch.Generator().manual_seed(int(seeds[3]))
+
+    model = policy_from_config(config, init_gen).to(device)
+    ema = copy.deepcopy(model).requires_grad_(False)
+    opt = torch.optim.AdamW(model.parameters(), lr=tp.lr, weight_decay=tp.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, tp.warmup_steps, tp.steps))
+    batches = _batches(dataset, tp.batch_size, order_gen)
+    log_every = max(1, tp.steps // 20)
+    losses: list[float] = []
+    model.train()
+    for step in range(tp.steps):
+        if tp.favor_redraw_every and step > 0 and step % tp.favor_redraw_every == 0:
+            for mod in model.modules():
+                if isinstance(mod, MultiheadAttention) and mod.kind == "favor":
+                    mod.redraw_features(redraw_gen)
+        batch = next(batches)
+        loss = model.compute_loss(batch, noise_gen)
+        value = float(loss)
+        if not math.isfinite(value):
+            raise ValueError(f"diffusion loss became non-finite ({value}) at step {step}")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        # EMA warm-up (1 + n) / (10 + n) so early weights are not frozen in by a large decay [R].
+        _ema_update(ema, model, min(tp.ema_decay, (1 + step) / (10 + step)))
+        losses.append(value)
+        if log is not None and (step % log_every == 0 or step == tp.steps - 1):
+            log(step, value)
+    return TrainResult(ema_state=_cpu_state(ema), state=_cpu_state(model), config=config, losses=losses)
+
+
+def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def save_checkpoint(result: TrainResult, folder: str | os.PathLike[str]) -> Path:
+    """Write model.pt ({"ema", "raw"} state dicts), config.json and loss_curve.json atomically into `folder`.
+
+    Returns:
+        The folder as a Path.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    weights = {"ema": result.ema_state, "raw": result.state}
+    _atomic_write(folder / WEIGHTS_FILE, lambda f: torch.save(weights, f))
+    _atomic_write(folder / CONFIG_FILE, lambda f: f.write_text(json.dumps(result.config, indent=2, sort_keys=True)))
+    _atomic_write(folder / LOSS_FILE, lambda f: f.write_text(json.dumps(result.losses)))
+    return folder
+
+
+def load_policy(
+    folder: str | os.PathLike[str], device: torch.device | str = "cpu", ema: bool = True
+) -> ExpertConditionedPolicy:
+    """Rebuild a policy from its checkpoint folder alone (config.json + model.pt, weights_only=True), in eval mode.
+
+    Args:
+        folder: a folder written by `save_checkpoint`.
+        device: where to put the policy.
+        ema: load the EMA weights (True) or the raw ones.
+
+    Raises:
+        CheckpointError: naming the folder when a file is missing, unreadable or does not fit the config.
+    """
+    folder = Path(folder)
+    missing = [name for name in (WEIGHTS_FILE, CONFIG_FILE) if not (folder / name).is_file()]
+    if missing:
+        raise CheckpointError(f"checkpoint folder {folder} lacks {missing}")
+    try:
+        config = json.loads((folder / CONFIG_FILE).read_text())
+        weights = torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True)
+        policy = policy_from_config(config)
+        policy.load_state_dict(weights["ema" if ema else "raw"], strict=True)
+    except (OSError, KeyError, TypeError, ValueError, RuntimeError, json.JSONDecodeError) as err:
+        raise CheckpointError(f"checkpoint in {folder} cannot be loaded: {err}") from err
+    return policy.to(device).eval()
+
+
+@torch.no_grad()
+def extract_features(
+    policy: ExpertConditionedPolicy, dataset: Dataset, batch_size: int = 256
+) -> np.ndarray:
+    """Frozen features phi_W(o) of eq. (3) for every item, in dataset order.
+
+    Args:
+        policy: a trained policy (load it with ema=True for the EMA encoder); it is put in eval mode.
+        dataset: items with map, targets, target_mask (other keys are ignored).
+        batch_size: items per forward pass.
+
+    Returns:
+        (N, d) float32.
+    """
+    policy.eval()
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
+    chunks = []
+    for batch in loader:
+        chunks.append(policy.features({key: batch[key] for key in OBS_KEYS}).float().cpu().numpy())
+    if not chunks:
+        return np.zeros((0, policy.encoder.d), dtype=np.float32)
+    return np.concatenate(chunks, axis=0)

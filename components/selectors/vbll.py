@@ -1,0 +1,356 @@
+"""Multi-head VBLL: model Eq. (9) `eq:vbll_model`, closed-form ELBO Eq. (11) `eq:elbo_explicit`,
+loss Eq. (12) `eq:vbll_loss`, predictive Eq. (13)-(15).
+
+One Bayesian linear head per expert k on frozen features (the paper's ref. brunzema2024bayesian;
+Harrison et al. 2024, "Variational Bayesian Last Layers", https://arxiv.org/abs/2404.11599):
+
+    r_n = phi_n^T beta_k + eta_n,   eta_n ~ N(0, sigma_eta,k^2),   beta_k ~ N(0, sigma_beta^2 I_D),
+
+with variational posterior q(beta_k) = N(mu_k, Sigma_k), Sigma_k = L_k L_k^T (L_k lower triangular with a
+positive diagonal, learned through its strict lower part and log-diagonal). Head k sees only the samples
+of expert k.
+
+Scaling of the bound. Eq. (11) as printed carries ``-1/2 log(2 pi sigma_eta^2)`` once; the expectation
+of the sum of N_k Gaussian log-likelihoods carries it N_k times. We use the standard VBLL per-sample
+scaling (Harrison et al. 2024; `vbll.Regression` with regularization weight 1/N_k): on a
+mini-batch B_k of head k,
+
+    ELBO_k = mean_{n in B_k} [ -1/2 log(2 pi s2) - (r_n - phi_n^T mu_k)^2 / (2 s2)
+                               - phi_n^T Sigma_k phi_n / (2 s2) ]
+             - KL(q(beta_k) || p(beta_k)) / N_k,        (s2 = sigma_eta,k^2)
+
+an unbiased estimate of (eq. (11) with the log term counted per sample) / N_k, so it has the same
+maximizer: for fixed sigma_eta,k^2 the conjugate Gaussian posterior (``conjugate_posterior``).
+
+Units. # DEVIATION [P] eq:vbll_model: eq. (9) has no intercept and a zero-mean prior, so raw rewards
+around -10..-20 nats would be shrunk towards 0 away from the data. We fit in standardized units (one
+global reward mean and std shared by all heads by default, features z-scored per dimension) and map the
+predictive back to nats. A shared increasing affine map leaves every rule's argmax unchanged, while
+per-head centring would give each head a different prior mean; 'per_head' and 'none' remain options.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+
+from components.selectors.base import Standardizer, check_features, check_training_data
+from params.selectors import VBLLParams
+
+
+def _expected_log_likelihood(
+    phi: torch.Tensor, r: torch.Tensor, mu: torch.Tensor, log_sigma_eta2: torch.Tensor
+):
+    """Eq. (11) lines 1 and 3, per sample: mean_n [-1/2 log(2 pi s2) - (r_n - phi_n^T mu)^2 / (2 s2)]."""
+    resid = r - phi @ mu
+    return -0.5 * (math.log(2.0 * math.pi) + log_sigma_eta2) - 0.5 * (resid**2).mean() * torch.exp(
+        -log_sigma_eta2
+    )
+
+
+def _trace_term(phi: torch.Tensor, L: torch.Tensor, log_sigma_eta2: torch.Tensor) -> torch.Tensor:
+    """Eq. (11) line 4, per sample: mean_n phi_n^T Sigma phi_n / (2 s2); phi^T L L^T phi = |L^T phi|^2."""
+    return 0.5 * ((phi @ L) ** 2).sum(-1).mean() * torch.exp(-log_sigma_eta2)
+
+
+def _kl_term(mu: torch.Tensor, L: torch.Tensor, sigma_beta2: float) -> torch.Tensor:
+    """Eq. (11) lines 2 and 5: KL(N(mu, L L^T) || N(0, sigma_beta2 I)).
+
+    = 1/2 [ (Tr(Sigma) + mu^T mu) / sigma_beta2 - D - log(|Sigma| / sigma_beta2^D) ].
+    """
+    D = mu.shape[-1]
+    trace_and_mean = ((L**2).sum() + (mu**2).sum()) / sigma_beta2
+    logdet_ratio = 2.0 * torch.log(torch.abs(torch.diagonal(L))).sum() - D * math.log(sigma_beta2)
+    return 0.5 * (trace_and_mean - D - logdet_ratio)
+
+
+def elbo(
+    phi: torch.Tensor,
+    r: torch.Tensor,
+    mu: torch.Tensor,
+    L: torch.Tensor,
+    log_sigma_eta2: torch.Tensor,
+    sigma_beta2: float,
+    n_k: int | None = None,
+) -> torch.Tensor:
+    """Eq. (11) `eq:elbo_explicit`, per-sample scaled: one head's ELBO on a batch of its own samples.
+
+    Returns ``expected_log_likelihood - trace_term - kl_term / n_k`` (see the module docstring); times
+    ``n_k`` on the head's full data set this is eq. (11) with its log term counted once per sample.
+
+    Args:
+        phi: (B, D) standardized features of head k's samples.
+        r: (B,) standardized rewards.
+        mu: (D,) posterior mean mu_N^k.
+        L: (D, D) lower-triangular Cholesky factor of Sigma_N^k, positive diagonal.
+        log_sigma_eta2: () log noise variance log sigma_eta,k^2.
+        sigma_beta2: prior variance sigma_beta^2.
+        n_k: N_k, samples of head k in the whole training set; defaults to B (full batch).
+
+    Returns:
+        () ELBO per sample, nats.
+    """
+    if phi.ndim != 2 or r.shape != (phi.shape[0],) or mu.shape != (phi.shape[1],):
+        raise ValueError(
+            f"need phi (B, D), r (B,), mu (D,); got {tuple(phi.shape)}, {tuple(r.shape)}, {tuple(mu.shape)}"
+        )
+    if L.shape != (phi.shape[1], phi.shape[1]):
+        raise ValueError(f"L must be (D, D) = {(phi.shape[1],) * 2}, got {tuple(L.shape)}")
+    n_k = phi.shape[0] if n_k is None else n_k
+    if n_k < 1:
+        raise ValueError(f"n_k must be >= 1, got {n_k}")
+    expected_log_likelihood = _expected_log_likelihood(phi, r, mu, log_sigma_eta2)
+    trace_term = _trace_term(phi, L, log_sigma_eta2)
+    kl_term = _kl_term(mu, L, sigma_beta2)
+    return expected_log_likelihood - trace_term - kl_term / n_k
+
+
+def vbll_loss(
+    phi: torch.Tensor,
+    r: torch.Tensor,
+    k: torch.Tensor,
+    mu: torch.Tensor,
+    L: torch.Tensor,
+    log_sigma_eta2: torch.Tensor,
+    sigma_beta2: float,
+    n_per_head: torch.Tensor | np.ndarray,
+) -> torch.Tensor:
+    """Eq. (12) `eq:vbll_loss`: sum_k |B_k| / B * (-ELBO_k) on one mini-batch.
+
+    Each ELBO_k is the per-sample scaled bound of ``elbo`` on the batch samples of expert k with
+    ``n_k = n_per_head[k]``; a head absent from the batch contributes nothing.
+
+    Args:
+        phi: (B, D) standardized features.
+        r: (B,) standardized rewards.
+        k: (B,) int experts.
+        mu: (K, D) posterior means.
+        L: (K, D, D) Cholesky factors of the posterior covariances.
+        log_sigma_eta2: (K,) log noise variances.
+        sigma_beta2: prior variance.
+        n_per_head: (K,) N_k over the whole training set.
+
+    Returns:
+        () loss, nats per sample.
+    """
+    B = phi.shape[0]
+    K = mu.shape[0]
+    if k.shape != (B,) or L.shape[0] != K or log_sigma_eta2.shape != (K,) or len(n_per_head) != K:
+        raise ValueError("need k (B,), mu (K, D), L (K, D, D), log_sigma_eta2 (K,), n_per_head (K,)")
+    loss = phi.new_zeros(())
+    for j in range(K):
+        in_head = k == j
+        B_j = int(in_head.sum())
+        if B_j == 0:
+            continue
+        elbo_j = elbo(
+            phi[in_head], r[in_head], mu[j], L[j], log_sigma_eta2[j], sigma_beta2, int(n_per_head[j])
+        )
+        loss = loss + (B_j / B) * (-elbo_j)
+    return loss
+
+
+def cholesky_factor(L_offdiag: torch.Tensor, L_logdiag: torch.Tensor) -> torch.Tensor:
+    """``L (..., D, D)``: strict lower part ``(..., D, D)`` plus ``diag(exp(log-diagonal (..., D)))``."""
+    return torch.tril(L_offdiag, diagonal=-1) + torch.diag_embed(torch.exp(L_logdiag))
+
+
+def conjugate_posterior(
+    phi: np.ndarray, r: np.ndarray, sigma_beta2: float, sigma_eta2: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form Gaussian posterior of eq. (9): the maximizer of eq. (11) for fixed sigma_eta^2.
+
+    Sigma = (Phi^T Phi / sigma_eta2 + I / sigma_beta2)^-1,  mu = Sigma Phi^T r / sigma_eta2.
+
+    Args:
+        phi: (N, D) features of one head's samples.
+        r: (N,) rewards of those samples.
+        sigma_beta2: prior variance.
+        sigma_eta2: noise variance.
+
+    Returns:
+        ``mu (D,)``, ``Sigma (D, D)``, float64.
+    """
+    phi = np.asarray(phi, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    if phi.ndim != 2 or r.shape != (phi.shape[0],):
+        raise ValueError(f"need phi (N, D) and r (N,), got {phi.shape} and {r.shape}")
+    D = phi.shape[1]
+    precision = phi.T @ phi / sigma_eta2 + np.eye(D) / sigma_beta2
+    Sigma = np.linalg.inv(precision)
+    Sigma = 0.5 * (Sigma + Sigma.T)
+    mu = np.linalg.solve(precision, phi.T @ r / sigma_eta2)
+    return mu, Sigma
+
+
+@dataclass(frozen=True)
+class VBLLHeads:
+    """K fitted VBLL heads, in standardized units, with the maps back to nats."""
+
+    mu: np.ndarray
+    """(K, D) posterior means mu_N^k (standardized units)."""
+    Sigma: np.ndarray
+    """(K, D, D) posterior covariances Sigma_N^k."""
+    sigma_eta2: np.ndarray
+    """(K,) noise variances sigma_eta,k^2 (standardized reward units)."""
+    standardizer: Standardizer
+    """Feature and reward standardization the heads were fitted in."""
+
+    name: ClassVar[str] = "vbll"
+
+    def __post_init__(self) -> None:
+        K, D = self.mu.shape
+        if self.Sigma.shape != (K, D, D) or self.sigma_eta2.shape != (K,):
+            raise ValueError(f"need mu (K, D), Sigma (K, D, D), sigma_eta2 (K,); got {self.Sigma.shape}")
+        if self.standardizer.phi_mean.shape != (D,) or self.standardizer.r_mean.shape != (K,):
+            raise ValueError("standardizer shapes do not match the heads")
+
+    @property
+    def n_experts(self) -> int:
+        """K."""
+        return self.mu.shape[0]
+
+    @property
+    def d(self) -> int:
+        """Feature dimension D."""
+        return self.mu.shape[1]
+
+    @cached_property
+    def _predict_matrix(self) -> np.ndarray:
+        """(D, K + K*D) float32 ``[mu^T | F_1 | ... | F_K]``, F_k F_k^T = Sigma_k: one matmul per batch."""
+        w, V = np.linalg.eigh(self.Sigma.astype(np.float64))
+        F = V * np.sqrt(np.clip(w, 0.0, None))[:, None, :]
+        K, D = self.mu.shape
+        return np.concatenate([self.mu.T, F.transpose(1, 0, 2).reshape(D, K * D)], axis=1).astype(np.float32)
+
+    def scores(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. (14)-(15) for contexts ``phi (B, D)``: ``predict(self, phi)``."""
+        return predict(self, phi)
+
+    def config(self) -> dict[str, Any]:
+        """Shapes only: everything else is in the state dict."""
+        return {"name": self.name, "d": self.d, "n_experts": self.n_experts}
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """mu, Sigma, sigma_eta2 and the standardizer's arrays."""
+        state = {
+            "mu": torch.from_numpy(self.mu.copy()),
+            "Sigma": torch.from_numpy(self.Sigma.copy()),
+            "sigma_eta2": torch.from_numpy(self.sigma_eta2.copy()),
+        }
+        state.update(self.standardizer.state_dict("std."))
+        return state
+
+    @classmethod
+    def from_state(cls, config: dict[str, Any], state: dict[str, torch.Tensor]) -> VBLLHeads:
+        """Rebuild from ``config()`` and ``state_dict()``."""
+        heads = cls(
+            state["mu"].numpy().copy(),
+            state["Sigma"].numpy().copy(),
+            state["sigma_eta2"].numpy().copy(),
+            Standardizer.from_state_dict(state, "std."),
+        )
+        if heads.d != config["d"] or heads.n_experts != config["n_experts"]:
+            raise ValueError(f"state dict shapes {heads.mu.shape} do not match config {config}")
+        return heads
+
+
+def predict(heads: VBLLHeads, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (13)-(15) `eq:predictive`: predictive mean and std of every head, in nats.
+
+    mean_k = phi_s^T mu_k (eq. (14)), var_k = phi_s^T Sigma_k phi_s + sigma_eta,k^2 (eq. (15)), with phi_s the
+    standardized features, then mapped back through the reward standardization.
+
+    Args:
+        heads: fitted heads.
+        phi: (B, D) features.
+
+    Returns:
+        ``mean (B, K)`` nats, ``std (B, K)`` nats.
+    """
+    phi = check_features(phi, heads.d)
+    K, D = heads.mu.shape
+    phi_s = heads.standardizer.features(phi)
+    out = phi_s @ heads._predict_matrix
+    mean_s = out[:, :K].astype(np.float64)
+    quad = (out[:, K:].reshape(-1, K, D).astype(np.float64) ** 2).sum(-1)
+    std_s = np.sqrt(quad + heads.sigma_eta2)
+    return heads.standardizer.to_reward_units(mean_s, std_s)
+
+
+def fit_vbll_heads(
+    phi: np.ndarray,
+    r: np.ndarray,
+    k: np.ndarray,
+    p: VBLLParams,
+    seed: int,
+    *,
+    n_experts: int = 3,
+    device: str | torch.device = "cpu",
+) -> VBLLHeads:
+    """Fit the K heads by Adam on eq. (12) `eq:vbll_loss`, with eq. (11) per head.
+
+    Initialization is deterministic (mu = 0, Sigma = sigma_beta^2 I, sigma_eta^2 = p.sigma_eta2_init);
+    ``seed`` drives the mini-batch order. The learning rate is cosine-annealed to zero so the iterate
+    settles at the optimum instead of oscillating around it [R].
+
+    Args:
+        phi: (N, D) frozen features.
+        r: (N,) rewards of eq. (8), nats.
+        k: (N,) experts in ``{0, ..., n_experts - 1}``.
+        p: VBLL parameters.
+        seed: mini-batch order seed.
+        n_experts: K.
+        device: torch device for training.
+
+    Returns:
+        The fitted heads (CPU numpy arrays).
+
+    Raises:
+        ValueError: on bad inputs or a non-finite loss.
+    """
+    phi, r, k = check_training_data(phi, r, k, n_experts)
+    std = Standardizer.fit(phi, r, k, n_experts, p.reward_standardization, p.feature_standardization)
+    N, D = phi.shape
+    K = n_experts
+    phi_t = torch.as_tensor(std.features(phi), device=device)
+    r_t = torch.as_tensor(std.rewards(r, k), dtype=torch.float32, device=device)
+    k_t = torch.as_tensor(k, device=device)
+    n_per_head = np.bincount(k, minlength=K)
+
+    mu = torch.zeros(K, D, device=device, requires_grad=True)
+    L_offdiag = torch.zeros(K, D, D, device=device, requires_grad=True)
+    L_logdiag = torch.full((K, D), 0.5 * math.log(p.sigma_beta2), device=device, requires_grad=True)
+    log_sigma_eta2 = torch.full((K,), math.log(p.sigma_eta2_init), device=device, requires_grad=p.learn_noise)
+    trained = [mu, L_offdiag, L_logdiag] + ([log_sigma_eta2] if p.learn_noise else [])
+    opt = torch.optim.Adam(trained, lr=p.lr)
+    batch = min(p.batch_size, N)
+    steps_per_epoch = math.ceil(N / batch)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=p.epochs * steps_per_epoch)
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(p.epochs):
+        order = torch.randperm(N, generator=gen).to(device)
+        for start in range(0, N, batch):
+            idx = order[start : start + batch]
+            L = cholesky_factor(L_offdiag, L_logdiag)
+            loss = vbll_loss(phi_t[idx], r_t[idx], k_t[idx], mu, L, log_sigma_eta2, p.sigma_beta2, n_per_head)
+            if not torch.isfinite(loss):
+                raise ValueError(f"non-finite VBLL loss {loss.item()}")
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+    with torch.no_grad():
+        L = cholesky_factor(L_offdiag, L_logdiag)
+        Sigma = (L @ L.transpose(-1, -2)).cpu().numpy()
+        return VBLLHeads(
+            mu.detach().cpu().numpy().copy(),
+            Sigma,
+            torch.exp(log_sigma_eta2).detach().cpu().numpy().astype(np.float32),
+            std,
+        )

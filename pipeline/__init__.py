@@ -1,0 +1,1 @@
+"""The Dagster layer: assets, IO manager, checks, sensors. No math lives here."""

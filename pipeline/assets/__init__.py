@@ -1,0 +1,1 @@
+"""Asset factories, one module per stage; each builds its assets from the chosen profile."""

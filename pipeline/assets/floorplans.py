@@ -1,0 +1,37 @@
+"""The `floorplans` asset: the profile's occupancy grids (procedural, HouseExpo JSON or PNG)."""
+
+import dagster as dg
+
+from components.world.floorplan import load_floorplans
+from components.world.plan_set import FloorPlanSet
+from components.world.render import plan_markdown_image, plan_png
+from params import Profile
+from pipeline.assets.common import versioned_asset
+
+PARAMS = ("floorplans",)
+
+def build(profile: Profile) -> list[dg.AssetsDefinition]:
+    """Assets of this stage for `profile`."""
+
+    @versioned_asset(profile, name="floorplans", params=PARAMS, prefix="fp1", group="world", kinds={"numpy"})
+    def floorplans(context: dg.AssetExecutionContext) -> dg.Output[FloorPlanSet]:
+        """Boolean free-space grids of every plan the profile uses, with a picture of each."""
+        p = profile.floorplans
+        plans = load_floorplans(p)
+        held = set(p.heldout_ids)
+        unknown = held - {pl.name for pl in plans}
+        if unknown:
+            raise ValueError(f"floorplans.heldout_ids names plans that were not loaded: {sorted(unknown)}")
+        plan_set = FloorPlanSet(tuple(pl for pl in plans if pl.name not in held),
+                                tuple(pl for pl in plans if pl.name in held))
+        pictures = "\n\n".join(f"**{pl.name}** ({pl.shape[1]} x {pl.shape[0]} px)\n\n"
+                               + plan_markdown_image(plan_png(pl, max_px=480)) for pl in plans)
+        context.log.info(f"loaded {len(plans)} plan(s) from source {p.source!r}")
+        return dg.Output(plan_set, metadata={
+            "n_train_plans": len(plan_set.plans),
+            "n_heldout_plans": len(plan_set.heldout),
+            "free_cells": {pl.name: int(pl.free.sum()) for pl in plans},
+            "preview": dg.MetadataValue.md(pictures),
+        })
+
+    return [floorplans]

@@ -1,0 +1,34 @@
+"""The code location: the chosen profile's whole asset graph.
+
+The profile is chosen here and nowhere else: `MATT_PROFILE` names a file in params/ (default
+`smoke`). Every result-changing value lives in that file and is hashed into asset code versions;
+the store location (`MATT_ASSETS_STORE`, default `assets_store/<profile>`) only says where files land.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import dagster as dg
+
+from params import PROJECT_ROOT, load_profile, profile_path
+from pipeline.assets import floorplans
+from pipeline.io_manager import ArtifactIOManager
+
+PROFILE = load_profile(profile_path(os.environ.get("MATT_PROFILE", "smoke")))
+STORE = Path(os.environ.get("MATT_ASSETS_STORE", PROJECT_ROOT / "assets_store" / PROFILE.name))
+
+STAGES = (floorplans,)
+
+
+def build_definitions(profile=PROFILE, store: Path = STORE) -> dg.Definitions:
+    """Definitions for one profile and store; tests call this with their own."""
+    assets = [a for stage in STAGES for a in stage.build(profile)]
+    return dg.Definitions(
+        assets=assets,
+        resources={"io_manager": ArtifactIOManager(base_dir=str(store))},
+    )
+
+
+defs = build_definitions()

@@ -1,0 +1,45 @@
+"""IO manager: every asset value is a folder artifact under `<base_dir>/<asset_key>/` (atomic writes)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import dagster as dg
+
+from components.artifacts import artifact_folder, load_artifact, save_artifact
+
+
+def _plain(value: Any) -> Any:
+    """Definition metadata arrives wrapped in MetadataValue objects; the manifest wants plain JSON."""
+    return getattr(value, "value", value)
+
+
+class ArtifactIOManager(dg.ConfigurableIOManager):
+    """Writes values with `save_artifact` and reads them with `load_artifact`."""
+
+    base_dir: str
+    """Root of the store, e.g. assets_store/smoke. Where files land, never what they contain."""
+
+    def _root(self, key: dg.AssetKey) -> Path:
+        return Path(self.base_dir).joinpath(*key.path)
+
+    def handle_output(self, context: dg.OutputContext, obj: Any) -> None:
+        key = context.asset_key
+        meta = context.definition_metadata or {}
+        info = {
+            "asset_key": key.to_user_string(),
+            "code_version": meta.get("code_version"),
+            "params": _plain(meta.get("params")),
+            "run_id": context.run_id,
+        }
+        folder = save_artifact(obj, self._root(key), info)
+        size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+        context.add_output_metadata({"path": dg.MetadataValue.path(str(folder)), "bytes_on_disk": size})
+
+    def load_input(self, context: dg.InputContext) -> Any:
+        key = context.upstream_output.asset_key if context.upstream_output else context.asset_key
+        root = self._root(key)
+        value = load_artifact(root)
+        context.log.debug(f"loaded {key.to_user_string()} from {artifact_folder(root)}")
+        return value

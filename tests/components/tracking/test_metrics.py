@@ -1,0 +1,308 @@
+"""Tests for components/tracking/metrics.py.
+
+Oracles: scipy.stats.multivariate_normal for the NLL and the entropy (on SPD matrices whose eigenvalues lie
+inside the clip range, so clipping is a no-op there), and a plain per-step, per-target loop for the episode
+reductions. Property tests check the clipping bounds on huge and tiny eigenvalues.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.stats import multivariate_normal
+
+from components.tracking import metrics
+from components.tracking.rewards import reward_labels
+from params.world import MetricParams
+
+
+def _spd_with_eigs(rng: np.random.Generator, lo: float, hi: float, size: int) -> np.ndarray:
+    """(size, 2, 2) SPD matrices with log-uniform eigenvalues in [lo, hi] and random rotations."""
+    w = np.exp(rng.uniform(math.log(lo), math.log(hi), size=(size, 2)))
+    th = rng.uniform(0.0, 2 * math.pi, size=size)
+    c, s = np.cos(th), np.sin(th)
+    V = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    return (V * w[:, None, :]) @ np.swapaxes(V, -1, -2)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_nll_and_entropy_match_scipy(seed):
+    rng = np.random.default_rng(seed)
+    n = 50
+    Sigma = _spd_with_eigs(rng, 1e-2, 1e4, n)
+    mu = rng.normal(scale=100.0, size=(n, 2))
+    x = mu + rng.normal(scale=30.0, size=(n, 2))
+    nll = metrics.gaussian_nll(mu, Sigma, x)
+    ent = metrics.gaussian_entropy(Sigma)
+    assert nll.shape == (n,) and ent.shape == (n,)
+    for i in range(n):
+        # Eigenvalues are inside the clip range, so the clipped covariance is Sigma + jitter I.
+        ref = multivariate_normal(mean=mu[i], cov=Sigma[i] + 1e-9 * np.eye(2))
+        assert nll[i] == pytest.approx(-ref.logpdf(x[i]), rel=1e-9, abs=1e-9)
+        assert ent[i] == pytest.approx(ref.entropy(), rel=1e-9, abs=1e-9)
+
+
+def test_nll_uses_clipped_covariance():
+    """A huge covariance is clipped to eig_max, so the NLL equals scipy's on the clipped matrix."""
+    Sigma = np.diag([1e12, 1e-12])[None]
+    mu = np.zeros((1, 2))
+    x = np.array([[5.0, 1e-3]])
+    a, b = 250.0**2 + 1e-9, 1e-6 + 1e-9
+    clipped = np.diag([a, b])
+    # scipy treats a condition number of 6e10 as singular, so the diagonal closed form is the oracle here.
+    expected = 0.5 * (math.log(a) + math.log(b) + 25.0 / a + 1e-6 / b + 2 * math.log(2 * math.pi))
+    assert metrics.gaussian_nll(mu, Sigma, x)[0] == pytest.approx(expected, rel=1e-12)
+    np.testing.assert_allclose(metrics.clip_covariance(Sigma)[0], clipped, rtol=1e-12)
+    expected_h = 0.5 * math.log((2 * math.pi * math.e) ** 2 * a * b)
+    assert metrics.gaussian_entropy(Sigma)[0] == pytest.approx(expected_h, rel=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    log_w=st.tuples(st.floats(-30.0, 30.0), st.floats(-30.0, 30.0)),
+    theta=st.floats(0.0, 2 * math.pi),
+    eig_min=st.floats(1e-8, 1.0),
+    span=st.floats(1.0, 1e8),
+)
+def test_clipped_eigenvalues_inside_range(log_w, theta, eig_min, span):
+    w = np.exp(np.array(log_w))
+    c, s = math.cos(theta), math.sin(theta)
+    V = np.array([[c, -s], [s, c]])
+    Sigma = (V * w) @ V.T
+    eig_max = eig_min * span
+    jitter = 1e-9
+    C = metrics.clip_covariance(Sigma, eig_min=eig_min, eig_max=eig_max, jitter=jitter)
+    np.testing.assert_array_equal(C, C.T)
+    ev = np.linalg.eigvalsh(C)
+    tol = 1e-9 * (eig_max + 1.0)
+    assert ev.min() >= eig_min + jitter - tol
+    assert ev.max() <= eig_max + jitter + tol
+
+
+def test_clip_is_identity_inside_range():
+    rng = np.random.default_rng(3)
+    Sigma = _spd_with_eigs(rng, 1.0, 1e4, 20)
+    np.testing.assert_allclose(metrics.clip_covariance(Sigma, jitter=0.0), Sigma, rtol=1e-10, atol=1e-10)
+
+
+def _episode(rng: np.random.Generator, T: int, J: int, never: tuple[int, ...] = ()):
+    Sigma = _spd_with_eigs(rng, 1e-2, 1e6, T * J).reshape(T, J, 2, 2)  # some above eig_max = 250^2
+    mu = rng.normal(scale=100.0, size=(T, J, 2))
+    x = mu + rng.normal(scale=20.0, size=(T, J, 2))
+    exist = rng.random((T, J)) < 0.7
+    exist[np.arange(T), rng.integers(0, J, size=T)] = True  # at least one target per step
+    if J > 1:
+        exist[:, 0] = True
+    exist[:, list(never)] = False  # slots that never hold a target -> NaN per-target values
+    detected = rng.random((T, J)) < 0.2
+    x[~exist] = np.nan  # meaningless rows must not matter
+    mu[~exist] = np.nan
+    return mu, Sigma, x, exist, detected
+
+
+def _loop_reference(mu, Sigma, x, exist, detected, p: MetricParams):
+    """Plain loops over steps and targets, with scipy for the NLL and the entropy."""
+    T, J = exist.shape
+
+    def clip(S):
+        w, V = np.linalg.eigh(S)
+        w = np.clip(w, p.eig_min, p.eig_max)
+        return V @ np.diag(w) @ V.T + p.jitter * np.eye(2)
+
+    rmse_t, nll_t, ent_t = np.zeros(T), np.zeros(T), np.zeros(T)
+    rd_t, nd_t, ed_t = np.full(T, np.nan), np.full(T, np.nan), np.full(T, np.nan)
+    ever = np.zeros(J, dtype=bool)
+    sums = {k: np.zeros(J) for k in ("sq", "nll", "ent")}
+    counts = np.zeros(J)
+    for t in range(T):
+        ever = ever | detected[t]
+        sq_all, nll_all, ent_all, sq_d, nll_d, ent_d = [], [], [], [], [], []
+        for j in range(J):
+            if not exist[t, j]:
+                continue
+            C = clip(Sigma[t, j])
+            sq = float(np.sum((mu[t, j] - x[t, j]) ** 2))
+            nll = -multivariate_normal(mean=mu[t, j], cov=C).logpdf(x[t, j])
+            ent = multivariate_normal(mean=mu[t, j], cov=C).entropy()
+            sq_all.append(sq)
+            nll_all.append(nll)
+            ent_all.append(ent)
+            sums["sq"][j] += sq
+            sums["nll"][j] += nll
+            sums["ent"][j] += ent
+            counts[j] += 1
+            if ever[j]:
+                sq_d.append(sq)
+                nll_d.append(nll)
+                ent_d.append(ent)
+        rmse_t[t] = math.sqrt(sum(sq_all) / len(sq_all))
+        nll_t[t] = sum(nll_all) / len(nll_all)
+        ent_t[t] = sum(ent_all) / len(ent_all)
+        if sq_d:
+            rd_t[t] = math.sqrt(sum(sq_d) / len(sq_d))
+            nd_t[t] = sum(nll_d) / len(nll_d)
+            ed_t[t] = sum(ent_d) / len(ent_d)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per_target = {
+            "rmse_per_target": np.sqrt(sums["sq"] / counts),
+            "nll_per_target": sums["nll"] / counts,
+            "entropy_per_target": sums["ent"] / counts,
+        }
+    finite = np.isfinite(rd_t)
+    return {
+        "rmse": rmse_t.mean(),
+        "nll": nll_t.mean(),
+        "entropy": ent_t.mean(),
+        "rmse_t": rmse_t,
+        "nll_t": nll_t,
+        "entropy_t": ent_t,
+        "rmse_detected_t": rd_t,
+        "nll_detected_t": nd_t,
+        "entropy_detected_t": ed_t,
+        "rmse_detected": rd_t[finite].mean() if finite.any() else math.nan,
+        "nll_detected": nd_t[finite].mean() if finite.any() else math.nan,
+        "entropy_detected": ed_t[finite].mean() if finite.any() else math.nan,
+        **per_target,
+    }
+
+
+@pytest.mark.parametrize("seed, T, J", [(0, 12, 6), (1, 30, 3), (2, 5, 1), (3, 40, 6)])
+def test_episode_metrics_match_loop(seed, T, J):
+    rng = np.random.default_rng(seed)
+    mu, Sigma, x, exist, detected = _episode(rng, T, J, never=(J - 1,) if J > 1 else ())
+    p = MetricParams()
+    got = metrics.episode_metrics(mu, Sigma, x, exist, detected, p=p, T_act=3)
+    ref = _loop_reference(mu, Sigma, x, exist, detected, p)
+    for key, value in ref.items():
+        np.testing.assert_allclose(got[key], value, rtol=1e-8, equal_nan=True, err_msg=key)
+    np.testing.assert_allclose(got["reward_t"], reward_labels(ref["nll_t"], 3), rtol=1e-9, equal_nan=True)
+    if J > 1:
+        assert np.isnan(got["nll_per_target"][-1])
+        assert np.isfinite(got["nll_per_target"][0])
+
+
+def test_detected_only_uses_ever_detected_targets():
+    """Target 1 is detected at step 1 only; from then on it counts, before that it does not."""
+    T, J = 4, 2
+    mu = np.zeros((T, J, 2))
+    x = np.zeros((T, J, 2))
+    x[:, 0] = [3.0, 4.0]  # error 5 px for target 0 (never detected)
+    x[:, 1] = [0.0, 1.0]  # error 1 px for target 1
+    Sigma = np.tile(np.eye(2), (T, J, 1, 1))
+    exist = np.ones((T, J), dtype=bool)
+    detected = np.zeros((T, J), dtype=bool)
+    detected[1, 1] = True
+    out = metrics.episode_metrics(mu, Sigma, x, exist, detected)
+    np.testing.assert_allclose(out["rmse_detected_t"], [np.nan, 1.0, 1.0, 1.0], equal_nan=True)
+    assert out["rmse_detected"] == pytest.approx(1.0)
+    np.testing.assert_allclose(out["rmse_t"], np.sqrt((25.0 + 1.0) / 2))
+    never = metrics.episode_metrics(mu, Sigma, x, exist, np.zeros((T, J), dtype=bool))
+    assert math.isnan(never["nll_detected"])
+    assert "nll_detected" not in metrics.episode_metrics(mu, Sigma, x, exist)
+    assert "reward_t" not in metrics.episode_metrics(mu, Sigma, x, exist)
+
+
+def test_exist_mask_excludes_rows():
+    """Changing a non-existing slot, even to NaN or garbage, leaves every value unchanged."""
+    rng = np.random.default_rng(9)
+    mu, Sigma, x, exist, detected = _episode(rng, 10, 4, never=(2,))
+    base = metrics.episode_metrics(mu, Sigma, x, exist, detected)
+    mu2, Sigma2, x2 = mu.copy(), Sigma.copy(), x.copy()
+    mu2[:, 2] = 1e9
+    Sigma2[:, 2] = np.nan
+    x2[:, 2] = -1e9
+    other = metrics.episode_metrics(mu2, Sigma2, x2, exist, detected)
+    for key in ("rmse", "nll", "entropy", "rmse_detected", "nll_detected"):
+        assert other[key] == base[key]
+    one_step = metrics.step_metrics(mu[0], Sigma[0], x[0], exist[0], detected[0])
+    assert one_step["nll"] == pytest.approx(base["nll_t"][0], rel=1e-12)
+    assert one_step["rmse"] == pytest.approx(base["rmse_t"][0], rel=1e-12)
+    assert metrics.step_nll(mu[0], Sigma[0], x[0], exist[0]) == pytest.approx(base["nll_t"][0], rel=1e-12)
+
+
+def test_metric_params_are_used():
+    Sigma = np.tile(np.diag([1e8, 1.0]), (3, 2, 1, 1))
+    mu = np.zeros((3, 2, 2))
+    x = np.ones((3, 2, 2))
+    exist = np.ones((3, 2), dtype=bool)
+    tight = metrics.episode_metrics(mu, Sigma, x, exist, p=MetricParams(eig_max=100.0))
+    loose = metrics.episode_metrics(mu, Sigma, x, exist, p=MetricParams(eig_max=1e9))
+    assert tight["entropy"] < loose["entropy"]
+    expected = metrics.gaussian_entropy(Sigma[0, 0], eig_max=100.0)
+    assert tight["entropy"] == pytest.approx(float(expected))
+
+
+def test_inputs_not_mutated():
+    rng = np.random.default_rng(11)
+    mu, Sigma, x, exist, detected = _episode(rng, 8, 3)
+    Sigma[0, 0] = [[3.0, 1.0], [0.5, 2.0]]  # asymmetric: only the symmetric part is used, the input stays
+    arrays = (mu, Sigma, x, exist, detected)
+    copies = [a.copy() for a in arrays]
+    metrics.episode_metrics(*arrays, T_act=2)
+    metrics.step_metrics(mu[0], Sigma[0], x[0], exist[0], detected[0])
+    metrics.clip_covariance(Sigma)
+    metrics.gaussian_entropy(Sigma)
+    metrics.gaussian_nll(np.zeros((3, 2)), Sigma[0], np.ones((3, 2)))
+    for before, after in zip(copies, arrays, strict=True):
+        np.testing.assert_array_equal(before, after)
+
+
+def test_step_without_existing_target_raises():
+    T, J = 3, 2
+    exist = np.ones((T, J), dtype=bool)
+    exist[1] = False
+    with pytest.raises(ValueError, match=r"step\(s\) \[1\]"):
+        metrics.episode_metrics(
+            np.zeros((T, J, 2)), np.tile(np.eye(2), (T, J, 1, 1)), np.zeros((T, J, 2)), exist
+        )
+
+
+def _valid(T=3, J=2):
+    return {
+        "mu": np.zeros((T, J, 2)),
+        "Sigma": np.tile(np.eye(2), (T, J, 1, 1)),
+        "x_true": np.zeros((T, J, 2)),
+        "exist_mask": np.ones((T, J), dtype=bool),
+    }
+
+
+@pytest.mark.parametrize(
+    "field, bad, match",
+    [
+        ("mu", np.zeros((3, 2, 3)), "mu"),
+        ("Sigma", np.zeros((3, 2, 2)), "Sigma"),
+        ("x_true", np.zeros((3, 3, 2)), "x_true"),
+        ("exist_mask", np.ones((3, 2), dtype=int), "exist"),
+        ("exist_mask", np.ones(3, dtype=bool), "exist"),
+        ("detected_mask", np.ones((2, 2), dtype=bool), "detected_mask"),
+        ("Sigma", np.full((3, 2, 2, 2), np.nan), "finite"),
+    ],
+)
+def test_episode_bad_inputs_raise(field, bad, match):
+    args = _valid()
+    args[field] = bad
+    with pytest.raises(ValueError, match=match):
+        metrics.episode_metrics(**args)
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda: metrics.gaussian_nll(np.zeros((2, 2)), np.tile(np.eye(2), (3, 1, 1)), np.zeros((2, 2))),
+        lambda: metrics.gaussian_nll(np.zeros(2), np.eye(2), np.zeros(3)),
+        lambda: metrics.gaussian_entropy(np.eye(3)),
+        lambda: metrics.clip_covariance(np.zeros(4)),
+        lambda: metrics.clip_covariance(np.eye(2), eig_min=2.0, eig_max=1.0),
+        lambda: metrics.clip_covariance(np.eye(2), eig_min=0.0),
+        lambda: metrics.step_metrics(
+            np.zeros((2, 2)), np.tile(np.eye(2), (2, 1, 1)), np.zeros((2, 2)), np.ones(3, bool)
+        ),
+    ],
+)
+def test_component_bad_inputs_raise(call):
+    with pytest.raises(ValueError):
+        call()
