@@ -28,6 +28,9 @@ class VBLLParams(Section):
     """Mini-batch size B of eq. (12) [R]."""
     lr: float = Field(1e-2, gt=0.0)
     """Adam learning rate, cosine-annealed to zero over training [R]."""
+    adam_beta2: float = Field(0.99, gt=0.0, lt=1.0)
+    """Adam second-moment decay; below the usual 0.999 so the log-diagonal of L keeps moving as its
+    gradient decays geometrically towards the optimum [R]."""
 
 
 class MLPSelectorParams(Section):

@@ -92,8 +92,8 @@ class SensorParams(Section):
     """Rays cast for occlusion [MD]."""
     meas_std_px: tuple[float, float] = (0.05, 0.05)
     """Measurement noise std, R = diag(std^2) px^2 [P]."""
-    ray_step_px: float = Field(0.5, gt=0.0, le=2.0)
-    """Sample spacing along each ray, px; below the thinnest wall so no ray skips one [R]."""
+    ray_step_px: float = Field(1.0, gt=0.0, le=2.0)
+    """Sample spacing along each ray, px; at 1 px a ray that runs >= 1 px inside a wall cell samples it [R]."""
     heading_bins: int = Field(4096, ge=360, le=65536)
     """Ray directions are quantized to this many bins per turn (precomputed cell offsets) [R]."""
 

@@ -68,7 +68,9 @@ def draw_orthogonal_features(
     blocks = []
     for _ in range(math.ceil(m / d_h)):
         G = torch.randn(d_h, d_h, generator=generator, device=device)
-        Q, _ = torch.linalg.qr(G)
+        Q, R = torch.linalg.qr(G)
+        # Signs of diag(R) make Q Haar-distributed; plain QR output is biased (Mezzadri 2007, arXiv:math-ph/0609050).
+        Q = Q * torch.sgn(torch.diagonal(R))[None, :]
         blocks.append(Q.T)
     W = torch.cat(blocks, dim=0)[:m]
     norms = torch.randn(m, d_h, generator=generator, device=device).norm(dim=1, keepdim=True)

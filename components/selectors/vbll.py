@@ -328,7 +328,7 @@ def fit_vbll_heads(
     L_logdiag = torch.full((K, D), 0.5 * math.log(p.sigma_beta2), device=device, requires_grad=True)
     log_sigma_eta2 = torch.full((K,), math.log(p.sigma_eta2_init), device=device, requires_grad=p.learn_noise)
     trained = [mu, L_offdiag, L_logdiag] + ([log_sigma_eta2] if p.learn_noise else [])
-    opt = torch.optim.Adam(trained, lr=p.lr)
+    opt = torch.optim.Adam(trained, lr=p.lr, betas=(0.9, p.adam_beta2))
     batch = min(p.batch_size, N)
     steps_per_epoch = math.ceil(N / batch)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=p.epochs * steps_per_epoch)

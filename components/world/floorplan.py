@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from pathlib import Path
 
 import numpy as np
@@ -254,7 +255,7 @@ def _check_grid(free: np.ndarray) -> None:
 
 
 def _rasterize(plan: dict, px_per_m: float, name: str, margin_px: int, source: str, where: str) -> FloorPlan:
-    if not (isinstance(px_per_m, int | float) and math.isfinite(px_per_m) and px_per_m > 0):
+    if not (isinstance(px_per_m, numbers.Real) and math.isfinite(px_per_m) and px_per_m > 0):
         raise ValueError(f"px_per_m must be a positive finite number, got {px_per_m!r}")
     if not (isinstance(margin_px, int) and margin_px >= 0):
         raise ValueError(f"margin_px must be a non-negative int, got {margin_px!r}")

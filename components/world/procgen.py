@@ -25,6 +25,9 @@ _ORIGIN_M = 0.1
 
 _CM_PER_M = 100
 
+_ATTEMPTS = 50
+"""Split sequences tried (drawing on, from the same generator) before a room count counts as infeasible."""
+
 
 @dataclass(frozen=True)
 class _Room:
@@ -103,7 +106,8 @@ def _layout(rng: np.random.Generator, p: ProceduralPlanParams) -> tuple[list[_Ro
     uniformly from the middle 40% of that side where allowed. Every room keeps both sides >= door + 2 *
     (wall + clearance), so a later wall always has room for its door, and a new wall never ends within
     `clearance` of a door in the wall it meets (that door would be narrowed). The room to split is drawn
-    with probability proportional to its area.
+    with probability proportional to its area. A sequence that runs out of splittable rooms early is
+    discarded and a new one drawn from the same generator, so the result stays a function of the seed.
     """
     W = round(p.width_m * _CM_PER_M)
     H = round(p.height_m * _CM_PER_M)
@@ -118,16 +122,30 @@ def _layout(rng: np.random.Generator, p: ProceduralPlanParams) -> tuple[list[_Ro
             f"procedural house {p.width_m} x {p.height_m} m is narrower than one room with a door "
             f"({min_side / _CM_PER_M} m = door_m + 2 * (wall_m + clearance_m))"
         )
-    rooms = [_Room(0, 0, W, H)]
+    most = 0
+    for _ in range(_ATTEMPTS):
+        rooms, walls = _try_layout(rng, _Room(0, 0, W, H), p.rooms, min_side, t, d, c)
+        if len(rooms) == p.rooms:
+            return rooms, walls
+        most = max(most, len(rooms))
+    raise ValueError(
+        f"cannot fit {p.rooms} rooms with sides >= {min_side / _CM_PER_M} m into a {p.width_m} x "
+        f"{p.height_m} m house (at best {most} in {_ATTEMPTS} tries); "
+        "lower procedural.rooms or enlarge the house"
+    )
+
+
+def _try_layout(
+    rng: np.random.Generator, house: _Room, n_rooms: int, min_side: int, t: int, d: int, c: int
+) -> tuple[list[_Room], list[_Wall]]:
+    """One random split sequence; stops early (fewer than `n_rooms` rooms) when no room can split."""
+    rooms = [house]
     walls: list[_Wall] = []
-    while len(rooms) < p.rooms:
+    while len(rooms) < n_rooms:
         options = [(i, *_split_options(room, walls, min_side, t, c)) for i, room in enumerate(rooms)]
         options = [o for o in options if o[2].size]
         if not options:
-            raise ValueError(
-                f"cannot fit {p.rooms} rooms with sides >= {min_side / _CM_PER_M} m into a {p.width_m} x "
-                f"{p.height_m} m house (stopped at {len(rooms)}); lower procedural.rooms or enlarge the house"
-            )
+            break
         areas = np.array([rooms[o[0]].area for o in options], dtype=np.float64)
         i, axis, positions = options[int(rng.choice(len(options), p=areas / areas.sum()))]
         room = rooms[i]

@@ -220,11 +220,14 @@ def footprint_free_cells(free: np.ndarray, size: int) -> np.ndarray:
     return window == 0
 
 
-def step_robot(free: np.ndarray, pose: np.ndarray, action: np.ndarray, p: RobotParams) -> tuple[np.ndarray, bool]:
+def step_robot(
+    footprint_ok: np.ndarray, pose: np.ndarray, action: np.ndarray, p: RobotParams
+) -> tuple[np.ndarray, bool]:
     """One control period: clip the action, integrate exactly over tau, reject a colliding sweep.
 
     Args:
-        free: (H, W) bool occupancy grid, True = free.
+        footprint_ok: (H, W) bool, `footprint_free_cells(free, p.footprint_px)` of the plan (precomputed
+            once, so the sweep test is one lookup per swept position).
         pose: (3,) (x px, y px, theta rad), current pose.
         action: (2,) (v px/s, omega rad/s), clipped here to the robot's bounds.
         p: robot parameters (v_max, omega_max, tau, footprint_px).
@@ -238,6 +241,10 @@ def step_robot(free: np.ndarray, pose: np.ndarray, action: np.ndarray, p: RobotP
     if u[0] == 0.0:
         return new, True
     sweep = swept_positions(pose, u, p.tau)
-    if footprint_free(free, sweep[:, 0], sweep[:, 1], p.footprint_px):
+    H, W = footprint_ok.shape
+    c = np.floor(sweep[:, 0]).astype(np.int64)
+    r = np.floor(sweep[:, 1]).astype(np.int64)
+    inside = c.min() >= 0 and r.min() >= 0 and c.max() < W and r.max() < H
+    if inside and footprint_ok[r, c].all():
         return new, True
     return np.array([pose[0], pose[1], new[2]]), False

@@ -1,0 +1,114 @@
+"""Fig. 1 `fig:trajectory`: robot trajectories of several methods on one episode over the floor plan.
+
+Frame convention (components/world/grid.py): positions are (x, y) px with x the column and y the row of
+the (H, W) grid, y growing downward, so the map is drawn with ``origin="upper"`` and the axes in px. Colours
+follow the paper's Fig. 1: MATT-Diff blue, VBLL-rule green, VBLL orange; other methods take the remaining
+colours of matplotlib's tab10 cycle. Targets' true paths are thin black lines and their final positions
+coloured diamonds.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+__all__ = ["METHOD_COLOURS", "trajectory_figure"]
+
+METHOD_COLOURS: dict[str, str] = {"MATT-Diff": "tab:blue", "VBLL-rule": "tab:green", "VBLL": "tab:orange"}
+"""Fixed colours of the paper's Fig. 1."""
+
+_OTHER_COLOURS = ("tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
+_TARGET_COLOURS = ("gold", "magenta", "darkcyan", "crimson", "lime", "navy")
+
+
+def trajectory_figure(
+    plan_free: np.ndarray,
+    trajectories: Mapping[str, np.ndarray],
+    targets: np.ndarray,
+    exist: np.ndarray,
+    title: str,
+    figsize: tuple[float, float] = (8.0, 5.0),
+    dpi: int = 100,
+) -> bytes:
+    """Render Fig. 1 as a PNG.
+
+    Args:
+        plan_free: (H, W) bool, True where the floor plan is free; row = y px, column = x px.
+        trajectories: method name -> (T, 3) robot poses (x px, y px, theta rad) of that method's episode.
+        targets: (T, J, 2) px true target positions of the episode (identical for every method: the target
+            stream depends only on the seed). Rows of non-existing slots are ignored.
+        exist: (J,) bool, True where the slot holds a target.
+        title: figure title.
+        figsize: figure size, inches.
+        dpi: resolution; the PNG is figsize * dpi pixels.
+
+    Returns:
+        The PNG file's bytes.
+
+    Raises:
+        ValueError: on a wrong shape, an empty ``trajectories``, or non-finite robot poses.
+    """
+    plan_free = np.asarray(plan_free)
+    targets = np.asarray(targets, dtype=np.float64)
+    exist = np.asarray(exist)
+    if plan_free.ndim != 2 or plan_free.dtype != np.bool_:
+        raise ValueError(f"plan_free must be a (H, W) bool array, got {plan_free.dtype} {plan_free.shape}")
+    if targets.ndim != 3 or targets.shape[-1] != 2:
+        raise ValueError(f"targets must have shape (T, J, 2) px, got {targets.shape}")
+    if exist.dtype != np.bool_ or exist.shape != targets.shape[1:2]:
+        raise ValueError(
+            f"exist must be a bool array of shape (J,) = {targets.shape[1:2]}, got {exist.shape}"
+        )
+    if not trajectories:
+        raise ValueError("trajectories must hold at least one method")
+    poses = {}
+    for name, traj in trajectories.items():
+        traj = np.asarray(traj, dtype=np.float64)
+        if traj.ndim != 2 or traj.shape[1] != 3 or traj.shape[0] == 0:
+            raise ValueError(
+                f"trajectories[{name!r}] must have shape (T, 3) (x px, y px, theta rad), got {traj.shape}"
+            )
+        if traj.shape[0] != targets.shape[0]:
+            raise ValueError(
+                f"trajectories[{name!r}] has {traj.shape[0]} steps but targets has T = {targets.shape[0]}"
+            )
+        if not np.isfinite(traj).all():
+            raise ValueError(f"trajectories[{name!r}] must be finite")
+        poses[name] = traj
+
+    H, W = plan_free.shape
+    # A bare Figure on the Agg canvas: no pyplot state, no global backend switch, nothing to close.
+    fig = Figure(figsize=figsize, dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    # Free cells white, obstacles dark grey.
+    shade = np.where(plan_free, 1.0, 0.25)
+    ax.imshow(
+        shade, cmap="gray", vmin=0.0, vmax=1.0, origin="upper", extent=(0, W, H, 0), interpolation="nearest"
+    )
+    others = iter(_OTHER_COLOURS * (1 + len(poses) // len(_OTHER_COLOURS)))
+    for name, traj in poses.items():
+        colour = METHOD_COLOURS.get(name) or next(others)
+        ax.plot(traj[:, 0], traj[:, 1], color=colour, linewidth=1.5, label=name)
+        ax.plot(traj[0, 0], traj[0, 1], marker="o", color=colour, markersize=5)
+    for j in np.flatnonzero(exist):
+        path = targets[:, j]
+        path = path[np.isfinite(path).all(axis=1)]
+        if len(path) == 0:
+            continue
+        colour = _TARGET_COLOURS[j % len(_TARGET_COLOURS)]
+        ax.plot(path[:, 0], path[:, 1], color="black", linewidth=0.6, alpha=0.6)
+        ax.plot(path[-1, 0], path[-1, 1], marker="D", color=colour, markeredgecolor="black", markersize=7)
+    ax.set_xlim(0, W)
+    ax.set_ylim(H, 0)
+    ax.set_xlabel("x (px)")
+    ax.set_ylabel("y (px)")
+    ax.set_title(title)
+    ax.legend(loc="upper right", fontsize=8)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()

@@ -1,0 +1,565 @@
+"""The paper's Tables I-IV (`tab:main_results`, `tab:ablation_strategy`, `tab:beta_sensitivity`,
+`tab:inference_time`) built from per-episode results, plus paired-bootstrap intervals.
+
+Each metric is the episode value of components/tracking/metrics.py (RMSE px, NLL of eq. (2)
+`eq:nll_aggregate` in nats, entropy in nats). A table row reports, over the E evaluated episodes,
+
+* ``*_mean``: the mean of the episode values;
+* ``*_std``: the sample standard deviation (ddof = 1), as the paper's "mean +- std over 5 episodes"; with
+  a single episode the std is reported as 0.0 (ddof = 0) rather than NaN, and ``n_episodes`` says so;
+* entropy: the mean only, as in the paper.
+
+Highlighting follows the paper: within each block and for each column separately, the lowest mean is bold
+and the second lowest is underlined (lower is better). Equal means share a mark; the second mark goes to the
+next distinct value. A block of one row gets only the bold mark.
+
+A layout is a list of blocks ``(title, rows)``; a row is a results key (which is also its label) or a pair
+``(label, results key)``, so that e.g. Table II's "VBLL-LCB" row can show the "VBLL" evaluation. A block
+title of None draws no block header (Tables II and III).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+__all__ = [
+    "TABLE_II_BLOCKS",
+    "TABLE_I_BLOCKS",
+    "InferenceTable",
+    "Table",
+    "bootstrap_markdown",
+    "bootstrap_table",
+    "build_table",
+    "inference_table",
+    "paired_bootstrap_ci",
+    "paper_comparison",
+    "table_i",
+    "table_ii",
+    "table_iii",
+    "table_iii_blocks",
+]
+
+Row = str | tuple[str, str]
+Blocks = Sequence[tuple[str | None, Sequence[Row]]]
+
+METRICS = ("rmse", "nll", "entropy")
+COLUMNS = ("method", "block", "rmse_mean", "rmse_std", "nll_mean", "nll_std", "entropy_mean", "n_episodes")
+_HEAD = {"rmse": "RMSE", "nll": "NLL", "entropy": "Entropy"}
+
+TABLE_I_BLOCKS: Blocks = (
+    ("Rule-based execution", ("Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule")),
+    (
+        "Learning-based execution: fixed & deterministic",
+        (
+            "MATT-Diff",
+            "DDPM-Track",
+            "DDPM-Reacq",
+            "DDPM-Explore",
+            "DDPM-Random",
+            "DDPM-MoE Selection",
+            "DDPM-MLP Regression",
+        ),
+    ),
+    ("Learning-based execution: uncertainty-aware", ("DDPM-MC Dropout", "DDPM-Neuralbandit", "VBLL")),
+)
+"""Table I `tab:main_results`: three blocks, rows named as in components/evaluation/registry.py."""
+
+TABLE_II_BLOCKS: Blocks = (
+    (
+        None,
+        (
+            ("VBLL-Greedy", "VBLL lambda=0"),
+            ("VBLL-UCB", "VBLL-UCB"),
+            ("VBLL-TS", "VBLL-TS"),
+            ("VBLL-LCB", "VBLL"),
+        ),
+    ),
+)
+"""Table II `tab:ablation_strategy`: Greedy is the lambda = 0 run and LCB is the Table I VBLL run."""
+
+_CAPTIONS = {
+    "I": "Tracking performance over {E} episodes. \\textbf{{Best}} and \\underline{{second-best}} results "
+    "marked within each category.",
+    "II": "Ablation on expert selection strategy.",
+    "III": "Sensitivity to pessimism coefficient $\\lambda$ in LCB selection.",
+}
+_LABELS = {"I": "tab:main_results", "II": "tab:ablation_strategy", "III": "tab:beta_sensitivity"}
+
+
+def table_iii_blocks(lambdas: Sequence[float], key_format: str = "VBLL lambda={lam:g}") -> Blocks:
+    """Table III `tab:beta_sensitivity` layout: one row per lambda, labelled '0 (Greedy)', '0.1', '1', '3'.
+
+    Args:
+        lambdas: the swept pessimism coefficients (EvaluationParams.lambdas).
+        key_format: results key of each row; the default matches registry.table_iii's method names.
+
+    Returns:
+        A one-block layout without a block header.
+    """
+    rows = []
+    for lam in lambdas:
+        if not (math.isfinite(lam) and lam >= 0):
+            raise ValueError(f"lambdas must be finite and >= 0, got {lam!r}")
+        label = "0 (Greedy)" if lam == 0 else f"{lam:g}"
+        rows.append((label, key_format.format(lam=lam)))
+    return ((None, tuple(rows)),)
+
+
+def _escape_latex(text: str) -> str:
+    for a, b in (("\\", "\\textbackslash{}"), ("&", "\\&"), ("%", "\\%"), ("_", "\\_"), ("#", "\\#")):
+        text = text.replace(a, b)
+    return text
+
+
+def _marks(values: np.ndarray) -> list[str]:
+    """'best' / 'second' / '' per value of one block column (lowest is best)."""
+    distinct = np.unique(values)
+    out = []
+    for v in values:
+        if v == distinct[0]:
+            out.append("best")
+        elif len(distinct) > 1 and v == distinct[1]:
+            out.append("second")
+        else:
+            out.append("")
+    return out
+
+
+@dataclass(frozen=True)
+class Table:
+    """One of the paper's Tables I-III with its renderers."""
+
+    name: str
+    """Paper table number: 'I', 'II' or 'III' (the key of data/paper_tables.csv's `table` column)."""
+    frame: pd.DataFrame
+    """One row per table row, columns COLUMNS (``method`` is the row label), in layout order."""
+    row_header: str = "Method"
+    """Heading of the first column ('Method', 'Selection Strategy', '$\\lambda$')."""
+    show_blocks: bool = True
+    """Draw the block titles as header rows (Table I)."""
+    caption: str = ""
+    """LaTeX caption."""
+    label: str = ""
+    """LaTeX label, e.g. 'tab:main_results'."""
+
+    def __post_init__(self) -> None:
+        missing = [c for c in COLUMNS if c not in self.frame.columns]
+        if missing:
+            raise ValueError(f"Table {self.name}: frame lacks columns {missing}")
+
+    def _blocks(self) -> list[tuple[str, pd.DataFrame]]:
+        order = list(dict.fromkeys(self.frame["block"]))
+        return [(b, self.frame[self.frame["block"] == b]) for b in order]
+
+    def _cells(self, block: pd.DataFrame, style: dict[str, tuple[str, str]]) -> list[list[str]]:
+        """Formatted cells per row: label, 'mean +- std' RMSE, NLL, entropy mean, with marks applied."""
+        marks = {m: _marks(block[f"{m}_mean"].to_numpy()) for m in METRICS}
+        rows = []
+        for i, (_, r) in enumerate(block.iterrows()):
+            cells = [str(r["method"])]
+            for m in METRICS:
+                body = f"{r[f'{m}_mean']:.2f}"
+                if m != "entropy":
+                    body = f"{body}{style['pm'][0]}{r[f'{m}_std']:.2f}"
+                open_, close = style.get(marks[m][i], style["plain"])
+                cells.append(f"{open_}{body}{close}")
+            rows.append(cells)
+        return rows
+
+    def to_markdown(self) -> str:
+        """Markdown table: '**best**', '<u>second</u>', block titles as italic rows."""
+        style = {"pm": (" ± ", ""), "plain": ("", ""), "best": ("**", "**"), "second": ("<u>", "</u>")}
+        head = [self.row_header] + [f"{_HEAD[m]} ↓" for m in METRICS]
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" + ":---:|" * len(METRICS)]
+        for title, block in self._blocks():
+            if self.show_blocks:
+                lines.append(f"| *{title}* |" + " |" * len(METRICS))
+            lines += ["| " + " | ".join(c) + " |" for c in self._cells(block, style)]
+        return "\n".join(lines) + "\n"
+
+    def to_csv(self) -> str:
+        """The numbers of ``frame`` as CSV (no formatting, no marks), one line per row."""
+        return self.frame.loc[:, list(COLUMNS)].to_csv(index=False)
+
+    def to_latex(self) -> str:
+        """A booktabs LaTeX table in the paper's layout (\\multicolumn block headers as in Table I)."""
+        style = {
+            "pm": (" \\pm ", ""),
+            "plain": ("$", "$"),
+            "best": ("$\\mathbf{", "}$"),
+            "second": ("$\\underline{", "}$"),
+        }
+        n_col = 1 + len(METRICS)
+        head = " & ".join([self.row_header] + [f"{_HEAD[m]} $\\downarrow$" for m in METRICS])
+        lines = [
+            "\\begin{table}[t]",
+            "\\centering",
+            f"\\caption{{{self.caption}}}",
+            f"\\label{{{self.label}}}",
+            "\\scriptsize",
+            "\\setlength{\\tabcolsep}{3pt}",
+            "\\begin{tabular}{l" + "c" * len(METRICS) + "}",
+            "\\toprule",
+            f"{head} \\\\",
+        ]
+        for title, block in self._blocks():
+            lines.append("\\midrule")
+            if self.show_blocks:
+                lines.append(f"\\multicolumn{{{n_col}}}{{l}}{{\\textit{{{_escape_latex(title)}}}}} \\\\")
+            for cells in self._cells(block, style):
+                lines.append(" & ".join([_escape_latex(cells[0])] + cells[1:]) + " \\\\")
+        lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
+        return "\n".join(lines) + "\n"
+
+
+def _episode_values(results: Mapping[str, pd.DataFrame], key: str, label: str) -> pd.DataFrame:
+    if key not in results:
+        raise ValueError(f"results lack method {key!r} (row {label!r}); have {sorted(results)}")
+    df = results[key]
+    missing = [c for c in ("seed",) + METRICS if c not in df.columns]
+    if missing:
+        raise ValueError(f"results[{key!r}] lacks columns {missing}")
+    if len(df) == 0:
+        raise ValueError(f"results[{key!r}] has no episodes")
+    for m in METRICS:
+        values = df[m].to_numpy(dtype=np.float64)
+        if not np.isfinite(values).all():
+            raise ValueError(
+                f"results[{key!r}] has a NaN or infinite {m!r} (episode seeds {df['seed'].tolist()})"
+            )
+    return df
+
+
+def _std(values: np.ndarray) -> float:
+    return float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+
+
+def build_table(
+    results: Mapping[str, pd.DataFrame],
+    blocks: Blocks,
+    name: str,
+    row_header: str = "Method",
+    show_blocks: bool = True,
+    caption: str = "",
+    label: str = "",
+) -> Table:
+    """Aggregate per-episode results into a table (module docstring: mean, sample std, highlighting).
+
+    Args:
+        results: method name -> DataFrame with one row per episode and at least the columns ``seed``,
+            ``rmse`` (px), ``nll`` (nats), ``entropy`` (nats).
+        blocks: layout, ``[(block title or None, [results key or (label, results key), ...]), ...]``.
+        name: paper table number ('I', 'II', 'III').
+        row_header, show_blocks, caption, label: rendering options, see ``Table``.
+
+    Returns:
+        The Table, rows in layout order.
+
+    Raises:
+        ValueError: if a method of the layout is missing, lacks a column, has no episode or a non-finite
+            metric, or if a row label repeats.
+    """
+    rows = []
+    for b_index, (title, members) in enumerate(blocks):
+        if not members:
+            raise ValueError(f"table {name}: block {title!r} has no rows")
+        for member in members:
+            row_label, key = (member, member) if isinstance(member, str) else member
+            df = _episode_values(results, key, row_label)
+            row = {"method": row_label, "block": title if title is not None else f"block {b_index}"}
+            for m in METRICS:
+                v = df[m].to_numpy(dtype=np.float64)
+                row[f"{m}_mean"] = float(v.mean())
+                row[f"{m}_std"] = _std(v)
+            row["n_episodes"] = len(df)
+            rows.append(row)
+    frame = pd.DataFrame(rows)
+    dupes = sorted(set(frame["method"][frame["method"].duplicated()]))
+    if dupes:
+        raise ValueError(f"table {name}: row labels {dupes} appear more than once")
+    frame = frame.loc[:, list(COLUMNS)].reset_index(drop=True)
+    return Table(name, frame, row_header, show_blocks, caption, label)
+
+
+def _caption(name: str, results: Mapping[str, pd.DataFrame]) -> str:
+    counts = sorted({len(df) for df in results.values()})
+    E = counts[0] if len(counts) == 1 else "/".join(map(str, counts))
+    return _CAPTIONS[name].format(E=E)
+
+
+def table_i(results: Mapping[str, pd.DataFrame]) -> Table:
+    """Table I `tab:main_results` from per-episode results (layout TABLE_I_BLOCKS)."""
+    used = {k for _, rows in TABLE_I_BLOCKS for k in rows}
+    caption = _caption("I", {k: v for k, v in results.items() if k in used})
+    return build_table(results, TABLE_I_BLOCKS, "I", caption=caption, label=_LABELS["I"])
+
+
+def table_ii(results: Mapping[str, pd.DataFrame]) -> Table:
+    """Table II `tab:ablation_strategy` from per-episode results (layout TABLE_II_BLOCKS)."""
+    return build_table(
+        results, TABLE_II_BLOCKS, "II", "Selection Strategy", False, _CAPTIONS["II"], _LABELS["II"]
+    )
+
+
+def table_iii(results: Mapping[str, pd.DataFrame], lambdas: Sequence[float]) -> Table:
+    """Table III `tab:beta_sensitivity` from per-episode results (layout ``table_iii_blocks(lambdas)``)."""
+    return build_table(
+        results, table_iii_blocks(lambdas), "III", "$\\lambda$", False, _CAPTIONS["III"], _LABELS["III"]
+    )
+
+
+def paired_bootstrap_ci(
+    a: np.ndarray, b: np.ndarray, n_boot: int, rng: np.random.Generator
+) -> tuple[float, float, float]:
+    """Paired bootstrap 95 % percentile interval of mean(a - b) over matched episodes.
+
+    Episodes are resampled with replacement (the same index for a and b, so the pairing is kept), the mean
+    difference is taken per resample, and the 2.5 / 97.5 percentiles of those means bound the interval.
+
+    Args:
+        a: (E,) per-episode metric of one method (episodes in the same order as ``b``).
+        b: (E,) per-episode metric of the reference method.
+        n_boot: number of resamples, >= 1.
+        rng: random generator (seeded by the caller).
+
+    Returns:
+        (mean_diff, lo, hi): the observed mean difference and the interval bounds, in the metric's unit.
+
+    Raises:
+        ValueError: on mismatched or empty shapes, non-finite values, or n_boot < 1.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.ndim != 1 or a.shape != b.shape or a.size == 0:
+        raise ValueError(f"a and b must have the same shape (E,) with E >= 1, got {a.shape} and {b.shape}")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError("a and b must be finite")
+    if isinstance(n_boot, bool) or not isinstance(n_boot, int | np.integer) or n_boot < 1:
+        raise ValueError(f"n_boot must be a positive int, got {n_boot!r}")
+    d = a - b
+    idx = rng.integers(0, d.size, size=(int(n_boot), d.size))
+    boot = d[idx].mean(axis=1)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return float(d.mean()), float(lo), float(hi)
+
+
+def bootstrap_table(
+    results: Mapping[str, pd.DataFrame],
+    reference: str = "VBLL",
+    metric: str = "nll",
+    n_boot: int = 2000,
+    seed: int = 0,
+) -> pd.DataFrame:
+    """Paired-bootstrap comparison of every method with ``reference`` on one metric.
+
+    Episodes are matched by their ``seed`` column, and every method must have exactly the reference's seeds
+    (the paired protocol). Every method is resampled with a fresh ``np.random.default_rng(seed)``: with equal
+    E this uses the same resampled episode sets for every method, and the result does not depend on the
+    order of ``results``.
+
+    Args:
+        results: method name -> per-episode DataFrame (columns ``seed`` and ``metric``).
+        reference: the method every other one is compared with (its own row is omitted).
+        metric: 'rmse', 'nll' or 'entropy'.
+        n_boot: bootstrap resamples (EvaluationParams.bootstrap_samples).
+        seed: bootstrap seed.
+
+    Returns:
+        DataFrame with columns method, reference, metric, mean_diff (method - reference; negative means the
+        method is better), ci_lo, ci_hi, excludes_zero (bool), n_episodes; rows sorted by method name.
+
+    Raises:
+        ValueError: on an unknown metric, a missing reference, unmatched seeds or non-finite values.
+    """
+    if metric not in METRICS:
+        raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
+    ref = _episode_values(results, reference, reference)
+    if ref["seed"].duplicated().any():
+        raise ValueError(f"results[{reference!r}] repeats a seed")
+    ref_seeds = set(ref["seed"])
+    ref_by_seed = ref.set_index("seed")[metric]
+    rows = []
+    for name in sorted(results):
+        if name == reference:
+            continue
+        df = _episode_values(results, name, name)
+        if set(df["seed"]) != ref_seeds or df["seed"].duplicated().any():
+            raise ValueError(
+                f"results[{name!r}] seeds {sorted(df['seed'])} do not match "
+                f"the reference's {sorted(ref_seeds)}"
+            )
+        df = df.sort_values("seed")
+        a = df[metric].to_numpy(dtype=np.float64)
+        b = ref_by_seed.loc[df["seed"]].to_numpy(dtype=np.float64)
+        mean, lo, hi = paired_bootstrap_ci(a, b, n_boot, np.random.default_rng(seed))
+        rows.append(
+            {
+                "method": name,
+                "reference": reference,
+                "metric": metric,
+                "mean_diff": mean,
+                "ci_lo": lo,
+                "ci_hi": hi,
+                "excludes_zero": bool(lo > 0 or hi < 0),
+                "n_episodes": len(df),
+            }
+        )
+    columns = ["method", "reference", "metric", "mean_diff", "ci_lo", "ci_hi", "excludes_zero", "n_episodes"]
+    return pd.DataFrame(rows, columns=columns)
+
+
+def bootstrap_markdown(frame: pd.DataFrame) -> str:
+    """Markdown rendering of ``bootstrap_table``: difference, [lo, hi] and whether the interval excludes 0."""
+    if len(frame) == 0:
+        raise ValueError("bootstrap table is empty")
+    ref, metric = frame["reference"].iloc[0], frame["metric"].iloc[0]
+    lines = [
+        f"| Method | {_HEAD[metric]} - {ref} | 95 % CI | excludes 0 | episodes |",
+        "|---|:---:|:---:|:---:|:---:|",
+    ]
+    for _, r in frame.iterrows():
+        lines.append(
+            f"| {r['method']} | {r['mean_diff']:+.3f} | [{r['ci_lo']:+.3f}, {r['ci_hi']:+.3f}] | "
+            f"{'yes' if r['excludes_zero'] else 'no'} | {r['n_episodes']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _paper_label(label: str) -> str:
+    """Our row label -> the paper CSV's method name ('0 (Greedy)' -> '0')."""
+    return label.split(" (", 1)[0]
+
+
+def paper_comparison(table: Table, paper_csv_path: Path | str) -> pd.DataFrame:
+    """Our means and stds next to the paper's numbers (data/paper_tables.csv) for one table.
+
+    Args:
+        table: one of Tables I-III.
+        paper_csv_path: path of paper_tables.csv (columns table, block, method, rmse_mean, rmse_std, nll_mean,
+            nll_std, entropy).
+
+    Returns:
+        DataFrame in table order with columns table, block, method, rmse_mean, rmse_std, nll_mean, nll_std,
+        entropy_mean, n_episodes, paper_rmse_mean, paper_rmse_std, paper_nll_mean, paper_nll_std,
+        paper_entropy_mean, and the differences d_rmse, d_nll, d_entropy (ours - paper). Rows the paper does
+        not have get NaN paper columns.
+
+    Raises:
+        ValueError: if the CSV lacks a column or holds no row for this table.
+    """
+    paper = pd.read_csv(paper_csv_path, dtype={"table": str, "method": str})
+    need = ["table", "method", "rmse_mean", "rmse_std", "nll_mean", "nll_std", "entropy"]
+    missing = [c for c in need if c not in paper.columns]
+    if missing:
+        raise ValueError(f"{paper_csv_path} lacks columns {missing}")
+    paper = paper[paper["table"] == table.name]
+    if len(paper) == 0:
+        raise ValueError(f"{paper_csv_path} has no rows for table {table.name!r}")
+    paper = paper.rename(
+        columns={
+            "rmse_mean": "paper_rmse_mean",
+            "rmse_std": "paper_rmse_std",
+            "nll_mean": "paper_nll_mean",
+            "nll_std": "paper_nll_std",
+            "entropy": "paper_entropy_mean",
+            "method": "paper_method",
+        }
+    ).drop(columns=["table"] + (["block"] if "block" in paper.columns else []))
+    ours = table.frame.copy()
+    ours.insert(0, "table", table.name)
+    ours["paper_method"] = ours["method"].map(_paper_label)
+    out = ours.merge(paper, on="paper_method", how="left", validate="many_to_one").drop(
+        columns="paper_method"
+    )
+    for m in METRICS:
+        out[f"d_{m}"] = out[f"{m}_mean"] - out[f"paper_{m}_mean"]
+    return out
+
+
+@dataclass(frozen=True)
+class InferenceTable:
+    """Table IV `tab:inference_time`: per-step inference time, ms, on a named machine."""
+
+    frame: pd.DataFrame
+    """Columns method, ms_per_step (and paper_ms_per_step when the paper's numbers were joined)."""
+    device: str
+    """The machine the times were measured on (CPU/GPU model, threads, library versions)."""
+
+    def to_markdown(self) -> str:
+        """Markdown table with the device in a caption line."""
+        paper = "paper_ms_per_step" in self.frame.columns
+        head = "| Method | Time (ms) ↓ |" + (" paper (ms) |" if paper else "")
+        lines = [
+            f"Per-step inference time on {self.device}",
+            "",
+            head,
+            "|---|:---:|" + (":---:|" if paper else ""),
+        ]
+        for _, r in self.frame.iterrows():
+            extra = f" {r['paper_ms_per_step']:.2f} |" if paper else ""
+            lines.append(f"| {r['method']} | {r['ms_per_step']:.2f} |{extra}")
+        return "\n".join(lines) + "\n"
+
+    def to_csv(self) -> str:
+        """The frame as CSV plus a ``device`` column."""
+        return self.frame.assign(device=self.device).to_csv(index=False)
+
+    def to_latex(self) -> str:
+        """A booktabs LaTeX table like the paper's Table IV, the device named in the caption."""
+        lines = [
+            "\\begin{table}[t]",
+            "\\centering",
+            f"\\caption{{Per-step inference time (ms) on {_escape_latex(self.device)}}}",
+            "\\label{tab:inference_time}",
+            "\\scriptsize",
+            "\\setlength{\\tabcolsep}{3pt}",
+            "\\begin{tabular}{lc}",
+            "\\toprule",
+            "Method & Time (ms) $\\downarrow$ \\\\",
+            "\\midrule",
+        ]
+        lines += [
+            f"{_escape_latex(r['method'])} & {r['ms_per_step']:.2f} \\\\" for _, r in self.frame.iterrows()
+        ]
+        lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
+        return "\n".join(lines) + "\n"
+
+
+def inference_table(
+    times: Mapping[str, float], device: str, paper_csv_path: Path | str | None = None
+) -> InferenceTable:
+    """Table IV from measured per-step times.
+
+    Args:
+        times: method name -> median per-step inference time, ms (> 0), in display order.
+        device: description of the machine that measured them (must be non-empty).
+        paper_csv_path: optional path of paper_inference_time.csv (columns method, ms_per_step) to join the
+            paper's times as ``paper_ms_per_step`` (NaN for methods the paper does not list).
+
+    Returns:
+        The InferenceTable.
+
+    Raises:
+        ValueError: on an empty ``times``, a non-positive or non-finite time, or an empty device.
+    """
+    if not times:
+        raise ValueError("times must name at least one method")
+    if not device.strip():
+        raise ValueError("device must describe the machine the times were measured on")
+    for name, ms in times.items():
+        if not (isinstance(ms, int | float | np.floating) and math.isfinite(ms) and ms > 0):
+            raise ValueError(f"time of {name!r} must be a finite positive number of ms, got {ms!r}")
+    frame = pd.DataFrame({"method": list(times), "ms_per_step": [float(v) for v in times.values()]})
+    if paper_csv_path is not None:
+        paper = pd.read_csv(paper_csv_path)
+        if not {"method", "ms_per_step"} <= set(paper.columns):
+            raise ValueError(f"{paper_csv_path} must have columns method, ms_per_step")
+        lookup = dict(zip(paper["method"], paper["ms_per_step"].astype(float), strict=True))
+        frame["paper_ms_per_step"] = [lookup.get(m, math.nan) for m in frame["method"]]
+    return InferenceTable(frame, device)

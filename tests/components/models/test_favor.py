@@ -1,0 +1,154 @@
+"""FAVOR+ against exact softmax attention, key padding masks in numerator and denominator, seeded features.
+
+Cases: the random-feature estimate converges to the softmax kernel (a biased orthogonal draw plateaus, which
+the convergence case catches); attention output within a stated error at m = 256; masked keys and values change
+nothing and a masked call equals the call on the valid keys only (so the denominator is masked too); an
+all-masked row is zero, not NaN; feature draws are seeded and orthogonal within blocks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from components.models.favor import (
+    MultiheadAttention,
+    draw_orthogonal_features,
+    exact_attention,
+    favor_attention,
+    positive_features,
+)
+
+torch.set_num_threads(1)
+
+B, H, N, D_H = 2, 2, 48, 16
+
+
+def _qkv(radius: float, seed: int = 0, n: int = N) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Queries and keys of norm `radius` (radius = d_h^(1/4) gives |x'| = 1), standard normal values."""
+    g = torch.Generator().manual_seed(seed)
+    q = torch.randn(B, H, n, D_H, generator=g)
+    k = torch.randn(B, H, n, D_H, generator=g)
+    v = torch.randn(B, H, n, D_H, generator=g)
+    return q / q.norm(dim=-1, keepdim=True) * radius, k / k.norm(dim=-1, keepdim=True) * radius, v
+
+
+def _kernel_rel_error(m: int) -> float:
+    q, k, _ = _qkv(1.0, seed=3)
+    W = draw_orthogonal_features(m, D_H, torch.Generator().manual_seed(1)).double()
+    q, k = q.double(), k.double()
+    K_hat = positive_features(q, W, is_query=True) @ positive_features(k, W, is_query=False).transpose(-1, -2)
+    K = torch.exp(q @ k.transpose(-1, -2) / math.sqrt(D_H))
+    # The stabilisers scale each query row and all keys by constants: compare row-normalised kernels.
+    K_hat = K_hat / K_hat.sum(-1, keepdim=True)
+    K = K / K.sum(-1, keepdim=True)
+    return float(((K_hat - K).abs() / K).mean())
+
+
+def test_random_feature_kernel_converges() -> None:
+    err_small, err_large = _kernel_rel_error(256), _kernel_rel_error(16384)
+    assert err_large < 0.2 * err_small
+    assert err_large < 0.01
+
+
+def test_favor_approximates_exact_attention_with_256_features() -> None:
+    q, k, v = _qkv(D_H**0.25)
+    exact = exact_attention(q, k, v)
+    errs = [
+        float((favor_attention(q, k, v, draw_orthogonal_features(256, D_H, torch.Generator().manual_seed(s))) - exact)
+              .abs().mean())
+        for s in range(4)
+    ]  # fmt: skip
+    assert max(errs) < 0.03  # stated bound: mean abs error < 0.03 at m = 256, |q| = |k| = d_h^(1/4)
+    many = favor_attention(q, k, v, draw_orthogonal_features(8192, D_H, torch.Generator().manual_seed(9)))
+    assert float((many - exact).abs().mean()) < 0.5 * min(errs)
+
+
+@pytest.mark.parametrize("kind", ["favor", "exact"])
+def test_masked_keys_and_values_change_nothing(kind: str) -> None:
+    q, k, v = _qkv(D_H**0.25)
+    mask = torch.rand(B, N, generator=torch.Generator().manual_seed(5)) > 0.4
+    W = draw_orthogonal_features(64, D_H, torch.Generator().manual_seed(0))
+
+    def attend(k_: torch.Tensor, v_: torch.Tensor) -> torch.Tensor:
+        return favor_attention(q, k_, v_, W, mask) if kind == "favor" else exact_attention(q, k_, v_, mask)
+
+    out = attend(k, v)
+    hidden = ~mask[:, None, :, None]
+    k2 = torch.where(hidden, 50 * torch.randn_like(k), k)
+    v2 = torch.where(hidden, 1e4 * torch.randn_like(v), v)
+    torch.testing.assert_close(attend(k2, v2), out, rtol=0, atol=1e-5)
+    assert float((attend(k, v) - attend(k2, v2)).abs().max()) <= 1e-5
+    assert float((out - attend(k, torch.where(hidden, v, v + 1))).abs().max()) > 0.1  # valid values do matter
+
+
+@pytest.mark.parametrize("kind", ["favor", "exact"])
+def test_masked_call_equals_call_on_valid_keys(kind: str) -> None:
+    """A masked key adds to neither sum: same result as dropping it (a numerator-only mask fails this)."""
+    q, k, v = _qkv(D_H**0.25)
+    q, k, v = q[:1], k[:1], v[:1]
+    mask = torch.zeros(1, N, dtype=torch.bool)
+    mask[0, ::3] = True
+    W = draw_orthogonal_features(64, D_H, torch.Generator().manual_seed(0))
+    keep = mask[0]
+    if kind == "favor":
+        masked = favor_attention(q, k, v, W, mask)
+        dropped = favor_attention(q, k[:, :, keep], v[:, :, keep], W)
+    else:
+        masked = exact_attention(q, k, v, mask)
+        dropped = exact_attention(q, k[:, :, keep], v[:, :, keep])
+    torch.testing.assert_close(masked, dropped, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["favor", "exact"])
+def test_all_masked_row_gives_zeros(kind: str) -> None:
+    q, k, v = _qkv(D_H**0.25)
+    mask = torch.ones(B, N, dtype=torch.bool)
+    mask[1] = False
+    W = draw_orthogonal_features(32, D_H, torch.Generator().manual_seed(0))
+    out = favor_attention(q, k, v, W, mask) if kind == "favor" else exact_attention(q, k, v, mask)
+    assert bool(torch.isfinite(out).all())
+    assert float(out[1].abs().max()) == 0.0
+    assert float(out[0].abs().max()) > 0.0
+
+
+def test_features_seeded_orthogonal_and_gaussian_norms() -> None:
+    W1 = draw_orthogonal_features(40, D_H, torch.Generator().manual_seed(7))
+    W2 = draw_orthogonal_features(40, D_H, torch.Generator().manual_seed(7))
+    W3 = draw_orthogonal_features(40, D_H, torch.Generator().manual_seed(8))
+    assert W1.shape == (40, D_H)
+    assert torch.equal(W1, W2) and not torch.equal(W1, W3)
+    block = W1[:D_H]
+    gram = block @ block.T
+    off = gram - torch.diag(torch.diagonal(gram))
+    assert float(off.abs().max()) < 1e-4
+    norms = draw_orthogonal_features(4096, D_H, torch.Generator().manual_seed(1)).norm(dim=1)
+    assert abs(float((norms**2).mean()) - D_H) < 0.5  # E|w|^2 = d_h for w ~ N(0, I)
+
+
+def test_module_redraw_is_seeded_and_switch_matches_exact() -> None:
+    torch.manual_seed(0)
+    attn = MultiheadAttention(32, 2, "favor", 64, torch.Generator().manual_seed(0))
+    W0 = attn.W.clone()
+    attn.redraw_features(torch.Generator().manual_seed(1))
+    W1 = attn.W.clone()
+    attn.redraw_features(torch.Generator().manual_seed(1))
+    assert not torch.equal(W0, W1) and torch.equal(attn.W, W1)
+    assert "W" in attn.state_dict()
+    x = 0.3 * torch.randn(2, 10, 32, generator=torch.Generator().manual_seed(2))
+    mask = torch.ones(2, 10, dtype=torch.bool)
+    mask[:, 7:] = False
+    exact = MultiheadAttention(32, 2, "exact", 64)
+    exact.load_state_dict(attn.state_dict())
+    attn.W = draw_orthogonal_features(16384, 16, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(attn(x, mask), exact(x, mask), rtol=0, atol=0.01)
+
+
+def test_bad_mask_raises() -> None:
+    q, k, v = _qkv(1.0)
+    with pytest.raises(ValueError, match="key_mask"):
+        exact_attention(q, k, v, torch.ones(B, N + 1, dtype=torch.bool))
+    with pytest.raises(ValueError, match="divisible"):
+        MultiheadAttention(30, 4, "favor", 8)
