@@ -53,7 +53,7 @@ def free_components(free: np.ndarray) -> int:
     return int(n)
 
 
-def largest_free_component(free: np.ndarray, min_fraction: float = 0.5, where: str = "<grid>") -> np.ndarray:
+def largest_free_component(free: np.ndarray, min_fraction: float = 0.95, where: str = "<grid>") -> np.ndarray:
     """Keep only the largest 4-connected free region of a grid.
 
     Args:

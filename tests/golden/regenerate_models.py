@@ -91,21 +91,46 @@ def batch_of(dataset: SyntheticDemos, n: int) -> dict[str, torch.Tensor]:
 
 
 def compute_golden() -> dict[str, Any]:
-    """Seeded one-batch loss, gradient norm, parameter sum and sampled actions (DDIM and DDPM) on CPU."""
+    """Seeded numbers on CPU, one thread.
+
+    - one batch at initialization: loss of eq. (6), gradient norm, parameter sum, and the U-Net's noise prediction
+      on a fixed (a, i, c);
+    - a 40-step `train_policy` run: first and last loss, then DDIM and DDPM actions of its EMA weights (an untrained
+      network's samples all sit on the clip limits, so they would pin nothing down).
+    """
+    from components.models.train import train_policy
+
     torch.set_num_threads(1)
     policy = ExpertConditionedPolicy(TINY, HORIZONS, ROBOT, S, J, F, generator=torch.Generator().manual_seed(0))
     batch = batch_of(SyntheticDemos(8, seed=1), 8)
     loss = policy.compute_loss(batch, torch.Generator().manual_seed(2))
     loss.backward()
     grad_norm = torch.sqrt(sum((p.grad**2).sum() for p in policy.parameters() if p.grad is not None))
+    g = torch.Generator().manual_seed(4)
+    a, c = torch.randn(2, T_PRED, 2, generator=g), torch.randn(2, policy.unet.global_cond_dim, generator=g)
+    with torch.no_grad():
+        eps_hat = policy.unet(a, torch.tensor([3, 17]), c)
+
+    result = train_policy(
+        SyntheticDemos(96, seed=0),
+        TINY.model_copy(update={"train": TINY.train.model_copy(update={"steps": 40})}),
+        HORIZONS,
+        ROBOT,
+        conditioned=True,
+    )
+    trained = ExpertConditionedPolicy(TINY, HORIZONS, ROBOT, S, J, F)
+    trained.load_state_dict(result.ema_state)
     obs = {key: batch[key][:2] for key in ("map", "targets", "target_mask")}
     k = torch.tensor([0, 2])
-    ddim = policy.sample_actions(obs, k, torch.Generator().manual_seed(3), sampler="ddim")
-    ddpm = policy.sample_actions(obs, k, torch.Generator().manual_seed(3), sampler="ddpm")
+    ddim = trained.sample_actions(obs, k, torch.Generator().manual_seed(3), sampler="ddim")
+    ddpm = trained.sample_actions(obs, k, torch.Generator().manual_seed(3), sampler="ddpm")
     return {
-        "loss": float(loss),
+        "loss": float(loss.detach()),
         "grad_norm": float(grad_norm),
         "param_sum": float(sum(p.detach().double().sum() for p in policy.parameters())),
+        "eps_hat": eps_hat.tolist(),
+        "train_loss_first": result.losses[0],
+        "train_loss_last": result.losses[-1],
         "actions_ddim": ddim.tolist(),
         "actions_ddpm": ddpm.tolist(),
     }
