@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from pydantic import Field, model_validator
 
 from params.base import Section
@@ -22,9 +24,23 @@ class EvaluationParams(Section):
     """Table III sweep of lambda [P]."""
     bootstrap_samples: int = Field(2000, ge=100)
     """Paired-bootstrap resamples for the 95 % intervals [R]."""
+    bootstrap_seed: int = Field(0, ge=0)
+    """Seed of the paired bootstrap [R]."""
+    figure_episode: int = Field(0, ge=0)
+    """Episode drawn in Fig. 1 [R]."""
+    paper_tables_csv: Path | None = Path("../shared/data/paper_tables.csv")
+    """The paper's Tables I-III numbers, shown beside ours (relative to the project root); None skips it [P]."""
+    paper_times_csv: Path | None = Path("../shared/data/paper_inference_time.csv")
+    """The paper's Table IV numbers, shown beside ours; None skips it [P]."""
 
     @model_validator(mode="after")
     def _non_negative(self) -> EvaluationParams:
         if any(lam < 0 for lam in self.lambdas):
             raise ValueError(f"evaluation.lambdas must be non-negative, got {self.lambdas}")
+        if len(set(self.lambdas)) != len(self.lambdas):
+            raise ValueError(f"evaluation.lambdas must not repeat a value, got {self.lambdas}")
+        if 0.0 not in self.lambdas:
+            raise ValueError("evaluation.lambdas must contain 0: Table II's Greedy row is the lambda = 0 run")
+        if self.figure_episode >= self.episodes:
+            raise ValueError(f"evaluation.figure_episode ({self.figure_episode}) must be < episodes ({self.episodes})")
         return self

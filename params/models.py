@@ -63,6 +63,8 @@ class DiffusionParams(Section):
     """Sampler used at deployment [R]."""
     ddim_steps: int = Field(10, ge=1)
     """DDIM steps when sampler is 'ddim' [R]."""
+    clip_sample: bool = True
+    """Clip the predicted a^(0) to [-1, 1] inside each reverse step, as Chi et al.'s scheduler does; False is eq. (7) verbatim [MD][R]."""
 
     @model_validator(mode="after")
     def _ddim_within(self) -> DiffusionParams:

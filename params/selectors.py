@@ -18,8 +18,8 @@ class VBLLParams(Section):
     """Initial noise variance sigma_eta,k^2, in standardized reward units if standardized [R]."""
     learn_noise: bool = True
     """Learn sigma_eta,k^2 as part of Theta_k, eq. (11) [P]; False keeps it at sigma_eta2_init [R]."""
-    reward_standardization: Literal["global", "per_head", "none"] = "global"
-    """How rewards are centred and scaled before fitting; predictions return original units [R]."""
+    reward_standardization: Literal["global", "per_head", "none"] = "per_head"
+    """Centre and scale rewards per head, over all heads, or not; predictions are in nats [R]."""
     feature_standardization: bool = True
     """Z-score each feature dimension with its training mean and std before fitting [R]."""
     epochs: int = Field(200, ge=1)

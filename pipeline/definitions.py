@@ -13,13 +13,14 @@ from pathlib import Path
 import dagster as dg
 
 from params import PROJECT_ROOT, load_profile, profile_path
-from pipeline.assets import floorplans
+from pipeline import checks, sensors
+from pipeline.assets import demonstrations, evaluations, floorplans, models, selectors, tables
 from pipeline.io_manager import ArtifactIOManager
 
 PROFILE = load_profile(profile_path(os.environ.get("MATT_PROFILE", "smoke")))
 STORE = Path(os.environ.get("MATT_ASSETS_STORE", PROJECT_ROOT / "assets_store" / PROFILE.name))
 
-STAGES = (floorplans,)
+STAGES = (floorplans, demonstrations, models, selectors, evaluations, tables)
 
 
 def build_definitions(profile=PROFILE, store: Path = STORE) -> dg.Definitions:
@@ -27,6 +28,8 @@ def build_definitions(profile=PROFILE, store: Path = STORE) -> dg.Definitions:
     assets = [a for stage in STAGES for a in stage.build(profile)]
     return dg.Definitions(
         assets=assets,
+        asset_checks=checks.build(profile),
+        sensors=sensors.build(),
         resources={"io_manager": ArtifactIOManager(base_dir=str(store))},
     )
 

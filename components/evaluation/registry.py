@@ -16,7 +16,7 @@ from params.evaluation import EvaluationParams
 
 Execution = Literal["rule", "learned"]
 Chooser = Literal["fixed", "random", "vbll", "moe", "mlp", "mc_dropout", "neuralcb", "implicit"]
-Rule = Literal["greedy", "lcb", "ucb", "ts", "argmax"]
+Rule = Literal["greedy", "lcb", "ucb", "ts"]
 
 # Selector models each chooser reads (asset names of the trained selectors).
 SELECTOR_ASSETS: dict[str, str] = {
@@ -101,7 +101,7 @@ def table_i(lam: float) -> list[MethodSpec]:
         MethodSpec("DDPM-Reacq", "ddpm_reacq", "learned", "fixed", fixed_k=1),
         MethodSpec("DDPM-Explore", "ddpm_explore", "learned", "fixed", fixed_k=0),
         MethodSpec("DDPM-Random", "ddpm_random", "learned", "random"),
-        MethodSpec("DDPM-MoE Selection", "ddpm_moe", "learned", "moe", rule="argmax"),
+        MethodSpec("DDPM-MoE Selection", "ddpm_moe", "learned", "moe", rule="greedy"),
         MethodSpec("DDPM-MLP Regression", "ddpm_mlp", "learned", "mlp", rule="greedy"),
         MethodSpec("DDPM-MC Dropout", "ddpm_mc_dropout", "learned", "mc_dropout", rule="lcb", lam=lam,
                    reads_lam=True),

@@ -90,7 +90,9 @@ def run_episode(plan: FloorPlan, seeds: EpisodeSeeds, decider: Decider, executio
     env = TrackingEnv(plan, world, horizons, seeds.env)
     expert_seed, decide_seed = seeds.method.spawn(2)
     expert_rngs = [np.random.default_rng(s) for s in expert_seed.spawn(len(EXPERT_NAMES))]
-    planners = [make_expert(k, experts, world, expert_rngs[k]) for k in range(len(EXPERT_NAMES))]
+    # Only rule-based execution runs the planners; building them costs inflated maps and OMPL set-up.
+    planners = [make_expert(k, experts, world, expert_rngs[k]) for k in range(len(EXPERT_NAMES))] \
+        if execution == "rule" else []
     for pl in planners:
         pl.reset(env)
     rng = np.random.default_rng(decide_seed)
@@ -131,7 +133,7 @@ def run_episode(plan: FloorPlan, seeds: EpisodeSeeds, decider: Decider, executio
     m = episode_metrics(mu, Sigma, x_true, exist, detected_mask=detected, p=world.metrics)
     decided = ks[:: horizons.T_act]
     summary = {
-        "episode": seeds.index, "env_seed": seeds.env_entropy, "plan": plan.name, "steps": steps,
+        "episode": seeds.index, "seed": seeds.env_entropy, "plan": plan.name, "steps": steps,
         "n_targets": int(exist[0].sum()),
         "rmse": m["rmse"], "nll": m["nll"], "entropy": m["entropy"],
         "rmse_detected": m["rmse_detected"], "nll_detected": m["nll_detected"],

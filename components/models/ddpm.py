@@ -26,8 +26,15 @@ Relation between the two (tested in tests/components/models/test_ddpm.py): with 
 Gaussian data distribution, DDPM (stochastic) and DDIM with eta = 0 on all I_diff steps push N(0, I) to the same
 endpoint distribution, and DDIM's deterministic map equals the probability-flow transport. Eq. (7) with z set to 0
 (the posterior-mean path) is NOT DDIM: in the many-step limit it follows the reverse-SDE drift without noise, whose
-score term is twice DDIM's, so it over-contracts towards the mode. Neither sampler clips a0_hat; the policy clips
-the final sample to the action box.
+score term is twice DDIM's, so it over-contracts towards the mode.
+
+Clipping (`clip=True`, DiffusionParams.clip_sample): a0_hat = (a^(i) - sqrt(1 - abar_i) eps_hat) / sqrt(abar_i) is
+clamped to [-1, 1] before the step. Eq. (7) is algebraically the posterior mean
+mu = sqrt(abar_{i-1}) beta_i / (1 - abar_i) a0_hat + sqrt(alpha_i) (1 - abar_{i-1}) / (1 - abar_i) a^(i), so the
+clipped DDPM step uses that form with the clamped a0_hat; the clipped DDIM step recomputes eps_hat from the clamped
+a0_hat. Without it, the first steps of the cosine schedule (abar_I ~ 0 after the 0.999 beta clip) multiply any
+error of eps_hat by 1 / sqrt(abar_I), and samples of a network that is not yet near-perfect land on the action box's
+corners.
 
 Randomness comes only from the torch.Generator arguments (on the same device as the tensors).
 Shapes: B batch, (B, ...) any action shape, typically (B, T_pred, 2).
@@ -170,7 +177,12 @@ def diffusion_loss(
 
 
 def reverse_step(
-    a_t: torch.Tensor, eps_hat: torch.Tensor, t: int, sched: DiffusionSchedule, z: torch.Tensor | None
+    a_t: torch.Tensor,
+    eps_hat: torch.Tensor,
+    t: int,
+    sched: DiffusionSchedule,
+    z: torch.Tensor | None,
+    clip: bool = False,
 ) -> torch.Tensor:
     """Eq. (7) `eq:reverse`: a^(i-1) = (a^(i) - (1-alpha_i)/sqrt(1-abar_i) eps_hat) / sqrt(alpha_i) + sigma_i z.
 
@@ -180,12 +192,19 @@ def reverse_step(
         t: step index t = i - 1 (int).
         sched: the schedule.
         z: (B, ...) standard normal, or None for z = 0 (always zero at t = 0, where sigma_1 = 0).
+        clip: clamp a0_hat to [-1, 1] and use the posterior-mean form (module docstring); False = eq. (7).
 
     Returns:
         (B, ...) a^(i-1).
     """
     alpha, ab = float(sched.alphas[t]), float(sched.alpha_bar[t])
-    mean = (a_t - (1 - alpha) / math.sqrt(1 - ab) * eps_hat) / math.sqrt(alpha)
+    if clip:
+        # DEVIATION [P] eq:reverse: a0_hat clipped to the action box as in Chi et al.'s scheduler (clip_sample).
+        ab_prev, beta = float(sched.alpha_bar_prev[t]), float(sched.betas[t])
+        a0_hat = ((a_t - math.sqrt(1 - ab) * eps_hat) / math.sqrt(ab)).clamp(-1.0, 1.0)
+        mean = math.sqrt(ab_prev) * beta / (1 - ab) * a0_hat + math.sqrt(alpha) * (1 - ab_prev) / (1 - ab) * a_t
+    else:
+        mean = (a_t - (1 - alpha) / math.sqrt(1 - ab) * eps_hat) / math.sqrt(alpha)
     if z is None or t == 0:
         return mean
     return mean + math.sqrt(float(sched.posterior_var[t])) * z
@@ -197,6 +216,7 @@ def ddpm_sample(
     sched: DiffusionSchedule,
     generator: torch.Generator | None = None,
     device: torch.device | str = "cpu",
+    clip: bool = False,
 ) -> torch.Tensor:
     """Full DDPM sampling: a^(I) ~ N(0, I), then eq. (7) for i = I_diff, ..., 1.
 
@@ -206,6 +226,7 @@ def ddpm_sample(
         sched: the schedule (any device; CPU avoids a sync per step).
         generator: torch.Generator on `device`.
         device: where to sample.
+        clip: clamp a0_hat to [-1, 1] in every step (see `reverse_step`).
 
     Returns:
         (B, ...) a^(0).
@@ -215,7 +236,7 @@ def ddpm_sample(
         t_vec = torch.full((shape[0],), t, dtype=torch.long, device=device)
         eps_hat = eps_model(a, t_vec)
         z = torch.randn(shape, generator=generator, device=device) if t > 0 else None
-        a = reverse_step(a, eps_hat, t, sched, z)
+        a = reverse_step(a, eps_hat, t, sched, z, clip)
     return a
 
 
@@ -229,7 +250,12 @@ def ddim_timesteps(I_diff: int, n_steps: int) -> list[int]:
 
 
 def ddim_step(
-    a_t: torch.Tensor, eps_hat: torch.Tensor, t: int, t_prev: int | None, sched: DiffusionSchedule
+    a_t: torch.Tensor,
+    eps_hat: torch.Tensor,
+    t: int,
+    t_prev: int | None,
+    sched: DiffusionSchedule,
+    clip: bool = False,
 ) -> torch.Tensor:
     """DDIM eta = 0: a^(t') = sqrt(abar_t') a0_hat + sqrt(1 - abar_t') eps_hat, a0_hat from a^(t) and eps_hat.
 
@@ -239,12 +265,16 @@ def ddim_step(
         t: current index.
         t_prev: next (smaller) index, or None for the clean end (abar = 1, returns a0_hat).
         sched: the schedule.
+        clip: clamp a0_hat to [-1, 1] and recompute eps_hat from it.
 
     Returns:
         (B, ...) sample at t_prev.
     """
     ab = float(sched.alpha_bar[t])
     a0_hat = (a_t - math.sqrt(1 - ab) * eps_hat) / math.sqrt(ab)
+    if clip:
+        a0_hat = a0_hat.clamp(-1.0, 1.0)
+        eps_hat = (a_t - math.sqrt(ab) * a0_hat) / math.sqrt(1 - ab)
     if t_prev is None:
         return a0_hat
     ab_prev = float(sched.alpha_bar[t_prev])
@@ -258,6 +288,7 @@ def ddim_sample(
     n_steps: int,
     generator: torch.Generator | None = None,
     device: torch.device | str = "cpu",
+    clip: bool = False,
 ) -> torch.Tensor:
     """DDIM sampling (eta = 0) on `ddim_timesteps(I_diff, n_steps)`, starting from a ~ N(0, I).
 
@@ -268,6 +299,7 @@ def ddim_sample(
         n_steps: number of network evaluations, 1 <= n_steps <= I_diff.
         generator: torch.Generator on `device` (used once, for the start noise).
         device: where to sample.
+        clip: clamp a0_hat to [-1, 1] in every step (see `ddim_step`).
 
     Returns:
         (B, ...) a^(0).
@@ -276,5 +308,5 @@ def ddim_sample(
     a = torch.randn(shape, generator=generator, device=device)
     for j, t in enumerate(ts):  # a^(t) -> a^(t'), t' the next index or the clean end
         t_vec = torch.full((shape[0],), t, dtype=torch.long, device=device)
-        a = ddim_step(a, eps_model(a, t_vec), t, ts[j + 1] if j + 1 < len(ts) else None, sched)
+        a = ddim_step(a, eps_model(a, t_vec), t, ts[j + 1] if j + 1 < len(ts) else None, sched, clip)
     return a

@@ -9,8 +9,9 @@ phi_E is a learned embedding table (K x d_e). The noise predictor eps_theta(a^(i
 
 Actions are scaled to [-1, 1] per channel from the robot's limits (v in [0, v_max] px/s, omega in
 [-omega_max, omega_max] rad/s) by `normalize_actions` and mapped back by `unnormalize_actions`; every caller
-uses these two functions. Sampled actions are clipped to [-1, 1] before unnormalizing, so they always lie in
-the action box [R] (the samplers themselves do not clip).
+uses these two functions. With DiffusionParams.clip_sample the samplers clip their a^(0) estimate in every step
+(Chi et al.); the final sample is clipped to [-1, 1] before unnormalizing either way, so actions always lie in
+the action box [R].
 """
 
 from __future__ import annotations
@@ -247,10 +248,10 @@ class ExpertConditionedPolicy(nn.Module):
             return self.unet(a, t, c)
 
         if sampler == "ddpm":
-            a0 = ddpm_sample(eps, shape, self.schedule, generator, self.device)
+            a0 = ddpm_sample(eps, shape, self.schedule, generator, self.device, self.p.diffusion.clip_sample)
         elif sampler == "ddim":
             n = ddim_steps or self.p.diffusion.ddim_steps
-            a0 = ddim_sample(eps, shape, self.schedule, n, generator, self.device)
+            a0 = ddim_sample(eps, shape, self.schedule, n, generator, self.device, self.p.diffusion.clip_sample)
         else:
             raise ValueError(f"sampler must be 'ddpm' or 'ddim', got {sampler!r}")
         return unnormalize_actions(a0.clamp(-1.0, 1.0), self.robot)

@@ -192,7 +192,7 @@ def train_policy(
                     mod.redraw_features(redraw_gen)
         batch = next(batches)
         loss = model.compute_loss(batch, noise_gen)
-        value = float(loss)
+        value = float(loss.detach())
         if not math.isfinite(value):
             raise ValueError(f"diffusion loss became non-finite ({value}) at step {step}")
         opt.zero_grad(set_to_none=True)

@@ -23,10 +23,13 @@ an unbiased estimate of (eq. (11) with the log term counted per sample) / N_k, s
 maximizer: for fixed sigma_eta,k^2 the conjugate Gaussian posterior (``conjugate_posterior``).
 
 Units. # DEVIATION [P] eq:vbll_model: eq. (9) has no intercept and a zero-mean prior, so raw rewards
-around -10..-20 nats would be shrunk towards 0 away from the data. We fit in standardized units (one
-global reward mean and std shared by all heads by default, features z-scored per dimension) and map the
-predictive back to nats. A shared increasing affine map leaves every rule's argmax unchanged, while
-per-head centring would give each head a different prior mean; 'per_head' and 'none' remain options.
+around -10..-20 nats would be shrunk towards 0 away from the data. We fit in standardized units and map
+the predictive back to nats. By default each head's rewards are centred and scaled with its own
+expert's mean and std ('per_head'), so head k depends on no other expert's rewards (the paper trains
+each head exclusively on its expert's samples) and, far from its data, reverts to its expert's mean
+reward with a wide predictive. Features are z-scored per dimension with the statistics of all samples
+(a fixed preprocessing of the frozen encoder output). 'global' (one mean and std for all heads) and
+'none' remain options.
 """
 
 from __future__ import annotations
@@ -295,7 +298,7 @@ def fit_vbll_heads(
 ) -> VBLLHeads:
     """Fit the K heads by Adam on eq. (12) `eq:vbll_loss`, with eq. (11) per head.
 
-    Initialization is deterministic (mu = 0, Sigma = sigma_beta^2 I, sigma_eta^2 = p.sigma_eta2_init);
+    Initialization is deterministic (mu = 0, Sigma isotropic, sigma_eta^2 = p.sigma_eta2_init);
     ``seed`` drives the mini-batch order. The learning rate is cosine-annealed to zero so the iterate
     settles at the optimum instead of oscillating around it [R].
 
@@ -318,14 +321,21 @@ def fit_vbll_heads(
     std = Standardizer.fit(phi, r, k, n_experts, p.reward_standardization, p.feature_standardization)
     N, D = phi.shape
     K = n_experts
-    phi_t = torch.as_tensor(std.features(phi), device=device)
+    phi_s = std.features(phi)
+    phi_t = torch.as_tensor(phi_s, device=device)
     r_t = torch.as_tensor(std.rewards(r, k), dtype=torch.float32, device=device)
     k_t = torch.as_tensor(k, device=device)
     n_per_head = np.bincount(k, minlength=K)
 
     mu = torch.zeros(K, D, device=device, requires_grad=True)
     L_offdiag = torch.zeros(K, D, D, device=device, requires_grad=True)
-    L_logdiag = torch.full((K, D), 0.5 * math.log(p.sigma_beta2), device=device, requires_grad=True)
+    # The trace term's gradient in log L_ii decays like Sigma_ii on the way down from the prior, so
+    # starting at the prior takes many Adam steps; start at the isotropic conjugate covariance instead,
+    # s_k I with 1 / s_k = N_k E|phi|^2 / (D sigma_eta2_init) + 1 / sigma_beta2 [R].
+    sq_norm = np.array([(phi_s[k == j].astype(np.float64) ** 2).sum(1).mean() for j in range(K)])
+    s_k = 1.0 / (n_per_head * sq_norm / (D * p.sigma_eta2_init) + 1.0 / p.sigma_beta2)
+    L_logdiag = torch.tensor(np.repeat(0.5 * np.log(s_k)[:, None], D, 1), dtype=torch.float32, device=device)
+    L_logdiag.requires_grad_(True)
     log_sigma_eta2 = torch.full((K,), math.log(p.sigma_eta2_init), device=device, requires_grad=p.learn_noise)
     trained = [mu, L_offdiag, L_logdiag] + ([log_sigma_eta2] if p.learn_noise else [])
     opt = torch.optim.Adam(trained, lr=p.lr, betas=(0.9, p.adam_beta2))

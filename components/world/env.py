@@ -187,7 +187,9 @@ class TrackingEnv:
         self._footprint_ok.setflags(write=False)
         self._robot_cells = np.flatnonzero(self._footprint_ok)
         if self._robot_cells.size == 0:
-            raise ValueError(f"plan {plan.name!r} has no cell where the {world.robot.footprint_px} px footprint fits")
+            raise ValueError(
+                f"plan {plan.name!r} has no cell where the {world.robot.footprint_px} px footprint fits"
+            )
         k = np.arange(world.robot.footprint_px) - (world.robot.footprint_px - 1) // 2
         self._foot_offsets = (k[:, None] * self._free_pad.shape[1] + k[None, :]).ravel()
         self._Q = np.diag(np.asarray(world.beliefs.Q_diag, dtype=np.float64))
@@ -213,7 +215,9 @@ class TrackingEnv:
         )
         self.exist = np.arange(self.J) < self.n_targets
         self.mu = np.tile([W / 2.0, H / 2.0], (self.J, 1))
-        self.Sigma = np.tile(np.diag(np.square(np.asarray(w.beliefs.P0_std_px, dtype=np.float64))), (self.J, 1, 1))
+        self.Sigma = np.tile(
+            np.diag(np.square(np.asarray(w.beliefs.P0_std_px, dtype=np.float64))), (self.J, 1, 1)
+        )
         self.detected = np.zeros(self.J, dtype=bool)
         self.last_detect_t = np.full(self.J, -1, dtype=np.int64)
         self.t = 0
@@ -239,7 +243,9 @@ class TrackingEnv:
         """
         w = self.world
         self.pose, _ = robot_mod.step_robot(self._footprint_ok, self.pose, action, w.robot)
-        self.x_true = targets_mod.random_walk_step(self._free, self.x_true, w.targets, self._rng_motion, self.exist)
+        self.x_true = targets_mod.random_walk_step(
+            self._free, self.x_true, w.targets, self._rng_motion, self.exist
+        )
         self.ray_lengths = sensor_mod.cast_rays(self._free_pad, self.pose, w.sensor, self._tables)
         self.t += 1
         self.detected = self.exist & sensor_mod.in_fov(self.x_true, self.pose, self.ray_lengths, w.sensor)
@@ -335,7 +341,13 @@ class TrackingEnv:
                 if st.t not in self._frames:
                     scale = visit_scale(self._hist, w.observation.visit_percentile)
                     self._frames[st.t] = render_map(
-                        self._free_pad, self._visits_pad, self._pad, st.pose, st.ray_lengths, scale, self._geom
+                        self._free_pad,
+                        self._visits_pad,
+                        self._pad,
+                        st.pose,
+                        st.ray_lengths,
+                        scale,
+                        self._geom,
                     )
                 if k > oldest:
                     self._add_visits(st.footprint, -1)

@@ -64,7 +64,9 @@ class Observation:
         if m.dtype != np.float32 or m.ndim != 4 or m.shape[1] != 4 or m.shape[2] != m.shape[3]:
             raise ValueError(f"map must be float32 (T_obs, 4, S, S), got {m.dtype} {m.shape}")
         if x.dtype != np.float32 or x.ndim != 3 or x.shape[0] != m.shape[0] or x.shape[2] != TARGET_FEATURES:
-            raise ValueError(f"targets must be float32 ({m.shape[0]}, J, {TARGET_FEATURES}), got {x.dtype} {x.shape}")
+            raise ValueError(
+                f"targets must be float32 ({m.shape[0]}, J, {TARGET_FEATURES}), got {x.dtype} {x.shape}"
+            )
         if k.dtype != np.bool_ or k.shape != x.shape[:2]:
             raise ValueError(f"target_mask must be bool {x.shape[:2]}, got {k.dtype} {k.shape}")
 

@@ -111,7 +111,9 @@ def integrate(pose: np.ndarray, action: np.ndarray, tau: float) -> np.ndarray:
     half = 0.5 * omega * tau
     arc = v * tau * (math.sin(half) / half if half != 0.0 else 1.0)
     mid = pose[2] + half
-    return np.array([pose[0] + arc * math.cos(mid), pose[1] + arc * math.sin(mid), float(wrap_angle(pose[2] + 2 * half))])
+    return np.array(
+        [pose[0] + arc * math.cos(mid), pose[1] + arc * math.sin(mid), float(wrap_angle(pose[2] + 2 * half))]
+    )
 
 
 def swept_positions(pose: np.ndarray, action: np.ndarray, tau: float, spacing_px: float = 1.0) -> np.ndarray:

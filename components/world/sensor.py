@@ -11,11 +11,15 @@ Discretization [R] (the price of precomputed tables, see `build_sensor_tables`):
   in the mask iff `in_fov` holds at its centre.
 - A ray is sampled every ``ray_step_px`` from the origin; its length is the distance of its first sample
   in an obstacle cell or off the map (off-map counts as obstacle), or ``radius_px`` if none.
-- Ray directions are rounded to ``heading_bins`` bins per turn (0.0015 rad at the default 4096), so the
-  cell offsets of every sample are precomputed once per grid width.
+- Bearings are quantized to ``heading_bins`` bins per turn (0.0015 rad at the default 4096): a ray's
+  direction is rounded to the nearest bin edge, a point is in the sector iff the centre of its bearing bin
+  is within fov / 2 of the heading, and its occluding ray is the ray nearest that bin centre.
 
-Speed: one step costs a gather of n_rays x radius / step samples and a pass over the cells of the
-sector, all in precomputed flat offsets into an obstacle-padded grid (`pad_grid`), so no bounds checks.
+Speed: the cell offsets of every ray sample and of every cell of the radius disc are precomputed once per
+grid width (`build_sensor_tables`) as flat offsets into an obstacle-padded grid (`pad_grid`), so nothing
+needs a bounds check. Casting is one gather of n_rays x radius / step samples; within each bearing bin
+the disc cells are sorted by distance, so the visible cells are one prefix per bin and marking them costs
+in proportion to their number.
 """
 
 from __future__ import annotations
@@ -76,7 +80,8 @@ def pad_grid(free: np.ndarray, pad: int) -> np.ndarray:
 class SensorTables:
     """Precomputed flat offsets for one sensor and one padded grid width (read-only arrays).
 
-    Bearings are quantized into ``heading_bins`` bins per turn; bin b covers [b w, (b + 1) w), w = 2 pi / bins.
+    Bearings are quantized into ``heading_bins`` bins per turn: bin b covers [b w, (b + 1) w),
+    w = 2 pi / bins.
     """
 
     width: int
@@ -92,17 +97,19 @@ class SensorTables:
     the direction b w of each bin b."""
     bin_start: np.ndarray
     """(heading_bins + 1,) int64, cells of bin b are rows bin_start[b]:bin_start[b + 1] of the cell arrays."""
-    cell_key: np.ndarray
-    """(M,) float64, bin * key_scale + distance, ascending: sorted by bin, then by distance."""
-    key_scale: float
-    """A power of two above radius_px, so a key separates bin and distance exactly."""
+    lengths: np.ndarray
+    """(L,) px, every ray length `cast_rays` can return: the sample radii below radius_px, then radius_px."""
+    bin_count: np.ndarray
+    """(heading_bins, L) int64, number of cells of bin b closer than lengths[i] to the origin."""
     cell_offsets: np.ndarray
     """(M,) int64, flat offsets from the origin's cell to every cell of the radius disc (the origin's
-    own cell excluded), in the order of ``cell_key``."""
+    own cell excluded), sorted by bin, then by distance."""
 
 
 @functools.lru_cache(maxsize=8)
-def _tables(radius: float, fov: float, n_rays: int, step: float, bins: int, width: int, pad: int) -> SensorTables:
+def _tables(
+    radius: float, fov: float, n_rays: int, step: float, bins: int, width: int, pad: int
+) -> SensorTables:
     n_s = math.ceil(radius / step)
     radii = step * np.arange(1, n_s + 1, dtype=np.float64)
     alpha = 2.0 * math.pi * np.arange(bins) / bins
@@ -116,22 +123,35 @@ def _tables(radius: float, fov: float, n_rays: int, step: float, bins: int, widt
     keep = (dist > 0) & (dist <= radius)
     dx, dy, dist = dx[keep], dy[keep], dist[keep]
     cbin = _bearing_bin(np.arctan2(dy, dx), bins)
-    scale = 2.0 ** math.ceil(math.log2(radius + 2.0))
-    key = cbin * scale + dist
-    order = np.argsort(key, kind="stable")
+    order = np.lexsort((dist, cbin))
+    cbin, dist = cbin[order], dist[order]
     off = (dy * width + dx).astype(np.int64)[order]
+    bin_start = np.searchsorted(cbin, np.arange(bins + 1), side="left").astype(np.int64)
+    lengths = np.append(radii[radii < radius], radius)
+    scale = 2.0 ** math.ceil(math.log2(radius + 2.0))  # a power of two, so bin * scale + dist is exact
+    query = (np.arange(bins)[:, None] * scale + lengths[None, :]).ravel()
+    below = np.searchsorted(cbin * scale + dist, query, side="left").reshape(bins, lengths.size)
+    bin_count = below - bin_start[:-1, None]
     tables = SensorTables(
         width=width,
         pad=pad,
         rel_angles=np.linspace(-0.5 * fov, 0.5 * fov, n_rays),
         ray_radii=radii,
         ray_offsets=sy * width + sx,
-        bin_start=np.searchsorted(cbin[order], np.arange(bins + 1), side="left").astype(np.int64),
-        cell_key=key[order],
-        key_scale=scale,
+        bin_start=bin_start,
+        lengths=lengths,
+        bin_count=bin_count,
         cell_offsets=off,
     )
-    for a in (tables.rel_angles, tables.ray_radii, tables.ray_offsets, tables.bin_start, tables.cell_key, off):
+    for a in (
+        tables.rel_angles,
+        tables.ray_radii,
+        tables.ray_offsets,
+        bin_start,
+        lengths,
+        bin_count,
+        off,
+    ):
         a.setflags(write=False)
     return tables
 
@@ -154,7 +174,7 @@ def _sector_bins(theta: float, p: SensorParams) -> tuple[np.ndarray, np.ndarray]
     b = np.arange(first, first + min(last - first + 1, p.heading_bins), dtype=np.int64)
     rel = (b + 0.5) * w - theta  # unwrapped, in [-half, half]
     ray = ((rel + half) * ((p.n_rays - 1) / p.fov_rad) + 0.5).astype(np.int64)
-    return b % p.heading_bins, np.clip(ray, 0, p.n_rays - 1)
+    return b % p.heading_bins, np.minimum(ray, p.n_rays - 1, out=ray)  # ray >= 0 since rel >= -half
 
 
 def build_sensor_tables(p: SensorParams, width: int, pad: int) -> SensorTables:
@@ -209,26 +229,33 @@ def cast_rays(free_pad: np.ndarray, pose: np.ndarray, p: SensorParams, tables: S
     return np.where(hit, np.minimum(tables.ray_radii[first], p.radius_px), p.radius_px)
 
 
-def visible_cells(pose: np.ndarray, ray_lengths: np.ndarray, p: SensorParams, tables: SensorTables) -> np.ndarray:
+def visible_cells(
+    pose: np.ndarray, ray_lengths: np.ndarray, p: SensorParams, tables: SensorTables
+) -> np.ndarray:
     """Flat padded-grid indices of the cells in the visible region of eq. (1) `eq:sensor_model`.
 
     A cell is visible iff `in_fov` holds at its centre; the robot's own cell always is. Within each bearing
-    bin the cells are sorted by distance, so the visible ones are a prefix found by one `searchsorted`
-    per bin, and the work is proportional to the number of visible cells.
+    bin the cells are sorted by distance, so the visible ones are a prefix whose length is tabulated per
+    (bin, ray length), and the gather costs in proportion to the number of visible cells.
 
     Args:
         pose: (3,) (x px, y px, theta rad), the robot inside the unpadded map.
-        ray_lengths: (n_rays,) px from `cast_rays`.
+        ray_lengths: (n_rays,) px from `cast_rays` (only its tabulated values are accepted).
         p: sensor parameters.
         tables: tables of the padded grid.
 
     Returns:
         (n,) int64 flat indices into the padded grid, the robot's cell first, without repeats.
+
+    Raises:
+        ValueError: if a ray length is not one that `cast_rays` returns.
     """
     b, ray = _sector_bins(float(pose[2]), p)
     start = tables.bin_start[b]
-    end = np.searchsorted(tables.cell_key, b * tables.key_scale + ray_lengths[ray], side="left")
-    counts = end - start
+    li = np.searchsorted(tables.lengths, ray_lengths)
+    if li.max() >= tables.lengths.size or not np.array_equal(tables.lengths[li], ray_lengths):
+        raise ValueError("ray_lengths must come from cast_rays (one of the tabulated sample radii)")
+    counts = tables.bin_count[b, li[ray]]
     total = int(counts.sum())
     base = cell_base(pose, tables)
     out = np.empty(total + 1, dtype=np.int64)
@@ -274,7 +301,8 @@ def in_fov(points: np.ndarray, pose: np.ndarray, ray_lengths: np.ndarray, p: Sen
     centre = (_bearing_bin(np.arctan2(ry, rx), p.heading_bins) + 0.5) * w
     rel = (centre - pose[2] + math.pi) % (2.0 * math.pi) - math.pi
     inside = finite & (np.abs(rel) <= half) & (d <= p.radius_px)
-    k = np.clip(((rel + half) * ((p.n_rays - 1) / p.fov_rad) + 0.5).astype(np.int64), 0, p.n_rays - 1)
+    k = np.minimum(((rel + half) * ((p.n_rays - 1) / p.fov_rad) + 0.5).astype(np.int64), p.n_rays - 1)
+    np.maximum(k, 0, out=k)
     own = finite & (d < 0.5)  # the origin's cell is always visible; d < 0.5 stays inside it
     return own | (inside & (d < ray_lengths[k]))
 

@@ -100,7 +100,11 @@ def spawn_targets(
 
 
 def random_walk_step(
-    free: np.ndarray, y: np.ndarray, p: TargetParams, rng: np.random.Generator, exist: np.ndarray | None = None
+    free: np.ndarray,
+    y: np.ndarray,
+    p: TargetParams,
+    rng: np.random.Generator,
+    exist: np.ndarray | None = None,
 ) -> np.ndarray:
     """One random-walk step y + w, w ~ N(0, diag(step_std^2)), rejecting steps into obstacles [MD].
 
@@ -130,4 +134,3 @@ def random_walk_step(
     ok &= (c >= 0) & (c < W) & (r >= 0) & (r < H)
     ok[ok] = free[r[ok], c[ok]]
     return np.where(ok[:, None], prop, y)
-

@@ -172,3 +172,26 @@ def test_posterior_mean_path_is_not_ddim() -> None:
         ddim = ddim_step(ddim, eps(ddim, t_vec), t, ts[j + 1] if j + 1 < len(ts) else None, sched)
     assert abs(float(ddim.std()) - S_DATA) < 0.02
     assert float(a.std()) < 0.5 * S_DATA
+
+
+@pytest.mark.parametrize("t", [1, 10, 19])
+def test_clipped_reverse_step_is_eq7_inside_the_box_and_clamps_outside(t: int) -> None:
+    sched = make_schedule(20)
+    g = torch.Generator().manual_seed(t)
+    a0 = 0.5 * torch.rand(3, 8, 2, generator=g, dtype=torch.float64) - 0.25
+    eps, z = torch.randn(3, 8, 2, generator=g, dtype=torch.float64), torch.randn(3, 8, 2, generator=g, dtype=torch.float64)
+    a_t = q_sample(a0, torch.full((3,), t), eps, sched)
+    # a0_hat = a0 lies inside [-1, 1]: the posterior-mean form equals eq. (7)
+    torch.testing.assert_close(reverse_step(a_t, eps, t, sched, z, clip=True), reverse_step(a_t, eps, t, sched, z))
+    torch.testing.assert_close(ddim_step(a_t, eps, t, t - 1, sched, clip=True), ddim_step(a_t, eps, t, t - 1, sched))
+    # a0_hat far outside: the clipped step is the posterior mean of the clamped a0_hat, by hand
+    far = a0 + 5.0
+    a_far = q_sample(far, torch.full((3,), t), eps, sched)
+    b = sched.betas.numpy()
+    ab, ab_prev, alpha = np.prod(1 - b[: t + 1]), np.prod(1 - b[:t]), 1 - b[t]
+    mean = np.sqrt(ab_prev) * b[t] / (1 - ab) * np.clip(far.numpy(), -1, 1) + np.sqrt(alpha) * (1 - ab_prev) / (
+        1 - ab
+    ) * a_far.numpy()
+    want = mean + np.sqrt((1 - ab_prev) / (1 - ab) * b[t]) * z.numpy()
+    np.testing.assert_allclose(reverse_step(a_far, eps, t, sched, z, clip=True).numpy(), want, rtol=1e-10)
+    assert float(ddim_step(a_far, eps, t, None, sched, clip=True).abs().max()) <= 1.0

@@ -61,7 +61,9 @@ def test_full_circle_returns_to_start(theta, v):
     # and a half circle lands on the diameter 2 v / omega away, perpendicular to the heading
     half = integrate(pose, np.array([v, omega]), math.pi / omega)
     d = 2 * v / omega
-    np.testing.assert_allclose(half[:2], pose[:2] + d * np.array([-math.sin(theta), math.cos(theta)]), atol=1e-9)
+    np.testing.assert_allclose(
+        half[:2], pose[:2] + d * np.array([-math.sin(theta), math.cos(theta)]), atol=1e-9
+    )
 
 
 @pytest.mark.parametrize("omega", [1e-14, -1e-10, 1e-7])

@@ -35,7 +35,11 @@ POSE = np.array([100.5, 150.5, 0.0])  # facing +x, towards the wall 100 px ahead
         ((250.0, 150.0), False, "behind the wall"),
         ((100.5, 250.0), False, "outside the opening angle (90 deg to the side)"),
         ((30.0, 150.5), False, "behind the robot"),
-        ((100.5 + 190 * math.cos(0.49), 150.5 - 190 * math.sin(0.49)), True, "near the edge, past the wall's end"),
+        (
+            (100.5 + 190 * math.cos(0.49), 150.5 - 190 * math.sin(0.49)),
+            True,
+            "near the edge, past the wall's end",
+        ),
         ((100.5 + 190 * math.cos(0.55), 150.5 - 190 * math.sin(0.55)), False, "just outside the half angle"),
     ],
 )

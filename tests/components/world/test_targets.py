@@ -31,7 +31,12 @@ def test_clearance_map_matches_brute_force():
     free = np.ones((12, 15), dtype=bool)
     free[4:6, 7] = False
     got = clearance_map(free)
-    obs = [(r, c) for r in range(-1, 13) for c in range(-1, 16) if not (0 <= r < 12 and 0 <= c < 15) or not free[r, c]]
+    obs = [
+        (r, c)
+        for r in range(-1, 13)
+        for c in range(-1, 16)
+        if not (0 <= r < 12 and 0 <= c < 15) or not free[r, c]
+    ]
     obs = np.array(obs, dtype=float)
     for r in range(12):
         for c in range(15):
@@ -66,7 +71,9 @@ def test_spawn_constraints_hold(seed, n):
 def test_impossible_spawn_raises():
     free = np.ones((30, 30), dtype=bool)
     with pytest.raises(ValueError, match="could not place target"):
-        spawn_targets(clearance_map(free), 3, np.array([15.0, 15.0]), TargetParams(), np.random.default_rng(0))
+        spawn_targets(
+            clearance_map(free), 3, np.array([15.0, 15.0]), TargetParams(), np.random.default_rng(0)
+        )
 
 
 def test_walk_never_enters_obstacles_and_rejected_steps_stay():

@@ -1,0 +1,80 @@
+"""Shared timing harness for every benchmark (STYLE.md rule 15: median ms, and the machine named).
+
+Each benchmark prints its results with `report`, one `name: value unit` line each, plus the line from
+`machine_description`, so numbers from different machines are never compared unawares.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+__all__ = ["machine_description", "report", "time_call"]
+
+
+def machine_description() -> str:
+    """One line naming the CPU model, the core count, the load, and the numpy and torch versions."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        import torch
+
+        torch_part = f"torch {torch.__version__} ({torch.get_num_threads()} threads)"
+    except ImportError:
+        torch_part = "torch not installed"
+    try:
+        one, five, fifteen = os.getloadavg()
+        load = f"load {one:.2f} {five:.2f} {fifteen:.2f}"
+    except OSError:
+        load = "load unknown"
+    return f"{cpu}, {os.cpu_count()} cores, {load}, numpy {np.__version__}, {torch_part}"
+
+
+def time_call(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[str, float]:
+    """Time ``fn()`` ``repeats`` times after ``warmup`` untimed calls.
+
+    Args:
+        fn: the call to time, no arguments.
+        repeats: timed calls, >= 1.
+        warmup: untimed calls first, >= 0.
+
+    Returns:
+        A uniform map of statistics, ms: median_ms, mean_ms, min_ms, max_ms, std_ms, and repeats.
+
+    Raises:
+        ValueError: if repeats < 1 or warmup < 0.
+    """
+    if repeats < 1 or warmup < 0:
+        raise ValueError(f"need repeats >= 1 and warmup >= 0, got {repeats} and {warmup}")
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {
+        "median_ms": statistics.median(times),
+        "mean_ms": statistics.fmean(times),
+        "min_ms": min(times),
+        "max_ms": max(times),
+        "std_ms": statistics.pstdev(times),
+        "repeats": float(repeats),
+    }
+
+
+def report(name: str, value: float, unit: str) -> None:
+    """Print exactly ``name: value unit`` on one line (value with 4 significant digits)."""
+    print(f"{name}: {value:.4g} {unit}", flush=True)

@@ -1,0 +1,146 @@
+"""Deciders: how each registered method chooses k and its actions at a re-planning step (Algorithm 1, s2-s3).
+
+`make_decider(spec, models)` turns a `MethodSpec` and the loaded models it needs into an object with
+`decide(obs, rng) -> Decision`. Lines 4-9 of Algorithm 1 (encode, score every expert, LCB, argmax) are
+`SelectorChooser`; lines 10-15 (condition and denoise) are `LearnedDecider`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from components.evaluation.registry import MethodSpec
+from components.evaluation.rollout import Decision
+from components.experts.experts import EXPERT_NAMES
+from components.models.policy import ExpertConditionedPolicy
+from components.selectors.base import Selector
+from components.selectors.registry import choose_expert
+from components.world.observation import Observation
+from params.models import DiffusionParams
+
+K = len(EXPERT_NAMES)
+
+
+def obs_batch(obs: Observation, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """One observation as a batch of one: map (1, T_obs, 4, S, S), targets (1, T_obs, J, F), mask (1, T_obs, J)."""
+    return {
+        "map": torch.from_numpy(np.ascontiguousarray(obs.map))[None].to(device),
+        "targets": torch.from_numpy(np.ascontiguousarray(obs.targets))[None].to(device),
+        "target_mask": torch.from_numpy(np.ascontiguousarray(obs.target_mask))[None].to(device),
+    }
+
+
+def torch_generator(rng: np.random.Generator, device: torch.device | str = "cpu") -> torch.Generator:
+    """A torch Generator seeded from the method's numpy stream (one per decision, reproducible)."""
+    g = torch.Generator(device=device)
+    g.manual_seed(int(rng.integers(0, 2**63 - 1)))
+    return g
+
+
+@dataclass(frozen=True)
+class Models:
+    """What the evaluation of one method may read; fields it does not need stay None."""
+
+    conditioned: ExpertConditionedPolicy | None = None
+    """Expert-conditioned EMA checkpoint (actions, and the frozen features every selector reads)."""
+    mattdiff: ExpertConditionedPolicy | None = None
+    """Unconditioned MATT-Diff EMA checkpoint."""
+    selector: Selector | None = None
+    """The trained selector of the method's chooser."""
+
+
+class FixedChooser:
+    """Always expert k (Track/Reacq/Explore rows)."""
+
+    def __init__(self, k: int) -> None:
+        self.k = k
+
+    def choose(self, phi_fn, rng: np.random.Generator) -> int:
+        return self.k
+
+
+class RandomChooser:
+    """Uniform over the experts at every re-planning step (Random rows)."""
+
+    def choose(self, phi_fn, rng: np.random.Generator) -> int:
+        return int(rng.integers(K))
+
+
+class SelectorChooser:
+    """Score every expert on phi_W(o) and apply the method's rule (LCB eq. (16)-(17), UCB, TS, Greedy).
+
+    The MoE gate's scores are class probabilities, so its Greedy rule is the argmax of the gate.
+    """
+
+    def __init__(self, selector: Selector, rule: str, lam: float | None) -> None:
+        self.selector, self.rule, self.lam = selector, rule, lam
+
+    def choose(self, phi_fn, rng: np.random.Generator) -> int:
+        phi = phi_fn().detach().cpu().numpy()
+        return int(choose_expert(self.selector, self.rule, self.lam or 0.0, phi, rng)[0])
+
+
+class RuleDecider:
+    """Rule-based execution: choose k, then expert k's planner acts for T_act steps."""
+
+    def __init__(self, chooser, policy: ExpertConditionedPolicy | None) -> None:
+        self.chooser, self.policy = chooser, policy
+
+    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
+        def phi_fn() -> torch.Tensor:
+            with torch.no_grad():
+                return self.policy.features(obs_batch(obs, self.policy.device))
+
+        return Decision(self.chooser.choose(phi_fn, rng), None)
+
+
+class LearnedDecider:
+    """Learning-based execution: choose k (or none, for MATT-Diff), then denoise T_pred actions (eq. 7)."""
+
+    def __init__(self, chooser, policy: ExpertConditionedPolicy, sampling: DiffusionParams) -> None:
+        self.chooser, self.policy, self.sampling = chooser, policy, sampling
+
+    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
+        with torch.no_grad():
+            phi = self.policy.features(obs_batch(obs, self.policy.device))
+            k = None if self.chooser is None else self.chooser.choose(lambda: phi, rng)
+            actions = self.policy.sample_from_features(phi, k, torch_generator(rng, self.policy.device),
+                                                       self.sampling.sampler, self.sampling.ddim_steps)
+        return Decision(k, actions[0].cpu().numpy().astype(np.float64))
+
+
+def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams):
+    """The decider of one registered method; raises naming the model the method lacks.
+
+    Args:
+        sampling: the deployment sampler (`sampler`, `ddim_steps`) for learned execution.
+    """
+    if spec.chooser == "fixed":
+        chooser = FixedChooser(spec.fixed_k)
+    elif spec.chooser == "random":
+        chooser = RandomChooser()
+    elif spec.chooser == "implicit":
+        chooser = None
+    else:
+        if models.selector is None:
+            raise ValueError(f"{spec.name}: needs the trained selector {spec.selector_asset!r}")
+        if models.selector.name != spec.chooser:
+            raise ValueError(f"{spec.name}: got a {models.selector.name!r} selector, needs {spec.chooser!r}")
+        chooser = SelectorChooser(models.selector, spec.rule, spec.lam)
+    if spec.execution == "rule":
+        needs_features = isinstance(chooser, SelectorChooser)
+        if needs_features and models.conditioned is None:
+            raise ValueError(f"{spec.name}: needs the conditioned checkpoint for its encoder features")
+        return RuleDecider(chooser, models.conditioned)
+    policy = models.mattdiff if spec.chooser == "implicit" else models.conditioned
+    if policy is None:
+        which = "mattdiff_checkpoint" if spec.chooser == "implicit" else "diffusion_checkpoint"
+        raise ValueError(f"{spec.name}: needs the {which} model")
+    if spec.chooser == "implicit" and policy.conditioned:
+        raise ValueError(f"{spec.name}: MATT-Diff needs the unconditioned checkpoint, got a conditioned one")
+    if spec.chooser != "implicit" and not policy.conditioned:
+        raise ValueError(f"{spec.name}: needs the expert-conditioned checkpoint, got the unconditioned one")
+    return LearnedDecider(chooser, policy, sampling)

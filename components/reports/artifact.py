@@ -1,0 +1,65 @@
+"""Report values as folder artifacts: a table in Markdown, CSV and LaTeX; a figure as PNG."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from components.artifacts import register
+
+
+@register
+@dataclass(frozen=True)
+class RenderedTable:
+    """One table rendered three ways, plus optional side tables (e.g. the paper's numbers beside ours)."""
+
+    KIND = "rendered_table"
+
+    name: str
+    """Table id, e.g. 'I'."""
+    markdown: str
+    """Markdown, shown as asset metadata in the UI."""
+    csv: str
+    """CSV of the table's numbers."""
+    latex: str
+    """LaTeX (booktabs) in the paper's layout."""
+    extras: dict[str, str] = field(default_factory=dict)
+    """Further Markdown sections by title (paper comparison, bootstrap intervals)."""
+
+    def save(self, folder: Path) -> None:
+        """`table.md`, `table.csv`, `table.tex` and `extras.json`."""
+        (folder / "table.md").write_text(self.markdown)
+        (folder / "table.csv").write_text(self.csv)
+        (folder / "table.tex").write_text(self.latex)
+        (folder / "extras.json").write_text(json.dumps({"name": self.name, "extras": self.extras}, indent=2))
+
+    @classmethod
+    def load(cls, folder: Path) -> RenderedTable:
+        """Read the four files back."""
+        meta = json.loads((folder / "extras.json").read_text())
+        return cls(meta["name"], (folder / "table.md").read_text(), (folder / "table.csv").read_text(),
+                   (folder / "table.tex").read_text(), meta["extras"])
+
+
+@register
+@dataclass(frozen=True)
+class Figure:
+    """A PNG figure and its caption."""
+
+    KIND = "figure"
+
+    png: bytes
+    """The PNG file."""
+    caption: str
+    """What it shows."""
+
+    def save(self, folder: Path) -> None:
+        """`figure.png` and `caption.txt`."""
+        (folder / "figure.png").write_bytes(self.png)
+        (folder / "caption.txt").write_text(self.caption)
+
+    @classmethod
+    def load(cls, folder: Path) -> Figure:
+        """Read both back."""
+        return cls((folder / "figure.png").read_bytes(), (folder / "caption.txt").read_text())

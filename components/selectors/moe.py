@@ -1,0 +1,74 @@
+"""MoE Selection baseline (paper section V-B): a softmax MLP gate predicting the generating expert.
+
+The gate is trained with cross-entropy on ``k``, ignoring rewards, and selects
+``argmax_k p(k | phi)`` (rule 'greedy' on the probabilities). Features are z-scored.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from components.selectors.base import Standardizer, check_features, check_training_data
+from components.selectors.mlp import network_from_state, network_state
+from components.selectors.network import MLPNet, init_network, train_network
+from params.selectors import MLPSelectorParams
+
+
+@dataclass(frozen=True, eq=False)
+class MoEGate:
+    """Fitted softmax gate."""
+
+    net: MLPNet
+    """Trained network; outputs are logits."""
+    standardizer: Standardizer
+    """Feature standardization (reward fields unused)."""
+
+    name: ClassVar[str] = "moe"
+
+    def predict(self, phi: np.ndarray) -> tuple[np.ndarray, None]:
+        """Class probabilities ``(B, K)`` for ``phi (B, D)``, and no width."""
+        phi = check_features(phi, self.net.fc1.in_features)
+        with torch.no_grad():
+            logits = self.net(torch.from_numpy(self.standardizer.features(phi)))
+        return torch.softmax(logits.double(), dim=1).numpy(), None
+
+    def scores(self, phi: np.ndarray) -> tuple[np.ndarray, None]:
+        """``predict(phi)``."""
+        return self.predict(phi)
+
+    def config(self) -> dict[str, Any]:
+        """Network shape."""
+        return {
+            "name": self.name,
+            "d": self.net.fc1.in_features,
+            "hidden": self.net.fc1.out_features,
+            "n_experts": self.net.out.out_features,
+        }
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Network weights and standardizer."""
+        return network_state(self.net, self.standardizer)
+
+    @classmethod
+    def from_state(cls, config: dict[str, Any], state: dict[str, torch.Tensor]) -> MoEGate:
+        """Rebuild from ``config()`` and ``state_dict()``."""
+        return cls(*network_from_state(config, state))
+
+
+def fit_moe_gate(
+    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = 3
+) -> MoEGate:
+    """Fit the gate by cross-entropy on the generating expert ``k (N,)``; ``r`` is checked but unused."""
+    phi, r, k = check_training_data(phi, r, k, n_experts)
+    std = Standardizer.fit(phi, r, k, n_experts, "none", True)
+    k_t = torch.as_tensor(k)
+    gen = torch.Generator().manual_seed(seed)
+    net = MLPNet(phi.shape[1], p.hidden, n_experts)
+    init_network(net, gen)
+    train_network(net, std.features(phi), lambda out, idx: F.cross_entropy(out, k_t[idx]), p, gen)
+    return MoEGate(net, std)

@@ -1,0 +1,114 @@
+"""Selector registry: name -> fit / save / load, and the evaluation-time decision ``choose_expert``.
+
+| name       | fit                  | params slice             | typical rule |
+|------------|----------------------|--------------------------|--------------|
+| vbll       | ``fit_vbll_heads``   | ``SelectorParams.vbll``  | lcb          |
+| moe        | ``fit_moe_gate``     | ``SelectorParams.mlp``   | greedy       |
+| mlp        | ``fit_mlp_regressor``| ``SelectorParams.mlp``   | greedy       |
+| mc_dropout | ``fit_mc_dropout``   | ``SelectorParams.mlp``   | lcb          |
+| neuralcb   | ``fit_neuralcb``     | ``SelectorParams.mlp``   | lcb          |
+
+A saved selector is a folder with ``config.json`` (its ``config()``, which names it) and
+``state_dict.pt`` (a flat dict of tensors, read back with ``weights_only=True``; no pickled objects).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from pydantic import BaseModel
+
+from components.selectors import rules
+from components.selectors.base import Selector
+from components.selectors.mc_dropout import MCDropoutRegressor, fit_mc_dropout
+from components.selectors.mlp import MLPRegressor, fit_mlp_regressor
+from components.selectors.moe import MoEGate, fit_moe_gate
+from components.selectors.neuralcb import NeuraLCB, fit_neuralcb
+from components.selectors.vbll import VBLLHeads, fit_vbll_heads
+from params.selectors import SelectorParams
+
+CONFIG_FILE = "config.json"
+STATE_FILE = "state_dict.pt"
+
+
+@dataclass(frozen=True)
+class SelectorSpec:
+    """How to fit and rebuild one selector kind."""
+
+    name: str
+    """Registry key."""
+    params_slice: Callable[[SelectorParams], BaseModel]
+    """The params section ``fit`` reads (and an asset's code_version hashes)."""
+    fit: Callable[..., Selector]
+    """``fit(phi (N, D), r (N,), k (N,), section, seed) -> Selector``."""
+    from_state: Callable[[dict[str, Any], dict[str, torch.Tensor]], Selector]
+    """Rebuild from ``(config, state_dict)``."""
+
+
+SELECTORS: dict[str, SelectorSpec] = {
+    "vbll": SelectorSpec("vbll", lambda p: p.vbll, fit_vbll_heads, VBLLHeads.from_state),
+    "moe": SelectorSpec("moe", lambda p: p.mlp, fit_moe_gate, MoEGate.from_state),
+    "mlp": SelectorSpec("mlp", lambda p: p.mlp, fit_mlp_regressor, MLPRegressor.from_state),
+    "mc_dropout": SelectorSpec("mc_dropout", lambda p: p.mlp, fit_mc_dropout, MCDropoutRegressor.from_state),
+    "neuralcb": SelectorSpec("neuralcb", lambda p: p.mlp, fit_neuralcb, NeuraLCB.from_state),
+}
+
+
+def _spec(name: str) -> SelectorSpec:
+    if name not in SELECTORS:
+        raise ValueError(f"unknown selector {name!r}; known: {sorted(SELECTORS)}")
+    return SELECTORS[name]
+
+
+def fit_selector(
+    name: str, phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: SelectorParams, *, n_experts: int = 3
+) -> Selector:
+    """Fit ``name`` on ``phi (N, D)``, ``r (N,)`` nats, ``k (N,)`` with its params slice and ``p.seed``."""
+    spec = _spec(name)
+    return spec.fit(phi, r, k, spec.params_slice(p), p.seed, n_experts=n_experts)
+
+
+def selector_from_state(config: dict[str, Any], state: dict[str, torch.Tensor]) -> Selector:
+    """Rebuild a selector from its ``config()`` (which carries 'name') and ``state_dict()``."""
+    return _spec(config["name"]).from_state(config, state)
+
+
+def save_selector(selector: Selector, folder: Path) -> None:
+    """Write ``config.json`` and ``state_dict.pt`` into ``folder`` (created if missing)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / CONFIG_FILE).write_text(json.dumps(selector.config(), indent=2, sort_keys=True))
+    torch.save(selector.state_dict(), folder / STATE_FILE)
+
+
+def load_selector(folder: Path) -> Selector:
+    """Inverse of ``save_selector``."""
+    folder = Path(folder)
+    config = json.loads((folder / CONFIG_FILE).read_text())
+    state = torch.load(folder / STATE_FILE, weights_only=True, map_location="cpu")
+    return selector_from_state(config, state)
+
+
+def choose_expert(
+    selector: Selector, rule: rules.Rule, lam: float, phi: np.ndarray, rng: np.random.Generator | None = None
+) -> np.ndarray:
+    """One expert per context: the selector's scores, then the rule's argmax (eq. (16)-(17) for 'lcb').
+
+    Args:
+        selector: a fitted selector (MoE supports only rule 'greedy': its scores are probabilities).
+        rule: 'greedy', 'lcb', 'ucb' or 'ts'.
+        lam: lambda of 'lcb' / 'ucb'.
+        phi: (B, D) features.
+        rng: generator for 'ts'.
+
+    Returns:
+        k (B,) int64.
+    """
+    mean, std = selector.scores(phi)
+    return rules.select(rule, mean, std, lam, rng)

@@ -1,0 +1,76 @@
+"""One `eval_<method>` asset per registered configuration, each depending only on the models it uses."""
+
+import dagster as dg
+
+from components.evaluation.deciders import Models, make_decider
+from components.evaluation.registry import MethodSpec, all_methods
+from components.evaluation.rollout import MethodEvaluation, evaluate_method
+from components.world.plan_set import FloorPlanSet
+from params import Profile
+from pipeline.assets.common import versioned_asset
+
+ROLLOUT_PARAMS = ("world", "horizons", "evaluation.episodes", "evaluation.steps", "evaluation.seed")
+SAMPLER_PARAMS = ("models.diffusion.sampler", "models.diffusion.ddim_steps")
+
+
+def method_params(spec: MethodSpec) -> tuple[str, ...]:
+    """Exactly the params one method's evaluation reads."""
+    paths = list(ROLLOUT_PARAMS)
+    if spec.execution == "rule":
+        paths.append("experts")
+    else:
+        paths.extend(SAMPLER_PARAMS)
+    if spec.reads_lam:
+        paths.append("evaluation.lam")
+    return tuple(paths)
+
+
+def method_inputs(spec: MethodSpec) -> dict[str, dg.AssetIn]:
+    """The upstream assets one method reads."""
+    ins = {"floorplans": dg.AssetIn()}
+    if spec.uses_conditioned_policy:
+        ins["diffusion_checkpoint"] = dg.AssetIn()
+    if spec.uses_mattdiff:
+        ins["mattdiff_checkpoint"] = dg.AssetIn()
+    if spec.selector_asset:
+        ins[spec.selector_asset] = dg.AssetIn()
+    return ins
+
+
+def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
+    ins = method_inputs(spec)
+    # Table III's fixed lambdas are part of the spec itself, not of evaluation.lam.
+    extra = {"lam": spec.lam} if spec.lam is not None and not spec.reads_lam else None
+
+    @versioned_asset(profile, name=spec.asset_name, params=method_params(spec), prefix="eval1",
+                     group="evaluation", ins=ins, kinds={"parquet"}, extra_version=extra,
+                     description=f"Paired closed-loop episodes of {spec.name} ({spec.execution} execution, "
+                                 f"chooser {spec.chooser}{', rule ' + spec.rule if spec.rule else ''}"
+                                 f"{f', lambda {spec.lam:g}' if spec.lam is not None else ''}).")
+    def evaluation(context: dg.AssetExecutionContext, **inputs) -> dg.Output[MethodEvaluation]:
+        plans: FloorPlanSet = inputs["floorplans"]
+        models = Models(
+            conditioned=getattr(inputs.get("diffusion_checkpoint"), "policy", None),
+            mattdiff=getattr(inputs.get("mattdiff_checkpoint"), "policy", None),
+            selector=inputs[spec.selector_asset].selector if spec.selector_asset else None,
+        )
+        decider = make_decider(spec, models, profile.models.diffusion)
+        result = evaluate_method(spec.name, decider, spec.execution, plans.plans, profile.world, profile.horizons,
+                                 profile.experts, profile.evaluation, log=context.log.info)
+        ep = result.episodes
+        return dg.Output(result, metadata={
+            "episodes": len(ep),
+            "rmse_mean": float(ep["rmse"].mean()),
+            "nll_mean": float(ep["nll"].mean()),
+            "entropy_mean": float(ep["entropy"].mean()),
+            "step_ms_median": float(ep["step_ms_median"].median()),
+            "selection": dg.MetadataValue.md(
+                ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")),
+        })
+
+    return evaluation
+
+
+def build(profile: Profile) -> list[dg.AssetsDefinition]:
+    """Every method of the registry for `profile`."""
+    return [_eval_asset(profile, spec) for spec in all_methods(profile.evaluation)]

@@ -1,0 +1,149 @@
+"""Training loop, checkpoints and feature extraction.
+
+Cases: on synthetic demonstrations whose actions depend on k and on the observation, a tiny policy's loss drops
+below half its start within 500 steps and samples for different k on one observation differ far more than samples
+for one k; training is seeded; checkpoints round-trip with atol = 0, load with torch.load(weights_only=True), and
+missing or mismatched files raise CheckpointError naming the folder; extract_features equals the policy's own
+features; a non-finite loss raises.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from components.models.policy import normalize_actions
+from components.models.train import (
+    CONFIG_FILE,
+    WEIGHTS_FILE,
+    CheckpointError,
+    TrainResult,
+    extract_features,
+    load_policy,
+    save_checkpoint,
+    train_policy,
+)
+
+torch.set_num_threads(1)
+
+_GOLDEN = Path(__file__).resolve().parents[2] / "golden"
+_spec = importlib.util.spec_from_file_location("regenerate_models", _GOLDEN / "regenerate_models.py")
+gm = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(gm)
+
+
+def _params(steps: int):
+    return gm.TINY.model_copy(update={"train": gm.TINY.train.model_copy(update={"steps": steps})})
+
+
+@pytest.fixture(scope="module")
+def trained() -> TrainResult:
+    return train_policy(gm.SyntheticDemos(192), _params(500), gm.HORIZONS, gm.ROBOT, conditioned=True)
+
+
+@pytest.mark.slow
+def test_policy_learns_expert_dependent_actions(trained: TrainResult, tmp_path: Path) -> None:
+    losses = np.array(trained.losses)
+    assert len(losses) == 500
+    assert losses[-50:].mean() < 0.5 * losses[:10].mean()
+    policy = load_policy(save_checkpoint(trained, tmp_path / "ckpt"))
+    data = gm.SyntheticDemos(6, seed=7)
+    obs = {key: value[:1].expand(24, *value.shape[1:]) for key, value in gm.batch_of(data, 1).items()}
+    obs = {key: obs[key] for key in ("map", "targets", "target_mask")}
+    # The synthetic v depends on k only (0.9, 0.2, 0.5 v_max = 0.8, -0.6, 0.0 normalized); omega also depends on the
+    # observation, which a 300-step tiny model fits only partly in 500 steps, so the separation is measured on v.
+    v = [
+        normalize_actions(policy.sample_actions(obs, k, torch.Generator().manual_seed(k)), gm.ROBOT)[..., 0]
+        for k in range(3)
+    ]
+    between = min(abs(float(v[i].mean() - v[j].mean())) for i in range(3) for j in range(i + 1, 3))
+    within = max(float(x.std()) for x in v)
+    assert between > 2 * within
+    assert float(v[0].mean()) > float(v[1].mean()) + 0.8
+
+
+def test_training_is_seeded() -> None:
+    data = gm.SyntheticDemos(40)
+    r1 = train_policy(data, _params(4), gm.HORIZONS, gm.ROBOT, conditioned=False)
+    r2 = train_policy(data, _params(4), gm.HORIZONS, gm.ROBOT, conditioned=False)
+    assert r1.losses == r2.losses
+    assert all(torch.equal(r1.ema_state[k], r2.ema_state[k]) for k in r1.ema_state)
+    other = _params(4).model_copy(update={"train": _params(4).train.model_copy(update={"seed": 1})})
+    r3 = train_policy(data, other, gm.HORIZONS, gm.ROBOT, conditioned=False)
+    assert r3.losses != r1.losses
+    assert r1.config["conditioned"] is False and (r1.config["S"], r1.config["J"], r1.config["F"]) == (16, 3, 7)
+    assert not any(k.startswith("expert_embedding") for k in r1.state)
+
+
+def test_checkpoint_round_trips_exactly(tmp_path: Path) -> None:
+    result = train_policy(gm.SyntheticDemos(40), _params(3), gm.HORIZONS, gm.ROBOT, conditioned=True)
+    folder = save_checkpoint(result, tmp_path / "ckpt")
+    assert sorted(p.name for p in folder.iterdir()) == ["config.json", "loss_curve.json", "model.pt"]
+    raw = torch.load(folder / WEIGHTS_FILE, weights_only=True)
+    assert set(raw) == {"ema", "raw"}
+    for ema, state in ((True, result.ema_state), (False, result.state)):
+        policy = load_policy(folder, ema=ema)
+        loaded = policy.state_dict()
+        assert set(loaded) == set(state)
+        for key, value in state.items():
+            torch.testing.assert_close(loaded[key], value, rtol=0, atol=0)
+    policy = load_policy(folder)
+    obs = {key: value for key, value in gm.batch_of(gm.SyntheticDemos(2), 2).items() if key != "actions"}
+    obs.pop("expert")
+    twin = load_policy(folder)
+    torch.testing.assert_close(
+        policy.sample_actions(obs, 1, torch.Generator().manual_seed(0)),
+        twin.sample_actions(obs, 1, torch.Generator().manual_seed(0)),
+        rtol=0,
+        atol=0,
+    )
+    assert not any(name.startswith(".") for name in (p.name for p in folder.iterdir()))
+
+
+def test_load_errors_name_the_folder(tmp_path: Path) -> None:
+    result = train_policy(gm.SyntheticDemos(40), _params(1), gm.HORIZONS, gm.ROBOT, conditioned=True)
+    folder = save_checkpoint(result, tmp_path / "ckpt")
+    (folder / WEIGHTS_FILE).rename(folder / "moved.pt")
+    with pytest.raises(CheckpointError, match=rf"{folder}.*model\.pt"):
+        load_policy(folder)
+    (folder / "moved.pt").rename(folder / WEIGHTS_FILE)
+    config = json.loads((folder / CONFIG_FILE).read_text())
+    config["models"]["encoder"]["d_map"] = 24
+    (folder / CONFIG_FILE).write_text(json.dumps(config))
+    with pytest.raises(CheckpointError, match=str(folder)):
+        load_policy(folder)
+
+
+def test_extract_features_matches_policy_features(tmp_path: Path) -> None:
+    result = train_policy(gm.SyntheticDemos(40), _params(2), gm.HORIZONS, gm.ROBOT, conditioned=True)
+    policy = load_policy(save_checkpoint(result, tmp_path / "c"))
+    data = gm.SyntheticDemos(11, seed=3)
+    feats = extract_features(policy, data, batch_size=4)
+    assert feats.shape == (11, gm.TINY.encoder.d) and feats.dtype == np.float32
+    with torch.no_grad():
+        direct = policy.features(gm.batch_of(data, 11)).numpy()
+    np.testing.assert_allclose(feats, direct, rtol=1e-5, atol=1e-6)
+
+
+def test_non_finite_loss_raises() -> None:
+    data = gm.SyntheticDemos(8)
+    data.actions[:] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        train_policy(data, _params(2), gm.HORIZONS, gm.ROBOT, conditioned=True)
+
+
+def test_malformed_dataset_raises() -> None:
+    class Bad(torch.utils.data.Dataset):
+        def __len__(self) -> int:
+            return 1
+
+        def __getitem__(self, n: int) -> dict[str, torch.Tensor]:
+            return {"map": torch.zeros(2, 4, 16, 16)}
+
+    with pytest.raises(ValueError, match="lacks"):
+        train_policy(Bad(), _params(1), gm.HORIZONS, gm.ROBOT, conditioned=True)

@@ -1,0 +1,44 @@
+"""Params load: both profiles validate; bad files fail at load time naming the file and the key."""
+
+import pytest
+
+from params import ProfileError, load_profile, profile_path
+
+
+@pytest.mark.parametrize("name", ["smoke", "paper"])
+def test_shipped_profiles_load(name):
+    profile = load_profile(profile_path(name))
+    assert profile.name == name
+    assert profile.horizons.T_act <= profile.horizons.T_pred
+
+
+@pytest.mark.parametrize(
+    ("body", "key"),
+    [
+        ("world:\n  sensor:\n    fov_rad: 7.0\n", "world.sensor.fov_rad"),
+        ("world:\n  sensor:\n    meas_std_px: [-0.1, 0.05]\n", "world.sensor"),
+        ("world:\n  targets:\n    step_std_px: [-1.0, 1.0]\n", "world.targets"),
+        ("world:\n  beliefs:\n    Q_diag: [-90, 40]\n", "world.beliefs"),
+        ("horizons:\n  T_act: 20\n  T_pred: 16\n", "horizons"),
+        ("evaluation:\n  lambdas: [0.1, 1.0]\n", "evaluation"),
+        ("evaluation:\n  lam: -1\n", "evaluation.lam"),
+        ("data:\n  episodes: 3\n", "data.episodes"),
+        ("unknown_section: {}\n", "unknown_section"),
+    ],
+)
+def test_bad_values_name_file_and_key(tmp_path, body, key):
+    path = tmp_path / "bad.yaml"
+    path.write_text(body)
+    with pytest.raises(ProfileError) as err:
+        load_profile(path)
+    assert str(path) in str(err.value)
+    assert key in str(err.value)
+
+
+def test_missing_and_malformed_files(tmp_path):
+    with pytest.raises(ProfileError, match="not found"):
+        load_profile(tmp_path / "nope.yaml")
+    bad = tmp_path / "broken.yaml"
+    bad.write_text("world: [unclosed\n")
+    with pytest.raises(ProfileError, match="not valid YAML"):
+        load_profile(bad)
