@@ -51,7 +51,9 @@ def time_call(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[s
         warmup: untimed calls first, >= 0.
 
     Returns:
-        A uniform map of statistics, ms: median_ms, mean_ms, min_ms, max_ms, std_ms, and repeats.
+        A uniform map of statistics: wall-clock median_ms, mean_ms, min_ms, max_ms, std_ms; the median
+        process CPU time median_cpu_ms (less disturbed by other processes on a shared machine, but it
+        counts every thread of this process); and repeats.
 
     Raises:
         ValueError: if repeats < 1 or warmup < 0.
@@ -60,13 +62,15 @@ def time_call(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[s
         raise ValueError(f"need repeats >= 1 and warmup >= 0, got {repeats} and {warmup}")
     for _ in range(warmup):
         fn()
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
         times.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
     return {
         "median_ms": statistics.median(times),
+        "median_cpu_ms": statistics.median(cpu),
         "mean_ms": statistics.fmean(times),
         "min_ms": min(times),
         "max_ms": max(times),

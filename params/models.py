@@ -64,12 +64,14 @@ class DiffusionParams(Section):
     ddim_steps: int = Field(10, ge=1)
     """DDIM steps when sampler is 'ddim' [R]."""
     clip_sample: bool = True
-    """Clip the predicted a^(0) to [-1, 1] inside each reverse step, as Chi et al.'s scheduler does; False is eq. (7) verbatim [MD][R]."""
+    """Clip the predicted a^(0) to [-1, 1] in each reverse step (Chi et al.); False = eq. (7) as is [R]."""
 
     @model_validator(mode="after")
     def _ddim_within(self) -> DiffusionParams:
         if self.ddim_steps > self.I_diff:
-            raise ValueError(f"diffusion.ddim_steps ({self.ddim_steps}) must not exceed I_diff ({self.I_diff})")
+            raise ValueError(
+                f"diffusion.ddim_steps ({self.ddim_steps}) must not exceed I_diff ({self.I_diff})"
+            )
         return self
 
 

@@ -37,7 +37,9 @@ class PolicyCheckpoint:
     def save(self, folder: Path) -> None:
         """model.pt, config.json, loss_curve.json (see components/models/train.py)."""
         if self.result is None:
-            raise ValueError("PolicyCheckpoint.save needs the training result; a loaded checkpoint is saved already")
+            raise ValueError(
+                "PolicyCheckpoint.save needs the training result; a loaded checkpoint is saved already"
+            )
         save_checkpoint(self.result, folder)
 
     @classmethod
@@ -67,14 +69,22 @@ class FrozenFeatures:
     def __post_init__(self) -> None:
         n = len(self.phi)
         if self.phi.ndim != 2 or any(len(a) != n for a in (self.reward, self.expert, self.episode)):
-            raise ValueError(f"FrozenFeatures: phi (N, d) and reward/expert/episode (N,) must agree, got "
-                             f"{self.phi.shape}, {self.reward.shape}, {self.expert.shape}, {self.episode.shape}")
+            raise ValueError(
+                f"FrozenFeatures: phi (N, d) and reward/expert/episode (N,) must agree, got "
+                f"{self.phi.shape}, {self.reward.shape}, {self.expert.shape}, {self.episode.shape}"
+            )
         if not (np.isfinite(self.phi).all() and np.isfinite(self.reward).all()):
             raise ValueError("FrozenFeatures: phi and reward must be finite")
 
     def save(self, folder: Path) -> None:
         """features.npz with the four arrays (no pickles)."""
-        np.savez(folder / "features.npz", phi=self.phi, reward=self.reward, expert=self.expert, episode=self.episode)
+        np.savez(
+            folder / "features.npz",
+            phi=self.phi,
+            reward=self.reward,
+            expert=self.expert,
+            episode=self.episode,
+        )
 
     @classmethod
     def load(cls, folder: Path) -> FrozenFeatures:

@@ -1,8 +1,8 @@
-"""DDPM forward process eq. (5) `eq:forward`, loss eq. (6) `eq:diffusion_loss`, reverse step eq. (7) `eq:reverse`.
+"""DDPM: forward eq. (5) `eq:forward`, loss eq. (6) `eq:diffusion_loss`, reverse step eq. (7) `eq:reverse`.
 
-    a^(i) = sqrt(abar_i) a^(0) + sqrt(1 - abar_i) eps,   abar_i = prod_{s<=i} alpha_s          (5) eq:forward
-    L = E_{n, i, eps} || eps - eps_theta(a^(i), i, c) ||^2                                      (6) eq:diffusion_loss
-    a^(i-1) = (a^(i) - (1 - alpha_i) / sqrt(1 - abar_i) eps_theta) / sqrt(alpha_i) + sigma_i z   (7) eq:reverse
+    a^(i) = sqrt(abar_i) a^(0) + sqrt(1 - abar_i) eps,  abar_i = prod_{s<=i} alpha_s     (5) eq:forward
+    L = E_{n, i, eps} || eps - eps_theta(a^(i), i, c) ||^2                               (6) eq:diffusion_loss
+    a^(i-1) = (a^(i) - (1 - alpha_i) / sqrt(1 - abar_i) eps_theta) / sqrt(alpha_i) + sigma_i z  (7) eq:reverse
     sigma_i^2 = (1 - abar_{i-1}) / (1 - abar_i) (1 - alpha_i),  abar_0 := 1,  z = 0 at i = 1.
 
 Eq. (6) sums over n and every i; training draws one i uniformly per sample and averages over the batch and the
@@ -11,10 +11,10 @@ action entries, an unbiased estimate of the same objective up to a constant fact
 Index convention: the paper's step i in {1, ..., I_diff} is the code index t = i - 1 in {0, ..., I_diff - 1};
 every schedule array is indexed by t, and the noise predictor receives t.
 
-Schedules: 'cosine' (Nichol & Dhariwal 2021, https://arxiv.org/abs/2102.09672, eq. (17)):
-abar(t) = f(t) / f(0), f(t) = cos^2(((t / I) + s) / (1 + s) * pi / 2), s = 0.008, beta_i = 1 - abar_i / abar_{i-1}
-clipped to <= 0.999 (and abar recomputed from the clipped betas). 'linear': Ho et al.'s betas 1e-4 .. 0.02 for
-1000 steps, rescaled by 1000 / I_diff so that a shorter chain still ends near pure noise.
+Schedules: 'cosine' (Nichol & Dhariwal 2021, https://arxiv.org/abs/2102.09672, eq. (17)): abar(t) = f(t) /
+f(0), f(t) = cos^2(((t / I) + s) / (1 + s) * pi / 2), s = 0.008, beta_i = 1 - abar_i / abar_{i-1} clipped to
+<= 0.999 (and abar recomputed from the clipped betas). 'linear': Ho et al.'s betas 1e-4 .. 0.02 for 1000
+steps, rescaled by 1000 / I_diff so that a shorter chain still ends near pure noise.
 
 Samplers: `ddpm_sample` runs eq. (7) for every i. `ddim_sample` is DDIM (Song et al. 2021,
 https://arxiv.org/abs/2010.02502) with eta = 0 on a decreasing subsequence of timesteps,
@@ -23,18 +23,18 @@ https://arxiv.org/abs/2010.02502) with eta = 0 on a decreasing subsequence of ti
     a^(t') = sqrt(abar_t') a0_hat + sqrt(1 - abar_t') eps_hat.
 
 Relation between the two (tested in tests/components/models/test_ddpm.py): with the exact noise predictor of a
-Gaussian data distribution, DDPM (stochastic) and DDIM with eta = 0 on all I_diff steps push N(0, I) to the same
-endpoint distribution, and DDIM's deterministic map equals the probability-flow transport. Eq. (7) with z set to 0
-(the posterior-mean path) is NOT DDIM: in the many-step limit it follows the reverse-SDE drift without noise, whose
-score term is twice DDIM's, so it over-contracts towards the mode.
+Gaussian data distribution, DDPM (stochastic) and DDIM with eta = 0 on all I_diff steps push N(0, I) to the
+same endpoint distribution, and DDIM's deterministic map equals the probability-flow transport. Eq. (7) with z
+set to 0 (the posterior-mean path) is NOT DDIM: in the many-step limit it follows the reverse-SDE drift
+without noise, whose score term is twice DDIM's, so it over-contracts towards the mode.
 
-Clipping (`clip=True`, DiffusionParams.clip_sample): a0_hat = (a^(i) - sqrt(1 - abar_i) eps_hat) / sqrt(abar_i) is
-clamped to [-1, 1] before the step. Eq. (7) is algebraically the posterior mean
-mu = sqrt(abar_{i-1}) beta_i / (1 - abar_i) a0_hat + sqrt(alpha_i) (1 - abar_{i-1}) / (1 - abar_i) a^(i), so the
-clipped DDPM step uses that form with the clamped a0_hat; the clipped DDIM step recomputes eps_hat from the clamped
-a0_hat. Without it, the first steps of the cosine schedule (abar_I ~ 0 after the 0.999 beta clip) multiply any
-error of eps_hat by 1 / sqrt(abar_I), and samples of a network that is not yet near-perfect land on the action box's
-corners.
+Clipping (`clip=True`, DiffusionParams.clip_sample): a0_hat = (a^(i) - sqrt(1 - abar_i) eps_hat) /
+sqrt(abar_i) is clamped to [-1, 1] before the step. Eq. (7) is algebraically the posterior mean mu =
+sqrt(abar_{i-1}) beta_i / (1 - abar_i) a0_hat + sqrt(alpha_i) (1 - abar_{i-1}) / (1 - abar_i) a^(i), so the
+clipped DDPM step uses that form with the clamped a0_hat; the clipped DDIM step recomputes eps_hat from the
+clamped a0_hat. Without it, the first steps of the cosine schedule (abar_I ~ 0 after the 0.999 beta clip)
+multiply any error of eps_hat by 1 / sqrt(abar_I), and samples of a network that is not yet near-perfect land
+on the action box's corners.
 
 Randomness comes only from the torch.Generator arguments (on the same device as the tensors).
 Shapes: B batch, (B, ...) any action shape, typically (B, T_pred, 2).
@@ -96,7 +96,7 @@ class DiffusionSchedule:
 
 
 def cosine_alpha_bar(t: torch.Tensor, I_diff: int, s: float = 0.008) -> torch.Tensor:
-    """Closed-form cosine abar at continuous step t in [0, I_diff]: f(t) / f(0), f(t) = cos^2(((t/I)+s)/(1+s) pi/2)."""
+    """Closed-form cosine abar(t) = f(t) / f(0), f(t) = cos^2(((t/I)+s)/(1+s) pi/2), t in [0, I_diff]."""
 
     def f(u: torch.Tensor) -> torch.Tensor:
         return torch.cos((u / I_diff + s) / (1 + s) * math.pi / 2) ** 2
@@ -184,7 +184,7 @@ def reverse_step(
     z: torch.Tensor | None,
     clip: bool = False,
 ) -> torch.Tensor:
-    """Eq. (7) `eq:reverse`: a^(i-1) = (a^(i) - (1-alpha_i)/sqrt(1-abar_i) eps_hat) / sqrt(alpha_i) + sigma_i z.
+    """Eq. (7) `eq:reverse`: a^(i-1) = (a^(i) - (1-alpha_i)/sqrt(1-abar_i) eps_hat)/sqrt(alpha_i) + sigma_i z.
 
     Args:
         a_t: (B, ...) a^(i).
@@ -199,10 +199,12 @@ def reverse_step(
     """
     alpha, ab = float(sched.alphas[t]), float(sched.alpha_bar[t])
     if clip:
-        # DEVIATION [P] eq:reverse: a0_hat clipped to the action box as in Chi et al.'s scheduler (clip_sample).
+        # DEVIATION [P] eq:reverse: a0_hat clipped to the action box, as Chi et al.'s scheduler does.
         ab_prev, beta = float(sched.alpha_bar_prev[t]), float(sched.betas[t])
         a0_hat = ((a_t - math.sqrt(1 - ab) * eps_hat) / math.sqrt(ab)).clamp(-1.0, 1.0)
-        mean = math.sqrt(ab_prev) * beta / (1 - ab) * a0_hat + math.sqrt(alpha) * (1 - ab_prev) / (1 - ab) * a_t
+        mean = (
+            math.sqrt(ab_prev) * beta / (1 - ab) * a0_hat + math.sqrt(alpha) * (1 - ab_prev) / (1 - ab) * a_t
+        )
     else:
         mean = (a_t - (1 - alpha) / math.sqrt(1 - ab) * eps_hat) / math.sqrt(alpha)
     if z is None or t == 0:

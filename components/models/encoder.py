@@ -79,7 +79,9 @@ class MapEncoder(nn.Module):
         generator: torch.Generator for the FAVOR+ features.
     """
 
-    def __init__(self, p: EncoderParams, T_obs: int, S: int, generator: torch.Generator | None = None) -> None:
+    def __init__(
+        self, p: EncoderParams, T_obs: int, S: int, generator: torch.Generator | None = None
+    ) -> None:
         super().__init__()
         blocks: list[nn.Module] = []
         c_in, side = 4 * T_obs, S
@@ -116,7 +118,9 @@ class TargetEncoder(nn.Module):
         generator: torch.Generator for FAVOR+ features (used only when target_attention is 'favor').
     """
 
-    def __init__(self, p: EncoderParams, T_obs: int, F: int, generator: torch.Generator | None = None) -> None:
+    def __init__(
+        self, p: EncoderParams, T_obs: int, F: int, generator: torch.Generator | None = None
+    ) -> None:
         super().__init__()
         d = p.d_target
         self.mlp = nn.Sequential(nn.Linear(F, d), nn.Mish(), nn.Linear(d, d))
@@ -163,7 +167,7 @@ class ObservationEncoder(nn.Module):
         self.target = TargetEncoder(p, T_obs, F, generator)
 
     def check_obs(self, map_: torch.Tensor, targets: torch.Tensor, target_mask: torch.Tensor) -> None:
-        """Raise ValueError/TypeError unless the observation has the shapes and dtypes this encoder was built for."""
+        """Raise ValueError/TypeError unless the observation has the shapes and dtypes built for."""
         B = map_.shape[0] if map_.ndim > 0 else -1
         want = {
             "map": (map_, (B, self.T_obs, 4, self.S, self.S)),

@@ -69,7 +69,7 @@ def draw_orthogonal_features(
     for _ in range(math.ceil(m / d_h)):
         G = torch.randn(d_h, d_h, generator=generator, device=device)
         Q, R = torch.linalg.qr(G)
-        # Signs of diag(R) make Q Haar-distributed; plain QR output is biased (Mezzadri 2007, arXiv:math-ph/0609050).
+        # Signs of diag(R) make Q Haar-distributed; plain QR is biased (Mezzadri 2007, arXiv:math-ph/0609050).
         Q = Q * torch.sgn(torch.diagonal(R))[None, :]
         blocks.append(Q.T)
     W = torch.cat(blocks, dim=0)[:m]
@@ -110,7 +110,9 @@ def positive_features(
 
 def _check_qkv(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, key_mask: torch.Tensor | None) -> None:
     if q.ndim != 4 or k.ndim != 4 or v.ndim != 4:
-        raise ValueError(f"q, k, v must be (B, H, N, d_h), got {tuple(q.shape)}, {tuple(k.shape)}, {tuple(v.shape)}")
+        raise ValueError(
+            f"q, k, v must be (B, H, N, d_h), got {tuple(q.shape)}, {tuple(k.shape)}, {tuple(v.shape)}"
+        )
     if k.shape[:3] != v.shape[:3] or q.shape[:2] != k.shape[:2] or q.shape[-1] != k.shape[-1]:
         raise ValueError(
             f"incompatible q {tuple(q.shape)}, k {tuple(k.shape)}, v {tuple(v.shape)}: need (B, H, N, d_h), "

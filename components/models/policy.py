@@ -5,13 +5,14 @@
 
 phi_E is a learned embedding table (K x d_e). The noise predictor eps_theta(a^(i), i, c) is the 1-D U-Net of
 `components/models/unet.py`; training and sampling use eq. (5)-(7) from `components/models/ddpm.py`. With
-`conditioned=False` there is no phi_E and c = phi_W(o): the MATT-Diff baseline [P], trained as its own checkpoint.
+`conditioned=False` there is no phi_E and c = phi_W(o): the MATT-Diff baseline [P], trained as its own
+checkpoint.
 
-Actions are scaled to [-1, 1] per channel from the robot's limits (v in [0, v_max] px/s, omega in
-[-omega_max, omega_max] rad/s) by `normalize_actions` and mapped back by `unnormalize_actions`; every caller
-uses these two functions. With DiffusionParams.clip_sample the samplers clip their a^(0) estimate in every step
-(Chi et al.); the final sample is clipped to [-1, 1] before unnormalizing either way, so actions always lie in
-the action box [R].
+Actions are scaled to [-1, 1] per channel from the robot's limits (v in [0, v_max] px/s, omega in [-omega_max,
+omega_max] rad/s) by `normalize_actions` and mapped back by `unnormalize_actions`; every caller uses these two
+functions. With DiffusionParams.clip_sample the samplers clip their a^(0) estimate in every step (Chi et al.);
+the final sample is clipped to [-1, 1] before unnormalizing either way, so actions always lie in the action
+box [R].
 """
 
 from __future__ import annotations
@@ -83,9 +84,9 @@ def unnormalize_actions(a: ArrayT, robot: RobotParams) -> ArrayT:
 def init_parameters_(module: nn.Module, generator: torch.Generator | None = None) -> None:
     """Re-initialize every parameter of `module` in place from `generator` (seeded construction).
 
-    Linear and conv layers follow PyTorch's default (Kaiming-uniform with a = sqrt(5), bias U(+-1/sqrt(fan_in)));
-    embeddings N(0, 1); norm layers weight 1, bias 0; any other parameter (positional and time embeddings,
-    the null token) N(0, 0.02^2).
+    Linear and conv layers follow PyTorch's default (Kaiming-uniform with a = sqrt(5), bias
+    U(+-1/sqrt(fan_in))); embeddings N(0, 1); norm layers weight 1, bias 0; any other parameter (positional
+    and time embeddings, the null token) N(0, 0.02^2).
     """
     for mod in module.modules():
         direct = dict(mod.named_parameters(recurse=False))
@@ -172,7 +173,7 @@ class ExpertConditionedPolicy(nn.Module):
         return obs["map"].to(dev), obs["targets"].to(dev), obs["target_mask"].to(dev)
 
     def features(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """Eq. (3) `eq:feature_concat`: phi_W(o) (B, d) from map, targets, target_mask (see class docstring)."""
+        """Eq. (3) `eq:feature_concat`: phi_W(o) (B, d) from map, targets, target_mask (class docstring)."""
         return self.encoder(*self._obs(obs))
 
     def _experts(self, k: int | torch.Tensor | None, B: int) -> torch.Tensor | None:
@@ -186,20 +187,24 @@ class ExpertConditionedPolicy(nn.Module):
         if k.ndim == 0:
             k = k.expand(B)
         if k.shape != (B,) or k.dtype not in (torch.int64, torch.int32):
-            raise ValueError(f"expert index must be an int or an int64 tensor of shape ({B},), got {k.dtype} {k.shape}")
+            raise ValueError(
+                f"expert index must be an int or an int64 tensor of shape ({B},), got {k.dtype} {k.shape}"
+            )
         if bool(((k < 0) | (k >= self.K)).any()):
             raise ValueError(f"expert index must lie in {{0, ..., {self.K - 1}}}, got {k.tolist()}")
         return k.long()
 
     def condition(self, phi: torch.Tensor, k: int | torch.Tensor | None) -> torch.Tensor:
-        """Eq. (4) `eq:c_n`: c = [phi_W(o), phi_E(k)] (B, d + d_e); MATT-Diff: c = phi_W(o) (B, d), k = None."""
+        """Eq. (4) `eq:c_n`: c = [phi_W(o), phi_E(k)] (B, d + d_e); MATT-Diff: c = phi_W(o) (B, d), k None."""
         k = self._experts(k, phi.shape[0])
         if k is None:
             return phi
         return torch.cat([phi, self.expert_embedding(k)], dim=-1)
 
-    def compute_loss(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
-        """Eq. (6) `eq:diffusion_loss` on one batch (keys and shapes in the class docstring); the batch is not mutated.
+    def compute_loss(
+        self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """Eq. (6) `eq:diffusion_loss` on one batch (keys and shapes in the class docstring), not mutated.
 
         Args:
             batch: map, targets, target_mask, actions (raw), expert (ignored when unconditioned).
@@ -214,7 +219,10 @@ class ExpertConditionedPolicy(nn.Module):
         phi = self.features(batch)
         actions = batch["actions"].to(self.device)
         if tuple(actions.shape) != (phi.shape[0], self.T_pred, ACTION_DIM):
-            raise ValueError(f"actions must be (B, T_pred, 2) = {(phi.shape[0], self.T_pred, 2)}, got {tuple(actions.shape)}")
+            raise ValueError(
+                f"actions must be (B, T_pred, 2) = {(phi.shape[0], self.T_pred, 2)}, "
+                f"got {tuple(actions.shape)}"
+            )
         c = self.condition(phi, batch["expert"] if self.conditioned else None)
         a0 = normalize_actions(actions.float(), self.robot)
         return diffusion_loss(lambda a, t: self.unet(a, t, c), a0, self.schedule, generator)
@@ -228,7 +236,7 @@ class ExpertConditionedPolicy(nn.Module):
         sampler: Literal["ddpm", "ddim"] | None = None,
         ddim_steps: int | None = None,
     ) -> torch.Tensor:
-        """Generate raw actions from precomputed features phi (B, d) (so a selector and the policy share one encode).
+        """Raw actions from precomputed features phi (B, d), so a selector and the policy share one encode.
 
         Args:
             phi: (B, d) features from `features`.
@@ -251,7 +259,9 @@ class ExpertConditionedPolicy(nn.Module):
             a0 = ddpm_sample(eps, shape, self.schedule, generator, self.device, self.p.diffusion.clip_sample)
         elif sampler == "ddim":
             n = ddim_steps or self.p.diffusion.ddim_steps
-            a0 = ddim_sample(eps, shape, self.schedule, n, generator, self.device, self.p.diffusion.clip_sample)
+            a0 = ddim_sample(
+                eps, shape, self.schedule, n, generator, self.device, self.p.diffusion.clip_sample
+            )
         else:
             raise ValueError(f"sampler must be 'ddpm' or 'ddim', got {sampler!r}")
         return unnormalize_actions(a0.clamp(-1.0, 1.0), self.robot)
@@ -265,7 +275,7 @@ class ExpertConditionedPolicy(nn.Module):
         sampler: Literal["ddpm", "ddim"] | None = None,
         ddim_steps: int | None = None,
     ) -> torch.Tensor:
-        """Encode obs with eq. (3), condition with eq. (4), denoise with eq. (7) or DDIM -> (B, T_pred, 2) raw actions.
+        """Encode (eq. (3)), condition (eq. (4)), denoise (eq. (7) or DDIM) -> (B, T_pred, 2) raw actions.
 
         Args and return as in `sample_from_features`, with obs holding map, targets, target_mask.
         """

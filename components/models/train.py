@@ -7,9 +7,9 @@ Generators seeded by `TrainParams.seed`: one (CPU) for the initial weights and F
 the batch order, one (on the training device) for diffusion steps and noise, one (CPU) for FAVOR+ redraws.
 
 A checkpoint folder holds `model.pt` (a dict {"ema": state_dict, "raw": state_dict} of tensors only, loadable
-with `torch.load(weights_only=True)`), `config.json` (the params slices as JSON and the input shapes, enough to
-rebuild the network) and `loss_curve.json`. Files are written under a temporary name and moved into place with
-`os.replace`, so a folder never holds a half-written file.
+with `torch.load(weights_only=True)`), `config.json` (the params slices as JSON and the input shapes, enough
+to rebuild the network) and `loss_curve.json`. Files are written under a temporary name and moved into place
+with `os.replace`, so a folder never holds a half-written file.
 """
 
 from __future__ import annotations
@@ -71,7 +71,9 @@ class TrainResult:
     """Training loss of every optimizer step."""
 
 
-def policy_from_config(config: dict[str, Any], generator: torch.Generator | None = None) -> ExpertConditionedPolicy:
+def policy_from_config(
+    config: dict[str, Any], generator: torch.Generator | None = None
+) -> ExpertConditionedPolicy:
     """Build an (untrained) policy from a checkpoint config (see `TrainResult.config`)."""
     if config.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"checkpoint format_version {config.get('format_version')} != {FORMAT_VERSION}")
@@ -98,11 +100,15 @@ def _input_shapes(dataset: Dataset) -> tuple[int, int, int]:
         raise ValueError(f"dataset items must be dicts with keys {BATCH_KEYS}; item 0 lacks {missing}")
     map_shape, tgt_shape = tuple(item["map"].shape), tuple(item["targets"].shape)
     if len(map_shape) != 4 or map_shape[1] != 4 or map_shape[2] != map_shape[3] or len(tgt_shape) != 3:
-        raise ValueError(f"items need map (T_obs, 4, S, S) and targets (T_obs, J, F), got {map_shape}, {tgt_shape}")
+        raise ValueError(
+            f"items need map (T_obs, 4, S, S) and targets (T_obs, J, F), got {map_shape}, {tgt_shape}"
+        )
     return map_shape[-1], tgt_shape[1], tgt_shape[2]
 
 
-def _batches(dataset: Dataset, batch_size: int, generator: torch.Generator) -> Iterator[dict[str, torch.Tensor]]:
+def _batches(
+    dataset: Dataset, batch_size: int, generator: torch.Generator
+) -> Iterator[dict[str, torch.Tensor]]:
     """Endless shuffled mini-batches (a fresh seeded permutation per epoch)."""
     sampler = RandomSampler(dataset, generator=generator)
     loader = DataLoader(dataset, batch_size=batch_size, sampler=sampler, drop_last=len(dataset) >= batch_size)
@@ -143,7 +149,8 @@ def train_policy(
 
     Args:
         dataset: items are dicts (unbatched) with map (T_obs, 4, S, S), targets (T_obs, J, F),
-            target_mask (T_obs, J) bool, actions (T_pred, 2) raw (v px/s, omega rad/s), expert () int in {0, 1, 2}.
+            target_mask (T_obs, J) bool, actions (T_pred, 2) raw (v px/s, omega rad/s),
+            expert () int in {0, 1, 2}.
         p: model params (encoder, policy, diffusion, train).
         horizons: T_obs and T_pred must match the items.
         robot: action limits for the [-1, 1] scaling.
@@ -227,7 +234,9 @@ def save_checkpoint(result: TrainResult, folder: str | os.PathLike[str]) -> Path
     folder.mkdir(parents=True, exist_ok=True)
     weights = {"ema": result.ema_state, "raw": result.state}
     _atomic_write(folder / WEIGHTS_FILE, lambda f: torch.save(weights, f))
-    _atomic_write(folder / CONFIG_FILE, lambda f: f.write_text(json.dumps(result.config, indent=2, sort_keys=True)))
+    _atomic_write(
+        folder / CONFIG_FILE, lambda f: f.write_text(json.dumps(result.config, indent=2, sort_keys=True))
+    )
     _atomic_write(folder / LOSS_FILE, lambda f: f.write_text(json.dumps(result.losses)))
     return folder
 
@@ -235,7 +244,7 @@ def save_checkpoint(result: TrainResult, folder: str | os.PathLike[str]) -> Path
 def load_policy(
     folder: str | os.PathLike[str], device: torch.device | str = "cpu", ema: bool = True
 ) -> ExpertConditionedPolicy:
-    """Rebuild a policy from its checkpoint folder alone (config.json + model.pt, weights_only=True), in eval mode.
+    """Rebuild a policy in eval mode from its folder alone (config.json + model.pt, weights_only=True).
 
     Args:
         folder: a folder written by `save_checkpoint`.
@@ -260,9 +269,7 @@ def load_policy(
 
 
 @torch.no_grad()
-def extract_features(
-    policy: ExpertConditionedPolicy, dataset: Dataset, batch_size: int = 256
-) -> np.ndarray:
+def extract_features(policy: ExpertConditionedPolicy, dataset: Dataset, batch_size: int = 256) -> np.ndarray:
     """Frozen features phi_W(o) of eq. (3) for every item, in dataset order.
 
     Args:

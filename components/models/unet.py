@@ -1,15 +1,17 @@
-"""1-D temporal U-Net noise predictor epsilon_theta(a^(i), i, c) of eq. (6) `eq:diffusion_loss` and eq. (7) `eq:reverse`.
+"""1-D temporal U-Net eps_theta(a^(i), i, c) of eq. (6) `eq:diffusion_loss` and eq. (7) `eq:reverse`.
 
-The architecture follows the idea of Chi et al.'s ConditionalUnet1D (Diffusion Policy, https://arxiv.org/abs/2303.04137),
-written here from the description: the action sequence is a 1-D signal over T_pred steps with 2 channels
-(v, omega); each level has two residual blocks of Conv1d-GroupNorm-Mish whose hidden activations are modulated by
-FiLM (Perez et al. 2018, https://arxiv.org/abs/1709.07871): a per-channel scale and bias computed from the condition
+The architecture follows the idea of Chi et al.'s ConditionalUnet1D (Diffusion Policy,
+https://arxiv.org/abs/2303.04137), written here from the description: the action sequence is a 1-D signal over
+T_pred steps with 2 channels (v, omega); each level has two residual blocks of Conv1d-GroupNorm-Mish whose
+hidden activations are modulated by FiLM (Perez et al. 2018, https://arxiv.org/abs/1709.07871): a per-channel
+scale and bias computed from the condition
 
-    cond = [MLP(sinusoidal(i)), c],   c = [phi_W(o), phi_E(k)] of eq. (4) `eq:c_n` (or phi_W(o) alone for MATT-Diff).
+    cond = [MLP(sinusoidal(i)), c],  c = [phi_W(o), phi_E(k)] of eq. (4) `eq:c_n` (phi_W(o) for MATT-Diff).
 
-Levels halve the time axis (stride-2 conv) except the last; the decoder mirrors them: a transposed conv doubles
-the length, the encoder's activation of that level is concatenated (skip), and two residual FiLM blocks follow. With L = len(unet_channels) levels, T_pred must be divisible by 2^(L-1) (T_pred = 16 with
-L <= 5).
+Levels halve the time axis (stride-2 conv) except the last; the decoder mirrors them: a transposed conv
+doubles the length, the encoder's activation of that level is concatenated (skip), and two residual FiLM
+blocks follow. With L = len(unet_channels) levels, T_pred must be divisible by 2^(L-1) (T_pred = 16 with L <=
+5).
 
 Shapes: B batch, T = T_pred, C channels, D_c = condition size.
 """
@@ -126,9 +128,7 @@ class ConditionalUnet1D(nn.Module):
                 )
             )
         c_mid = channels[-1]
-        self.mid = nn.ModuleList(
-            [_ResidualFiLMBlock(c_mid, c_mid, d_cond, kernel_size) for _ in range(2)]
-        )
+        self.mid = nn.ModuleList([_ResidualFiLMBlock(c_mid, c_mid, d_cond, kernel_size) for _ in range(2)])
         self.up = nn.ModuleList()
         rev = channels[::-1]
         for c_deep, c_out in zip(rev[:-1], rev[1:], strict=True):
@@ -158,7 +158,9 @@ class ConditionalUnet1D(nn.Module):
         """
         B = a.shape[0]
         if a.shape[1:] != (self.T_pred, self.action_dim):
-            raise ValueError(f"a must be (B, T_pred, A) = (B, {self.T_pred}, {self.action_dim}), got {tuple(a.shape)}")
+            raise ValueError(
+                f"a must be (B, T_pred, A) = (B, {self.T_pred}, {self.action_dim}), got {tuple(a.shape)}"
+            )
         if i.shape != (B,) or c.shape != (B, self.global_cond_dim):
             raise ValueError(
                 f"i must be (B,) and c (B, {self.global_cond_dim}) with B = {B}, "

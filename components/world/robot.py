@@ -35,7 +35,6 @@ from params.world import RobotParams
 
 __all__ = [
     "clip_action",
-    "footprint_cells",
     "footprint_free",
     "footprint_free_cells",
     "integrate",
@@ -88,6 +87,21 @@ def clip_action(action: np.ndarray, p: RobotParams) -> np.ndarray:
     return np.array([min(max(action[0], 0.0), p.v_max), min(max(action[1], -p.omega_max), p.omega_max)])
 
 
+def _check_tau(tau: float) -> None:
+    if not (math.isfinite(tau) and tau >= 0.0):
+        raise ValueError(f"tau must be finite and >= 0 s, got {tau}")
+
+
+def _arc(pose: np.ndarray, v: float, omega: float, s: np.ndarray) -> np.ndarray:
+    """Positions (n, 2) px after times s (n,) s > 0 on the arc of the module docstring (no checks)."""
+    half = 0.5 * omega * s
+    sinc = np.ones_like(half)
+    np.divide(np.sin(half), half, out=sinc, where=half != 0.0)
+    arc = v * s * sinc
+    mid = pose[2] + half
+    return np.stack([pose[0] + arc * np.cos(mid), pose[1] + arc * np.sin(mid)], axis=1)
+
+
 def integrate(pose: np.ndarray, action: np.ndarray, tau: float) -> np.ndarray:
     """Exact SE(2) unicycle integration of a constant action over tau (robot dynamics f of section III-A).
 
@@ -106,14 +120,9 @@ def integrate(pose: np.ndarray, action: np.ndarray, tau: float) -> np.ndarray:
     """
     pose = _check_pose(pose)
     v, omega = _check_action(action)
-    if not (math.isfinite(tau) and tau >= 0.0):
-        raise ValueError(f"tau must be finite and >= 0 s, got {tau}")
-    half = 0.5 * omega * tau
-    arc = v * tau * (math.sin(half) / half if half != 0.0 else 1.0)
-    mid = pose[2] + half
-    return np.array(
-        [pose[0] + arc * math.cos(mid), pose[1] + arc * math.sin(mid), float(wrap_angle(pose[2] + 2 * half))]
-    )
+    _check_tau(tau)
+    xy = _arc(pose, v, omega, np.array([tau]))[0]
+    return np.array([xy[0], xy[1], float(wrap_angle(pose[2] + omega * tau))])
 
 
 def swept_positions(pose: np.ndarray, action: np.ndarray, tau: float, spacing_px: float = 1.0) -> np.ndarray:
@@ -126,39 +135,18 @@ def swept_positions(pose: np.ndarray, action: np.ndarray, tau: float, spacing_px
         spacing_px: largest arc length between consecutive positions, px, > 0.
 
     Returns:
-        (n, 2) float64 positions (x px, y px), n >= 1; row -1 is the end point of `integrate`.
+        (n, 2) float64 positions (x px, y px), n >= 1; row -1 equals the position of `integrate` exactly.
 
     Raises:
         ValueError: on malformed inputs or a non-positive spacing.
     """
     pose = _check_pose(pose)
     v, omega = _check_action(action)
+    _check_tau(tau)
     if not spacing_px > 0.0:
         raise ValueError(f"spacing_px must be > 0 px, got {spacing_px}")
-    if not (math.isfinite(tau) and tau >= 0.0):
-        raise ValueError(f"tau must be finite and >= 0 s, got {tau}")
     n = max(1, math.ceil(abs(v) * tau / spacing_px))
-    s = tau * np.arange(1, n + 1) / n  # (n,) s
-    half = 0.5 * omega * s
-    arc = v * s * np.sinc(half / math.pi)  # np.sinc(x) = sin(pi x) / (pi x)
-    mid = pose[2] + half
-    return np.stack([pose[0] + arc * np.cos(mid), pose[1] + arc * np.sin(mid)], axis=1)
-
-
-def footprint_cells(x: float, y: float, size: int) -> tuple[slice, slice]:
-    """Row and column slices of the size x size footprint at (x, y) (may extend past the map).
-
-    Args:
-        x: position, px (column axis).
-        y: position, px (row axis).
-        size: footprint side, cells, >= 1.
-
-    Returns:
-        (rows, cols) slices; rows floor(y) - (size - 1) // 2 .. floor(y) + size // 2, columns likewise.
-    """
-    c = math.floor(x) - (size - 1) // 2
-    r = math.floor(y) - (size - 1) // 2
-    return slice(r, r + size), slice(c, c + size)
+    return _arc(pose, v, omega, tau * (np.arange(1, n + 1) / n))  # the last time is tau exactly
 
 
 def footprint_free(free: np.ndarray, x: float | np.ndarray, y: float | np.ndarray, size: int) -> bool:
@@ -238,15 +226,17 @@ def step_robot(
         (pose, moved): the new (3,) pose and whether the translation was accepted. On a rejected move the
         position is unchanged and the heading is the integrated one (see the module docstring).
     """
-    u = clip_action(action, p)
-    new = integrate(pose, u, p.tau)
-    if u[0] == 0.0:
-        return new, True
-    sweep = swept_positions(pose, u, p.tau)
+    v, omega = clip_action(action, p)
+    pose = _check_pose(pose)
+    theta = float(wrap_angle(pose[2] + omega * p.tau))
+    if v == 0.0:
+        return np.array([pose[0], pose[1], theta]), True
+    n = math.ceil(v * p.tau)  # sweep points at most 1 px apart
+    sweep = _arc(pose, v, omega, p.tau * (np.arange(1, n + 1) / n))
     H, W = footprint_ok.shape
     c = np.floor(sweep[:, 0]).astype(np.int64)
     r = np.floor(sweep[:, 1]).astype(np.int64)
     inside = c.min() >= 0 and r.min() >= 0 and c.max() < W and r.max() < H
     if inside and footprint_ok[r, c].all():
-        return new, True
-    return np.array([pose[0], pose[1], new[2]]), False
+        return np.array([sweep[-1, 0], sweep[-1, 1], theta]), True
+    return np.array([pose[0], pose[1], theta]), False

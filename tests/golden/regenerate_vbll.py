@@ -63,7 +63,7 @@ def compute_golden() -> dict[str, Any]:
     heads = fit_vbll_heads(phi, r, k, FIT_PARAMS, seed=3)
     mean, std = predict(heads, phi[:4])
     return {
-        "loss": float(loss),
+        "loss": loss.item(),
         "grad_norm": float(grads.norm()),
         "fit_mean": mean.tolist(),
         "fit_std": std.tolist(),

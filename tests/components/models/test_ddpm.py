@@ -100,7 +100,9 @@ def test_reverse_step_is_eq7_by_hand(t: int) -> None:
 def test_ddim_timesteps() -> None:
     assert ddim_timesteps(100, 100) == list(range(99, -1, -1))
     ts = ddim_timesteps(100, 10)
-    assert len(ts) == 10 and ts[0] == 99 and ts[-1] == 0 and all(a > b for a, b in zip(ts, ts[1:], strict=False))
+    assert (
+        len(ts) == 10 and ts[0] == 99 and ts[-1] == 0 and all(a > b for a, b in zip(ts, ts[1:], strict=False))
+    )
     assert ddim_timesteps(50, 1) == [49]
     with pytest.raises(ValueError, match="ddim steps"):
         ddim_timesteps(10, 11)
@@ -109,10 +111,15 @@ def test_ddim_timesteps() -> None:
 def test_ddim_step_with_true_noise_recovers_a0() -> None:
     sched = make_schedule(100)
     g = torch.Generator().manual_seed(0)
-    a0, eps = torch.randn(4, 8, 2, generator=g, dtype=torch.float64), torch.randn(4, 8, 2, generator=g, dtype=torch.float64)
+    a0, eps = (
+        torch.randn(4, 8, 2, generator=g, dtype=torch.float64),
+        torch.randn(4, 8, 2, generator=g, dtype=torch.float64),
+    )
     at = q_sample(a0, torch.full((4,), 60), eps, sched)
     torch.testing.assert_close(ddim_step(at, eps, 60, None, sched), a0)
-    torch.testing.assert_close(ddim_step(at, eps, 60, 20, sched), q_sample(a0, torch.full((4,), 20), eps, sched))
+    torch.testing.assert_close(
+        ddim_step(at, eps, 60, 20, sched), q_sample(a0, torch.full((4,), 20), eps, sched)
+    )
 
 
 def test_diffusion_loss_is_eq6_with_the_same_draws() -> None:
@@ -179,19 +186,27 @@ def test_clipped_reverse_step_is_eq7_inside_the_box_and_clamps_outside(t: int) -
     sched = make_schedule(20)
     g = torch.Generator().manual_seed(t)
     a0 = 0.5 * torch.rand(3, 8, 2, generator=g, dtype=torch.float64) - 0.25
-    eps, z = torch.randn(3, 8, 2, generator=g, dtype=torch.float64), torch.randn(3, 8, 2, generator=g, dtype=torch.float64)
+    eps, z = (
+        torch.randn(3, 8, 2, generator=g, dtype=torch.float64),
+        torch.randn(3, 8, 2, generator=g, dtype=torch.float64),
+    )
     a_t = q_sample(a0, torch.full((3,), t), eps, sched)
     # a0_hat = a0 lies inside [-1, 1]: the posterior-mean form equals eq. (7)
-    torch.testing.assert_close(reverse_step(a_t, eps, t, sched, z, clip=True), reverse_step(a_t, eps, t, sched, z))
-    torch.testing.assert_close(ddim_step(a_t, eps, t, t - 1, sched, clip=True), ddim_step(a_t, eps, t, t - 1, sched))
+    torch.testing.assert_close(
+        reverse_step(a_t, eps, t, sched, z, clip=True), reverse_step(a_t, eps, t, sched, z)
+    )
+    torch.testing.assert_close(
+        ddim_step(a_t, eps, t, t - 1, sched, clip=True), ddim_step(a_t, eps, t, t - 1, sched)
+    )
     # a0_hat far outside: the clipped step is the posterior mean of the clamped a0_hat, by hand
     far = a0 + 5.0
     a_far = q_sample(far, torch.full((3,), t), eps, sched)
     b = sched.betas.numpy()
     ab, ab_prev, alpha = np.prod(1 - b[: t + 1]), np.prod(1 - b[:t]), 1 - b[t]
-    mean = np.sqrt(ab_prev) * b[t] / (1 - ab) * np.clip(far.numpy(), -1, 1) + np.sqrt(alpha) * (1 - ab_prev) / (
-        1 - ab
-    ) * a_far.numpy()
+    mean = (
+        np.sqrt(ab_prev) * b[t] / (1 - ab) * np.clip(far.numpy(), -1, 1)
+        + np.sqrt(alpha) * (1 - ab_prev) / (1 - ab) * a_far.numpy()
+    )
     want = mean + np.sqrt((1 - ab_prev) / (1 - ab) * b[t]) * z.numpy()
     np.testing.assert_allclose(reverse_step(a_far, eps, t, sched, z, clip=True).numpy(), want, rtol=1e-10)
     assert float(ddim_step(a_far, eps, t, None, sched, clip=True).abs().max()) <= 1.0

@@ -1,4 +1,5 @@
-"""Observation encoder phi_W, eq. (3): output layout, masking of target slots, the null token, both attention kinds.
+"""Observation encoder phi_W, eq. (3): output layout, masking of target slots, the null token, both attention
+kinds.
 
 Cases: features are (B, d_map + d_target) with the map part first; masked slots (even NaN ones) do not change
 the features; an all-masked target set gives finite features that differ from a set with one valid slot; the

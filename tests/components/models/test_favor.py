@@ -1,8 +1,8 @@
 """FAVOR+ against exact softmax attention, key padding masks in numerator and denominator, seeded features.
 
 Cases: the random-feature estimate converges to the softmax kernel (a biased orthogonal draw plateaus, which
-the convergence case catches); attention output within a stated error at m = 256; masked keys and values change
-nothing and a masked call equals the call on the valid keys only (so the denominator is masked too); an
+the convergence case catches); attention output within a stated error at m = 256; masked keys and values
+change nothing and a masked call equals the call on the valid keys only (so the denominator is masked too); an
 all-masked row is zero, not NaN; feature draws are seeded and orthogonal within blocks.
 """
 
@@ -56,11 +56,8 @@ def test_random_feature_kernel_converges() -> None:
 def test_favor_approximates_exact_attention_with_256_features() -> None:
     q, k, v = _qkv(D_H**0.25)
     exact = exact_attention(q, k, v)
-    errs = [
-        float((favor_attention(q, k, v, draw_orthogonal_features(256, D_H, torch.Generator().manual_seed(s))) - exact)
-              .abs().mean())
-        for s in range(4)
-    ]  # fmt: skip
+    feats = [draw_orthogonal_features(256, D_H, torch.Generator().manual_seed(s)) for s in range(4)]
+    errs = [float((favor_attention(q, k, v, W) - exact).abs().mean()) for W in feats]
     assert max(errs) < 0.03  # stated bound: mean abs error < 0.03 at m = 256, |q| = |k| = d_h^(1/4)
     many = favor_attention(q, k, v, draw_orthogonal_features(8192, D_H, torch.Generator().manual_seed(9)))
     assert float((many - exact).abs().mean()) < 0.5 * min(errs)

@@ -1,8 +1,9 @@
-"""Expert-conditioned policy: action scaling, condition eq. (4), batch immutability, sampling contract, golden numbers.
+"""Expert-conditioned policy: action scaling, condition eq. (4), batch immutability, sampling contract, golden
+numbers.
 
-Cases: normalization maps the robot box onto [-1, 1]^2 and round-trips for torch and numpy; c = [phi, phi_E(k)]
-(and c = phi for MATT-Diff); compute_loss leaves its batch untouched; sampling is seeded, in the box, and both
-samplers run; bad expert indices and missing keys raise; the seeded golden numbers of
+Cases: normalization maps the robot box onto [-1, 1]^2 and round-trips for torch and numpy; c = [phi,
+phi_E(k)] (and c = phi for MATT-Diff); compute_loss leaves its batch untouched; sampling is seeded, in the
+box, and both samplers run; bad expert indices and missing keys raise; the seeded golden numbers of
 tests/golden/regenerate_models.py are reproduced (see its docstring for when regenerating is legitimate).
 """
 
@@ -31,7 +32,14 @@ ROBOT = RobotParams(v_max=13.0, omega_max=1.2)
 
 def _policy(conditioned: bool = True, seed: int = 0) -> ExpertConditionedPolicy:
     return ExpertConditionedPolicy(
-        gm.TINY, gm.HORIZONS, gm.ROBOT, gm.S, gm.J, gm.F, conditioned, generator=torch.Generator().manual_seed(seed)
+        gm.TINY,
+        gm.HORIZONS,
+        gm.ROBOT,
+        gm.S,
+        gm.J,
+        gm.F,
+        conditioned,
+        generator=torch.Generator().manual_seed(seed),
     )
 
 
@@ -41,7 +49,12 @@ def _obs(batch: dict[str, torch.Tensor], n: int) -> dict[str, torch.Tensor]:
 
 @pytest.mark.parametrize(
     ("raw", "normalized"),
-    [((0.0, -1.2), (-1.0, -1.0)), ((13.0, 1.2), (1.0, 1.0)), ((6.5, 0.0), (0.0, 0.0)), ((3.25, 0.6), (-0.5, 0.5))],
+    [
+        ((0.0, -1.2), (-1.0, -1.0)),
+        ((13.0, 1.2), (1.0, 1.0)),
+        ((6.5, 0.0), (0.0, 0.0)),
+        ((3.25, 0.6), (-0.5, 0.5)),
+    ],
 )
 def test_normalization_maps_the_box(raw: tuple[float, float], normalized: tuple[float, float]) -> None:
     out = normalize_actions(torch.tensor([raw], dtype=torch.float64), ROBOT)
@@ -51,7 +64,9 @@ def test_normalization_maps_the_box(raw: tuple[float, float], normalized: tuple[
 
 def test_normalization_round_trips() -> None:
     g = torch.Generator().manual_seed(0)
-    a = torch.rand(5, 16, 2, generator=g, dtype=torch.float64) * torch.tensor([13.0, 2.4], dtype=torch.float64)
+    a = torch.rand(5, 16, 2, generator=g, dtype=torch.float64) * torch.tensor(
+        [13.0, 2.4], dtype=torch.float64
+    )
     a[..., 1] -= 1.2
     torch.testing.assert_close(unnormalize_actions(normalize_actions(a, ROBOT), ROBOT), a, rtol=0, atol=1e-12)
     x = np.random.default_rng(0).uniform(-1, 1, size=(7, 2))
@@ -93,7 +108,9 @@ def test_sampling_is_seeded_and_in_the_action_box(sampler: str) -> None:
     policy = _policy().eval()
     obs = _obs(gm.batch_of(gm.SyntheticDemos(3), 3), 3)
     a1 = policy.sample_actions(obs, 1, torch.Generator().manual_seed(5), sampler=sampler)
-    a2 = policy.sample_actions(obs, torch.tensor([1, 1, 1]), torch.Generator().manual_seed(5), sampler=sampler)
+    a2 = policy.sample_actions(
+        obs, torch.tensor([1, 1, 1]), torch.Generator().manual_seed(5), sampler=sampler
+    )
     a3 = policy.sample_actions(obs, 1, torch.Generator().manual_seed(6), sampler=sampler)
     assert a1.shape == (3, gm.T_PRED, 2)
     assert torch.equal(a1, a2) and not torch.equal(a1, a3)
@@ -119,10 +136,11 @@ def test_bad_expert_and_missing_keys_raise() -> None:
 
 
 def test_backward_compatibility_with_golden_numbers() -> None:
-    """Seeded loss, grad norm, noise prediction, short training and sampled actions equal tests/golden/models.json.
+    """Seeded loss, grad norm, noise prediction, short training and sampled actions equal the golden file.
 
     If this fails after a change that was meant to alter these numbers, regenerate with
-    tests/golden/regenerate_models.py (its docstring says when that is legitimate); otherwise find the regression.
+    tests/golden/regenerate_models.py (its docstring says when that is legitimate); otherwise find the
+    regression.
     """
     want = json.loads((_GOLDEN / "models.json").read_text())
     got = gm.compute_golden()

@@ -1,10 +1,10 @@
 """Training loop, checkpoints and feature extraction.
 
-Cases: on synthetic demonstrations whose actions depend on k and on the observation, a tiny policy's loss drops
-below half its start within 500 steps and samples for different k on one observation differ far more than samples
-for one k; training is seeded; checkpoints round-trip with atol = 0, load with torch.load(weights_only=True), and
-missing or mismatched files raise CheckpointError naming the folder; extract_features equals the policy's own
-features; a non-finite loss raises.
+Cases: on synthetic demonstrations whose actions depend on k and on the observation, a tiny policy's loss
+drops below half its start within 500 steps and samples for different k on one observation differ far more
+than samples for one k; training is seeded; checkpoints round-trip with atol = 0, load with
+torch.load(weights_only=True), and missing or mismatched files raise CheckpointError naming the folder;
+extract_features equals the policy's own features; a non-finite loss raises.
 """
 
 from __future__ import annotations
@@ -55,8 +55,8 @@ def test_policy_learns_expert_dependent_actions(trained: TrainResult, tmp_path: 
     data = gm.SyntheticDemos(6, seed=7)
     obs = {key: value[:1].expand(24, *value.shape[1:]) for key, value in gm.batch_of(data, 1).items()}
     obs = {key: obs[key] for key in ("map", "targets", "target_mask")}
-    # The synthetic v depends on k only (0.9, 0.2, 0.5 v_max = 0.8, -0.6, 0.0 normalized); omega also depends on the
-    # observation, which a 300-step tiny model fits only partly in 500 steps, so the separation is measured on v.
+    # The synthetic v depends on k only (0.9, 0.2, 0.5 v_max = 0.8, -0.6, 0.0 normalized); omega also depends
+    # on the observation, which the tiny model fits only partly in 500 steps: the separation is measured on v.
     v = [
         normalize_actions(policy.sample_actions(obs, k, torch.Generator().manual_seed(k)), gm.ROBOT)[..., 0]
         for k in range(3)
@@ -76,7 +76,11 @@ def test_training_is_seeded() -> None:
     other = _params(4).model_copy(update={"train": _params(4).train.model_copy(update={"seed": 1})})
     r3 = train_policy(data, other, gm.HORIZONS, gm.ROBOT, conditioned=False)
     assert r3.losses != r1.losses
-    assert r1.config["conditioned"] is False and (r1.config["S"], r1.config["J"], r1.config["F"]) == (16, 3, 7)
+    assert r1.config["conditioned"] is False and (r1.config["S"], r1.config["J"], r1.config["F"]) == (
+        16,
+        3,
+        7,
+    )
     assert not any(k.startswith("expert_embedding") for k in r1.state)
 
 

@@ -1,4 +1,5 @@
-"""1-D temporal U-Net: shapes for T_pred = 16 at 1-3 levels, FiLM conditioning acts, sinusoidal embedding formula.
+"""1-D temporal U-Net: shapes for T_pred = 16 at 1-3 levels, FiLM conditioning acts, sinusoidal embedding
+formula.
 
 Cases: output shape equals input shape for every level count that divides T_pred; the condition and the
 diffusion step both change the output (FiLM is wired); the step embedding equals its formula computed in a

@@ -1,0 +1,55 @@
+"""The method registry: every row of Tables I-III, unique keys, and the lambda wiring."""
+
+import pytest
+
+from components.evaluation.registry import MethodSpec, all_methods, lambda_key, table_i, table_iii
+from params.evaluation import EvaluationParams
+
+PAPER_TABLE_I = ["Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule", "MATT-Diff", "DDPM-Track",
+                 "DDPM-Reacq", "DDPM-Explore", "DDPM-Random", "DDPM-MoE Selection", "DDPM-MLP Regression",
+                 "DDPM-MC Dropout", "DDPM-Neuralbandit", "VBLL"]
+
+
+def test_table_i_has_the_papers_rows_in_order():
+    assert [s.name for s in table_i(1.0)] == PAPER_TABLE_I
+
+
+def test_every_method_once_with_table_ii_and_iii():
+    specs = all_methods(EvaluationParams(lambdas=(0.0, 0.1, 1.0, 3.0)))
+    keys = [s.key for s in specs]
+    assert len(keys) == len(set(keys)) == 15 + 2 + 4
+    assert {"eval_vbll_ucb", "eval_vbll_ts", "eval_vbll_lam_0", "eval_vbll_lam_0p1", "eval_vbll_lam_3"} <= {
+        s.asset_name for s in specs}
+
+
+def test_only_uncertainty_aware_rows_read_evaluation_lam():
+    readers = {s.name for s in all_methods(EvaluationParams()) if s.reads_lam}
+    assert readers == {"VBLL-rule", "DDPM-MC Dropout", "DDPM-Neuralbandit", "VBLL", "VBLL-UCB"}
+
+
+def test_table_iii_lambdas_are_fixed_per_row():
+    specs = table_iii((0.0, 0.1, 3.0))
+    assert [(s.rule, s.lam, s.reads_lam) for s in specs] == [("greedy", 0.0, False), ("lcb", 0.1, False),
+                                                             ("lcb", 3.0, False)]
+
+
+def test_dependencies_follow_the_chooser():
+    by = {s.name: s for s in all_methods(EvaluationParams())}
+    assert by["Explore-rule"].selector_asset is None and not by["Explore-rule"].uses_conditioned_policy
+    assert by["VBLL-rule"].uses_conditioned_policy and by["VBLL-rule"].selector_asset == "vbll_heads"
+    assert by["MATT-Diff"].uses_mattdiff and not by["MATT-Diff"].uses_conditioned_policy
+    assert by["DDPM-Random"].uses_conditioned_policy and by["DDPM-Random"].selector_asset is None
+
+
+@pytest.mark.parametrize(("lam", "key"), [(0.0, "0"), (0.1, "0p1"), (3.0, "3"), (2.5, "2p5")])
+def test_lambda_keys(lam, key):
+    assert lambda_key(lam) == key
+
+
+def test_bad_specs_are_refused():
+    with pytest.raises(ValueError, match="fixed_k"):
+        MethodSpec("x", "x", "rule", "fixed")
+    with pytest.raises(ValueError, match="needs lam"):
+        MethodSpec("x", "x", "learned", "vbll", rule="lcb")
+    with pytest.raises(ValueError, match="snake_case"):
+        MethodSpec("x", "Bad-Key", "rule", "random")

@@ -1,0 +1,104 @@
+"""Tests of components/selectors/rules.py: eq. (16)-(17) and Greedy, UCB, TS by hand-made tables."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import integrate, stats
+
+from components.selectors.rules import RULES, lcb_score, rule_scores, select
+
+# Three contexts, three experts. Row 0: expert 0 best on average but very uncertain. Row 1: a tie in
+# mean broken by the width. Row 2: expert 2 best on every score.
+MEAN = np.array([[-10.0, -11.0, -12.0], [-15.0, -15.0, -16.0], [-20.0, -19.0, -14.0]])
+STD = np.array([[3.0, 0.5, 0.1], [2.0, 1.0, 0.1], [0.5, 0.5, 0.5]])
+
+
+@pytest.mark.parametrize(
+    "rule, lam, expected",
+    [
+        ("greedy", 1.0, [0, 0, 2]),  # argmax mean; the tie in row 1 goes to the lower index
+        ("lcb", 1.0, [1, 1, 2]),  # mean - std: [-13, -11.5, -12.1], [-17, -16, -16.1], [., ., -14.5]
+        ("lcb", 0.0, [0, 0, 2]),  # lambda = 0 is greedy
+        ("lcb", 3.0, [2, 2, 2]),  # [-19, -12.5, -12.3], [-21, -18, -16.3]
+        ("ucb", 1.0, [0, 0, 2]),  # mean + std: [-7, -10.5, -11.9], [-13, -14, -15.9]
+        ("ucb", 0.1, [0, 0, 2]),
+    ],
+)
+def test_rules_choose_as_their_formulas_say(rule: str, lam: float, expected: list[int]) -> None:
+    k = select(rule, MEAN, STD, lam)
+    assert k.dtype == np.int64
+    np.testing.assert_array_equal(k, expected)
+
+
+@pytest.mark.parametrize("lam", [0.0, 0.5, 2.0])
+def test_lcb_score_is_eq_16(lam: float) -> None:
+    np.testing.assert_array_equal(lcb_score(MEAN, STD, lam), MEAN - lam * STD)
+    np.testing.assert_array_equal(select("lcb", MEAN, STD, lam), np.argmax(MEAN - lam * STD, axis=1))
+
+
+def test_thompson_sampling_is_seed_reproducible() -> None:
+    a = select("ts", MEAN, STD, 1.0, np.random.default_rng(7))
+    b = select("ts", MEAN, STD, 1.0, np.random.default_rng(7))
+    np.testing.assert_array_equal(a, b)
+    many = [select("ts", MEAN, STD, 1.0, np.random.default_rng(s)) for s in range(50)]
+    assert len({tuple(x) for x in many}) > 1
+
+
+def _win_probabilities(mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """P(draw k is the largest) for independent Gaussians: int pdf_k(x) prod_{j != k} cdf_j(x) dx."""
+
+    def integrand(x: float, k: int) -> float:
+        others = [stats.norm.cdf(x, mean[j], std[j]) for j in range(len(mean)) if j != k]
+        return stats.norm.pdf(x, mean[k], std[k]) * np.prod(others)
+
+    lo, hi = (mean - 12 * std).min(), (mean + 12 * std).max()
+    return np.array(
+        [
+            integrate.quad(integrand, lo, hi, args=(k,), points=list(mean), limit=200)[0]
+            for k in range(len(mean))
+        ]
+    )
+
+
+@pytest.mark.parametrize("row", [0, 1])
+def test_thompson_choice_frequencies_match_gaussian_probabilities(row: int) -> None:
+    B = 100_000
+    mean, std = np.repeat(MEAN[row : row + 1], B, 0), np.repeat(STD[row : row + 1], B, 0)
+    k = select("ts", mean, std, 1.0, np.random.default_rng(row))
+    freq = np.bincount(k, minlength=3) / B
+    p = _win_probabilities(MEAN[row], STD[row])
+    assert p.sum() == pytest.approx(1.0, abs=1e-6)
+    # 5 binomial standard errors.
+    assert (np.abs(freq - p) <= 5 * np.sqrt(p * (1 - p) / B) + 1e-4).all(), (freq, p)
+
+
+def test_greedy_accepts_missing_std_and_inputs_are_not_mutated() -> None:
+    mean, std = MEAN.copy(), STD.copy()
+    np.testing.assert_array_equal(select("greedy", mean, None, 1.0), [0, 0, 2])
+    select("lcb", mean, std, 1.0)
+    select("ts", mean, std, 1.0, np.random.default_rng(0))
+    np.testing.assert_array_equal(mean, MEAN)
+    np.testing.assert_array_equal(std, STD)
+
+
+@pytest.mark.parametrize(
+    "args, error",
+    [
+        (("lcb", MEAN, None, 1.0), ValueError),
+        (("ucb", MEAN, -STD, 1.0), ValueError),
+        (("lcb", MEAN, STD[:2], 1.0), ValueError),
+        (("lcb", MEAN, STD, -1.0), ValueError),
+        (("ts", MEAN, STD, 1.0, None), TypeError),
+        (("ts", MEAN, STD, 1.0, 3), TypeError),
+        (("softmax", MEAN, STD, 1.0), ValueError),
+        (("greedy", MEAN[0], None, 1.0), ValueError),
+    ],
+)
+def test_bad_arguments_raise(args, error) -> None:
+    with pytest.raises(error):
+        rule_scores(*args)
+
+
+def test_rule_names() -> None:
+    assert RULES == ("greedy", "lcb", "ucb", "ts")
