@@ -44,6 +44,8 @@ class FrontierParams(Section):
 
     block_px: int = Field(4, ge=1, le=32)
     """Frontiers are found on a grid of block_px x block_px blocks, for speed [R]."""
+    geodesic_block_px: int = Field(8, ge=1, le=64)
+    """Geodesic distances to frontiers are Dijkstra distances on blocks of this side, px [R]."""
     min_component_cells: int = Field(20, ge=1)
     """Frontier components shorter than this are dropped, cells (blocks x block_px) [MD]."""
     goal_hold_steps: int = Field(20, ge=1)

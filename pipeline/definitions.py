@@ -1,7 +1,7 @@
 """The code location: the chosen profile's whole asset graph.
 
 The profile is chosen here and nowhere else: `MATT_PROFILE` names a file in params/ (default
-`smoke`). Every result-changing value lives in that file and is hashed into asset code versions;
+`smoke`), or is the path of a profile YAML elsewhere (e.g. an edited copy). Every result-changing value lives in that file and is hashed into asset code versions;
 the store location (`MATT_ASSETS_STORE`, default `assets_store/<profile>`) only says where files land.
 """
 
@@ -17,7 +17,11 @@ from pipeline import checks, sensors
 from pipeline.assets import demonstrations, evaluations, floorplans, models, selectors, tables
 from pipeline.io_manager import ArtifactIOManager
 
-PROFILE = load_profile(profile_path(os.environ.get("MATT_PROFILE", "smoke")))
+def _profile_file(choice: str) -> Path:
+    return Path(choice) if choice.endswith((".yaml", ".yml")) else profile_path(choice)
+
+
+PROFILE = load_profile(_profile_file(os.environ.get("MATT_PROFILE", "smoke")))
 STORE = Path(os.environ.get("MATT_ASSETS_STORE", PROJECT_ROOT / "assets_store" / PROFILE.name))
 
 STAGES = (floorplans, demonstrations, models, selectors, evaluations, tables)

@@ -330,9 +330,9 @@ def plan_path(
     there first); a goal is snapped likewise if within `p.goal_snap_px`, else None. (2) Start and goal in
     different components of the safe grid: None, without planning. (3) A free straight segment is returned
     as it is. (4) RRT* (OMPL) with an iteration budget, retried `p.rrt_retries` times with 4x the budget,
-    seeded from `rng`; only an exact solution counts. (5) The path is simplified (reduceVertices,
-    ropeShortcutPath) and every segment re-checked on the inflated grid; if the simplified path fails, the
-    unsimplified one is returned.
+    seeded from `rng`; only an exact solution counts. (5) The path is simplified (OMPL reduceVertices, then
+    a greedy line-of-sight shortcut on the safe grid) and every segment re-checked on the inflated grid; if
+    the simplified path fails, the unsimplified one is returned.
 
     Args:
         pmap: the planning map of the floor plan (`planning_map`).
@@ -419,11 +419,32 @@ def _rrt_star(
         raise RuntimeError(f"RRT* returned a path that crosses the inflated map: {raw.tolist()}")
     simplifier = og.PathSimplifier(si)
     simplifier.reduceVertices(path)
-    simplifier.ropeShortcutPath(path)
-    simple = _states(path)
+    simple = _shortcut(pmap.safe, _states(path))
     if len(simple) >= 2 and path_free(pmap.free, simple) and np.allclose(simple[-1], raw[-1]):
         return simple
     return raw
+
+
+def _shortcut(grid: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Greedy line-of-sight shortcut: from each kept vertex jump to the farthest vertex visible on `grid`.
+
+    Args:
+        grid: (H, W) bool check grid.
+        P: (N, 2) px waypoints whose consecutive segments are free on `grid`.
+
+    Returns:
+        (M, 2) px waypoints, M <= N, the same endpoints.
+    """
+    keep = [0]
+    i = 0
+    n = len(P)
+    while i < n - 1:
+        later = np.arange(i + 1, n)
+        ok = segments_free(grid, np.repeat(P[i : i + 1], len(later), axis=0), P[later])
+        ok[0] = True
+        i = int(later[np.flatnonzero(ok)[-1]])
+        keep.append(i)
+    return P[keep]
 
 
 def _states(path) -> np.ndarray:

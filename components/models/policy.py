@@ -252,9 +252,7 @@ class ExpertConditionedPolicy(nn.Module):
         c = self.condition(phi.to(self.device), k)
         shape = (phi.shape[0], self.T_pred, ACTION_DIM)
 
-        def eps(a: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return self.unet(a, t, c)
-
+        eps = self.unet.bind(c)  # eps_theta(., ., c): the U-Net's inference fast path, c fixed for all steps
         if sampler == "ddpm":
             a0 = ddpm_sample(eps, shape, self.schedule, generator, self.device, self.p.diffusion.clip_sample)
         elif sampler == "ddim":

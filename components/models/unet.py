@@ -13,14 +13,30 @@ doubles the length, the encoder's activation of that level is concatenated (skip
 blocks follow. With L = len(unet_channels) levels, T_pred must be divisible by 2^(L-1) (T_pred = 16 with L <=
 5).
 
+Inference fast path (`ConditionalUnet1D.bind`): the same network, evaluated for one fixed condition c over the
+many diffusion steps of a sampler. Two exact rewritings make it several times faster on a CPU at B = 1:
+
+- FiLM splits: Mish acts per entry, so Linear(Mish([s, c])) = W_s Mish(s) + (W_c Mish(c) + b). The c-part of
+  every FiLM layer is computed once per condition; each step adds only the step part.
+- Time-major layout: activations are (B, T, C), and each convolution is one GEMM of the unfolded windows
+  (B T', C_in K) with the weight (C_out, C_in K) (a transposed convolution: one GEMM (B T, C_in) x (C_in,
+  C_out K), then overlap-add). For B = 1 and T <= 16 PyTorch's CPU conv1d takes a generic im2col kernel
+  whose GEMM orientation is several times slower than this one.
+
+Both paths sum the same products, in a different order: they agree to float32 rounding (tested in
+tests/components/models/test_inference_equivalence.py). Training and the golden noise prediction use
+`forward`.
+
 Shapes: B batch, T = T_pred, C channels, D_c = condition size.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from components.models.encoder import group_count
@@ -44,6 +60,39 @@ def sinusoidal_embedding(i: torch.Tensor, dim: int) -> torch.Tensor:
     w = torch.exp(-math.log(10000.0) * torch.arange(half, device=i.device, dtype=torch.float32) / (half - 1))
     arg = i.float()[:, None] * w[None, :]
     return torch.cat([arg.sin(), arg.cos()], dim=-1)
+
+
+def _conv_tm(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: int, padding: int):
+    """nn.Conv1d in time-major layout as one GEMM: x (B, T, C_in), weight (C_out, C_in, K) -> (B, T', C_out)."""
+    B, _, C_in = x.shape
+    C_out, _, K = weight.shape
+    cols = F.pad(x, (0, 0, padding, padding)).unfold(1, K, stride)  # (B, T', C_in, K)
+    T_out = cols.shape[1]
+    return F.linear(cols.reshape(B * T_out, C_in * K), weight.reshape(C_out, C_in * K), bias).view(B, T_out, C_out)
+
+
+def _conv_transpose_tm(x: torch.Tensor, up: nn.ConvTranspose1d) -> torch.Tensor:
+    """nn.ConvTranspose1d in time-major layout: one GEMM per input step, then overlap-add (col2im).
+
+    x (B, T, C_in) -> (B, (T - 1) stride - 2 padding + K, C_out).
+    """
+    B, T, C_in = x.shape
+    _, C_out, K = up.weight.shape
+    stride, padding = up.stride[0], up.padding[0]
+    cols = torch.matmul(x, up.weight.reshape(C_in, C_out * K))  # (B, T, C_out K), ordered (c_out, k)
+    T_out = (T - 1) * stride - 2 * padding + K
+    y = F.fold(cols.transpose(1, 2), (1, T_out), (1, K), padding=(0, padding), stride=(1, stride))
+    return (y[:, :, 0] + up.bias[None, :, None]).transpose(1, 2)
+
+
+def _conv_block_tm(block: _ConvBlock, x: torch.Tensor) -> torch.Tensor:
+    """`_ConvBlock` in time-major layout: (B, T, C_in) -> (B, T, C_out)."""
+    conv, norm = block[0], block[1]
+    h = _conv_tm(x, conv.weight, conv.bias, 1, conv.padding[0])
+    B, T, C = h.shape
+    # GroupNorm over (T, channels of the group): the native kernel on the (B, C, T) view, same statistics.
+    h = F.group_norm(h.transpose(1, 2), norm.num_groups, norm.weight, norm.bias, norm.eps).transpose(1, 2)
+    return F.mish(h)
 
 
 class _ConvBlock(nn.Sequential):
@@ -75,6 +124,14 @@ class _ResidualFiLMBlock(nn.Module):
         scale, bias = self.film(cond)[..., None].chunk(2, dim=1)  # (B, C_out, 1) each
         h = self.block1(x) * scale + bias
         return self.block2(h) + self.res(x)
+
+    def forward_tm(self, x: torch.Tensor, scale: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        """`forward` in time-major layout with precomputed FiLM: x (B, T, C_in), scale, bias (B, 1, C_out)."""
+        h = torch.addcmul(bias, _conv_block_tm(self.block1, x), scale)
+        out = _conv_block_tm(self.block2, h)
+        if isinstance(self.res, nn.Identity):
+            return out + x
+        return out + F.linear(x, self.res.weight[..., 0], self.res.bias)
 
 
 class ConditionalUnet1D(nn.Module):
@@ -181,3 +238,66 @@ class ConditionalUnet1D(nn.Module):
             x = torch.cat([x, skips.pop()], dim=1)
             x = res2(res1(x, cond), cond)
         return self.final(x).transpose(1, 2)
+
+    def _film_blocks(self) -> list[_ResidualFiLMBlock]:
+        """Every FiLM block in the order `forward` (and `bind`) runs them."""
+        blocks = [blk for res1, res2, _ in self.down for blk in (res1, res2)]
+        blocks += list(self.mid)
+        return blocks + [blk for _, res1, res2 in self.up for blk in (res1, res2)]
+
+    def bind(self, c: torch.Tensor) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """eps_theta(., ., c) for one fixed condition: the inference fast path of `forward` (module docstring).
+
+        Args:
+            c: (B, D_global) condition of eq. (4).
+
+        Returns:
+            eps(a (B, T_pred, A), i (B,) int64) -> eps_hat (B, T_pred, A), equal to `forward(a, i, c)` up to
+            float rounding. The weights are read when `bind` is called: bind again after changing them.
+        """
+        B = c.shape[0]
+        if c.shape != (B, self.global_cond_dim):
+            raise ValueError(f"c must be (B, {self.global_cond_dim}), got {tuple(c.shape)}")
+        blocks = self._film_blocks()
+        d_s = self.step_embed
+        W_step = torch.cat([blk.film[1].weight[:, :d_s] for blk in blocks])  # (sum 2 C_out, d_s)
+        # The c-part of every FiLM layer, once per condition: the full weight applied to [0, Mish(c)] (the zero
+        # step entries add exact zeros), so the weight is read in place instead of sliced and copied.
+        padded = torch.cat([c.new_zeros(B, d_s), F.mish(c)], dim=1)
+        film_c = torch.cat([F.linear(padded, blk.film[1].weight, blk.film[1].bias) for blk in blocks], dim=1)
+        widths = [blk.film[1].out_features // 2 for blk in blocks]
+        splits = [w for width in widths for w in (width, width)]
+        final_block, final_conv = self.final[0], self.final[1]
+
+        def eps(a: torch.Tensor, i: torch.Tensor) -> torch.Tensor:
+            if a.shape != (B, self.T_pred, self.action_dim) or i.shape != (B,):
+                raise ValueError(
+                    f"a must be (B, T_pred, A) = {(B, self.T_pred, self.action_dim)} and i ({B},), "
+                    f"got {tuple(a.shape)} and {tuple(i.shape)}"
+                )
+            s = F.mish(self.step_mlp(sinusoidal_embedding(i, self.step_embed)))
+            film = torch.addmm(film_c, s, W_step.t()).split(splits, dim=1)
+            films = iter(zip(film[0::2], film[1::2], strict=True))
+
+            def res(blk: _ResidualFiLMBlock, x: torch.Tensor) -> torch.Tensor:
+                scale, bias = next(films)
+                return blk.forward_tm(x, scale[:, None, :], bias[:, None, :])
+
+            x = a  # (B, T, A): time-major from the start
+            skips = []
+            for res1, res2, down in self.down:
+                x = res(res2, res(res1, x))
+                skips.append(x)
+                if isinstance(down, nn.Conv1d):
+                    x = _conv_tm(x, down.weight, down.bias, down.stride[0], down.padding[0])
+            for blk in self.mid:
+                x = res(blk, x)
+            skips.pop()
+            for up, res1, res2 in self.up:
+                x = _conv_transpose_tm(x, up)
+                x = torch.cat([x, skips.pop()], dim=-1)
+                x = res(res2, res(res1, x))
+            x = _conv_block_tm(final_block, x)
+            return F.linear(x, final_conv.weight[..., 0], final_conv.bias)
+
+        return eps

@@ -48,7 +48,7 @@ from params.selectors import VBLLParams
 
 def _expected_log_likelihood(
     phi: torch.Tensor, r: torch.Tensor, mu: torch.Tensor, log_sigma_eta2: torch.Tensor
-):
+) -> torch.Tensor:
     """Eq. (11) lines 1 and 3, per sample: mean_n [-1/2 log(2 pi s2) - (r_n - phi_n^T mu)^2 / (2 s2)]."""
     resid = r - phi @ mu
     return -0.5 * (math.log(2.0 * math.pi) + log_sigma_eta2) - 0.5 * (resid**2).mean() * torch.exp(

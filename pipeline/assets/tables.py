@@ -26,6 +26,7 @@ from params import Profile, resolve_path
 from pipeline.assets.common import versioned_asset
 
 REPORT_PARAMS = ("evaluation.paper_tables_csv",)
+LAM_PARAMS = REPORT_PARAMS + ("evaluation.lam", "evaluation.episodes", "evaluation.steps")
 
 
 def machine_name() -> str:
@@ -57,7 +58,15 @@ def _paper_csv(profile: Profile, field: str):
     return resolved
 
 
+def settings_line(profile: Profile) -> str:
+    """What produced the numbers, printed under every table."""
+    p = profile.evaluation
+    return (f"{p.episodes} paired episodes of {p.steps} steps per method (profile `{profile.name}`); "
+            f"lambda = {p.lam:g} for every LCB/UCB method of Tables I-II.")
+
+
 def _render(table: Table, profile: Profile, extras: dict[str, str]) -> dg.Output[RenderedTable]:
+    extras = {"settings": settings_line(profile), **extras}
     paper = _paper_csv(profile, "paper_tables_csv")
     if paper is not None:
         cmp = paper_comparison(table, paper)
@@ -81,7 +90,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     t2 = [by_key["vbll_lam_0"], *table_ii_extra(p.lam), by_key["vbll"]]
     t3 = table_iii(p.lambdas)
 
-    @versioned_asset(profile, name="table_i", params=REPORT_PARAMS, prefix="tab1", group="tables",
+    @versioned_asset(profile, name="table_i", params=LAM_PARAMS, prefix="tab1", group="tables",
                      ins=_ins(t1), kinds={"markdown"})
     def table_i_asset(**inputs) -> dg.Output[RenderedTable]:
         """Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes."""
@@ -91,13 +100,13 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         return _render(table_i(results), profile,
                        {"paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)": bootstrap_markdown(boot)})
 
-    @versioned_asset(profile, name="table_ii", params=REPORT_PARAMS, prefix="tab1", group="tables",
+    @versioned_asset(profile, name="table_ii", params=LAM_PARAMS, prefix="tab1", group="tables",
                      ins=_ins(t2), kinds={"markdown"})
     def table_ii_asset(**inputs) -> dg.Output[RenderedTable]:
         """Table II `tab:ablation_strategy`: Greedy (lambda = 0), UCB, TS and LCB on the same VBLL heads."""
         return _render(table_ii(_results(inputs)), profile, {})
 
-    @versioned_asset(profile, name="table_iii", params=REPORT_PARAMS + ("evaluation.lambdas",), prefix="tab1",
+    @versioned_asset(profile, name="table_iii", params=REPORT_PARAMS + ("evaluation.lambdas", "evaluation.episodes", "evaluation.steps"), prefix="tab1",
                      group="tables", ins=_ins(t3), kinds={"markdown"})
     def table_iii_asset(**inputs) -> dg.Output[RenderedTable]:
         """Table III `tab:beta_sensitivity`: VBLL-LCB for every lambda of the sweep."""

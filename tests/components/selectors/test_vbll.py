@@ -28,6 +28,16 @@ from params.selectors import VBLLParams
 GOLDEN_DIR = Path(__file__).resolve().parents[2] / "golden"
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """These fits are thousands of tiny steps: with several intra-op threads on shared cores they run 10x
+    slower, not faster. Restored afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def _golden_module():
     spec = importlib.util.spec_from_file_location("regenerate_vbll", GOLDEN_DIR / "regenerate_vbll.py")
     module = importlib.util.module_from_spec(spec)
@@ -206,9 +216,10 @@ def test_each_head_sees_only_its_own_expert(standardization: str) -> None:
     assert np.abs(mean_a[:, 2] - mean_b[:, 2]).max() > 1.0
 
 
-def test_predictions_are_in_original_reward_units() -> None:
+@pytest.mark.parametrize("standardization", ["per_head", "global"])
+def test_predictions_are_in_original_reward_units(standardization: str) -> None:
     phi, r, k, W = _linear_data(5, N=900, D=4, noise=0.2, offset=-15.0)
-    p = VBLLParams(epochs=150, batch_size=128, lr=1e-2)
+    p = VBLLParams(epochs=150, batch_size=128, lr=1e-2, reward_standardization=standardization)
     heads = fit_vbll_heads(phi, r, k, p, seed=0)
     probe = phi[:50]
     mean, std = predict(heads, probe)
@@ -216,7 +227,8 @@ def test_predictions_are_in_original_reward_units() -> None:
     # Eq. (9) has no intercept: per-head centring leaves a bias (global - head feature mean) . W_k,
     # of order |W_k| / sqrt(N_k) ~ 0.2 here; a unit or scale error would be off by nats.
     np.testing.assert_allclose(mean, truth, atol=0.3)
-    np.testing.assert_allclose(std, 0.2, rtol=0.3)
+    # The noise std is 0.2 nats; the intercept bias above inflates sigma_eta a little.
+    assert ((std > 0.18) & (std < 0.32)).all(), std.min(0)
 
 
 def test_predictive_variance_grows_away_from_training_data() -> None:

@@ -1,0 +1,228 @@
+"""Tests of the baseline selectors (moe.py, mlp.py, mc_dropout.py, neuralcb.py) and registry.py."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from components.selectors.base import Selector
+from components.selectors.mc_dropout import fit_mc_dropout
+from components.selectors.mlp import fit_mlp_regressor
+from components.selectors.moe import fit_moe_gate
+from components.selectors.neuralcb import NeuraLCB, design_matrices, fit_neuralcb
+from components.selectors.registry import (
+    SELECTORS,
+    choose_expert,
+    fit_selector,
+    load_selector,
+    save_selector,
+)
+from params.selectors import MLPSelectorParams, SelectorParams, VBLLParams
+
+SMALL = MLPSelectorParams(hidden=32, epochs=60, batch_size=64, lr=3e-3)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """These fits are thousands of tiny steps: with several intra-op threads on shared cores they run 10x
+    slower, not faster. Restored afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _linear_rewards(seed: int, N: int = 900, D: int = 4, noise: float = 0.1):
+    rng = np.random.default_rng(seed)
+    phi = rng.normal(size=(N, D)).astype(np.float32)
+    k = np.arange(N) % 3
+    W = rng.normal(size=(3, D))
+    r = -15.0 + (phi * W[k]).sum(1) + noise * rng.normal(size=N)
+    return phi, r, k, W
+
+
+def test_moe_learns_a_separable_labelling() -> None:
+    rng = np.random.default_rng(0)
+    phi = rng.normal(size=(900, 4)).astype(np.float32)
+    A = rng.normal(size=(3, 4))
+    k = np.argmax(phi @ A.T, axis=1)
+    gate = fit_moe_gate(phi, np.zeros(900), k, SMALL, seed=0)
+    test = rng.normal(size=(500, 4)).astype(np.float32)
+    probs, std = gate.scores(test)
+    assert std is None
+    np.testing.assert_allclose(probs.sum(1), 1.0, rtol=1e-9)
+    accuracy = (choose_expert(gate, "greedy", 1.0, test) == np.argmax(test @ A.T, axis=1)).mean()
+    assert accuracy > 0.95
+
+
+def test_mlp_regression_recovers_a_linear_reward_per_head() -> None:
+    phi, r, k, W = _linear_rewards(1)
+    reg = fit_mlp_regressor(phi, r, k, SMALL, seed=0)
+    test = np.random.default_rng(2).normal(size=(300, 4)).astype(np.float32)
+    mean, std = reg.scores(test)
+    truth = -15.0 + test @ W.T
+    np.testing.assert_array_equal(std, 0.0)
+    for head in range(3):
+        resid = mean[:, head] - truth[:, head]
+        assert 1 - resid.var() / truth[:, head].var() > 0.95
+    assert np.abs(mean - truth).mean() < 0.25
+    np.testing.assert_array_equal(choose_expert(reg, "greedy", 1.0, test), np.argmax(mean, 1))
+
+
+@pytest.fixture(scope="module")
+def mc_fit():
+    phi, r, k, _ = _linear_rewards(3, noise=0.3)
+    return phi, fit_mc_dropout(phi, r, k, SMALL.model_copy(update={"dropout": 0.2}), seed=0)
+
+
+def test_mc_dropout_std_is_positive_and_reproducible(mc_fit) -> None:
+    phi, mc = mc_fit
+    mean, std = mc.scores(phi[:50])
+    assert (std > 0).all()
+    np.testing.assert_array_equal(mc.scores(phi[:50])[1], std)
+    fresh = mc.predict(phi[:50], torch.Generator().manual_seed(1))[1]
+    assert not np.array_equal(fresh, std)
+    again = mc.predict(phi[:50], torch.Generator().manual_seed(1))[1]
+    np.testing.assert_array_equal(fresh, again)
+    assert mc.mc_passes == SMALL.mc_passes
+
+
+def test_mc_dropout_std_grows_away_from_training_data(mc_fit) -> None:
+    phi, mc = mc_fit
+    near = mc.scores(phi[:100])[1].mean()
+    far = mc.scores(6.0 * phi[:100])[1].mean()
+    assert far > 2.0 * near
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mc_dropout_std_shrinks_when_data_is_added_where_it_is_measured(seed: int) -> None:
+    """Probes at scale 2; the small set covers scale 0.5 only, the large one adds 1200 samples at scale 2.
+    (The decrease is modest, 2-10 %: MC dropout's spread depends mostly on the dropout rate.)"""
+    rng = np.random.default_rng(seed)
+    W = rng.normal(size=(3, 4))
+    base = (0.5 * rng.normal(size=(300, 4))).astype(np.float32)
+    extra = (2.0 * rng.normal(size=(1200, 4))).astype(np.float32)
+    probe = (2.0 * rng.normal(size=(200, 4))).astype(np.float32)
+    p = SMALL.model_copy(update={"dropout": 0.2})
+    stds = []
+    for phi in (base, np.concatenate([base, extra])):
+        k = np.arange(len(phi)) % 3
+        r = -15.0 + (phi * W[k]).sum(1) + 0.3 * rng.normal(size=len(phi))
+        stds.append(fit_mc_dropout(phi, r, k, p, seed).scores(probe)[1].mean())
+    assert stds[1] < stds[0]
+
+
+def test_mc_dropout_mean_tracks_the_reward(mc_fit) -> None:
+    phi, mc = mc_fit
+    _, r, k, W = _linear_rewards(3, noise=0.3)
+    mean, _ = mc.scores(phi[:200])
+    truth = -15.0 + phi[:200] @ W.T
+    assert np.abs(mean - truth).mean() < 0.5
+
+
+@pytest.fixture(scope="module")
+def neuralcb_fit():
+    phi, r, k, _ = _linear_rewards(4, N=300)
+    p = MLPSelectorParams(hidden=8, epochs=40, batch_size=64, lr=3e-3, neuralcb_beta=2.0, neuralcb_reg=0.5)
+    return phi, r, k, fit_neuralcb(phi, r, k, p, seed=0)
+
+
+def test_neuralcb_width_matches_brute_force_autograd(neuralcb_fit) -> None:
+    """g = d f_k / d (last-layer weight, bias) by autograd over all K (m + 1) parameters, divided by sqrt(m);
+    Lambda = reg I + sum_n g_{k_n} g_{k_n}^T as one dense matrix; width = beta sqrt(g^T Lambda^-1 g)."""
+    phi, _, k, sel = neuralcb_fit
+    net, m = sel.net, sel.net.fc1.out_features
+    params = [net.out.weight, net.out.bias]
+
+    def grad(x: np.ndarray, arm: int) -> torch.Tensor:
+        out = net(torch.from_numpy(sel.standardizer.features(x[None])))[0, arm]
+        gs = torch.autograd.grad(out, params)
+        return torch.cat([g.flatten() for g in gs]).double() / np.sqrt(m)
+
+    Lambda = 0.5 * torch.eye(3 * (m + 1), dtype=torch.float64)
+    for n in range(len(phi)):
+        g = grad(phi[n], int(k[n]))
+        Lambda += torch.outer(g, g)
+    probe = np.concatenate([phi[:3], 4.0 * phi[3:6]])
+    _, width = sel.scores(probe)
+    for b in range(len(probe)):
+        for arm in range(3):
+            g = grad(probe[b], arm)
+            brute = 2.0 * torch.sqrt(g @ torch.linalg.solve(Lambda, g)).item() * sel.standardizer.r_scale[arm]
+            assert width[b, arm] == pytest.approx(brute, rel=1e-6)
+
+
+def test_neuralcb_width_shrinks_near_data_and_grows_away(neuralcb_fit) -> None:
+    phi, _, _, sel = neuralcb_fit
+    widths = [sel.scores(scale * phi[:100])[1].mean(0) for scale in (1.0, 3.0, 10.0)]
+    assert (np.diff(np.array(widths), axis=0) > 0).all()
+    # More data near the same contexts shrinks the width there (same network).
+    phi_s = sel.standardizer.features(phi)
+    _, _, k, _ = _linear_rewards(4, N=300)
+    more = design_matrices(sel.net, np.concatenate([phi_s] * 4), np.concatenate([k] * 4), 3, 0.5)
+    denser = NeuraLCB(sel.net, sel.standardizer, more, sel.beta)
+    assert (denser.scores(phi[:100])[1] < sel.scores(phi[:100])[1]).all()
+
+
+def test_neuralcb_lcb_subtracts_the_width(neuralcb_fit) -> None:
+    phi, _, _, sel = neuralcb_fit
+    mean, width = sel.scores(phi[:20])
+    np.testing.assert_array_equal(choose_expert(sel, "lcb", 1.0, phi[:20]), np.argmax(mean - width, 1))
+
+
+TINY = SelectorParams(
+    vbll=VBLLParams(epochs=3, batch_size=64),
+    mlp=MLPSelectorParams(hidden=16, epochs=3, batch_size=64, mc_passes=5),
+    seed=3,
+)
+
+
+@pytest.mark.parametrize("name", sorted(SELECTORS))
+def test_registry_fit_save_load_round_trip_is_exact(name: str, tmp_path) -> None:
+    phi, r, k, _ = _linear_rewards(5, N=200, D=6)
+    sel = fit_selector(name, phi, r, k, TINY)
+    assert isinstance(sel, Selector) and sel.name == name
+    save_selector(sel, tmp_path / name)
+    back = load_selector(tmp_path / name)
+    assert type(back) is type(sel) and back.config() == sel.config()
+    a, b = sel.scores(phi[:9]), back.scores(phi[:9])
+    np.testing.assert_array_equal(a[0], b[0])
+    if a[1] is None:
+        assert b[1] is None
+    else:
+        np.testing.assert_array_equal(a[1], b[1])
+    for key, tensor in sel.state_dict().items():
+        assert torch.equal(tensor, back.state_dict()[key])
+
+
+@pytest.mark.parametrize("name", sorted(SELECTORS))
+def test_fits_are_seed_deterministic(name: str) -> None:
+    phi, r, k, _ = _linear_rewards(6, N=150, D=4)
+    copies = (phi.copy(), r.copy(), k.copy())
+    a = fit_selector(name, phi, r, k, TINY).scores(phi[:5])[0]
+    b = fit_selector(name, phi, r, k, TINY).scores(phi[:5])[0]
+    c = fit_selector(name, phi, r, k, TINY.model_copy(update={"seed": 4})).scores(phi[:5])[0]
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    for original, copy in zip((phi, r, k), copies, strict=True):
+        np.testing.assert_array_equal(original, copy)
+
+
+@pytest.mark.parametrize(
+    "name, rule", [("vbll", "lcb"), ("vbll", "ts"), ("mlp", "greedy"), ("neuralcb", "ucb")]
+)
+def test_choose_expert_returns_one_expert_per_context(name: str, rule: str) -> None:
+    phi, r, k, _ = _linear_rewards(7, N=150, D=4)
+    sel = fit_selector(name, phi, r, k, TINY)
+    choice = choose_expert(sel, rule, 1.0, phi[:11], np.random.default_rng(0))
+    assert choice.shape == (11,) and choice.dtype == np.int64 and set(choice) <= {0, 1, 2}
+
+
+def test_moe_rejects_uncertainty_rules_and_unknown_names_raise() -> None:
+    phi, r, k, _ = _linear_rewards(8, N=150, D=4)
+    gate = fit_selector("moe", phi, r, k, TINY)
+    with pytest.raises(ValueError, match="needs std"):
+        choose_expert(gate, "lcb", 1.0, phi[:2])
+    with pytest.raises(ValueError, match="unknown selector"):
+        fit_selector("ensemble", phi, r, k, TINY)

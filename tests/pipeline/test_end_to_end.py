@@ -1,0 +1,92 @@
+"""The smoke profile end to end through the Dagster CLI, exactly as the README tells a user, on a persistent
+temporary instance; then the lambda contract: edit lambda, exactly the lambda-dependent assets go stale, the
+stale re-run leaves checkpoints untouched and the tables carry the new lambda."""
+
+import io
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from params import PROJECT_ROOT, profile_path
+
+pytestmark = pytest.mark.slow
+
+LAMBDA_READERS = {"eval_vbll", "eval_vbll_rule", "eval_vbll_ucb", "eval_ddpm_mc_dropout", "eval_ddpm_neuralbandit"}
+# Downstream of the lambda readers (table_iii reads only its own fixed lambdas).
+LAMBDA_STALE = LAMBDA_READERS | {"table_i", "table_ii", "table_iv", "figure_1"}
+
+
+def _run(args: list[str], env: dict[str, str], timeout: int = 1200) -> str:
+    done = subprocess.run(args, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+    if done.returncode != 0:
+        raise AssertionError(f"{' '.join(args)} failed ({done.returncode}):\n{done.stdout[-4000:]}\n{done.stderr[-8000:]}")
+    return done.stdout
+
+
+def _dagster(env: dict[str, str], *args: str) -> str:
+    exe = Path(sys.executable).with_name("dagster")
+    return _run([str(exe), *args], env)
+
+
+def _stale(env: dict[str, str]) -> set[str]:
+    out = _run([sys.executable, "-m", "pipeline.stale"], env).strip().splitlines()
+    return set(out[-1].split(",")) if out and out[-1] else set()
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    (root / "home").mkdir()
+    (root / "home" / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
+    profile = root / "smoke_copy.yaml"
+    shutil.copy(profile_path("smoke"), profile)
+    env = {**os.environ, "DAGSTER_HOME": str(root / "home"), "MATT_ASSETS_STORE": str(root / "store"),
+           "MATT_PROFILE": str(profile)}
+    _dagster(env, "asset", "materialize", "-m", "pipeline.definitions", "--select", "*")
+    return root, env, profile
+
+
+def _table(root: Path, name: str) -> pd.DataFrame:
+    return pd.read_csv(io.StringIO((root / "store" / name / "current" / "table.csv").read_text()))
+
+
+def test_every_table_and_the_figure_materialize(workspace):
+    root, env, _ = workspace
+    assert len(_table(root, "table_i")) == 15
+    assert len(_table(root, "table_ii")) == 4
+    assert len(_table(root, "table_iii")) == 4
+    for name in ("table_i", "table_ii", "table_iii"):
+        frame = _table(root, name)
+        assert not frame.select_dtypes("number").isna().any().any(), name
+        assert (frame["n_episodes"] == 2).all(), name
+    assert (root / "store" / "table_iv" / "current" / "table.tex").read_text().count("\\toprule") == 1
+    png = (root / "store" / "figure_1" / "current" / "figure.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert _stale(env) == set()
+
+
+def test_changing_lambda_reruns_exactly_the_lambda_dependent_assets(workspace):
+    root, env, profile = workspace
+    store = root / "store"
+    before = {name: (store / name / "current").resolve() for name in
+              ("expert_demonstrations", "diffusion_checkpoint", "mattdiff_checkpoint", "vbll_heads",
+               "eval_explore_rule", "eval_vbll_lam_3")}
+    ckpt_mtime = (before["diffusion_checkpoint"] / "model.pt").stat().st_mtime_ns
+    text = profile.read_text()
+    assert "  lam: 1.0\n" in text
+    profile.write_text(text.replace("  lam: 1.0\n", "  lam: 3.0\n"))
+
+    assert _stale(env) == LAMBDA_STALE
+
+    selection = _run([sys.executable, "-m", "pipeline.stale"], env).strip().splitlines()[-1]
+    _dagster(env, "asset", "materialize", "-m", "pipeline.definitions", "--select", selection)
+    assert _stale(env) == set()
+    for name, folder in before.items():
+        assert (store / name / "current").resolve() == folder, f"{name} was rewritten"
+    assert (before["diffusion_checkpoint"] / "model.pt").stat().st_mtime_ns == ckpt_mtime
+    assert "lambda = 3 for every LCB/UCB method" in (store / "table_i" / "current" / "extras.json").read_text()
