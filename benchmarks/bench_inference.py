@@ -3,9 +3,10 @@
 Definitions.
 - A decision is one re-planning step, the steps of `components/evaluation/deciders.py::LearnedDecider` on a
   batch of one observation (repeated in `_decide` so that this file does not import the evaluation
-  package, which pulls in the experts and the simulator rollout): encode phi_W(o) (eq. (3)); for VBLL also score the K heads (eq. (14)-(15)),
-  the LCB (eq. (16)) and the argmax (eq. (17)); condition (eq. (4)) and denoise T_pred actions, with DDPM
-  (eq. (7), I_diff network evaluations) or DDIM (eta = 0, ddim_steps evaluations).
+  package, which pulls in the experts and the simulator rollout): encode phi_W(o) (eq. (3)); for VBLL
+  also score the K heads (eq. (14)-(15)), the LCB (eq. (16)) and the argmax (eq. (17)); condition
+  (eq. (4)) and denoise T_pred actions, with DDPM (eq. (7), I_diff network evaluations) or DDIM (eta = 0,
+  ddim_steps evaluations).
 - A control step is one simulator step. A decision happens every T_act steps and its actions are executed
   for T_act steps, so per control step = per decision / T_act (the simulator's own cost is in
   bench_env.py, not here).
@@ -18,11 +19,14 @@ the right shape. The observation is a real one: the profile's first floor plan, 
 the robot, then `env.observation()`.
 
 The two methods' timing loops are interleaved (a MATT-Diff and a VBLL decision back to back, in alternating
-order), so machine load hits both alike; the ratio is the median of the per-pair ratios. Every call runs under torch.inference_mode with the thread count printed.
+order), so machine load hits both alike; the ratio is the median of the per-pair ratios. Every call runs
+under torch.inference_mode, with the thread count set (default 1: at B = 1 a second thread on a shared
+2-core machine mostly adds OpenMP stalls) and printed.
 
 Prints (`name: value unit`, median over the repeats):
 
     threads                                   torch intra-op threads
+    openblas_threads                          numpy's BLAS threads (OPENBLAS_NUM_THREADS, default 1)
     encoder_ms                                phi_W(o) alone, conditioned policy, B = 1
     unet_bind_ms                              the U-Net's per-decision set-up for one condition (FiLM c-part)
     unet_step_ms                              one noise prediction of the conditioned U-Net's fast path, B = 1
@@ -42,13 +46,19 @@ Aims (paper profile): VBLL overhead < 3 % (the paper reports 15.21 vs 16.25 ms, 
 from __future__ import annotations
 
 import argparse
+import functools
+import os
 import statistics
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-import torch
+# numpy's OpenBLAS pool is sized when numpy loads. Left at one thread per core, its threads spin after the
+# VBLL matmul and take the second core from torch: a decision then costs about twice as long.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -158,6 +168,7 @@ def main(argv: list[str] | None = None) -> None:
     S, J, T_act = profile.world.observation.map_px, profile.world.targets.n_max, profile.horizons.T_act
     diffusion = profile.models.diffusion
     report("threads", torch.get_num_threads(), "threads")
+    report("openblas_threads", int(os.environ["OPENBLAS_NUM_THREADS"]), "threads")
 
     obs = _observation(profile)
     mattdiff, conditioned = _policies(profile, S, J)
@@ -183,10 +194,9 @@ def main(argv: list[str] | None = None) -> None:
 
     for sampler, repeats in (("ddim", args.repeats), ("ddpm", max(6, args.repeats // 3))):
         sampling = diffusion.model_copy(update={"sampler": sampler})
-        rng_md, rng_vb = np.random.default_rng(3), np.random.default_rng(3)
         t_md, t_vb, ratio = _paired(
-            lambda: _decide(mattdiff, None, sampling, obs, rng_md),
-            lambda: _decide(conditioned, selector, sampling, obs, rng_vb),
+            functools.partial(_decide, mattdiff, None, sampling, obs, np.random.default_rng(3)),
+            functools.partial(_decide, conditioned, selector, sampling, obs, np.random.default_rng(3)),
             repeats,
         )
         for name, ms in (("mattdiff", t_md), ("vbll", t_vb)):

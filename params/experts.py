@@ -31,9 +31,9 @@ class PlannerParams(Section):
     """A cached path is replanned when the robot is farther than this from it, px [R]."""
     lookahead_px: float = Field(25.0, gt=0.0)
     """Pure-pursuit lookahead distance, px [R]."""
-    waypoint_reach_px: float = Field(6.0, gt=0.0)
+    waypoint_reach_px: float = Field(4.0, gt=0.0)
     """Pure pursuit moves on to the next path segment within this distance of a vertex, px [R]."""
-    turn_in_place_rad: float = Field(0.9, gt=0.0, le=3.1416)
+    turn_in_place_rad: float = Field(0.6, gt=0.0, le=3.1416)
     """Heading errors larger than this are removed by turning in place (v = 0), rad [R]."""
     goal_tolerance_px: float = Field(10.0, gt=0.0)
     """A goal closer than this is reached, px [R]."""

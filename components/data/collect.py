@@ -75,7 +75,7 @@ def record_episode(spec: EpisodeSpec, world: WorldParams, horizons: HorizonParam
     buf: dict[str, list[np.ndarray]] = {name: [] for name in ARRAYS}
     for _ in range(steps):
         obs = env.observation()
-        m = step_metrics(env.mu, env.Sigma, env.x_true, env.exist, world.metrics)
+        m = step_metrics(env.mu, env.Sigma, env.x_true, env.exist, p=world.metrics)
         action = np.asarray(expert.act(env), dtype=np.float64)
         rows.append({
             "episode": spec.episode, "plan": spec.plan.name, "expert": spec.expert, "t": env.t,

@@ -3,8 +3,8 @@
 | k | paper | class | behaviour |
 |---|---|---|---|
 | 0 | pi_1 | `FrontierExpert` | frontier exploration (`frontier.py`) |
-| 1 | pi_2 | `UncertaintyHybridExpert` | chase the most uncertain detected target when its std exceeds sigma_max or it is stale, else explore |
-| 2 | pi_3 | `TimeHybridExpert` | explore until a new detection, track that target for track_steps, explore again |
+| 1 | pi_2 | `UncertaintyHybridExpert` | chase the most uncertain uncertain-or-stale target, else explore |
+| 2 | pi_3 | `TimeHybridExpert` | explore until a new detection, track it for track_steps, explore |
 
 Every expert reaches its goals the same way: RRT* (`planner.py`) on the inflated map, a path that is
 reused until the goal moves by more than `replan_goal_px`, the robot leaves it by more than `offpath_px`
@@ -25,7 +25,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from components.experts.frontier import FrontierExplorer, FrontierMap
-from components.experts.planner import PlanningMap, build_planning_map, plan_path, reachable, segment_free, snap_to_safe
+from components.experts.planner import (
+    PlanningMap,
+    build_planning_map,
+    plan_path,
+    reachable,
+    segment_free,
+    snap_to_safe,
+)
 from components.experts.pursuit import guard_action, pure_pursuit, steer_to, turn_towards
 from components.world import robot as robot_mod
 from params.experts import ExpertParams, PlannerParams
@@ -70,8 +77,13 @@ def plan_maps(free: np.ndarray, p: ExpertParams, world: WorldParams) -> PlanMaps
     Returns:
         The cached or newly built PlanMaps.
     """
-    key = (p.planner.inflate_px, p.planner.check_margin_px, p.frontier.block_px, p.frontier.geodesic_block_px,
-           world.robot.footprint_px)
+    key = (
+        p.planner.inflate_px,
+        p.planner.check_margin_px,
+        p.frontier.block_px,
+        p.frontier.geodesic_block_px,
+        world.robot.footprint_px,
+    )
     for m in _MAPS:
         if m.free is free and m.key == key:
             return m
@@ -208,7 +220,12 @@ class Expert:
         Returns:
             (2,) float64 (v px/s, omega rad/s) within the robot's limits.
         """
-        if self._env_id != id(env) or env.t <= self._last_t or self._maps is None or self._maps.free is not env.plan.free:
+        if (
+            self._env_id != id(env)
+            or env.t <= self._last_t
+            or self._maps is None
+            or self._maps.free is not env.plan.free
+        ):
             self.reset(env)
         if env.t != self._last_t + 1:
             self.explorer.interrupt()
@@ -333,7 +350,9 @@ class UncertaintyHybridExpert(Expert):
         std = np.sqrt(np.linalg.eigvalsh(env.Sigma)[:, -1])
         rest = np.array([self._rest_until.get(j, -1) > env.t for j in range(len(env.exist))])
         ever = env.last_detect_t >= 0
-        return env.exist & ever & ~rest & ((std > q.sigma_max_px) | (env.t - env.last_detect_t > q.stale_steps))
+        return (
+            env.exist & ever & ~rest & ((std > q.sigma_max_px) | (env.t - env.last_detect_t > q.stale_steps))
+        )
 
     def _act(self, env) -> np.ndarray:
         q = self.p.uncertainty
@@ -360,7 +379,11 @@ class UncertaintyHybridExpert(Expert):
         assert maps is not None
         mu = np.asarray(env.mu[j], dtype=np.float64)
         pp = self.p.planner
-        if self._goal is None or self._goal_mu is None or float(np.hypot(*(mu - self._goal_mu))) > pp.replan_goal_px:
+        if (
+            self._goal is None
+            or self._goal_mu is None
+            or float(np.hypot(*(mu - self._goal_mu))) > pp.replan_goal_px
+        ):
             self._goal = self._ellipse_goal(env, mu, env.Sigma[j])
             self._goal_mu = mu.copy()
             if self._goal is None:

@@ -159,7 +159,9 @@ class GeodesicGrid:
             cols.append(index[y2[ok], x2[ok]])
             w.append(np.full(int(ok.sum()), block * math.hypot(dy, dx)))
         r, c, ww = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
-        graph = csr_matrix((np.concatenate([ww, ww]), (np.concatenate([r, c]), np.concatenate([c, r]))), (n, n))
+        graph = csr_matrix(
+            (np.concatenate([ww, ww]), (np.concatenate([r, c]), np.concatenate([c, r]))), (n, n)
+        )
         return GeodesicGrid(block=block, index=index, graph=graph)
 
     def distances_from(self, xy: np.ndarray) -> np.ndarray:
@@ -237,7 +239,9 @@ def score_frontiers(
     vis = np.zeros(K)
     for k, f in enumerate(frontiers):
         r, c = int(f.goal[1]) // b, int(f.goal[0]) // b
-        vis[k] = visit_blocks[max(r - vr, 0) : min(r + vr + 1, Hb), max(c - vr, 0) : min(c + vr + 1, Wb)].sum()
+        vis[k] = visit_blocks[
+            max(r - vr, 0) : min(r + vr + 1, Hb), max(c - vr, 0) : min(c + vr + 1, Wb)
+        ].sum()
     finite = np.isfinite(d)
     dmax = d[finite].max() if finite.any() else 1.0
     score = p.w_gain * gain - p.w_distance * d / max(dmax, 1.0) - p.w_visits * vis / max(vis.max(), 1.0)
@@ -321,8 +325,34 @@ class FrontierExplorer:
         self.goal = None
         self._hold = 0
 
-    def select(self, pose: np.ndarray, seen: np.ndarray, visits: np.ndarray, free: np.ndarray,
-               pmap: PlanningMap, fmap: FrontierMap) -> np.ndarray:
+    def observe(self, pose: np.ndarray) -> None:
+        """Record the robot position of this step (once per step, before `select`).
+
+        Args:
+            pose: (3,) (x px, y px, theta rad).
+        """
+        self._positions.append(np.asarray(pose[:2], dtype=np.float64).copy())
+        del self._positions[: -(self.p.stall_steps + 1)]
+
+    def reached(self, goal: np.ndarray) -> None:
+        """Mark a goal as reached: it is not chosen again, and the next `select` picks a new one.
+
+        Args:
+            goal: (2,) px goal.
+        """
+        self._done.append(np.asarray(goal, dtype=np.float64).copy())
+        self.goal = None
+        self._hold = 0
+
+    def select(
+        self,
+        pose: np.ndarray,
+        seen: np.ndarray,
+        visits: np.ndarray,
+        free: np.ndarray,
+        pmap: PlanningMap,
+        fmap: FrontierMap,
+    ) -> np.ndarray:
         """The exploration goal for this step: the held one, or a newly scored one.
 
         Args:
@@ -337,27 +367,22 @@ class FrontierExplorer:
             (2,) px goal (x, y) on the safe grid, reachable from the robot's component.
         """
         xy = np.asarray(pose[:2], dtype=np.float64)
-        self._positions.append(xy.copy())
-        del self._positions[: -(self.p.stall_steps + 1)]
         stalled = (
             len(self._positions) > self.p.stall_steps
             and float(np.hypot(*(self._positions[-1] - self._positions[0]))) < self.p.stall_dist_px
         )
         if self.goal is not None:
-            self._hold -= 1
-            reached = float(np.hypot(*(self.goal - xy))) < self.planner.goal_tolerance_px
-            if reached:
-                self._done.append(self.goal.copy())
             if stalled:
                 self._rejected.append(self.goal.copy())
-            if not (reached or stalled or self._hold <= 0):
+            elif self._hold > 0:
+                self._hold -= 1
                 return self.goal
         if stalled:
             self._positions = []
             self.goal, self.kind = self._random_goal(xy, pmap, fmap), "recovery"
         else:
             self.goal, self.kind = self._best_goal(xy, seen, visits, free, pmap, fmap)
-        self._hold = self.p.goal_hold_steps
+        self._hold = self.p.goal_hold_steps - 1
         return self.goal
 
     def _excluded(self, g: np.ndarray) -> bool:

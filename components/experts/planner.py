@@ -127,14 +127,16 @@ def inflate_obstacles(free: np.ndarray, inflate_px: float) -> np.ndarray:
 
 
 def _clearance(free: np.ndarray) -> np.ndarray:
-    """(H, W) float64 distance from every cell centre to the nearest obstacle cell centre or the outside, px."""
+    """(H, W) float64 distance from each cell centre to the nearest obstacle cell centre or outside, px."""
     padded = np.pad(free, 1, constant_values=False)
     return ndimage.distance_transform_edt(padded)[1:-1, 1:-1]
 
 
 def _check_free(free: np.ndarray) -> None:
     if not isinstance(free, np.ndarray) or free.dtype != np.bool_ or free.ndim != 2:
-        raise TypeError(f"free must be an (H, W) bool array, got {type(free).__name__} {getattr(free, 'shape', '')}")
+        raise TypeError(
+            f"free must be an (H, W) bool array, got {type(free).__name__} {getattr(free, 'shape', '')}"
+        )
 
 
 def build_planning_map(free: np.ndarray, inflate_px: float, check_margin_px: float) -> PlanningMap:
@@ -153,7 +155,9 @@ def build_planning_map(free: np.ndarray, inflate_px: float, check_margin_px: flo
     """
     _check_free(free)
     if inflate_px < 0 or check_margin_px < 1.7:
-        raise ValueError(f"need inflate_px >= 0 and check_margin_px >= 1.7, got {inflate_px}, {check_margin_px}")
+        raise ValueError(
+            f"need inflate_px >= 0 and check_margin_px >= 1.7, got {inflate_px}, {check_margin_px}"
+        )
     clearance = _clearance(free)
     inflated = clearance > inflate_px
     safe = clearance > inflate_px + check_margin_px
@@ -204,7 +208,9 @@ def planning_map(free: np.ndarray, p: PlannerParams) -> PlanningMap:
     return m
 
 
-def segments_free(grid: np.ndarray, A: np.ndarray, B: np.ndarray, step_px: float = SAMPLE_STEP_PX) -> np.ndarray:
+def segments_free(
+    grid: np.ndarray, A: np.ndarray, B: np.ndarray, step_px: float = SAMPLE_STEP_PX
+) -> np.ndarray:
     """Check many segments against a grid by sampling points at `step_px` spacing (both ends included).
 
     Args:

@@ -4,8 +4,8 @@ Pure pursuit (Coulter 1992, CMU-RI-TR-92-01): steer on the circle through the ro
 point on the path, curvature kappa = 2 sin(alpha) / L_d for a heading error alpha to a point L_d away.
 Our variant [R]: the lookahead point never passes the end of the current path segment, so corners of the
 path (which RRT* places around obstacles) are not cut; a heading error above `turn_in_place_rad` (the
-point is beside or behind the robot) is removed by turning in place; speed falls with the heading error
-and near the final waypoint, and an action whose swept footprint would collide is slowed down or turned
+point is beside or behind the robot) is removed by turning in place; speed falls with the heading error,
+near the final waypoint and before a sharp vertex (so one step never overshoots it), and an action whose swept footprint would collide is slowed down or turned
 in place (the simulator rejects colliding moves, see `components/world/robot.py`).
 
 Poses are (x px, y px, theta rad) in the image frame; actions (v px/s, omega rad/s).
@@ -20,6 +20,10 @@ import numpy as np
 from components.world import robot as robot_mod
 from params.experts import PlannerParams
 from params.world import RobotParams
+
+
+_SHARP_TURN_RAD = 0.3
+"""At a vertex turning more than this the robot slows to stop on the vertex instead of overshooting, rad."""
 
 
 def _wrap(a: float) -> float:
@@ -63,7 +67,7 @@ def steer_to(pose: np.ndarray, point_xy: np.ndarray, speed_cap: float, p: Planne
     if abs(alpha) > p.turn_in_place_rad:
         return turn_towards(pose, point_xy, robot)
     kappa = 2.0 * math.sin(alpha) / dist
-    v = robot.v_max * (1.0 - abs(alpha) / p.turn_in_place_rad) ** 0.5
+    v = robot.v_max * (1.0 - abs(alpha) / p.turn_in_place_rad)
     v = min(v, max(speed_cap, 0.0))
     omega = v * kappa
     if abs(omega) > robot.omega_max:
@@ -140,10 +144,18 @@ def pure_pursuit(
     point = b if L == 0.0 else a + (b - a) * (along / L)
     if np.hypot(*(point - q)) < 1e-6:
         point = b
-    return steer_to(pose, point, to_goal / robot.tau, p, robot), seg
+    cap = to_goal / robot.tau
+    if seg < len(path) - 2:
+        d_in, d_out = b - a, path[seg + 2] - b
+        turn = abs(_wrap(math.atan2(d_out[1], d_out[0]) - math.atan2(d_in[1], d_in[0])))
+        if turn > _SHARP_TURN_RAD:
+            cap = min(cap, float(np.hypot(*(b - q))) / robot.tau)
+    return steer_to(pose, point, cap, p, robot), seg
 
 
-def guard_action(footprint_ok: np.ndarray, pose: np.ndarray, action: np.ndarray, robot: RobotParams) -> np.ndarray:
+def guard_action(
+    footprint_ok: np.ndarray, pose: np.ndarray, action: np.ndarray, robot: RobotParams
+) -> np.ndarray:
     """Slow an action down until its swept footprint stays free (the simulator's collision rule).
 
     Args:

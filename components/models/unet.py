@@ -63,12 +63,13 @@ def sinusoidal_embedding(i: torch.Tensor, dim: int) -> torch.Tensor:
 
 
 def _conv_tm(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: int, padding: int):
-    """nn.Conv1d in time-major layout as one GEMM: x (B, T, C_in), weight (C_out, C_in, K) -> (B, T', C_out)."""
+    """nn.Conv1d in time-major layout, one GEMM: x (B, T, C_in), weight (C_out, C_in, K) -> (B, T', C_out)."""
     B, _, C_in = x.shape
     C_out, _, K = weight.shape
     cols = F.pad(x, (0, 0, padding, padding)).unfold(1, K, stride)  # (B, T', C_in, K)
     T_out = cols.shape[1]
-    return F.linear(cols.reshape(B * T_out, C_in * K), weight.reshape(C_out, C_in * K), bias).view(B, T_out, C_out)
+    y = F.linear(cols.reshape(B * T_out, C_in * K), weight.reshape(C_out, C_in * K), bias)
+    return y.view(B, T_out, C_out)
 
 
 def _conv_transpose_tm(x: torch.Tensor, up: nn.ConvTranspose1d) -> torch.Tensor:
@@ -246,7 +247,7 @@ class ConditionalUnet1D(nn.Module):
         return blocks + [blk for _, res1, res2 in self.up for blk in (res1, res2)]
 
     def bind(self, c: torch.Tensor) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-        """eps_theta(., ., c) for one fixed condition: the inference fast path of `forward` (module docstring).
+        """eps_theta(., ., c) for one fixed condition: the inference fast path of `forward` (see module doc).
 
         Args:
             c: (B, D_global) condition of eq. (4).
@@ -261,8 +262,8 @@ class ConditionalUnet1D(nn.Module):
         blocks = self._film_blocks()
         d_s = self.step_embed
         W_step = torch.cat([blk.film[1].weight[:, :d_s] for blk in blocks])  # (sum 2 C_out, d_s)
-        # The c-part of every FiLM layer, once per condition: the full weight applied to [0, Mish(c)] (the zero
-        # step entries add exact zeros), so the weight is read in place instead of sliced and copied.
+        # The c-part of every FiLM layer, once per condition: the full weight applied to [0, Mish(c)] (the
+        # zero step entries add exact zeros), so the weight is read in place instead of sliced and copied.
         padded = torch.cat([c.new_zeros(B, d_s), F.mish(c)], dim=1)
         film_c = torch.cat([F.linear(padded, blk.film[1].weight, blk.film[1].bias) for blk in blocks], dim=1)
         widths = [blk.film[1].out_features // 2 for blk in blocks]

@@ -1,0 +1,112 @@
+"""Frontier detection and goal selection (`components/experts/frontier.py`).
+
+Cases: the frontier mask and block sums against plain loops; small components are dropped; with
+everything seen the explorer falls back to the least visited region and terminates; a stalled robot gets a
+recovery goal; a reached goal is not chosen again.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from components.experts.experts import plan_maps
+from components.experts.frontier import FrontierExplorer, block_sum, frontier_components, frontier_mask
+from components.experts.planner import reachable, snap_to_safe
+from params.experts import ExpertParams, FrontierParams
+from params.world import WorldParams
+
+
+def _rooms() -> np.ndarray:
+    free = np.zeros((120, 200), dtype=bool)
+    free[5:115, 5:95] = True
+    free[5:115, 105:195] = True
+    free[50:70, 95:105] = True
+    free.setflags(write=False)
+    return free
+
+
+def test_frontier_mask_matches_a_plain_loop() -> None:
+    rng = np.random.default_rng(0)
+    free = rng.random((25, 30)) > 0.2
+    seen = rng.random((25, 30)) > 0.5
+    got = frontier_mask(seen, free)
+    H, W = free.shape
+    for y in range(H):
+        for x in range(W):
+            nb = [(y + dy, x + dx) for dy, dx in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+            want = seen[y, x] and free[y, x] and any(
+                0 <= a < H and 0 <= b < W and free[a, b] and not seen[a, b] for a, b in nb
+            )
+            assert got[y, x] == want
+    assert got.any()
+
+
+@pytest.mark.parametrize("block", [1, 3, 4])
+def test_block_sum_matches_a_plain_loop(block: int) -> None:
+    a = np.random.default_rng(1).random((11, 14))
+    got = block_sum(a, block)
+    for i in range(got.shape[0]):
+        for j in range(got.shape[1]):
+            assert got[i, j] == pytest.approx(a[i * block : (i + 1) * block, j * block : (j + 1) * block].sum())
+
+
+def test_small_components_are_dropped() -> None:
+    free = _rooms()
+    maps = plan_maps(free, ExpertParams(), WorldParams())
+    mask = np.zeros_like(free)
+    mask[20, 20:80] = True
+    mask[90, 30:36] = True
+    comps = frontier_components(mask, maps.pmap, FrontierParams(min_component_cells=20), 100.0)
+    assert len(comps) == 1
+    assert comps[0].cells >= 60
+    assert abs(comps[0].goal[1] - 20.5) < 8 and 40 < comps[0].goal[0] < 60
+
+
+def _explorer(seed: int = 0) -> tuple[FrontierExplorer, object]:
+    p = ExpertParams()
+    maps = plan_maps(_rooms(), p, WorldParams())
+    return FrontierExplorer(p.frontier, p.planner, 200.0, np.random.default_rng(seed)), maps
+
+
+def test_frontier_goal_points_at_the_unseen_room() -> None:
+    ex, maps = _explorer()
+    seen = np.zeros_like(maps.free)
+    seen[:, :100] = True
+    pose = np.array([30.5, 60.5, 0.0])
+    ex.observe(pose)
+    g = ex.select(pose, seen, np.zeros(seen.shape, np.float32), maps.free, maps.pmap, maps.fmap)
+    assert ex.kind == "frontier"
+    assert 85 < g[0] < 105 and 45 < g[1] < 75
+
+
+def test_all_seen_falls_back_to_least_visited_and_terminates() -> None:
+    ex, maps = _explorer()
+    seen = np.ones_like(maps.free)
+    visits = np.zeros(seen.shape, np.float32)
+    visits[:, :100] = 50.0
+    pose = np.array([30.5, 60.5, 0.0])
+    goals = []
+    for _ in range(5):
+        ex.observe(pose)
+        g = ex.select(pose, seen, visits, maps.free, maps.pmap, maps.fmap)
+        goals.append(g)
+        ex.reached(g)
+    assert ex.kind == "least_visited"
+    assert all(g[0] > 100 for g in goals)
+    assert all(reachable(maps.pmap, snap_to_safe(maps.pmap, pose[:2])[0], g) for g in goals)
+    assert len({tuple(g) for g in goals}) == 5
+
+
+def test_stall_gives_a_recovery_goal() -> None:
+    ex, maps = _explorer(seed=3)
+    seen = np.zeros_like(maps.free)
+    seen[:, :100] = True
+    pose = np.array([30.5, 60.5, 0.0])
+    kinds = []
+    for _ in range(ex.p.stall_steps + 2):
+        ex.observe(pose)
+        ex.select(pose, seen, np.zeros(seen.shape, np.float32), maps.free, maps.pmap, maps.fmap)
+        kinds.append(ex.kind)
+    assert kinds[0] == "frontier"
+    assert "recovery" in kinds
