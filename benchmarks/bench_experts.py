@@ -8,7 +8,7 @@ are once per plan in the pipeline. Prints, per expert name,
     <name>_mean_ms_per_step     mean ms of act() over the episode (RRT* calls included)
     <name>_median_ms_per_step   median ms of act()
     <name>_max_ms_per_step      slowest step, ms
-    <name>_rrt_calls            planner calls (line-of-sight shortcuts included)
+    <name>_plan_calls           plan_path calls (line-of-sight and cached-path cases included)
     <name>_seen_fraction        fraction of free cells seen at the end
     plan_maps_ms                one-off per-plan precomputation, ms
     machine                     CPU, cores, load, numpy/torch versions
@@ -41,7 +41,9 @@ DEFAULT_MAP = (
 )
 
 
-def run_episode(k: int, env: TrackingEnv, p: ExpertParams, world: WorldParams, steps: int) -> dict[str, float]:
+def run_episode(
+    k: int, env: TrackingEnv, p: ExpertParams, world: WorldParams, steps: int
+) -> dict[str, float]:
     """Drive one episode with expert k and time each act() call.
 
     Args:
@@ -66,7 +68,7 @@ def run_episode(k: int, env: TrackingEnv, p: ExpertParams, world: WorldParams, s
         "mean_ms": float(times.mean()),
         "median_ms": float(np.median(times)),
         "max_ms": float(times.max()),
-        "rrt_calls": float(expert.nav.plans),
+        "plan_calls": float(expert.nav.plans),
         "seen_fraction": float((env.seen & free).sum() / free.sum()),
     }
 
@@ -84,7 +86,7 @@ def main(argv: list[str]) -> None:
         report(f"{name}_mean_ms_per_step", stats["mean_ms"], "ms")
         report(f"{name}_median_ms_per_step", stats["median_ms"], "ms")
         report(f"{name}_max_ms_per_step", stats["max_ms"], "ms")
-        report(f"{name}_rrt_calls", stats["rrt_calls"], "calls")
+        report(f"{name}_plan_calls", stats["plan_calls"], "calls")
         report(f"{name}_seen_fraction", stats["seen_fraction"], "of free cells")
     print(f"machine: {machine_description()}")
 

@@ -35,6 +35,8 @@ class PlannerParams(Section):
     """Pure pursuit moves on to the next path segment within this distance of a vertex, px [R]."""
     turn_in_place_rad: float = Field(0.6, gt=0.0, le=3.1416)
     """Heading errors larger than this are removed by turning in place (v = 0), rad [R]."""
+    sharp_turn_rad: float = Field(0.3, gt=0.0, le=3.1416)
+    """Before a path vertex turning more than this the robot slows so it stops on the vertex, rad [R]."""
     goal_tolerance_px: float = Field(10.0, gt=0.0)
     """A goal closer than this is reached, px [R]."""
 

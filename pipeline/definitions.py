@@ -8,14 +8,24 @@ the store location (`MATT_ASSETS_STORE`, default `assets_store/<profile>`) only 
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
-import dagster as dg
+# Each asset runs in its own process, two at a time on a 2-core laptop: one BLAS/torch thread per process
+# avoids oversubscription, which made training ~10x slower. MATT_THREADS raises it on bigger machines.
+THREADS = os.environ.get("MATT_THREADS", "1")
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, THREADS)
 
-from params import PROJECT_ROOT, load_profile, profile_path
-from pipeline import checks, sensors
-from pipeline.assets import demonstrations, evaluations, floorplans, models, selectors, tables
-from pipeline.io_manager import ArtifactIOManager
+from pathlib import Path  # noqa: E402
+
+import dagster as dg  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(int(THREADS))
+
+from params import PROJECT_ROOT, load_profile, profile_path  # noqa: E402
+from pipeline import checks, sensors  # noqa: E402
+from pipeline.assets import demonstrations, evaluations, floorplans, models, selectors, tables  # noqa: E402
+from pipeline.io_manager import ArtifactIOManager  # noqa: E402
 
 def _profile_file(choice: str) -> Path:
     return Path(choice) if choice.endswith((".yaml", ".yml")) else profile_path(choice)

@@ -27,8 +27,8 @@ import numpy as np
 from components.experts.frontier import FrontierExplorer, FrontierMap
 from components.experts.planner import (
     PlanningMap,
-    build_planning_map,
     plan_path,
+    planning_map,
     reachable,
     segment_free,
     snap_to_safe,
@@ -87,7 +87,7 @@ def plan_maps(free: np.ndarray, p: ExpertParams, world: WorldParams) -> PlanMaps
     for m in _MAPS:
         if m.free is free and m.key == key:
             return m
-    pmap = build_planning_map(free, p.planner.inflate_px, p.planner.check_margin_px)
+    pmap = planning_map(free, p.planner)
     m = PlanMaps(
         free=free,
         pmap=pmap,

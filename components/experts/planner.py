@@ -36,7 +36,7 @@ SAMPLE_STEP_PX = 0.5
 _EIGHT_CONNECTED = np.ones((3, 3), dtype=bool)
 """Labels use 8-connectivity: half-cell sampled segments may pass between cells that share a corner."""
 
-ou.setLogLevel(ou.LOG_WARN)
+ou.setLogLevel(ou.LOG_WARN)  # OMPL prints an INFO line per planner call otherwise
 
 
 @dataclass(frozen=True, eq=False)

@@ -5,8 +5,9 @@ point on the path, curvature kappa = 2 sin(alpha) / L_d for a heading error alph
 Our variant [R]: the lookahead point never passes the end of the current path segment, so corners of the
 path (which RRT* places around obstacles) are not cut; a heading error above `turn_in_place_rad` (the
 point is beside or behind the robot) is removed by turning in place; speed falls with the heading error,
-near the final waypoint and before a sharp vertex (so one step never overshoots it), and an action whose swept footprint would collide is slowed down or turned
-in place (the simulator rejects colliding moves, see `components/world/robot.py`).
+near the final waypoint and before a sharp vertex (so one step never overshoots it); and an action whose
+swept footprint would collide is slowed down or turned in place (the simulator rejects colliding moves,
+see `components/world/robot.py`).
 
 Poses are (x px, y px, theta rad) in the image frame; actions (v px/s, omega rad/s).
 """
@@ -20,10 +21,6 @@ import numpy as np
 from components.world import robot as robot_mod
 from params.experts import PlannerParams
 from params.world import RobotParams
-
-
-_SHARP_TURN_RAD = 0.3
-"""At a vertex turning more than this the robot slows to stop on the vertex instead of overshooting, rad."""
 
 
 def _wrap(a: float) -> float:
@@ -119,7 +116,8 @@ def pure_pursuit(
         pose: (3,) (x px, y px, theta rad).
         path: (P, 2) px waypoints (x, y), P >= 2; the last one is the goal.
         seg: segment index reached so far (0 for a new path).
-        p: planner parameters (lookahead_px, waypoint_reach_px, turn_in_place_rad, goal_tolerance_px).
+        p: planner parameters (lookahead_px, waypoint_reach_px, turn_in_place_rad, sharp_turn_rad,
+            goal_tolerance_px).
         robot: robot limits (v_max px/s, omega_max rad/s, tau s).
 
     Returns:
@@ -148,7 +146,7 @@ def pure_pursuit(
     if seg < len(path) - 2:
         d_in, d_out = b - a, path[seg + 2] - b
         turn = abs(_wrap(math.atan2(d_out[1], d_out[0]) - math.atan2(d_in[1], d_in[0])))
-        if turn > _SHARP_TURN_RAD:
+        if turn > p.sharp_turn_rad:
             cap = min(cap, float(np.hypot(*(b - q))) / robot.tau)
     return steer_to(pose, point, cap, p, robot), seg
 

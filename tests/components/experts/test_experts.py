@@ -27,7 +27,7 @@ P = ExpertParams()
 
 @pytest.fixture(scope="module")
 def plan():
-    return load_houseexpo(DATA / "0b9a23c76b61b23527e41156b65a9db1.json", 100)
+    return load_houseexpo(DATA / "0aeb502469942cef9a7503c2c5fb4b0d.json", 100)
 
 
 def _env(plan, seed: int) -> TrackingEnv:
@@ -63,8 +63,8 @@ def test_explorer_covers_more_than_the_hybrids(plan) -> None:
         env = _env(plan, 0)
         _run(env, make_expert(k, P, WORLD, np.random.default_rng(0)), 300)
         seen.append(int((env.seen & plan.free).sum()))
-    assert seen[0] > 1.1 * seen[1]
-    assert seen[0] > 1.1 * seen[2]
+    assert seen[0] > 1.3 * seen[1]
+    assert seen[0] > 1.3 * seen[2]
 
 
 @pytest.mark.slow
@@ -94,7 +94,10 @@ def test_uncertainty_hybrid_heads_for_the_uncertain_target(plan) -> None:
             j = ex.target
             if not chase:
                 std = np.sqrt(np.linalg.eigvalsh(env.Sigma[j])[-1])
-                qualifies = std > P.uncertainty.sigma_max_px or env.t - env.last_detect_t[j] > P.uncertainty.stale_steps
+                qualifies = (
+                    std > P.uncertainty.sigma_max_px
+                    or env.t - env.last_detect_t[j] > P.uncertainty.stale_steps
+                )
                 started.append(bool(qualifies and env.last_detect_t[j] >= 0))
             chase.append((j, float(np.hypot(*(env.mu[j] - env.pose[:2])))))
 
@@ -126,10 +129,20 @@ def test_switching_every_four_steps_keeps_moving(plan) -> None:
 def test_takeover_mid_episode(plan) -> None:
     env = _env(plan, 2)
     _run(env, make_expert(0, P, WORLD, np.random.default_rng(0)), 60)
+    assert env.detected.any()
     late = make_expert(2, P, WORLD, np.random.default_rng(1))
+    seen_target = []
+    _run(
+        env,
+        late,
+        40,
+        lambda env, ex: seen_target.append(ex.mode == "track" and bool(env.detected[ex.target])),
+    )
+    assert np.mean(seen_target) > 0.9
+    explorer = make_expert(0, P, WORLD, np.random.default_rng(2))
     before = env.pose[:2].copy()
-    _run(env, late, 40)
-    assert np.hypot(*(env.pose[:2] - before)) > 20.0
+    _run(env, explorer, 40)
+    assert np.hypot(*(env.pose[:2] - before)) > 50.0
 
 
 def test_same_seed_same_actions(plan) -> None:

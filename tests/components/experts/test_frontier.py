@@ -35,8 +35,10 @@ def test_frontier_mask_matches_a_plain_loop() -> None:
     for y in range(H):
         for x in range(W):
             nb = [(y + dy, x + dx) for dy, dx in ((1, 0), (-1, 0), (0, 1), (0, -1))]
-            want = seen[y, x] and free[y, x] and any(
-                0 <= a < H and 0 <= b < W and free[a, b] and not seen[a, b] for a, b in nb
+            want = (
+                seen[y, x]
+                and free[y, x]
+                and any(0 <= a < H and 0 <= b < W and free[a, b] and not seen[a, b] for a, b in nb)
             )
             assert got[y, x] == want
     assert got.any()
@@ -48,7 +50,9 @@ def test_block_sum_matches_a_plain_loop(block: int) -> None:
     got = block_sum(a, block)
     for i in range(got.shape[0]):
         for j in range(got.shape[1]):
-            assert got[i, j] == pytest.approx(a[i * block : (i + 1) * block, j * block : (j + 1) * block].sum())
+            assert got[i, j] == pytest.approx(
+                a[i * block : (i + 1) * block, j * block : (j + 1) * block].sum()
+            )
 
 
 def test_small_components_are_dropped() -> None:

@@ -48,7 +48,12 @@ def test_inflation_matches_a_plain_loop(r: float) -> None:
     free = rng.random((14, 17)) > 0.2
     got = inflate_obstacles(free, r)
     H, W = free.shape
-    obst = [(y, x) for y in range(-1, H + 1) for x in range(-1, W + 1) if not (0 <= y < H and 0 <= x < W) or not free[y, x]]
+    obst = [
+        (y, x)
+        for y in range(-1, H + 1)
+        for x in range(-1, W + 1)
+        if not (0 <= y < H and 0 <= x < W) or not free[y, x]
+    ]
     want = np.zeros_like(free)
     for y in range(H):
         for x in range(W):
@@ -155,7 +160,9 @@ def test_goal_deep_in_an_obstacle_returns_none() -> None:
     free = np.zeros((100, 100), dtype=bool)
     free[5:40, 5:95] = True
     pmap = build_planning_map(free, p.inflate_px, p.check_margin_px)
-    assert plan_path(pmap, np.array([20.5, 20.5]), np.array([50.5, 80.5]), p, np.random.default_rng(0)) is None
+    assert (
+        plan_path(pmap, np.array([20.5, 20.5]), np.array([50.5, 80.5]), p, np.random.default_rng(0)) is None
+    )
 
 
 @pytest.mark.slow

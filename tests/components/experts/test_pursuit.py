@@ -24,7 +24,9 @@ def test_straight_ahead_full_speed() -> None:
     assert seg == 0
 
 
-@pytest.mark.parametrize("theta, sign", [(math.pi - 0.2, -1.0), (math.pi / 2 + 0.5, -1.0), (-math.pi / 2 - 0.5, 1.0)])
+@pytest.mark.parametrize(
+    "theta, sign", [(math.pi - 0.2, -1.0), (math.pi / 2 + 0.5, -1.0), (-math.pi / 2 - 0.5, 1.0)]
+)
 def test_goal_behind_turns_in_place(theta: float, sign: float) -> None:
     path = np.array([[50.0, 50.0], [150.0, 50.0]])
     a, _ = pure_pursuit(np.array([50.0, 50.0, theta]), path, 0, P, R)
@@ -70,7 +72,9 @@ def test_follows_an_l_shaped_path_closely() -> None:
         a, seg = pure_pursuit(pose, path, seg, P, R)
         pose = robot_mod.integrate(pose, a, R.tau)
         q = pose[:2]
-        dev = max(dev, min(abs(q[1] - 20.0) if q[0] <= 200.5 else 1e9, abs(q[0] - 200.0) if q[1] >= 19.5 else 1e9))
+        dev = max(
+            dev, min(abs(q[1] - 20.0) if q[0] <= 200.5 else 1e9, abs(q[0] - 200.0) if q[1] >= 19.5 else 1e9)
+        )
         if not a.any():
             break
     assert np.hypot(*(pose[:2] - path[-1])) < P.goal_tolerance_px
