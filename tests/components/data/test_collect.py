@@ -1,0 +1,73 @@
+"""Demonstration collection on a real plan: reproducible, every expert recorded, rewards follow eq. (8)."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from components.data.collect import collect_demonstrations, episode_specs, summarize
+from components.data.dataset import ARRAYS, PolicySamples
+from components.tracking.rewards import reward_labels
+from components.world.floorplan import load_houseexpo
+from params.data import DataParams
+from params.experts import ExpertParams
+from params.horizons import HorizonParams
+from params.world import ObservationParams, WorldParams
+
+WORLD = WorldParams(observation=ObservationParams(crop_px=256, map_px=32))
+HORIZONS = HorizonParams()
+DATA = DataParams(episodes_per_expert=1, steps_per_episode=40, seed=3)
+
+
+@pytest.fixture(scope="module")
+def plan(shared_data):
+    return load_houseexpo(shared_data / "houseexpo" / "0016652bf7b3ec278d54e0ef94476eb8.json", 100)
+
+
+@pytest.fixture(scope="module")
+def demos(plan):
+    return collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), DATA)
+
+
+def test_every_expert_recorded_in_order(demos):
+    steps = demos.steps
+    assert len(steps) == 3 * 40
+    assert steps.groupby("episode")["expert"].first().tolist() == [0, 1, 2]
+    assert (steps.groupby("episode")["t"].apply(lambda t: (t.diff().dropna() == 1).all())).all()
+    assert demos.arrays["frames"].shape == (120, 4, 32, 32) and demos.arrays["frames"].dtype == np.uint8
+
+
+def test_rewards_are_eq8_of_the_recorded_nll(demos):
+    for _, ep in demos.steps.groupby("episode"):
+        np.testing.assert_allclose(ep["reward"].to_numpy(), reward_labels(ep["nll"].to_numpy(), HORIZONS.T_act),
+                                   equal_nan=True)
+
+
+def test_same_seed_same_dataset(plan, demos):
+    again = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), DATA)
+    pd.testing.assert_frame_equal(again.steps, demos.steps)
+    for name in ARRAYS:
+        np.testing.assert_array_equal(again.arrays[name], demos.arrays[name])
+
+
+def test_parallel_workers_give_the_same_dataset(plan, demos):
+    parallel = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), DATA, workers=2)
+    pd.testing.assert_frame_equal(parallel.steps, demos.steps)
+
+
+def test_other_seed_other_dataset(plan, demos):
+    other = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), DATA.model_copy(update={"seed": 4}))
+    assert not np.allclose(other.steps[["x", "y"]].to_numpy(), demos.steps[["x", "y"]].to_numpy())
+
+
+def test_samples_and_summary(demos):
+    ds = PolicySamples(demos)
+    assert len(ds) == 3 * (40 - HORIZONS.T_pred + 1)
+    summary = summarize(demos)
+    assert summary["expert"].tolist() == ["explore", "reacquire", "track"]
+    assert summary["samples"].sum() == len(ds)
+
+
+def test_episode_specs_split_seeds_uniquely(plan):
+    specs = episode_specs((plan, plan), DataParams(episodes_per_expert=2))
+    assert len(specs) == 12
+    assert len({tuple(s.seed.spawn_key) for s in specs}) == 12

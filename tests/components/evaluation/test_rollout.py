@@ -1,0 +1,118 @@
+"""The closed loop of Algorithm 1: paired seeds, rule-based execution, and deciders that refuse wrong models."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from components.evaluation.deciders import Models, make_decider
+from components.evaluation.registry import MethodSpec, by_name, table_i
+from components.evaluation.rollout import Decision, evaluate_method, paired_seeds, run_episode
+from components.world.floorplan import load_houseexpo
+from params.evaluation import EvaluationParams
+from params.experts import ExpertParams
+from params.horizons import HorizonParams
+from params.models import DiffusionParams
+from params.world import WorldParams
+
+WORLD = WorldParams()
+HORIZONS = HorizonParams()
+EXPERTS = ExpertParams()
+EVAL = EvaluationParams(episodes=2, steps=40, seed=7)
+SAMPLING = DiffusionParams()
+
+
+@pytest.fixture(scope="module")
+def plan(shared_data):
+    return load_houseexpo(shared_data / "houseexpo" / "0d212af746a7d73618f50f9ad5aa9119.json", 100)
+
+
+class ConstantActions:
+    """A learned-style decider that always drives forward at a fixed speed and turn."""
+
+    def __init__(self, v: float, omega: float) -> None:
+        self.action = np.array([v, omega])
+
+    def decide(self, obs, rng):
+        return Decision(None, np.tile(self.action, (HORIZONS.T_pred, 1)))
+
+
+class AlwaysExpert:
+    def __init__(self, k: int) -> None:
+        self.k = k
+
+    def decide(self, obs, rng):
+        return Decision(self.k, None)
+
+
+def _targets(per_step):
+    cols = [c for c in per_step.columns if c.startswith("target") and not c.endswith("_exists")]
+    return per_step[cols].to_numpy()
+
+
+def test_two_methods_with_the_same_seed_see_identical_targets(plan):
+    seeds = paired_seeds(EVAL)[0]
+    _, a = run_episode(plan, seeds, ConstantActions(10.0, 0.3), "learned", WORLD, HORIZONS, EXPERTS, 40)
+    _, b = run_episode(plan, seeds, ConstantActions(2.0, -1.0), "learned", WORLD, HORIZONS, EXPERTS, 40)
+    assert not np.allclose(a[["x", "y"]].to_numpy(), b[["x", "y"]].to_numpy())
+    np.testing.assert_array_equal(_targets(a), _targets(b))
+
+
+def test_paired_seeds_differ_between_episodes_and_repeat_between_calls():
+    s1, s2 = paired_seeds(EVAL), paired_seeds(EVAL)
+    assert [s.env_entropy for s in s1] == [s.env_entropy for s in s2]
+    assert s1[0].env_entropy != s1[1].env_entropy
+
+
+def test_rule_method_that_always_selects_pi1_reproduces_explore_rule(plan):
+    explore = by_name(table_i(1.0))["Explore-rule"]
+    decider = make_decider(explore, Models(), SAMPLING)
+    ref = evaluate_method("Explore-rule", decider, "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
+    mine = evaluate_method("always-pi1", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
+    np.testing.assert_array_equal(ref.steps[["x", "y", "theta", "nll"]].to_numpy(),
+                                  mine.steps[["x", "y", "theta", "nll"]].to_numpy())
+    assert (ref.episodes["selected_explore"] == 1.0).all()
+    cols = ["rmse", "nll", "entropy"]
+    np.testing.assert_array_equal(ref.episodes[cols].to_numpy(), mine.episodes[cols].to_numpy())
+
+
+def test_random_rule_switches_experts_and_is_reproducible(plan):
+    spec = by_name(table_i(1.0))["Random-rule"]
+    runs = [evaluate_method(spec.name, make_decider(spec, Models(), SAMPLING), "rule", (plan,), WORLD, HORIZONS,
+                            EXPERTS, EVAL) for _ in range(2)]
+    assert runs[0].steps["k"].nunique() == 3
+    pd.testing.assert_frame_equal(runs[0].steps, runs[1].steps)
+
+
+@pytest.mark.parametrize("name", ["VBLL", "VBLL-rule", "DDPM-Explore", "MATT-Diff", "DDPM-MoE Selection"])
+def test_a_method_without_its_models_fails_loudly(name):
+    spec = by_name(table_i(1.0))[name]
+    with pytest.raises(ValueError, match=name):
+        make_decider(spec, Models(), SAMPLING)
+
+
+def _tiny_policy(conditioned: bool):
+    from components.models.policy import ExpertConditionedPolicy
+    from params.models import EncoderParams, ModelParams, PolicyParams
+
+    p = ModelParams(encoder=EncoderParams(d_map=8, d_target=8, cnn_channels=(4,), heads=1, favor_features=4),
+                    policy=PolicyParams(d_e=2, unet_channels=(4,)), diffusion=DiffusionParams(I_diff=4, ddim_steps=2))
+    return ExpertConditionedPolicy(p, HORIZONS, WORLD.robot, S=16, J=6, F=7, conditioned=conditioned)
+
+
+def test_incompatible_checkpoint_is_refused():
+    ddpm_explore = by_name(table_i(1.0))["DDPM-Explore"]
+    mattdiff = by_name(table_i(1.0))["MATT-Diff"]
+    with pytest.raises(ValueError, match="expert-conditioned checkpoint"):
+        make_decider(ddpm_explore, Models(conditioned=_tiny_policy(conditioned=False)), SAMPLING)
+    with pytest.raises(ValueError, match="unconditioned checkpoint"):
+        make_decider(mattdiff, Models(mattdiff=_tiny_policy(conditioned=True)), SAMPLING)
+
+
+def test_episode_metrics_are_finite_and_selection_shares_sum_to_one(plan):
+    spec = MethodSpec("Random-rule", "random_rule", "rule", "random")
+    result = evaluate_method(spec.name, make_decider(spec, Models(), SAMPLING), "rule", (plan,), WORLD, HORIZONS,
+                             EXPERTS, EVAL)
+    ep = result.episodes
+    assert np.isfinite(ep[["rmse", "nll", "entropy"]].to_numpy()).all()
+    np.testing.assert_allclose(ep.filter(like="selected_").sum(axis=1), 1.0)
+    assert len(result.steps) == EVAL.episodes * EVAL.steps
