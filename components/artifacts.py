@@ -12,6 +12,7 @@ A killed write leaves only a stray `tmp-*` folder and the previous `current` int
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import shutil
@@ -37,6 +38,18 @@ class ArtifactError(RuntimeError):
 
 
 _LOADERS: dict[str, Callable[[Path], Any]] = {}
+
+# Where each kind is defined, so `load_artifact` works without the caller importing the class first.
+KIND_MODULES = {
+    "floorplans": "components.world.plan_set",
+    "demonstrations": "components.data.dataset",
+    "policy_checkpoint": "components.models.checkpoint",
+    "frozen_features": "components.models.checkpoint",
+    "selector": "components.selectors.artifact",
+    "method_evaluation": "components.evaluation.rollout",
+    "rendered_table": "components.reports.artifact",
+    "figure": "components.reports.artifact",
+}
 
 
 def register(cls: type) -> type:
@@ -87,7 +100,9 @@ def read_manifest(root: Path) -> dict[str, Any]:
     try:
         return json.loads((folder / MANIFEST).read_text())
     except (OSError, json.JSONDecodeError) as exc:
-        raise ArtifactError(f"{folder / MANIFEST}: unreadable manifest ({exc}); re-materialize the asset") from exc
+        raise ArtifactError(
+            f"{folder / MANIFEST}: unreadable manifest ({exc}); re-materialize the asset"
+        ) from exc
 
 
 def load_artifact(root: Path, expected_kind: str | None = None) -> Any:
@@ -97,6 +112,8 @@ def load_artifact(root: Path, expected_kind: str | None = None) -> Any:
     kind = manifest.get("kind")
     if expected_kind is not None and kind != expected_kind:
         raise ArtifactError(f"{folder}: holds a {kind!r} artifact, expected {expected_kind!r}")
+    if kind not in _LOADERS and kind in KIND_MODULES:
+        importlib.import_module(KIND_MODULES[kind])
     if kind not in _LOADERS:
         raise ArtifactError(f"{folder}: unknown artifact kind {kind!r}")
     try:

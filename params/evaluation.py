@@ -29,7 +29,7 @@ class EvaluationParams(Section):
     figure_episode: int = Field(0, ge=0)
     """Episode drawn in Fig. 1 [R]."""
     paper_tables_csv: Path | None = Path("../shared/data/paper_tables.csv")
-    """The paper's Tables I-III numbers, shown beside ours (relative to the project root); None skips it [P]."""
+    """The paper's Tables I-III numbers shown beside ours (path from the project root); None skips [P]."""
     paper_times_csv: Path | None = Path("../shared/data/paper_inference_time.csv")
     """The paper's Table IV numbers, shown beside ours; None skips it [P]."""
 
@@ -42,5 +42,7 @@ class EvaluationParams(Section):
         if 0.0 not in self.lambdas:
             raise ValueError("evaluation.lambdas must contain 0: Table II's Greedy row is the lambda = 0 run")
         if self.figure_episode >= self.episodes:
-            raise ValueError(f"evaluation.figure_episode ({self.figure_episode}) must be < episodes ({self.episodes})")
+            raise ValueError(
+                f"evaluation.figure_episode ({self.figure_episode}) must be < episodes ({self.episodes})"
+            )
         return self

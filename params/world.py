@@ -93,7 +93,7 @@ class SensorParams(Section):
     meas_std_px: tuple[float, float] = (0.05, 0.05)
     """Measurement noise std, R = diag(std^2) px^2 [P]."""
     ray_step_px: float = Field(1.0, gt=0.0, le=2.0)
-    """Sample spacing along each ray, px; at 1 px a ray that runs >= 1 px inside a wall cell samples it [R]."""
+    """Sample spacing along each ray, px; at 1 px a ray running >= 1 px inside a wall cell samples it [R]."""
     heading_bins: int = Field(4096, ge=360, le=65536)
     """Ray directions are quantized to this many bins per turn (precomputed cell offsets) [R]."""
 
@@ -172,7 +172,9 @@ class ObservationParams(Section):
     @model_validator(mode="after")
     def _divides(self) -> ObservationParams:
         if self.crop_px % self.map_px != 0:
-            raise ValueError(f"observation.crop_px ({self.crop_px}) must be a multiple of map_px ({self.map_px})")
+            raise ValueError(
+                f"observation.crop_px ({self.crop_px}) must be a multiple of map_px ({self.map_px})"
+            )
         return self
 
 

@@ -26,12 +26,22 @@ def table_problems(table: RenderedTable, expected_rows: int, episodes: int) -> l
 
 
 def _completeness_check(asset: str, rows: int, episodes: int) -> dg.AssetChecksDefinition:
-    @dg.asset_check(asset=asset, name=f"{asset}_complete", blocking=True,
-                    description=f"{asset} has all {rows} rows, {episodes} episodes each, and no NaN")
+    @dg.asset_check(
+        asset=asset,
+        name=f"{asset}_complete",
+        blocking=True,
+        description=f"{asset} has all {rows} rows, {episodes} episodes each, and no NaN",
+    )
     def check(table: RenderedTable) -> dg.AssetCheckResult:
         problems = table_problems(table, rows, episodes)
-        return dg.AssetCheckResult(passed=not problems, metadata={
-            "expected_rows": rows, "expected_episodes": episodes, "problems": "; ".join(problems) or "none"})
+        return dg.AssetCheckResult(
+            passed=not problems,
+            metadata={
+                "expected_rows": rows,
+                "expected_episodes": episodes,
+                "problems": "; ".join(problems) or "none",
+            },
+        )
 
     return check
 

@@ -1,8 +1,11 @@
 """The code location: the chosen profile's whole asset graph.
 
-The profile is chosen here and nowhere else: `MATT_PROFILE` names a file in params/ (default
-`smoke`), or is the path of a profile YAML elsewhere (e.g. an edited copy). Every result-changing value lives in that file and is hashed into asset code versions;
-the store location (`MATT_ASSETS_STORE`, default `assets_store/<profile>`) only says where files land.
+The profile is chosen here and nowhere else: `MATT_PROFILE` names a file in params/ (default `smoke`), or
+is the path of a profile YAML elsewhere (e.g. an edited copy). Every result-changing value lives in that file
+and is hashed into asset code versions; the store location (`MATT_ASSETS_STORE`, default
+`assets_store/<profile>`) only says where files land, and `MATT_EPISODE_ENGINE` (`local` | `dask`, default
+`local`) with `MATT_DASK_ADDRESS` only says where the evaluation episodes run (docs/DISTRIBUTED.md); neither
+changes a result.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ from params import PROJECT_ROOT, load_profile, profile_path  # noqa: E402
 from pipeline import checks, sensors  # noqa: E402
 from pipeline.assets import demonstrations, evaluations, floorplans, models, selectors, tables  # noqa: E402
 from pipeline.io_manager import ArtifactIOManager  # noqa: E402
+from pipeline.resources import EpisodeEngine  # noqa: E402
+
 
 def _profile_file(choice: str) -> Path:
     return Path(choice) if choice.endswith((".yaml", ".yml")) else profile_path(choice)
@@ -33,18 +38,22 @@ def _profile_file(choice: str) -> Path:
 
 PROFILE = load_profile(_profile_file(os.environ.get("MATT_PROFILE", "smoke")))
 STORE = Path(os.environ.get("MATT_ASSETS_STORE", PROJECT_ROOT / "assets_store" / PROFILE.name))
+ENGINE = EpisodeEngine(
+    engine=os.environ.get("MATT_EPISODE_ENGINE", "local"),
+    dask_address=os.environ.get("MATT_DASK_ADDRESS") or None,
+)
 
 STAGES = (floorplans, demonstrations, models, selectors, evaluations, tables)
 
 
-def build_definitions(profile=PROFILE, store: Path = STORE) -> dg.Definitions:
-    """Definitions for one profile and store; tests call this with their own."""
+def build_definitions(profile=PROFILE, store: Path = STORE, engine: EpisodeEngine = ENGINE) -> dg.Definitions:
+    """Definitions for one profile, store and episode engine; tests call this with their own."""
     assets = [a for stage in STAGES for a in stage.build(profile)]
     return dg.Definitions(
         assets=assets,
         asset_checks=checks.build(profile),
         sensors=sensors.build(),
-        resources={"io_manager": ArtifactIOManager(base_dir=str(store))},
+        resources={"io_manager": ArtifactIOManager(base_dir=str(store)), "episode_engine": engine},
     )
 
 

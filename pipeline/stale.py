@@ -4,7 +4,8 @@
     python -m pipeline.stale --check    # exit 1 if anything is stale or missing (CI)
 
 Dagster's `status:stale` selection works only in the UI; this is its command-line counterpart, so an
-incremental re-run is `dagster asset materialize -m pipeline.definitions --select "$(python -m pipeline.stale)"`
+incremental re-run is
+`dagster asset materialize -m pipeline.definitions --select "$(python -m pipeline.stale)"`
 (or `./dev rerun`). Staleness is Dagster's own: a changed code version (which hashes the asset's params
 slice) or a newer upstream materialization.
 """
@@ -38,8 +39,9 @@ class _CommandLineLoadingContext(LoadingContext):
 def stale_keys(defs: dg.Definitions, instance: dg.DagsterInstance) -> list[dg.AssetKey]:
     """Missing or stale assets and all their descendants, in topological order."""
     graph = defs.resolve_asset_graph()
-    resolver = CachingStaleStatusResolver(instance, asset_graph=graph,
-                                          loading_context=_CommandLineLoadingContext(instance))
+    resolver = CachingStaleStatusResolver(
+        instance, asset_graph=graph, loading_context=_CommandLineLoadingContext(instance)
+    )
     keys = [k for k in graph.toposorted_asset_keys if graph.get(k).is_materializable]
     roots = {k for k in keys if resolver.get_status(k) in (StaleStatus.MISSING, StaleStatus.STALE)}
     selected = set(roots)

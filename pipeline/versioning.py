@@ -39,7 +39,9 @@ def _jsonable(value: Any) -> Any:
     return json.loads(json.dumps(value, default=str))
 
 
-def code_version(prefix: str, profile: Profile, paths: Sequence[str], extra: dict[str, Any] | None = None) -> str:
+def code_version(
+    prefix: str, profile: Profile, paths: Sequence[str], extra: dict[str, Any] | None = None
+) -> str:
     """`<prefix>-<hash of the declared params values>`; bump `prefix` when the code changes meaning."""
     payload = json.dumps({"params": slice_values(profile, paths), "extra": extra or {}}, sort_keys=True)
     return f"{prefix}-{hashlib.sha256(payload.encode()).hexdigest()[:12]}"

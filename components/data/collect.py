@@ -41,7 +41,9 @@ class EpisodeSpec:
     """The episode's own stream."""
 
 
-def episode_specs(plans: tuple[FloorPlan, ...], p: DataParams, n_experts: int = len(EXPERT_NAMES)) -> list[EpisodeSpec]:
+def episode_specs(
+    plans: tuple[FloorPlan, ...], p: DataParams, n_experts: int = len(EXPERT_NAMES)
+) -> list[EpisodeSpec]:
     """Every (plan, expert, episode) of a dataset, with its own seed stream, in a fixed order."""
     n = len(plans) * n_experts * p.episodes_per_expert
     seeds = np.random.SeedSequence(p.seed).spawn(n)
@@ -60,8 +62,9 @@ def frame_to_uint8(frame: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(frame * 255.0), 0, 255).astype(np.uint8)
 
 
-def record_episode(spec: EpisodeSpec, world: WorldParams, horizons: HorizonParams, experts: ExpertParams,
-                   steps: int) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
+def record_episode(
+    spec: EpisodeSpec, world: WorldParams, horizons: HorizonParams, experts: ExpertParams, steps: int
+) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
     """Run one expert for `steps` steps from the episode's seed and record every state and action.
 
     Returns:
@@ -77,12 +80,24 @@ def record_episode(spec: EpisodeSpec, world: WorldParams, horizons: HorizonParam
         obs = env.observation()
         m = step_metrics(env.mu, env.Sigma, env.x_true, env.exist, p=world.metrics)
         action = np.asarray(expert.act(env), dtype=np.float64)
-        rows.append({
-            "episode": spec.episode, "plan": spec.plan.name, "expert": spec.expert, "t": env.t,
-            "x": env.pose[0], "y": env.pose[1], "theta": env.pose[2], "v": action[0], "omega": action[1],
-            "mode": expert.mode, "n_targets": int(env.exist.sum()),
-            "nll": m["nll"], "rmse": m["rmse"], "entropy": m["entropy"],
-        })
+        rows.append(
+            {
+                "episode": spec.episode,
+                "plan": spec.plan.name,
+                "expert": spec.expert,
+                "t": env.t,
+                "x": env.pose[0],
+                "y": env.pose[1],
+                "theta": env.pose[2],
+                "v": action[0],
+                "omega": action[1],
+                "mode": expert.mode,
+                "n_targets": int(env.exist.sum()),
+                "nll": m["nll"],
+                "rmse": m["rmse"],
+                "entropy": m["entropy"],
+            }
+        )
         buf["frames"].append(frame_to_uint8(obs.map[-1]))
         buf["targets"].append(obs.targets[-1])
         buf["target_mask"].append(obs.target_mask[-1])
@@ -105,9 +120,15 @@ def _record(args: tuple) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
     return record_episode(*args)
 
 
-def collect_demonstrations(plans: tuple[FloorPlan, ...], world: WorldParams, horizons: HorizonParams,
-                           experts: ExpertParams, p: DataParams, workers: int = 1,
-                           log: Callable[[str], None] | None = None) -> Demonstrations:
+def collect_demonstrations(
+    plans: tuple[FloorPlan, ...],
+    world: WorldParams,
+    horizons: HorizonParams,
+    experts: ExpertParams,
+    p: DataParams,
+    workers: int = 1,
+    log: Callable[[str], None] | None = None,
+) -> Demonstrations:
     """Record `episodes_per_expert` episodes of every expert on every plan.
 
     Args:
@@ -138,9 +159,18 @@ def collect_demonstrations(plans: tuple[FloorPlan, ...], world: WorldParams, hor
     arrays = {name: np.concatenate([r[1][name] for r in results]) for name in ARRAYS}
     S = arrays["frames"].shape[-1]
     J, F = arrays["targets"].shape[1:]
-    meta = {"T_obs": horizons.T_obs, "T_pred": horizons.T_pred, "T_act": horizons.T_act, "S": int(S),
-            "J": int(J), "F": int(F), "v_max": world.robot.v_max, "omega_max": world.robot.omega_max,
-            "experts": list(EXPERT_NAMES), "plans": [pl.name for pl in plans]}
+    meta = {
+        "T_obs": horizons.T_obs,
+        "T_pred": horizons.T_pred,
+        "T_act": horizons.T_act,
+        "S": int(S),
+        "J": int(J),
+        "F": int(F),
+        "v_max": world.robot.v_max,
+        "omega_max": world.robot.omega_max,
+        "experts": list(EXPERT_NAMES),
+        "plans": [pl.name for pl in plans],
+    }
     return Demonstrations(steps, arrays, meta)
 
 
@@ -148,8 +178,10 @@ def _log_episode(spec: EpisodeSpec, table: pd.DataFrame, log: Callable[[str], No
     if log is None:
         return
     modes = table["mode"].value_counts(normalize=True).round(2).to_dict()
-    log(f"episode {spec.episode}: plan {spec.plan.name}, expert {EXPERT_NAMES[spec.expert]}, "
-        f"{len(table)} steps, mean NLL {table['nll'].mean():.2f}, modes {modes}")
+    log(
+        f"episode {spec.episode}: plan {spec.plan.name}, expert {EXPERT_NAMES[spec.expert]}, "
+        f"{len(table)} steps, mean NLL {table['nll'].mean():.2f}, modes {modes}"
+    )
 
 
 def summarize(demos: Demonstrations) -> pd.DataFrame:
@@ -157,13 +189,15 @@ def summarize(demos: Demonstrations) -> pd.DataFrame:
     rows = demos.sample_rows()
     s = demos.steps.iloc[rows]
     g = s.groupby("expert")["reward"]
-    out = pd.DataFrame({
-        "expert": [EXPERT_NAMES[k] for k in g.mean().index],
-        "samples": g.size().to_numpy(),
-        "episodes": s.groupby("expert")["episode"].nunique().to_numpy(),
-        "reward_mean": g.mean().to_numpy(),
-        "reward_std": g.std().to_numpy(),
-        "reward_p10": g.quantile(0.1).to_numpy(),
-        "reward_p90": g.quantile(0.9).to_numpy(),
-    })
+    out = pd.DataFrame(
+        {
+            "expert": [EXPERT_NAMES[k] for k in g.mean().index],
+            "samples": g.size().to_numpy(),
+            "episodes": s.groupby("expert")["episode"].nunique().to_numpy(),
+            "reward_mean": g.mean().to_numpy(),
+            "reward_std": g.std().to_numpy(),
+            "reward_p10": g.quantile(0.1).to_numpy(),
+            "reward_p90": g.quantile(0.9).to_numpy(),
+        }
+    )
     return out

@@ -6,7 +6,7 @@ reading the dataset:
 
 | file | shape / columns | meaning |
 |---|---|---|
-| `steps.parquet` | episode, plan, expert, t, x, y, theta, v, omega, mode, n_targets, nll, rmse, entropy, reward | one row per step |
+| `steps.parquet` | STEP_COLUMNS (episode, expert, t, pose, action, mode, nll, reward) | one row per step |
 | `frames.npy` | (N, 4, S, S) uint8 | egocentric map frame o_t, channels scaled by 255 |
 | `targets.npy` | (N, J, F) float32 | target-slot features of o_t |
 | `target_mask.npy` | (N, J) bool | valid slots of o_t |
@@ -40,8 +40,23 @@ from torch.utils.data import Dataset
 from components.artifacts import register
 
 ARRAYS = ("frames", "targets", "target_mask", "x_true", "mu", "Sigma", "exist", "detected")
-STEP_COLUMNS = ("episode", "plan", "expert", "t", "x", "y", "theta", "v", "omega", "mode", "n_targets",
-                "nll", "rmse", "entropy", "reward")
+STEP_COLUMNS = (
+    "episode",
+    "plan",
+    "expert",
+    "t",
+    "x",
+    "y",
+    "theta",
+    "v",
+    "omega",
+    "mode",
+    "n_targets",
+    "nll",
+    "rmse",
+    "entropy",
+    "reward",
+)
 
 
 @register
@@ -67,7 +82,9 @@ class Demonstrations:
             if name not in self.arrays:
                 raise ValueError(f"Demonstrations.arrays lacks {name!r}")
             if len(self.arrays[name]) != n:
-                raise ValueError(f"Demonstrations.arrays[{name!r}] has {len(self.arrays[name])} rows, steps has {n}")
+                raise ValueError(
+                    f"Demonstrations.arrays[{name!r}] has {len(self.arrays[name])} rows, steps has {n}"
+                )
 
     def __len__(self) -> int:
         return len(self.steps)
@@ -96,7 +113,7 @@ class Demonstrations:
         return np.flatnonzero(valid)
 
     def history_rows(self, rows: np.ndarray) -> np.ndarray:
-        """(len(rows), T_obs) row indices of the observation history ending at each row, first frame repeated."""
+        """(len(rows), T_obs) row indices of the history ending at each row; the first frame repeats."""
         T_obs = self.meta["T_obs"]
         t = self.steps["t"].to_numpy()[rows]
         offsets = np.arange(-T_obs + 1, 1)

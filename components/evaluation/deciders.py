@@ -25,7 +25,7 @@ K = len(EXPERT_NAMES)
 
 
 def obs_batch(obs: Observation, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-    """One observation as a batch of one: map (1, T_obs, 4, S, S), targets (1, T_obs, J, F), mask (1, T_obs, J)."""
+    """Batch of one: map (1, T_obs, 4, S, S), targets (1, T_obs, J, F), mask (1, T_obs, J)."""
     return {
         "map": torch.from_numpy(np.ascontiguousarray(obs.map))[None].to(device),
         "targets": torch.from_numpy(np.ascontiguousarray(obs.targets))[None].to(device),
@@ -107,8 +107,13 @@ class LearnedDecider:
         with torch.no_grad():
             phi = self.policy.features(obs_batch(obs, self.policy.device))
             k = None if self.chooser is None else self.chooser.choose(lambda: phi, rng)
-            actions = self.policy.sample_from_features(phi, k, torch_generator(rng, self.policy.device),
-                                                       self.sampling.sampler, self.sampling.ddim_steps)
+            actions = self.policy.sample_from_features(
+                phi,
+                k,
+                torch_generator(rng, self.policy.device),
+                self.sampling.sampler,
+                self.sampling.ddim_steps,
+            )
         return Decision(k, actions[0].cpu().numpy().astype(np.float64))
 
 

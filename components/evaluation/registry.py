@@ -103,10 +103,18 @@ def table_i(lam: float) -> list[MethodSpec]:
         MethodSpec("DDPM-Random", "ddpm_random", "learned", "random"),
         MethodSpec("DDPM-MoE Selection", "ddpm_moe", "learned", "moe", rule="greedy"),
         MethodSpec("DDPM-MLP Regression", "ddpm_mlp", "learned", "mlp", rule="greedy"),
-        MethodSpec("DDPM-MC Dropout", "ddpm_mc_dropout", "learned", "mc_dropout", rule="lcb", lam=lam,
-                   reads_lam=True),
-        MethodSpec("DDPM-Neuralbandit", "ddpm_neuralbandit", "learned", "neuralcb", rule="lcb", lam=lam,
-                   reads_lam=True),
+        MethodSpec(
+            "DDPM-MC Dropout", "ddpm_mc_dropout", "learned", "mc_dropout", rule="lcb", lam=lam, reads_lam=True
+        ),
+        MethodSpec(
+            "DDPM-Neuralbandit",
+            "ddpm_neuralbandit",
+            "learned",
+            "neuralcb",
+            rule="lcb",
+            lam=lam,
+            reads_lam=True,
+        ),
         MethodSpec("VBLL", "vbll", "learned", "vbll", rule="lcb", lam=lam, reads_lam=True),
     ]
 
@@ -121,8 +129,17 @@ def table_ii_extra(lam: float) -> list[MethodSpec]:
 
 def table_iii(lambdas: tuple[float, ...]) -> list[MethodSpec]:
     """One VBLL-LCB evaluation per lambda of the Table III sweep (lambda = 0 is Greedy)."""
-    return [MethodSpec(f"VBLL lambda={lam:g}", f"vbll_lam_{lambda_key(lam)}", "learned", "vbll",
-                       rule="greedy" if lam == 0 else "lcb", lam=lam) for lam in lambdas]
+    return [
+        MethodSpec(
+            f"VBLL lambda={lam:g}",
+            f"vbll_lam_{lambda_key(lam)}",
+            "learned",
+            "vbll",
+            rule="greedy" if lam == 0 else "lcb",
+            lam=lam,
+        )
+        for lam in lambdas
+    ]
 
 
 def all_methods(p: EvaluationParams) -> list[MethodSpec]:

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from components.artifacts import register
+from components.evaluation.executors import EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, make_expert
 from components.tracking.metrics import episode_metrics
 from components.world.env import TrackingEnv
@@ -76,9 +77,16 @@ def episode_plan(plans: tuple[FloorPlan, ...], i: int) -> FloorPlan:
     return plans[i % len(plans)]
 
 
-def run_episode(plan: FloorPlan, seeds: EpisodeSeeds, decider: Decider, execution: str, world: WorldParams,
-                horizons: HorizonParams, experts: ExpertParams, steps: int,
-                ) -> tuple[dict, pd.DataFrame]:
+def run_episode(
+    plan: FloorPlan,
+    seeds: EpisodeSeeds,
+    decider: Decider,
+    execution: str,
+    world: WorldParams,
+    horizons: HorizonParams,
+    experts: ExpertParams,
+    steps: int,
+) -> tuple[dict, pd.DataFrame]:
     """One closed-loop episode of Algorithm 1.
 
     Returns:
@@ -91,8 +99,11 @@ def run_episode(plan: FloorPlan, seeds: EpisodeSeeds, decider: Decider, executio
     expert_seed, decide_seed = seeds.method.spawn(2)
     expert_rngs = [np.random.default_rng(s) for s in expert_seed.spawn(len(EXPERT_NAMES))]
     # Only rule-based execution runs the planners; building them costs inflated maps and OMPL set-up.
-    planners = [make_expert(k, experts, world, expert_rngs[k]) for k in range(len(EXPERT_NAMES))] \
-        if execution == "rule" else []
+    planners = (
+        [make_expert(k, experts, world, expert_rngs[k]) for k in range(len(EXPERT_NAMES))]
+        if execution == "rule"
+        else []
+    )
     for pl in planners:
         pl.reset(env)
     rng = np.random.default_rng(decide_seed)
@@ -133,10 +144,16 @@ def run_episode(plan: FloorPlan, seeds: EpisodeSeeds, decider: Decider, executio
     m = episode_metrics(mu, Sigma, x_true, exist, detected_mask=detected, p=world.metrics)
     decided = ks[:: horizons.T_act]
     summary = {
-        "episode": seeds.index, "seed": seeds.env_entropy, "plan": plan.name, "steps": steps,
+        "episode": seeds.index,
+        "seed": seeds.env_entropy,
+        "plan": plan.name,
+        "steps": steps,
         "n_targets": int(exist[0].sum()),
-        "rmse": m["rmse"], "nll": m["nll"], "entropy": m["entropy"],
-        "rmse_detected": m["rmse_detected"], "nll_detected": m["nll_detected"],
+        "rmse": m["rmse"],
+        "nll": m["nll"],
+        "entropy": m["entropy"],
+        "rmse_detected": m["rmse_detected"],
+        "nll_detected": m["nll_detected"],
         "entropy_detected": m["entropy_detected"],
         "decisions": len(decision_ms),
         "decision_ms_median": float(np.median(decision_ms)),
@@ -145,10 +162,19 @@ def run_episode(plan: FloorPlan, seeds: EpisodeSeeds, decider: Decider, executio
     }
     for k, name in enumerate(EXPERT_NAMES):
         summary[f"selected_{name}"] = float(np.mean(decided == k)) if (decided >= 0).any() else float("nan")
-    per_step = pd.DataFrame({
-        "episode": seeds.index, "t": np.arange(1, steps + 1), "x": poses[:, 0], "y": poses[:, 1],
-        "theta": poses[:, 2], "k": ks, "nll": m["nll_t"], "rmse": m["rmse_t"], "entropy": m["entropy_t"],
-    })
+    per_step = pd.DataFrame(
+        {
+            "episode": seeds.index,
+            "t": np.arange(1, steps + 1),
+            "x": poses[:, 0],
+            "y": poses[:, 1],
+            "theta": poses[:, 2],
+            "k": ks,
+            "nll": m["nll_t"],
+            "rmse": m["rmse_t"],
+            "entropy": m["entropy_t"],
+        }
+    )
     for j in range(J):
         per_step[f"target{j}_x"] = x_true[:, j, 0]
         per_step[f"target{j}_y"] = x_true[:, j, 1]
@@ -183,22 +209,70 @@ class MethodEvaluation:
         return cls(method, episodes.drop(columns="method"), pd.read_parquet(folder / "steps.parquet"))
 
 
-def evaluate_method(name: str, decider: Decider, execution: str, plans: tuple[FloorPlan, ...],
-                    world: WorldParams, horizons: HorizonParams, experts: ExpertParams, p: EvaluationParams,
-                    log: Callable[[str], None] | None = None) -> MethodEvaluation:
-    """Run every paired episode of one method."""
+@dataclass(frozen=True)
+class EpisodeJob:
+    """Everything one paired episode reads: the unit an `EpisodeExecutor` ships to a worker."""
+
+    plan: FloorPlan
+    """The episode's plan (`episode_plan`)."""
+    seeds: EpisodeSeeds
+    """Its environment and method streams; the only randomness the episode draws from."""
+    decider: Decider
+    """The method's decider, with any torch weights it holds (CPU)."""
+    execution: str
+    """'rule' or 'learned'."""
+    world: WorldParams
+    """World params slice."""
+    horizons: HorizonParams
+    """T_obs, T_pred, T_act."""
+    experts: ExpertParams
+    """Expert planner params (read by rule-based execution)."""
+    steps: int
+    """Simulator steps of the episode."""
+
+
+def run_job(job: EpisodeJob) -> tuple[dict, pd.DataFrame]:
+    """`run_episode` on one job (module-level, so workers unpickle it by reference)."""
+    return run_episode(
+        job.plan, job.seeds, job.decider, job.execution, job.world, job.horizons, job.experts, job.steps
+    )
+
+
+def evaluate_method(
+    name: str,
+    decider: Decider,
+    execution: str,
+    plans: tuple[FloorPlan, ...],
+    world: WorldParams,
+    horizons: HorizonParams,
+    experts: ExpertParams,
+    p: EvaluationParams,
+    log: Callable[[str], None] | None = None,
+    executor: EpisodeExecutor | None = None,
+) -> MethodEvaluation:
+    """Run every paired episode of one method.
+
+    Args:
+        executor: where the episodes run (`LocalExecutor` when None); the results do not depend on it.
+    """
     if not plans:
         raise ValueError(f"{name}: no floor plan to evaluate on")
-    rows, step_tables = [], []
-    for seeds in paired_seeds(p):
-        plan = episode_plan(plans, seeds.index)
-        summary, per_step = run_episode(plan, seeds, decider, execution, world, horizons, experts, p.steps)
+    jobs = [
+        EpisodeJob(
+            episode_plan(plans, seeds.index), seeds, decider, execution, world, horizons, experts, p.steps
+        )
+        for seeds in paired_seeds(p)
+    ]
+    results = (executor or LocalExecutor()).map(run_job, jobs)
+    for job, (summary, _) in zip(jobs, results, strict=True):
         if not np.isfinite([summary["rmse"], summary["nll"], summary["entropy"]]).all():
-            raise RuntimeError(f"{name}: episode {seeds.index} produced non-finite metrics {summary}")
-        rows.append(summary)
-        step_tables.append(per_step)
+            raise RuntimeError(f"{name}: episode {job.seeds.index} produced non-finite metrics {summary}")
         if log is not None:
-            log(f"{name}: episode {seeds.index + 1}/{p.episodes} on {plan.name}: RMSE {summary['rmse']:.1f}, "
-                f"NLL {summary['nll']:.2f}, entropy {summary['entropy']:.2f}, "
-                f"{summary['step_ms_median']:.2f} ms/step")
-    return MethodEvaluation(name, pd.DataFrame(rows), pd.concat(step_tables, ignore_index=True))
+            log(
+                f"{name}: episode {job.seeds.index + 1}/{p.episodes} on {job.plan.name}: "
+                f"RMSE {summary['rmse']:.1f}, NLL {summary['nll']:.2f}, entropy {summary['entropy']:.2f}, "
+                f"{summary['step_ms_median']:.2f} ms/step"
+            )
+    return MethodEvaluation(
+        name, pd.DataFrame([r for r, _ in results]), pd.concat([s for _, s in results], ignore_index=True)
+    )

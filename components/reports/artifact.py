@@ -38,8 +38,13 @@ class RenderedTable:
     def load(cls, folder: Path) -> RenderedTable:
         """Read the four files back."""
         meta = json.loads((folder / "extras.json").read_text())
-        return cls(meta["name"], (folder / "table.md").read_text(), (folder / "table.csv").read_text(),
-                   (folder / "table.tex").read_text(), meta["extras"])
+        return cls(
+            meta["name"],
+            (folder / "table.md").read_text(),
+            (folder / "table.csv").read_text(),
+            (folder / "table.tex").read_text(),
+            meta["extras"],
+        )
 
 
 @register

@@ -38,8 +38,15 @@ class FloorPlanSet:
             for i, plan in enumerate(group):
                 fname = f"{role}-{i:03d}.npy"
                 np.save(folder / fname, plan.free)
-                index.append({"role": role, "file": fname, "name": plan.name, "px_per_m": plan.px_per_m,
-                              "source": plan.source})
+                index.append(
+                    {
+                        "role": role,
+                        "file": fname,
+                        "name": plan.name,
+                        "px_per_m": plan.px_per_m,
+                        "source": plan.source,
+                    }
+                )
         (folder / "plans.json").write_text(json.dumps(index, indent=2))
 
     @classmethod
@@ -49,7 +56,9 @@ class FloorPlanSet:
         groups: dict[str, list[FloorPlan]] = {"train": [], "heldout": []}
         for row in index:
             free = np.load(folder / row["file"], allow_pickle=False)
-            groups[row["role"]].append(FloorPlan(row["name"], free.astype(bool), row["px_per_m"], row["source"]))
+            groups[row["role"]].append(
+                FloorPlan(row["name"], free.astype(bool), row["px_per_m"], row["source"])
+            )
         return cls(tuple(groups["train"]), tuple(groups["heldout"]))
 
     def by_name(self, name: str) -> FloorPlan:

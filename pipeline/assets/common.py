@@ -14,7 +14,9 @@ from pipeline.versioning import code_version, slice_values
 # in params and the code location reloaded) or when an upstream asset was re-materialized. Missing
 # assets are left to the user, so `dagster dev` never starts hours of training by itself.
 REMATERIALIZE_WHEN_STALE = (
-    (dg.AutomationCondition.code_version_changed() | dg.AutomationCondition.any_deps_updated()).since_last_handled()
+    (
+        dg.AutomationCondition.code_version_changed() | dg.AutomationCondition.any_deps_updated()
+    ).since_last_handled()
     & ~dg.AutomationCondition.missing()
     & ~dg.AutomationCondition.any_deps_missing()
     & ~dg.AutomationCondition.any_deps_in_progress()
@@ -45,8 +47,11 @@ def versioned_asset(
             code_version=version,
             group_name=group,
             description=description or (fn.__doc__ or "").strip() or None,
-            metadata={"params": dg.MetadataValue.json(values), "code_version": version,
-                      "profile": profile.name},
+            metadata={
+                "params": dg.MetadataValue.json(values),
+                "code_version": version,
+                "profile": profile.name,
+            },
             kinds=kinds,
             automation_condition=REMATERIALIZE_WHEN_STALE,
         )(fn)

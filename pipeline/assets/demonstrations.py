@@ -1,6 +1,5 @@
 """The `expert_demonstrations` asset: every expert's recorded episodes on the training plans."""
 
-
 import time
 
 import dagster as dg
@@ -19,22 +18,42 @@ PARAMS = ("world", "horizons", "experts", "data")
 def build(profile: Profile, workers: int = 1) -> list[dg.AssetsDefinition]:
     """Assets of this stage for `profile`."""
 
-    @versioned_asset(profile, name="expert_demonstrations", params=PARAMS, prefix="demo1", group="data",
-                     ins={"floorplans": dg.AssetIn()}, kinds={"parquet"})
-    def expert_demonstrations(context: dg.AssetExecutionContext, floorplans: FloorPlanSet
-                              ) -> dg.Output[Demonstrations]:
-        """Demonstrations of pi1-pi3 on the training plans: per-step states, actions, beliefs, frames, rewards."""
+    @versioned_asset(
+        profile,
+        name="expert_demonstrations",
+        params=PARAMS,
+        prefix="demo1",
+        group="data",
+        ins={"floorplans": dg.AssetIn()},
+        kinds={"parquet"},
+    )
+    def expert_demonstrations(
+        context: dg.AssetExecutionContext, floorplans: FloorPlanSet
+    ) -> dg.Output[Demonstrations]:
+        """pi1-pi3 demonstrations on training plans: per-step states, actions, beliefs, frames, reward."""
         start = time.perf_counter()
-        demos = collect_demonstrations(floorplans.plans, profile.world, profile.horizons, profile.experts,
-                                       profile.data, workers=workers, log=context.log.info)
+        demos = collect_demonstrations(
+            floorplans.plans,
+            profile.world,
+            profile.horizons,
+            profile.experts,
+            profile.data,
+            workers=workers,
+            log=context.log.info,
+        )
         summary = summarize(demos)
-        return dg.Output(demos, metadata={
-            "steps": len(demos),
-            "samples": int(summary["samples"].sum()),
-            "samples_per_expert": dg.MetadataValue.md(summary.to_markdown(index=False, floatfmt=".3f")),
-            "trajectories": dg.MetadataValue.md(plan_markdown_image(demonstrations_png(demos, floorplans))),
-            "reward_distribution": dg.MetadataValue.md(plan_markdown_image(reward_histogram_png(demos))),
-            "wall_s": round(time.perf_counter() - start, 1),
-        })
+        return dg.Output(
+            demos,
+            metadata={
+                "steps": len(demos),
+                "samples": int(summary["samples"].sum()),
+                "samples_per_expert": dg.MetadataValue.md(summary.to_markdown(index=False, floatfmt=".3f")),
+                "trajectories": dg.MetadataValue.md(
+                    plan_markdown_image(demonstrations_png(demos, floorplans))
+                ),
+                "reward_distribution": dg.MetadataValue.md(plan_markdown_image(reward_histogram_png(demos))),
+                "wall_s": round(time.perf_counter() - start, 1),
+            },
+        )
 
     return [expert_demonstrations]

@@ -8,6 +8,7 @@ from components.evaluation.rollout import MethodEvaluation, evaluate_method
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline.assets.common import versioned_asset
+from pipeline.resources import EpisodeEngine
 
 ROLLOUT_PARAMS = ("world", "horizons", "evaluation.episodes", "evaluation.steps", "evaluation.seed")
 SAMPLER_PARAMS = ("models.diffusion.sampler", "models.diffusion.ddim_steps")
@@ -42,12 +43,22 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
     # Table III's fixed lambdas are part of the spec itself, not of evaluation.lam.
     extra = {"lam": spec.lam} if spec.lam is not None and not spec.reads_lam else None
 
-    @versioned_asset(profile, name=spec.asset_name, params=method_params(spec), prefix="eval1",
-                     group="evaluation", ins=ins, kinds={"parquet"}, extra_version=extra,
-                     description=f"Paired closed-loop episodes of {spec.name} ({spec.execution} execution, "
-                                 f"chooser {spec.chooser}{', rule ' + spec.rule if spec.rule else ''}"
-                                 f"{f', lambda {spec.lam:g}' if spec.lam is not None else ''}).")
-    def evaluation(context: dg.AssetExecutionContext, **inputs) -> dg.Output[MethodEvaluation]:
+    @versioned_asset(
+        profile,
+        name=spec.asset_name,
+        params=method_params(spec),
+        prefix="eval1",
+        group="evaluation",
+        ins=ins,
+        kinds={"parquet"},
+        extra_version=extra,
+        description=f"Paired closed-loop episodes of {spec.name} ({spec.execution} execution, "
+        f"chooser {spec.chooser}{', rule ' + spec.rule if spec.rule else ''}"
+        f"{f', lambda {spec.lam:g}' if spec.lam is not None else ''}).",
+    )
+    def evaluation(
+        context: dg.AssetExecutionContext, episode_engine: EpisodeEngine, **inputs
+    ) -> dg.Output[MethodEvaluation]:
         plans: FloorPlanSet = inputs["floorplans"]
         models = Models(
             conditioned=getattr(inputs.get("diffusion_checkpoint"), "policy", None),
@@ -55,18 +66,33 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
             selector=inputs[spec.selector_asset].selector if spec.selector_asset else None,
         )
         decider = make_decider(spec, models, profile.models.diffusion)
-        result = evaluate_method(spec.name, decider, spec.execution, plans.plans, profile.world, profile.horizons,
-                                 profile.experts, profile.evaluation, log=context.log.info)
+        with episode_engine.executor() as executor:
+            result = evaluate_method(
+                spec.name,
+                decider,
+                spec.execution,
+                plans.plans,
+                profile.world,
+                profile.horizons,
+                profile.experts,
+                profile.evaluation,
+                log=context.log.info,
+                executor=executor,
+            )
         ep = result.episodes
-        return dg.Output(result, metadata={
-            "episodes": len(ep),
-            "rmse_mean": float(ep["rmse"].mean()),
-            "nll_mean": float(ep["nll"].mean()),
-            "entropy_mean": float(ep["entropy"].mean()),
-            "step_ms_median": float(ep["step_ms_median"].median()),
-            "selection": dg.MetadataValue.md(
-                ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")),
-        })
+        return dg.Output(
+            result,
+            metadata={
+                "episodes": len(ep),
+                "rmse_mean": float(ep["rmse"].mean()),
+                "nll_mean": float(ep["nll"].mean()),
+                "entropy_mean": float(ep["entropy"].mean()),
+                "step_ms_median": float(ep["step_ms_median"].median()),
+                "selection": dg.MetadataValue.md(
+                    ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")
+                ),
+            },
+        )
 
     return evaluation
 

@@ -10,6 +10,7 @@ from pipeline.assets.common import versioned_asset
 
 PARAMS = ("floorplans",)
 
+
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Assets of this stage for `profile`."""
 
@@ -22,16 +23,23 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         unknown = held - {pl.name for pl in plans}
         if unknown:
             raise ValueError(f"floorplans.heldout_ids names plans that were not loaded: {sorted(unknown)}")
-        plan_set = FloorPlanSet(tuple(pl for pl in plans if pl.name not in held),
-                                tuple(pl for pl in plans if pl.name in held))
-        pictures = "\n\n".join(f"**{pl.name}** ({pl.shape[1]} x {pl.shape[0]} px)\n\n"
-                               + plan_markdown_image(plan_png(pl, max_px=480)) for pl in plans)
+        plan_set = FloorPlanSet(
+            tuple(pl for pl in plans if pl.name not in held), tuple(pl for pl in plans if pl.name in held)
+        )
+        pictures = "\n\n".join(
+            f"**{pl.name}** ({pl.shape[1]} x {pl.shape[0]} px)\n\n"
+            + plan_markdown_image(plan_png(pl, max_px=480))
+            for pl in plans
+        )
         context.log.info(f"loaded {len(plans)} plan(s) from source {p.source!r}")
-        return dg.Output(plan_set, metadata={
-            "n_train_plans": len(plan_set.plans),
-            "n_heldout_plans": len(plan_set.heldout),
-            "free_cells": {pl.name: int(pl.free.sum()) for pl in plans},
-            "preview": dg.MetadataValue.md(pictures),
-        })
+        return dg.Output(
+            plan_set,
+            metadata={
+                "n_train_plans": len(plan_set.plans),
+                "n_heldout_plans": len(plan_set.heldout),
+                "free_cells": {pl.name: int(pl.free.sum()) for pl in plans},
+                "preview": dg.MetadataValue.md(pictures),
+            },
+        )
 
     return [floorplans]

@@ -14,8 +14,16 @@ from params import Profile
 from pipeline.assets.common import versioned_asset
 
 # Sampler choice (sampler, ddim_steps) is read at evaluation time, so changing it never retrains.
-CHECKPOINT_PARAMS = ("models.encoder", "models.policy", "models.diffusion.I_diff", "models.diffusion.schedule",
-                     "models.diffusion.clip_sample", "models.train", "horizons", "world.robot")
+CHECKPOINT_PARAMS = (
+    "models.encoder",
+    "models.policy",
+    "models.diffusion.I_diff",
+    "models.diffusion.schedule",
+    "models.diffusion.clip_sample",
+    "models.train",
+    "horizons",
+    "world.robot",
+)
 
 
 def device() -> str:
@@ -24,33 +32,54 @@ def device() -> str:
 
 
 def _checkpoint_asset(profile: Profile, name: str, conditioned: bool) -> dg.AssetsDefinition:
-    what = "expert-conditioned diffusion policy (eq. 4, one checkpoint for every k-conditioned method)" \
-        if conditioned else "unconditioned MATT-Diff baseline (same network without phi_E)"
+    what = (
+        "expert-conditioned diffusion policy (eq. 4, one checkpoint for every k-conditioned method)"
+        if conditioned
+        else "unconditioned MATT-Diff baseline (same network without phi_E)"
+    )
 
-    @versioned_asset(profile, name=name, params=CHECKPOINT_PARAMS, prefix="ckpt1", group="models",
-                     ins={"expert_demonstrations": dg.AssetIn()}, kinds={"pytorch"},
-                     description=f"EMA weights of the {what}, trained on eq. (6).")
-    def checkpoint(context: dg.AssetExecutionContext, expert_demonstrations: Demonstrations
-                   ) -> dg.Output[PolicyCheckpoint]:
+    @versioned_asset(
+        profile,
+        name=name,
+        params=CHECKPOINT_PARAMS,
+        prefix="ckpt1",
+        group="models",
+        ins={"expert_demonstrations": dg.AssetIn()},
+        kinds={"pytorch"},
+        description=f"EMA weights of the {what}, trained on eq. (6).",
+    )
+    def checkpoint(
+        context: dg.AssetExecutionContext, expert_demonstrations: Demonstrations
+    ) -> dg.Output[PolicyCheckpoint]:
         start = time.perf_counter()
         dev = device()
-        result = train_policy(PolicySamples(expert_demonstrations), profile.models, profile.horizons,
-                              profile.world.robot, conditioned=conditioned, device=dev,
-                              log=lambda step, loss: context.log.info(f"step {step}: loss {loss:.4f}"))
+        result = train_policy(
+            PolicySamples(expert_demonstrations),
+            profile.models,
+            profile.horizons,
+            profile.world.robot,
+            conditioned=conditioned,
+            device=dev,
+            log=lambda step, loss: context.log.info(f"step {step}: loss {loss:.4f}"),
+        )
         ckpt = PolicyCheckpoint.from_training(result)
         losses = result.losses
         head = sum(losses[: max(1, len(losses) // 20)]) / max(1, len(losses) // 20)
-        tail = sum(losses[-max(1, len(losses) // 20):]) / max(1, len(losses) // 20)
-        return dg.Output(ckpt, metadata={
-            "device": dev,
-            "parameters": sum(p.numel() for p in ckpt.policy.parameters()),
-            "steps": len(losses),
-            "loss_first_5pct": head,
-            "loss_last_5pct": tail,
-            "training_curve": dg.MetadataValue.md(plan_markdown_image(
-                curve_png({name: losses}, "eq. (6) loss", f"{name} training"))),
-            "wall_s": round(time.perf_counter() - start, 1),
-        })
+        tail = sum(losses[-max(1, len(losses) // 20) :]) / max(1, len(losses) // 20)
+        return dg.Output(
+            ckpt,
+            metadata={
+                "device": dev,
+                "parameters": sum(p.numel() for p in ckpt.policy.parameters()),
+                "steps": len(losses),
+                "loss_first_5pct": head,
+                "loss_last_5pct": tail,
+                "training_curve": dg.MetadataValue.md(
+                    plan_markdown_image(curve_png({name: losses}, "eq. (6) loss", f"{name} training"))
+                ),
+                "wall_s": round(time.perf_counter() - start, 1),
+            },
+        )
 
     return checkpoint
 
@@ -58,19 +87,36 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool) -> dg.Asse
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Assets of this stage for `profile`."""
 
-    @versioned_asset(profile, name="demonstration_features", params=(), prefix="feat1", group="models",
-                     ins={"diffusion_checkpoint": dg.AssetIn(), "expert_demonstrations": dg.AssetIn()},
-                     kinds={"numpy"})
-    def demonstration_features(diffusion_checkpoint: PolicyCheckpoint, expert_demonstrations: Demonstrations
-                               ) -> dg.Output[FrozenFeatures]:
+    @versioned_asset(
+        profile,
+        name="demonstration_features",
+        params=(),
+        prefix="feat1",
+        group="models",
+        ins={"diffusion_checkpoint": dg.AssetIn(), "expert_demonstrations": dg.AssetIn()},
+        kinds={"numpy"},
+    )
+    def demonstration_features(
+        diffusion_checkpoint: PolicyCheckpoint, expert_demonstrations: Demonstrations
+    ) -> dg.Output[FrozenFeatures]:
         """phi_W(o) of every training sample from the frozen EMA encoder of the conditioned checkpoint."""
         samples = PolicySamples(expert_demonstrations)
         phi = extract_features(diffusion_checkpoint.policy, samples, batch_size=128)
         steps = expert_demonstrations.steps.iloc[samples.rows]
-        feats = FrozenFeatures(phi, steps["reward"].to_numpy(), steps["expert"].to_numpy().astype("int64"),
-                               steps["episode"].to_numpy().astype("int64"))
-        return dg.Output(feats, metadata={"samples": len(phi), "d": int(phi.shape[1]),
-                                          "feature_std_mean": float(phi.std(axis=0).mean())})
+        feats = FrozenFeatures(
+            phi,
+            steps["reward"].to_numpy(),
+            steps["expert"].to_numpy().astype("int64"),
+            steps["episode"].to_numpy().astype("int64"),
+        )
+        return dg.Output(
+            feats,
+            metadata={
+                "samples": len(phi),
+                "d": int(phi.shape[1]),
+                "feature_std_mean": float(phi.std(axis=0).mean()),
+            },
+        )
 
     return [
         _checkpoint_asset(profile, "diffusion_checkpoint", conditioned=True),

@@ -11,8 +11,13 @@ from components.selectors.registry import fit_selector
 from params import Profile
 from pipeline.assets.common import versioned_asset
 
-SECTION = {"vbll": "selectors.vbll", "moe": "selectors.mlp", "mlp": "selectors.mlp",
-           "mc_dropout": "selectors.mlp", "neuralcb": "selectors.mlp"}
+SECTION = {
+    "vbll": "selectors.vbll",
+    "moe": "selectors.mlp",
+    "mlp": "selectors.mlp",
+    "mc_dropout": "selectors.mlp",
+    "neuralcb": "selectors.mlp",
+}
 DESCRIPTION = {
     "vbll": "Multi-head VBLL: one Bayesian last-layer head per expert, eq. (9)-(15).",
     "moe": "MoE softmax gate predicting the generating expert.",
@@ -23,11 +28,19 @@ DESCRIPTION = {
 
 
 def _selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefinition:
-    @versioned_asset(profile, name=asset, params=(SECTION[name], "selectors.seed"), prefix="sel1",
-                     group="selectors", ins={"demonstration_features": dg.AssetIn()}, kinds={"pytorch"},
-                     description=DESCRIPTION[name])
-    def fitted(context: dg.AssetExecutionContext, demonstration_features: FrozenFeatures
-               ) -> dg.Output[FittedSelector]:
+    @versioned_asset(
+        profile,
+        name=asset,
+        params=(SECTION[name], "selectors.seed"),
+        prefix="sel1",
+        group="selectors",
+        ins={"demonstration_features": dg.AssetIn()},
+        kinds={"pytorch"},
+        description=DESCRIPTION[name],
+    )
+    def fitted(
+        context: dg.AssetExecutionContext, demonstration_features: FrozenFeatures
+    ) -> dg.Output[FittedSelector]:
         start = time.perf_counter()
         f = demonstration_features
         selector = fit_selector(name, f.phi, f.reward, f.expert, profile.selectors)

@@ -1,4 +1,4 @@
-"""The artifact store: atomic swaps, a killed write leaves the previous version, corrupt folders name themselves."""
+"""The artifact store: atomic swaps; a killed write keeps the old version; corrupt folders name themselves."""
 
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,3 +70,13 @@ def test_wrong_kind_is_refused(tmp_path):
     save_artifact(_Vector(np.arange(3.0)), tmp_path / "a")
     with pytest.raises(ArtifactError, match="expected 'floorplans'"):
         load_artifact(tmp_path / "a", expected_kind="floorplans")
+
+
+def test_every_known_kind_is_registered_by_its_module():
+    import importlib
+
+    from components.artifacts import _LOADERS, KIND_MODULES
+
+    for kind, module in KIND_MODULES.items():
+        importlib.import_module(module)
+        assert kind in _LOADERS, f"{module} does not register {kind!r}"

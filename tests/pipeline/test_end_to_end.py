@@ -16,7 +16,13 @@ from params import PROJECT_ROOT, profile_path
 
 pytestmark = pytest.mark.slow
 
-LAMBDA_READERS = {"eval_vbll", "eval_vbll_rule", "eval_vbll_ucb", "eval_ddpm_mc_dropout", "eval_ddpm_neuralbandit"}
+LAMBDA_READERS = {
+    "eval_vbll",
+    "eval_vbll_rule",
+    "eval_vbll_ucb",
+    "eval_ddpm_mc_dropout",
+    "eval_ddpm_neuralbandit",
+}
 # Downstream of the lambda readers (table_iii reads only its own fixed lambdas).
 LAMBDA_STALE = LAMBDA_READERS | {"table_i", "table_ii", "table_iv", "figure_1"}
 
@@ -24,7 +30,9 @@ LAMBDA_STALE = LAMBDA_READERS | {"table_i", "table_ii", "table_iv", "figure_1"}
 def _run(args: list[str], env: dict[str, str], timeout: int = 1200) -> str:
     done = subprocess.run(args, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=timeout)
     if done.returncode != 0:
-        raise AssertionError(f"{' '.join(args)} failed ({done.returncode}):\n{done.stdout[-4000:]}\n{done.stderr[-8000:]}")
+        raise AssertionError(
+            f"{' '.join(args)} failed ({done.returncode}):\n{done.stdout[-4000:]}\n{done.stderr[-8000:]}"
+        )
     return done.stdout
 
 
@@ -45,8 +53,12 @@ def workspace(tmp_path_factory):
     (root / "home" / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
     profile = root / "smoke_copy.yaml"
     shutil.copy(profile_path("smoke"), profile)
-    env = {**os.environ, "DAGSTER_HOME": str(root / "home"), "MATT_ASSETS_STORE": str(root / "store"),
-           "MATT_PROFILE": str(profile)}
+    env = {
+        **os.environ,
+        "DAGSTER_HOME": str(root / "home"),
+        "MATT_ASSETS_STORE": str(root / "store"),
+        "MATT_PROFILE": str(profile),
+    }
     _dagster(env, "asset", "materialize", "-m", "pipeline.definitions", "--select", "*")
     return root, env, profile
 
@@ -73,9 +85,17 @@ def test_every_table_and_the_figure_materialize(workspace):
 def test_changing_lambda_reruns_exactly_the_lambda_dependent_assets(workspace):
     root, env, profile = workspace
     store = root / "store"
-    before = {name: (store / name / "current").resolve() for name in
-              ("expert_demonstrations", "diffusion_checkpoint", "mattdiff_checkpoint", "vbll_heads",
-               "eval_explore_rule", "eval_vbll_lam_3")}
+    before = {
+        name: (store / name / "current").resolve()
+        for name in (
+            "expert_demonstrations",
+            "diffusion_checkpoint",
+            "mattdiff_checkpoint",
+            "vbll_heads",
+            "eval_explore_rule",
+            "eval_vbll_lam_3",
+        )
+    }
     ckpt_mtime = (before["diffusion_checkpoint"] / "model.pt").stat().st_mtime_ns
     text = profile.read_text()
     assert "  lam: 1.0\n" in text
@@ -89,4 +109,53 @@ def test_changing_lambda_reruns_exactly_the_lambda_dependent_assets(workspace):
     for name, folder in before.items():
         assert (store / name / "current").resolve() == folder, f"{name} was rewritten"
     assert (before["diffusion_checkpoint"] / "model.pt").stat().st_mtime_ns == ckpt_mtime
-    assert "lambda = 3 for every LCB/UCB method" in (store / "table_i" / "current" / "extras.json").read_text()
+    assert (
+        "lambda = 3 for every LCB/UCB method" in (store / "table_i" / "current" / "extras.json").read_text()
+    )
+
+
+def test_smoke_policy_learns_and_conditioning_matters(workspace):
+    """On the smoke profile the eq. (6) loss falls well below its start, and the expert index changes what is
+    sampled: the mean forward speed per k differs between experts by several paired standard errors."""
+    import numpy as np
+    import torch
+
+    from components.artifacts import load_artifact
+    from components.data.dataset import PolicySamples
+
+    root, _, _ = workspace
+    ckpt = load_artifact(root / "store" / "diffusion_checkpoint")
+    losses = np.asarray(ckpt.losses)
+    n = max(1, len(losses) // 20)
+    assert losses[-n:].mean() < 0.5 * losses[:n].mean()
+
+    samples = PolicySamples(load_artifact(root / "store" / "expert_demonstrations"))
+    rows = np.random.default_rng(0).choice(len(samples), 32, replace=False)
+    batch = {
+        key: torch.stack([samples[int(i)][key] for i in rows]) for key in ("map", "targets", "target_mask")
+    }
+    with torch.no_grad():
+        phi = ckpt.policy.features(batch)
+        # (K, 32 observations x 8 draws): mean forward speed of each sampled sequence, px/s
+        speeds = np.stack(
+            [
+                np.concatenate(
+                    [
+                        ckpt.policy.sample_from_features(phi, k, torch.Generator().manual_seed(10 * k + r))[
+                            ..., 0
+                        ]
+                        .mean(-1)
+                        .numpy()
+                        for r in range(8)
+                    ]
+                )
+                for k in range(3)
+            ]
+        )
+    # Paired over the same observations and draw index: the observation's own effect cancels.
+    gaps = []
+    for a in range(3):
+        for b in range(a + 1, 3):
+            d = speeds[a] - speeds[b]
+            gaps.append(abs(d.mean()) / (d.std(ddof=1) / np.sqrt(d.size)))
+    assert max(gaps) > 3.0, f"per-expert speeds {speeds.mean(axis=1)} differ by at most {max(gaps):.1f} SE"

@@ -29,20 +29,38 @@ def test_graph_matches_snapshot(smoke_defs):
 def test_every_table_row_has_an_evaluation_asset(smoke_defs):
     keys = {k.to_user_string() for k in smoke_defs.resolve_asset_graph().get_all_asset_keys()}
     assert len([k for k in keys if k.startswith("eval_")]) == 21
-    assert {"floorplans", "expert_demonstrations", "diffusion_checkpoint", "mattdiff_checkpoint", "vbll_heads",
-            "table_i", "table_ii", "table_iii", "table_iv", "figure_1"} <= keys
+    assert {
+        "floorplans",
+        "expert_demonstrations",
+        "diffusion_checkpoint",
+        "mattdiff_checkpoint",
+        "vbll_heads",
+        "table_i",
+        "table_ii",
+        "table_iii",
+        "table_iv",
+        "figure_1",
+    } <= keys
 
 
 def test_rule_methods_do_not_depend_on_checkpoints(smoke_defs):
     graph = smoke_defs.resolve_asset_graph()
-    parents = {k.to_user_string(): {p.to_user_string() for p in graph.get(k).parent_keys}
-               for k in graph.get_all_asset_keys()}
+    parents = {
+        k.to_user_string(): {p.to_user_string() for p in graph.get(k).parent_keys}
+        for k in graph.get_all_asset_keys()
+    }
     assert parents["eval_explore_rule"] == {"floorplans"}
     assert parents["eval_vbll_rule"] == {"floorplans", "diffusion_checkpoint", "vbll_heads"}
     assert parents["eval_mattdiff"] == {"floorplans", "mattdiff_checkpoint"}
 
 
-LAMBDA_READERS = {"eval_vbll", "eval_vbll_rule", "eval_vbll_ucb", "eval_ddpm_mc_dropout", "eval_ddpm_neuralbandit"}
+LAMBDA_READERS = {
+    "eval_vbll",
+    "eval_vbll_rule",
+    "eval_vbll_ucb",
+    "eval_ddpm_mc_dropout",
+    "eval_ddpm_neuralbandit",
+}
 
 
 def _code_versions(tmp_path: Path, old: str = "", new: str = "") -> dict[str, str]:

@@ -26,7 +26,9 @@ def plan_cells(tiny_plans: FloorPlanSet) -> FloorPlanSet:
 
 
 def _materialize(store: Path) -> dg.ExecuteInProcessResult:
-    return dg.materialize([tiny_plans, plan_cells], resources={"io_manager": ArtifactIOManager(base_dir=str(store))})
+    return dg.materialize(
+        [tiny_plans, plan_cells], resources={"io_manager": ArtifactIOManager(base_dir=str(store))}
+    )
 
 
 def test_values_round_trip_through_the_store(tmp_path):
@@ -43,6 +45,9 @@ def test_corrupt_upstream_names_the_file_and_the_remedy(tmp_path):
     current = (tmp_path / "tiny_plans" / "current").resolve()
     (current / "plans.json").write_text("{broken")
     with pytest.raises(ArtifactError, match="re-materialize") as err:
-        dg.materialize([tiny_plans.to_source_asset(), plan_cells],
-                       resources={"io_manager": ArtifactIOManager(base_dir=str(tmp_path))}, selection=[plan_cells])
+        dg.materialize(
+            [tiny_plans.to_source_asset(), plan_cells],
+            resources={"io_manager": ArtifactIOManager(base_dir=str(tmp_path))},
+            selection=[plan_cells],
+        )
     assert str(current) in str(err.value)

@@ -38,8 +38,9 @@ def test_every_expert_recorded_in_order(demos):
 
 def test_rewards_are_eq8_of_the_recorded_nll(demos):
     for _, ep in demos.steps.groupby("episode"):
-        np.testing.assert_allclose(ep["reward"].to_numpy(), reward_labels(ep["nll"].to_numpy(), HORIZONS.T_act),
-                                   equal_nan=True)
+        np.testing.assert_allclose(
+            ep["reward"].to_numpy(), reward_labels(ep["nll"].to_numpy(), HORIZONS.T_act), equal_nan=True
+        )
 
 
 def test_same_seed_same_dataset(plan, demos):
@@ -55,7 +56,9 @@ def test_parallel_workers_give_the_same_dataset(plan, demos):
 
 
 def test_other_seed_other_dataset(plan, demos):
-    other = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), DATA.model_copy(update={"seed": 4}))
+    other = collect_demonstrations(
+        (plan,), WORLD, HORIZONS, ExpertParams(), DATA.model_copy(update={"seed": 4})
+    )
     assert not np.allclose(other.steps[["x", "y"]].to_numpy(), demos.steps[["x", "y"]].to_numpy())
 
 

@@ -11,10 +11,25 @@ def _demos(lengths=(10, 7), T_obs=3, T_pred=4, T_act=2, S=8, J=2, F=7) -> Demons
     rows = []
     for e, n in enumerate(lengths):
         for t in range(n):
-            rows.append({"episode": e, "plan": "p", "expert": e % 3, "t": t, "x": 1.0 * t, "y": 0.0, "theta": 0.0,
-                         "v": float(100 * e + t), "omega": 0.0, "mode": "explore", "n_targets": 2,
-                         "nll": 10.0 + t, "rmse": 1.0, "entropy": 1.0,
-                         "reward": -(10.0 + t) if t + T_act < n else np.nan})
+            rows.append(
+                {
+                    "episode": e,
+                    "plan": "p",
+                    "expert": e % 3,
+                    "t": t,
+                    "x": 1.0 * t,
+                    "y": 0.0,
+                    "theta": 0.0,
+                    "v": float(100 * e + t),
+                    "omega": 0.0,
+                    "mode": "explore",
+                    "n_targets": 2,
+                    "nll": 10.0 + t,
+                    "rmse": 1.0,
+                    "entropy": 1.0,
+                    "reward": -(10.0 + t) if t + T_act < n else np.nan,
+                }
+            )
     steps = pd.DataFrame(rows)
     N = len(steps)
     rng = np.random.default_rng(0)
@@ -22,8 +37,10 @@ def _demos(lengths=(10, 7), T_obs=3, T_pred=4, T_act=2, S=8, J=2, F=7) -> Demons
         "frames": rng.integers(0, 256, (N, 4, S, S), dtype=np.uint8),
         "targets": rng.normal(size=(N, J, F)).astype(np.float32),
         "target_mask": rng.random((N, J)) > 0.5,
-        "x_true": np.zeros((N, J, 2), np.float32), "mu": np.zeros((N, J, 2), np.float32),
-        "Sigma": np.zeros((N, J, 2, 2), np.float32), "exist": np.ones((N, J), bool),
+        "x_true": np.zeros((N, J, 2), np.float32),
+        "mu": np.zeros((N, J, 2), np.float32),
+        "Sigma": np.zeros((N, J, 2, 2), np.float32),
+        "exist": np.ones((N, J), bool),
         "detected": np.zeros((N, J), bool),
     }
     meta = {"T_obs": T_obs, "T_pred": T_pred, "T_act": T_act, "S": S, "J": J, "F": F}

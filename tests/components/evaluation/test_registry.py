@@ -5,9 +5,23 @@ import pytest
 from components.evaluation.registry import MethodSpec, all_methods, lambda_key, table_i, table_iii
 from params.evaluation import EvaluationParams
 
-PAPER_TABLE_I = ["Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule", "MATT-Diff", "DDPM-Track",
-                 "DDPM-Reacq", "DDPM-Explore", "DDPM-Random", "DDPM-MoE Selection", "DDPM-MLP Regression",
-                 "DDPM-MC Dropout", "DDPM-Neuralbandit", "VBLL"]
+PAPER_TABLE_I = [
+    "Track-rule",
+    "Reacq-rule",
+    "Explore-rule",
+    "Random-rule",
+    "VBLL-rule",
+    "MATT-Diff",
+    "DDPM-Track",
+    "DDPM-Reacq",
+    "DDPM-Explore",
+    "DDPM-Random",
+    "DDPM-MoE Selection",
+    "DDPM-MLP Regression",
+    "DDPM-MC Dropout",
+    "DDPM-Neuralbandit",
+    "VBLL",
+]
 
 
 def test_table_i_has_the_papers_rows_in_order():
@@ -19,7 +33,8 @@ def test_every_method_once_with_table_ii_and_iii():
     keys = [s.key for s in specs]
     assert len(keys) == len(set(keys)) == 15 + 2 + 4
     assert {"eval_vbll_ucb", "eval_vbll_ts", "eval_vbll_lam_0", "eval_vbll_lam_0p1", "eval_vbll_lam_3"} <= {
-        s.asset_name for s in specs}
+        s.asset_name for s in specs
+    }
 
 
 def test_only_uncertainty_aware_rows_read_evaluation_lam():
@@ -29,8 +44,11 @@ def test_only_uncertainty_aware_rows_read_evaluation_lam():
 
 def test_table_iii_lambdas_are_fixed_per_row():
     specs = table_iii((0.0, 0.1, 3.0))
-    assert [(s.rule, s.lam, s.reads_lam) for s in specs] == [("greedy", 0.0, False), ("lcb", 0.1, False),
-                                                             ("lcb", 3.0, False)]
+    assert [(s.rule, s.lam, s.reads_lam) for s in specs] == [
+        ("greedy", 0.0, False),
+        ("lcb", 0.1, False),
+        ("lcb", 3.0, False),
+    ]
 
 
 def test_dependencies_follow_the_chooser():

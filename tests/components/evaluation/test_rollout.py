@@ -1,4 +1,4 @@
-"""The closed loop of Algorithm 1: paired seeds, rule-based execution, and deciders that refuse wrong models."""
+"""The closed loop of Algorithm 1: paired seeds, rule-based execution, deciders that refuse wrong models."""
 
 import numpy as np
 import pandas as pd
@@ -68,8 +68,9 @@ def test_rule_method_that_always_selects_pi1_reproduces_explore_rule(plan):
     decider = make_decider(explore, Models(), SAMPLING)
     ref = evaluate_method("Explore-rule", decider, "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
     mine = evaluate_method("always-pi1", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
-    np.testing.assert_array_equal(ref.steps[["x", "y", "theta", "nll"]].to_numpy(),
-                                  mine.steps[["x", "y", "theta", "nll"]].to_numpy())
+    np.testing.assert_array_equal(
+        ref.steps[["x", "y", "theta", "nll"]].to_numpy(), mine.steps[["x", "y", "theta", "nll"]].to_numpy()
+    )
     assert (ref.episodes["selected_explore"] == 1.0).all()
     cols = ["rmse", "nll", "entropy"]
     np.testing.assert_array_equal(ref.episodes[cols].to_numpy(), mine.episodes[cols].to_numpy())
@@ -77,8 +78,12 @@ def test_rule_method_that_always_selects_pi1_reproduces_explore_rule(plan):
 
 def test_random_rule_switches_experts_and_is_reproducible(plan):
     spec = by_name(table_i(1.0))["Random-rule"]
-    runs = [evaluate_method(spec.name, make_decider(spec, Models(), SAMPLING), "rule", (plan,), WORLD, HORIZONS,
-                            EXPERTS, EVAL) for _ in range(2)]
+    runs = [
+        evaluate_method(
+            spec.name, make_decider(spec, Models(), SAMPLING), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL
+        )
+        for _ in range(2)
+    ]
     assert runs[0].steps["k"].nunique() == 3
     pd.testing.assert_frame_equal(runs[0].steps, runs[1].steps)
 
@@ -94,8 +99,11 @@ def _tiny_policy(conditioned: bool):
     from components.models.policy import ExpertConditionedPolicy
     from params.models import EncoderParams, ModelParams, PolicyParams
 
-    p = ModelParams(encoder=EncoderParams(d_map=8, d_target=8, cnn_channels=(4,), heads=1, favor_features=4),
-                    policy=PolicyParams(d_e=2, unet_channels=(4,)), diffusion=DiffusionParams(I_diff=4, ddim_steps=2))
+    p = ModelParams(
+        encoder=EncoderParams(d_map=8, d_target=8, cnn_channels=(4,), heads=1, favor_features=4),
+        policy=PolicyParams(d_e=2, unet_channels=(4,)),
+        diffusion=DiffusionParams(I_diff=4, ddim_steps=2),
+    )
     return ExpertConditionedPolicy(p, HORIZONS, WORLD.robot, S=16, J=6, F=7, conditioned=conditioned)
 
 
@@ -110,8 +118,9 @@ def test_incompatible_checkpoint_is_refused():
 
 def test_episode_metrics_are_finite_and_selection_shares_sum_to_one(plan):
     spec = MethodSpec("Random-rule", "random_rule", "rule", "random")
-    result = evaluate_method(spec.name, make_decider(spec, Models(), SAMPLING), "rule", (plan,), WORLD, HORIZONS,
-                             EXPERTS, EVAL)
+    result = evaluate_method(
+        spec.name, make_decider(spec, Models(), SAMPLING), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL
+    )
     ep = result.episodes
     assert np.isfinite(ep[["rmse", "nll", "entropy"]].to_numpy()).all()
     np.testing.assert_allclose(ep.filter(like="selected_").sum(axis=1), 1.0)
