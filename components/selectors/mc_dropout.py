@@ -16,20 +16,16 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from components.selectors.base import Standardizer, check_features
-from components.selectors.mlp import fit_reward_network, network_from_state, network_state
-from components.selectors.network import DropoutMasks, MLPNet, dropout_masks
+from components.selectors.base import check_features
+from components.selectors.mlp import NetworkSelector, fit_reward_network, network_from_state
+from components.selectors.network import DropoutMasks, dropout_masks
 from params.selectors import MLPSelectorParams
 
 
 @dataclass(frozen=True, eq=False)
-class MCDropoutRegressor:
+class MCDropoutRegressor(NetworkSelector):
     """Fitted dropout network with its T test-time masks."""
 
-    net: MLPNet
-    """Trained network, standardized units."""
-    standardizer: Standardizer
-    """Feature and reward standardization."""
     masks: DropoutMasks
     """Two ``(T, m)`` inverted-dropout masks, one row per MC pass."""
     dropout: float
@@ -62,24 +58,13 @@ class MCDropoutRegressor:
             out = self.net(x, masks).double().reshape(T, B, -1).numpy()
         return self.standardizer.to_reward_units(out.mean(0), out.std(0, ddof=1))
 
-    def scores(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``predict(phi)`` with the stored masks."""
-        return self.predict(phi)
-
     def config(self) -> dict[str, Any]:
         """Network shape, dropout rate and T."""
-        return {
-            "name": self.name,
-            "d": self.net.fc1.in_features,
-            "hidden": self.net.fc1.out_features,
-            "n_experts": self.net.out.out_features,
-            "dropout": self.dropout,
-            "mc_passes": self.mc_passes,
-        }
+        return {**super().config(), "dropout": self.dropout, "mc_passes": self.mc_passes}
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         """Network weights, standardizer and the two mask tables."""
-        state = network_state(self.net, self.standardizer)
+        state = super().state_dict()
         state["masks.0"], state["masks.1"] = (mask.clone() for mask in self.masks)
         return state
 

@@ -77,24 +77,18 @@ def network_from_state(config: dict[str, Any], state: dict[str, torch.Tensor]) -
 
 
 @dataclass(frozen=True, eq=False)
-class MLPRegressor:
-    """Fitted deterministic multi-head reward regressor."""
+class NetworkSelector:
+    """The shell every MLP-based selector shares: a network, its standardizer, ``scores = predict`` and the
+    ``(config, state_dict)`` round trip. Subclasses define ``predict`` and extend config and state."""
 
     net: MLPNet
     """Trained network, standardized units."""
     standardizer: Standardizer
-    """Feature and reward standardization."""
+    """Feature (and reward) standardization."""
 
-    name: ClassVar[str] = "mlp"
+    name: ClassVar[str] = ""
 
-    def predict(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Predicted rewards ``mean (B, K)`` nats for ``phi (B, D)``; ``std (B, K)`` = 0 (point estimate)."""
-        phi = check_features(phi, self.net.fc1.in_features)
-        with torch.no_grad():
-            mean_s = self.net(torch.from_numpy(self.standardizer.features(phi))).double().numpy()
-        return self.standardizer.to_reward_units(mean_s, np.zeros_like(mean_s))
-
-    def scores(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def scores(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """``predict(phi)``."""
         return self.predict(phi)
 
@@ -112,9 +106,23 @@ class MLPRegressor:
         return network_state(self.net, self.standardizer)
 
     @classmethod
-    def from_state(cls, config: dict[str, Any], state: dict[str, torch.Tensor]) -> MLPRegressor:
+    def from_state(cls, config: dict[str, Any], state: dict[str, torch.Tensor]) -> NetworkSelector:
         """Rebuild from ``config()`` and ``state_dict()``."""
         return cls(*network_from_state(config, state))
+
+
+@dataclass(frozen=True, eq=False)
+class MLPRegressor(NetworkSelector):
+    """Fitted deterministic reward MLP."""
+
+    name: ClassVar[str] = "mlp"
+
+    def predict(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted rewards ``mean (B, K)`` nats for ``phi (B, D)``; ``std (B, K)`` = 0 (point estimate)."""
+        phi = check_features(phi, self.net.fc1.in_features)
+        with torch.no_grad():
+            mean_s = self.net(torch.from_numpy(self.standardizer.features(phi))).double().numpy()
+        return self.standardizer.to_reward_units(mean_s, np.zeros_like(mean_s))
 
 
 def fit_mlp_regressor(

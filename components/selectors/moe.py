@@ -7,26 +7,21 @@ The gate is trained with cross-entropy on ``k``, ignoring rewards, and selects
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from components.selectors.base import Standardizer, check_features, check_training_data
-from components.selectors.mlp import network_from_state, network_state
+from components.selectors.mlp import NetworkSelector
 from components.selectors.network import MLPNet, init_network, train_network
 from params.selectors import MLPSelectorParams
 
 
 @dataclass(frozen=True, eq=False)
-class MoEGate:
-    """Fitted softmax gate."""
-
-    net: MLPNet
-    """Trained network; outputs are logits."""
-    standardizer: Standardizer
-    """Feature standardization (reward fields unused)."""
+class MoEGate(NetworkSelector):
+    """Fitted softmax gate; the network outputs logits, the standardizer's reward fields are unused."""
 
     name: ClassVar[str] = "moe"
 
@@ -36,28 +31,6 @@ class MoEGate:
         with torch.no_grad():
             logits = self.net(torch.from_numpy(self.standardizer.features(phi)))
         return torch.softmax(logits.double(), dim=1).numpy(), None
-
-    def scores(self, phi: np.ndarray) -> tuple[np.ndarray, None]:
-        """``predict(phi)``."""
-        return self.predict(phi)
-
-    def config(self) -> dict[str, Any]:
-        """Network shape."""
-        return {
-            "name": self.name,
-            "d": self.net.fc1.in_features,
-            "hidden": self.net.fc1.out_features,
-            "n_experts": self.net.out.out_features,
-        }
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        """Network weights and standardizer."""
-        return network_state(self.net, self.standardizer)
-
-    @classmethod
-    def from_state(cls, config: dict[str, Any], state: dict[str, torch.Tensor]) -> MoEGate:
-        """Rebuild from ``config()`` and ``state_dict()``."""
-        return cls(*network_from_state(config, state))
 
 
 def fit_moe_gate(

@@ -25,8 +25,8 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from components.selectors.base import Standardizer, check_features, check_training_data
-from components.selectors.mlp import fit_reward_network, network_from_state, network_state
+from components.selectors.base import check_features, check_training_data
+from components.selectors.mlp import NetworkSelector, fit_reward_network, network_from_state
 from components.selectors.network import MLPNet
 from params.selectors import MLPSelectorParams
 
@@ -38,13 +38,9 @@ def last_layer_gradient(h: torch.Tensor) -> torch.Tensor:
 
 
 @dataclass(frozen=True, eq=False)
-class NeuraLCB:
+class NeuraLCB(NetworkSelector):
     """Fitted reward network with its per-expert design matrices."""
 
-    net: MLPNet
-    """Trained network, standardized units."""
-    standardizer: Standardizer
-    """Feature and reward standardization."""
     Lambda: torch.Tensor
     """(K, m + 1, m + 1) float64 blocks Lambda_k."""
     beta: float
@@ -70,23 +66,13 @@ class NeuraLCB:
         quad = ((g[None] @ self._Lambda_inv_factor) ** 2).sum(-1).T
         return self.standardizer.to_reward_units(mean_s, self.beta * np.sqrt(quad))
 
-    def scores(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``predict(phi)``."""
-        return self.predict(phi)
-
     def config(self) -> dict[str, Any]:
         """Network shape and beta."""
-        return {
-            "name": self.name,
-            "d": self.net.fc1.in_features,
-            "hidden": self.net.fc1.out_features,
-            "n_experts": self.net.out.out_features,
-            "beta": self.beta,
-        }
+        return {**super().config(), "beta": self.beta}
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         """Network weights, standardizer and Lambda."""
-        state = network_state(self.net, self.standardizer)
+        state = super().state_dict()
         state["Lambda"] = self.Lambda.clone()
         return state
 

@@ -31,18 +31,8 @@ import pytest
 from params import load_profile, profile_path
 from pipeline.assets.common import REMATERIALIZE_WHEN_STALE
 from pipeline.definitions import build_definitions
+from tests.pipeline.lambda_contract import LAMBDA_CODE_VERSION_CHANGED, LAMBDA_READERS, LAMBDA_STALE
 
-LAMBDA_READERS = {
-    "eval_vbll",
-    "eval_vbll_rule",
-    "eval_vbll_ucb",
-    "eval_ddpm_mc_dropout",
-    "eval_ddpm_neuralbandit",
-}
-# Tables I and II print lambda in their caption, so their own code versions change too.
-LAMBDA_CODE_VERSION_CHANGED = LAMBDA_READERS | {"table_i", "table_ii"}
-# table_iv and figure_1 read eval_vbll; table_iii reads only its fixed lambdas (eval_vbll_lam_*).
-LAMBDA_STALE = LAMBDA_CODE_VERSION_CHANGED | {"table_iv", "figure_1"}
 REUSED = {
     "floorplans",
     "expert_demonstrations",

@@ -13,18 +13,9 @@ import pandas as pd
 import pytest
 
 from params import PROJECT_ROOT, profile_path
+from tests.pipeline.lambda_contract import LAMBDA_STALE
 
 pytestmark = pytest.mark.slow
-
-LAMBDA_READERS = {
-    "eval_vbll",
-    "eval_vbll_rule",
-    "eval_vbll_ucb",
-    "eval_ddpm_mc_dropout",
-    "eval_ddpm_neuralbandit",
-}
-# Downstream of the lambda readers (table_iii reads only its own fixed lambdas).
-LAMBDA_STALE = LAMBDA_READERS | {"table_i", "table_ii", "table_iv", "figure_1"}
 
 
 def _run(args: list[str], env: dict[str, str], timeout: int = 1200) -> str:

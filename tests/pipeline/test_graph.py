@@ -8,6 +8,7 @@ import pytest
 
 from params import load_profile, profile_path
 from pipeline.definitions import build_definitions
+from tests.pipeline.lambda_contract import LAMBDA_CODE_VERSION_CHANGED
 
 GOLDEN_DIR = Path(__file__).resolve().parents[1] / "golden"
 _spec = importlib.util.spec_from_file_location("regenerate_graph", GOLDEN_DIR / "regenerate_graph.py")
@@ -54,15 +55,6 @@ def test_rule_methods_do_not_depend_on_checkpoints(smoke_defs):
     assert parents["eval_mattdiff"] == {"floorplans", "mattdiff_checkpoint"}
 
 
-LAMBDA_READERS = {
-    "eval_vbll",
-    "eval_vbll_rule",
-    "eval_vbll_ucb",
-    "eval_ddpm_mc_dropout",
-    "eval_ddpm_neuralbandit",
-}
-
-
 def _code_versions(tmp_path: Path, old: str = "", new: str = "") -> dict[str, str]:
     text = profile_path("smoke").read_text()
     assert old in text, f"smoke.yaml no longer contains {old!r}"
@@ -76,7 +68,7 @@ def _code_versions(tmp_path: Path, old: str = "", new: str = "") -> dict[str, st
     ("old", "new", "changed"),
     [
         ("", "", set()),
-        ("  lam: 1.0\n", "  lam: 3.0\n", LAMBDA_READERS | {"table_i", "table_ii"}),
+        ("  lam: 1.0\n", "  lam: 3.0\n", LAMBDA_CODE_VERSION_CHANGED),
         ("  vbll:\n    epochs: 100\n", "  vbll:\n    epochs: 7\n", {"vbll_heads"}),
         ("  steps_per_episode: 200\n", "  steps_per_episode: 150\n", {"expert_demonstrations"}),
         ("    ddim_steps: 8\n", "    ddim_steps: 4\n", "learned"),
