@@ -1,4 +1,4 @@
-"""`dagster dev` on this project serves the whole graph, and `dagster definitions validate` passes, both run as
+"""`dagster dev` serves the whole graph and `dagster definitions validate` passes, both run as
 the README runs them (workspace.yaml from the repository root)."""
 
 import json
