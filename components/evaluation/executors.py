@@ -25,7 +25,9 @@ class EpisodeFailed(RuntimeError):
 class EpisodeExecutor(Protocol):
     """Runs one function over a list of per-episode jobs and returns the results in job order."""
 
-    def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> list[R]: ...
+    def map(
+        self, fn: Callable[[J], R], jobs: Sequence[J], on_result: Callable[[int, R], None] | None = None
+    ) -> list[R]: ...
 
 
 def _failed(index: int, where: str, err: BaseException) -> EpisodeFailed:
@@ -35,14 +37,19 @@ def _failed(index: int, where: str, err: BaseException) -> EpisodeFailed:
 class LocalExecutor:
     """Every episode in this process, one after the other (the default)."""
 
-    def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> list[R]:
-        """`[fn(job) for job in jobs]`; raises `EpisodeFailed` naming the index of the job that raised."""
+    def map(
+        self, fn: Callable[[J], R], jobs: Sequence[J], on_result: Callable[[int, R], None] | None = None
+    ) -> list[R]:
+        """`[fn(job) for job in jobs]`, calling `on_result(i, result)` as each finishes; raises
+        `EpisodeFailed` naming the index of the job that raised."""
         out = []
         for i, job in enumerate(jobs):
             try:
                 out.append(fn(job))
             except Exception as err:
                 raise _failed(i, "locally", err) from err
+            if on_result is not None:
+                on_result(i, out[-1])
         return out
 
     def close(self) -> None:
@@ -94,8 +101,11 @@ class DaskExecutor:
                 self._client = Client(self.address)
         return self._client
 
-    def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> list[R]:
-        """One task per job (`pure=False`: never deduplicated), gathered in job order.
+    def map(
+        self, fn: Callable[[J], R], jobs: Sequence[J], on_result: Callable[[int, R], None] | None = None
+    ) -> list[R]:
+        """One task per job (`pure=False`: never deduplicated), gathered in job order; `on_result(i, result)`
+        is called as each task finishes, in completion order.
 
         Raises:
             EpisodeFailed: naming the index of the first job found to have raised; the rest are cancelled.
@@ -111,6 +121,8 @@ class DaskExecutor:
                 client.cancel(futures)
                 where = f"on a Dask worker of {self.address or 'a local cluster'}"
                 raise _failed(index[future.key], where, err) from err
+            if on_result is not None:
+                on_result(index[future.key], future.result())
         return client.gather(futures)
 
     def close(self) -> None:

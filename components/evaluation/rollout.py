@@ -263,8 +263,9 @@ def evaluate_method(
         )
         for seeds in paired_seeds(p)
     ]
-    results = (executor or LocalExecutor()).map(run_job, jobs)
-    for job, (summary, _) in zip(jobs, results, strict=True):
+
+    def finished(i: int, result: tuple[dict, pd.DataFrame]) -> None:
+        summary, job = result[0], jobs[i]
         if not np.isfinite([summary["rmse"], summary["nll"], summary["entropy"]]).all():
             raise RuntimeError(f"{name}: episode {job.seeds.index} produced non-finite metrics {summary}")
         if log is not None:
@@ -273,6 +274,9 @@ def evaluate_method(
                 f"RMSE {summary['rmse']:.1f}, NLL {summary['nll']:.2f}, entropy {summary['entropy']:.2f}, "
                 f"{summary['step_ms_median']:.2f} ms/step"
             )
+
+    # Progress is logged per episode as it finishes (in completion order on Dask).
+    results = (executor or LocalExecutor()).map(run_job, jobs, on_result=finished)
     return MethodEvaluation(
         name, pd.DataFrame([r for r, _ in results]), pd.concat([s for _, s in results], ignore_index=True)
     )

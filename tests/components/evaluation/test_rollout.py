@@ -125,3 +125,11 @@ def test_episode_metrics_are_finite_and_selection_shares_sum_to_one(plan):
     assert np.isfinite(ep[["rmse", "nll", "entropy"]].to_numpy()).all()
     np.testing.assert_allclose(ep.filter(like="selected_").sum(axis=1), 1.0)
     assert len(result.steps) == EVAL.episodes * EVAL.steps
+
+
+def test_progress_is_logged_once_per_episode_in_order(plan):
+    lines: list[str] = []
+    evaluate_method(
+        "always-pi3", AlwaysExpert(2), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL, log=lines.append
+    )
+    assert [line.split(":")[1].strip().split(" ")[1] for line in lines] == ["1/2", "2/2"]
