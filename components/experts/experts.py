@@ -20,6 +20,7 @@ reset one) it starts afresh.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
@@ -166,7 +167,7 @@ class Navigator:
         return float(np.hypot(*(a + s * d - xy))) > self.p.offpath_px
 
 
-class Expert:
+class Expert(ABC):
     """Base of the experts: `k`, `name`, `mode`, `reset(env)`, `act(env) -> (2,) (v, omega)`.
 
     Args:
@@ -237,13 +238,14 @@ class Expert:
         r = self.world.robot
         return np.array([min(max(action[0], 0.0), r.v_max), min(max(action[1], -r.omega_max), r.omega_max)])
 
+    @abstractmethod
     def _act(self, env) -> np.ndarray:
-        raise NotImplementedError
+        """One (v, omega) action of this expert's behaviour, before clipping to the robot's limits."""
 
-    def _reset_mode(self) -> None:
+    def _reset_mode(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Clear the mode state of a subclass (a new episode)."""
 
-    def _interrupt(self) -> None:
+    def _interrupt(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Another controller drove in between: drop what depends on the previous step."""
 
     def _explore(self, env) -> np.ndarray:
@@ -337,7 +339,7 @@ class UncertaintyHybridExpert(Expert):
     k = 1
     name = EXPERT_NAMES[1]
 
-    def _reset_mode(self) -> None:
+    def _reset_mode(self) -> None:  # noqa: B027 - optional hook, empty by default
         self.target: int | None = None
         self._chase_t0 = 0
         self._goal: np.ndarray | None = None
@@ -432,12 +434,12 @@ class TimeHybridExpert(Expert):
     k = 2
     name = EXPERT_NAMES[2]
 
-    def _reset_mode(self) -> None:
+    def _reset_mode(self) -> None:  # noqa: B027 - optional hook, empty by default
         self.target: int | None = None
         self._until = -1
         self._prev: np.ndarray | None = None
 
-    def _interrupt(self) -> None:
+    def _interrupt(self) -> None:  # noqa: B027 - optional hook, empty by default
         self._prev = None
 
     def _act(self, env) -> np.ndarray:
