@@ -53,7 +53,7 @@ class FloorplanParams(Section):
     png_paths: tuple[Path, ...] = ()
     """PNG maps (free iff grey >= 127), relative paths from the project root [MD]."""
     heldout_ids: tuple[str, ...] = ()
-    """Plan names kept out of demonstrations and used only for the held-out evaluation [R]."""
+    """Plan names kept out of demonstrations and the paired evaluation; no stage reads them yet [R]."""
 
     @model_validator(mode="after")
     def _source_has_inputs(self) -> FloorplanParams:
