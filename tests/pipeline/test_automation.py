@@ -4,7 +4,7 @@ Contract (DESIGN.md section 8): in `dagster dev` the sensor is on by default, an
 reloading the code location re-materializes exactly the lambda-dependent evaluations and the tables;
 checkpoints, demonstrations and selectors are reused, and nothing missing is ever started.
 
-Nothing is trained here. A stub multi-asset with the real graph's keys, deps and code versions stands in
+Nothing is trained here. A stand-in multi-asset with the real graph's keys, deps and code versions stands in
 for the assets; each "run" materializes the requested keys in one run on the same instance, as the
 sensor's single run request would. (`any_deps_updated` ignores a parent updated by a run that also
 targeted the child, so runless events would not be a faithful stand-in.) `dg.evaluate_automation_conditions`
@@ -75,21 +75,21 @@ def _keys(defs: dg.Definitions) -> set[str]:
 
 
 def _run(defs: dg.Definitions, instance: dg.DagsterInstance, names: Set[str]) -> None:
-    """Materialize `names` in one run of a stub with the graph's keys, deps and code versions."""
+    """Materialize `names` in one run of a stand-in with the graph's keys, deps and code versions."""
     graph = defs.resolve_asset_graph()
     specs = [
         dg.AssetSpec(k, deps=graph.get(k).parent_keys, code_version=graph.get(k).code_version, skippable=True)
         for k in graph.get_all_asset_keys()
     ]
 
-    @dg.multi_asset(specs=specs, can_subset=True, name="stub")
-    def stub(context: dg.AssetExecutionContext):
+    @dg.multi_asset(specs=specs, can_subset=True, name="stand_in")
+    def stand_in(context: dg.AssetExecutionContext):
         for key in graph.toposorted_asset_keys:
             if key in context.selected_asset_keys:
                 yield dg.MaterializeResult(asset_key=key)
 
     selection = [dg.AssetKey.from_user_string(n) for n in names]
-    assert dg.materialize([stub], instance=instance, selection=selection).success
+    assert dg.materialize([stand_in], instance=instance, selection=selection).success
 
 
 class _Sensor:
