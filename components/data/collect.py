@@ -19,7 +19,7 @@ from components.data.dataset import ARRAYS, Demonstrations
 from components.experts.experts import EXPERT_NAMES, make_expert
 from components.tracking.metrics import step_metrics
 from components.tracking.rewards import reward_labels
-from components.world.env import TrackingEnv
+from components.world.env import TrackingEnv, stack_snapshots
 from components.world.grid import FloorPlan
 from params.data import DataParams
 from params.experts import ExpertParams
@@ -75,7 +75,7 @@ def record_episode(
     expert = make_expert(spec.expert, experts, world, np.random.default_rng(expert_seed))
     expert.reset(env)
     rows: list[dict] = []
-    buf: dict[str, list[np.ndarray]] = {name: [] for name in ARRAYS}
+    frames, targets, target_mask, snapshots = [], [], [], []
     for _ in range(steps):
         obs = env.observation()
         m = step_metrics(env.mu, env.Sigma, env.x_true, env.exist, p=world.metrics)
@@ -98,21 +98,25 @@ def record_episode(
                 "entropy": m["entropy"],
             }
         )
-        buf["frames"].append(frame_to_uint8(obs.map[-1]))
-        buf["targets"].append(obs.targets[-1])
-        buf["target_mask"].append(obs.target_mask[-1])
-        buf["x_true"].append(env.x_true.copy())
-        buf["mu"].append(env.mu.copy())
-        buf["Sigma"].append(env.Sigma.copy())
-        buf["exist"].append(env.exist.copy())
-        buf["detected"].append(env.detected.copy())
+        frames.append(frame_to_uint8(obs.map[-1]))
+        targets.append(obs.targets[-1])
+        target_mask.append(obs.target_mask[-1])
+        snapshots.append(env.snapshot())
         env.step(action)
     table = pd.DataFrame(rows)
     table["reward"] = reward_labels(table["nll"].to_numpy(), horizons.T_act)
-    arrays = {name: np.stack(v) for name, v in buf.items()}
-    arrays["x_true"] = arrays["x_true"].astype(np.float32)
-    arrays["mu"] = arrays["mu"].astype(np.float32)
-    arrays["Sigma"] = arrays["Sigma"].astype(np.float32)
+    trace = stack_snapshots(snapshots)
+    arrays = {
+        "frames": np.stack(frames),
+        "targets": np.stack(targets),
+        "target_mask": np.stack(target_mask),
+        "x_true": trace.x_true.astype(np.float32),
+        "mu": trace.mu.astype(np.float32),
+        "Sigma": trace.Sigma.astype(np.float32),
+        "exist": trace.exist,
+        "detected": trace.detected,
+    }
+    assert set(arrays) == set(ARRAYS)
     return table, arrays
 
 

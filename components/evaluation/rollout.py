@@ -24,7 +24,7 @@ from components.artifacts import register
 from components.evaluation.executors import EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, make_expert
 from components.tracking.metrics import episode_metrics
-from components.world.env import TrackingEnv
+from components.world.env import TrackingEnv, stack_snapshots
 from components.world.grid import FloorPlan
 from components.world.observation import Observation
 from params.evaluation import EvaluationParams
@@ -108,12 +108,7 @@ def run_episode(
         pl.reset(env)
     rng = np.random.default_rng(decide_seed)
     J = env.J
-    mu = np.empty((steps, J, 2))
-    Sigma = np.empty((steps, J, 2, 2))
-    x_true = np.empty((steps, J, 2))
-    exist = np.empty((steps, J), dtype=bool)
-    detected = np.empty((steps, J), dtype=bool)
-    poses = np.empty((steps, 3))
+    snapshots = []
     ks = np.full(steps, -1, dtype=np.int64)
     decision_ms, step_ms = [], []
     t = 0
@@ -135,13 +130,14 @@ def run_episode(
             else:
                 action = decision.actions[j]
             env.step(np.asarray(action, dtype=np.float64))
-            mu[t], Sigma[t], x_true[t] = env.mu, env.Sigma, env.x_true
-            exist[t], detected[t], poses[t] = env.exist, env.detected, env.pose
+            snapshots.append(env.snapshot())
             ks[t] = -1 if decision.k is None else decision.k
             t += 1
         decision_ms.append(1e3 * t_decide)
         step_ms.append(1e3 * (t_decide + acting) / window)
-    m = episode_metrics(mu, Sigma, x_true, exist, detected_mask=detected, p=world.metrics)
+    trace = stack_snapshots(snapshots)
+    x_true, exist, poses = trace.x_true, trace.exist, trace.pose
+    m = episode_metrics(trace.mu, trace.Sigma, x_true, exist, detected_mask=trace.detected, p=world.metrics)
     decided = ks[:: horizons.T_act]
     summary = {
         "episode": seeds.index,
