@@ -44,7 +44,11 @@ class Decision:
 
 
 class Decider(Protocol):
-    """A method's decision at each re-planning step (steps s2-s3 of Algorithm 1)."""
+    """A method's decision at each re-planning step (steps s2-s3 of Algorithm 1).
+
+    A decider with `reads_simulator = True` (Oracle-rule, `branching.OracleDecider`) is called as
+    `decide_in(env, planners, obs, rng)` instead: it reads the simulator and the planners but changes neither.
+    """
 
     def decide(self, obs: Observation, rng: np.random.Generator) -> Decision: ...
 
@@ -114,7 +118,10 @@ def run_episode(
     t = 0
     while t < steps:
         t0 = time.perf_counter()
-        decision = decider.decide(env.observation(), rng)
+        if getattr(decider, "reads_simulator", False):
+            decision = decider.decide_in(env, planners, env.observation(), rng)
+        else:
+            decision = decider.decide(env.observation(), rng)
         t_decide = time.perf_counter() - t0
         if execution == "learned" and decision.actions is None:
             raise RuntimeError("a learned method returned no actions")

@@ -15,10 +15,15 @@ Any expert can take control mid-episode from any state [MD]: on a step that does
 step (another controller drove in between) it keeps its goal, path and mode timers (they are in env steps)
 but forgets its progress history and which targets it saw on the previous step; on a new environment (or a
 reset one) it starts afresh.
+
+`Expert.clone(source, target)` copies an expert's whole state (goal, path, timers, progress history, random
+stream) for counterfactual branching [R], sharing the per-plan maps; the copy drives `target` (a
+`TrackingEnv.clone()` of `source`) exactly as the original would drive `source`.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -237,6 +242,26 @@ class Expert(ABC):
             raise RuntimeError(f"{self.name} expert produced an invalid action {action!r}")
         r = self.world.robot
         return np.array([min(max(action[0], 0.0), r.v_max), min(max(action[1], -r.omega_max), r.omega_max)])
+
+    def clone(self, source, target) -> Expert:
+        """An independent copy of this expert's state, bound to `target` where this one is bound to `source`.
+
+        Goal, path, mode timers, progress history and the random stream are deep-copied (the copy draws the
+        RRT* seeds and recovery goals this expert would draw next); the per-plan maps and the params are
+        shared. Acting with the copy never changes this expert.
+
+        Args:
+            source: the TrackingEnv this expert drives (or has never driven).
+            target: the environment the copy drives, normally `source.clone()`.
+
+        Returns:
+            The copy; on `target` it continues exactly as this expert would continue on `source`.
+        """
+        shared = (self._maps, self.p, self.world, self.p.planner, self.p.frontier, self.world.robot)
+        new = copy.deepcopy(self, {id(obj): obj for obj in shared if obj is not None})
+        if self._env_id == id(source):
+            new._env_id = id(target)
+        return new
 
     @abstractmethod
     def _act(self, env) -> np.ndarray:

@@ -33,10 +33,16 @@ Lazy work [R] (so a step costs only what every controller needs):
   and adding them back, together with the histogram that gives the percentile normalizer.
 Arrays that are replaced every step (pose, x_true, mu, Sigma, detected, last_detect_t, ray_lengths) may
 be kept by reference; `seen` and `visits` are read-only views updated in place (copy them to keep them).
+
+Branching [R] (DESIGN.md section 7): `clone()` is an exact, independent copy of the episode state (robot,
+targets, beliefs, seen mask, visits, observation history, both random streams), sharing the static plan
+arrays (`STATIC`); stepping the clone never touches the original, and the clone's future target motion
+and sensor noise are the original's (`components/evaluation/branching.py`).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -157,6 +163,29 @@ class TrackingEnv:
     Attributes (see docs/ARCHITECTURE.md): t, pose, J, n_targets, x_true, exist, mu, Sigma, detected,
     last_detect_t, seen, visits, fov, ray_lengths, plan, world, horizons.
     """
+
+    STATIC = frozenset(
+        (
+            "plan",
+            "world",
+            "horizons",
+            "_seeds",
+            "_free",
+            "_pad",
+            "_free_pad",
+            "_tables",
+            "_geom",
+            "_clearance",
+            "_footprint_ok",
+            "_robot_cells",
+            "_foot_offsets",
+            "_Q",
+            "_R",
+            "J",
+        )
+    )
+    """Attributes fixed at construction by (plan, params, seed) and never written afterwards; `clone` shares
+    them. Every other attribute is episode state and is copied."""
 
     def __init__(
         self, plan: FloorPlan, world: WorldParams, horizons: HorizonParams, seed: int | np.random.SeedSequence
@@ -310,6 +339,24 @@ class TrackingEnv:
         view = a[self._pad : self._pad + H, self._pad : self._pad + W]
         view.flags.writeable = False
         return view
+
+    def clone(self) -> TrackingEnv:
+        """An exact, independent copy of the episode state that shares the static plan arrays.
+
+        Every attribute outside `STATIC` is deep-copied (random generators included, so the copy draws the
+        same future target motion and sensor noise); the `STATIC` ones are shared by reference. Stepping,
+        observing or reading `seen` on either never changes the other.
+
+        Returns:
+            A TrackingEnv in exactly this state.
+        """
+        new = object.__new__(TrackingEnv)
+        state = self.__dict__
+        memo = {id(state[name]): state[name] for name in self.STATIC}
+        new.__dict__.update(
+            {name: v if name in self.STATIC else copy.deepcopy(v, memo) for name, v in state.items()}
+        )
+        return new
 
     def snapshot(self) -> EnvSnapshot:
         """A copy of the loggable state of the current step."""

@@ -1,0 +1,233 @@
+"""Counterfactual branching [R] (DESIGN.md section 7): every expert's future from one simulator state.
+
+From the state of a `TrackingEnv` at step t, a branch copies the simulator (`TrackingEnv.clone`: robot,
+targets, beliefs, seen mask, visits, observation history and both random streams, sharing the static plan
+arrays) and the expert (`Expert.clone`: goal, path, timers, random stream, sharing the per-plan maps), lets
+that expert drive the copy for H steps, and scores eq. (8) `eq:reward_target` over the H states reached,
+
+    r_k(t, H) = -(1/H) sum_{s=t+1}^{t+H} NLL_s        (NLL_s of eq. (2) `eq:nll_aggregate`).
+
+Target motion and sensor noise are drawn from copies of the episode's own streams, which draw a fixed
+number of variates per step whatever the robot does, so every branch from one state sees the same target
+trajectories and the same measurement noise: rewards of different experts differ only by what the experts
+do. The original simulator and expert are never touched, and a branch of expert k equals continuing the
+original with expert k (tests/components/evaluation/test_branching.py).
+
+Uses:
+- `OracleDecider`, the Oracle-rule row (ours, not the paper's): at every decision branch every expert's
+  planner for H steps and execute the best for T_act steps. An upper bound on what choosing among the
+  experts can gain under rule-based execution, for that look-ahead.
+- `takeover_experts` + `counterfactual_rewards`: counterfactual labels of demonstration states
+  (`components/data/collect.py`), every expert's reward from the same state.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from components.evaluation.rollout import Decision
+from components.experts.experts import EXPERT_NAMES, Expert, make_expert
+from components.tracking.metrics import step_nll
+from components.tracking.rewards import reward_labels
+from components.world.env import EnvTrace, TrackingEnv, stack_snapshots
+from components.world.observation import Observation
+from params.experts import ExpertParams
+from params.world import WorldParams
+
+__all__ = [
+    "Branch",
+    "OracleDecider",
+    "branch",
+    "branch_experts",
+    "counterfactual_rewards",
+    "horizon_reward",
+    "takeover_experts",
+]
+
+
+@dataclass(frozen=True)
+class Branch:
+    """One expert's H-step future from a simulator state (the state itself is not included)."""
+
+    k: int
+    """The expert that drove the branch."""
+    actions: np.ndarray
+    """(H, 2) (v px/s, omega rad/s) the expert took, one per step."""
+    trace: EnvTrace
+    """The H states reached, steps t+1 .. t+H."""
+    nll_t: np.ndarray
+    """(H,) eq. (2) NLL of each reached state, nats."""
+
+    @property
+    def H(self) -> int:
+        """Steps in the branch."""
+        return len(self.nll_t)
+
+    def reward(self, h: int | None = None) -> float:
+        """Eq. (8) over the first h steps of the branch (all H when None), nats."""
+        return horizon_reward(self.nll_t, self.H if h is None else h)
+
+
+def horizon_reward(nll_t: np.ndarray, h: int) -> float:
+    """Eq. (8) `eq:reward_target` over the first h of the states reached: -(1/h) sum_{s=1}^{h} nll_t[s-1].
+
+    Args:
+        nll_t: (H,) NLL of the states t+1 .. t+H, nats.
+        h: window, 1 <= h <= H.
+
+    Returns:
+        The reward, nats.
+
+    Raises:
+        ValueError: if h is outside 1..H.
+    """
+    nll_t = np.asarray(nll_t, dtype=np.float64)
+    if nll_t.ndim != 1 or isinstance(h, bool) or not 1 <= h <= len(nll_t):
+        raise ValueError(f"need nll_t (H,) and 1 <= h <= H = {len(nll_t)}, got h = {h!r}")
+    # reward_labels indexes states from the current one (t), which eq. (8) does not count: NaN marks it.
+    return float(reward_labels(np.concatenate([[np.nan], nll_t[:h]]), h)[0])
+
+
+def branch(env: TrackingEnv, expert: Expert, H: int) -> Branch:
+    """Run a copy of `expert` on a copy of `env` for H steps; neither original changes.
+
+    Args:
+        env: the simulator at step t.
+        expert: the expert whose future is wanted, in its current state (bound to `env` or not).
+        H: steps to run, >= 1.
+
+    Returns:
+        The branch: actions, the H states reached and their NLL.
+
+    Raises:
+        ValueError: if H < 1.
+    """
+    if isinstance(H, bool) or not isinstance(H, int | np.integer) or H < 1:
+        raise ValueError(f"branch horizon H must be a positive int, got {H!r}")
+    sim = env.clone()
+    driver = expert.clone(env, sim)
+    metrics = env.world.metrics
+    actions, snapshots, nll = [], [], []
+    for _ in range(int(H)):
+        action = np.asarray(driver.act(sim), dtype=np.float64)
+        sim.step(action)
+        actions.append(action)
+        snapshots.append(sim.snapshot())
+        nll.append(step_nll(sim.mu, sim.Sigma, sim.x_true, sim.exist, p=metrics))
+    return Branch(int(expert.k), np.stack(actions), stack_snapshots(snapshots), np.asarray(nll))
+
+
+def branch_experts(env: TrackingEnv, experts: Sequence[Expert], H: int) -> list[Branch]:
+    """`branch` of every expert from the same state, in the order given.
+
+    Args:
+        env: the simulator at step t.
+        experts: one expert per k, e.g. the K planners of a rule-based rollout.
+        H: steps per branch.
+
+    Returns:
+        One Branch per expert.
+    """
+    if not experts:
+        raise ValueError("branch_experts needs at least one expert")
+    return [branch(env, x, H) for x in experts]
+
+
+def counterfactual_rewards(
+    env: TrackingEnv, experts: Sequence[Expert], horizons: Sequence[int]
+) -> np.ndarray:
+    """Every expert's eq. (8) reward from the current state, for several windows of one branch each.
+
+    Each expert is branched once for max(horizons) steps; the reward of window h averages its first h
+    steps (a shorter branch would run exactly those steps, the branches being deterministic).
+
+    Args:
+        env: the simulator at step t.
+        experts: one expert per k.
+        horizons: windows h >= 1, e.g. (T_act, H).
+
+    Returns:
+        (K, len(horizons)) rewards, nats.
+    """
+    horizons = [int(h) for h in horizons]
+    if not horizons or min(horizons) < 1:
+        raise ValueError(f"horizons must be positive ints, got {horizons}")
+    branches = branch_experts(env, experts, max(horizons))
+    return np.array([[b.reward(h) for h in horizons] for b in branches])
+
+
+def takeover_experts(
+    env: TrackingEnv, driver: Expert, p: ExpertParams, world: WorldParams, n_experts: int = len(EXPERT_NAMES)
+) -> list[Expert]:
+    """The experts whose branches label a demonstration state: the driver as it is, the others taking over.
+
+    Expert `driver.k` is the demonstrator in its current state (its branch continues the demonstration,
+    so its short-window reward is the recorded eq. (8) label). Every other expert is new and takes control
+    at this step [MD] (no goal, path or timers yet), drawing from a copy of the driver's random stream so
+    that the labels need no stream of their own.
+
+    Args:
+        env: the demonstration's simulator at step t (the driver is bound to it).
+        driver: the demonstrating expert.
+        p: expert parameters.
+        world: world parameters.
+        n_experts: K.
+
+    Returns:
+        K experts indexed by k; the driver itself at index driver.k (`branch` copies it).
+    """
+    out = []
+    for k in range(n_experts):
+        if k == driver.k:
+            out.append(driver)
+            continue
+        x = make_expert(k, p, world, copy.deepcopy(driver.rng))
+        x.reset(env)
+        out.append(x)
+    return out
+
+
+class OracleDecider:
+    """Oracle-rule (ours, not the paper's): branch every planner for H steps, execute the best one.
+
+    At each re-planning step, every expert's planner is branched from the current simulator state for
+    `horizon` steps (`branch_experts`), and the expert with the highest eq. (8) reward over those steps is
+    executed for T_act steps. Ties go to the lowest k. The look-ahead runs past the episode's last step
+    when the episode ends within it (the simulator has no end).
+
+    Args:
+        horizon: look-ahead H, steps (`evaluation.oracle_horizon`).
+    """
+
+    reads_simulator = True
+    """The rollout calls `decide_in` with the simulator and its planners instead of `decide`."""
+
+    def __init__(self, horizon: int) -> None:
+        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
+            raise ValueError(f"oracle horizon must be a positive int, got {horizon!r}")
+        self.horizon = int(horizon)
+
+    def decide_in(
+        self, env: TrackingEnv, planners: Sequence[Expert], obs: Observation, rng: np.random.Generator
+    ) -> Decision:
+        """The expert whose H-step branch scores best; its planner then acts (rule-based execution).
+
+        Args:
+            env: the simulator at the re-planning step (not changed).
+            planners: the rollout's K planners, index k (not changed).
+            obs: the observation (unused: the oracle reads the simulator).
+            rng: the method stream (unused: the oracle draws nothing).
+
+        Returns:
+            Decision(k, None).
+        """
+        rewards = [b.reward() for b in branch_experts(env, planners, self.horizon)]
+        return Decision(int(np.argmax(rewards)), None)
+
+    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
+        """Refused: the oracle needs the simulator (`decide_in`)."""
+        raise RuntimeError("OracleDecider reads the simulator: the rollout must call decide_in")

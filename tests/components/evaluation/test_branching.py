@@ -1,0 +1,233 @@
+"""Counterfactual branching (components/evaluation/branching.py) on a real HouseExpo plan.
+
+Cases: a clone shares the static plan arrays and copies the episode state; clones stepped with different
+actions draw the same target motion and sensor noise; branching the same expert twice from one state gives
+identical trajectories and rewards; a branch leaves the simulator and the expert bitwise untouched; the
+branch of expert k equals continuing the original with expert k; the windows of one branch equal shorter
+branches; the oracle picks the expert whose first window is best, cross-checked against fixed-expert
+episodes of the rollout; bad horizons are refused.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from collections import deque
+
+import numpy as np
+import pytest
+
+from components.evaluation.branching import (
+    OracleDecider,
+    branch,
+    branch_experts,
+    counterfactual_rewards,
+    horizon_reward,
+    takeover_experts,
+)
+from components.evaluation.rollout import Decision, paired_seeds, run_episode
+from components.experts.experts import EXPERT_NAMES, make_expert
+from components.tracking.metrics import step_nll
+from components.world.env import TrackingEnv
+from components.world.floorplan import load_houseexpo
+from params.evaluation import EvaluationParams
+from params.experts import ExpertParams
+from params.horizons import HorizonParams
+from params.world import ObservationParams, WorldParams
+
+WORLD = WorldParams(observation=ObservationParams(map_px=64))
+HORIZONS = HorizonParams()
+EXPERTS = ExpertParams()
+K = len(EXPERT_NAMES)
+
+
+@pytest.fixture(scope="module")
+def plan(shared_data):
+    return load_houseexpo(shared_data / "houseexpo" / "0d212af746a7d73618f50f9ad5aa9119.json", 100)
+
+
+def _state_at(plan, k: int, steps: int, seed: int = 5):
+    """An env driven `steps` steps by expert k (observed every T_act steps, as the rollout does)."""
+    env = TrackingEnv(plan, WORLD, HORIZONS, seed)
+    expert = make_expert(k, EXPERTS, WORLD, np.random.default_rng(seed + 100))
+    expert.reset(env)
+    for t in range(steps):
+        if t % HORIZONS.T_act == 0:
+            env.observation()
+        env.step(expert.act(env))
+    env.observation()
+    return env, expert
+
+
+def assert_same(a, b, path: str = "") -> None:
+    """Bitwise equality of two object graphs: arrays (NaN = NaN, same dtype), generators by state."""
+    assert type(a) is type(b), f"{path}: {type(a).__name__} vs {type(b).__name__}"
+    if isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype and a.shape == b.shape, path
+        np.testing.assert_array_equal(a, b, err_msg=path)
+    elif isinstance(a, np.random.Generator):
+        assert a.bit_generator.state == b.bit_generator.state, path
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for key in a:
+            assert_same(a[key], b[key], f"{path}[{key!r}]")
+    elif isinstance(a, list | tuple | deque):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same(x, y, f"{path}[{i}]")
+    elif dataclasses.is_dataclass(a) or type(a).__module__.startswith("components."):
+        assert_same(vars(a), vars(b), path)
+    else:
+        assert a == b, f"{path}: {a!r} != {b!r}"
+
+
+def _episode_state(env: TrackingEnv) -> dict:
+    """Every non-static attribute of the env, deep-copied independently of `clone`."""
+    return copy.deepcopy({k: v for k, v in vars(env).items() if k not in TrackingEnv.STATIC})
+
+
+def _expert_state(expert) -> dict:
+    return copy.deepcopy({k: v for k, v in vars(expert).items() if k not in ("_maps", "p", "world")})
+
+
+def _explorer_state(expert) -> dict:
+    return {
+        "nav": copy.deepcopy(vars(expert.nav)),
+        "explorer": copy.deepcopy(vars(expert.explorer)),
+    }
+
+
+def test_clone_shares_static_arrays_and_copies_state(plan):
+    env, _ = _state_at(plan, 0, 12)
+    twin = env.clone()
+    for name in TrackingEnv.STATIC:
+        assert getattr(twin, name) is getattr(env, name), name
+    for name in ("_visits_pad", "_seen_pad", "_rng_motion", "_rng_sensor", "_history", "_frames"):
+        assert getattr(twin, name) is not getattr(env, name), name
+    assert_same(_episode_state(twin), _episode_state(env))
+    np.testing.assert_array_equal(twin.observation().map, env.observation().map)
+
+
+def test_clones_draw_the_same_target_motion_and_noise(plan):
+    env, _ = _state_at(plan, 2, 8)
+    a, b = env.clone(), env.clone()
+    for t in range(15):
+        a.step(np.array([10.0, 0.5]))
+        b.step(np.array([0.0, -1.0 if t % 2 else 1.0]))
+    assert not np.allclose(a.pose, b.pose)
+    np.testing.assert_array_equal(a.x_true, b.x_true)
+    assert a._rng_sensor.bit_generator.state == b._rng_sensor.bit_generator.state
+    assert a._rng_motion.bit_generator.state == b._rng_motion.bit_generator.state
+
+
+@pytest.mark.parametrize("k", range(K))
+def test_branching_the_same_expert_twice_is_identical(plan, k):
+    env, expert = _state_at(plan, k, 30)
+    one, two = branch(env, expert, 24), branch(env, expert, 24)
+    np.testing.assert_array_equal(one.actions, two.actions)
+    np.testing.assert_array_equal(one.trace.pose, two.trace.pose)
+    np.testing.assert_array_equal(one.trace.mu, two.trace.mu)
+    np.testing.assert_array_equal(one.trace.Sigma, two.trace.Sigma)
+    np.testing.assert_array_equal(one.nll_t, two.nll_t)
+    assert one.reward() == two.reward()
+    assert one.k == k and one.H == 24 and np.ptp(one.trace.pose[:, :2], axis=0).max() > 1.0
+
+
+@pytest.mark.parametrize("k", range(K))
+def test_a_branch_leaves_simulator_and_expert_untouched(plan, k):
+    env, expert = _state_at(plan, k, 30)
+    others = [make_expert(j, EXPERTS, WORLD, np.random.default_rng(j)) for j in range(K)]
+    for x in others:
+        x.reset(env)
+    env.step(expert.act(env))  # leave a view queued for `seen`: the branches must not apply it here
+    before_env, before_x, before_parts = _episode_state(env), _expert_state(expert), _explorer_state(expert)
+    before_others = [_explorer_state(x) for x in others]
+    branch(env, expert, 30)
+    branch_experts(env, others, 10)
+    assert_same(_episode_state(env), before_env)
+    assert_same(_expert_state(expert), before_x)
+    assert_same(_explorer_state(expert), before_parts)
+    assert_same([_explorer_state(x) for x in others], before_others)
+    assert env._pending
+
+
+@pytest.mark.parametrize("k", range(K))
+def test_branch_of_expert_k_equals_continuing_with_expert_k(plan, k):
+    env, expert = _state_at(plan, 0, 30)
+    driver = expert if k == 0 else make_expert(k, EXPERTS, WORLD, np.random.default_rng(77))
+    if k != 0:
+        driver.reset(env)
+    b = branch(env, driver, 40)
+    poses, nll, actions = [], [], []
+    for _ in range(40):
+        a = driver.act(env)
+        env.step(a)
+        actions.append(a)
+        poses.append(env.pose.copy())
+        nll.append(step_nll(env.mu, env.Sigma, env.x_true, env.exist, p=WORLD.metrics))
+    np.testing.assert_array_equal(b.actions, np.stack(actions))
+    np.testing.assert_array_equal(b.nll_t, np.array(nll))
+    np.testing.assert_array_equal(b.trace.pose, np.stack(poses))
+    np.testing.assert_array_equal(b.trace.mu[-1], env.mu)
+    np.testing.assert_array_equal(b.trace.Sigma[-1], env.Sigma)
+
+
+def test_windows_of_one_branch_equal_shorter_branches(plan):
+    env, expert = _state_at(plan, 1, 20)
+    experts = takeover_experts(env, expert, EXPERTS, WORLD)
+    both = counterfactual_rewards(env, experts, (HORIZONS.T_act, 20))
+    assert both.shape == (K, 2)
+    for k, x in enumerate(experts):
+        assert both[k, 0] == branch(env, x, HORIZONS.T_act).reward()
+        short = branch(env, x, 20)
+        assert both[k, 1] == short.reward() == pytest.approx(-short.nll_t.mean(), abs=1e-12)
+
+
+def test_takeover_experts_keep_the_driver_and_start_the_others_fresh(plan):
+    env, expert = _state_at(plan, 2, 20)
+    experts = takeover_experts(env, expert, EXPERTS, WORLD)
+    assert [x.k for x in experts] == list(range(K)) and experts[2] is expert
+    for x in (experts[0], experts[1]):
+        assert x.rng is not expert.rng and x.rng.bit_generator.state == expert.rng.bit_generator.state
+        assert x.nav.path is None
+
+
+def test_horizon_reward_is_the_mean_of_the_window():
+    nll = np.array([3.0, 5.0, 10.0])
+    assert (
+        horizon_reward(nll, 1) == -3.0 and horizon_reward(nll, 2) == -4.0 and horizon_reward(nll, 3) == -6.0
+    )
+    with pytest.raises(ValueError, match="1 <= h <= H"):
+        horizon_reward(nll, 4)
+
+
+def test_bad_horizons_are_refused(plan):
+    env, expert = _state_at(plan, 0, 2)
+    with pytest.raises(ValueError, match="positive int"):
+        branch(env, expert, 0)
+    with pytest.raises(ValueError, match="positive int"):
+        OracleDecider(0)
+    with pytest.raises(RuntimeError, match="decide_in"):
+        OracleDecider(4).decide(env.observation(), np.random.default_rng(0))
+
+
+class Fixed:
+    def __init__(self, k: int) -> None:
+        self.k = k
+
+    def decide(self, obs, rng):
+        return Decision(self.k, None)
+
+
+def test_oracle_first_decision_is_the_best_fixed_expert_window(plan):
+    """Cross-check with the rollout itself: in the first T_act steps every planner is fresh, so the
+    oracle with H = T_act picks the fixed-expert episode whose first window has the lowest mean NLL."""
+    T = HORIZONS.T_act
+    seeds = paired_seeds(EvaluationParams(episodes=1, steps=3 * T, seed=3))[0]
+    fixed = [run_episode(plan, seeds, Fixed(k), "rule", WORLD, HORIZONS, EXPERTS, 3 * T)[1] for k in range(K)]
+    first = np.array([-f["nll"].to_numpy()[:T].mean() for f in fixed])
+    summary, steps = run_episode(plan, seeds, OracleDecider(T), "rule", WORLD, HORIZONS, EXPERTS, 3 * T)
+    k0 = int(steps["k"].iloc[0])
+    assert k0 == int(np.argmax(first))
+    np.testing.assert_allclose(steps["nll"].to_numpy()[:T], fixed[k0]["nll"].to_numpy()[:T], rtol=0, atol=0)
+    assert summary["decisions"] == 3
