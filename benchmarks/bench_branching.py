@@ -1,0 +1,106 @@
+"""Cost of counterfactual branching on the paper map (components/evaluation/branching.py).
+
+The state is the paper profile's first paired evaluation episode after 200 steps of the explore expert.
+Prints
+
+    env_deepcopy_ms / env_deepcopy_mb   `copy.deepcopy(env)`: every array, static plan arrays included
+    env_clone_ms / env_clone_mb         `env.clone()`: episode state only, static arrays shared
+    expert_clone_ms_<name>              `Expert.clone` of each expert after it drove 200 steps
+    branch_ms_<H>                       one `branch` of the explore expert for H steps (copies included)
+    steps_ms_<H>                        the same H steps without any copy (on a clone made beforehand)
+    machine                             CPU, cores, load, numpy/torch versions
+
+Run: `PYTHONPATH=. python benchmarks/bench_branching.py` from the repository root.
+"""
+
+from __future__ import annotations
+
+import copy
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from harness import machine_description, report, time_call  # noqa: E402
+
+from components.evaluation.branching import branch  # noqa: E402
+from components.evaluation.rollout import paired_seeds  # noqa: E402
+from components.experts.experts import EXPERT_NAMES, make_expert  # noqa: E402
+from components.world.env import TrackingEnv  # noqa: E402
+from components.world.floorplan import load_floorplans  # noqa: E402
+from params import load_profile, profile_path  # noqa: E402
+
+
+def _nbytes(obj, seen: set[int]) -> int:
+    """Bytes of the numpy arrays reachable from obj (each counted once)."""
+    if id(obj) in seen:
+        return 0
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        return obj.nbytes
+    if isinstance(obj, dict):
+        return sum(_nbytes(v, seen) for v in obj.values())
+    if isinstance(obj, list | tuple | set | frozenset) or type(obj).__name__ == "deque":
+        return sum(_nbytes(v, seen) for v in obj)
+    if hasattr(obj, "__dict__") and type(obj).__module__.startswith("components."):
+        return _nbytes(vars(obj), seen)
+    return 0
+
+
+def _private_mb(copy_env: TrackingEnv, original: TrackingEnv) -> float:
+    """MB of arrays held by the copy that are not the original's own objects."""
+    shared: set[int] = set()
+    _nbytes(original, shared)
+    seen = set(shared)
+    return _nbytes(copy_env, seen) / 2**20
+
+
+def main() -> None:
+    prof = load_profile(profile_path("paper"))
+    plan = load_floorplans(prof.floorplans)[0]
+    seeds = paired_seeds(prof.evaluation)[0]
+    env = TrackingEnv(plan, prof.world, prof.horizons, seeds.env)
+    rngs = [np.random.default_rng(s) for s in seeds.method.spawn(len(EXPERT_NAMES))]
+    experts = [make_expert(k, prof.experts, prof.world, rngs[k]) for k in range(len(EXPERT_NAMES))]
+    for x in experts:
+        x.reset(env)
+    for t in range(200):
+        if t % prof.horizons.T_act == 0:
+            env.observation()
+        env.step(experts[0].act(env))
+    env.observation()
+    for x in experts[1:]:  # give every expert a goal and a path of its own, on a clone
+        sim = env.clone()
+        for _ in range(2):
+            sim.step(x.act(sim))
+
+    stats = time_call(lambda: copy.deepcopy(env), repeats=10)
+    report("env_deepcopy_ms", stats["median_ms"], "ms")
+    report("env_deepcopy_mb", _nbytes(copy.deepcopy(env), set()) / 2**20, "MB")
+    stats = time_call(env.clone, repeats=20)
+    report("env_clone_ms", stats["median_ms"], "ms")
+    report("env_clone_mb", _private_mb(env.clone(), env), "MB")
+    for x in experts:
+        stats = time_call(lambda x=x: x.clone(env, env), repeats=20)
+        report(f"expert_clone_ms_{x.name}", stats["median_ms"], "ms")
+    for H in (4, 20, 100):
+        stats = time_call(lambda H=H: branch(env, experts[0], H), repeats=5)
+        report(f"branch_ms_{H}", stats["median_ms"], "ms")
+
+        def steps(H=H) -> None:
+            sim = env.clone()
+            x = experts[0].clone(env, sim)
+            for _ in range(H):
+                sim.step(x.act(sim))
+
+        stats_steps = time_call(steps, repeats=5)
+        clone = time_call(lambda: experts[0].clone(env, env.clone()), repeats=5)
+        report(f"steps_ms_{H}", stats_steps["median_ms"] - clone["median_ms"], "ms")
+    print(f"machine: {machine_description()}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
