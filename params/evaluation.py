@@ -20,6 +20,9 @@ class EvaluationParams(Section):
     """Root of the episode seeds (map, spawns, motion noise) shared by every method [R]."""
     lam: float = Field(1.0, ge=0.0)
     """Pessimism coefficient lambda of eq. (16) for every uncertainty-aware method [P]."""
+    oracle_horizon: int = Field(20, ge=1)
+    """Look-ahead H, steps, of the Oracle-rule row (ours): at each decision every expert is branched for H
+    steps and the best is executed for T_act steps (DESIGN.md section 7) [R]."""
     lambdas: tuple[float, ...] = (0.0, 0.1, 1.0, 3.0)
     """Table III sweep of lambda [P]."""
     bootstrap_samples: int = Field(2000, ge=100)

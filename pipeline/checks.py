@@ -5,7 +5,7 @@ import io
 import dagster as dg
 import pandas as pd
 
-from components.evaluation.registry import table_i, table_iii
+from components.evaluation.registry import table_i, table_i_ours, table_iii
 from components.reports.artifact import RenderedTable
 from params import Profile
 
@@ -49,5 +49,6 @@ def _completeness_check(asset: str, rows: int, episodes: int) -> dg.AssetChecksD
 def build(profile: Profile) -> list[dg.AssetChecksDefinition]:
     """One blocking completeness check per table."""
     p = profile.evaluation
-    expected = {"table_i": len(table_i(p.lam)), "table_ii": 4, "table_iii": len(table_iii(p.lambdas))}
+    table_i_rows = len(table_i(p.lam)) + len(table_i_ours(p.lam, p.oracle_horizon))
+    expected = {"table_i": table_i_rows, "table_ii": 4, "table_iii": len(table_iii(p.lambdas))}
     return [_completeness_check(name, rows, p.episodes) for name, rows in expected.items()]

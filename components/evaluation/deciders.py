@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from components.evaluation.branching import OracleDecider
 from components.evaluation.registry import MethodSpec
 from components.evaluation.rollout import Decision
 from components.experts.experts import EXPERT_NAMES
@@ -123,6 +124,8 @@ def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams):
     Args:
         sampling: the deployment sampler (`sampler`, `ddim_steps`) for learned execution.
     """
+    if spec.chooser == "oracle":
+        return OracleDecider(spec.horizon)
     if spec.chooser == "fixed":
         chooser = FixedChooser(spec.fixed_k)
     elif spec.chooser == "random":

@@ -15,7 +15,7 @@ from components.experts.experts import EXPERT_NAMES
 from params.evaluation import EvaluationParams
 
 Execution = Literal["rule", "learned"]
-Chooser = Literal["fixed", "random", "vbll", "moe", "mlp", "mc_dropout", "neuralcb", "implicit"]
+Chooser = Literal["fixed", "random", "vbll", "moe", "mlp", "mc_dropout", "neuralcb", "implicit", "oracle"]
 Rule = Literal["greedy", "lcb", "ucb", "ts"]
 
 # Selector models each chooser reads (asset names of the trained selectors).
@@ -26,6 +26,11 @@ SELECTOR_ASSETS: dict[str, str] = {
     "mc_dropout": "mc_dropout_regressor",
     "neuralcb": "neuralcb_regressor",
 }
+# Selectors fitted on counterfactual labels (every expert's reward at the same state; ours, not the paper's).
+CF_SELECTOR_ASSETS: dict[str, str] = {"vbll": "vbll_cf_heads"}
+
+OURS = " (ours)"
+"""Suffix of the row label of every configuration that is ours, not the paper's."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +53,11 @@ class MethodSpec:
     """The expert of a fixed-expert method."""
     reads_lam: bool = False
     """True when `lam` comes from `evaluation.lam` (so editing lambda re-runs this method)."""
+    horizon: int | None = None
+    """Look-ahead H, steps, of the 'oracle' chooser (`evaluation.oracle_horizon`)."""
+    labels: Literal["demonstration", "counterfactual"] = "demonstration"
+    """Reward labels the selector was fitted on: the paper's eq. (8) labels of the demonstrating expert, or
+    every expert's counterfactual eq. (8) label at the same state (ours)."""
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"[a-z0-9_]+", self.key):
@@ -58,6 +68,14 @@ class MethodSpec:
             raise ValueError(f"{self.name}: rule {self.rule!r} needs lam")
         if self.execution == "rule" and self.chooser == "implicit":
             raise ValueError(f"{self.name}: implicit selection exists only for the learned policy")
+        if self.chooser == "oracle" and (self.execution != "rule" or not self.horizon or self.horizon < 1):
+            raise ValueError(
+                f"{self.name}: the oracle branches the planners: rule execution and a horizon >= 1"
+            )
+        if self.labels == "counterfactual" and self.chooser not in CF_SELECTOR_ASSETS:
+            raise ValueError(
+                f"{self.name}: counterfactual labels exist for {sorted(CF_SELECTOR_ASSETS)} only"
+            )
 
     @property
     def asset_name(self) -> str:
@@ -77,6 +95,8 @@ class MethodSpec:
     @property
     def selector_asset(self) -> str | None:
         """The trained selector asset this method reads, if any."""
+        if self.labels == "counterfactual":
+            return CF_SELECTOR_ASSETS[self.chooser]
         return SELECTOR_ASSETS.get(self.chooser)
 
 
@@ -119,6 +139,28 @@ def table_i(lam: float) -> list[MethodSpec]:
     ]
 
 
+def table_i_ours(lam: float, oracle_horizon: int) -> list[MethodSpec]:
+    """Our Table I rows (not the paper's): Oracle-rule in the rule block, VBLL-CF beside VBLL.
+
+    Oracle-rule branches every expert for `oracle_horizon` steps at each decision and executes the best
+    (`branching.OracleDecider`): what choosing among the experts can gain under rule execution. VBLL-CF is
+    VBLL with LCB on heads fitted on counterfactual labels (every head sees every labelled state).
+    """
+    return [
+        MethodSpec(f"Oracle-rule{OURS}", "oracle_rule", "rule", "oracle", horizon=oracle_horizon),
+        MethodSpec(
+            f"VBLL-CF{OURS}",
+            "vbll_cf",
+            "learned",
+            "vbll",
+            rule="lcb",
+            lam=lam,
+            reads_lam=True,
+            labels="counterfactual",
+        ),
+    ]
+
+
 def table_ii_extra(lam: float) -> list[MethodSpec]:
     """Table II rows not already evaluated elsewhere (Greedy is the lambda = 0 row, LCB is VBLL)."""
     return [
@@ -146,7 +188,9 @@ def all_methods(p: EvaluationParams) -> list[MethodSpec]:
     """Every configuration the profile evaluates; keys are unique."""
     if 0.0 not in p.lambdas:
         raise ValueError("evaluation.lambdas must contain 0: Table II's Greedy row is the lambda = 0 run")
-    specs = table_i(p.lam) + table_ii_extra(p.lam) + table_iii(p.lambdas)
+    specs = (
+        table_i(p.lam) + table_i_ours(p.lam, p.oracle_horizon) + table_ii_extra(p.lam) + table_iii(p.lambdas)
+    )
     keys = [s.key for s in specs]
     dupes = sorted({k for k in keys if keys.count(k) > 1})
     if dupes:

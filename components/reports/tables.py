@@ -11,7 +11,9 @@ Each metric is the episode value of components/tracking/metrics.py (RMSE px, NLL
 
 Highlighting follows the paper: within each block and for each column separately, the lowest mean is bold
 and the second lowest is underlined (lower is better). Equal means share a mark; the second mark goes to the
-next distinct value. A block of one row gets only the bold mark.
+next distinct value. A block of one row gets only the bold mark. Rows that are ours, not the paper's (label
+ending in " (ours)": Oracle-rule, VBLL-CF), are shown but neither marked nor counted for the marks, so the
+paper's methods are ranked among themselves.
 
 A layout is a list of blocks ``(title, rows)``; a row is a results key (which is also its label) or a pair
 ``(label, results key)``, so that e.g. Table II's "VBLL-LCB" row can show the "VBLL" evaluation. A block
@@ -27,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from components.evaluation.registry import OURS
 
 __all__ = [
     "TABLE_II_BLOCKS",
@@ -53,7 +57,10 @@ COLUMNS = ("method", "block", "rmse_mean", "rmse_std", "nll_mean", "nll_std", "e
 _HEAD = {"rmse": "RMSE", "nll": "NLL", "entropy": "Entropy"}
 
 TABLE_I_BLOCKS: Blocks = (
-    ("Rule-based execution", ("Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule")),
+    (
+        "Rule-based execution",
+        ("Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule", f"Oracle-rule{OURS}"),
+    ),
     (
         "Learning-based execution: fixed & deterministic",
         (
@@ -66,9 +73,13 @@ TABLE_I_BLOCKS: Blocks = (
             "DDPM-MLP Regression",
         ),
     ),
-    ("Learning-based execution: uncertainty-aware", ("DDPM-MC Dropout", "DDPM-Neuralbandit", "VBLL")),
+    (
+        "Learning-based execution: uncertainty-aware",
+        ("DDPM-MC Dropout", "DDPM-Neuralbandit", "VBLL", f"VBLL-CF{OURS}"),
+    ),
 )
-"""Table I `tab:main_results`: three blocks, rows named as in components/evaluation/registry.py."""
+"""Table I `tab:main_results`: three blocks, rows named as in components/evaluation/registry.py; the paper's
+15 rows plus ours (Oracle-rule, VBLL-CF)."""
 
 TABLE_II_BLOCKS: Blocks = (
     (
@@ -117,12 +128,15 @@ def _escape_latex(text: str) -> str:
     return text
 
 
-def _marks(values: np.ndarray) -> list[str]:
-    """'best' / 'second' / '' per value of one block column (lowest is best)."""
-    distinct = np.unique(values)
+def _marks(values: np.ndarray, ranked: np.ndarray | None = None) -> list[str]:
+    """'best' / 'second' / '' per value of one block column (lowest is best) among the `ranked` rows."""
+    ranked = np.ones(len(values), dtype=bool) if ranked is None else np.asarray(ranked, dtype=bool)
+    distinct = np.unique(values[ranked])
     out = []
-    for v in values:
-        if v == distinct[0]:
+    for v, r in zip(values, ranked, strict=True):
+        if not r:
+            out.append("")
+        elif v == distinct[0]:
             out.append("best")
         elif len(distinct) > 1 and v == distinct[1]:
             out.append("second")
@@ -159,7 +173,8 @@ class Table:
 
     def _cells(self, block: pd.DataFrame, style: dict[str, tuple[str, str]]) -> list[list[str]]:
         """Formatted cells per row: label, 'mean +- std' RMSE, NLL, entropy mean, with marks applied."""
-        marks = {m: _marks(block[f"{m}_mean"].to_numpy()) for m in METRICS}
+        ranked = ~block["method"].astype(str).str.endswith(OURS).to_numpy()
+        marks = {m: _marks(block[f"{m}_mean"].to_numpy(), ranked) for m in METRICS}
         rows = []
         for i, (_, r) in enumerate(block.iterrows()):
             cells = [str(r["method"])]

@@ -23,6 +23,8 @@ def method_params(spec: MethodSpec) -> tuple[str, ...]:
         paths.extend(SAMPLER_PARAMS)
     if spec.reads_lam:
         paths.append("evaluation.lam")
+    if spec.chooser == "oracle":
+        paths.append("evaluation.oracle_horizon")
     return tuple(paths)
 
 

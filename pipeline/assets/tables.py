@@ -6,7 +6,7 @@ import dagster as dg
 import pandas as pd
 import torch
 
-from components.evaluation.registry import all_methods, table_ii_extra, table_iii
+from components.evaluation.registry import all_methods, table_i_ours, table_ii_extra, table_iii
 from components.evaluation.registry import table_i as table_i_specs
 from components.evaluation.rollout import MethodEvaluation
 from components.reports.artifact import Figure, RenderedTable
@@ -98,7 +98,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Report assets for `profile`."""
     p = profile.evaluation
     by_key = {s.key: s for s in all_methods(p)}
-    t1 = table_i_specs(p.lam)
+    t1 = table_i_specs(p.lam) + table_i_ours(p.lam, p.oracle_horizon)
     t2 = [by_key["vbll_lam_0"], *table_ii_extra(p.lam), by_key["vbll"]]
     t3 = table_iii(p.lambdas)
 
@@ -112,7 +112,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         kinds={"markdown"},
     )
     def table_i_asset(**inputs) -> dg.Output[RenderedTable]:
-        """Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes."""
+        """Table I `tab:main_results`: the paper's 15 methods and ours, mean +- std over paired episodes."""
         results = _results(inputs)
         boot = bootstrap_table(
             results, reference="VBLL", metric="nll", n_boot=p.bootstrap_samples, seed=p.bootstrap_seed

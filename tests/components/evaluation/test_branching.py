@@ -231,3 +231,12 @@ def test_oracle_first_decision_is_the_best_fixed_expert_window(plan):
     assert k0 == int(np.argmax(first))
     np.testing.assert_allclose(steps["nll"].to_numpy()[:T], fixed[k0]["nll"].to_numpy()[:T], rtol=0, atol=0)
     assert summary["decisions"] == 3
+
+
+def test_the_registry_builds_the_oracle_from_its_spec():
+    from components.evaluation.deciders import Models, make_decider
+    from components.evaluation.registry import table_i_ours
+    from params.models import DiffusionParams
+
+    decider = make_decider(table_i_ours(1.0, 7)[0], Models(), DiffusionParams())
+    assert isinstance(decider, OracleDecider) and decider.horizon == 7 and decider.reads_simulator

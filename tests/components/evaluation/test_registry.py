@@ -2,7 +2,14 @@
 
 import pytest
 
-from components.evaluation.registry import MethodSpec, all_methods, lambda_key, table_i, table_iii
+from components.evaluation.registry import (
+    MethodSpec,
+    all_methods,
+    lambda_key,
+    table_i,
+    table_i_ours,
+    table_iii,
+)
 from params.evaluation import EvaluationParams
 
 PAPER_TABLE_I = [
@@ -31,7 +38,7 @@ def test_table_i_has_the_papers_rows_in_order():
 def test_every_method_once_with_table_ii_and_iii():
     specs = all_methods(EvaluationParams(lambdas=(0.0, 0.1, 1.0, 3.0)))
     keys = [s.key for s in specs]
-    assert len(keys) == len(set(keys)) == 15 + 2 + 4
+    assert len(keys) == len(set(keys)) == 15 + 2 + 2 + 4
     assert {"eval_vbll_ucb", "eval_vbll_ts", "eval_vbll_lam_0", "eval_vbll_lam_0p1", "eval_vbll_lam_3"} <= {
         s.asset_name for s in specs
     }
@@ -39,7 +46,29 @@ def test_every_method_once_with_table_ii_and_iii():
 
 def test_only_uncertainty_aware_rows_read_evaluation_lam():
     readers = {s.name for s in all_methods(EvaluationParams()) if s.reads_lam}
-    assert readers == {"VBLL-rule", "DDPM-MC Dropout", "DDPM-Neuralbandit", "VBLL", "VBLL-UCB"}
+    assert readers == {
+        "VBLL-rule",
+        "DDPM-MC Dropout",
+        "DDPM-Neuralbandit",
+        "VBLL",
+        "VBLL-UCB",
+        "VBLL-CF (ours)",
+    }
+
+
+def test_our_rows_are_marked_and_wired():
+    oracle, cf = table_i_ours(0.5, 37)
+    assert oracle.name == "Oracle-rule (ours)" and cf.name == "VBLL-CF (ours)"
+    assert (oracle.execution, oracle.chooser, oracle.horizon, oracle.selector_asset) == (
+        "rule",
+        "oracle",
+        37,
+        None,
+    )
+    assert not oracle.uses_conditioned_policy
+    assert (cf.chooser, cf.rule, cf.lam, cf.selector_asset) == ("vbll", "lcb", 0.5, "vbll_cf_heads")
+    by = {s.key: s for s in all_methods(EvaluationParams(oracle_horizon=9))}
+    assert by["oracle_rule"].horizon == 9 and by["vbll"].selector_asset == "vbll_heads"
 
 
 def test_table_iii_lambdas_are_fixed_per_row():
@@ -71,3 +100,9 @@ def test_bad_specs_are_refused():
         MethodSpec("x", "x", "learned", "vbll", rule="lcb")
     with pytest.raises(ValueError, match="snake_case"):
         MethodSpec("x", "Bad-Key", "rule", "random")
+    with pytest.raises(ValueError, match="oracle"):
+        MethodSpec("x", "x", "learned", "oracle", horizon=4)
+    with pytest.raises(ValueError, match="oracle"):
+        MethodSpec("x", "x", "rule", "oracle")
+    with pytest.raises(ValueError, match="counterfactual"):
+        MethodSpec("x", "x", "learned", "mlp", rule="greedy", labels="counterfactual")

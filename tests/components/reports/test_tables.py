@@ -58,6 +58,17 @@ def test_aggregates_and_sample_std(results):
     assert list(t.frame.columns) == list(tables.COLUMNS)
 
 
+def test_our_rows_are_shown_but_not_ranked(results):
+    """An oracle row better than every paper row must not take the paper rows' marks."""
+    blocks = (("First", ("A", "B", ("Oracle (ours)", "D"))),)
+    res = dict(results, D=_episodes([0.5, 0.5], [1.0, 1.0], [0.1, 0.1]))
+    md = tables.build_table(res, blocks, "I").to_markdown()
+    lines = {line.split(" | ")[0].strip("| "): line for line in md.splitlines()}
+    assert "**2.00 ± 1.41**" in lines["A"] and "<u>3.00 ± 1.41</u>" in lines["B"]
+    assert "**" not in lines["Oracle (ours)"] and "<u>" not in lines["Oracle (ours)"]
+    assert "0.50 ± 0.00" in lines["Oracle (ours)"]
+
+
 def test_single_episode_std_is_zero():
     t = tables.build_table({"A": _episodes([3.0], [2.0], [1.0])}, ((None, ("A",)),), "II")
     assert t.frame.loc[0, "rmse_std"] == 0.0 and t.frame.loc[0, "nll_std"] == 0.0
@@ -132,8 +143,10 @@ def test_missing_column_and_duplicate_label_raise(results):
 
 def test_layouts_match_the_paper():
     names = [[r if isinstance(r, str) else r[0] for r in rows] for _, rows in tables.TABLE_I_BLOCKS]
-    assert [len(n) for n in names] == [5, 7, 3]
-    assert names[0][-1] == "VBLL-rule" and names[1][0] == "MATT-Diff" and names[2][-1] == "VBLL"
+    paper = [[n for n in block if not n.endswith(" (ours)")] for block in names]
+    assert [len(n) for n in paper] == [5, 7, 3]
+    assert paper[0][-1] == "VBLL-rule" and paper[1][0] == "MATT-Diff" and paper[2][-1] == "VBLL"
+    assert names[0][-1] == "Oracle-rule (ours)" and names[2][-1] == "VBLL-CF (ours)"
     [(_, rows_ii)] = tables.TABLE_II_BLOCKS
     assert [r[0] for r in rows_ii] == ["VBLL-Greedy", "VBLL-UCB", "VBLL-TS", "VBLL-LCB"]
     [(_, rows_iii)] = tables.table_iii_blocks((0.0, 0.1, 1.0, 3.0))
@@ -165,7 +178,10 @@ def test_paper_comparison_on_real_csv(results, shared_data):
         pytest.skip("shared paper_tables.csv not present")
     res = {name: results["A"] for _, rows in tables.TABLE_I_BLOCKS for name in rows}
     cmp = tables.paper_comparison(tables.table_i(res), path)
-    assert len(cmp) == 15 and cmp["paper_rmse_mean"].notna().all()
+    paper_rows = ~cmp["method"].str.endswith(" (ours)")
+    assert len(cmp) == 17 and paper_rows.sum() == 15
+    assert cmp.loc[paper_rows, "paper_rmse_mean"].notna().all()
+    assert cmp.loc[~paper_rows, "paper_rmse_mean"].isna().all()
     assert cmp.set_index("method").loc["VBLL", "paper_nll_mean"] == pytest.approx(14.06)
 
 
