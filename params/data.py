@@ -16,3 +16,8 @@ class DataParams(Section):
     """Simulator steps per demonstration episode [P]."""
     seed: int = Field(0, ge=0)
     """Root of every random draw in collection, split per plan, expert and episode [R]."""
+    counterfactual_every: int = Field(0, ge=0)
+    """Every n-th step of each demonstration episode (t = 0, n, 2n, ... that start a training sample) gets
+    counterfactual labels: every expert's eq. (8) reward from that state, by branching (ours); 0: none [R]."""
+    counterfactual_horizon: int = Field(20, ge=1)
+    """Long window H, steps, of the counterfactual labels; the short window is horizons.T_act [R]."""

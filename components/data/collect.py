@@ -3,6 +3,12 @@
 Seeds: the root `DataParams.seed` is split with `SeedSequence.spawn` into one stream per
 (plan, expert, episode); each stream is split again into the environment's and the expert's, so an
 episode is reproducible on its own and independent of how many workers collect.
+
+Counterfactual labels (ours, `DataParams.counterfactual_every`): at every n-th step that starts a training
+sample, before the demonstrator acts, every expert is branched from the state (components/evaluation/
+branching.py: the demonstrator as it is, the others taking over) and its eq. (8) reward is recorded over
+T_act and over the long window H. Branches leave the episode untouched, so every other column is the same
+with or without them, and the demonstrator's own short-window label equals the row's `reward`.
 """
 
 from __future__ import annotations
@@ -15,7 +21,8 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from components.data.dataset import ARRAYS, Demonstrations
+from components.data.dataset import ARRAYS, CF_FLAG, Demonstrations, cf_columns
+from components.evaluation.branching import counterfactual_rewards, takeover_experts
 from components.experts.experts import EXPERT_NAMES, make_expert
 from components.tracking.metrics import step_metrics
 from components.tracking.rewards import reward_labels
@@ -62,13 +69,32 @@ def frame_to_uint8(frame: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(frame * 255.0), 0, 255).astype(np.uint8)
 
 
+def counterfactual_steps(steps: int, every: int, horizons: HorizonParams) -> set[int]:
+    """Steps t that get counterfactual labels: t = 0, every, 2 every, ... that start a training sample."""
+    if every == 0:
+        return set()
+    last = steps - max(horizons.T_pred, horizons.T_act + 1)
+    return set(range(0, last + 1, every))
+
+
 def record_episode(
-    spec: EpisodeSpec, world: WorldParams, horizons: HorizonParams, experts: ExpertParams, steps: int
+    spec: EpisodeSpec,
+    world: WorldParams,
+    horizons: HorizonParams,
+    experts: ExpertParams,
+    steps: int,
+    cf_every: int = 0,
+    cf_horizon: int = 1,
 ) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
     """Run one expert for `steps` steps from the episode's seed and record every state and action.
 
+    Args:
+        cf_every: label every n-th step with counterfactual rewards (`counterfactual_steps`); 0: none.
+        cf_horizon: long window H of those labels, steps.
+
     Returns:
-        (table, arrays): `steps` rows with the dataset's scalar columns, and per-step arrays keyed by ARRAYS.
+        (table, arrays): `steps` rows with the dataset's scalar columns (and the counterfactual columns
+        when cf_every > 0), and per-step arrays keyed by ARRAYS.
     """
     env_seed, expert_seed = spec.seed.spawn(2)
     env = TrackingEnv(spec.plan, world, horizons, env_seed)
@@ -76,9 +102,18 @@ def record_episode(
     expert.reset(env)
     rows: list[dict] = []
     frames, targets, target_mask, snapshots = [], [], [], []
+    cf_at = counterfactual_steps(steps, cf_every, horizons)
+    short, long = cf_columns(EXPERT_NAMES, False), cf_columns(EXPERT_NAMES, True)
     for _ in range(steps):
         obs = env.observation()
         m = step_metrics(env.mu, env.Sigma, env.x_true, env.exist, p=world.metrics)
+        cf = {}
+        if cf_every:
+            cf = {CF_FLAG: env.t in cf_at} | dict.fromkeys(short + long, np.nan)
+        if env.t in cf_at:
+            branched = takeover_experts(env, expert, experts, world)
+            r = counterfactual_rewards(env, branched, (horizons.T_act, cf_horizon))
+            cf |= dict(zip(short, r[:, 0], strict=True)) | dict(zip(long, r[:, 1], strict=True))
         action = np.asarray(expert.act(env), dtype=np.float64)
         rows.append(
             {
@@ -97,6 +132,7 @@ def record_episode(
                 "rmse": m["rmse"],
                 "entropy": m["entropy"],
             }
+            | cf
         )
         frames.append(frame_to_uint8(obs.map[-1]))
         targets.append(obs.targets[-1])
@@ -142,7 +178,10 @@ def collect_demonstrations(
     if not plans:
         raise ValueError("collect_demonstrations: no floor plan given")
     specs = episode_specs(plans, p)
-    jobs = [(s, world, horizons, experts, p.steps_per_episode) for s in specs]
+    jobs = [
+        (s, world, horizons, experts, p.steps_per_episode, p.counterfactual_every, p.counterfactual_horizon)
+        for s in specs
+    ]
     results: list[tuple[pd.DataFrame, dict[str, np.ndarray]]] = []
     bar = tqdm(total=len(jobs), desc="demonstrations", unit="episode")
     if workers > 1:
@@ -174,6 +213,8 @@ def collect_demonstrations(
         "omega_max": world.robot.omega_max,
         "experts": list(EXPERT_NAMES),
         "plans": [pl.name for pl in plans],
+        "counterfactual_every": p.counterfactual_every,
+        "counterfactual_horizon": p.counterfactual_horizon,
     }
     return Demonstrations(steps, arrays, meta)
 

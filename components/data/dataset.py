@@ -12,7 +12,11 @@ reading the dataset:
 | `target_mask.npy` | (N, J) bool | valid slots of o_t |
 | `x_true.npy`, `mu.npy`, `Sigma.npy` | (N, J, 2), (N, J, 2), (N, J, 2, 2) px | truth and beliefs at o_t |
 | `exist.npy`, `detected.npy` | (N, J) bool | slot holds a target / detected at t |
-| `meta.json` | | horizons, S, J, F, robot limits, expert names |
+| `meta.json` | | horizons, S, J, F, robot limits, expert names, counterfactual windows |
+
+Counterfactual labels (ours, DESIGN.md section 7), in `steps.parquet` when collected: `cf` (bool, the row was
+branched) and, per expert name, `cf_reward_<name>` (eq. (8) over T_act steps of that expert from this
+row's state) and `cf_reward_h_<name>` (over the long window H); NaN on rows that were not branched.
 
 Row t holds the state *before* action a_t = (v, omega) is taken. The reward of row t is eq. (8)
 `eq:reward_target` over the states t+1 .. t+T_act that follow it (NaN for the last T_act rows).
@@ -57,6 +61,13 @@ STEP_COLUMNS = (
     "entropy",
     "reward",
 )
+CF_FLAG = "cf"
+"""Steps column: True on rows that carry counterfactual labels."""
+
+
+def cf_columns(experts: list[str] | tuple[str, ...], long: bool) -> list[str]:
+    """Steps columns of the counterfactual labels, one per expert: short (T_act) or long (H) window."""
+    return [f"cf_reward_{'h_' if long else ''}{name}" for name in experts]
 
 
 @register
@@ -111,6 +122,55 @@ class Demonstrations:
         length = self.steps.groupby("episode")["t"].transform("size").to_numpy()
         valid = (t + max(T_pred, T_act + 1) <= length) & np.isfinite(self.steps["reward"].to_numpy())
         return np.flatnonzero(valid)
+
+    def counterfactual_rows(self) -> np.ndarray:
+        """Rows that carry counterfactual labels (`cf` True), in row order.
+
+        Raises:
+            ValueError: if the dataset was collected without counterfactual labels.
+        """
+        if CF_FLAG not in self.steps.columns:
+            raise ValueError(
+                "these demonstrations carry no counterfactual labels (data.counterfactual_every = 0)"
+            )
+        return np.flatnonzero(self.steps[CF_FLAG].to_numpy(dtype=bool))
+
+    def counterfactual_rewards(self, rows: np.ndarray, long: bool) -> np.ndarray:
+        """(len(rows), K) every expert's counterfactual eq. (8) reward at each row, nats.
+
+        Args:
+            rows: rows among `counterfactual_rows()`.
+            long: the long window H (`meta['counterfactual_horizon']`) instead of T_act.
+        """
+        cols = cf_columns(self.meta["experts"], long)
+        out = self.steps[cols].to_numpy(dtype=np.float64)[np.asarray(rows)]
+        if not np.isfinite(out).all():
+            raise ValueError("counterfactual_rewards: some rows carry no counterfactual labels")
+        return out
+
+    def heldout_episodes(self, n: int) -> np.ndarray:
+        """The last n episodes (by index) of every (plan, expert): kept out of selector training.
+
+        Args:
+            n: episodes per (plan, expert), >= 0.
+
+        Returns:
+            Sorted episode indices.
+
+        Raises:
+            ValueError: if n leaves some (plan, expert) without a training episode.
+        """
+        if n < 0:
+            raise ValueError(f"held-out episodes per (plan, expert) must be >= 0, got {n}")
+        groups = self.steps.groupby(["plan", "expert"])["episode"].unique()
+        if n and min(len(g) for g in groups) <= n:
+            raise ValueError(
+                f"holding out {n} episode(s) per (plan, expert) leaves none to train on: "
+                f"{min(len(g) for g in groups)} recorded "
+                "(selectors.heldout_episodes vs data.episodes_per_expert)"
+            )
+        held = [np.sort(g)[len(g) - n :] for g in groups] if n else []
+        return np.sort(np.concatenate(held)) if held else np.zeros(0, dtype=np.int64)
 
     def history_rows(self, rows: np.ndarray) -> np.ndarray:
         """(len(rows), T_obs) row indices of the history ending at each row; the first frame repeats."""

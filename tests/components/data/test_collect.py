@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from components.data.collect import collect_demonstrations, episode_specs, summarize
-from components.data.dataset import ARRAYS, PolicySamples
+from components.data.dataset import ARRAYS, STEP_COLUMNS, PolicySamples
 from components.tracking.rewards import reward_labels
 from components.world.floorplan import load_houseexpo
 from params.data import DataParams
@@ -74,3 +74,39 @@ def test_episode_specs_split_seeds_uniquely(plan):
     specs = episode_specs((plan, plan), DataParams(episodes_per_expert=2))
     assert len(specs) == 12
     assert len({tuple(s.seed.spawn_key) for s in specs}) == 12
+
+
+CF_DATA = DATA.model_copy(update={"counterfactual_every": 8, "counterfactual_horizon": 10})
+
+
+@pytest.fixture(scope="module")
+def cf_demos(plan):
+    return collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), CF_DATA)
+
+
+def test_counterfactual_labels_leave_the_demonstrations_unchanged(demos, cf_demos):
+    pd.testing.assert_frame_equal(cf_demos.steps[list(STEP_COLUMNS)], demos.steps[list(STEP_COLUMNS)])
+    for name in ARRAYS:
+        np.testing.assert_array_equal(cf_demos.arrays[name], demos.arrays[name])
+    assert "cf" not in demos.steps.columns
+    assert cf_demos.meta["counterfactual_horizon"] == 10
+
+
+def test_counterfactual_rows_and_the_demonstrators_own_label(cf_demos):
+    rows = cf_demos.counterfactual_rows()
+    steps = cf_demos.steps
+    assert sorted(set(steps["t"].to_numpy()[rows])) == [0, 8, 16, 24]  # 40 steps, T_pred 16
+    assert len(rows) == 3 * 4
+    short, long = cf_demos.counterfactual_rewards(rows, False), cf_demos.counterfactual_rewards(rows, True)
+    own = steps["expert"].to_numpy()[rows]
+    # The demonstrator's branch continues the demonstration: its labels are the recorded eq. (8) windows.
+    np.testing.assert_array_equal(short[np.arange(len(rows)), own], steps["reward"].to_numpy()[rows])
+    nll = steps["nll"].to_numpy()
+    expected_long = np.array([-nll[r + 1 : r + 11].mean() for r in rows])
+    np.testing.assert_allclose(long[np.arange(len(rows)), own], expected_long, rtol=0, atol=1e-12)
+    assert np.isnan(steps.loc[~steps["cf"], "cf_reward_track"]).all()
+
+
+def test_counterfactual_labels_are_reproducible_with_workers(plan, cf_demos):
+    parallel = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), CF_DATA, workers=2)
+    pd.testing.assert_frame_equal(parallel.steps, cf_demos.steps)

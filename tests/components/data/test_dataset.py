@@ -88,3 +88,21 @@ def test_mismatched_arrays_are_refused():
     bad = dict(d.arrays, frames=d.arrays["frames"][:-1])
     with pytest.raises(ValueError, match="frames"):
         Demonstrations(d.steps, bad, d.meta)
+
+
+def test_heldout_episodes_are_the_last_of_each_plan_and_expert():
+    demos = _demos(lengths=(5,) * 6)
+    steps = demos.steps.assign(expert=demos.steps["episode"] // 3 % 2, plan="p")
+    steps.loc[steps["episode"] >= 3, "plan"] = "q"
+    d = Demonstrations(steps, demos.arrays, demos.meta)
+    # plan p: expert 0 episodes 0, 1, 2; plan q: expert 1 episodes 3, 4, 5.
+    assert d.heldout_episodes(0).tolist() == []
+    assert d.heldout_episodes(1).tolist() == [2, 5]
+    assert d.heldout_episodes(2).tolist() == [1, 2, 4, 5]
+    with pytest.raises(ValueError, match="leaves none to train on"):
+        d.heldout_episodes(3)
+
+
+def test_counterfactual_accessors_refuse_a_dataset_without_labels():
+    with pytest.raises(ValueError, match="no counterfactual labels"):
+        _demos().counterfactual_rows()
