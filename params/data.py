@@ -16,7 +16,7 @@ class DataParams(Section):
     """Simulator steps per demonstration episode [P]."""
     seed: int = Field(0, ge=0)
     """Root of every random draw in collection, split per plan, expert and episode [R]."""
-    counterfactual_every: int = Field(0, ge=0)
+    counterfactual_every: int = Field(25, ge=0)
     """Every n-th step of each demonstration episode (t = 0, n, 2n, ... that start a training sample) gets
     counterfactual labels: every expert's eq. (8) reward from that state, by branching (ours); 0: none [R]."""
     counterfactual_horizon: int = Field(20, ge=1)

@@ -63,3 +63,9 @@ class SelectorParams(Section):
     mlp: MLPSelectorParams = MLPSelectorParams()
     seed: int = Field(0, ge=0)
     """Initialization and batch-order seed [R]."""
+    heldout_episodes: int = Field(1, ge=0)
+    """Demonstration episodes per (plan, expert), the last by index, kept out of every selector's training
+    and scored by `selector_diagnostics` (the encoder still sees them) [R]."""
+    counterfactual_label: Literal["short", "long"] = "long"
+    """Window of the counterfactual labels VBLL-CF (ours) is fitted on: T_act steps (the paper's eq. (8)
+    window) or data.counterfactual_horizon steps [R]."""

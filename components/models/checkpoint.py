@@ -65,29 +65,51 @@ class FrozenFeatures:
     """(N,) int64 generating expert k."""
     episode: np.ndarray
     """(N,) int64 demonstration episode of each sample (for held-out splits)."""
+    row: np.ndarray
+    """(N,) int64 demonstration row (`Demonstrations.steps` index) of each sample, e.g. to find the rows
+    that carry counterfactual labels."""
 
     def __post_init__(self) -> None:
         n = len(self.phi)
-        if self.phi.ndim != 2 or any(len(a) != n for a in (self.reward, self.expert, self.episode)):
+        if self.phi.ndim != 2 or any(len(a) != n for a in (self.reward, self.expert, self.episode, self.row)):
             raise ValueError(
-                f"FrozenFeatures: phi (N, d) and reward/expert/episode (N,) must agree, got "
-                f"{self.phi.shape}, {self.reward.shape}, {self.expert.shape}, {self.episode.shape}"
+                f"FrozenFeatures: phi (N, d) and reward/expert/episode/row (N,) must agree, got "
+                f"{self.phi.shape}, {self.reward.shape}, {self.expert.shape}, {self.episode.shape}, "
+                f"{self.row.shape}"
             )
         if not (np.isfinite(self.phi).all() and np.isfinite(self.reward).all()):
             raise ValueError("FrozenFeatures: phi and reward must be finite")
 
     def save(self, folder: Path) -> None:
-        """features.npz with the four arrays (no pickles)."""
+        """features.npz with the five arrays (no pickles)."""
         np.savez(
             folder / "features.npz",
             phi=self.phi,
             reward=self.reward,
             expert=self.expert,
             episode=self.episode,
+            row=self.row,
         )
 
     @classmethod
     def load(cls, folder: Path) -> FrozenFeatures:
         """Read features.npz back."""
         with np.load(folder / "features.npz", allow_pickle=False) as z:
-            return cls(z["phi"], z["reward"], z["expert"], z["episode"])
+            return cls(z["phi"], z["reward"], z["expert"], z["episode"], z["row"])
+
+    def rows_at(self, rows: np.ndarray) -> np.ndarray:
+        """Indices i with `row[i]` equal to each of `rows`, in that order.
+
+        Raises:
+            ValueError: if a row has no feature (not a training sample).
+        """
+        order = np.argsort(self.row, kind="stable")
+        pos = np.searchsorted(self.row[order], rows)
+        pos = np.minimum(pos, len(order) - 1)
+        idx = order[pos]
+        missing = np.asarray(rows)[self.row[idx] != rows]
+        if missing.size:
+            raise ValueError(
+                f"FrozenFeatures: rows {missing[:5].tolist()} have no features (not training samples)"
+            )
+        return idx

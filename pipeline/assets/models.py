@@ -91,7 +91,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         profile,
         name="demonstration_features",
         params=(),
-        prefix="feat1",
+        prefix="feat2",
         group="models",
         ins={"diffusion_checkpoint": dg.AssetIn(), "expert_demonstrations": dg.AssetIn()},
         kinds={"numpy"},
@@ -108,6 +108,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
             steps["reward"].to_numpy(),
             steps["expert"].to_numpy().astype("int64"),
             steps["episode"].to_numpy().astype("int64"),
+            samples.rows.astype("int64"),
         )
         return dg.Output(
             feats,

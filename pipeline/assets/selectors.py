@@ -1,13 +1,15 @@
-"""One asset per trained expert selector, all fitted on the same frozen features."""
+"""One asset per trained expert selector, all fitted on the same frozen features of the training episodes."""
 
 import time
 
 import dagster as dg
 
-from components.evaluation.registry import SELECTOR_ASSETS
+from components.data.dataset import Demonstrations
+from components.evaluation.registry import CF_SELECTOR_ASSETS, SELECTOR_ASSETS
 from components.models.checkpoint import FrozenFeatures
 from components.selectors.artifact import FittedSelector
 from components.selectors.registry import fit_selector
+from components.selectors.training import counterfactual_training_set, training_mask
 from params import Profile
 from pipeline.assets.common import versioned_asset
 
@@ -31,24 +33,29 @@ def _selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefinit
     @versioned_asset(
         profile,
         name=asset,
-        params=(SECTION[name], "selectors.seed"),
-        prefix="sel1",
+        params=(SECTION[name], "selectors.seed", "selectors.heldout_episodes"),
+        prefix="sel2",
         group="selectors",
-        ins={"demonstration_features": dg.AssetIn()},
+        ins={"demonstration_features": dg.AssetIn(), "expert_demonstrations": dg.AssetIn()},
         kinds={"pytorch"},
         description=DESCRIPTION[name],
     )
     def fitted(
-        context: dg.AssetExecutionContext, demonstration_features: FrozenFeatures
+        context: dg.AssetExecutionContext,
+        demonstration_features: FrozenFeatures,
+        expert_demonstrations: Demonstrations,
     ) -> dg.Output[FittedSelector]:
         start = time.perf_counter()
         f = demonstration_features
-        selector = fit_selector(name, f.phi, f.reward, f.expert, profile.selectors)
-        mean, std = selector.scores(f.phi)
-        meta = {"samples": len(f.phi), "wall_s": round(time.perf_counter() - start, 2)}
+        train = training_mask(f, expert_demonstrations, profile.selectors.heldout_episodes)
+        phi, reward, expert = f.phi[train], f.reward[train], f.expert[train]
+        selector = fit_selector(name, phi, reward, expert, profile.selectors)
+        mean, std = selector.scores(phi)
+        meta = {"samples": len(phi), "heldout_samples": int((~train).sum())}
+        meta["wall_s"] = round(time.perf_counter() - start, 2)
         if name != "moe":
-            own = mean[range(len(f.phi)), f.expert]
-            meta["train_rmse_own_expert"] = float(((own - f.reward) ** 2).mean() ** 0.5)
+            own = mean[range(len(phi)), expert]
+            meta["train_rmse_own_expert"] = float(((own - reward) ** 2).mean() ** 0.5)
         if std is not None:
             meta["mean_predictive_std"] = float(std.mean())
         context.log.info(f"{asset}: {meta}")
@@ -57,6 +64,51 @@ def _selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefinit
     return fitted
 
 
+def _cf_selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefinition:
+    @versioned_asset(
+        profile,
+        name=asset,
+        params=(
+            SECTION[name],
+            "selectors.seed",
+            "selectors.heldout_episodes",
+            "selectors.counterfactual_label",
+        ),
+        prefix="selcf1",
+        group="selectors",
+        ins={"demonstration_features": dg.AssetIn(), "expert_demonstrations": dg.AssetIn()},
+        kinds={"pytorch"},
+        description=f"{DESCRIPTION[name]} Fitted on counterfactual labels: every head sees every labelled "
+        "state (ours, not the paper's).",
+    )
+    def fitted(
+        context: dg.AssetExecutionContext,
+        demonstration_features: FrozenFeatures,
+        expert_demonstrations: Demonstrations,
+    ) -> dg.Output[FittedSelector]:
+        start = time.perf_counter()
+        p = profile.selectors
+        long = p.counterfactual_label == "long"
+        phi, r, k = counterfactual_training_set(
+            demonstration_features, expert_demonstrations, p.heldout_episodes, long
+        )
+        selector = fit_selector(name, phi, r, k, p)
+        mean, std = selector.scores(phi)
+        meta = {
+            "states": len(phi) // len(expert_demonstrations.meta["experts"]),
+            "samples": len(phi),
+            "train_rmse": float(((mean[range(len(phi)), k] - r) ** 2).mean() ** 0.5),
+            "mean_predictive_std": float(std.mean()),
+            "wall_s": round(time.perf_counter() - start, 2),
+        }
+        context.log.info(f"{asset}: {meta}")
+        return dg.Output(FittedSelector(selector), metadata=meta)
+
+    return fitted
+
+
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Assets of this stage for `profile`."""
-    return [_selector_asset(profile, name, asset) for name, asset in SELECTOR_ASSETS.items()]
+    return [_selector_asset(profile, name, asset) for name, asset in SELECTOR_ASSETS.items()] + [
+        _cf_selector_asset(profile, name, asset) for name, asset in CF_SELECTOR_ASSETS.items()
+    ]

@@ -15,7 +15,7 @@ from params.world import ObservationParams, WorldParams
 
 WORLD = WorldParams(observation=ObservationParams(crop_px=256, map_px=32))
 HORIZONS = HorizonParams()
-DATA = DataParams(episodes_per_expert=1, steps_per_episode=40, seed=3)
+DATA = DataParams(episodes_per_expert=1, steps_per_episode=40, seed=3, counterfactual_every=0)
 
 
 @pytest.fixture(scope="module")
