@@ -47,6 +47,7 @@ KIND_MODULES = {
     "frozen_features": "components.models.checkpoint",
     "selector": "components.selectors.artifact",
     "method_evaluation": "components.evaluation.rollout",
+    "selector_diagnostics": "components.evaluation.diagnostics",
     "rendered_table": "components.reports.artifact",
     "figure": "components.reports.artifact",
 }

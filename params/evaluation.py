@@ -23,6 +23,9 @@ class EvaluationParams(Section):
     oracle_horizon: int = Field(20, ge=1)
     """Look-ahead H, steps, of the Oracle-rule row (ours): at each decision every expert is branched for H
     steps and the best is executed for T_act steps (DESIGN.md section 7) [R]."""
+    diagnostics_every: int = Field(5, ge=1)
+    """Decisions between counterfactual probes in selector_diagnostics' evaluation states (Random-rule
+    episodes on the paired seeds; ours) [R]."""
     lambdas: tuple[float, ...] = (0.0, 0.1, 1.0, 3.0)
     """Table III sweep of lambda [P]."""
     bootstrap_samples: int = Field(2000, ge=100)

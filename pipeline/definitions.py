@@ -27,7 +27,15 @@ torch.set_num_threads(int(THREADS))
 
 from params import PROJECT_ROOT, load_profile, profile_path  # noqa: E402
 from pipeline import checks, sensors  # noqa: E402
-from pipeline.assets import demonstrations, evaluations, floorplans, models, selectors, tables  # noqa: E402
+from pipeline.assets import (  # noqa: E402
+    demonstrations,
+    diagnostics,
+    evaluations,
+    floorplans,
+    models,
+    selectors,
+    tables,
+)
 from pipeline.io_manager import ArtifactIOManager  # noqa: E402
 from pipeline.resources import EpisodeEngine  # noqa: E402
 
@@ -43,7 +51,7 @@ ENGINE = EpisodeEngine(
     dask_address=os.environ.get("MATT_DASK_ADDRESS") or None,
 )
 
-STAGES = (floorplans, demonstrations, models, selectors, evaluations, tables)
+STAGES = (floorplans, demonstrations, models, selectors, evaluations, diagnostics, tables)
 
 
 def build_definitions(profile=PROFILE, store: Path = STORE, engine: EpisodeEngine = ENGINE) -> dg.Definitions:

@@ -223,10 +223,14 @@ def test_oracle_first_decision_is_the_best_fixed_expert_window(plan):
     """Cross-check with the rollout itself: in the first T_act steps every planner is fresh, so the
     oracle with H = T_act picks the fixed-expert episode whose first window has the lowest mean NLL."""
     T = HORIZONS.T_act
-    seeds = paired_seeds(EvaluationParams(episodes=1, steps=3 * T, seed=3))[0]
-    fixed = [run_episode(plan, seeds, Fixed(k), "rule", WORLD, HORIZONS, EXPERTS, 3 * T)[1] for k in range(K)]
+
+    def run(decider):  # fresh seeds per episode: spawning children advances a SeedSequence
+        seeds = paired_seeds(EvaluationParams(episodes=1, steps=3 * T, seed=3))[0]
+        return run_episode(plan, seeds, decider, "rule", WORLD, HORIZONS, EXPERTS, 3 * T)
+
+    fixed = [run(Fixed(k))[1] for k in range(K)]
     first = np.array([-f["nll"].to_numpy()[:T].mean() for f in fixed])
-    summary, steps = run_episode(plan, seeds, OracleDecider(T), "rule", WORLD, HORIZONS, EXPERTS, 3 * T)
+    summary, steps = run(OracleDecider(T))
     k0 = int(steps["k"].iloc[0])
     assert k0 == int(np.argmax(first))
     np.testing.assert_allclose(steps["nll"].to_numpy()[:T], fixed[k0]["nll"].to_numpy()[:T], rtol=0, atol=0)

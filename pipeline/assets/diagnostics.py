@@ -1,0 +1,80 @@
+"""The `selector_diagnostics` asset: every selector against counterfactual labels (ours, not the paper's)."""
+
+import dagster as dg
+
+from components.data.dataset import Demonstrations
+from components.evaluation.diagnostics import cases_from_specs, selector_diagnostics
+from components.evaluation.registry import table_i, table_i_ours
+from components.evaluation.rollout import paired_seeds
+from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
+from components.world.plan_set import FloorPlanSet
+from components.world.render import plan_markdown_image
+from params import Profile
+from pipeline.assets.common import versioned_asset
+
+PARAMS = (
+    "world",
+    "horizons",
+    "experts",
+    "evaluation.episodes",
+    "evaluation.steps",
+    "evaluation.seed",
+    "evaluation.lam",
+    "evaluation.oracle_horizon",
+    "evaluation.diagnostics_every",
+    "selectors.heldout_episodes",
+)
+
+
+def build(profile: Profile) -> list[dg.AssetsDefinition]:
+    """Assets of this stage for `profile`."""
+    p = profile.evaluation
+    specs = table_i(p.lam) + table_i_ours(p.lam, p.oracle_horizon)
+    selector_assets = sorted(
+        {s.selector_asset for s in specs if s.selector_asset and s.execution == "learned"}
+    )
+    ins = {
+        "floorplans": dg.AssetIn(),
+        "expert_demonstrations": dg.AssetIn(),
+        "demonstration_features": dg.AssetIn(),
+        "diffusion_checkpoint": dg.AssetIn(),
+    } | {name: dg.AssetIn() for name in selector_assets}
+
+    @versioned_asset(
+        profile, name="selector_diagnostics", params=PARAMS, prefix="diag1", group="evaluation", ins=ins
+    )
+    def diagnostics(
+        floorplans: FloorPlanSet,
+        expert_demonstrations: Demonstrations,
+        demonstration_features: FrozenFeatures,
+        diffusion_checkpoint: PolicyCheckpoint,
+        **fitted,
+    ):
+        """Regret, accuracy, rank correlation and interval coverage of every selector, on held-out
+        demonstration episodes and on Random-rule states of the paired evaluation episodes."""
+        cases = cases_from_specs(specs, {name: fitted[name].selector for name in selector_assets})
+        result = selector_diagnostics(
+            cases,
+            demonstration_features,
+            expert_demonstrations,
+            profile.selectors.heldout_episodes,
+            floorplans.plans,
+            paired_seeds(p),
+            diffusion_checkpoint.policy,
+            profile.world,
+            profile.horizons,
+            profile.experts,
+            p.steps,
+            p.diagnostics_every,
+        )
+        states = result.table.groupby("source")["states"].first().to_dict()
+        return dg.Output(
+            result,
+            metadata={
+                "diagnostics": dg.MetadataValue.md(result.to_markdown()),
+                "calibration": dg.MetadataValue.md(plan_markdown_image(result.png, "calibration")),
+                **{f"states_{k}": int(v) for k, v in states.items()},
+            },
+        )
+
+    return [diagnostics]
