@@ -66,6 +66,9 @@ class SelectorParams(Section):
     heldout_episodes: int = Field(1, ge=0)
     """Demonstration episodes per (plan, expert), the last by index, kept out of every selector's training
     and scored by `selector_diagnostics` (the encoder still sees them) [R]."""
+    counterfactual_standardization: Literal["global", "per_head", "none"] = "per_head"
+    """Reward standardization of VBLL-CF (ours), replacing vbll.reward_standardization: with counterfactual
+    labels every head sees the same states, so a per-head mean is an expert effect, not episode luck [R]."""
     counterfactual_label: Literal["short", "long"] = "long"
     """Window of the counterfactual labels VBLL-CF (ours) is fitted on: T_act steps (the paper's eq. (8)
     window) or data.counterfactual_horizon steps [R]."""

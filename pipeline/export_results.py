@@ -25,6 +25,9 @@ TABLES = (
 )
 
 
+DIAGNOSTICS = "selector_diagnostics"
+
+
 def export(store: Path, profile_name: str, notes: str | None = None) -> str:
     """The Markdown document for the tables under `store`."""
     parts = [f"# Results of the `{profile_name}` profile", ""]
@@ -34,6 +37,18 @@ def export(store: Path, profile_name: str, notes: str | None = None) -> str:
         parts += [f"## {title}", "", f"(asset `{key}`, code version `{version}`)", "", table.markdown, ""]
         for name, body in table.extras.items():
             parts += [f"**{name}**", "", body, ""]
+    diag = load_artifact(store / DIAGNOSTICS, expected_kind="selector_diagnostics")
+    version = read_manifest(store / DIAGNOSTICS).get("code_version")
+    parts += [
+        "## Selector diagnostics (ours)",
+        "",
+        f"(asset `{DIAGNOSTICS}`, code version `{version}`; regret and rank correlation in nats against the "
+        "counterfactual best expert; coverage of central predictive intervals)",
+        "",
+        diag.to_markdown(),
+        f"The calibration plot is `{store / DIAGNOSTICS / 'current' / 'calibration.png'}`.",
+        "",
+    ]
     figure = load_artifact(store / "figure_1", expected_kind="figure")
     parts += [
         "## Fig. 1",

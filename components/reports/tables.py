@@ -41,6 +41,7 @@ __all__ = [
     "bootstrap_table",
     "build_table",
     "inference_table",
+    "oracle_gap",
     "paired_bootstrap_ci",
     "paper_comparison",
     "table_i",
@@ -427,6 +428,52 @@ def bootstrap_table(
         )
     columns = ["method", "reference", "metric", "mean_diff", "ci_lo", "ci_hi", "excludes_zero", "n_episodes"]
     return pd.DataFrame(rows, columns=columns)
+
+
+FIXED_RULE_ROWS = ("Track-rule", "Reacq-rule", "Explore-rule")
+"""The rule rows that run one expert for the whole episode."""
+
+
+def oracle_gap(
+    results: Mapping[str, pd.DataFrame],
+    oracle: str,
+    horizon: int,
+    n_boot: int,
+    seed: int,
+    fixed: Sequence[str] = FIXED_RULE_ROWS,
+) -> str:
+    """Markdown: the NLL gap between the best fixed rule row and Oracle-rule, with its paired 95 % interval.
+
+    Oracle-rule executes, at every decision, the expert whose H-step branch scores best; the gap bounds
+    what choosing among the experts can gain under rule execution with that look-ahead.
+
+    Args:
+        results: method name -> per-episode DataFrame (columns seed, nll), with the oracle and fixed rows.
+        oracle: the oracle row's results key.
+        horizon: its look-ahead H, steps.
+        n_boot, seed: paired bootstrap resamples and seed.
+        fixed: the fixed-expert rows to compare with.
+
+    Returns:
+        One Markdown paragraph.
+    """
+    nll = {m: _episode_values(results, m, m).set_index("seed")["nll"] for m in (*fixed, oracle)}
+    best = min(fixed, key=lambda m: float(nll[m].mean()))
+    seeds = sorted(nll[oracle].index)
+    if sorted(nll[best].index) != seeds:
+        raise ValueError(f"{oracle} and {best} were not run on the same paired episodes")
+    gap, lo, hi = paired_bootstrap_ci(
+        nll[best].loc[seeds].to_numpy(),
+        nll[oracle].loc[seeds].to_numpy(),
+        n_boot,
+        np.random.default_rng(seed),
+    )
+    return (
+        f"Best fixed rule row: {best}, NLL {nll[best].mean():.3f}. {oracle} (H = {horizon} steps): NLL "
+        f"{nll[oracle].mean():.3f}. Gap NLL({best}) - NLL(oracle) = {gap:+.3f} nats, paired bootstrap 95 % "
+        f"interval [{lo:+.3f}, {hi:+.3f}] over {len(seeds)} episodes: the most choosing among the experts "
+        f"gained at this look-ahead (positive: the oracle is better)."
+    )
 
 
 def bootstrap_markdown(frame: pd.DataFrame) -> str:

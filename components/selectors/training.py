@@ -16,8 +16,9 @@ import numpy as np
 
 from components.data.dataset import Demonstrations
 from components.models.checkpoint import FrozenFeatures
+from params.selectors import SelectorParams
 
-__all__ = ["counterfactual_training_set", "training_mask"]
+__all__ = ["counterfactual_params", "counterfactual_training_set", "training_mask"]
 
 
 def training_mask(features: FrozenFeatures, demos: Demonstrations, heldout: int) -> np.ndarray:
@@ -29,6 +30,14 @@ def training_mask(features: FrozenFeatures, demos: Demonstrations, heldout: int)
         heldout: episodes per (plan, expert) kept out (`selectors.heldout_episodes`).
     """
     return ~np.isin(features.episode, demos.heldout_episodes(heldout))
+
+
+def counterfactual_params(p: SelectorParams) -> SelectorParams:
+    """The selector params VBLL-CF is fitted with: `p` with `counterfactual_standardization` for the VBLL
+    reward standardization (a per-head mean of counterfactual labels is an expert effect, measured on the
+    same states for every head)."""
+    vbll = p.vbll.model_copy(update={"reward_standardization": p.counterfactual_standardization})
+    return p.model_copy(update={"vbll": vbll})
 
 
 def counterfactual_training_set(

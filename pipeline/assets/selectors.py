@@ -9,7 +9,7 @@ from components.evaluation.registry import CF_SELECTOR_ASSETS, SELECTOR_ASSETS
 from components.models.checkpoint import FrozenFeatures
 from components.selectors.artifact import FittedSelector
 from components.selectors.registry import fit_selector
-from components.selectors.training import counterfactual_training_set, training_mask
+from components.selectors.training import counterfactual_params, counterfactual_training_set, training_mask
 from params import Profile
 from pipeline.assets.common import versioned_asset
 
@@ -92,7 +92,7 @@ def _cf_selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefi
         phi, r, k = counterfactual_training_set(
             demonstration_features, expert_demonstrations, p.heldout_episodes, long
         )
-        selector = fit_selector(name, phi, r, k, p)
+        selector = fit_selector(name, phi, r, k, counterfactual_params(p))
         mean, std = selector.scores(phi)
         meta = {
             "states": len(phi) // len(expert_demonstrations.meta["experts"]),

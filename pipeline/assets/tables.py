@@ -16,6 +16,7 @@ from components.reports.tables import (
     bootstrap_markdown,
     bootstrap_table,
     inference_table,
+    oracle_gap,
     paper_comparison,
     table_i,
     table_ii,
@@ -105,8 +106,9 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     @versioned_asset(
         profile,
         name="table_i",
-        params=LAM_PARAMS,
-        prefix="tab1",
+        params=LAM_PARAMS
+        + ("evaluation.oracle_horizon", "evaluation.bootstrap_samples", "evaluation.bootstrap_seed"),
+        prefix="tab2",
         group="tables",
         ins=_ins(t1),
         kinds={"markdown"},
@@ -117,10 +119,15 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         boot = bootstrap_table(
             results, reference="VBLL", metric="nll", n_boot=p.bootstrap_samples, seed=p.bootstrap_seed
         )
+        oracle = next(s.name for s in t1 if s.chooser == "oracle")
+        gap = oracle_gap(results, oracle, p.oracle_horizon, p.bootstrap_samples, p.bootstrap_seed)
         return _render(
             table_i(results),
             profile,
-            {"paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)": bootstrap_markdown(boot)},
+            {
+                "paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)": bootstrap_markdown(boot),
+                "oracle gap (ours)": gap,
+            },
         )
 
     @versioned_asset(

@@ -269,3 +269,18 @@ def test_inference_table(tmp_path):
 def test_inference_table_bad_input_raises(times, device):
     with pytest.raises(ValueError):
         tables.inference_table(times, device)
+
+
+def test_oracle_gap_names_the_best_fixed_row_and_the_paired_gap():
+    res = {
+        "Track-rule": _episodes([1.0, 1.0, 1.0], [12.0, 13.0, 14.0], [1.0] * 3),
+        "Reacq-rule": _episodes([1.0, 1.0, 1.0], [13.0, 14.0, 15.0], [1.0] * 3),
+        "Explore-rule": _episodes([1.0, 1.0, 1.0], [12.5, 13.5, 14.5], [1.0] * 3),
+        "Oracle (ours)": _episodes([1.0, 1.0, 1.0], [11.5, 12.5, 13.5], [1.0] * 3),
+    }
+    text = tables.oracle_gap(res, "Oracle (ours)", 20, 200, 0)
+    assert "Best fixed rule row: Track-rule, NLL 13.000" in text and "H = 20 steps" in text
+    assert "= +0.500 nats" in text and "[+0.500, +0.500]" in text and "over 3 episodes" in text
+    res["Oracle (ours)"] = res["Oracle (ours)"].assign(seed=[5, 6, 7])
+    with pytest.raises(ValueError, match="same paired episodes"):
+        tables.oracle_gap(res, "Oracle (ours)", 20, 200, 0)
