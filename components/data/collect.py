@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from components.data.dataset import ARRAYS, Demonstrations
 from components.experts.experts import EXPERT_NAMES, make_expert
+from components.seeding import children
 from components.tracking.metrics import step_metrics
 from components.tracking.rewards import reward_labels
 from components.world.env import TrackingEnv, stack_snapshots
@@ -46,7 +47,7 @@ def episode_specs(
 ) -> list[EpisodeSpec]:
     """Every (plan, expert, episode) of a dataset, with its own seed stream, in a fixed order."""
     n = len(plans) * n_experts * p.episodes_per_expert
-    seeds = np.random.SeedSequence(p.seed).spawn(n)
+    seeds = children(np.random.SeedSequence(p.seed), n)
     specs = []
     i = 0
     for plan in plans:
@@ -70,7 +71,7 @@ def record_episode(
     Returns:
         (table, arrays): `steps` rows with the dataset's scalar columns, and per-step arrays keyed by ARRAYS.
     """
-    env_seed, expert_seed = spec.seed.spawn(2)
+    env_seed, expert_seed = children(spec.seed, 2)
     env = TrackingEnv(spec.plan, world, horizons, env_seed)
     expert = make_expert(spec.expert, experts, world, np.random.default_rng(expert_seed))
     expert.reset(env)

@@ -23,6 +23,7 @@ import pandas as pd
 from components.artifacts import register
 from components.evaluation.executors import EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, make_expert
+from components.seeding import children
 from components.tracking.metrics import episode_metrics
 from components.world.env import TrackingEnv, stack_snapshots
 from components.world.grid import FloorPlan
@@ -66,8 +67,8 @@ class EpisodeSeeds:
 def paired_seeds(p: EvaluationParams) -> list[EpisodeSeeds]:
     """Episode seed streams shared by every method: (environment, method) per episode."""
     out = []
-    for i, ss in enumerate(np.random.SeedSequence(p.seed).spawn(p.episodes)):
-        env, method = ss.spawn(2)
+    for i, ss in enumerate(children(np.random.SeedSequence(p.seed), p.episodes)):
+        env, method = children(ss, 2)
         out.append(EpisodeSeeds(i, env, method))
     return out
 
@@ -96,8 +97,8 @@ def run_episode(
     if execution not in ("rule", "learned"):
         raise ValueError(f"execution must be 'rule' or 'learned', got {execution!r}")
     env = TrackingEnv(plan, world, horizons, seeds.env)
-    expert_seed, decide_seed = seeds.method.spawn(2)
-    expert_rngs = [np.random.default_rng(s) for s in expert_seed.spawn(len(EXPERT_NAMES))]
+    expert_seed, decide_seed = children(seeds.method, 2)
+    expert_rngs = [np.random.default_rng(s) for s in children(expert_seed, len(EXPERT_NAMES))]
     # Only rule-based execution runs the planners; building them costs inflated maps and OMPL set-up.
     planners = (
         [make_expert(k, experts, world, expert_rngs[k]) for k in range(len(EXPERT_NAMES))]

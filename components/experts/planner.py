@@ -62,8 +62,8 @@ class PlanningMap:
     """(2, H, W) int32, (row, col) of the nearest `safe` cell of every cell."""
     snap_dist: np.ndarray
     """(H, W) float32, distance from every cell centre to the nearest `safe` cell centre, px."""
-    _ompl: dict = field(default_factory=dict, repr=False)
-    """Lazily built OMPL state space and space information, reused by every planner call."""
+    _validity: list = field(default_factory=list, repr=False)
+    """Lazily built validity callback over `safe` (pure, read-only data: safe to share between episodes)."""
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -71,27 +71,30 @@ class PlanningMap:
         return self.free.shape  # type: ignore[return-value]
 
     def space_information(self) -> tuple[ob.RealVectorStateSpace, ob.SpaceInformation]:
-        """The OMPL state space (bounds = map) and its space information with the validity callback.
+        """A new OMPL state space (bounds = map) and space information with the validity callback.
+
+        Built fresh on every call: OMPL objects own samplers whose random state is drawn when they are
+        first used, so an instance kept across RRT* runs would make a path depend on earlier episodes in
+        the same process. Only the callback's grid bytes are cached (building the rest takes microseconds).
 
         Returns:
-            (space, si), built on first use and cached on this map.
+            (space, si), set up and ready for a planner.
         """
-        if "si" not in self._ompl:
-            H, W = self.shape
-            space = ob.RealVectorStateSpace(2)
-            bounds = ob.RealVectorBounds(2)
-            bounds.setLow(0, 0.0)
-            bounds.setHigh(0, float(W))
-            bounds.setLow(1, 0.0)
-            bounds.setHigh(1, float(H))
-            space.setBounds(bounds)
-            si = ob.SpaceInformation(space)
-            si.setStateValidityChecker(_validity_callback(self.safe))
-            si.setStateValidityCheckingResolution(SAMPLE_STEP_PX / space.getMaximumExtent())
-            si.setup()
-            self._ompl["space"] = space
-            self._ompl["si"] = si
-        return self._ompl["space"], self._ompl["si"]
+        if not self._validity:
+            self._validity.append(_validity_callback(self.safe))
+        H, W = self.shape
+        space = ob.RealVectorStateSpace(2)
+        bounds = ob.RealVectorBounds(2)
+        bounds.setLow(0, 0.0)
+        bounds.setHigh(0, float(W))
+        bounds.setLow(1, 0.0)
+        bounds.setHigh(1, float(H))
+        space.setBounds(bounds)
+        si = ob.SpaceInformation(space)
+        si.setStateValidityChecker(self._validity[0])
+        si.setStateValidityCheckingResolution(SAMPLE_STEP_PX / space.getMaximumExtent())
+        si.setup()
+        return space, si
 
 
 def _validity_callback(safe: np.ndarray):
@@ -403,8 +406,10 @@ def _rrt_star(
     pmap: PlanningMap, start: np.ndarray, goal: np.ndarray, p: PlannerParams, iterations: int, seed: int
 ) -> np.ndarray | None:
     """One RRT* run of exactly `iterations` iterations; the simplified, grid-checked path or None."""
-    space, si = pmap.space_information()
+    # Seed first: every OMPL object of this run (space information, planner, samplers, simplifier) is
+    # created afterwards, so it draws its random state from this run's seed alone.
     _seed_ompl(seed)
+    space, si = pmap.space_information()
     s = space.allocState()
     s[0], s[1] = float(start[0]), float(start[1])
     g = space.allocState()

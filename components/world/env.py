@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from components.seeding import as_seed_sequence, children
 from components.tracking import kalman
 from components.world import robot as robot_mod
 from components.world import sensor as sensor_mod
@@ -163,16 +164,11 @@ class TrackingEnv:
     ) -> None:
         if not isinstance(plan, FloorPlan):
             raise TypeError(f"plan must be a FloorPlan, got {type(plan).__name__}")
-        if isinstance(seed, np.random.SeedSequence):
-            ss = np.random.SeedSequence(seed.entropy, spawn_key=seed.spawn_key, pool_size=seed.pool_size)
-        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool) and seed >= 0:
-            ss = np.random.SeedSequence(int(seed))
-        else:
-            raise TypeError(f"seed must be an int >= 0 or a numpy SeedSequence, got {seed!r}")
+        ss = as_seed_sequence(seed)
         self.plan = plan
         self.world = world
         self.horizons = horizons
-        self._seeds = dict(zip(_STREAMS, ss.spawn(len(_STREAMS)), strict=True))
+        self._seeds = dict(zip(_STREAMS, children(ss, len(_STREAMS)), strict=True))
 
         free = plan.free
         self._free = free
