@@ -10,6 +10,8 @@ data:
   episodes_per_expert: 4
   steps_per_episode: 1000
   seed: 0
+  counterfactual_every: 25
+  counterfactual_horizon: 20
 models:
   train:
     steps: 3000
@@ -19,4 +21,5 @@ evaluation:
   steps: 1000
   seed: 1000
   lam: 1.0
+  oracle_horizon: 20
   lambdas: [0.0, 0.1, 1.0, 3.0]

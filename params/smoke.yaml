@@ -15,6 +15,8 @@ data:
   episodes_per_expert: 2
   steps_per_episode: 200
   seed: 0
+  counterfactual_every: 25
+  counterfactual_horizon: 20
 models:
   encoder:
     d_map: 64
@@ -45,5 +47,6 @@ evaluation:
   steps: 120
   seed: 1000
   lam: 1.0
+  oracle_horizon: 20
   lambdas: [0.0, 0.1, 1.0, 3.0]
   bootstrap_samples: 500

@@ -139,26 +139,35 @@ def table_i(lam: float) -> list[MethodSpec]:
     ]
 
 
-def table_i_ours(lam: float, oracle_horizon: int) -> list[MethodSpec]:
-    """Our Table I rows (not the paper's): Oracle-rule in the rule block, VBLL-CF beside VBLL.
+def oracle_rule(oracle_horizon: int) -> MethodSpec:
+    """Oracle-rule (ours): branch every expert for `oracle_horizon` steps at each decision, execute the best
+    (`branching.OracleDecider`); what choosing among the experts can gain under rule execution."""
+    return MethodSpec(f"Oracle-rule{OURS}", "oracle_rule", "rule", "oracle", horizon=oracle_horizon)
 
-    Oracle-rule branches every expert for `oracle_horizon` steps at each decision and executes the best
-    (`branching.OracleDecider`): what choosing among the experts can gain under rule execution. VBLL-CF is
-    VBLL with LCB on heads fitted on counterfactual labels (every head sees every labelled state).
-    """
-    return [
-        MethodSpec(f"Oracle-rule{OURS}", "oracle_rule", "rule", "oracle", horizon=oracle_horizon),
-        MethodSpec(
-            f"VBLL-CF{OURS}",
-            "vbll_cf",
-            "learned",
-            "vbll",
-            rule="lcb",
-            lam=lam,
-            reads_lam=True,
-            labels="counterfactual",
-        ),
-    ]
+
+def vbll_cf(lam: float) -> MethodSpec:
+    """VBLL-CF (ours): VBLL with LCB on heads fitted on counterfactual labels (every head sees every
+    labelled state), beside the paper's VBLL."""
+    return MethodSpec(
+        f"VBLL-CF{OURS}",
+        "vbll_cf",
+        "learned",
+        "vbll",
+        rule="lcb",
+        lam=lam,
+        reads_lam=True,
+        labels="counterfactual",
+    )
+
+
+def table_i_ours(lam: float, oracle_horizon: int) -> list[MethodSpec]:
+    """Our Table I rows (not the paper's): Oracle-rule in the rule block, VBLL-CF beside VBLL."""
+    return [oracle_rule(oracle_horizon), vbll_cf(lam)]
+
+
+def selector_methods(lam: float) -> list[MethodSpec]:
+    """The learned-execution rows of Table I that choose with a trained selector (the paper's and VBLL-CF)."""
+    return [s for s in table_i(lam) + [vbll_cf(lam)] if s.selector_asset and s.execution == "learned"]
 
 
 def table_ii_extra(lam: float) -> list[MethodSpec]:

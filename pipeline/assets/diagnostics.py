@@ -4,7 +4,7 @@ import dagster as dg
 
 from components.data.dataset import Demonstrations
 from components.evaluation.diagnostics import cases_from_specs, selector_diagnostics
-from components.evaluation.registry import table_i, table_i_ours
+from components.evaluation.registry import selector_methods
 from components.evaluation.rollout import paired_seeds
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
 from components.world.plan_set import FloorPlanSet
@@ -20,7 +20,6 @@ PARAMS = (
     "evaluation.steps",
     "evaluation.seed",
     "evaluation.lam",
-    "evaluation.oracle_horizon",
     "evaluation.diagnostics_every",
     "selectors.heldout_episodes",
 )
@@ -29,10 +28,8 @@ PARAMS = (
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Assets of this stage for `profile`."""
     p = profile.evaluation
-    specs = table_i(p.lam) + table_i_ours(p.lam, p.oracle_horizon)
-    selector_assets = sorted(
-        {s.selector_asset for s in specs if s.selector_asset and s.execution == "learned"}
-    )
+    specs = selector_methods(p.lam)
+    selector_assets = sorted({s.selector_asset for s in specs})
     ins = {
         "floorplans": dg.AssetIn(),
         "expert_demonstrations": dg.AssetIn(),

@@ -29,7 +29,7 @@ def test_graph_matches_snapshot(smoke_defs):
 
 def test_every_table_row_has_an_evaluation_asset(smoke_defs):
     keys = {k.to_user_string() for k in smoke_defs.resolve_asset_graph().get_all_asset_keys()}
-    assert len([k for k in keys if k.startswith("eval_")]) == 21
+    assert len([k for k in keys if k.startswith("eval_")]) == 23
     assert {
         "floorplans",
         "expert_demonstrations",
@@ -41,6 +41,10 @@ def test_every_table_row_has_an_evaluation_asset(smoke_defs):
         "table_iii",
         "table_iv",
         "figure_1",
+        "eval_oracle_rule",
+        "eval_vbll_cf",
+        "vbll_cf_heads",
+        "selector_diagnostics",
     } <= keys
 
 
@@ -69,8 +73,10 @@ def _code_versions(tmp_path: Path, old: str = "", new: str = "") -> dict[str, st
     [
         ("", "", set()),
         ("  lam: 1.0\n", "  lam: 3.0\n", LAMBDA_CODE_VERSION_CHANGED),
-        ("  vbll:\n    epochs: 100\n", "  vbll:\n    epochs: 7\n", {"vbll_heads"}),
+        ("  vbll:\n    epochs: 100\n", "  vbll:\n    epochs: 7\n", {"vbll_heads", "vbll_cf_heads"}),
         ("  steps_per_episode: 200\n", "  steps_per_episode: 150\n", {"expert_demonstrations"}),
+        ("  counterfactual_every: 25\n", "  counterfactual_every: 10\n", {"expert_demonstrations"}),
+        ("  oracle_horizon: 20\n", "  oracle_horizon: 8\n", {"eval_oracle_rule", "table_i"}),
         ("    ddim_steps: 8\n", "    ddim_steps: 4\n", "learned"),
     ],
 )

@@ -106,3 +106,17 @@ def test_bad_specs_are_refused():
         MethodSpec("x", "x", "rule", "oracle")
     with pytest.raises(ValueError, match="counterfactual"):
         MethodSpec("x", "x", "learned", "mlp", rule="greedy", labels="counterfactual")
+
+
+def test_selector_methods_are_the_learned_rows_with_a_selector():
+    from components.evaluation.registry import selector_methods
+
+    names = [s.name for s in selector_methods(1.0)]
+    assert names == [
+        "DDPM-MoE Selection",
+        "DDPM-MLP Regression",
+        "DDPM-MC Dropout",
+        "DDPM-Neuralbandit",
+        "VBLL",
+        "VBLL-CF (ours)",
+    ]
