@@ -156,8 +156,9 @@ def test_editing_lambda_requests_exactly_the_lambda_dependent_assets(smoke, lam_
     [
         # Nothing materialized yet: `dagster dev` must never start the training by itself.
         ("none", set()),
-        # eval_vbll missing: it is not started, and every table reading it waits (~any_deps_missing).
-        ("all_but_eval_vbll", LAMBDA_READERS - {"eval_vbll"}),
+        # eval_vbll missing: it is not started, and every table reading it waits (~any_deps_missing);
+        # the selector diagnostics do not read it.
+        ("all_but_eval_vbll", (LAMBDA_READERS | {"selector_diagnostics"}) - {"eval_vbll"}),
     ],
 )
 def test_missing_assets_are_never_started(smoke, lam_3, materialized, expected):
