@@ -244,3 +244,15 @@ def test_the_registry_builds_the_oracle_from_its_spec():
 
     decider = make_decider(table_i_ours(1.0, 7)[0], Models(), DiffusionParams())
     assert isinstance(decider, OracleDecider) and decider.horizon == 7 and decider.reads_simulator
+
+
+def test_an_expert_clone_keeps_one_random_stream_and_shares_the_maps(plan):
+    env, expert = _state_at(plan, 1, 12)
+    twin_env = env.clone()
+    twin = expert.clone(env, twin_env)
+    assert twin.rng is not expert.rng and twin.nav.rng is twin.rng and twin.explorer.rng is twin.rng
+    assert twin.rng.bit_generator.state == expert.rng.bit_generator.state
+    assert twin._maps is expert._maps and twin.p is expert.p
+    assert twin._env_id == id(twin_env) and expert._env_id == id(env)
+    other = make_expert(0, EXPERTS, WORLD, np.random.default_rng(0))  # never bound: the copy is not bound
+    assert other.clone(env, twin_env)._env_id is None
