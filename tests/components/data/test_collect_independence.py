@@ -47,7 +47,15 @@ def test_reversed_order_with_reused_specs_gives_the_same_episodes(setting, in_or
     rrt_star = planner._rrt_star
     monkeypatch.setattr(planner, "_rrt_star", lambda *a: calls.append(1) or rrt_star(*a))
     for spec in reversed(specs):
-        table, arrays = record_episode(spec, prof.world, prof.horizons, prof.experts, STEPS)
+        table, arrays = record_episode(
+            spec,
+            prof.world,
+            prof.horizons,
+            prof.experts,
+            STEPS,
+            data.counterfactual_every,
+            data.counterfactual_horizon,
+        )
         mine = in_order.steps["episode"] == spec.episode
         pd.testing.assert_frame_equal(table, in_order.steps[mine].reset_index(drop=True))
         for name in ARRAYS:
