@@ -8,6 +8,11 @@ from pydantic import Field
 
 from params.base import Section
 
+RewardStandardization = Literal["shared", "per_head", "none"]
+"""How reward heads are standardized (``StandardizationParams.rewards``)."""
+NeuraLCBGradient = Literal["network", "last_layer"]
+"""Which parameters the NeuraLCB width differentiates (``MLPSelectorParams.neuralcb_gradient``)."""
+
 
 class VBLLParams(Section):
     """Multi-head VBLL, eq. (9)-(15) [P]."""
@@ -15,13 +20,10 @@ class VBLLParams(Section):
     sigma_beta2: float = Field(1.0, gt=0.0)
     """Prior variance sigma_beta^2 of each head's weights, eq. (9) [P]."""
     sigma_eta2_init: float = Field(1.0, gt=0.0)
-    """Initial noise variance sigma_eta,k^2, in standardized reward units if standardized [R]."""
+    """Initial noise variance sigma_eta,k^2, in the standardized reward units of ``selectors.standardization``
+    [R]."""
     learn_noise: bool = True
     """Learn sigma_eta,k^2 as part of Theta_k, eq. (11) [P]; False keeps it at sigma_eta2_init [R]."""
-    reward_standardization: Literal["global", "per_head", "none"] = "per_head"
-    """Centre and scale rewards per head, over all heads, or not; predictions are in nats [R]."""
-    feature_standardization: bool = True
-    """Z-score each feature dimension with its training mean and std before fitting [R]."""
     epochs: int = Field(200, ge=1)
     """Passes over the features [R]."""
     batch_size: int = Field(256, ge=1)
@@ -51,9 +53,27 @@ class MLPSelectorParams(Section):
     mc_passes: int = Field(20, ge=2)
     """MC-dropout forward passes [P]."""
     neuralcb_beta: float = Field(1.0, gt=0.0)
-    """NeuraLCB confidence width multiplier beta [R]."""
+    """NeuraLCB confidence width multiplier beta, in standardized reward units [R]."""
     neuralcb_reg: float = Field(1.0, gt=0.0)
-    """NeuraLCB ridge regularizer of Lambda [R]."""
+    """NeuraLCB regularizer lambda_0 of Lambda = lambda_0 I + sum g g^T, g = gradient / sqrt(m) [R]."""
+    neuralcb_gradient: NeuraLCBGradient = "network"
+    """Gradients of the NeuraLCB width: 'network', every parameter with a diagonal Lambda (the NTK-based
+    width of Nguyen-Tang et al. 2021 and of the paper's section V-B); 'last_layer', the last layer only
+    with an exact Lambda, a DEVIATION [R] (its width is a small fraction of the network one and almost
+    never changes the greedy choice) [P][R]."""
+
+
+class StandardizationParams(Section):
+    """The reward and feature standardization every reward head of every selector is fitted in
+    (components/selectors/base.py; DESIGN.md section 6, "Reward scale") [R]."""
+
+    rewards: RewardStandardization = "shared"
+    """'shared': one mean and std over all samples, the same for every head; 'per_head': each expert's own
+    mean and std, a DEVIATION [R] kept for comparison only (it turns the mean reward of an expert's
+    demonstration worlds into a fixed preference for that expert); 'none': raw nats, eq. (9) as printed
+    (its zero-mean prior then pulls every head towards 0 nats) [R]."""
+    features: bool = True
+    """Z-score each feature dimension with the mean and std of all training samples [R]."""
 
 
 class SelectorParams(Section):
@@ -61,5 +81,7 @@ class SelectorParams(Section):
 
     vbll: VBLLParams = VBLLParams()
     mlp: MLPSelectorParams = MLPSelectorParams()
+    standardization: StandardizationParams = StandardizationParams()
+    """Shared by VBLL, MLP regression, MC dropout and NeuraLCB (MoE reads only ``features``)."""
     seed: int = Field(0, ge=0)
     """Initialization and batch-order seed [R]."""

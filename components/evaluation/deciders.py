@@ -2,7 +2,8 @@
 
 `make_decider(spec, models)` turns a `MethodSpec` and the loaded models it needs into an object with
 `decide(obs, rng) -> Decision`. Lines 4-9 of Algorithm 1 (encode, score every expert, LCB, argmax) are
-`SelectorChooser`; lines 10-15 (condition and denoise) are `LearnedDecider`.
+`SelectorChooser`; lines 10-15 (condition and denoise) are `LearnedDecider`. Every chooser returns the
+expert and whether its rule changed Greedy's choice (None where no selector scores the experts).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from components.evaluation.rollout import Decision
 from components.experts.experts import EXPERT_NAMES
 from components.models.policy import ExpertConditionedPolicy
 from components.selectors.base import Selector
-from components.selectors.registry import choose_expert
+from components.selectors.registry import choose_expert_and_change
 from components.world.observation import Observation
 from params.models import DiffusionParams
 
@@ -58,15 +59,15 @@ class FixedChooser:
     def __init__(self, k: int) -> None:
         self.k = k
 
-    def choose(self, phi_fn, rng: np.random.Generator) -> int:
-        return self.k
+    def choose(self, phi_fn, rng: np.random.Generator) -> tuple[int, None]:
+        return self.k, None
 
 
 class RandomChooser:
     """Uniform over the experts at every re-planning step (Random rows)."""
 
-    def choose(self, phi_fn, rng: np.random.Generator) -> int:
-        return int(rng.integers(K))
+    def choose(self, phi_fn, rng: np.random.Generator) -> tuple[int, None]:
+        return int(rng.integers(K)), None
 
 
 class SelectorChooser:
@@ -78,9 +79,11 @@ class SelectorChooser:
     def __init__(self, selector: Selector, rule: str, lam: float | None) -> None:
         self.selector, self.rule, self.lam = selector, rule, lam
 
-    def choose(self, phi_fn, rng: np.random.Generator) -> int:
+    def choose(self, phi_fn, rng: np.random.Generator) -> tuple[int, bool]:
+        """k and whether the rule chose another expert than argmax of the predicted mean."""
         phi = phi_fn().detach().cpu().numpy()
-        return int(choose_expert(self.selector, self.rule, self.lam or 0.0, phi, rng)[0])
+        k, changed = choose_expert_and_change(self.selector, self.rule, self.lam or 0.0, phi, rng)
+        return int(k[0]), bool(changed[0])
 
 
 class RuleDecider:
@@ -94,7 +97,8 @@ class RuleDecider:
             with torch.no_grad():
                 return self.policy.features(obs_batch(obs, self.policy.device))
 
-        return Decision(self.chooser.choose(phi_fn, rng), None)
+        k, changed = self.chooser.choose(phi_fn, rng)
+        return Decision(k, None, changed)
 
 
 class LearnedDecider:
@@ -106,7 +110,7 @@ class LearnedDecider:
     def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
         with torch.no_grad():
             phi = self.policy.features(obs_batch(obs, self.policy.device))
-            k = None if self.chooser is None else self.chooser.choose(lambda: phi, rng)
+            k, changed = (None, None) if self.chooser is None else self.chooser.choose(lambda: phi, rng)
             actions = self.policy.sample_from_features(
                 phi,
                 k,
@@ -114,7 +118,7 @@ class LearnedDecider:
                 self.sampling.sampler,
                 self.sampling.ddim_steps,
             )
-        return Decision(k, actions[0].cpu().numpy().astype(np.float64))
+        return Decision(k, actions[0].cpu().numpy().astype(np.float64), changed)
 
 
 def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams):

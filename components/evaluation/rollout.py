@@ -41,6 +41,9 @@ class Decision:
     """Selected expert, None for MATT-Diff's implicit selection."""
     actions: np.ndarray | None
     """(T_pred, 2) generated (v px/s, omega rad/s), or None when expert k's planner acts."""
+    rule_changed: bool | None = None
+    """Whether the selection rule chose another expert than argmax of the predicted mean (Greedy); None
+    when no selector scored the experts (fixed, random, MATT-Diff)."""
 
 
 class Decider(Protocol):
@@ -110,7 +113,7 @@ def run_episode(
     J = env.J
     snapshots = []
     ks = np.full(steps, -1, dtype=np.int64)
-    decision_ms, step_ms = [], []
+    decision_ms, step_ms, changed = [], [], []
     t = 0
     while t < steps:
         t0 = time.perf_counter()
@@ -133,6 +136,8 @@ def run_episode(
             snapshots.append(env.snapshot())
             ks[t] = -1 if decision.k is None else decision.k
             t += 1
+        if decision.rule_changed is not None:
+            changed.append(decision.rule_changed)
         decision_ms.append(1e3 * t_decide)
         step_ms.append(1e3 * (t_decide + acting) / window)
     trace = stack_snapshots(snapshots)
@@ -152,6 +157,7 @@ def run_episode(
         "nll_detected": m["nll_detected"],
         "entropy_detected": m["entropy_detected"],
         "decisions": len(decision_ms),
+        "rule_changed_share": float(np.mean(changed)) if changed else float("nan"),
         "decision_ms_median": float(np.median(decision_ms)),
         "step_ms_median": float(np.median(step_ms)),
         "step_ms_mean": float(np.mean(step_ms)),

@@ -39,6 +39,7 @@ __all__ = [
     "inference_table",
     "paired_bootstrap_ci",
     "paper_comparison",
+    "rule_changed_markdown",
     "table_i",
     "table_ii",
     "table_iii",
@@ -428,6 +429,34 @@ def bootstrap_markdown(frame: pd.DataFrame) -> str:
             f"| {r['method']} | {r['mean_diff']:+.3f} | [{r['ci_lo']:+.3f}, {r['ci_hi']:+.3f}] | "
             f"{'yes' if r['excludes_zero'] else 'no'} | {r['n_episodes']} |"
         )
+    return "\n".join(lines) + "\n"
+
+
+def rule_changed_markdown(results: Mapping[str, pd.DataFrame], rows: Sequence[Row]) -> str:
+    """Ours (not in the paper): per row, the % of decisions where its rule chose another expert than Greedy.
+
+    The value is the mean over episodes of the evaluation's ``rule_changed_share`` (components/selectors/
+    rules.py ``greedy_changed``), times 100; 0 means the rule's uncertainty never changed a choice.
+
+    Args:
+        results: method name -> per-episode results with a ``rule_changed_share`` column.
+        rows: results keys or ``(label, results key)`` pairs, in display order.
+
+    Raises:
+        ValueError: on a missing method or column, or a NaN share (the method scores no experts).
+    """
+    if not rows:
+        raise ValueError("rule_changed_markdown needs at least one row")
+    lines = ["| Method | rule changed the greedy choice (% of decisions) |", "|---|:---:|"]
+    for member in rows:
+        label, key = (member, member) if isinstance(member, str) else member
+        df = _episode_values(results, key, label)
+        if "rule_changed_share" not in df.columns:
+            raise ValueError(f"results[{key!r}] lacks column 'rule_changed_share'")
+        values = df["rule_changed_share"].to_numpy(dtype=np.float64)
+        if not np.isfinite(values).all():
+            raise ValueError(f"results[{key!r}] has a NaN rule_changed_share: it scores no experts")
+        lines.append(f"| {label} | {100.0 * values.mean():.1f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -5,18 +5,37 @@ A selector is fitted offline on frozen encoder features ``phi (N, D)``, rewards 
 evaluation time it scores a batch of contexts ``phi (B, D)`` with a predicted reward ``mean (B, K)`` and a
 width ``std (B, K)`` (the MoE gate returns class probabilities and ``None``); a rule of ``rules.py`` turns
 the scores into a choice ``k (B,)``.
+
+Reward scale (DESIGN.md section 6). Every reward head of VBLL, MLP regression, MC dropout and NeuraLCB is
+fitted in the units of one ``Standardizer``, built by ``Standardizer.fit`` from
+``StandardizationParams``; no selector standardizes on its own. By default ('shared') the rewards of all
+experts are centred and scaled by one mean and one std over all samples, and the features are z-scored
+with the statistics of all samples. We chose this over an explicit per-head intercept with a wide prior:
+
+* eq. (9) has no intercept and a zero-mean prior; in shared units it is fitted exactly as printed, so the
+  conjugate-posterior checks of eq. (11) hold unchanged, and with little data every head falls back to the
+  same value (the mean reward of all demonstrations), not to its own expert's mean;
+* the map back to nats, ``r = r_mean + r_scale * r_s``, is one increasing affine function for every head,
+  so ``argmax_k (mean - lam * std)`` is the same in both units: no rule of eq. (16)-(17) can prefer an
+  expert through the standardization;
+* a per-head intercept, however wide its prior, would be each expert's mean reward over its own
+  demonstration episodes. With a handful of episodes per expert the episode explains most of the label
+  variance (issue 9: 59 % with 4 episodes), so the intercept records which worlds that expert happened to
+  be demonstrated in and becomes a fixed preference; the same holds for per-head centring, which is kept
+  only as the tagged 'per_head' option. An expert can still be preferred where its features say so.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol, runtime_checkable
+from typing import Any, Protocol, get_args, runtime_checkable
 
 import numpy as np
 import torch
 
-RewardStandardization = Literal["global", "per_head", "none"]
-REWARD_STANDARDIZATIONS: tuple[str, ...] = ("global", "per_head", "none")
+from params.selectors import RewardStandardization, StandardizationParams
+
+REWARD_STANDARDIZATIONS: tuple[str, ...] = get_args(RewardStandardization)
 
 
 @runtime_checkable
@@ -92,12 +111,12 @@ def check_features(phi: np.ndarray | torch.Tensor, d: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Standardizer:
-    """Affine maps between original units and the units a selector is fitted in.
+    """Affine maps between nats and the units the reward heads are fitted in (module docstring).
 
-    Rewards are mapped per head, ``r_s = (r - r_mean[k]) / r_scale[k]``; with ``global`` standardization
-    every head shares one mean and scale, so the map is the same increasing affine function for all
-    experts and ``argmax_k (mean - lam * std)`` is the same in both units. Features are z-scored per
-    dimension with the statistics of the whole training set (a constant dimension keeps scale 1).
+    Rewards map per head, ``r_s = (r - r_mean[k]) / r_scale[k]``. With 'shared' standardization every head
+    has the same mean and scale, so the map is the same increasing affine function for all experts and
+    ``argmax_k (mean - lam * std)`` is the same in both units. Features are z-scored per dimension with the
+    statistics of the whole training set (a constant dimension keeps scale 1).
     """
 
     phi_mean: np.ndarray
@@ -105,9 +124,9 @@ class Standardizer:
     phi_scale: np.ndarray
     """(D,) feature std, ones when features are not standardized."""
     r_mean: np.ndarray
-    """(K,) reward mean per head, nats."""
+    """(K,) reward mean per head, nats (one value repeated K times when shared)."""
     r_scale: np.ndarray
-    """(K,) reward scale per head, nats."""
+    """(K,) reward scale per head, nats (one value repeated K times when shared)."""
 
     @classmethod
     def fit(
@@ -126,7 +145,7 @@ class Standardizer:
             r: (N,) rewards, nats.
             k: (N,) experts.
             n_experts: K.
-            rewards: 'global' (one mean/std over all samples), 'per_head' (each expert's own samples) or
+            rewards: 'shared' (one mean/std over all samples), 'per_head' (each expert's own samples) or
                 'none'.
             features: z-score the feature dimensions.
         """
@@ -139,10 +158,13 @@ class Standardizer:
             phi_scale = np.where(phi_scale > 1e-8, phi_scale, 1.0)
         else:
             phi_mean, phi_scale = np.zeros(D), np.ones(D)
-        if rewards == "global":
+        if rewards == "shared":
             scale = r.std() if r.std() > 1e-8 else 1.0
             r_mean, r_scale = np.full(n_experts, r.mean()), np.full(n_experts, scale)
         elif rewards == "per_head":
+            # DEVIATION [R] eq:vbll_model: each head centred and scaled by its own expert's rewards, so far
+            # from its data head k reverts to its expert's mean reward; kept only to compare with 'shared'
+            # (module docstring: with few episodes per expert that mean is a property of the worlds).
             r_mean = np.array([r[k == j].mean() for j in range(n_experts)])
             r_scale = np.array([r[k == j].std() for j in range(n_experts)])
             r_scale = np.where(r_scale > 1e-8, r_scale, 1.0)
@@ -154,6 +176,18 @@ class Standardizer:
             r_mean.astype(np.float64),
             r_scale.astype(np.float64),
         )
+
+    @classmethod
+    def from_params(
+        cls, phi: np.ndarray, r: np.ndarray, k: np.ndarray, n_experts: int, p: StandardizationParams
+    ) -> Standardizer:
+        """``fit`` with the profile's ``selectors.standardization``: what every reward selector calls."""
+        return cls.fit(phi, r, k, n_experts, p.rewards, p.features)
+
+    @property
+    def shared(self) -> bool:
+        """Every head has the same reward mean and scale."""
+        return bool((self.r_mean == self.r_mean[0]).all() and (self.r_scale == self.r_scale[0]).all())
 
     def features(self, phi: np.ndarray) -> np.ndarray:
         """``phi (B, D)`` -> standardized ``(B, D)`` float32."""

@@ -19,7 +19,7 @@ import torch
 from components.selectors.base import check_features
 from components.selectors.mlp import NetworkSelector, fit_reward_network, network_from_state
 from components.selectors.network import DropoutMasks, dropout_masks
-from params.selectors import MLPSelectorParams
+from params.selectors import MLPSelectorParams, StandardizationParams
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,11 +79,18 @@ class MCDropoutRegressor(NetworkSelector):
 
 
 def fit_mc_dropout(
-    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = 3
+    phi: np.ndarray,
+    r: np.ndarray,
+    k: np.ndarray,
+    p: MLPSelectorParams,
+    seed: int,
+    *,
+    standardization: StandardizationParams,
+    n_experts: int = 3,
 ) -> MCDropoutRegressor:
     """Fit the dropout regressor (masked MSE, rate ``p.dropout``) and draw its ``p.mc_passes`` masks."""
     if p.dropout <= 0.0:
         raise ValueError("MC dropout needs p.dropout > 0")
-    net, std = fit_reward_network(phi, r, k, p, seed, n_experts, dropout=p.dropout)
+    net, std = fit_reward_network(phi, r, k, p, seed, n_experts, standardization, dropout=p.dropout)
     masks = dropout_masks(p.mc_passes, p.hidden, p.dropout, torch.Generator().manual_seed(seed + 1))
     return MCDropoutRegressor(net, std, masks, p.dropout)

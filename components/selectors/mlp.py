@@ -2,9 +2,10 @@
 
 Output k predicts the reward of eq. (8) for expert k; the loss is the squared error of the observed
 expert's output only (masked MSE). Selection is the best predicted reward (rule 'greedy'), i.e. the
-lowest predicted NLL. Rewards are fitted in globally standardized units and features are z-scored, as
-for VBLL (see ``vbll.py``); predictions come back in nats. The fitting helpers here are reused by the
-MC-dropout and NeuraLCB selectors, which share the network.
+lowest predicted NLL. Rewards and features are fitted in the units of the one ``Standardizer`` every
+reward selector shares (``base.py``: by default one mean and std for all heads), exactly as for VBLL;
+predictions come back in nats. The fitting helpers here are reused by the MC-dropout and NeuraLCB
+selectors, which share the network.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import torch
 
 from components.selectors.base import Standardizer, check_features, check_training_data
 from components.selectors.network import MLPNet, init_network, train_network
-from params.selectors import MLPSelectorParams
+from params.selectors import MLPSelectorParams, StandardizationParams
 
 
 def masked_mse(out: torch.Tensor, r: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
@@ -32,6 +33,7 @@ def fit_reward_network(
     p: MLPSelectorParams,
     seed: int,
     n_experts: int,
+    standardization: StandardizationParams,
     dropout: float = 0.0,
 ) -> tuple[MLPNet, Standardizer]:
     """Train a K-output reward MLP on masked MSE in standardized units.
@@ -43,13 +45,14 @@ def fit_reward_network(
         p: network settings.
         seed: initialization, batch order and dropout-mask seed.
         n_experts: K.
+        standardization: the reward and feature standardization shared by every selector.
         dropout: training dropout rate.
 
     Returns:
         The trained network (eval mode) and the standardizer it was fitted in.
     """
     phi, r, k = check_training_data(phi, r, k, n_experts)
-    std = Standardizer.fit(phi, r, k, n_experts, "global", True)
+    std = Standardizer.from_params(phi, r, k, n_experts, standardization)
     r_s = torch.as_tensor(std.rewards(r, k), dtype=torch.float32)
     k_t = torch.as_tensor(k)
     gen = torch.Generator().manual_seed(seed)
@@ -126,7 +129,14 @@ class MLPRegressor(NetworkSelector):
 
 
 def fit_mlp_regressor(
-    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = 3
+    phi: np.ndarray,
+    r: np.ndarray,
+    k: np.ndarray,
+    p: MLPSelectorParams,
+    seed: int,
+    *,
+    standardization: StandardizationParams,
+    n_experts: int = 3,
 ) -> MLPRegressor:
     """Fit the MLP Regression baseline (masked MSE); deterministic given ``seed``."""
-    return MLPRegressor(*fit_reward_network(phi, r, k, p, seed, n_experts))
+    return MLPRegressor(*fit_reward_network(phi, r, k, p, seed, n_experts, standardization))

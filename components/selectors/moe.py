@@ -1,7 +1,8 @@
 """MoE Selection baseline (paper section V-B): a softmax MLP gate predicting the generating expert.
 
 The gate is trained with cross-entropy on ``k``, ignoring rewards, and selects
-``argmax_k p(k | phi)`` (rule 'greedy' on the probabilities). Features are z-scored.
+``argmax_k p(k | phi)`` (rule 'greedy' on the probabilities). Features are z-scored as for every selector
+when ``StandardizationParams.features`` is set; the gate has no reward head, so the reward part is unused.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import torch.nn.functional as F
 from components.selectors.base import Standardizer, check_features, check_training_data
 from components.selectors.mlp import NetworkSelector
 from components.selectors.network import MLPNet, init_network, train_network
-from params.selectors import MLPSelectorParams
+from params.selectors import MLPSelectorParams, StandardizationParams
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,11 +35,21 @@ class MoEGate(NetworkSelector):
 
 
 def fit_moe_gate(
-    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = 3
+    phi: np.ndarray,
+    r: np.ndarray,
+    k: np.ndarray,
+    p: MLPSelectorParams,
+    seed: int,
+    *,
+    standardization: StandardizationParams,
+    n_experts: int = 3,
 ) -> MoEGate:
-    """Fit the gate by cross-entropy on the generating expert ``k (N,)``; ``r`` is checked but unused."""
+    """Fit the gate by cross-entropy on the generating expert ``k (N,)``; ``r`` is checked but unused.
+
+    Reads only ``standardization.features`` (the gate predicts no reward).
+    """
     phi, r, k = check_training_data(phi, r, k, n_experts)
-    std = Standardizer.fit(phi, r, k, n_experts, "none", True)
+    std = Standardizer.fit(phi, r, k, n_experts, "none", standardization.features)
     k_t = torch.as_tensor(k)
     gen = torch.Generator().manual_seed(seed)
     net = MLPNet(phi.shape[1], p.hidden, n_experts)

@@ -3,16 +3,26 @@ Optimization and Generalization", https://arxiv.org/abs/2111.13807; paper sectio
 
 A reward network f(phi)_k (the MLP Regression network, masked MSE) plus a confidence width
 
-    width_k(phi) = beta * sqrt(g_k^T Lambda^-1 g_k),   g_k = d f_k / d theta_last / sqrt(m),
-    Lambda = reg * I + sum_n g_{k_n}(phi_n) g_{k_n}(phi_n)^T,
+    width_k(phi) = beta * sqrt(g_k^T Lambda_k^-1 g_k),   g_k = d f_k(phi) / d theta / sqrt(m),
+    Lambda_k = lambda_0 I + sum_{n: k_n = k} g_k(phi_n) g_k(phi_n)^T,
 
-with theta_last the last layer's weights and biases (K (m + 1) numbers) and m the hidden width; the
-score is LCB = f - width (rule 'lcb', lambda = 1 [P]). For output k the gradient is ``[h(phi), 1] /
-sqrt(m)`` in the block of row k and zero elsewhere, so Lambda is block diagonal and exactly
-``Lambda_k = reg * I + sum_{n in N_k} h~_n h~_n^T`` per expert. # DEVIATION [R]: the original
-algorithm uses full-network gradients and accumulates Lambda with the parameters of each online
-iteration; we use the last layer at the final parameters (DESIGN.md section 6). ``std`` is the width
-in nats (the network is fitted in globally standardized reward units).
+with m the hidden width; the score is LCB = f - width (rule 'lcb', lambda = 1 [P]). Which parameters
+theta are differentiated is ``MLPSelectorParams.neuralcb_gradient``:
+
+* 'network' (default): every parameter of the network, P = D m + m + m^2 + m + K m + K numbers, the
+  NTK-based width the paper credits for Neuralbandit's "conservative confidence widths". With P in the
+  tens of thousands Lambda_k is kept diagonal, as in the authors' ``ApproxNeuraLCBV2``
+  (https://github.com/thanhnguyentang/offline_neural_bandits, ``algorithms/neural_offline_bandit.py``).
+* 'last_layer': theta is the last layer's weights and biases. For output k the gradient is
+  ``[h(phi), 1] / sqrt(m)`` in the block of row k and zero elsewhere, so Lambda is block diagonal and
+  exact, ``Lambda_k = lambda_0 I + sum_{n in N_k} h~_n h~_n^T``. DEVIATION [R]: it drops the hidden layers'
+  gradients, which carry most of the NTK; on the smoke profile's demonstration states its width is a
+  fifth of the network one (0.33 vs 1.73 nats) and nearly the same for every expert, so LCB changes the
+  greedy choice at 2 % of the states (network: 24 %).
+
+# DEVIATION [R]: the original algorithm accumulates Lambda with the parameters of each online iteration;
+we use the final parameters on the whole offline set (DESIGN.md section 6). ``std`` is the width in nats:
+the network is fitted in the shared standardized reward units (``base.py``), and beta is in those units.
 """
 
 from __future__ import annotations
@@ -20,15 +30,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, ClassVar
+from typing import Any, ClassVar, get_args
 
 import numpy as np
 import torch
+from torch.func import functional_call, grad, vmap
 
 from components.selectors.base import check_features, check_training_data
 from components.selectors.mlp import NetworkSelector, fit_reward_network, network_from_state
 from components.selectors.network import MLPNet
-from params.selectors import MLPSelectorParams
+from params.selectors import MLPSelectorParams, NeuraLCBGradient, StandardizationParams
+
+GRADIENTS: tuple[str, ...] = get_args(NeuraLCBGradient)
+_CHUNK = 128
+"""Rows of per-sample network gradients held at once: 128 x P float64 (85 MB at the paper's P = 82 627)."""
 
 
 def last_layer_gradient(h: torch.Tensor) -> torch.Tensor:
@@ -37,16 +52,55 @@ def last_layer_gradient(h: torch.Tensor) -> torch.Tensor:
     return torch.cat([h, torch.ones_like(h[:, :1])], dim=1) / math.sqrt(m)
 
 
+def network_gradient(net: MLPNet, x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """``g_n = d f_{k_n}(x_n) / d theta / sqrt(m)`` over every parameter, ``(B, P)`` float64.
+
+    Args:
+        net: the reward network (eval mode, no dropout).
+        x: (B, D) standardized features.
+        k: (B,) int64 output of each row.
+
+    Returns:
+        Per-row gradients, parameters flattened in ``net.named_parameters()`` order.
+    """
+    params = {name: t.detach() for name, t in net.named_parameters()}
+    arms = torch.arange(net.out.out_features)
+
+    def output(theta: dict[str, torch.Tensor], x_n: torch.Tensor, k_n: torch.Tensor) -> torch.Tensor:
+        return (functional_call(net, theta, (x_n[None],))[0] * (arms == k_n)).sum()
+
+    g = vmap(grad(output), in_dims=(None, 0, 0))(params, x, k)
+    flat = torch.cat([g[name].reshape(x.shape[0], -1) for name in params], dim=1)
+    return flat.double() / math.sqrt(net.fc1.out_features)
+
+
+def _chunks(n: int) -> list[slice]:
+    return [slice(start, min(start + _CHUNK, n)) for start in range(0, n, _CHUNK)]
+
+
 @dataclass(frozen=True, eq=False)
 class NeuraLCB(NetworkSelector):
     """Fitted reward network with its per-expert design matrices."""
 
     Lambda: torch.Tensor
-    """(K, m + 1, m + 1) float64 blocks Lambda_k."""
+    """float64 Lambda_k per expert: diagonals ``(K, P)`` ('network') or blocks ``(K, m + 1, m + 1)``
+    ('last_layer')."""
     beta: float
-    """Width multiplier beta."""
+    """Width multiplier beta, standardized reward units."""
+    gradient: NeuraLCBGradient = "network"
+    """'network' or 'last_layer' (module docstring)."""
 
     name: ClassVar[str] = "neuralcb"
+
+    def __post_init__(self) -> None:
+        if self.gradient not in GRADIENTS:
+            raise ValueError(f"gradient must be one of {GRADIENTS}, got {self.gradient!r}")
+        K, m = self.net.out.out_features, self.net.fc1.out_features
+        P = sum(t.numel() for t in self.net.parameters())
+        want = (K, P) if self.gradient == "network" else (K, m + 1, m + 1)
+        if tuple(self.Lambda.shape) != want:
+            got = tuple(self.Lambda.shape)
+            raise ValueError(f"Lambda must be {want} for gradient {self.gradient!r}, got {got}")
 
     @cached_property
     def _Lambda_inv_factor(self) -> np.ndarray:
@@ -55,20 +109,33 @@ class NeuraLCB(NetworkSelector):
         eye = np.broadcast_to(np.eye(chol.shape[-1]), chol.shape)
         return np.linalg.solve(chol, eye).transpose(0, 2, 1).copy()
 
+    def _quadratic_form(self, x: torch.Tensor, h: torch.Tensor) -> np.ndarray:
+        """``g_k^T Lambda_k^-1 g_k (B, K)`` for standardized ``x (B, D)``, hidden features ``h (B, m)``."""
+        if self.gradient == "last_layer":
+            g = last_layer_gradient(h).double().numpy()
+            return ((g[None] @ self._Lambda_inv_factor) ** 2).sum(-1).T
+        B, K = x.shape[0], self.net.out.out_features
+        rows = x.repeat_interleave(K, dim=0)
+        arms = torch.arange(K).repeat(B)
+        quad = torch.empty(B * K, dtype=torch.float64)
+        for part in _chunks(B * K):
+            g = network_gradient(self.net, rows[part], arms[part])
+            quad[part] = (g**2 / self.Lambda[arms[part]]).sum(1)
+        return quad.reshape(B, K).numpy()
+
     def predict(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Reward ``f (B, K)`` nats and width ``beta sqrt(g^T Lambda^-1 g) (B, K)`` nats, ``phi (B, D)``."""
         phi = check_features(phi, self.net.fc1.in_features)
+        x = torch.from_numpy(self.standardizer.features(phi))
         with torch.no_grad():
-            x = torch.from_numpy(self.standardizer.features(phi))
             h = self.net.hidden_features(x)
             mean_s = self.net.out(h).double().numpy()
-            g = last_layer_gradient(h).double().numpy()
-        quad = ((g[None] @ self._Lambda_inv_factor) ** 2).sum(-1).T
+        quad = self._quadratic_form(x, h)
         return self.standardizer.to_reward_units(mean_s, self.beta * np.sqrt(quad))
 
     def config(self) -> dict[str, Any]:
-        """Network shape and beta."""
-        return {**super().config(), "beta": self.beta}
+        """Network shape, beta and the gradient choice."""
+        return {**super().config(), "beta": self.beta, "gradient": self.gradient}
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         """Network weights, standardizer and Lambda."""
@@ -80,33 +147,52 @@ class NeuraLCB(NetworkSelector):
     def from_state(cls, config: dict[str, Any], state: dict[str, torch.Tensor]) -> NeuraLCB:
         """Rebuild from ``config()`` and ``state_dict()``."""
         net, std = network_from_state(config, state)
-        return cls(net, std, state["Lambda"].clone(), float(config["beta"]))
+        return cls(net, std, state["Lambda"].clone(), float(config["beta"]), str(config["gradient"]))
 
 
 def design_matrices(
-    net: MLPNet, phi_s: np.ndarray, k: np.ndarray, n_experts: int, reg: float
+    net: MLPNet, phi_s: np.ndarray, k: np.ndarray, n_experts: int, reg: float, gradient: NeuraLCBGradient
 ) -> torch.Tensor:
-    """``Lambda_k = reg * I + sum_{n in N_k} g_n g_n^T``, ``(K, m + 1, m + 1)`` float64.
+    """``Lambda_k = reg * I + sum_{n in N_k} g_n g_n^T`` per expert, float64.
 
     Args:
         net: trained network.
         phi_s: (N, D) standardized training features.
         k: (N,) experts.
         n_experts: K.
-        reg: ridge regularizer.
+        reg: regularizer lambda_0.
+        gradient: 'network' (returns the diagonals, ``(K, P)``) or 'last_layer' (exact blocks,
+            ``(K, m + 1, m + 1)``).
     """
-    with torch.no_grad():
-        g = last_layer_gradient(net.hidden_features(torch.from_numpy(phi_s))).double()
+    if gradient not in GRADIENTS:
+        raise ValueError(f"gradient must be one of {GRADIENTS}, got {gradient!r}")
+    x = torch.from_numpy(np.ascontiguousarray(phi_s, dtype=np.float32))
     k_t = torch.as_tensor(k)
-    eye = torch.eye(g.shape[1], dtype=torch.float64)
-    return torch.stack([reg * eye + g[k_t == j].T @ g[k_t == j] for j in range(n_experts)])
+    if gradient == "last_layer":
+        with torch.no_grad():
+            g = last_layer_gradient(net.hidden_features(x)).double()
+        eye = torch.eye(g.shape[1], dtype=torch.float64)
+        return torch.stack([reg * eye + g[k_t == j].T @ g[k_t == j] for j in range(n_experts)])
+    P = sum(t.numel() for t in net.parameters())
+    Lambda = torch.full((n_experts, P), float(reg), dtype=torch.float64)
+    for part in _chunks(len(x)):
+        g = network_gradient(net, x[part], k_t[part])
+        Lambda.index_add_(0, k_t[part], g**2)
+    return Lambda
 
 
 def fit_neuralcb(
-    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = 3
+    phi: np.ndarray,
+    r: np.ndarray,
+    k: np.ndarray,
+    p: MLPSelectorParams,
+    seed: int,
+    *,
+    standardization: StandardizationParams,
+    n_experts: int = 3,
 ) -> NeuraLCB:
-    """Fit the reward network (masked MSE), then Lambda from its last-layer gradients on the training set."""
+    """Fit the reward network (masked MSE), then Lambda from its gradients on the training set."""
     phi, r, k = check_training_data(phi, r, k, n_experts)
-    net, std = fit_reward_network(phi, r, k, p, seed, n_experts)
-    Lambda = design_matrices(net, std.features(phi), k, n_experts, p.neuralcb_reg)
-    return NeuraLCB(net, std, Lambda, p.neuralcb_beta)
+    net, std = fit_reward_network(phi, r, k, p, seed, n_experts, standardization)
+    Lambda = design_matrices(net, std.features(phi), k, n_experts, p.neuralcb_reg, p.neuralcb_gradient)
+    return NeuraLCB(net, std, Lambda, p.neuralcb_beta, p.neuralcb_gradient)

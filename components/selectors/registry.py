@@ -8,6 +8,9 @@
 | mc_dropout | ``fit_mc_dropout``   | ``SelectorParams.mlp``   | lcb          |
 | neuralcb   | ``fit_neuralcb``     | ``SelectorParams.mlp``   | lcb          |
 
+Every fit also reads ``SelectorParams.standardization``, the one reward and feature standardization all
+reward heads share (``base.py``; the MoE gate uses only its ``features``).
+
 A saved selector is a folder with ``config.json`` (its ``config()``, which names it) and
 ``state_dict.pt`` (a flat dict of tensors, read back with ``weights_only=True``; no pickled objects).
 """
@@ -46,7 +49,7 @@ class SelectorSpec:
     params_slice: Callable[[SelectorParams], BaseModel]
     """The params section ``fit`` reads (and an asset's code_version hashes)."""
     fit: Callable[..., Selector]
-    """``fit(phi (N, D), r (N,), k (N,), section, seed) -> Selector``."""
+    """``fit(phi (N, D), r (N,), k (N,), section, seed, *, standardization, n_experts) -> Selector``."""
     from_state: Callable[[dict[str, Any], dict[str, torch.Tensor]], Selector]
     """Rebuild from ``(config, state_dict)``."""
 
@@ -69,9 +72,12 @@ def _spec(name: str) -> SelectorSpec:
 def fit_selector(
     name: str, phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: SelectorParams, *, n_experts: int = 3
 ) -> Selector:
-    """Fit ``name`` on ``phi (N, D)``, ``r (N,)`` nats, ``k (N,)`` with its params slice and ``p.seed``."""
+    """Fit ``name`` on ``phi (N, D)``, ``r (N,)`` nats, ``k (N,)`` with its params slice, ``p.seed`` and the
+    standardization ``p.standardization`` that every selector shares."""
     spec = _spec(name)
-    return spec.fit(phi, r, k, spec.params_slice(p), p.seed, n_experts=n_experts)
+    return spec.fit(
+        phi, r, k, spec.params_slice(p), p.seed, standardization=p.standardization, n_experts=n_experts
+    )
 
 
 def selector_from_state(config: dict[str, Any], state: dict[str, torch.Tensor]) -> Selector:
@@ -95,6 +101,19 @@ def load_selector(folder: Path) -> Selector:
     return selector_from_state(config, state)
 
 
+def choose_expert_and_change(
+    selector: Selector, rule: rules.Rule, lam: float, phi: np.ndarray, rng: np.random.Generator | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``choose_expert`` plus, per context, whether the rule changed Greedy's choice (``greedy_changed``).
+
+    Returns:
+        ``k (B,) int64`` and ``changed (B,) bool``; one set of scores and one draw serve both.
+    """
+    mean, std = selector.scores(phi)
+    k = rules.select(rule, mean, std, lam, rng)
+    return k, rules.greedy_changed(mean, k)
+
+
 def choose_expert(
     selector: Selector, rule: rules.Rule, lam: float, phi: np.ndarray, rng: np.random.Generator | None = None
 ) -> np.ndarray:
@@ -110,5 +129,4 @@ def choose_expert(
     Returns:
         k (B,) int64.
     """
-    mean, std = selector.scores(phi)
-    return rules.select(rule, mean, std, lam, rng)
+    return choose_expert_and_change(selector, rule, lam, phi, rng)[0]

@@ -9,6 +9,9 @@ better) to one score per expert and picks ``argmax_k`` (eq. (17)); ties go to th
 | lcb      | mean - lam * std (eq. 16)|
 | ucb      | mean + lam * std         |
 | ts       | a draw N(mean, std^2)    |
+
+``rule_changed`` says, per context, whether a rule picks another expert than Greedy (``argmax_k mean``):
+the share of decisions where a selector's uncertainty matters at all (ours; issue 9).
 """
 
 from __future__ import annotations
@@ -93,3 +96,29 @@ def select(
         k (B,) int64 in ``{0, ..., K-1}``.
     """
     return lcb_selection(rule_scores(rule, mean, std, lam, rng))
+
+
+def greedy_changed(mean: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Whether the chosen experts ``k (B,)`` differ from Greedy's ``argmax_k mean (B, K)``: ``(B,)`` bool.
+
+    Greedy breaks ties to the lowest k, as eq. (17) does, so a rule that leaves the scores' order alone
+    never counts as a change.
+    """
+    mean = np.asarray(mean, dtype=np.float64)
+    k = np.asarray(k)
+    if mean.ndim != 2 or k.shape != (mean.shape[0],):
+        raise ValueError(f"need mean (B, K) and k (B,), got {mean.shape} and {k.shape}")
+    return lcb_selection(mean) != k
+
+
+def rule_changed(
+    rule: Rule, mean: np.ndarray, std: np.ndarray | None, lam: float, rng: np.random.Generator | None = None
+) -> np.ndarray:
+    """Whether ``rule`` on scores ``(mean, std) (B, K)`` picks another expert than ``argmax_k mean``.
+
+    Args: as ``select`` (a 'ts' call draws from ``rng``).
+
+    Returns:
+        (B,) bool.
+    """
+    return greedy_changed(mean, select(rule, mean, std, lam, rng))

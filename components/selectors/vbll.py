@@ -23,13 +23,11 @@ an unbiased estimate of (eq. (11) with the log term counted per sample) / N_k, s
 maximizer: for fixed sigma_eta,k^2 the conjugate Gaussian posterior (``conjugate_posterior``).
 
 Units. # DEVIATION [P] eq:vbll_model: eq. (9) has no intercept and a zero-mean prior, so raw rewards
-around -10..-20 nats would be shrunk towards 0 away from the data. We fit in standardized units and map
-the predictive back to nats. By default each head's rewards are centred and scaled with its own
-expert's mean and std ('per_head'), so head k depends on no other expert's rewards (the paper trains
-each head exclusively on its expert's samples) and, far from its data, reverts to its expert's mean
-reward with a wide predictive. Features are z-scored per dimension with the statistics of all samples
-(a fixed preprocessing of the frozen encoder output). 'global' (one mean and std for all heads) and
-'none' remain options.
+around -10..-20 nats would be shrunk towards 0 away from the data. The heads are fitted in the units of
+the one ``Standardizer`` every reward selector shares (``base.py``, whose docstring gives the reasons):
+by default one mean and std over all samples for every head ('shared') and features z-scored with the
+statistics of all samples; the predictive is mapped back to nats. In shared units eq. (9)-(15) hold as
+printed. Per-head centring ('per_head', DEVIATION [R]) and raw nats ('none') remain options.
 """
 
 from __future__ import annotations
@@ -43,7 +41,7 @@ import numpy as np
 import torch
 
 from components.selectors.base import Standardizer, check_features, check_training_data
-from params.selectors import VBLLParams
+from params.selectors import StandardizationParams, VBLLParams
 
 
 def _expected_log_likelihood(
@@ -293,6 +291,7 @@ def fit_vbll_heads(
     p: VBLLParams,
     seed: int,
     *,
+    standardization: StandardizationParams,
     n_experts: int = 3,
     device: str | torch.device = "cpu",
 ) -> VBLLHeads:
@@ -308,6 +307,7 @@ def fit_vbll_heads(
         k: (N,) experts in ``{0, ..., n_experts - 1}``.
         p: VBLL parameters.
         seed: mini-batch order seed.
+        standardization: the reward and feature standardization shared by every selector.
         n_experts: K.
         device: torch device for training.
 
@@ -318,7 +318,7 @@ def fit_vbll_heads(
         ValueError: on bad inputs or a non-finite loss.
     """
     phi, r, k = check_training_data(phi, r, k, n_experts)
-    std = Standardizer.fit(phi, r, k, n_experts, p.reward_standardization, p.feature_standardization)
+    std = Standardizer.from_params(phi, r, k, n_experts, standardization)
     N, D = phi.shape
     K = n_experts
     phi_s = std.features(phi)

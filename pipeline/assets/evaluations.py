@@ -47,7 +47,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
         profile,
         name=spec.asset_name,
         params=method_params(spec),
-        prefix="eval1",
+        prefix="eval3",
         group="evaluation",
         ins=ins,
         kinds={"parquet"},
@@ -80,19 +80,20 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
                 executor=executor,
             )
         ep = result.episodes
-        return dg.Output(
-            result,
-            metadata={
-                "episodes": len(ep),
-                "rmse_mean": float(ep["rmse"].mean()),
-                "nll_mean": float(ep["nll"].mean()),
-                "entropy_mean": float(ep["entropy"].mean()),
-                "step_ms_median": float(ep["step_ms_median"].median()),
-                "selection": dg.MetadataValue.md(
-                    ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")
-                ),
-            },
-        )
+        meta = {
+            "episodes": len(ep),
+            "rmse_mean": float(ep["rmse"].mean()),
+            "nll_mean": float(ep["nll"].mean()),
+            "entropy_mean": float(ep["entropy"].mean()),
+            "step_ms_median": float(ep["step_ms_median"].median()),
+            "selection": dg.MetadataValue.md(
+                ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")
+            ),
+        }
+        if spec.selector_asset:
+            # Ours: share of decisions where the rule chose another expert than argmax of the mean.
+            meta["rule_changed_share"] = float(ep["rule_changed_share"].mean())
+        return dg.Output(result, metadata=meta)
 
     return evaluation
 

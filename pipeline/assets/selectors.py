@@ -18,12 +18,16 @@ SECTION = {
     "mc_dropout": "selectors.mlp",
     "neuralcb": "selectors.mlp",
 }
+# The one standardization every reward head shares; the MoE gate has no reward head and reads only features.
+STANDARDIZATION = {name: "selectors.standardization" for name in SECTION} | {
+    "moe": "selectors.standardization.features"
+}
 DESCRIPTION = {
     "vbll": "Multi-head VBLL: one Bayesian last-layer head per expert, eq. (9)-(15).",
     "moe": "MoE softmax gate predicting the generating expert.",
     "mlp": "Deterministic multi-head MLP regression of each expert's reward.",
     "mc_dropout": "MLP regressor with dropout, scored by MC dropout passes.",
-    "neuralcb": "NeuraLCB: neural reward model with a last-layer confidence width.",
+    "neuralcb": "NeuraLCB: neural reward model with a network-gradient (NTK) confidence width.",
 }
 
 
@@ -31,8 +35,8 @@ def _selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefinit
     @versioned_asset(
         profile,
         name=asset,
-        params=(SECTION[name], "selectors.seed"),
-        prefix="sel1",
+        params=(SECTION[name], STANDARDIZATION[name], "selectors.seed"),
+        prefix="sel3",
         group="selectors",
         ins={"demonstration_features": dg.AssetIn()},
         kinds={"pytorch"},

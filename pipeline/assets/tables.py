@@ -12,11 +12,13 @@ from components.evaluation.rollout import MethodEvaluation
 from components.reports.artifact import Figure, RenderedTable
 from components.reports.figures import trajectory_figure
 from components.reports.tables import (
+    TABLE_II_BLOCKS,
     Table,
     bootstrap_markdown,
     bootstrap_table,
     inference_table,
     paper_comparison,
+    rule_changed_markdown,
     table_i,
     table_ii,
 )
@@ -27,6 +29,7 @@ from params import Profile, resolve_path
 from pipeline.assets.common import versioned_asset
 
 REPORT_PARAMS = ("evaluation.paper_tables_csv",)
+RULE_CHANGED = "share of decisions where the rule changed the greedy choice (ours)"
 LAM_PARAMS = REPORT_PARAMS + ("evaluation.lam", "evaluation.episodes", "evaluation.steps")
 
 
@@ -106,7 +109,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         profile,
         name="table_i",
         params=LAM_PARAMS,
-        prefix="tab1",
+        prefix="tab3",
         group="tables",
         ins=_ins(t1),
         kinds={"markdown"},
@@ -117,24 +120,30 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         boot = bootstrap_table(
             results, reference="VBLL", metric="nll", n_boot=p.bootstrap_samples, seed=p.bootstrap_seed
         )
+        uncertain = [s.name for s in t1 if s.rule in ("lcb", "ucb", "ts")]
         return _render(
             table_i(results),
             profile,
-            {"paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)": bootstrap_markdown(boot)},
+            {
+                "paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)": bootstrap_markdown(boot),
+                RULE_CHANGED: rule_changed_markdown(results, uncertain),
+            },
         )
 
     @versioned_asset(
         profile,
         name="table_ii",
         params=LAM_PARAMS,
-        prefix="tab1",
+        prefix="tab3",
         group="tables",
         ins=_ins(t2),
         kinds={"markdown"},
     )
     def table_ii_asset(**inputs) -> dg.Output[RenderedTable]:
         """Table II `tab:ablation_strategy`: Greedy (lambda = 0), UCB, TS and LCB on the same VBLL heads."""
-        return _render(table_ii(_results(inputs)), profile, {})
+        results = _results(inputs)
+        rows = TABLE_II_BLOCKS[0][1]
+        return _render(table_ii(results), profile, {RULE_CHANGED: rule_changed_markdown(results, rows)})
 
     @versioned_asset(
         profile,

@@ -22,11 +22,13 @@ import numpy as np
 import torch
 
 from components.selectors.vbll import cholesky_factor, fit_vbll_heads, predict, vbll_loss
-from params.selectors import VBLLParams
+from params.selectors import StandardizationParams, VBLLParams
 
 GOLDEN_PATH = Path(__file__).with_name("vbll_golden.json")
 N, D, K = 64, 8, 3
 FIT_PARAMS = VBLLParams(epochs=2, batch_size=16, lr=1e-2)
+FIT_STANDARDIZATION = StandardizationParams()
+"""The default: one reward mean and std shared by every head."""
 
 
 def golden_data() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -60,7 +62,7 @@ def compute_golden() -> dict[str, Any]:
     )
     loss.backward()
     grads = torch.cat([t.grad.flatten() for t in (mu, L_offdiag, L_logdiag, log_sigma_eta2)])
-    heads = fit_vbll_heads(phi, r, k, FIT_PARAMS, seed=3)
+    heads = fit_vbll_heads(phi, r, k, FIT_PARAMS, seed=3, standardization=FIT_STANDARDIZATION)
     mean, std = predict(heads, phi[:4])
     return {
         "loss": loss.item(),

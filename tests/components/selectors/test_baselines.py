@@ -18,9 +18,10 @@ from components.selectors.registry import (
     load_selector,
     save_selector,
 )
-from params.selectors import MLPSelectorParams, SelectorParams, VBLLParams
+from params.selectors import MLPSelectorParams, SelectorParams, StandardizationParams, VBLLParams
 
 SMALL = MLPSelectorParams(hidden=32, epochs=60, batch_size=64, lr=3e-3)
+SHARED = StandardizationParams()
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -47,7 +48,7 @@ def test_moe_learns_a_separable_labelling() -> None:
     phi = rng.normal(size=(900, 4)).astype(np.float32)
     A = rng.normal(size=(3, 4))
     k = np.argmax(phi @ A.T, axis=1)
-    gate = fit_moe_gate(phi, np.zeros(900), k, SMALL, seed=0)
+    gate = fit_moe_gate(phi, np.zeros(900), k, SMALL, seed=0, standardization=SHARED)
     test = rng.normal(size=(500, 4)).astype(np.float32)
     probs, std = gate.scores(test)
     assert std is None
@@ -58,7 +59,7 @@ def test_moe_learns_a_separable_labelling() -> None:
 
 def test_mlp_regression_recovers_a_linear_reward_per_head() -> None:
     phi, r, k, W = _linear_rewards(1)
-    reg = fit_mlp_regressor(phi, r, k, SMALL, seed=0)
+    reg = fit_mlp_regressor(phi, r, k, SMALL, seed=0, standardization=SHARED)
     test = np.random.default_rng(2).normal(size=(300, 4)).astype(np.float32)
     mean, std = reg.scores(test)
     truth = -15.0 + test @ W.T
@@ -73,7 +74,9 @@ def test_mlp_regression_recovers_a_linear_reward_per_head() -> None:
 @pytest.fixture(scope="module")
 def mc_fit():
     phi, r, k, _ = _linear_rewards(3, noise=0.3)
-    return phi, fit_mc_dropout(phi, r, k, SMALL.model_copy(update={"dropout": 0.2}), seed=0)
+    return phi, fit_mc_dropout(
+        phi, r, k, SMALL.model_copy(update={"dropout": 0.2}), seed=0, standardization=SHARED
+    )
 
 
 def test_mc_dropout_std_is_positive_and_reproducible(mc_fit) -> None:
@@ -109,7 +112,7 @@ def test_mc_dropout_std_shrinks_when_data_is_added_where_it_is_measured(seed: in
     for phi in (base, np.concatenate([base, extra])):
         k = np.arange(len(phi)) % 3
         r = -15.0 + (phi * W[k]).sum(1) + 0.3 * rng.normal(size=len(phi))
-        stds.append(fit_mc_dropout(phi, r, k, p, seed).scores(probe)[1].mean())
+        stds.append(fit_mc_dropout(phi, r, k, p, seed, standardization=SHARED).scores(probe)[1].mean())
     assert stds[1] < stds[0]
 
 
@@ -121,35 +124,54 @@ def test_mc_dropout_mean_tracks_the_reward(mc_fit) -> None:
     assert np.abs(mean - truth).mean() < 0.5
 
 
-@pytest.fixture(scope="module")
-def neuralcb_fit():
+@pytest.fixture(scope="module", params=["network", "last_layer"])
+def neuralcb_fit(request):
     phi, r, k, _ = _linear_rewards(4, N=300)
-    p = MLPSelectorParams(hidden=8, epochs=40, batch_size=64, lr=3e-3, neuralcb_beta=2.0, neuralcb_reg=0.5)
-    return phi, r, k, fit_neuralcb(phi, r, k, p, seed=0)
+    p = MLPSelectorParams(
+        hidden=8,
+        epochs=40,
+        batch_size=64,
+        lr=3e-3,
+        neuralcb_beta=2.0,
+        neuralcb_reg=0.5,
+        neuralcb_gradient=request.param,
+    )
+    return phi, r, k, fit_neuralcb(phi, r, k, p, seed=0, standardization=SHARED)
 
 
 def test_neuralcb_width_matches_brute_force_autograd(neuralcb_fit) -> None:
-    """g = d f_k / d (last-layer weight, bias) by autograd over all K (m + 1) parameters, divided by sqrt(m);
-    Lambda = reg I + sum_n g_{k_n} g_{k_n}^T as one dense matrix; width = beta sqrt(g^T Lambda^-1 g)."""
+    """g = d f_k / d theta by autograd, one sample at a time, divided by sqrt(m); theta = every parameter
+    ('network') or the last layer's weight and bias ('last_layer'). Lambda: 'last_layer', reg I + sum_n
+    g_{k_n} g_{k_n}^T as one dense K (m + 1) matrix; 'network', per arm the diagonal reg + sum_{n in N_k}
+    g_n^2. Width = beta sqrt(g^T Lambda^-1 g) times the reward scale."""
     phi, _, k, sel = neuralcb_fit
     net, m = sel.net, sel.net.fc1.out_features
-    params = [net.out.weight, net.out.bias]
+    params = list(net.parameters()) if sel.gradient == "network" else [net.out.weight, net.out.bias]
 
     def grad(x: np.ndarray, arm: int) -> torch.Tensor:
         out = net(torch.from_numpy(sel.standardizer.features(x[None])))[0, arm]
         gs = torch.autograd.grad(out, params)
         return torch.cat([g.flatten() for g in gs]).double() / np.sqrt(m)
 
-    Lambda = 0.5 * torch.eye(3 * (m + 1), dtype=torch.float64)
-    for n in range(len(phi)):
-        g = grad(phi[n], int(k[n]))
-        Lambda += torch.outer(g, g)
+    P = sum(t.numel() for t in params)
+    if sel.gradient == "network":
+        Lambda = [torch.full((P,), 0.5, dtype=torch.float64) for _ in range(3)]
+        for n in range(len(phi)):
+            Lambda[int(k[n])] += grad(phi[n], int(k[n])) ** 2
+    else:
+        dense = 0.5 * torch.eye(P, dtype=torch.float64)
+        for n in range(len(phi)):
+            g = grad(phi[n], int(k[n]))
+            dense += torch.outer(g, g)
     probe = np.concatenate([phi[:3], 4.0 * phi[3:6]])
     _, width = sel.scores(probe)
     for b in range(len(probe)):
         for arm in range(3):
             g = grad(probe[b], arm)
-            brute = 2.0 * torch.sqrt(g @ torch.linalg.solve(Lambda, g)).item() * sel.standardizer.r_scale[arm]
+            quad = (
+                (g**2 / Lambda[arm]).sum() if sel.gradient == "network" else g @ torch.linalg.solve(dense, g)
+            )
+            brute = 2.0 * torch.sqrt(quad).item() * sel.standardizer.r_scale[arm]
             assert width[b, arm] == pytest.approx(brute, rel=1e-6)
 
 
@@ -160,8 +182,10 @@ def test_neuralcb_width_shrinks_near_data_and_grows_away(neuralcb_fit) -> None:
     # More data near the same contexts shrinks the width there (same network).
     phi_s = sel.standardizer.features(phi)
     _, _, k, _ = _linear_rewards(4, N=300)
-    more = design_matrices(sel.net, np.concatenate([phi_s] * 4), np.concatenate([k] * 4), 3, 0.5)
-    denser = NeuraLCB(sel.net, sel.standardizer, more, sel.beta)
+    more = design_matrices(
+        sel.net, np.concatenate([phi_s] * 4), np.concatenate([k] * 4), 3, 0.5, sel.gradient
+    )
+    denser = NeuraLCB(sel.net, sel.standardizer, more, sel.beta, sel.gradient)
     assert (denser.scores(phi[:100])[1] < sel.scores(phi[:100])[1]).all()
 
 
@@ -169,6 +193,26 @@ def test_neuralcb_lcb_subtracts_the_width(neuralcb_fit) -> None:
     phi, _, _, sel = neuralcb_fit
     mean, width = sel.scores(phi[:20])
     np.testing.assert_array_equal(choose_expert(sel, "lcb", 1.0, phi[:20]), np.argmax(mean - width, 1))
+
+
+def test_neuralcb_network_width_is_the_wider_one() -> None:
+    """On one network, the hidden layers' gradients (most of the NTK) make the 'network' width several times
+    the 'last_layer' one (the finding of the module docstring); the predicted mean is the same."""
+    phi, r, k, _ = _linear_rewards(4, N=300)
+    p = MLPSelectorParams(hidden=8, epochs=40, batch_size=64, lr=3e-3, neuralcb_gradient="last_layer")
+    last = fit_neuralcb(phi, r, k, p, seed=0, standardization=SHARED)
+    Lambda = design_matrices(last.net, last.standardizer.features(phi), k, 3, p.neuralcb_reg, "network")
+    network = NeuraLCB(last.net, last.standardizer, Lambda, last.beta, "network")
+    np.testing.assert_array_equal(network.scores(phi[:50])[0], last.scores(phi[:50])[0])
+    ratio = network.scores(phi[:50])[1] / last.scores(phi[:50])[1]
+    assert ratio.min() > 1.0 and ratio.mean() > 2.0
+
+
+def test_neuralcb_rejects_a_lambda_of_the_wrong_shape(neuralcb_fit) -> None:
+    _, _, _, sel = neuralcb_fit
+    other = "last_layer" if sel.gradient == "network" else "network"
+    with pytest.raises(ValueError, match="Lambda must be"):
+        NeuraLCB(sel.net, sel.standardizer, sel.Lambda, sel.beta, other)
 
 
 TINY = SelectorParams(

@@ -23,9 +23,12 @@ from components.selectors.vbll import (
     predict,
     vbll_loss,
 )
-from params.selectors import VBLLParams
+from params.selectors import StandardizationParams, VBLLParams
 
 GOLDEN_DIR = Path(__file__).resolve().parents[2] / "golden"
+SHARED = StandardizationParams()
+RAW = StandardizationParams(rewards="none", features=False)
+"""Raw nats and features: eq. (9) exactly as printed, for comparisons with closed forms."""
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -165,8 +168,6 @@ def _fixed_noise_params(**kw) -> VBLLParams:
         sigma_beta2=1.0,
         sigma_eta2_init=0.09,
         learn_noise=False,
-        reward_standardization="none",
-        feature_standardization=False,
         epochs=800,
         batch_size=500,
         lr=3e-2,
@@ -178,7 +179,7 @@ def _fixed_noise_params(**kw) -> VBLLParams:
 @pytest.fixture(scope="module")
 def fixed_noise_fit():
     phi, r, k, W = _linear_data(0)
-    return phi, r, k, fit_vbll_heads(phi, r, k, _fixed_noise_params(), seed=0)
+    return phi, r, k, fit_vbll_heads(phi, r, k, _fixed_noise_params(), seed=0, standardization=RAW)
 
 
 @pytest.mark.parametrize("head", [0, 1, 2])
@@ -195,18 +196,19 @@ def test_gradient_training_reaches_conjugate_posterior(fixed_noise_fit, head: in
 def test_learned_noise_recovers_noise_variance() -> None:
     phi, r, k, _ = _linear_data(3, N=1500, D=4, noise=0.5)
     p = _fixed_noise_params(learn_noise=True, sigma_eta2_init=1.0, epochs=600, batch_size=1500)
-    heads = fit_vbll_heads(phi, r, k, p, seed=0)
+    heads = fit_vbll_heads(phi, r, k, p, seed=0, standardization=RAW)
     np.testing.assert_allclose(heads.sigma_eta2, 0.25, rtol=0.15)
 
 
-@pytest.mark.parametrize("standardization", ["per_head", "none"])
-def test_each_head_sees_only_its_own_expert(standardization: str) -> None:
+@pytest.mark.parametrize("rewards", ["per_head", "none"])
+def test_each_head_sees_only_its_own_expert(rewards: str) -> None:
     phi, r, k, _ = _linear_data(4, N=300, D=4)
-    p = _fixed_noise_params(epochs=30, batch_size=64, reward_standardization=standardization)
+    p = _fixed_noise_params(epochs=30, batch_size=64)
+    standardization = StandardizationParams(rewards=rewards, features=False)
     r_other = r.copy()
     r_other[k == 2] = r_other[k == 2] * 3.0 - 7.0
-    a = fit_vbll_heads(phi, r, k, p, seed=5)
-    b = fit_vbll_heads(phi, r_other, k, p, seed=5)
+    a = fit_vbll_heads(phi, r, k, p, seed=5, standardization=standardization)
+    b = fit_vbll_heads(phi, r_other, k, p, seed=5, standardization=standardization)
     for head in (0, 1):
         np.testing.assert_array_equal(a.mu[head], b.mu[head])
         np.testing.assert_array_equal(a.Sigma[head], b.Sigma[head])
@@ -216,11 +218,27 @@ def test_each_head_sees_only_its_own_expert(standardization: str) -> None:
     assert np.abs(mean_a[:, 2] - mean_b[:, 2]).max() > 1.0
 
 
-@pytest.mark.parametrize("standardization", ["per_head", "global"])
-def test_predictions_are_in_original_reward_units(standardization: str) -> None:
+def test_shared_heads_see_other_experts_only_through_the_shared_mean_and_scale() -> None:
+    """Permuting expert 2's rewards among its own samples keeps the shared mean and std: heads 0 and 1
+    are unchanged (up to float summation order), head 2 is not."""
+    phi, r, k, _ = _linear_data(4, N=300, D=4)
+    p = _fixed_noise_params(epochs=30, batch_size=64)
+    r_other = r.copy()
+    r_other[k == 2] = np.random.default_rng(0).permutation(r[k == 2])
+    a = fit_vbll_heads(phi, r, k, p, seed=5, standardization=SHARED)
+    b = fit_vbll_heads(phi, r_other, k, p, seed=5, standardization=SHARED)
+    assert a.standardizer.shared and b.standardizer.shared
+    np.testing.assert_allclose(a.standardizer.r_mean, b.standardizer.r_mean, rtol=1e-12)
+    np.testing.assert_allclose(a.mu[:2], b.mu[:2], atol=1e-5)
+    np.testing.assert_allclose(a.Sigma[:2], b.Sigma[:2], atol=1e-6)
+    assert np.abs(a.mu[2] - b.mu[2]).max() > 0.1
+
+
+@pytest.mark.parametrize("rewards", ["per_head", "shared"])
+def test_predictions_are_in_original_reward_units(rewards: str) -> None:
     phi, r, k, W = _linear_data(5, N=900, D=4, noise=0.2, offset=-15.0)
-    p = VBLLParams(epochs=150, batch_size=128, lr=1e-2, reward_standardization=standardization)
-    heads = fit_vbll_heads(phi, r, k, p, seed=0)
+    p = VBLLParams(epochs=150, batch_size=128, lr=1e-2)
+    heads = fit_vbll_heads(phi, r, k, p, seed=0, standardization=StandardizationParams(rewards=rewards))
     probe = phi[:50]
     mean, std = predict(heads, probe)
     truth = -15.0 + probe @ W.T
@@ -239,7 +257,7 @@ def test_predictive_variance_grows_away_from_training_data() -> None:
     phi[:, 3:] = 0.05 * rng.normal(size=(N, 2))
     k = rng.integers(0, 3, N)
     r = -12.0 + phi[:, 0] - phi[:, 1] + 0.1 * rng.normal(size=N)
-    heads = fit_vbll_heads(phi, r, k, VBLLParams(epochs=100, batch_size=128), seed=0)
+    heads = fit_vbll_heads(phi, r, k, VBLLParams(epochs=100, batch_size=128), seed=0, standardization=SHARED)
     near = phi[:20]
     stds = []
     for dist in (0.0, 0.5, 2.0, 8.0):
@@ -344,7 +362,7 @@ def test_trained_heads_agree_with_trained_vbll_package_layer() -> None:
     schedule and start point of ``fit_vbll_heads`` on head 0's samples; compare predictives."""
     phi, r, k, _ = _linear_data(8, N=500, D=5)
     p = _fixed_noise_params(epochs=800)
-    heads = fit_vbll_heads(phi, r, k, p, seed=0)
+    heads = fit_vbll_heads(phi, r, k, p, seed=0, standardization=RAW)
     x, y = torch.as_tensor(phi[k == 0]), torch.as_tensor(r[k == 0], dtype=torch.float32)
     N_k, D = x.shape
     layer = vbll.Regression(
@@ -390,9 +408,9 @@ def test_fit_is_seed_deterministic_and_does_not_mutate_inputs() -> None:
     phi, r, k, _ = _linear_data(9, N=200, D=4)
     copies = (phi.copy(), r.copy(), k.copy())
     p = VBLLParams(epochs=5, batch_size=32)
-    a = fit_vbll_heads(phi, r, k, p, seed=11)
-    b = fit_vbll_heads(phi, r, k, p, seed=11)
-    c = fit_vbll_heads(phi, r, k, p, seed=12)
+    a = fit_vbll_heads(phi, r, k, p, seed=11, standardization=SHARED)
+    b = fit_vbll_heads(phi, r, k, p, seed=11, standardization=SHARED)
+    c = fit_vbll_heads(phi, r, k, p, seed=12, standardization=SHARED)
     np.testing.assert_array_equal(a.mu, b.mu)
     assert not np.array_equal(a.mu, c.mu)
     for original, copy in zip((phi, r, k), copies, strict=True):
@@ -413,7 +431,7 @@ def test_fit_is_seed_deterministic_and_does_not_mutate_inputs() -> None:
 def test_fit_rejects_bad_inputs(mutate, error) -> None:
     phi, r, k, _ = _linear_data(10, N=60, D=3)
     with pytest.raises(error):
-        fit_vbll_heads(*mutate(phi, r, k), VBLLParams(epochs=1), seed=0)
+        fit_vbll_heads(*mutate(phi, r, k), VBLLParams(epochs=1), seed=0, standardization=SHARED)
 
 
 def test_predict_rejects_wrong_feature_dimension(fixed_noise_fit) -> None:
