@@ -3,6 +3,7 @@
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.registry import MethodSpec, by_name, table_i
@@ -133,3 +134,56 @@ def test_progress_is_logged_once_per_episode_in_order(plan):
         "always-pi3", AlwaysExpert(2), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL, log=lines.append
     )
     assert [line.split(":")[1].strip().split(" ")[1] for line in lines] == ["1/2", "2/2"]
+
+
+class ConstantScores:
+    """A stand-in 'vbll' selector: expert 1 has the best mean, and the only nonzero width."""
+
+    name = "vbll"
+
+    def scores(self, phi):
+        B = phi.shape[0]
+        return np.tile([0.0, 0.5, 0.0], (B, 1)), np.tile([0.0, 1.0, 0.0], (B, 1))
+
+
+class ZeroFeatures:
+    """A stand-in for the conditioned checkpoint's encoder (rule-based execution reads only phi)."""
+
+    device = "cpu"
+
+    def features(self, batch):
+        return torch.zeros(1, 4)
+
+
+@pytest.mark.parametrize(
+    "rule, lam, share, chosen",
+    [("greedy", 0.0, 0.0, "selected_reacquire"), ("lcb", 1.0, 1.0, "selected_explore")],
+)
+def test_rule_changed_share_is_recorded_per_episode(plan, rule, lam, share, chosen):
+    """Greedy never changes its own choice; LCB (mean - width = [0, -0.5, 0]) moves every decision from
+    expert 1 to expert 0. Methods that score no experts record NaN."""
+    spec = MethodSpec("VBLL-rule", "vbll_rule", "rule", "vbll", rule=rule, lam=lam)
+    decider = make_decider(spec, Models(conditioned=ZeroFeatures(), selector=ConstantScores()), SAMPLING)
+    one = EvaluationParams(episodes=1, steps=40, seed=7)
+    ep = evaluate_method(spec.name, decider, "rule", (plan,), WORLD, HORIZONS, EXPERTS, one).episodes
+    assert ep["rule_changed_share"].tolist() == [share]
+    assert ep[chosen].tolist() == [1.0]
+    fixed = evaluate_method("always-pi1", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, one)
+    assert np.isnan(fixed.episodes["rule_changed_share"]).all()
+
+
+class Alternating:
+    """Every other decision changed by the rule; the share is the mean over decisions."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def decide(self, obs, rng):
+        self.n += 1
+        return Decision(0, None, self.n % 2 == 0)
+
+
+def test_rule_changed_share_is_the_mean_over_decisions(plan):
+    summary, _ = run_episode(plan, paired_seeds(EVAL)[0], Alternating(), "rule", WORLD, HORIZONS, EXPERTS, 40)
+    assert summary["decisions"] == 10
+    assert summary["rule_changed_share"] == 0.5

@@ -253,3 +253,16 @@ def test_inference_table(tmp_path):
 def test_inference_table_bad_input_raises(times, device):
     with pytest.raises(ValueError):
         tables.inference_table(times, device)
+
+
+def test_rule_changed_markdown_is_the_mean_share_in_percent(results):
+    results = dict(results)
+    results["A"] = results["A"].assign(rule_changed_share=[0.25, 0.5])
+    results["D"] = results["D"].assign(rule_changed_share=[0.0, 0.0])
+    md = tables.rule_changed_markdown(results, ["A", ("Dee", "D")])
+    assert md.splitlines()[2:] == ["| A | 37.5 |", "| Dee | 0.0 |"]
+    with pytest.raises(ValueError, match="lacks column 'rule_changed_share'"):
+        tables.rule_changed_markdown(results, ["B"])
+    results["C"] = results["C"].assign(rule_changed_share=[math.nan, math.nan])
+    with pytest.raises(ValueError, match="scores no experts"):
+        tables.rule_changed_markdown(results, ["C"])

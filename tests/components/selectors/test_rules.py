@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from components.selectors.rules import RULES, lcb_score, rule_scores, select
+from components.selectors.rules import RULES, greedy_changed, lcb_score, rule_changed, rule_scores, select
 
 # Three contexts, three experts. Row 0: expert 0 best on average but very uncertain. Row 1: a tie in
 # mean broken by the width. Row 2: expert 2 best on every score.
@@ -102,3 +102,40 @@ def test_bad_arguments_raise(args, error) -> None:
 
 def test_rule_names() -> None:
     assert RULES == ("greedy", "lcb", "ucb", "ts")
+
+
+@pytest.mark.parametrize(
+    "rule, lam, expected",
+    [
+        ("greedy", 1.0, [False, False, False]),  # Greedy never changes itself, ties included (row 1)
+        ("lcb", 0.0, [False, False, False]),  # lambda = 0 is Greedy
+        ("lcb", 1.0, [True, True, False]),  # the widths of rows 0 and 1 move the choice to expert 1
+        ("ucb", 1.0, [False, False, False]),  # optimism keeps the uncertain expert 0
+    ],
+)
+def test_rule_changed_marks_the_contexts_where_the_width_moved_the_choice(
+    rule: str, lam: float, expected: list[bool]
+) -> None:
+    changed = rule_changed(rule, MEAN, STD, lam)
+    assert changed.dtype == np.bool_
+    np.testing.assert_array_equal(changed, expected)
+    np.testing.assert_array_equal(changed, select(rule, MEAN, STD, lam) != select("greedy", MEAN, None, 0.0))
+
+
+def test_rule_changed_is_never_set_when_every_width_is_equal() -> None:
+    """Equal widths shift every score alike: LCB and UCB keep Greedy's order everywhere."""
+    rng = np.random.default_rng(0)
+    mean = rng.normal(size=(500, 3))
+    std = np.full_like(mean, 0.7)
+    for rule in ("lcb", "ucb"):
+        assert not rule_changed(rule, mean, std, 2.0).any()
+    assert rule_changed("lcb", mean, rng.uniform(0, 2, size=mean.shape), 1.0).mean() > 0.1
+
+
+def test_thompson_changes_some_choices_and_greedy_changed_checks_shapes() -> None:
+    changed = rule_changed("ts", MEAN, STD, 1.0, np.random.default_rng(0))
+    assert changed.shape == (3,)
+    draws = np.stack([rule_changed("ts", MEAN, STD, 1.0, np.random.default_rng(s)) for s in range(200)])
+    assert 0.0 < draws[:, 0].mean() < 1.0  # expert 0's width (3 nats) often reorders row 0
+    with pytest.raises(ValueError, match="need mean"):
+        greedy_changed(MEAN, np.zeros(2, dtype=np.int64))
