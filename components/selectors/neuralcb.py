@@ -13,6 +13,9 @@ theta are differentiated is ``MLPSelectorParams.neuralcb_gradient``:
   NTK-based width the paper credits for Neuralbandit's "conservative confidence widths". With P in the
   tens of thousands Lambda_k is kept diagonal, as in the authors' ``ApproxNeuraLCBV2``
   (https://github.com/thanhnguyentang/offline_neural_bandits, ``algorithms/neural_offline_bandit.py``).
+  Both the diagonal and g^T Lambda^-1 g are computed layer by layer from backpropagated signals (a
+  weight's gradient is ``delta a^T``, so its square is ``delta^2 (a^2)^T``): no per-sample P-vector is
+  formed.
 * 'last_layer': theta is the last layer's weights and biases. For output k the gradient is
   ``[h(phi), 1] / sqrt(m)`` in the block of row k and zero elsewhere, so Lambda is block diagonal and
   exact, ``Lambda_k = lambda_0 I + sum_{n in N_k} h~_n h~_n^T``. DEVIATION [R]: it drops the hidden layers'
@@ -34,7 +37,6 @@ from typing import Any, ClassVar, get_args
 
 import numpy as np
 import torch
-from torch.func import functional_call, grad, vmap
 
 from components.selectors.base import check_features, check_training_data
 from components.selectors.mlp import NetworkSelector, fit_reward_network, network_from_state
@@ -42,8 +44,6 @@ from components.selectors.network import MLPNet
 from params.selectors import MLPSelectorParams, NeuraLCBGradient, StandardizationParams
 
 GRADIENTS: tuple[str, ...] = get_args(NeuraLCBGradient)
-_CHUNK = 128
-"""Rows of per-sample network gradients held at once: 128 x P float64 (85 MB at the paper's P = 82 627)."""
 
 
 def last_layer_gradient(h: torch.Tensor) -> torch.Tensor:
@@ -52,30 +52,48 @@ def last_layer_gradient(h: torch.Tensor) -> torch.Tensor:
     return torch.cat([h, torch.ones_like(h[:, :1])], dim=1) / math.sqrt(m)
 
 
-def network_gradient(net: MLPNet, x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-    """``g_n = d f_{k_n}(x_n) / d theta / sqrt(m)`` over every parameter, ``(B, P)`` float64.
+def layer_signals(net: MLPNet, x: torch.Tensor, k: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Backpropagated signals of output ``f_{k_n}(x_n)``, one ``(delta (B, out), a (B, in))`` per layer.
+
+    For each Linear layer (fc1, fc2, out) the gradient of f_{k_n} is ``delta_n a_n^T`` for the weight and
+    ``delta_n`` for the bias, with ``a`` the layer's input: for ``out``, delta is the one-hot of k_n and a
+    the last hidden layer h2; then ``delta_2 = W_out[k_n] * 1[z_2 > 0]`` with a = h1, and
+    ``delta_1 = (W_2^T delta_2) * 1[z_1 > 0]`` with a = x (ReLU derivative, no dropout).
 
     Args:
-        net: the reward network (eval mode, no dropout).
+        net: the reward network.
         x: (B, D) standardized features.
         k: (B,) int64 output of each row.
-
-    Returns:
-        Per-row gradients, parameters flattened in ``net.named_parameters()`` order.
     """
-    params = {name: t.detach() for name, t in net.named_parameters()}
-    arms = torch.arange(net.out.out_features)
+    with torch.no_grad():
+        z1 = net.fc1(x)
+        h1 = torch.relu(z1)
+        z2 = net.fc2(h1)
+        h2 = torch.relu(z2)
+        d_out = torch.nn.functional.one_hot(k, net.out.out_features).to(x.dtype)
+        d2 = net.out.weight[k] * (z2 > 0)
+        d1 = (d2 @ net.fc2.weight) * (z1 > 0)
+    return [(d1.double(), x.double()), (d2.double(), h1.double()), (d_out.double(), h2.double())]
 
-    def output(theta: dict[str, torch.Tensor], x_n: torch.Tensor, k_n: torch.Tensor) -> torch.Tensor:
-        return (functional_call(net, theta, (x_n[None],))[0] * (arms == k_n)).sum()
 
-    g = vmap(grad(output), in_dims=(None, 0, 0))(params, x, k)
-    flat = torch.cat([g[name].reshape(x.shape[0], -1) for name in params], dim=1)
-    return flat.double() / math.sqrt(net.fc1.out_features)
+def _layers(net: MLPNet) -> list[tuple[int, int]]:
+    """(out, in) of fc1, fc2, out: the weight then bias blocks of a flat parameter vector, in
+    ``net.named_parameters()`` order."""
+    return [(layer.out_features, layer.in_features) for layer in (net.fc1, net.fc2, net.out)]
 
 
-def _chunks(n: int) -> list[slice]:
-    return [slice(start, min(start + _CHUNK, n)) for start in range(0, n, _CHUNK)]
+def _split(flat: torch.Tensor, net: MLPNet) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """``flat (K, P)`` -> per layer ``(weight (K, out, in), bias (K, out))`` views (writes reach ``flat``)."""
+    if flat.shape[1] != sum(o * i + o for o, i in _layers(net)):
+        raise ValueError(f"flat must be (K, P) with P the network's parameter count, got {tuple(flat.shape)}")
+    blocks, start = [], 0
+    for n_out, n_in in _layers(net):
+        W = flat[:, start : start + n_out * n_in].view(flat.shape[0], n_out, n_in)
+        start += n_out * n_in
+        b = flat[:, start : start + n_out]
+        start += n_out
+        blocks.append((W, b))
+    return blocks
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,19 +127,27 @@ class NeuraLCB(NetworkSelector):
         eye = np.broadcast_to(np.eye(chol.shape[-1]), chol.shape)
         return np.linalg.solve(chol, eye).transpose(0, 2, 1).copy()
 
+    @cached_property
+    def _Lambda_inverse_blocks(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """'network': ``1 / Lambda_k`` split per layer into weight ``(K, out, in)`` and bias ``(K, out)``."""
+        return _split(1.0 / self.Lambda, self.net)
+
     def _quadratic_form(self, x: torch.Tensor, h: torch.Tensor) -> np.ndarray:
         """``g_k^T Lambda_k^-1 g_k (B, K)`` for standardized ``x (B, D)``, hidden features ``h (B, m)``."""
         if self.gradient == "last_layer":
             g = last_layer_gradient(h).double().numpy()
             return ((g[None] @ self._Lambda_inv_factor) ** 2).sum(-1).T
+        # Diagonal Lambda: g^T Lambda^-1 g = sum over layers of (delta^2)^T (1 / Lambda_W) a^2
+        # + delta^2 . (1 / Lambda_b), over m for the 1 / sqrt(m) of g; no (B, P) gradient is formed.
         B, K = x.shape[0], self.net.out.out_features
-        rows = x.repeat_interleave(K, dim=0)
-        arms = torch.arange(K).repeat(B)
-        quad = torch.empty(B * K, dtype=torch.float64)
-        for part in _chunks(B * K):
-            g = network_gradient(self.net, rows[part], arms[part])
-            quad[part] = (g**2 / self.Lambda[arms[part]]).sum(1)
-        return quad.reshape(B, K).numpy()
+        inverse = self._Lambda_inverse_blocks
+        quad = torch.zeros(B, K, dtype=torch.float64)
+        for j in range(K):
+            signals = layer_signals(self.net, x, torch.full((B,), j, dtype=torch.int64))
+            for (delta, a), (W_inv, b_inv) in zip(signals, inverse, strict=True):
+                d2 = delta**2
+                quad[:, j] += ((d2 @ W_inv[j]) * a**2).sum(1) + d2 @ b_inv[j]
+        return (quad / self.net.fc1.out_features).numpy()
 
     def predict(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Reward ``f (B, K)`` nats and width ``beta sqrt(g^T Lambda^-1 g) (B, K)`` nats, ``phi (B, D)``."""
@@ -173,11 +199,18 @@ def design_matrices(
             g = last_layer_gradient(net.hidden_features(x)).double()
         eye = torch.eye(g.shape[1], dtype=torch.float64)
         return torch.stack([reg * eye + g[k_t == j].T @ g[k_t == j] for j in range(n_experts)])
-    P = sum(t.numel() for t in net.parameters())
-    Lambda = torch.full((n_experts, P), float(reg), dtype=torch.float64)
-    for part in _chunks(len(x)):
-        g = network_gradient(net, x[part], k_t[part])
-        Lambda.index_add_(0, k_t[part], g**2)
+    Lambda = torch.full(
+        (n_experts, sum(t.numel() for t in net.parameters())), float(reg), dtype=torch.float64
+    )
+    blocks = _split(Lambda, net)
+    m = net.fc1.out_features
+    for j in range(n_experts):
+        rows = k_t == j
+        signals = layer_signals(net, x[rows], k_t[rows])
+        for (delta, a), (W, b) in zip(signals, blocks, strict=True):
+            # sum_n (delta_n a_n^T)^2 elementwise = (delta^2)^T a^2, over m for g = gradient / sqrt(m).
+            W[j] += (delta**2).T @ a**2 / m
+            b[j] += (delta**2).sum(0) / m
     return Lambda
 
 
