@@ -7,8 +7,6 @@ every 4 steps works from any state and keeps moving; the same seed gives the sam
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -20,14 +18,13 @@ from params.experts import ExpertParams
 from params.horizons import HorizonParams
 from params.world import WorldParams
 
-DATA = Path(__file__).resolve().parents[4] / "shared/data/houseexpo"
 WORLD = WorldParams()
 P = ExpertParams()
 
 
 @pytest.fixture(scope="module")
-def plan():
-    return load_houseexpo(DATA / "0aeb502469942cef9a7503c2c5fb4b0d.json", 100)
+def plan(shared_data):
+    return load_houseexpo(shared_data / "houseexpo" / "0aeb502469942cef9a7503c2c5fb4b0d.json", 100)
 
 
 def _env(plan, seed: int) -> TrackingEnv:

@@ -8,7 +8,6 @@ inside an inflated obstacle is snapped; a goal deep in a wall is refused; the sa
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,12 +24,10 @@ from components.experts.planner import (
 from components.world.floorplan import load_houseexpo
 from params.experts import PlannerParams
 
-PLAN = Path(__file__).resolve().parents[4] / "shared/data/houseexpo/0b9a23c76b61b23527e41156b65a9db1.json"
-
 
 @pytest.fixture(scope="module")
-def real_map():
-    plan = load_houseexpo(PLAN, 100)
+def real_map(shared_data):
+    plan = load_houseexpo(shared_data / "houseexpo" / "0b9a23c76b61b23527e41156b65a9db1.json", 100)
     p = PlannerParams()
     return plan, build_planning_map(plan.free, p.inflate_px, p.check_margin_px), p
 

@@ -161,8 +161,6 @@ def test_table_iii_and_paper_comparison(tmp_path):
 
 def test_paper_comparison_on_real_csv(results, shared_data):
     path = shared_data / "paper_tables.csv"
-    if not path.exists():
-        pytest.skip("shared paper_tables.csv not present")
     res = {name: results["A"] for _, rows in tables.TABLE_I_BLOCKS for name in rows}
     cmp = tables.paper_comparison(tables.table_i(res), path)
     assert len(cmp) == 15 and cmp["paper_rmse_mean"].notna().all()

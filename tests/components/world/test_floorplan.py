@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import time
 from pathlib import Path
 
@@ -33,8 +34,40 @@ from components.world.floorplan import (
 from components.world.grid import FloorPlan
 from params.world import FloorplanParams, ProceduralPlanParams
 
-SHARED_DATA = Path(__file__).resolve().parents[3].parent / "shared" / "data"
-HOUSEEXPO_FILES = sorted((SHARED_DATA / "houseexpo").glob("*.json"))
+HOUSEEXPO_IDS = (  # the 32 plans the shared houseexpo/ folder holds (its SOURCE.md lists them)
+    "0004d52d1aeeb8ae6de39d6bd993e992",
+    "0016652bf7b3ec278d54e0ef94476eb8",
+    "0099c392987b98355e984f7d06837dbc",
+    "01e53c5618fd8d4d78c916b9dcc4ff92",
+    "02cdcbf3e2ba2e5f39835b55c590178a",
+    "0a1b29dba355df2ab02630133187bfab",
+    "0aeb502469942cef9a7503c2c5fb4b0d",
+    "0b9a23c76b61b23527e41156b65a9db1",
+    "0d212af746a7d73618f50f9ad5aa9119",
+    "272ac1837764eed0f84711e047b909a2",
+    "2a34224a3673c72ce00e5bbeed8a9327",
+    "2deaa98e9acd1293d5224e25715c1393",
+    "2e1a445f5e198c218063546d96314305",
+    "2e33f6cbc0572efac33ff713a1eeebd4",
+    "324c6aa597fb749ce5a1cafc2ef1228d",
+    "524f0a38058d39c81d8c3a067cf43904",
+    "658e5214673c7a4e25b458e56bdb6144",
+    "65e9511caba9d45c807964ab8eef2f66",
+    "6749dcd581c3589b31e6441f67bf4f93",
+    "717c73fd00a2948be83ee7e054d2e7ba",
+    "7e80c5f4c9905bc273560854d8abe916",
+    "800f477a7740ecc6c3db20fab770b45a",
+    "817cbdd664db15dcb9bce712280f9c01",
+    "9d2c633e233dbbc6a039b35ce13cb752",
+    "9ef377280b2218712304611bba2d732e",
+    "ac5ac75376e2e43d9bb14460e41271d0",
+    "c6d16f35e1ba1a1086b45df0a94edbe4",
+    "c73a6772b4edd73b05462debd08e61fd",
+    "d0aeed69cef4bb46a2cdbf7a7e13d6cc",
+    "d686fe59991adf9cc096e72068c7fe45",
+    "eb8fa38ac9142311df7cdb84766bf930",
+    "f0e21f36ec5bda725e638e9c67f0d73e",
+)
 SELF_TOUCHING = ("324c6aa597fb749ce5a1cafc2ef1228d", "2e33f6cbc0572efac33ff713a1eeebd4")
 LARGEST = "d686fe59991adf9cc096e72068c7fe45"  # 30.45 x 19.58 m, about 6e6 cells at 100 px/m
 
@@ -67,12 +100,12 @@ def cell_centres_m(plan: FloorPlan, verts: np.ndarray, margin_px: int) -> np.nda
 
 
 def test_shared_houseexpo_folder_holds_the_32_plans(shared_data: Path) -> None:
-    assert shared_data == SHARED_DATA
-    assert len(HOUSEEXPO_FILES) == 32
+    assert sorted(f.stem for f in (shared_data / "houseexpo").glob("*.json")) == list(HOUSEEXPO_IDS)
 
 
-@pytest.mark.parametrize("path", HOUSEEXPO_FILES, ids=lambda p: p.stem[:8])
-def test_real_plan_is_one_region_with_thin_walls_and_its_area(path: Path) -> None:
+@pytest.mark.parametrize("plan_id", HOUSEEXPO_IDS, ids=lambda i: i[:8])
+def test_real_plan_is_one_region_with_thin_walls_and_its_area(shared_data: Path, plan_id: str) -> None:
+    path = shared_data / "houseexpo" / f"{plan_id}.json"
     plan_json = json.loads(path.read_text())
     plan = load_houseexpo(path, 100.0)
     assert plan.name == path.stem == plan_json["id"]
@@ -91,8 +124,9 @@ def test_real_plan_is_one_region_with_thin_walls_and_its_area(path: Path) -> Non
     assert not plan.free[[0, 1, -2, -1], :].any() and not plan.free[:, [0, 1, -2, -1]].any()
 
 
-@pytest.mark.parametrize("path", HOUSEEXPO_FILES, ids=lambda p: p.stem[:8])
-def test_real_plan_stays_connected_at_20_px_per_m(path: Path) -> None:
+@pytest.mark.parametrize("plan_id", HOUSEEXPO_IDS, ids=lambda i: i[:8])
+def test_real_plan_stays_connected_at_20_px_per_m(shared_data: Path, plan_id: str) -> None:
+    path = shared_data / "houseexpo" / f"{plan_id}.json"
     plan = load_houseexpo(path, 20.0)
     area = abs(shoelace_m2(json.loads(path.read_text())["verts"]))
     assert free_components(plan.free) == 1
@@ -348,27 +382,26 @@ def test_load_floorplans_houseexpo_ids(shared_data: Path, repo_root: Path, relat
     p = FloorplanParams(
         source="houseexpo",
         px_per_m=20.0,
-        houseexpo_dir=Path("../shared/data/houseexpo") if relative else folder,
+        houseexpo_dir=Path(os.path.relpath(folder, repo_root)) if relative else folder,
         houseexpo_ids=ids,
         heldout_ids=(ids[1],),
     )
     plans = load_floorplans(p)
     assert [fp.name for fp in plans] == list(ids)
     assert plans[1].shape == load_houseexpo(folder / f"{ids[1]}.json", 20.0).shape
-    assert (repo_root / "../shared/data/houseexpo").resolve() == folder.resolve()
 
 
 def test_load_floorplans_houseexpo_whole_folder(shared_data: Path) -> None:
     p = FloorplanParams(source="houseexpo", px_per_m=10.0, houseexpo_dir=shared_data / "houseexpo")
     names = [fp.name for fp in load_floorplans(p)]
-    assert names == [f.stem for f in HOUSEEXPO_FILES]
+    assert names == list(HOUSEEXPO_IDS)
 
 
-def test_load_floorplans_png(shared_data: Path) -> None:
+def test_load_floorplans_png(shared_data: Path, repo_root: Path) -> None:
     p = FloorplanParams(
         source="png",
         png_paths=(
-            Path("../shared/data/mattdiff_maps/evaluation_map.png"),
+            Path(os.path.relpath(shared_data / "mattdiff_maps/evaluation_map.png", repo_root)),
             shared_data / "mattdiff_maps/train_map_2.png",
         ),
     )
