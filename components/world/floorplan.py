@@ -227,7 +227,10 @@ def load_floorplans(p: FloorplanParams) -> list[FloorPlan]:
         assert p.houseexpo_dir is not None  # guaranteed by FloorplanParams validation
         folder = resolve_path(p.houseexpo_dir)
         if not folder.is_dir():
-            raise FloorPlanError(f"{folder}: HouseExpo directory not found")
+            raise FloorPlanError(
+                f"{folder}: HouseExpo directory not found (floorplans.houseexpo_dir = {p.houseexpo_dir}; "
+                f"the plans come from github.com/TeaganLi/HouseExpo)"
+            )
         if p.houseexpo_ids:
             files = [folder / f"{plan_id}.json" for plan_id in p.houseexpo_ids]
         else:
@@ -236,6 +239,12 @@ def load_floorplans(p: FloorplanParams) -> list[FloorPlan]:
                 raise FloorPlanError(f"{folder}: no HouseExpo *.json plan in this directory")
         plans = [load_houseexpo(f, p.px_per_m, margin_px=p.margin_px) for f in files]
     elif p.source == "png":
+        for f in p.png_paths:
+            if not resolve_path(f).is_file():
+                raise FloorPlanError(
+                    f"{resolve_path(f)}: PNG map not found (floorplans.png_paths names {f}; "
+                    f"MATT-Diff's maps are in the map/ folder of github.com/CINAPSLab/MATT-Diff)"
+                )
         plans = [load_png(resolve_path(f), p.png_px_per_m) for f in p.png_paths]
     else:
         raise ValueError(f"floorplans.source must be 'procedural', 'houseexpo' or 'png', got {p.source!r}")

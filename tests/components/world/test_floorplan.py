@@ -32,6 +32,7 @@ from components.world.floorplan import (
     rasterize_houseexpo,
 )
 from components.world.grid import FloorPlan
+from params import load_profile, profile_path
 from params.world import FloorplanParams, ProceduralPlanParams
 
 HOUSEEXPO_IDS = (  # the 32 plans the shared houseexpo/ folder holds (its SOURCE.md lists them)
@@ -434,3 +435,25 @@ def test_load_floorplans_missing_folder(tmp_path: Path) -> None:
     p = FloorplanParams(source="houseexpo", houseexpo_dir=tmp_path / "nowhere")
     with pytest.raises(FloorPlanError, match="nowhere.*not found"):
         load_floorplans(p)
+
+
+def test_paper_profile_without_the_data_folder_names_the_map(tmp_path: Path) -> None:
+    """A fresh clone has no shared data: the paper profile loads, and its floorplans fail naming the file."""
+    text = profile_path("paper").read_text()
+    assert "../shared/data/mattdiff_maps/" in text
+    copy = tmp_path / "paper.yaml"
+    copy.write_text(text.replace("../shared/data", str(tmp_path / "absent")))
+    profile = load_profile(copy)
+    with pytest.raises(FloorPlanError) as err:
+        load_floorplans(profile.floorplans)
+    message = str(err.value)
+    assert str(tmp_path / "absent" / "mattdiff_maps" / "0a1a5807d65749c1194ce1840354be39.png") in message
+    assert "floorplans.png_paths" in message and "github.com/CINAPSLab/MATT-Diff" in message
+
+
+def test_missing_houseexpo_folder_names_the_param_and_the_source(tmp_path: Path) -> None:
+    p = FloorplanParams(source="houseexpo", houseexpo_dir=tmp_path / "absent" / "houseexpo")
+    with pytest.raises(FloorPlanError) as err:
+        load_floorplans(p)
+    assert f"{tmp_path / 'absent' / 'houseexpo'}: HouseExpo directory not found" in str(err.value)
+    assert "floorplans.houseexpo_dir" in str(err.value) and "github.com/TeaganLi/HouseExpo" in str(err.value)
