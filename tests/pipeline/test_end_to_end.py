@@ -38,7 +38,9 @@ def _stale(env: dict[str, str]) -> set[str]:
 
 
 @pytest.fixture(scope="module")
-def workspace(tmp_path_factory):
+def workspace(tmp_path_factory, shared_data):
+    # `shared_data`: the smoke profile's tables put the paper's numbers (evaluation.paper_tables_csv,
+    # paper_times_csv in ../shared/data) beside ours, so without that folder this test skips (CI: fails).
     root = tmp_path_factory.mktemp("e2e")
     (root / "home").mkdir()
     (root / "home" / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
