@@ -10,8 +10,8 @@ Each metric is the episode value of components/tracking/metrics.py (RMSE px, NLL
 * entropy: the mean only, as in the paper.
 
 Highlighting follows the paper: within each block and for each column separately, the lowest mean is bold
-and the second lowest is underlined (lower is better). Equal means share a mark; the second mark goes to the
-next distinct value. A block of one row gets only the bold mark.
+and the second lowest is underlined in LaTeX, italic in Markdown (lower is better). Equal means share a
+mark; the second mark goes to the next distinct value. A block of one row gets only the bold mark.
 
 A layout is a list of blocks ``(title, rows)``; a row is a results key (which is also its label) or a pair
 ``(label, results key)``, so that e.g. Table II's "VBLL-LCB" row can show the "VBLL" evaluation. A block
@@ -51,6 +51,8 @@ Blocks = Sequence[tuple[str | None, Sequence[Row]]]
 METRICS = ("rmse", "nll", "entropy")
 COLUMNS = ("method", "block", "rmse_mean", "rmse_std", "nll_mean", "nll_std", "entropy_mean", "n_episodes")
 _HEAD = {"rmse": "RMSE", "nll": "NLL", "entropy": "Entropy"}
+MARKDOWN_LEGEND = "Best **bold**, second best *italic*, within each block and column; lower is better."
+"""The line under every Markdown Table I-III (the paper's caption says bold and underlined)."""
 
 TABLE_I_BLOCKS: Blocks = (
     ("Rule-based execution", ("Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule")),
@@ -173,14 +175,19 @@ class Table:
         return rows
 
     def to_markdown(self) -> str:
-        """Markdown table: '**best**', '<u>second</u>', block titles as italic rows."""
-        style = {"pm": (" ± ", ""), "plain": ("", ""), "best": ("**", "**"), "second": ("<u>", "</u>")}
+        """Markdown table: '**best**', '*second*', block titles as italic rows, and a legend line.
+
+        The paper underlines the second best (as `to_latex` does), but Dagster's Markdown renderer strips
+        `<u>` tags, so the second best is italic here.
+        """
+        style = {"pm": (" ± ", ""), "plain": ("", ""), "best": ("**", "**"), "second": ("*", "*")}
         head = [self.row_header] + [f"{_HEAD[m]} ↓" for m in METRICS]
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" + ":---:|" * len(METRICS)]
         for title, block in self._blocks():
             if self.show_blocks:
                 lines.append(f"| *{title}* |" + " |" * len(METRICS))
             lines += ["| " + " | ".join(c) + " |" for c in self._cells(block, style)]
+        lines += ["", MARKDOWN_LEGEND]
         return "\n".join(lines) + "\n"
 
     def to_csv(self) -> str:

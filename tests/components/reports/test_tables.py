@@ -65,18 +65,22 @@ def test_single_episode_std_is_zero():
 
 def test_markdown_marks_best_and_second(results):
     md = tables.build_table(results, BLOCKS, "I").to_markdown()
-    lines = {line.split(" | ")[0].strip("| "): line for line in md.splitlines()}
-    assert "**2.00 ± 1.41**" in lines["A"]  # best RMSE
-    assert "<u>3.00 ± 1.41</u>" in lines["B"]  # second RMSE
-    assert "**" not in lines["C"].split(" | ")[1] and "<u>" not in lines["C"].split(" | ")[1]
-    assert "**4.00 ± 0.00**" in lines["C"]  # best NLL
-    assert "<u>5.00 ± 0.00</u>" in lines["A"]  # second NLL
-    # entropy tie: A and B both bold, C (next distinct value) underlined
-    assert lines["A"].rstrip(" |").endswith("**1.00**")
-    assert lines["B"].rstrip(" |").endswith("**1.00**")
-    assert lines["C"].rstrip(" |").endswith("<u>2.00</u>")
-    # single-row block: bold, never underlined
-    assert "**9.00 ± 0.00**" in lines["Dee"] and "<u>" not in lines["Dee"]
+    cells = {
+        row[0]: row[1:]
+        for row in (line.strip("|").split(" | ") for line in md.splitlines() if line.startswith("| "))
+    }
+    cells = {k.strip(): [c.strip() for c in v] for k, v in cells.items()}
+    assert cells["A"][0] == "**2.00 ± 1.41**"  # best RMSE
+    assert cells["B"][0] == "*3.00 ± 1.41*"  # second RMSE, italic (Dagster's Markdown strips <u>)
+    assert cells["C"][0] == "4.00 ± 1.41"  # third: no mark
+    assert cells["C"][1] == "**4.00 ± 0.00**"  # best NLL
+    assert cells["A"][1] == "*5.00 ± 0.00*"  # second NLL
+    # entropy tie: A and B both bold, C (next distinct value) italic
+    assert cells["A"][2] == cells["B"][2] == "**1.00**"
+    assert cells["C"][2] == "*2.00*"
+    # single-row block: bold, never second
+    assert cells["Dee"] == ["**9.00 ± 0.00**", "**9.00 ± 0.00**", "**9.00**"]
+    assert "<u>" not in md and md.rstrip().endswith(tables.MARKDOWN_LEGEND)
     assert "| *First & one* |" in md
 
 
@@ -101,7 +105,8 @@ def test_blocks_hidden_for_tables_ii_and_iii(results):
     )
     assert "multicolumn" not in t.to_latex()
     assert t.to_markdown().splitlines()[0].startswith("| Selection Strategy |")
-    assert len(t.to_markdown().strip().splitlines()) == 4
+    table_lines = [line for line in t.to_markdown().splitlines() if line.startswith("|")]
+    assert len(table_lines) == 4  # header, rule, A, B: no block row
 
 
 def test_csv_round_trips(results):
