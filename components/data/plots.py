@@ -17,8 +17,14 @@ from components.world.plan_set import FloorPlanSet  # noqa: E402
 EXPERT_COLOURS = ("tab:blue", "tab:orange", "tab:green")
 
 
+def _colour_names() -> str:
+    return ", ".join(
+        f"{name} (pi{k + 1}) {EXPERT_COLOURS[k].removeprefix('tab:')}" for k, name in enumerate(EXPERT_NAMES)
+    )
+
+
 def demonstrations_png(demos: Demonstrations, plans: FloorPlanSet, per_expert: int = 1) -> bytes:
-    """PNG: the first `per_expert` episodes of each expert drawn over their plan."""
+    """PNG: the first `per_expert` episodes of each expert drawn over their plan (see the caption below)."""
     steps = demos.steps
     first_plan = steps["plan"].iloc[0]
     plan = plans.by_name(first_plan)
@@ -42,6 +48,23 @@ def demonstrations_png(demos: Demonstrations, plans: FloorPlanSet, per_expert: i
     fig.savefig(buf, format="png", bbox_inches="tight")
     plt.close(fig)
     return buf.getvalue()
+
+
+def demonstrations_caption(demos: Demonstrations, per_expert: int = 1) -> str:
+    """What `demonstrations_png` draws, in words."""
+    episodes = "episode" if per_expert == 1 else f"{per_expert} episodes"
+    return (
+        f"Robot paths of the first {episodes} of each expert on plan {demos.steps['plan'].iloc[0]}: "
+        f"{_colour_names()}; a dot marks each start. Free space is light, walls dark."
+    )
+
+
+def reward_histogram_caption() -> str:
+    """What `reward_histogram_png` draws, in words."""
+    return (
+        "Histogram of the eq. (8) reward labels r (minus the mean NLL of the next T_act steps, nats) of "
+        f"every training sample, one colour per generating expert: {_colour_names()}."
+    )
 
 
 def reward_histogram_png(demos: Demonstrations) -> bytes:

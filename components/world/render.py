@@ -1,8 +1,7 @@
-"""Pictures of floor plans for Dagster metadata: a PNG of the grid and a Markdown image that embeds it."""
+"""Pictures of floor plans for asset metadata: a PNG of the grid (embedded by components/reports/markdown)."""
 
 from __future__ import annotations
 
-import base64
 import io
 import math
 
@@ -11,8 +10,6 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from components.world.grid import FloorPlan
-
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def plan_png(plan: FloorPlan, max_px: int = 800) -> bytes:
@@ -53,24 +50,6 @@ def plan_png(plan: FloorPlan, max_px: int = 800) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     return buf.getvalue()
-
-
-def plan_markdown_image(png: bytes, alt: str = "floor plan") -> str:
-    """A Markdown image whose source is a base64 data URI of the PNG.
-
-    Args:
-        png: PNG bytes, e.g. from `plan_png`.
-        alt: alternative text of the image.
-
-    Returns:
-        `![alt](data:image/png;base64,...)`.
-
-    Raises:
-        ValueError: if `png` does not start with the PNG signature.
-    """
-    if not isinstance(png, bytes | bytearray) or not png.startswith(_PNG_SIGNATURE):
-        raise ValueError("png must be PNG bytes (starting with the PNG signature)")
-    return f"![{alt}](data:image/png;base64,{base64.b64encode(png).decode('ascii')})"
 
 
 def _block_all(free: np.ndarray, s: int) -> np.ndarray:

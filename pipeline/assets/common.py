@@ -7,6 +7,7 @@ from typing import Any
 
 import dagster as dg
 
+from components.reports.markdown import round_floats
 from params import Profile
 from pipeline.versioning import code_version, slice_values
 
@@ -22,6 +23,11 @@ REMATERIALIZE_WHEN_STALE = (
     & ~dg.AutomationCondition.any_deps_in_progress()
     & ~dg.AutomationCondition.in_progress()
 ).with_label("rematerialize_when_stale")
+
+
+def output(value: Any, metadata: Mapping[str, Any]) -> dg.Output:
+    """An asset's value with its metadata, floats rounded to 4 significant digits for the UI."""
+    return dg.Output(value, metadata=round_floats(dict(metadata)))
 
 
 def versioned_asset(

@@ -6,11 +6,16 @@ import dagster as dg
 
 from components.data.collect import collect_demonstrations, summarize
 from components.data.dataset import Demonstrations
-from components.data.plots import demonstrations_png, reward_histogram_png
+from components.data.plots import (
+    demonstrations_caption,
+    demonstrations_png,
+    reward_histogram_caption,
+    reward_histogram_png,
+)
+from components.reports.markdown import markdown_image
 from components.world.plan_set import FloorPlanSet
-from components.world.render import plan_markdown_image
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
 
 PARAMS = ("world", "horizons", "experts", "data")
 
@@ -42,16 +47,26 @@ def build(profile: Profile, workers: int = 1) -> list[dg.AssetsDefinition]:
             log=context.log.info,
         )
         summary = summarize(demos)
-        return dg.Output(
+        return output(
             demos,
-            metadata={
+            {
                 "steps": len(demos),
                 "samples": int(summary["samples"].sum()),
                 "samples_per_expert": dg.MetadataValue.md(summary.to_markdown(index=False, floatfmt=".3f")),
                 "trajectories": dg.MetadataValue.md(
-                    plan_markdown_image(demonstrations_png(demos, floorplans))
+                    markdown_image(
+                        demonstrations_png(demos, floorplans),
+                        "Demonstration trajectories of the three experts",
+                        demonstrations_caption(demos),
+                    )
                 ),
-                "reward_distribution": dg.MetadataValue.md(plan_markdown_image(reward_histogram_png(demos))),
+                "reward_distribution": dg.MetadataValue.md(
+                    markdown_image(
+                        reward_histogram_png(demos),
+                        "Reward labels per expert (eq. 8)",
+                        reward_histogram_caption(),
+                    )
+                ),
                 "wall_s": round(time.perf_counter() - start, 1),
             },
         )

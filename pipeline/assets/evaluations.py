@@ -7,7 +7,7 @@ from components.evaluation.registry import MethodSpec, all_methods
 from components.evaluation.rollout import MethodEvaluation, evaluate_method
 from components.world.plan_set import FloorPlanSet
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
 from pipeline.resources import EpisodeEngine
 
 ROLLOUT_PARAMS = ("world", "horizons", "evaluation.episodes", "evaluation.steps", "evaluation.seed")
@@ -80,9 +80,9 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
                 executor=executor,
             )
         ep = result.episodes
-        return dg.Output(
+        return output(
             result,
-            metadata={
+            {
                 "episodes": len(ep),
                 "rmse_mean": float(ep["rmse"].mean()),
                 "nll_mean": float(ep["nll"].mean()),

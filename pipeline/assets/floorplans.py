@@ -2,11 +2,12 @@
 
 import dagster as dg
 
+from components.reports.markdown import markdown_image
 from components.world.floorplan import load_floorplans
 from components.world.plan_set import FloorPlanSet
-from components.world.render import plan_markdown_image, plan_png
+from components.world.render import plan_png
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
 
 PARAMS = ("floorplans",)
 
@@ -27,14 +28,18 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
             tuple(pl for pl in plans if pl.name not in held), tuple(pl for pl in plans if pl.name in held)
         )
         pictures = "\n\n".join(
-            f"**{pl.name}** ({pl.shape[1]} x {pl.shape[0]} px)\n\n"
-            + plan_markdown_image(plan_png(pl, max_px=480))
+            markdown_image(
+                plan_png(pl, max_px=480),
+                f"Floor plan {pl.name}",
+                f"Floor plan {pl.name} ({pl.source}{', held out' if pl.name in held else ''}): "
+                f"{pl.shape[1]} x {pl.shape[0]} px at {pl.px_per_m:g} px/m; free space white, walls black.",
+            )
             for pl in plans
         )
         context.log.info(f"loaded {len(plans)} plan(s) from source {p.source!r}")
-        return dg.Output(
+        return output(
             plan_set,
-            metadata={
+            {
                 "n_train_plans": len(plan_set.plans),
                 "n_heldout_plans": len(plan_set.heldout),
                 "free_cells": {pl.name: int(pl.free.sum()) for pl in plans},

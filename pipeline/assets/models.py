@@ -8,10 +8,10 @@ import torch
 from components.data.dataset import Demonstrations, PolicySamples
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
 from components.models.train import extract_features, train_policy
-from components.reports.curves import curve_png
-from components.world.render import plan_markdown_image
+from components.reports.curves import curve_png, loss_caption, loss_ends
+from components.reports.markdown import markdown_image
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
 
 # Sampler choice (sampler, ddim_steps) is read at evaluation time, so changing it never retrains.
 CHECKPOINT_PARAMS = (
@@ -64,18 +64,21 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool) -> dg.Asse
         )
         ckpt = PolicyCheckpoint.from_training(result)
         losses = result.losses
-        head = sum(losses[: max(1, len(losses) // 20)]) / max(1, len(losses) // 20)
-        tail = sum(losses[-max(1, len(losses) // 20) :]) / max(1, len(losses) // 20)
-        return dg.Output(
+        head, tail = loss_ends(losses)
+        return output(
             ckpt,
-            metadata={
+            {
                 "device": dev,
                 "parameters": sum(p.numel() for p in ckpt.policy.parameters()),
                 "steps": len(losses),
                 "loss_first_5pct": head,
                 "loss_last_5pct": tail,
                 "training_curve": dg.MetadataValue.md(
-                    plan_markdown_image(curve_png({name: losses}, "eq. (6) loss", f"{name} training"))
+                    markdown_image(
+                        curve_png({name: losses}, "eq. (6) loss", f"{name} training"),
+                        f"Training loss of {name}",
+                        loss_caption(losses, "Eq. (6) denoising loss"),
+                    )
                 ),
                 "wall_s": round(time.perf_counter() - start, 1),
             },
@@ -109,9 +112,9 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
             steps["expert"].to_numpy().astype("int64"),
             steps["episode"].to_numpy().astype("int64"),
         )
-        return dg.Output(
+        return output(
             feats,
-            metadata={
+            {
                 "samples": len(phi),
                 "d": int(phi.shape[1]),
                 "feature_std_mean": float(phi.std(axis=0).mean()),

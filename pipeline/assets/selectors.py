@@ -9,7 +9,7 @@ from components.models.checkpoint import FrozenFeatures
 from components.selectors.artifact import FittedSelector
 from components.selectors.registry import fit_selector
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
 
 SECTION = {
     "vbll": "selectors.vbll",
@@ -52,7 +52,7 @@ def _selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefinit
         if std is not None:
             meta["mean_predictive_std"] = float(std.mean())
         context.log.info(f"{asset}: {meta}")
-        return dg.Output(FittedSelector(selector), metadata=meta)
+        return output(FittedSelector(selector), meta)
 
     return fitted
 

@@ -11,6 +11,7 @@ from components.evaluation.registry import table_i as table_i_specs
 from components.evaluation.rollout import MethodEvaluation
 from components.reports.artifact import Figure, RenderedTable
 from components.reports.figures import trajectory_figure
+from components.reports.markdown import markdown_image
 from components.reports.tables import (
     Table,
     bootstrap_markdown,
@@ -22,7 +23,6 @@ from components.reports.tables import (
 )
 from components.reports.tables import table_iii as render_table_iii
 from components.world.plan_set import FloorPlanSet
-from components.world.render import plan_markdown_image
 from params import Profile, resolve_path
 from pipeline.assets.common import versioned_asset
 
@@ -206,8 +206,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
             f"Trajectories of {', '.join(trajectories)} on paired episode {e} ({plan_name}); "
             f"diamonds mark the targets' final positions."
         )
-        return dg.Output(
-            Figure(png, caption), metadata={"figure": dg.MetadataValue.md(plan_markdown_image(png))}
-        )
+        picture = markdown_image(png, f"Fig. 1: trajectories on paired episode {e}", caption)
+        return dg.Output(Figure(png, caption), metadata={"figure": dg.MetadataValue.md(picture)})
 
     return [table_i_asset, table_ii_asset, table_iii_asset, table_iv_asset, figure_1]

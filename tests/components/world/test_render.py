@@ -1,8 +1,7 @@
-"""Plan pictures: PNG size limits, colours, thin walls kept when shrinking, and the Markdown data URI."""
+"""Plan pictures: PNG size limits, colours, thin walls kept when shrinking, and the title strip."""
 
 from __future__ import annotations
 
-import base64
 import io
 
 import numpy as np
@@ -10,7 +9,7 @@ import pytest
 from PIL import Image
 
 from components.world.grid import FloorPlan
-from components.world.render import plan_markdown_image, plan_png
+from components.world.render import plan_png
 
 
 def make_plan(H: int, W: int, wall_col: int | None = None) -> FloorPlan:
@@ -58,20 +57,6 @@ def test_title_is_drawn() -> None:
     img = decode(plan_png(make_plan(200, 400)))
     strip = img[: img.shape[0] - 200]
     assert strip.shape[0] >= 20 and strip.min() < 128  # dark text on the white title strip
-
-
-def test_markdown_image_round_trips() -> None:
-    png = plan_png(make_plan(50, 80))
-    md = plan_markdown_image(png)
-    prefix = "![floor plan](data:image/png;base64,"
-    assert md.startswith(prefix) and md.endswith(")")
-    assert base64.b64decode(md[len(prefix) : -1]) == png
-
-
-@pytest.mark.parametrize("bad", [b"GIF89a....", b"", "not bytes"])
-def test_markdown_image_rejects_non_png(bad: object) -> None:
-    with pytest.raises(ValueError, match="PNG"):
-        plan_markdown_image(bad)  # type: ignore[arg-type]
 
 
 def test_max_px_too_small_raises() -> None:
