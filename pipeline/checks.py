@@ -1,13 +1,43 @@
-"""Blocking asset checks on the tables: every method present, episode counts as in params, no NaN."""
+"""Asset checks; each reports what it observed beside what it expected, as metadata.
+
+Blocking (a failure stops everything downstream in the run):
+- Tables I-III: every row, the params' episode count each, no NaN;
+- Table IV: the three methods, a finite positive time each, the device named;
+- Fig. 1: the PNG file exists, is non-empty and decodes;
+- each checkpoint: every training loss finite, and the last 5 % mean below the first 5 % mean;
+- each evaluation: the params' episode count, each of the params' step count, no NaN RMSE/NLL/entropy.
+
+Warning only: two methods of Table I with identical rows (the same numbers from different methods usually
+means one silently ran the other).
+
+The tests live in components/reports/checks.py; this module wraps them as Dagster checks.
+"""
 
 import io
+from typing import Any
 
 import dagster as dg
 import pandas as pd
 
-from components.evaluation.registry import table_i, table_iii
-from components.reports.artifact import RenderedTable
+from components.evaluation.registry import all_methods, table_i, table_iii
+from components.evaluation.rollout import MethodEvaluation
+from components.models.checkpoint import PolicyCheckpoint
+from components.reports.artifact import Figure, RenderedTable
+from components.reports.checks import (
+    Findings,
+    evaluation_findings,
+    identical_rows,
+    inference_table_findings,
+    loss_findings,
+    png_findings,
+)
+from components.reports.markdown import round_floats
+from components.reports.tables import COLUMNS, TABLE_IV_METHODS
 from params import Profile
+
+CHECKPOINTS = ("diffusion_checkpoint", "mattdiff_checkpoint")
+COMPARED = tuple(c for c in COLUMNS if c.endswith(("_mean", "_std")))
+"""Table I columns that make two rows identical."""
 
 
 def table_problems(table: RenderedTable, expected_rows: int, episodes: int) -> list[str]:
@@ -46,8 +76,101 @@ def _completeness_check(asset: str, rows: int, episodes: int) -> dg.AssetChecksD
     return check
 
 
+def _result(
+    findings: Findings,
+    expected: dict[str, Any],
+    severity: dg.AssetCheckSeverity = dg.AssetCheckSeverity.ERROR,
+) -> dg.AssetCheckResult:
+    problems, observed = findings
+    metadata = {
+        **{f"observed_{k}": v for k, v in observed.items()},
+        **{f"expected_{k}": v for k, v in expected.items()},
+        "problems": "; ".join(problems) or "none",
+    }
+    return dg.AssetCheckResult(passed=not problems, severity=severity, metadata=round_floats(metadata))
+
+
+def _table_iv_check() -> dg.AssetChecksDefinition:
+    @dg.asset_check(
+        asset="table_iv",
+        name="table_iv_complete",
+        blocking=True,
+        description=f"Table IV has rows {', '.join(TABLE_IV_METHODS)}, a positive time each, a named device",
+    )
+    def check(table_iv: RenderedTable) -> dg.AssetCheckResult:
+        findings = inference_table_findings(table_iv.csv, TABLE_IV_METHODS)
+        return _result(findings, {"rows": list(TABLE_IV_METHODS), "device": "one named device"})
+
+    return check
+
+
+def _figure_check() -> dg.AssetChecksDefinition:
+    @dg.asset_check(
+        asset="figure_1",
+        name="figure_1_png",
+        blocking=True,
+        description="Fig. 1's PNG file exists in the store, is non-empty and decodes",
+        required_resource_keys={"io_manager"},
+    )
+    def check(context: dg.AssetCheckExecutionContext) -> dg.AssetCheckResult:
+        path = context.resources.io_manager.current_path(dg.AssetKey("figure_1")) / Figure.PNG_FILE
+        return _result(png_findings(path), {"file": "a non-empty PNG, width and height > 0"})
+
+    return check
+
+
+def _loss_check(asset: str) -> dg.AssetChecksDefinition:
+    @dg.asset_check(
+        asset=asset,
+        name=f"{asset}_loss_fell",
+        blocking=True,
+        description=f"{asset}: every training loss finite, last 5 % mean below the first 5 % mean",
+    )
+    def check(checkpoint: PolicyCheckpoint) -> dg.AssetCheckResult:
+        return _result(loss_findings(checkpoint.losses), {"loss": "finite, last 5 % mean < first 5 % mean"})
+
+    return check
+
+
+def _evaluation_check(asset: str, episodes: int, steps: int) -> dg.AssetChecksDefinition:
+    @dg.asset_check(
+        asset=asset,
+        name=f"{asset}_complete",
+        blocking=True,
+        description=f"{asset}: {episodes} episodes of {steps} steps, no NaN RMSE, NLL or entropy",
+    )
+    def check(evaluation: MethodEvaluation) -> dg.AssetCheckResult:
+        findings = evaluation_findings(evaluation.episodes, episodes, steps)
+        return _result(findings, {"episodes": episodes, "steps": [steps], "metrics": "finite"})
+
+    return check
+
+
+def _distinct_rows_check() -> dg.AssetChecksDefinition:
+    @dg.asset_check(
+        asset="table_i",
+        name="table_i_distinct_rows",
+        blocking=False,
+        description="Warns when two methods of Table I give identical rows (every mean and std equal)",
+    )
+    def check(table_i: RenderedTable) -> dg.AssetCheckResult:
+        pairs = identical_rows(pd.read_csv(io.StringIO(table_i.csv)), COMPARED)
+        problems = [f"{a} and {b} have identical rows" for a, b in pairs]
+        findings = (problems, {"identical_pairs": [list(p) for p in pairs]})
+        return _result(findings, {"identical_pairs": []}, dg.AssetCheckSeverity.WARN)
+
+    return check
+
+
 def build(profile: Profile) -> list[dg.AssetChecksDefinition]:
-    """One blocking completeness check per table."""
+    """Every check of the graph for `profile` (module docstring)."""
     p = profile.evaluation
     expected = {"table_i": len(table_i(p.lam)), "table_ii": 4, "table_iii": len(table_iii(p.lambdas))}
-    return [_completeness_check(name, rows, p.episodes) for name, rows in expected.items()]
+    return [
+        *(_completeness_check(name, rows, p.episodes) for name, rows in expected.items()),
+        _table_iv_check(),
+        _figure_check(),
+        *(_loss_check(asset) for asset in CHECKPOINTS),
+        *(_evaluation_check(spec.asset_name, p.episodes, p.steps) for spec in all_methods(p)),
+        _distinct_rows_check(),
+    ]

@@ -7,7 +7,7 @@ from typing import Any
 
 import dagster as dg
 
-from components.artifacts import artifact_folder, load_artifact, save_artifact
+from components.artifacts import CURRENT, artifact_folder, load_artifact, save_artifact
 
 
 def _plain(value: Any) -> Any:
@@ -23,6 +23,10 @@ class ArtifactIOManager(dg.ConfigurableIOManager):
 
     def _root(self, key: dg.AssetKey) -> Path:
         return Path(self.base_dir).joinpath(*key.path)
+
+    def current_path(self, key: dg.AssetKey) -> Path:
+        """`<base_dir>/<asset key>/current`: where the current version of `key` lives (it may not exist)."""
+        return self._root(key) / CURRENT
 
     def handle_output(self, context: dg.OutputContext, obj: Any) -> None:
         key = context.asset_key

@@ -53,6 +53,7 @@ class Figure:
     """A PNG figure and its caption."""
 
     KIND = "figure"
+    PNG_FILE = "figure.png"
 
     png: bytes
     """The PNG file."""
@@ -61,10 +62,10 @@ class Figure:
 
     def save(self, folder: Path) -> None:
         """`figure.png` and `caption.txt`."""
-        (folder / "figure.png").write_bytes(self.png)
+        (folder / self.PNG_FILE).write_bytes(self.png)
         (folder / "caption.txt").write_text(self.caption)
 
     @classmethod
     def load(cls, folder: Path) -> Figure:
         """Read both back."""
-        return cls((folder / "figure.png").read_bytes(), (folder / "caption.txt").read_text())
+        return cls((folder / cls.PNG_FILE).read_bytes(), (folder / "caption.txt").read_text())

@@ -30,6 +30,7 @@ import pandas as pd
 
 __all__ = [
     "TABLE_II_BLOCKS",
+    "TABLE_IV_METHODS",
     "TABLE_I_BLOCKS",
     "InferenceTable",
     "Table",
@@ -84,6 +85,9 @@ TABLE_II_BLOCKS: Blocks = (
     ),
 )
 """Table II `tab:ablation_strategy`: Greedy is the lambda = 0 run and LCB is the Table I VBLL run."""
+
+TABLE_IV_METHODS = ("Explore-rule", "MATT-Diff", "VBLL")
+"""Table IV `tab:inference_time`: the methods timed, in the paper's order."""
 
 _CAPTIONS = {
     "I": "Tracking performance over {E} episodes. \\textbf{{Best}} and \\underline{{second-best}} results "

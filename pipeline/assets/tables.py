@@ -13,6 +13,7 @@ from components.reports.artifact import Figure, RenderedTable
 from components.reports.figures import trajectory_figure
 from components.reports.markdown import markdown_image
 from components.reports.tables import (
+    TABLE_IV_METHODS,
     Table,
     bootstrap_markdown,
     bootstrap_table,
@@ -163,7 +164,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     def table_iv_asset(**inputs) -> dg.Output[RenderedTable]:
         """Table IV `tab:inference_time`: median per-step decision time measured in the evaluations."""
         times = {ev.method: float(ev.episodes["step_ms_median"].median()) for ev in inputs.values()}
-        times = {name: times[name] for name in ("Explore-rule", "MATT-Diff", "VBLL")}
+        times = {name: times[name] for name in TABLE_IV_METHODS}
         table = inference_table(times, machine_name(), _paper_csv(profile, "paper_times_csv"))
         rendered = RenderedTable("IV", table.to_markdown(), table.to_csv(), table.to_latex(), {})
         return dg.Output(
