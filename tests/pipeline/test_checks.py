@@ -1,0 +1,168 @@
+"""The smoke graph's asset checks, each invoked directly on a good and on a broken value (no materialization).
+
+Every check must pass the good value, fail the broken one, and report observed and expected values as
+metadata; only the identical-rows check is a warning, and every other check is blocking.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+
+import dagster as dg
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+
+from components.artifacts import save_artifact
+from components.evaluation.registry import all_methods
+from components.evaluation.rollout import MethodEvaluation
+from components.models.checkpoint import PolicyCheckpoint
+from components.reports import tables
+from components.reports.artifact import Figure, RenderedTable
+from params import load_profile, profile_path
+from pipeline import checks
+from pipeline.io_manager import ArtifactIOManager
+
+SMOKE = load_profile(profile_path("smoke"))
+BY_NAME = {key.name: c for c in checks.build(SMOKE) for key in c.check_keys}
+
+
+def _meta(result: dg.AssetCheckResult) -> dict:
+    return {k: getattr(v, "value", v) for k, v in result.metadata.items()}
+
+
+def _assert_reports(result: dg.AssetCheckResult) -> None:
+    keys = set(result.metadata)
+    assert any(k.startswith("observed_") for k in keys) and any(k.startswith("expected_") for k in keys)
+    assert "problems" in keys
+
+
+def test_one_check_per_checkpoint_and_evaluation_and_only_the_rows_warning_is_not_blocking():
+    evals = {f"{s.asset_name}_complete" for s in all_methods(SMOKE.evaluation)}
+    assert len(evals) == 21 and evals <= set(BY_NAME)
+    assert {"diffusion_checkpoint_loss_fell", "mattdiff_checkpoint_loss_fell"} <= set(BY_NAME)
+    assert {"table_iv_complete", "figure_1_png", "table_i_distinct_rows"} <= set(BY_NAME)
+    blocking = {name for name, c in BY_NAME.items() if all(s.blocking for s in c.check_specs)}
+    assert set(BY_NAME) - blocking == {"table_i_distinct_rows"}
+
+
+def _table_iv(times: dict[str, float]) -> RenderedTable:
+    t = tables.inference_table(times, "Test CPU, 1 torch threads")
+    return RenderedTable("IV", t.to_markdown(), t.to_csv(), t.to_latex(), {})
+
+
+def test_table_iv_check():
+    check = BY_NAME["table_iv_complete"]
+    good = check(_table_iv({"Explore-rule": 3.0, "MATT-Diff": 11.0, "VBLL": 12.0}))
+    assert good.passed and _meta(good)["observed_device"] == "Test CPU, 1 torch threads"
+    bad = check(_table_iv({"Explore-rule": 3.0, "VBLL": 12.0}))
+    assert not bad.passed and "expected" in _meta(bad)["problems"]
+    assert _meta(bad)["expected_rows"] == list(tables.TABLE_IV_METHODS)
+    _assert_reports(bad)
+
+
+def _png() -> bytes:
+    buf = io.BytesIO()
+    Image.new("RGB", (30, 20), "white").save(buf, format="PNG")
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize(("png", "passed"), [(_png(), True), (b"", False), (None, False)])
+def test_figure_check_reads_the_stored_file(tmp_path, png, passed):
+    if png is not None:
+        save_artifact(Figure(png, "three trajectories"), tmp_path / "figure_1")
+    context = dg.build_asset_check_context(
+        resources={"io_manager": ArtifactIOManager(base_dir=str(tmp_path))}
+    )
+    result = BY_NAME["figure_1_png"](context)
+    assert result.passed is passed
+    meta = _meta(result)
+    assert meta["observed_bytes"] == (0 if png is None else len(png))
+    assert meta["observed_path"] == str(tmp_path / "figure_1" / "current" / "figure.png")
+    _assert_reports(result)
+
+
+@pytest.mark.parametrize(
+    ("losses", "passed"),
+    [
+        (tuple(np.linspace(1.0, 0.2, 200)), True),
+        (tuple(np.linspace(0.2, 1.0, 200)), False),
+        ((1.0, math.nan, 0.5, 0.1), False),
+    ],
+)
+def test_checkpoint_check(losses, passed):
+    # The check reads only the training curve; no network is needed for it.
+    result = BY_NAME["diffusion_checkpoint_loss_fell"](PolicyCheckpoint(None, losses))
+    assert result.passed is passed
+    assert _meta(result)["observed_steps"] == len(losses)
+    _assert_reports(result)
+
+
+def _evaluation(n: int, nll_nan: bool = False) -> MethodEvaluation:
+    p = SMOKE.evaluation
+    episodes = pd.DataFrame(
+        {
+            "episode": range(n),
+            "steps": p.steps,
+            "rmse": 400.0,
+            "nll": [math.nan if nll_nan and e == 0 else 14.0 for e in range(n)],
+            "entropy": 13.0,
+        }
+    )
+    return MethodEvaluation("VBLL", episodes, pd.DataFrame())
+
+
+def test_evaluation_check():
+    check = BY_NAME["eval_vbll_complete"]
+    p = SMOKE.evaluation
+    good = check(_evaluation(p.episodes))
+    assert good.passed and _meta(good)["expected_episodes"] == p.episodes == _meta(good)["observed_episodes"]
+    short = check(_evaluation(p.episodes - 1))
+    assert not short.passed and _meta(short)["observed_episodes"] == p.episodes - 1
+    nan = check(_evaluation(p.episodes, nll_nan=True))
+    assert not nan.passed and "['nll']" in _meta(nan)["problems"]
+    _assert_reports(nan)
+
+
+def _table_i(duplicate: bool) -> RenderedTable:
+    rng = np.random.default_rng(0)
+    results = {}
+    for _, rows in tables.TABLE_I_BLOCKS:
+        for name in rows:
+            results[name] = pd.DataFrame(
+                {
+                    "seed": [0, 1],
+                    "rmse": rng.uniform(400, 500, 2),
+                    "nll": rng.uniform(14, 15, 2),
+                    "entropy": 13.0,
+                }
+            )
+    if duplicate:
+        results["VBLL-rule"] = results["Explore-rule"]
+    t = tables.table_i(results)
+    return RenderedTable("I", t.to_markdown(), t.to_csv(), t.to_latex(), {})
+
+
+def test_identical_rows_check_warns():
+    check = BY_NAME["table_i_distinct_rows"]
+    good = check(_table_i(duplicate=False))
+    assert good.passed and _meta(good)["observed_identical_pairs"] == []
+    bad = check(_table_i(duplicate=True))
+    assert not bad.passed and bad.severity == dg.AssetCheckSeverity.WARN
+    assert _meta(bad)["observed_identical_pairs"] == [["Explore-rule", "VBLL-rule"]]
+    assert "Explore-rule and VBLL-rule have identical rows" in _meta(bad)["problems"]
+
+
+def test_figure_check_gets_the_store_from_the_io_manager_in_a_run(tmp_path):
+    @dg.asset(name="figure_1")
+    def figure_1() -> Figure:
+        return Figure(_png(), "three trajectories")
+
+    result = dg.materialize(
+        [figure_1, BY_NAME["figure_1_png"]],
+        resources={"io_manager": ArtifactIOManager(base_dir=str(tmp_path))},
+    )
+    (evaluation,) = result.get_asset_check_evaluations()
+    assert evaluation.passed and evaluation.metadata["observed_width"].value == 30
