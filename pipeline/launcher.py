@@ -1,0 +1,67 @@
+"""The run launcher `./dev` configures: Dagster's DefaultRunLauncher plus a run-worker health check.
+
+With run monitoring on, Dagster's daemon asks the run launcher whether the process of each started run is
+still alive, and marks the run failed when it is not. DefaultRunLauncher cannot answer (its
+`supports_check_run_worker_health` is False), so on `dagster dev` a run whose process was killed together
+with the server (`kill -9`, a reboot) stayed "Started" forever. This launcher answers from the process id
+the run recorded in its own event log: the first engine event with a `pid` ("Started process for run" of a
+run launched from the UI, or the executor's "parent process" of `dagster asset materialize`).
+
+Dagster APIs used beyond the top-level `dagster` package (checked by tests/pipeline/test_launcher.py):
+`dagster._core.launcher.{CheckRunHealthResult, WorkerStatus}` and `dagster._core.events.DagsterEventType`.
+"""
+
+from __future__ import annotations
+
+import psutil
+from dagster import DefaultRunLauncher
+from dagster._core.events import DagsterEventType
+from dagster._core.launcher import CheckRunHealthResult, WorkerStatus
+from dagster._core.storage.dagster_run import DagsterRun
+
+# A pid reused by a process started later than the run's event is not the run's worker; the second of
+# slack covers the event being stamped just before the process's own start time is rounded.
+_START_SLACK_S = 1.0
+
+
+def run_worker_pid(instance, run_id: str) -> tuple[int, float] | None:
+    """(pid, event timestamp, s since the epoch) of the run's worker process; None if not recorded yet."""
+    for entry in instance.all_logs(run_id, of_type=DagsterEventType.ENGINE_EVENT):
+        event = entry.dagster_event
+        data = event.engine_event_data if event is not None else None
+        pid = data.metadata.get("pid") if data is not None else None
+        if pid is not None:
+            return int(getattr(pid, "value", pid)), float(entry.timestamp)
+    return None
+
+
+def worker_health(pid: int, recorded_at: float) -> CheckRunHealthResult:
+    """RUNNING if process `pid` is alive and older than `recorded_at`; FAILED if it is gone or was reused."""
+    try:
+        process = psutil.Process(pid)
+        alive = process.status() != psutil.STATUS_ZOMBIE
+        started = process.create_time()
+    except psutil.NoSuchProcess:
+        return CheckRunHealthResult(WorkerStatus.FAILED, f"run worker process {pid} is gone")
+    if not alive:
+        return CheckRunHealthResult(WorkerStatus.FAILED, f"run worker process {pid} exited (zombie)")
+    if started > recorded_at + _START_SLACK_S:
+        return CheckRunHealthResult(
+            WorkerStatus.FAILED, f"run worker process {pid} is gone (the pid now belongs to a newer process)"
+        )
+    return CheckRunHealthResult(WorkerStatus.RUNNING, f"run worker process {pid} is alive")
+
+
+class MonitoredRunLauncher(DefaultRunLauncher):
+    """DefaultRunLauncher whose run workers the run-monitoring daemon can check (module docstring)."""
+
+    @property
+    def supports_check_run_worker_health(self) -> bool:
+        return True
+
+    def check_run_worker_health(self, run: DagsterRun) -> CheckRunHealthResult:
+        found = run_worker_pid(self._instance, run.run_id)
+        if found is None:
+            # The process has not written its pid yet (it does so before the run starts): nothing to judge.
+            return CheckRunHealthResult(WorkerStatus.RUNNING, "run worker pid not recorded yet")
+        return worker_health(*found)
