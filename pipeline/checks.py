@@ -154,10 +154,11 @@ def _distinct_rows_check() -> dg.AssetChecksDefinition:
         description="Warns when two methods of Table I give identical rows (every mean and std equal)",
     )
     def check(table_i: RenderedTable) -> dg.AssetCheckResult:
-        pairs = identical_rows(pd.read_csv(io.StringIO(table_i.csv)), COMPARED)
-        problems = [f"{a} and {b} have identical rows" for a, b in pairs]
-        findings = (problems, {"identical_pairs": [list(p) for p in pairs]})
-        return _result(findings, {"identical_pairs": []}, dg.AssetCheckSeverity.WARN)
+        groups = identical_rows(pd.read_csv(io.StringIO(table_i.csv)), COMPARED)
+        problems = [f"{' = '.join(g)}: identical rows" for g in groups]
+        return _result(
+            (problems, {"identical_rows": groups}), {"identical_rows": []}, dg.AssetCheckSeverity.WARN
+        )
 
     return check
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Sequence
-from itertools import combinations
 from pathlib import Path
 from typing import Any
 
@@ -124,20 +123,24 @@ def evaluation_findings(episodes: pd.DataFrame, n_episodes: int, steps: int) -> 
     return problems, observed
 
 
-def identical_rows(frame: pd.DataFrame, columns: Sequence[str]) -> list[tuple[str, str]]:
-    """Pairs of rows (by `method`) whose `columns` are all equal: two methods that gave the same numbers.
+def identical_rows(frame: pd.DataFrame, columns: Sequence[str]) -> list[list[str]]:
+    """Groups of rows (by `method`) whose `columns` are all equal: methods that gave the same numbers.
 
     Args:
         frame: one row per method, with a `method` column and the numeric `columns`.
         columns: the columns compared exactly, e.g. the Table I means and stds.
 
     Returns:
-        (method a, method b) pairs in table order.
+        Each group of two or more methods with identical rows, methods and groups in table order.
     """
     values = frame.loc[:, list(columns)].to_numpy(dtype=np.float64)
     names = frame["method"].astype(str).tolist()
-    return [
-        (names[i], names[j])
-        for i, j in combinations(range(len(names)), 2)
-        if np.array_equal(values[i], values[j], equal_nan=True)
-    ]
+    groups: list[list[int]] = []
+    for i in range(len(names)):
+        for group in groups:
+            if np.array_equal(values[group[0]], values[i], equal_nan=True):
+                group.append(i)
+                break
+        else:
+            groups.append([i])
+    return [[names[i] for i in g] for g in groups if len(g) > 1]

@@ -148,11 +148,11 @@ def _table_i(duplicate: bool) -> RenderedTable:
 def test_identical_rows_check_warns():
     check = BY_NAME["table_i_distinct_rows"]
     good = check(_table_i(duplicate=False))
-    assert good.passed and _meta(good)["observed_identical_pairs"] == []
+    assert good.passed and _meta(good)["observed_identical_rows"] == []
     bad = check(_table_i(duplicate=True))
     assert not bad.passed and bad.severity == dg.AssetCheckSeverity.WARN
-    assert _meta(bad)["observed_identical_pairs"] == [["Explore-rule", "VBLL-rule"]]
-    assert "Explore-rule and VBLL-rule have identical rows" in _meta(bad)["problems"]
+    assert _meta(bad)["observed_identical_rows"] == [["Explore-rule", "VBLL-rule"]]
+    assert _meta(bad)["problems"] == "Explore-rule = VBLL-rule: identical rows"
 
 
 def test_figure_check_gets_the_store_from_the_io_manager_in_a_run(tmp_path):

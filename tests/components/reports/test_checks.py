@@ -157,14 +157,14 @@ def test_short_episode_and_nan_metric_fail():
     assert evaluation_findings(ep.drop(columns="entropy"), 3, 120)[0] == ["episodes lack columns ['entropy']"]
 
 
-def test_identical_rows_are_found_in_table_order():
+def test_identical_rows_are_grouped_in_table_order():
     frame = pd.DataFrame(
         {
-            "method": ["A", "B", "C", "D"],
-            "rmse_mean": [1.0, 2.0, 1.0, 1.0],
-            "nll_mean": [3.0, 3.0, 3.0, 3.0 + 1e-12],
+            "method": ["A", "B", "C", "D", "E", "F"],
+            "rmse_mean": [1.0, 2.0, 1.0, 1.0, 2.0, 5.0],
+            "nll_mean": [3.0, 4.0, 3.0, 3.0 + 1e-12, 4.0, math.nan],
         }
     )
-    assert identical_rows(frame, ["rmse_mean", "nll_mean"]) == [("A", "C")]
-    assert identical_rows(frame, ["nll_mean"]) == [("A", "B"), ("A", "C"), ("B", "C")]
-    assert identical_rows(frame.iloc[[0, 1]], ["rmse_mean", "nll_mean"]) == []
+    assert identical_rows(frame, ["rmse_mean", "nll_mean"]) == [["A", "C"], ["B", "E"]]
+    assert identical_rows(frame, ["rmse_mean"]) == [["A", "C", "D"], ["B", "E"]]
+    assert identical_rows(frame.iloc[[0, 1, 5]], ["rmse_mean", "nll_mean"]) == []
