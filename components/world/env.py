@@ -23,8 +23,11 @@ the seed, never on the actions (the paired protocol of DESIGN.md section 7). `re
 episode; a new episode is a new environment with another seed.
 
 Lazy work [R] (so a step costs only what every controller needs):
-- `seen` is materialized on access: a step queues (pose, ray lengths), and reading `seen` marks the queued
-  views' cells. Reading it every step costs the same as marking eagerly.
+- `seen` is materialized on access: a step queues (t, pose, ray lengths), and reading `seen` (or calling
+  `observation()`) marks the queued views' cells, recording for each newly seen cell the step it was
+  first seen. Reading it every step costs the same as marking eagerly. The first-seen steps let a past
+  frame show the seen mask of its own step (seen at step s = first seen <= s), so the lazily rendered
+  history equals frames rendered at every step.
 - `fov` (the current view as an (H, W) mask) is built on access and cached until the next step.
 - Observation frames are rendered only in `observation()`. The history keeps, for the last T_obs steps,
   the pose, ray lengths, beliefs, the ever-detected flags and the footprint cells added to the visits, and
@@ -64,6 +67,9 @@ __all__ = ["EnvSnapshot", "EnvTrace", "TrackingEnv", "stack_snapshots"]
 
 _STREAMS = ("robot", "target_spawn", "target_motion", "sensor")
 """Children of the episode's SeedSequence, in spawn order."""
+
+_NEVER = np.iinfo(np.int32).max
+"""First-seen step of a cell never seen (int32: episodes are far shorter than 2^31 steps)."""
 
 
 @dataclass(frozen=True)
@@ -225,7 +231,8 @@ class TrackingEnv:
         self._visits_pad = np.zeros(self._free_pad.shape, dtype=np.float32)
         self._hist = np.zeros(64, dtype=np.int64)
         self._seen_pad = np.zeros(self._free_pad.shape, dtype=bool)
-        self._pending: list[tuple[np.ndarray, np.ndarray]] = []
+        self._seen_t_pad = np.full(self._free_pad.shape, _NEVER, dtype=np.int32)
+        self._pending: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._fov_cache: tuple[int, np.ndarray] | None = None
         self._history: deque[_Step] = deque(maxlen=self.horizons.T_obs)
         self._frames: dict[int, np.ndarray] = {}
@@ -258,7 +265,7 @@ class TrackingEnv:
     def _after_move(self) -> None:
         foot = sensor_mod.cell_base(self.pose, self._tables) + self._foot_offsets
         self._add_visits(foot, +1)
-        self._pending.append((self.pose, self.ray_lengths))
+        self._pending.append((self.t, self.pose, self.ray_lengths))
         self._history.append(
             _Step(self.t, self.pose, self.ray_lengths, self.mu, self.Sigma, self.last_detect_t >= 0, foot)
         )
@@ -278,12 +285,20 @@ class TrackingEnv:
     @property
     def seen(self) -> np.ndarray:
         """(H, W) bool, cells ever inside the field of view (read-only view, updated in place)."""
-        if self._pending:
-            flat = self._seen_pad.reshape(-1)
-            for pose, lengths in self._pending:
-                flat[sensor_mod.visible_cells(pose, lengths, self.world.sensor, self._tables)] = True
-            self._pending = []
+        self._mark_seen()
         return self._interior(self._seen_pad)
+
+    def _mark_seen(self) -> None:
+        """Mark the queued views' cells as seen, in time order, with the step each cell was first seen."""
+        if not self._pending:
+            return
+        seen, first = self._seen_pad.reshape(-1), self._seen_t_pad.reshape(-1)
+        for t, pose, lengths in self._pending:
+            cells = sensor_mod.visible_cells(pose, lengths, self.world.sensor, self._tables)
+            new = cells[~seen[cells]]
+            seen[new] = True
+            first[new] = t
+        self._pending = []
 
     @property
     def visits(self) -> np.ndarray:
@@ -333,6 +348,7 @@ class TrackingEnv:
         steps = list(self._history)
         missing = [k for k, st in enumerate(steps) if st.t not in self._frames]
         if missing:
+            self._mark_seen()
             oldest = missing[0]
             # Walk back from the newest step, rendering with the visit counts of each step and then removing
             # that step's footprint, down to the oldest uncached frame; then restore the counts.
@@ -342,6 +358,8 @@ class TrackingEnv:
                     scale = visit_scale(self._hist, w.observation.visit_percentile)
                     self._frames[st.t] = render_map(
                         self._free_pad,
+                        self._seen_t_pad,
+                        st.t,
                         self._visits_pad,
                         self._pad,
                         st.pose,

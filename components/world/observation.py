@@ -9,10 +9,14 @@ One frame at step t [MD] (DESIGN.md section 4):
       u = (j + 1/2) f - crop_px / 2   (forward, along the heading)
       v = (i + 1/2) f - crop_px / 2   (to the side theta + pi / 2, i.e. +y at theta = 0),  f = crop_px / S
 
-  so at theta = 0 the crop is an axis-aligned cut of the map (column = +x, row = +y). Channels:
-  0 known free (the plan, known to the robot [MD][R]), 1 obstacle (= 1 - free; off-map is obstacle),
+  so at theta = 0 the crop is an axis-aligned cut of the map (column = +x, row = +y). Channels [MD]:
+  0 seen free (free cells the sensor has seen up to this frame's step), 1 unseen free (free cells not
+  seen yet: the frontier side); obstacle and off-map cells are 0 in both, so channels 0 + 1 are the
+  plan's free space (the plan is known to the robot [MD][R], what is unknown is what it has seen),
   2 visit counts / their `visit_percentile` percentile over the nonzero counts, clipped to [0, 1],
   3 current field of view.
+  "Seen" is the sensor's cell mask (`sensor.visible_cells`, accumulated by the env with the step each
+  cell was first seen), so a past frame shows the seen mask of its own step.
   The FoV channel applies the sector rule of eq. (1) `eq:sensor_model` at each sample point itself:
   its bearing and distance from the robot are fixed in the egocentric frame, so the nearest ray and the
   distance are precomputed per pixel (`crop_geometry`) and a frame costs one comparison with the ray
@@ -53,7 +57,7 @@ class Observation:
     """The T_obs-frame history the encoder reads (oldest frame first)."""
 
     map: np.ndarray
-    """(T_obs, 4, S, S) float32 in [0, 1]: known free, obstacle, normalized visits, current FoV."""
+    """(T_obs, 4, S, S) float32 in [0, 1]: seen free, unseen free, normalized visits, current FoV."""
     targets: np.ndarray
     """(T_obs, J, F) float32 target-slot features, zero where masked."""
     target_mask: np.ndarray
@@ -155,6 +159,8 @@ def visit_scale(hist: np.ndarray, q: float) -> float:
 
 def render_map(
     free_pad: np.ndarray,
+    seen_t_pad: np.ndarray,
+    t: int,
     visits_pad: np.ndarray,
     pad: int,
     pose: np.ndarray,
@@ -166,6 +172,9 @@ def render_map(
 
     Args:
         free_pad: (Hp, Wp) bool, the free grid with an obstacle border of ``pad`` cells.
+        seen_t_pad: (Hp, Wp) int32 on the same padded grid, the step each cell was first seen (a value
+            above every step for cells never seen).
+        t: the frame's step; a cell counts as seen iff seen_t_pad <= t.
         visits_pad: (Hp, Wp) float32 visit counts on the same padded grid.
         pad: border width, cells, >= `crop_pad`.
         pose: (3,) (x px, y px, theta rad) in unpadded map coordinates.
@@ -184,8 +193,10 @@ def render_map(
     idx = row * free_pad.shape[1] + col
     S = geom.map_px
     out = np.empty((4, S * S), dtype=np.float32)
-    out[0] = free_pad.reshape(-1)[idx]
-    np.subtract(1.0, out[0], out=out[1])
+    free = free_pad.reshape(-1)[idx]
+    seen = seen_t_pad.reshape(-1)[idx] <= t
+    np.logical_and(free, seen, out=out[0], casting="unsafe")
+    np.greater(free, seen, out=out[1], casting="unsafe")  # free and not seen
     np.multiply(visits_pad.reshape(-1)[idx], np.float32(1.0 / scale), out=out[2])
     np.minimum(out[2], 1.0, out=out[2])
     out[3] = geom.fov_dist < ray_lengths[geom.fov_ray]

@@ -3,7 +3,10 @@
 Cases: the histogram percentile equals numpy's; rotation (an obstacle straight ahead appears along +u,
 for several headings, and the channels are right); target features of a known geometry; masks for never
 detected and lost beliefs; shapes and dtypes at map_px 64 and 128; the first frame repeats at episode
-start; lazily rendered history equals frames rendered at every step (the visit-count rewind is exact).
+start; lazily rendered history equals frames rendered at every step (the visit-count rewind and the
+first-seen steps are exact); the seen / unseen free channels equal a plain-loop sampling of the env's
+seen mask of each frame's step (at t = 0 only the first view is seen; later seen grows and unseen shrinks,
+their sum is the plan's free space in the crop, obstacles are 0 in both).
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from components.world.observation import (
     target_features,
     visit_scale,
 )
-from components.world.sensor import build_sensor_tables, cast_rays, pad_grid, sensor_pad
+from components.world.sensor import build_sensor_tables, cast_rays, pad_grid, sensor_pad, visible_cells
 from params.horizons import HorizonParams
 from params.world import BeliefParams, ObservationParams, SensorParams, WorldParams
 
@@ -46,7 +49,9 @@ def _render(free: np.ndarray, pose: np.ndarray, obs: ObservationParams, sensor: 
     tables = build_sensor_tables(sensor, free_pad.shape[1], pad)
     lengths = cast_rays(free_pad, pose, sensor, tables)
     visits = np.zeros(free_pad.shape, dtype=np.float32)
-    return render_map(free_pad, visits, pad, pose, lengths, 1.0, crop_geometry(obs, sensor))
+    seen_t = np.full(free_pad.shape, np.iinfo(np.int32).max, dtype=np.int32)
+    seen_t.reshape(-1)[visible_cells(pose, lengths, sensor, tables)] = 0  # the current view, at step 0
+    return render_map(free_pad, seen_t, 0, visits, pad, pose, lengths, 1.0, crop_geometry(obs, sensor))
 
 
 @pytest.mark.parametrize("theta", [0.0, math.pi / 2, math.pi, -math.pi / 2, 0.7, -2.3])
@@ -61,20 +66,30 @@ def test_obstacle_ahead_appears_along_plus_u(theta):
     mid = S // 2
     ahead = int((40 + obs.crop_px / 2) / f)  # column of u = 40 px
     behind = int((-40 + obs.crop_px / 2) / f)
-    assert frame[1, mid, ahead] == 1.0 and frame[0, mid, ahead] == 0.0
-    assert frame[1, mid, behind] == 0.0 and frame[1, mid - 10 : mid + 10, :].sum() == frame[1].sum()
+    # the block is in neither free channel; the open cells before it are seen, the ones behind are not
+    assert frame[0, mid, ahead] == 0.0 and frame[1, mid, ahead] == 0.0
+    assert frame[0, mid, mid + 5] == 1.0 and frame[1, mid, mid + 5] == 0.0
+    assert frame[0, mid, behind] == 0.0 and frame[1, mid, behind] == 1.0
+    # the only non-free pixels of the crop are the block's, all near the middle row
+    blocked = 1.0 - frame[0] - frame[1]
+    assert blocked.sum() > 0 and blocked[mid - 10 : mid + 10, :].sum() == blocked.sum()
     # the FoV channel: the open sector before the block is visible, the block's shadow and the back are not
     assert frame[3, mid, mid + 5] == 1.0
     assert frame[3, mid, ahead + 5] == 0.0 and frame[3, mid, behind] == 0.0
 
 
-def test_off_map_is_obstacle_and_channels_are_consistent():
+def test_off_map_is_zero_in_both_free_channels():
     obs, sensor = ObservationParams(crop_px=128, map_px=64), SensorParams()
     free = np.ones((100, 100), dtype=bool)
     frame = _render(free, np.array([5.5, 50.5, 0.0]), obs, sensor)
     assert frame.dtype == np.float32 and frame.shape == (4, 64, 64)
-    np.testing.assert_array_equal(frame[0] + frame[1], 1.0)
-    assert frame[1, :, :20].all() and not frame[1, 10:54, 40].any()
+    assert set(np.unique(frame[:2])) == {0.0, 1.0} and (frame[0] + frame[1] <= 1.0).all()
+    # columns 0..28 sample x < 0 (off the map): neither seen nor unseen free
+    assert not frame[:2, :, :29].any()
+    # rows 7..56 and columns 29.. sample the map, all free: exactly one free channel is set
+    np.testing.assert_array_equal(frame[0, 7:57, 29:] + frame[1, 7:57, 29:], 1.0)
+    assert not frame[:2, :7].any() and not frame[:2, 57:].any()
+    assert frame[0, 32, 40] == 1.0 and frame[1, 10, 40] == 1.0  # ahead in view; off to the side, unseen
 
 
 def test_target_features_known_geometry():
@@ -144,3 +159,68 @@ def test_lazy_history_equals_eager_rendering():
     # rendering left the visit counts untouched
     np.testing.assert_array_equal(lazy.visits, eager.visits)
     assert lazy.visits.sum() == 41 * 25
+
+
+def _sample_loop(grid: np.ndarray, pose: np.ndarray, obs: ObservationParams, pad: int) -> np.ndarray:
+    """Plain-loop oracle of the crop sampling: grid (H, W) bool at each output pixel, 0 off the map."""
+    H, W = grid.shape
+    S, f = obs.map_px, obs.crop_px / obs.map_px
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    out = np.zeros((S, S), dtype=np.float32)
+    for i in range(S):
+        for j in range(S):
+            u = (j + 0.5) * f - 0.5 * obs.crop_px
+            v = (i + 0.5) * f - 0.5 * obs.crop_px
+            col = math.floor(pose[0] + pad + c * u - s * v) - pad
+            row = math.floor(pose[1] + pad + s * u + c * v) - pad
+            if 0 <= row < H and 0 <= col < W:
+                out[i, j] = grid[row, col]
+    return out
+
+
+def test_seen_and_unseen_free_channels_follow_the_seen_mask():
+    plan = _plan()
+    world = WorldParams(observation=ObservationParams(crop_px=256, map_px=64))
+    pad = max(crop_pad(world.observation), sensor_pad(world.sensor))
+    env = TrackingEnv(plan, world, HorizonParams(), seed=4)
+    free = plan.free
+    # t = 0: only the first view is seen
+    np.testing.assert_array_equal(env.seen, env.fov)
+    frame = env.observation().map[-1]
+    free_crop = _sample_loop(free, env.pose, world.observation, pad)
+    np.testing.assert_array_equal(frame[0], _sample_loop(free & env.fov, env.pose, world.observation, pad))
+    np.testing.assert_array_equal(frame[1], _sample_loop(free & ~env.fov, env.pose, world.observation, pad))
+    np.testing.assert_array_equal(frame[0] + frame[1], free_crop)
+    assert frame[0].sum() > 0 and frame[1].sum() > frame[0].sum() and (free_crop == 0).any()
+    # turning and driving: seen grows, unseen free shrinks; each frame shows the seen mask of its own step.
+    # `eager` reads its seen mask every step; `env` marks it only when the observation is rendered.
+    eager = TrackingEnv(plan, world, HorizonParams(), seed=4)
+    rng = np.random.default_rng(2)
+    seen_at, poses = [eager.seen.copy()], [eager.pose.copy()]
+    for _ in range(12):
+        a = np.array([rng.uniform(0.0, 13.0), 1.2])
+        env.step(a)
+        eager.step(a)
+        seen_at.append(eager.seen.copy())
+        poses.append(eager.pose.copy())
+    o = env.observation()
+    np.testing.assert_array_equal(env.seen, seen_at[-1])
+    for a, b in zip(seen_at[:-1], seen_at[1:], strict=True):
+        assert (b >= a).all()  # seen only grows
+    assert (seen_at[-1] & free).sum() > (seen_at[0] & free).sum()
+    T_obs = HorizonParams().T_obs
+    for k in range(T_obs):
+        seen_k, pose_k = seen_at[k - T_obs], poses[k - T_obs]
+        unseen = _sample_loop(free & ~seen_k, pose_k, world.observation, pad)
+        np.testing.assert_array_equal(
+            o.map[k, 0], _sample_loop(free & seen_k, pose_k, world.observation, pad)
+        )
+        np.testing.assert_array_equal(o.map[k, 1], unseen)
+        np.testing.assert_array_equal(
+            o.map[k, 0] + o.map[k, 1], _sample_loop(free, pose_k, world.observation, pad)
+        )
+    # at the last frame's pose, more of the crop is seen than the first view showed there
+    last = poses[-1]
+    first_view = _sample_loop(free & seen_at[0], last, world.observation, pad)
+    assert o.map[-1, 0].sum() > first_view.sum()
+    assert o.map[-1, 1].sum() < _sample_loop(free & ~seen_at[0], last, world.observation, pad).sum()
