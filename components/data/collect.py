@@ -1,8 +1,13 @@
 """Demonstration collection: run each expert on each training plan and record every step (section IV-A).
 
-Seeds: the root `DataParams.seed` is split with `SeedSequence.spawn` into one stream per
-(plan, expert, episode); each stream is split again into the environment's and the expert's, so an
-episode is reproducible on its own and independent of how many workers collect.
+Paired worlds [R] (DESIGN.md section 7, as the evaluation's `rollout.paired_seeds`): the root
+`DataParams.seed` is split with `SeedSequence.spawn` into one stream per plan, and each plan's into one per
+world i < episodes_per_expert; world i is split into the environment's stream (robot start, targets,
+target motion and sensor noise: `env._STREAMS`) and one stream per expert (its planner seeds). The i-th
+episode of every expert on a plan runs in world i: it starts from the same state and sees the same
+target trajectories and measurement noise (the targets do not react to the robot), so the differences
+between the experts' labels are expert effects, not episode luck. Each episode is reproducible on its
+own and independent of how many workers collect.
 """
 
 from __future__ import annotations
@@ -37,23 +42,26 @@ class EpisodeSpec:
     """Where it runs."""
     expert: int
     """Expert k in {0, 1, 2} (pi_1..pi_3) that controls the robot for the whole episode."""
-    seed: np.random.SeedSequence
-    """The episode's own stream."""
+    world: int
+    """Paired world i on the plan: episodes with the same plan and world share env_seed."""
+    env_seed: np.random.SeedSequence
+    """The world's environment stream, the same for every expert."""
+    expert_seed: np.random.SeedSequence
+    """The expert's own stream in this world (planner seeds)."""
 
 
 def episode_specs(
     plans: tuple[FloorPlan, ...], p: DataParams, n_experts: int = len(EXPERT_NAMES)
 ) -> list[EpisodeSpec]:
-    """Every (plan, expert, episode) of a dataset, with its own seed stream, in a fixed order."""
-    n = len(plans) * n_experts * p.episodes_per_expert
-    seeds = np.random.SeedSequence(p.seed).spawn(n)
+    """Every (plan, expert, episode) of a dataset with its seed streams, in a fixed order (see the module)."""
+    worlds = []
+    for plan_seed in np.random.SeedSequence(p.seed).spawn(len(plans)):
+        worlds.append([w.spawn(1 + n_experts) for w in plan_seed.spawn(p.episodes_per_expert)])
     specs = []
-    i = 0
-    for plan in plans:
+    for plan, plan_worlds in zip(plans, worlds, strict=True):
         for k in range(n_experts):
-            for _ in range(p.episodes_per_expert):
-                specs.append(EpisodeSpec(i, plan, k, seeds[i]))
-                i += 1
+            for i, (env_seed, *expert_seeds) in enumerate(plan_worlds):
+                specs.append(EpisodeSpec(len(specs), plan, k, i, env_seed, expert_seeds[k]))
     return specs
 
 
@@ -65,14 +73,13 @@ def frame_to_uint8(frame: np.ndarray) -> np.ndarray:
 def record_episode(
     spec: EpisodeSpec, world: WorldParams, horizons: HorizonParams, experts: ExpertParams, steps: int
 ) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
-    """Run one expert for `steps` steps from the episode's seed and record every state and action.
+    """Run one expert for `steps` steps in the episode's world and record every state and action.
 
     Returns:
         (table, arrays): `steps` rows with the dataset's scalar columns, and per-step arrays keyed by ARRAYS.
     """
-    env_seed, expert_seed = spec.seed.spawn(2)
-    env = TrackingEnv(spec.plan, world, horizons, env_seed)
-    expert = make_expert(spec.expert, experts, world, np.random.default_rng(expert_seed))
+    env = TrackingEnv(spec.plan, world, horizons, spec.env_seed)
+    expert = make_expert(spec.expert, experts, world, np.random.default_rng(spec.expert_seed))
     expert.reset(env)
     rows: list[dict] = []
     frames, targets, target_mask, snapshots = [], [], [], []
@@ -85,6 +92,7 @@ def record_episode(
                 "episode": spec.episode,
                 "plan": spec.plan.name,
                 "expert": spec.expert,
+                "world": spec.world,
                 "t": env.t,
                 "x": env.pose[0],
                 "y": env.pose[1],

@@ -6,13 +6,16 @@ reading the dataset:
 
 | file | shape / columns | meaning |
 |---|---|---|
-| `steps.parquet` | STEP_COLUMNS (episode, expert, t, pose, action, mode, nll, reward) | one row per step |
+| `steps.parquet` | STEP_COLUMNS (episode, plan, expert, world, t, pose, action, nll, reward) | per step |
 | `frames.npy` | (N, 4, S, S) uint8 | egocentric map frame o_t, channels scaled by 255 |
 | `targets.npy` | (N, J, F) float32 | target-slot features of o_t |
 | `target_mask.npy` | (N, J) bool | valid slots of o_t |
 | `x_true.npy`, `mu.npy`, `Sigma.npy` | (N, J, 2), (N, J, 2), (N, J, 2, 2) px | truth and beliefs at o_t |
 | `exist.npy`, `detected.npy` | (N, J) bool | slot holds a target / detected at t |
 | `meta.json` | | horizons, S, J, F, robot limits, expert names |
+
+Column `world` is the paired world on the plan (`collect.py`): the episodes of every expert with the same
+plan and world start in the same world and see the same target motion and measurement noise.
 
 Row t holds the state *before* action a_t = (v, omega) is taken. The reward of row t is eq. (8)
 `eq:reward_target` over the states t+1 .. t+T_act that follow it (NaN for the last T_act rows).
@@ -44,6 +47,7 @@ STEP_COLUMNS = (
     "episode",
     "plan",
     "expert",
+    "world",
     "t",
     "x",
     "y",

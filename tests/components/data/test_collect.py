@@ -1,4 +1,6 @@
-"""Demonstration collection on a real plan: reproducible, every expert recorded, rewards follow eq. (8)."""
+"""Demonstration collection on a real plan: reproducible, every expert recorded, rewards follow eq. (8),
+paired worlds (episode i of every expert starts in the same world and sees the same target trajectories;
+other worlds differ)."""
 
 import numpy as np
 import pandas as pd
@@ -15,7 +17,7 @@ from params.world import ObservationParams, WorldParams
 
 WORLD = WorldParams(observation=ObservationParams(crop_px=256, map_px=32))
 HORIZONS = HorizonParams()
-DATA = DataParams(episodes_per_expert=1, steps_per_episode=40, seed=3)
+DATA = DataParams(episodes_per_expert=2, steps_per_episode=40, seed=3)
 
 
 @pytest.fixture(scope="module")
@@ -30,10 +32,42 @@ def demos(plan):
 
 def test_every_expert_recorded_in_order(demos):
     steps = demos.steps
-    assert len(steps) == 3 * 40
-    assert steps.groupby("episode")["expert"].first().tolist() == [0, 1, 2]
+    assert len(steps) == 6 * 40
+    assert steps.groupby("episode")["expert"].first().tolist() == [0, 0, 1, 1, 2, 2]
+    assert steps.groupby("episode")["world"].first().tolist() == [0, 1, 0, 1, 0, 1]
     assert (steps.groupby("episode")["t"].apply(lambda t: (t.diff().dropna() == 1).all())).all()
-    assert demos.arrays["frames"].shape == (120, 4, 32, 32) and demos.arrays["frames"].dtype == np.uint8
+    assert demos.arrays["frames"].shape == (240, 4, 32, 32) and demos.arrays["frames"].dtype == np.uint8
+
+
+def _episode_rows(demos, expert: int, world: int) -> np.ndarray:
+    s = demos.steps
+    return np.flatnonzero(((s["expert"] == expert) & (s["world"] == world)).to_numpy())
+
+
+@pytest.mark.parametrize("world", [0, 1])
+def test_every_expert_starts_in_the_same_world(demos, world):
+    rows = [_episode_rows(demos, k, world) for k in range(3)]
+    first = [r[0] for r in rows]
+    for name in ("frames", "targets", "target_mask", "x_true", "exist", "mu", "Sigma"):
+        for k in (1, 2):
+            np.testing.assert_array_equal(demos.arrays[name][first[k]], demos.arrays[name][first[0]])
+    pose = demos.steps[["x", "y", "theta"]].to_numpy()
+    np.testing.assert_array_equal(pose[first[1]], pose[first[0]])
+    np.testing.assert_array_equal(pose[first[2]], pose[first[0]])
+    # the targets do not react to the robot: the whole trajectory is the world's
+    x_true = [demos.arrays["x_true"][r] for r in rows]
+    np.testing.assert_array_equal(x_true[1], x_true[0])
+    np.testing.assert_array_equal(x_true[2], x_true[0])
+    assert np.isfinite(x_true[0][:, demos.arrays["exist"][rows[0][0]]]).all()
+
+
+def test_other_worlds_differ(demos):
+    for k in range(3):
+        a, b = _episode_rows(demos, k, 0), _episode_rows(demos, k, 1)
+        pose = demos.steps[["x", "y"]].to_numpy()
+        assert not np.array_equal(pose[a[0]], pose[b[0]])
+        xa, xb = demos.arrays["x_true"][a[0]], demos.arrays["x_true"][b[0]]
+        assert xa.shape == xb.shape and not np.array_equal(xa, xb, equal_nan=True)
 
 
 def test_rewards_are_eq8_of_the_recorded_nll(demos):
@@ -64,13 +98,19 @@ def test_other_seed_other_dataset(plan, demos):
 
 def test_samples_and_summary(demos):
     ds = PolicySamples(demos)
-    assert len(ds) == 3 * (40 - HORIZONS.T_pred + 1)
+    assert len(ds) == 6 * (40 - HORIZONS.T_pred + 1)
     summary = summarize(demos)
     assert summary["expert"].tolist() == ["explore", "reacquire", "track"]
     assert summary["samples"].sum() == len(ds)
 
 
-def test_episode_specs_split_seeds_uniquely(plan):
+def test_episode_specs_pair_worlds_and_split_expert_seeds(plan):
     specs = episode_specs((plan, plan), DataParams(episodes_per_expert=2))
-    assert len(specs) == 12
-    assert len({tuple(s.seed.spawn_key) for s in specs}) == 12
+    assert len(specs) == 12 and [s.episode for s in specs] == list(range(12))
+    # one environment stream per (plan, world), shared by the three experts; one expert stream per episode
+    assert len({tuple(s.env_seed.spawn_key) for s in specs}) == 4
+    for s in specs:
+        twins = [o for o in specs if o.env_seed.spawn_key == s.env_seed.spawn_key]
+        assert sorted(o.expert for o in twins) == [0, 1, 2] and {o.world for o in twins} == {s.world}
+    keys = {tuple(s.expert_seed.spawn_key) for s in specs} | {tuple(s.env_seed.spawn_key) for s in specs}
+    assert len(keys) == 16

@@ -16,6 +16,7 @@ def _demos(lengths=(10, 7), T_obs=3, T_pred=4, T_act=2, S=8, J=2, F=7) -> Demons
                     "episode": e,
                     "plan": "p",
                     "expert": e % 3,
+                    "world": e // 3,
                     "t": t,
                     "x": 1.0 * t,
                     "y": 0.0,
