@@ -11,7 +11,7 @@ class DataParams(Section):
     """How many expert episodes are recorded, and their seeds."""
 
     episodes_per_expert: int = Field(2, ge=1)
-    """Episodes recorded for each expert on each training plan; episode i of every expert runs in world i [R]."""
+    """Episodes per expert on each training plan; episode i of every expert runs in world i [R]."""
     steps_per_episode: int = Field(1000, ge=16)
     """Simulator steps per demonstration episode [P]."""
     seed: int = Field(0, ge=0)
