@@ -10,18 +10,24 @@ where J_t is the set of existing targets. As in MATT-Diff, NLL and entropy use a
 eigenvalues of Sigma are clipped to [eig_min, eig_max] and jitter * I is added (MetricParams), so that an
 unobserved belief that grows without bound, or a collapsed one, gives a finite value.
 
-Episode reductions (DESIGN.md section 3, paper section V-A "Evaluation metrics"):
+Episode reductions (DESIGN.md section 3, paper section V-A "Evaluation metrics"), pooled over the
+(step, existing target) pairs as MATT-Diff's evaluation code does (`rmse_exist`, `nll`, `entropy`) [MD]:
 
-* ``rmse_t[t] = sqrt( mean_{j in J_t} ||mu_t^(j) - y_t^(j)||^2 )`` px, over all existing targets, detected or
-  not; ``rmse`` is the mean of ``rmse_t`` over steps.
-* ``nll_t[t]`` is eq. (2) and ``entropy_t[t]`` the mean entropy over J_t; ``nll`` and ``entropy`` are the
-  means over steps.
+* ``rmse = sqrt( sum_{t, j in J_t} ||mu_t^(j) - y_t^(j)||^2 / sum_t |J_t| )`` px, over all existing
+  targets, detected or not; ``nll`` and ``entropy`` are the means of NLL_t^(j) and H_t^(j) over the same
+  pairs. With a constant number of targets (the environment's: targets neither appear nor vanish) the
+  pooled NLL and entropy equal the means over steps of eq. (2) and of the per-step entropy, but the pooled
+  RMSE is not the mean of the per-step RMSEs (then never smaller than it, by Jensen's inequality); that
+  mean is kept as the extra value ``rmse_step_mean``.
+* Per step: ``rmse_t[t] = sqrt( mean_{j in J_t} ||mu_t^(j) - y_t^(j)||^2 )``, ``nll_t[t]`` is eq. (2) and
+  ``entropy_t[t]`` the mean entropy over J_t.
 * Detected-only variants restrict J_t to the existing targets that have been detected at least once at or
-  before step t (``cumulative OR`` of the detection mask over time). The per-step value is computed the same
-  way as above over that set; the episode value averages over the steps where the set is non-empty, and is
-  NaN when no target is ever detected.
-* Per-target episode values average target j's per-step values over the steps where it exists (for RMSE the
-  square root of the mean squared error); NaN for a slot that never holds a target.
+  before step t (``cumulative OR`` of the detection mask over time): the per-step values are computed over
+  that set as above (NaN where it is empty), the episode values are pooled over its (step, target) pairs
+  (``rmse_detected_step_mean`` is the mean of the per-step RMSEs over the steps where the set is non-empty),
+  and all are NaN when no target is ever detected.
+* Per-target episode values pool target j's pairs: the means of its per-step values over the steps where
+  it exists (for RMSE the square root of the mean squared error); NaN for a slot that never holds a target.
 """
 
 from __future__ import annotations
@@ -210,6 +216,12 @@ def _masked_step_means(sq, nll, ent, mask):
     return rmse, nll_m, ent_m
 
 
+def _pooled(values: np.ndarray, mask: np.ndarray) -> float:
+    """Mean of ``values`` over the True entries of ``mask`` (same shape); NaN when there are none."""
+    n = int(mask.sum())
+    return float(np.where(mask, values, 0.0).sum() / n) if n else math.nan
+
+
 def step_nll(
     mu: np.ndarray, Sigma: np.ndarray, x_true: np.ndarray, exist: np.ndarray, p: MetricParams | None = None
 ) -> float:
@@ -282,7 +294,7 @@ def episode_metrics(
     p: MetricParams | None = None,
     T_act: int | None = None,
 ) -> dict[str, float | np.ndarray]:
-    """Episode RMSE, NLL (eq. (2) `eq:nll_aggregate` averaged over steps) and entropy, with their variants.
+    """Episode RMSE, NLL (eq. (2) `eq:nll_aggregate` pooled over steps) and entropy, with their variants.
 
     The exact reductions are given in the module docstring.
 
@@ -299,12 +311,13 @@ def episode_metrics(
     Returns:
         A dict with
 
-        * ``rmse`` px, ``nll`` nats, ``entropy`` nats: episode means (floats);
+        * ``rmse`` px, ``nll`` nats, ``entropy`` nats: pooled over the (step, existing target) pairs
+          (floats), and ``rmse_step_mean`` px, the mean of ``rmse_t``;
         * ``rmse_t``, ``nll_t``, ``entropy_t``: (T,) per-step values;
         * ``rmse_per_target``, ``nll_per_target``, ``entropy_per_target``: (J,), NaN for never-existing slots;
-        * with ``detected_mask``: ``rmse_detected``, ``nll_detected``, ``entropy_detected`` (floats, NaN if
-          nothing is ever detected) and the (T,) arrays ``rmse_detected_t``, ``nll_detected_t``,
-          ``entropy_detected_t`` (NaN on steps before the first detection);
+        * with ``detected_mask``: ``rmse_detected``, ``nll_detected``, ``entropy_detected`` (pooled) and
+          ``rmse_detected_step_mean`` (floats, NaN if nothing is ever detected) and the (T,) arrays
+          ``rmse_detected_t``, ``nll_detected_t``, ``entropy_detected_t`` (NaN before the first detection);
         * with ``T_act``: ``reward_t`` (T,) from ``rewards.reward_labels(nll_t, T_act)``.
 
     Raises:
@@ -316,9 +329,10 @@ def episode_metrics(
     sq, nll, ent = _per_target(mu, Sigma, x_true, p)  # (T, J) each
     rmse_t, nll_t, ent_t = _masked_step_means(sq, nll, ent, exist)
     out: dict[str, float | np.ndarray] = {
-        "rmse": float(rmse_t.mean()),
-        "nll": float(nll_t.mean()),
-        "entropy": float(ent_t.mean()),
+        "rmse": math.sqrt(_pooled(sq, exist)),
+        "nll": _pooled(nll, exist),
+        "entropy": _pooled(ent, exist),
+        "rmse_step_mean": float(rmse_t.mean()),
         "rmse_t": rmse_t,
         "nll_t": nll_t,
         "entropy_t": ent_t,
@@ -339,9 +353,12 @@ def episode_metrics(
         ever = np.logical_or.accumulate(detected_mask, axis=0) & exist
         r_d, n_d, e_d = _masked_step_means(sq, nll, ent, ever)
         any_steps = ever.any(axis=1)
+        out["rmse_detected"] = math.sqrt(_pooled(sq, ever))
+        out["nll_detected"] = _pooled(nll, ever)
+        out["entropy_detected"] = _pooled(ent, ever)
+        out["rmse_detected_step_mean"] = float(r_d[any_steps].mean()) if any_steps.any() else math.nan
         for name, per_step in (("rmse", r_d), ("nll", n_d), ("entropy", e_d)):
             out[f"{name}_detected_t"] = per_step
-            out[f"{name}_detected"] = float(per_step[any_steps].mean()) if any_steps.any() else math.nan
 
     if T_act is not None:
         out["reward_t"] = reward_labels(nll_t, T_act)

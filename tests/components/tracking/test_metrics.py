@@ -118,6 +118,7 @@ def _loop_reference(mu, Sigma, x, exist, detected, p: MetricParams):
     ever = np.zeros(J, dtype=bool)
     sums = {k: np.zeros(J) for k in ("sq", "nll", "ent")}
     counts = np.zeros(J)
+    pairs = {k: [] for k in ("sq", "nll", "ent", "sq_d", "nll_d", "ent_d")}
     for t in range(T):
         ever = ever | detected[t]
         sq_all, nll_all, ent_all, sq_d, nll_d, ent_d = [], [], [], [], [], []
@@ -131,6 +132,9 @@ def _loop_reference(mu, Sigma, x, exist, detected, p: MetricParams):
             sq_all.append(sq)
             nll_all.append(nll)
             ent_all.append(ent)
+            pairs["sq"].append(sq)
+            pairs["nll"].append(nll)
+            pairs["ent"].append(ent)
             sums["sq"][j] += sq
             sums["nll"][j] += nll
             sums["ent"][j] += ent
@@ -139,6 +143,9 @@ def _loop_reference(mu, Sigma, x, exist, detected, p: MetricParams):
                 sq_d.append(sq)
                 nll_d.append(nll)
                 ent_d.append(ent)
+                pairs["sq_d"].append(sq)
+                pairs["nll_d"].append(nll)
+                pairs["ent_d"].append(ent)
         rmse_t[t] = math.sqrt(sum(sq_all) / len(sq_all))
         nll_t[t] = sum(nll_all) / len(nll_all)
         ent_t[t] = sum(ent_all) / len(ent_all)
@@ -153,19 +160,25 @@ def _loop_reference(mu, Sigma, x, exist, detected, p: MetricParams):
             "entropy_per_target": sums["ent"] / counts,
         }
     finite = np.isfinite(rd_t)
+
+    def mean(values: list) -> float:
+        return sum(values) / len(values) if values else math.nan
+
     return {
-        "rmse": rmse_t.mean(),
-        "nll": nll_t.mean(),
-        "entropy": ent_t.mean(),
+        "rmse": math.sqrt(mean(pairs["sq"])),
+        "nll": mean(pairs["nll"]),
+        "entropy": mean(pairs["ent"]),
+        "rmse_step_mean": rmse_t.mean(),
         "rmse_t": rmse_t,
         "nll_t": nll_t,
         "entropy_t": ent_t,
         "rmse_detected_t": rd_t,
         "nll_detected_t": nd_t,
         "entropy_detected_t": ed_t,
-        "rmse_detected": rd_t[finite].mean() if finite.any() else math.nan,
-        "nll_detected": nd_t[finite].mean() if finite.any() else math.nan,
-        "entropy_detected": ed_t[finite].mean() if finite.any() else math.nan,
+        "rmse_detected": math.sqrt(mean(pairs["sq_d"])),
+        "nll_detected": mean(pairs["nll_d"]),
+        "entropy_detected": mean(pairs["ent_d"]),
+        "rmse_detected_step_mean": rd_t[finite].mean() if finite.any() else math.nan,
         **per_target,
     }
 
@@ -198,12 +211,58 @@ def test_detected_only_uses_ever_detected_targets():
     detected[1, 1] = True
     out = metrics.episode_metrics(mu, Sigma, x, exist, detected)
     np.testing.assert_allclose(out["rmse_detected_t"], [np.nan, 1.0, 1.0, 1.0], equal_nan=True)
-    assert out["rmse_detected"] == pytest.approx(1.0)
+    assert out["rmse_detected"] == pytest.approx(1.0) and out["rmse_detected_step_mean"] == pytest.approx(1.0)
     np.testing.assert_allclose(out["rmse_t"], np.sqrt((25.0 + 1.0) / 2))
     never = metrics.episode_metrics(mu, Sigma, x, exist, np.zeros((T, J), dtype=bool))
     assert math.isnan(never["nll_detected"])
     assert "nll_detected" not in metrics.episode_metrics(mu, Sigma, x, exist)
     assert "reward_t" not in metrics.episode_metrics(mu, Sigma, x, exist)
+
+
+def test_rmse_is_pooled_over_step_target_pairs_not_a_mean_of_step_rmses():
+    """Hand example where the two definitions differ (DESIGN.md section 3, MATT-Diff's `rmse_exist`).
+
+    Step 0: errors 5 px (3-4-5) and 0 px; step 1: 0 px and 0 px; step 2: only target 0 exists, 2 px.
+    Pooled: sqrt((25 + 0 + 0 + 0 + 4) / 5) = sqrt(5.8). Per step: sqrt(12.5), 0, 2, mean (sqrt(12.5) + 2) / 3.
+    Target 1 is detected at step 0: detected-only pairs are (0, 1) and (1, 1), RMSE 0; target 0 is detected
+    at step 1: detected pairs (1, 0) and (2, 0) have errors 0 and 2, so pooled sqrt(4 / 4) = 1 over the four
+    detected pairs, while the per-step detected RMSEs are 0 (step 0), 0 (step 1), 2 (step 2), mean 2 / 3.
+    NLL is pooled the same way: a mean over the 5 pairs, not over the 3 steps.
+    """
+    T, J = 3, 2
+    mu = np.zeros((T, J, 2))
+    x = np.zeros((T, J, 2))
+    x[0, 0] = [3.0, 4.0]
+    x[2, 0] = [0.0, 2.0]
+    x[2, 1] = np.nan
+    exist = np.array([[True, True], [True, True], [True, False]])
+    Sigma = np.tile(np.eye(2), (T, J, 1, 1))
+    detected = np.array([[False, True], [True, False], [False, False]])
+    out = metrics.episode_metrics(mu, Sigma, x, exist, detected)
+    assert out["rmse"] == pytest.approx(math.sqrt(5.8))
+    assert out["rmse_step_mean"] == pytest.approx((math.sqrt(12.5) + 2.0) / 3)
+    np.testing.assert_allclose(out["rmse_t"], [math.sqrt(12.5), 0.0, 2.0])
+    assert out["rmse_detected"] == pytest.approx(1.0)
+    assert out["rmse_detected_step_mean"] == pytest.approx(2.0 / 3)
+    nll_pair = 0.5 * (np.array([25.0, 0.0, 0.0, 0.0, 4.0]) + 2 * math.log(2 * math.pi))  # Sigma ~ I
+    assert out["nll"] == pytest.approx(nll_pair.mean(), rel=1e-6)
+    assert out["nll"] != pytest.approx(out["nll_t"].mean(), rel=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_pooled_rmse_not_below_step_mean_with_constant_targets(seed):
+    """Jensen: with the same targets at every step, sqrt(mean of step MSEs) >= mean of sqrt(step MSE)."""
+    rng = np.random.default_rng(seed)
+    T, J = 25, 4
+    mu = rng.normal(scale=50.0, size=(T, J, 2))
+    x = mu + rng.normal(scale=rng.uniform(1, 40, size=(T, 1, 1)), size=(T, J, 2))
+    exist = np.ones((T, J), dtype=bool)
+    exist[:, 3] = False
+    Sigma = np.tile(np.eye(2) * 100.0, (T, J, 1, 1))
+    out = metrics.episode_metrics(mu, Sigma, x, exist)
+    assert out["rmse"] > out["rmse_step_mean"]
+    np.testing.assert_allclose(out["nll"], out["nll_t"].mean(), rtol=1e-12)  # constant |J_t|: same mean
+    np.testing.assert_allclose(out["entropy"], out["entropy_t"].mean(), rtol=1e-12)
 
 
 def test_exist_mask_excludes_rows():
