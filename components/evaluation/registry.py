@@ -75,6 +75,11 @@ class MethodSpec:
         return self.chooser == "implicit"
 
     @property
+    def selects(self) -> bool:
+        """Chooses among the experts (random or learned), i.e. not a fixed expert and not MATT-Diff."""
+        return self.chooser not in ("fixed", "implicit")
+
+    @property
     def selector_asset(self) -> str | None:
         """The trained selector asset this method reads, if any."""
         return SELECTOR_ASSETS.get(self.chooser)

@@ -13,6 +13,12 @@ Highlighting follows the paper: within each block and for each column separately
 and the second lowest is underlined (lower is better). Equal means share a mark; the second mark goes to the
 next distinct value. A block of one row gets only the bold mark.
 
+Selection shares (ours, not in the paper's tables): with ``selecting`` given (Table I), the frame, the
+CSV and the Markdown also carry, per row, the percentage of decisions that chose each expert
+(``explore_pct``, ``reacquire_pct``, ``track_pct``: the mean over episodes of the evaluation's
+``selected_<expert>`` fractions, times 100). Rows whose method does not select (fixed experts, MATT-Diff)
+are blank in the CSV and '-' in the Markdown. The LaTeX keeps the paper's three metric columns.
+
 A layout is a list of blocks ``(title, rows)``; a row is a results key (which is also its label) or a pair
 ``(label, results key)``, so that e.g. Table II's "VBLL-LCB" row can show the "VBLL" evaluation. A block
 title of None draws no block header (Tables II and III).
@@ -21,16 +27,19 @@ title of None draws no block header (Tables II and III).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from components.experts.experts import EXPERT_NAMES
+
 __all__ = [
     "TABLE_II_BLOCKS",
     "TABLE_I_BLOCKS",
+    "SHARE_COLUMNS",
     "InferenceTable",
     "Table",
     "bootstrap_markdown",
@@ -51,6 +60,9 @@ Blocks = Sequence[tuple[str | None, Sequence[Row]]]
 METRICS = ("rmse", "nll", "entropy")
 COLUMNS = ("method", "block", "rmse_mean", "rmse_std", "nll_mean", "nll_std", "entropy_mean", "n_episodes")
 _HEAD = {"rmse": "RMSE", "nll": "NLL", "entropy": "Entropy"}
+SHARE_COLUMNS = tuple(f"{name}_pct" for name in EXPERT_NAMES)
+"""Selection shares, % of decisions choosing each expert (ours), in expert order."""
+_SHARE_HEAD = tuple(f"{name.capitalize()} %" for name in EXPERT_NAMES)
 
 TABLE_I_BLOCKS: Blocks = (
     ("Rule-based execution", ("Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule")),
@@ -147,9 +159,12 @@ class Table:
     """LaTeX caption."""
     label: str = ""
     """LaTeX label, e.g. 'tab:main_results'."""
+    show_shares: bool = False
+    """The frame has SHARE_COLUMNS (NaN for rows that do not select); CSV and Markdown show them."""
 
     def __post_init__(self) -> None:
-        missing = [c for c in COLUMNS if c not in self.frame.columns]
+        need = COLUMNS + (SHARE_COLUMNS if self.show_shares else ())
+        missing = [c for c in need if c not in self.frame.columns]
         if missing:
             raise ValueError(f"Table {self.name}: frame lacks columns {missing}")
 
@@ -172,20 +187,32 @@ class Table:
             rows.append(cells)
         return rows
 
+    def _share_cells(self, block: pd.DataFrame) -> list[list[str]]:
+        """Per row, the selection shares as '12.5' (one decimal, %), '-' for a method that does not select."""
+        return [
+            ["-" if math.isnan(r[c]) else f"{r[c]:.1f}" for c in SHARE_COLUMNS] for _, r in block.iterrows()
+        ]
+
     def to_markdown(self) -> str:
         """Markdown table: '**best**', '<u>second</u>', block titles as italic rows."""
         style = {"pm": (" ± ", ""), "plain": ("", ""), "best": ("**", "**"), "second": ("<u>", "</u>")}
-        head = [self.row_header] + [f"{_HEAD[m]} ↓" for m in METRICS]
-        lines = ["| " + " | ".join(head) + " |", "|" + "---|" + ":---:|" * len(METRICS)]
+        shares = _SHARE_HEAD if self.show_shares else ()
+        head = [self.row_header] + [f"{_HEAD[m]} ↓" for m in METRICS] + list(shares)
+        n = len(METRICS) + len(shares)
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" + ":---:|" * n]
         for title, block in self._blocks():
             if self.show_blocks:
-                lines.append(f"| *{title}* |" + " |" * len(METRICS))
-            lines += ["| " + " | ".join(c) + " |" for c in self._cells(block, style)]
+                lines.append(f"| *{title}* |" + " |" * n)
+            cells = self._cells(block, style)
+            if self.show_shares:
+                cells = [c + sh for c, sh in zip(cells, self._share_cells(block), strict=True)]
+            lines += ["| " + " | ".join(c) + " |" for c in cells]
         return "\n".join(lines) + "\n"
 
     def to_csv(self) -> str:
-        """The numbers of ``frame`` as CSV (no formatting, no marks), one line per row."""
-        return self.frame.loc[:, list(COLUMNS)].to_csv(index=False)
+        """The numbers of ``frame`` as CSV (no formatting, no marks), one line per row; empty = no share."""
+        cols = list(COLUMNS) + (list(SHARE_COLUMNS) if self.show_shares else [])
+        return self.frame.loc[:, cols].to_csv(index=False)
 
     def to_latex(self) -> str:
         """A booktabs LaTeX table in the paper's layout (\\multicolumn block headers as in Table I)."""
@@ -236,6 +263,18 @@ def _episode_values(results: Mapping[str, pd.DataFrame], key: str, label: str) -
     return df
 
 
+def _shares(df: pd.DataFrame, key: str) -> dict[str, float]:
+    """Mean selection share per expert, % of decisions, over the episodes of one selecting method."""
+    cols = [f"selected_{name}" for name in EXPERT_NAMES]
+    missing = [c for c in cols if c not in df.columns]
+    if missing:
+        raise ValueError(f"results[{key!r}] selects experts but lacks columns {missing}")
+    values = df[cols].to_numpy(dtype=np.float64)
+    if not np.isfinite(values).all():
+        raise ValueError(f"results[{key!r}] selects experts but has a NaN selection share")
+    return {c: float(100.0 * v) for c, v in zip(SHARE_COLUMNS, values.mean(axis=0), strict=True)}
+
+
 def _std(values: np.ndarray) -> float:
     return float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
 
@@ -248,6 +287,7 @@ def build_table(
     show_blocks: bool = True,
     caption: str = "",
     label: str = "",
+    selecting: Collection[str] | None = None,
 ) -> Table:
     """Aggregate per-episode results into a table (module docstring: mean, sample std, highlighting).
 
@@ -257,13 +297,16 @@ def build_table(
         blocks: layout, ``[(block title or None, [results key or (label, results key), ...]), ...]``.
         name: paper table number ('I', 'II', 'III').
         row_header, show_blocks, caption, label: rendering options, see ``Table``.
+        selecting: when given, add the selection shares (SHARE_COLUMNS): the results keys listed here are
+            methods that select an expert (their results need the ``selected_<expert>`` columns); every
+            other row gets NaN shares.
 
     Returns:
         The Table, rows in layout order.
 
     Raises:
         ValueError: if a method of the layout is missing, lacks a column, has no episode or a non-finite
-            metric, or if a row label repeats.
+            metric or selection share, or if a row label repeats.
     """
     rows = []
     for b_index, (title, members) in enumerate(blocks):
@@ -278,13 +321,16 @@ def build_table(
                 row[f"{m}_mean"] = float(v.mean())
                 row[f"{m}_std"] = _std(v)
             row["n_episodes"] = len(df)
+            if selecting is not None:
+                row.update(_shares(df, key) if key in selecting else dict.fromkeys(SHARE_COLUMNS, math.nan))
             rows.append(row)
     frame = pd.DataFrame(rows)
     dupes = sorted(set(frame["method"][frame["method"].duplicated()]))
     if dupes:
         raise ValueError(f"table {name}: row labels {dupes} appear more than once")
-    frame = frame.loc[:, list(COLUMNS)].reset_index(drop=True)
-    return Table(name, frame, row_header, show_blocks, caption, label)
+    cols = list(COLUMNS) + (list(SHARE_COLUMNS) if selecting is not None else [])
+    frame = frame.loc[:, cols].reset_index(drop=True)
+    return Table(name, frame, row_header, show_blocks, caption, label, show_shares=selecting is not None)
 
 
 def _caption(name: str, results: Mapping[str, pd.DataFrame]) -> str:
@@ -293,11 +339,18 @@ def _caption(name: str, results: Mapping[str, pd.DataFrame]) -> str:
     return _CAPTIONS[name].format(E=E)
 
 
-def table_i(results: Mapping[str, pd.DataFrame]) -> Table:
-    """Table I `tab:main_results` from per-episode results (layout TABLE_I_BLOCKS)."""
+def table_i(results: Mapping[str, pd.DataFrame], selecting: Collection[str] = ()) -> Table:
+    """Table I `tab:main_results` from per-episode results (layout TABLE_I_BLOCKS), with selection shares.
+
+    Args:
+        results: method name -> per-episode results (see ``build_table``).
+        selecting: the methods that select an expert (``MethodSpec.selects``); the others show no share.
+    """
     used = {k for _, rows in TABLE_I_BLOCKS for k in rows}
     caption = _caption("I", {k: v for k, v in results.items() if k in used})
-    return build_table(results, TABLE_I_BLOCKS, "I", caption=caption, label=_LABELS["I"])
+    return build_table(
+        results, TABLE_I_BLOCKS, "I", caption=caption, label=_LABELS["I"], selecting=frozenset(selecting)
+    )
 
 
 def table_ii(results: Mapping[str, pd.DataFrame]) -> Table:

@@ -118,7 +118,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
             results, reference="VBLL", metric="nll", n_boot=p.bootstrap_samples, seed=p.bootstrap_seed
         )
         return _render(
-            table_i(results),
+            table_i(results, selecting=[s.name for s in t1 if s.selects]),
             profile,
             {"paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)": bootstrap_markdown(boot)},
         )

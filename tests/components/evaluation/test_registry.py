@@ -42,6 +42,19 @@ def test_only_uncertainty_aware_rows_read_evaluation_lam():
     assert readers == {"VBLL-rule", "DDPM-MC Dropout", "DDPM-Neuralbandit", "VBLL", "VBLL-UCB"}
 
 
+def test_selecting_rows_are_every_row_but_fixed_experts_and_mattdiff():
+    selecting = {s.name for s in table_i(1.0) if s.selects}
+    assert selecting == set(PAPER_TABLE_I) - {
+        "Track-rule",
+        "Reacq-rule",
+        "Explore-rule",
+        "MATT-Diff",
+        "DDPM-Track",
+        "DDPM-Reacq",
+        "DDPM-Explore",
+    }
+
+
 def test_table_iii_lambdas_are_fixed_per_row():
     specs = table_iii((0.0, 0.1, 3.0))
     assert [(s.rule, s.lam, s.reads_lam) for s in specs] == [

@@ -2,7 +2,9 @@
 
 Hand-made results with a known ordering check where bold and underline go; the std convention (ddof = 1,
 0.0 for one episode); the LaTeX skeleton; loud failures on missing methods and NaN; the bootstrap's
-degenerate case, its coverage of a known shift and its seeding; and the join with the paper's numbers.
+degenerate case, its coverage of a known shift and its seeding; the join with the paper's numbers; and
+the selection shares (mean over episodes of the selected_* fractions, in %, blank / '-' for methods that
+do not select).
 """
 
 from __future__ import annotations
@@ -167,6 +169,52 @@ def test_paper_comparison_on_real_csv(results, shared_data):
     cmp = tables.paper_comparison(tables.table_i(res), path)
     assert len(cmp) == 15 and cmp["paper_rmse_mean"].notna().all()
     assert cmp.set_index("method").loc["VBLL", "paper_nll_mean"] == pytest.approx(14.06)
+
+
+def _with_shares(df: pd.DataFrame, shares: list[tuple[float, float, float]]) -> pd.DataFrame:
+    explore, reacquire, track = zip(*shares, strict=True)
+    return df.assign(selected_explore=explore, selected_reacquire=reacquire, selected_track=track)
+
+
+def test_selection_shares_in_frame_csv_and_markdown(results):
+    results["A"] = _with_shares(results["A"], [(0.5, 0.25, 0.25), (0.0, 0.5, 0.5)])
+    results["C"] = _with_shares(results["C"], [(0.1, 0.2, 0.7), (0.3, 0.2, 0.5)])
+    results["B"] = _with_shares(results["B"], [(1.0, 0.0, 0.0), (1.0, 0.0, 0.0)])  # a fixed expert
+    t = tables.build_table(results, BLOCKS, "I", selecting={"A", "C"})
+    f = t.frame.set_index("method")
+    assert list(t.frame.columns) == list(tables.COLUMNS) + list(tables.SHARE_COLUMNS)
+    assert list(tables.SHARE_COLUMNS) == ["explore_pct", "reacquire_pct", "track_pct"]
+    np.testing.assert_allclose(f.loc["A", list(tables.SHARE_COLUMNS)], [25.0, 37.5, 37.5])
+    np.testing.assert_allclose(f.loc["C", list(tables.SHARE_COLUMNS)], [20.0, 20.0, 60.0])
+    assert f.loc[["B", "Dee"], list(tables.SHARE_COLUMNS)].isna().all().all()
+    csv = t.to_csv().splitlines()
+    assert csv[0].endswith(",explore_pct,reacquire_pct,track_pct")
+    assert csv[2].startswith("B,") and csv[2].endswith(
+        ",2,,,"
+    )  # blank shares for a method that does not select
+    assert csv[1].endswith(",2,25.0,37.5,37.5")
+    back = pd.read_csv(pd.io.common.StringIO(t.to_csv()))
+    pd.testing.assert_frame_equal(back, t.frame, check_dtype=False)
+    md = t.to_markdown()
+    lines = {line.split(" | ")[0].strip("| "): line for line in md.splitlines()}
+    assert md.splitlines()[0].endswith("| Explore % | Reacquire % | Track % |")
+    assert lines["A"].endswith("| 25.0 | 37.5 | 37.5 |")
+    assert lines["B"].endswith("| - | - | - |") and lines["Dee"].endswith("| - | - | - |")
+    assert "| *First & one* |" + " |" * 6 in md
+    assert "%" not in t.to_latex() and "\\begin{tabular}{lccc}" in t.to_latex()
+
+
+def test_without_selecting_there_are_no_share_columns(results):
+    t = tables.build_table(results, BLOCKS, "I")
+    assert "explore_pct" not in t.to_csv() and "Explore %" not in t.to_markdown()
+
+
+def test_selecting_method_without_shares_raises(results):
+    with pytest.raises(ValueError, match=r"\['A'\] selects experts but lacks columns"):
+        tables.build_table(results, BLOCKS, "I", selecting={"A"})
+    results["A"] = _with_shares(results["A"], [(0.5, 0.25, 0.25), (np.nan, np.nan, np.nan)])
+    with pytest.raises(ValueError, match=r"\['A'\] selects experts but has a NaN"):
+        tables.build_table(results, BLOCKS, "I", selecting={"A"})
 
 
 def test_bootstrap_identical_arrays_is_zero():
