@@ -45,26 +45,34 @@ class PolicyParams(Section):
     d_e: int = Field(32, ge=1)
     """Expert embedding size d_e, eq. (4) `eq:c_n` [R]."""
     unet_channels: tuple[int, ...] = (64, 128, 256)
-    """Channels per U-Net level [MD]."""
+    """Channels per U-Net level; MATT-Diff's are (256, 512, 1024) [MD], ours narrower for CPU training [R]."""
     kernel_size: int = Field(5, ge=1)
     """1-D convolution kernel [MD]."""
     diffusion_step_embed: int = Field(64, ge=4)
-    """Sinusoidal embedding size of the diffusion step i [MD]."""
+    """Sinusoidal embedding size of the diffusion step i; MATT-Diff uses 256 [MD], ours is smaller [R]."""
 
 
 class DiffusionParams(Section):
-    """DDPM forward process and samplers, eq. (5)-(7)."""
+    """DDPM forward process and samplers, eq. (5)-(7).
+
+    DEVIATION [P] alg:inference: Algorithm 1 denoises with the DDPM step of eq. (7) `eq:reverse` for
+    i = I_diff .. 1; the default deploys DDIM (eta = 0) with `ddim_steps` steps instead. Reason: cost. A
+    decision calls the U-Net once per step, so DDPM at I_diff = 100 takes about 10x DDIM's 10 steps per
+    decision on a CPU, for every learned row of Tables I-III. DDIM with all I_diff steps reaches the same
+    distribution as DDPM (tests/components/models/test_ddpm.py); MATT-Diff itself deploys 20 strided DDPM
+    steps of its 1000 [MD]. `sampler: ddpm` runs Algorithm 1 as written.
+    """
 
     I_diff: int = Field(100, ge=2)
-    """Diffusion steps I_diff [MD]."""
+    """Diffusion steps I_diff; MATT-Diff trains with 1000 [MD]; 100 keeps sampler='ddpm' affordable [R]."""
     schedule: Literal["cosine", "linear"] = "cosine"
-    """Variance schedule {alpha_i} [MD]."""
+    """Variance schedule {alpha_i} (MATT-Diff: diffusers' squaredcos_cap_v2) [MD]."""
     sampler: Literal["ddpm", "ddim"] = "ddim"
-    """Sampler used at deployment [R]."""
+    """Deployment sampler; 'ddim' is a DEVIATION [P] alg:inference from Algorithm 1's DDPM loop [R]."""
     ddim_steps: int = Field(10, ge=1)
     """DDIM steps when sampler is 'ddim' [R]."""
     clip_sample: bool = True
-    """Clip the predicted a^(0) to [-1, 1] in each reverse step (Chi et al.); False = eq. (7) as is [R]."""
+    """Clip the predicted a^(0) to [-1, 1] in each reverse step (as MATT-Diff); False = eq. (7) as is [MD]."""
 
     @model_validator(mode="after")
     def _ddim_within(self) -> DiffusionParams:
@@ -81,17 +89,17 @@ class TrainParams(Section):
     steps: int = Field(2000, ge=1)
     """Optimizer steps [R]."""
     batch_size: int = Field(64, ge=1)
-    """Mini-batch size [R]."""
+    """Mini-batch size (MATT-Diff: 32) [R]."""
     lr: float = Field(1e-4, gt=0.0)
-    """AdamW learning rate [MD]."""
+    """AdamW learning rate, one for all weights: Chi et al.'s; MATT-Diff uses 3e-4 (3e-5 map encoder) [R]."""
     weight_decay: float = Field(1e-6, ge=0.0)
-    """AdamW weight decay [MD]."""
+    """AdamW weight decay: Chi et al.'s; MATT-Diff uses 1e-4 (1e-5 map encoder) [R]."""
     ema_decay: float = Field(0.995, ge=0.0, lt=1.0)
-    """EMA decay of the weights that deployment and selectors use [MD]."""
+    """EMA decay of the weights deployment and selectors use, as Chi et al.; MATT-Diff keeps no EMA [R]."""
     seed: int = Field(0, ge=0)
     """Initialization and batch-order seed [R]."""
     warmup_steps: int = Field(50, ge=0)
-    """Linear learning-rate warm-up steps, then cosine decay to zero (Chi et al. use 500 of ~1e5) [MD][R]."""
+    """Linear warm-up steps, then cosine decay to zero (MATT-Diff: 800, Chi et al.: 500 of ~1e5) [MD][R]."""
     favor_redraw_every: int = Field(0, ge=0)
     """Redraw the FAVOR+ random features every this many steps, seeded from `seed`; 0 = never [R]."""
 

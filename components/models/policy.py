@@ -253,6 +253,8 @@ class ExpertConditionedPolicy(nn.Module):
         shape = (phi.shape[0], self.T_pred, ACTION_DIM)
 
         eps = self.unet.bind(c)  # eps_theta(., ., c): the U-Net's inference fast path, c fixed for all steps
+        # DEVIATION [P] alg:inference: Algorithm 1 runs the DDPM loop ('ddpm'); the profiles deploy 'ddim'
+        # with ddim_steps U-Net calls instead of I_diff, for cost (see params.models.DiffusionParams).
         if sampler == "ddpm":
             a0 = ddpm_sample(eps, shape, self.schedule, generator, self.device, self.p.diffusion.clip_sample)
         elif sampler == "ddim":

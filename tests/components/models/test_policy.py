@@ -18,6 +18,7 @@ import pytest
 import torch
 
 from components.models.policy import ExpertConditionedPolicy, normalize_actions, unnormalize_actions
+from params import load_profile, profile_path
 from params.world import RobotParams
 
 torch.set_num_threads(1)
@@ -116,6 +117,33 @@ def test_sampling_is_seeded_and_in_the_action_box(sampler: str) -> None:
     assert torch.equal(a1, a2) and not torch.equal(a1, a3)
     assert float(a1[..., 0].min()) >= 0.0 and float(a1[..., 0].max()) <= ROBOT.v_max
     assert float(a1[..., 1].abs().max()) <= ROBOT.omega_max + 1e-6
+
+
+def test_ddim_deployment_deviation_calls_the_unet_ddim_steps_times(monkeypatch) -> None:
+    """DEVIATION [P] alg:inference: both profiles deploy DDIM; DDPM (Algorithm 1) costs I_diff U-Net calls."""
+    for name in ("smoke", "paper"):
+        assert load_profile(profile_path(name)).models.diffusion.sampler == "ddim"
+    policy = _policy().eval()
+    calls = []
+    bind = policy.unet.bind
+
+    def counting_bind(c):
+        eps = bind(c)
+
+        def counted(a, t):
+            calls.append(1)
+            return eps(a, t)
+
+        return counted
+
+    monkeypatch.setattr(policy.unet, "bind", counting_bind)
+    obs = _obs(gm.batch_of(gm.SyntheticDemos(1), 1), 1)
+    diffusion = gm.TINY.diffusion
+    for sampler, want in (("ddpm", diffusion.I_diff), ("ddim", diffusion.ddim_steps)):
+        calls.clear()
+        policy.sample_actions(obs, 0, torch.Generator().manual_seed(0), sampler=sampler)
+        assert len(calls) == want, sampler
+    assert diffusion.ddim_steps < diffusion.I_diff
 
 
 def test_bad_expert_and_missing_keys_raise() -> None:
