@@ -22,7 +22,7 @@ def build(profile: Profile, workers: int = 1) -> list[dg.AssetsDefinition]:
         profile,
         name="expert_demonstrations",
         params=PARAMS,
-        prefix="demo1",
+        prefix="demo2",
         group="data",
         ins={"floorplans": dg.AssetIn()},
         kinds={"parquet"},

@@ -47,7 +47,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
         profile,
         name=spec.asset_name,
         params=method_params(spec),
-        prefix="eval1",
+        prefix="eval2",
         group="evaluation",
         ins=ins,
         kinds={"parquet"},

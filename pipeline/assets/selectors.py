@@ -32,7 +32,7 @@ def _selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefinit
         profile,
         name=asset,
         params=(SECTION[name], "selectors.seed"),
-        prefix="sel1",
+        prefix="sel2",
         group="selectors",
         ins={"demonstration_features": dg.AssetIn()},
         kinds={"pytorch"},

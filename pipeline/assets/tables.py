@@ -106,13 +106,14 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         profile,
         name="table_i",
         params=LAM_PARAMS,
-        prefix="tab1",
+        prefix="tab2",
         group="tables",
         ins=_ins(t1),
         kinds={"markdown"},
     )
     def table_i_asset(**inputs) -> dg.Output[RenderedTable]:
-        """Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes."""
+        """Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes, with the
+        selection shares (ours) of every method that selects."""
         results = _results(inputs)
         boot = bootstrap_table(
             results, reference="VBLL", metric="nll", n_boot=p.bootstrap_samples, seed=p.bootstrap_seed
