@@ -7,7 +7,9 @@ Six targets, the default sensor and beliefs, a seeded random action sequence. Pr
     env_detections_per_step         detected targets per step on the way (the random walk rarely sees any)
     env_steps_per_second_with_seen  steps/s, step() plus reading `seen` every step (what pi1 does)
     observation_ms_128 / _64        median ms of one observation() call every T_act steps, i.e. with
-                                    T_act new frames to render (map_px 128 and 64, crop 256)
+                                    T_act new frames to render (map_px 128 and 64, crop 256) and, as
+                                    `seen` is never read here, the T_act queued views to mark as seen
+                                    (the seen / unseen free channels need them)
     observation_cpu_ms_128 / _64    the same by process CPU time
     observation_frame_ms_128 / _64  the wall-clock figure divided by the frames rendered per call
     machine                         CPU, cores, load, numpy/torch versions

@@ -56,6 +56,7 @@ from components.world.observation import (
     Observation,
     crop_geometry,
     crop_pad,
+    first_seen_grid,
     render_map,
     target_features,
     visit_scale,
@@ -67,9 +68,6 @@ __all__ = ["EnvSnapshot", "EnvTrace", "TrackingEnv", "stack_snapshots"]
 
 _STREAMS = ("robot", "target_spawn", "target_motion", "sensor")
 """Children of the episode's SeedSequence, in spawn order."""
-
-_NEVER = np.iinfo(np.int32).max
-"""First-seen step of a cell never seen (int32: episodes are far shorter than 2^31 steps)."""
 
 
 @dataclass(frozen=True)
@@ -230,8 +228,10 @@ class TrackingEnv:
 
         self._visits_pad = np.zeros(self._free_pad.shape, dtype=np.float32)
         self._hist = np.zeros(64, dtype=np.int64)
+        # every cell ever visible (`seen`), and the step each free cell was first seen (the ego map's free
+        # channels read it, so a past frame shows its own step's seen mask)
         self._seen_pad = np.zeros(self._free_pad.shape, dtype=bool)
-        self._seen_t_pad = np.full(self._free_pad.shape, _NEVER, dtype=np.int32)
+        self._first_seen_pad = first_seen_grid(self._free_pad)
         self._pending: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._fov_cache: tuple[int, np.ndarray] | None = None
         self._history: deque[_Step] = deque(maxlen=self.horizons.T_obs)
@@ -292,12 +292,13 @@ class TrackingEnv:
         """Mark the queued views' cells as seen, in time order, with the step each cell was first seen."""
         if not self._pending:
             return
-        seen, first = self._seen_pad.reshape(-1), self._seen_t_pad.reshape(-1)
+        seen, first = self._seen_pad.reshape(-1), self._first_seen_pad.reshape(-1)
+        free = self._free_pad.reshape(-1)
         for t, pose, lengths in self._pending:
             cells = sensor_mod.visible_cells(pose, lengths, self.world.sensor, self._tables)
             new = cells[~seen[cells]]
             seen[new] = True
-            first[new] = t
+            first[new[free[new]]] = t
         self._pending = []
 
     @property
@@ -357,8 +358,7 @@ class TrackingEnv:
                 if st.t not in self._frames:
                     scale = visit_scale(self._hist, w.observation.visit_percentile)
                     self._frames[st.t] = render_map(
-                        self._free_pad,
-                        self._seen_t_pad,
+                        self._first_seen_pad,
                         st.t,
                         self._visits_pad,
                         self._pad,

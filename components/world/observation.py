@@ -16,7 +16,10 @@ One frame at step t [MD] (DESIGN.md section 4):
   2 visit counts / their `visit_percentile` percentile over the nonzero counts, clipped to [0, 1],
   3 current field of view.
   "Seen" is the sensor's cell mask (`sensor.visible_cells`, accumulated by the env with the step each
-  cell was first seen), so a past frame shows the seen mask of its own step.
+  cell was first seen), so a past frame shows the seen mask of its own step. The two free channels come
+  from one int32 grid (`first_seen_grid`): OBSTACLE (-1) on obstacles and off the map, the step a free
+  cell was first seen, NEVER_SEEN for a free cell not seen yet; a frame of step t reads it once per pixel
+  (seen free iff 0 <= value <= t, unseen free iff value > t).
   The FoV channel applies the sector rule of eq. (1) `eq:sensor_model` at each sample point itself:
   its bearing and distance from the robot are fixed in the egocentric frame, so the nearest ray and the
   distance are precomputed per pixel (`crop_geometry`) and a frame costs one comparison with the ray
@@ -42,7 +45,10 @@ __all__ = [
     "CropGeometry",
     "Observation",
     "crop_geometry",
+    "NEVER_SEEN",
+    "OBSTACLE",
     "crop_pad",
+    "first_seen_grid",
     "render_map",
     "target_features",
     "visit_scale",
@@ -50,6 +56,11 @@ __all__ = [
 
 TARGET_FEATURES = 7
 """F: features per target slot (dx, dy, distance, sin, cos, std x, std y)."""
+
+OBSTACLE = -1
+"""`first_seen_grid` value of an obstacle or off-map cell."""
+NEVER_SEEN = int(np.iinfo(np.int32).max)
+"""`first_seen_grid` value of a free cell not seen yet (above every step of an episode)."""
 
 
 @dataclass(frozen=True)
@@ -157,9 +168,22 @@ def visit_scale(hist: np.ndarray, q: float) -> float:
     return float(v_lo + (pos - lo) * (v_hi - v_lo))
 
 
+def first_seen_grid(free_pad: np.ndarray) -> np.ndarray:
+    """The first-seen grid before anything is seen: NEVER_SEEN on free cells, OBSTACLE elsewhere.
+
+    Args:
+        free_pad: (Hp, Wp) bool, the free grid with its obstacle border.
+
+    Returns:
+        (Hp, Wp) int32, writable; the env writes the step each free cell is first seen into it.
+    """
+    if free_pad.dtype != np.bool_ or free_pad.ndim != 2:
+        raise ValueError(f"free_pad must be a 2-D bool grid, got {free_pad.dtype} {free_pad.shape}")
+    return np.where(free_pad, np.int32(NEVER_SEEN), np.int32(OBSTACLE))
+
+
 def render_map(
-    free_pad: np.ndarray,
-    seen_t_pad: np.ndarray,
+    first_seen_pad: np.ndarray,
     t: int,
     visits_pad: np.ndarray,
     pad: int,
@@ -171,10 +195,9 @@ def render_map(
     """One egocentric map frame (see the module docstring for the sampling and the channels).
 
     Args:
-        free_pad: (Hp, Wp) bool, the free grid with an obstacle border of ``pad`` cells.
-        seen_t_pad: (Hp, Wp) int32 on the same padded grid, the step each cell was first seen (a value
-            above every step for cells never seen).
-        t: the frame's step; a cell counts as seen iff seen_t_pad <= t.
+        first_seen_pad: (Hp, Wp) int32 on the padded grid (obstacle border of ``pad`` cells): OBSTACLE,
+            the step a free cell was first seen, or NEVER_SEEN (`first_seen_grid`).
+        t: the frame's step >= 0; a free cell counts as seen iff it was first seen at a step <= t.
         visits_pad: (Hp, Wp) float32 visit counts on the same padded grid.
         pad: border width, cells, >= `crop_pad`.
         pose: (3,) (x px, y px, theta rad) in unpadded map coordinates.
@@ -190,13 +213,14 @@ def render_map(
     y = pose[1] + pad
     col = (x + c * geom.u - s * geom.v).astype(np.int64)  # > 0, so truncation is floor
     row = (y + s * geom.u + c * geom.v).astype(np.int64)
-    idx = row * free_pad.shape[1] + col
+    idx = row * first_seen_pad.shape[1] + col
     S = geom.map_px
     out = np.empty((4, S * S), dtype=np.float32)
-    free = free_pad.reshape(-1)[idx]
-    seen = seen_t_pad.reshape(-1)[idx] <= t
-    np.logical_and(free, seen, out=out[0], casting="unsafe")
-    np.greater(free, seen, out=out[1], casting="unsafe")  # free and not seen
+    first = first_seen_pad.reshape(-1)[idx]
+    # seen free: 0 <= first <= t, one unsigned comparison (OBSTACLE = -1 wraps to 2^32 - 1 > t);
+    # unseen free: first > t (OBSTACLE is below every t, NEVER_SEEN above).
+    np.less_equal(first.view(np.uint32), t, out=out[0], casting="unsafe")
+    np.greater(first, t, out=out[1], casting="unsafe")
     np.multiply(visits_pad.reshape(-1)[idx], np.float32(1.0 / scale), out=out[2])
     np.minimum(out[2], 1.0, out=out[2])
     out[3] = geom.fov_dist < ray_lengths[geom.fov_ray]

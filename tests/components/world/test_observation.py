@@ -22,6 +22,7 @@ from components.world.observation import (
     TARGET_FEATURES,
     crop_geometry,
     crop_pad,
+    first_seen_grid,
     render_map,
     target_features,
     visit_scale,
@@ -49,9 +50,10 @@ def _render(free: np.ndarray, pose: np.ndarray, obs: ObservationParams, sensor: 
     tables = build_sensor_tables(sensor, free_pad.shape[1], pad)
     lengths = cast_rays(free_pad, pose, sensor, tables)
     visits = np.zeros(free_pad.shape, dtype=np.float32)
-    seen_t = np.full(free_pad.shape, np.iinfo(np.int32).max, dtype=np.int32)
-    seen_t.reshape(-1)[visible_cells(pose, lengths, sensor, tables)] = 0  # the current view, at step 0
-    return render_map(free_pad, seen_t, 0, visits, pad, pose, lengths, 1.0, crop_geometry(obs, sensor))
+    first_seen = first_seen_grid(free_pad)
+    cells = visible_cells(pose, lengths, sensor, tables)
+    first_seen.reshape(-1)[cells[free_pad.reshape(-1)[cells]]] = 0  # the current view's free cells, at step 0
+    return render_map(first_seen, 0, visits, pad, pose, lengths, 1.0, crop_geometry(obs, sensor))
 
 
 @pytest.mark.parametrize("theta", [0.0, math.pi / 2, math.pi, -math.pi / 2, 0.7, -2.3])
