@@ -49,6 +49,8 @@ Row = str | tuple[str, str]
 Blocks = Sequence[tuple[str | None, Sequence[Row]]]
 
 METRICS = ("rmse", "nll", "entropy")
+MIN_PAIRED_EPISODES = 10
+"""Below this many paired episodes an interval decides nothing: no 'excludes 0', no verdict [R]."""
 COLUMNS = ("method", "block", "rmse_mean", "rmse_std", "nll_mean", "nll_std", "entropy_mean", "n_episodes")
 _HEAD = {"rmse": "RMSE", "nll": "NLL", "entropy": "Entropy"}
 
@@ -415,7 +417,10 @@ def bootstrap_table(
 
 
 def bootstrap_markdown(frame: pd.DataFrame) -> str:
-    """Markdown rendering of ``bootstrap_table``: difference, [lo, hi] and whether the interval excludes 0."""
+    """Markdown rendering of ``bootstrap_table``: difference, [lo, hi] and whether the interval excludes 0.
+
+    With fewer than MIN_PAIRED_EPISODES paired episodes the last column says that no verdict is drawn.
+    """
     if len(frame) == 0:
         raise ValueError("bootstrap table is empty")
     ref, metric = frame["reference"].iloc[0], frame["metric"].iloc[0]
@@ -424,9 +429,13 @@ def bootstrap_markdown(frame: pd.DataFrame) -> str:
         "|---|:---:|:---:|:---:|:---:|",
     ]
     for _, r in frame.iterrows():
+        if r["n_episodes"] < MIN_PAIRED_EPISODES:
+            decided = f"n < {MIN_PAIRED_EPISODES}: no verdict"
+        else:
+            decided = "yes" if r["excludes_zero"] else "no"
         lines.append(
             f"| {r['method']} | {r['mean_diff']:+.3f} | [{r['ci_lo']:+.3f}, {r['ci_hi']:+.3f}] | "
-            f"{'yes' if r['excludes_zero'] else 'no'} | {r['n_episodes']} |"
+            f"{decided} | {r['n_episodes']} |"
         )
     return "\n".join(lines) + "\n"
 

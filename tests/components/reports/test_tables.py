@@ -220,7 +220,17 @@ def test_bootstrap_table_pairs_by_seed():
     again = tables.bootstrap_table(dict(reversed(list(res.items()))), "VBLL", "nll", 500, 0)
     pd.testing.assert_frame_equal(bt, again)
     md = tables.bootstrap_markdown(bt)
-    assert "| Worse | +2.000 | [+2.000, +2.000] | yes | 6 |" in md
+    # Six episodes exclude 0 numerically, but no verdict is drawn from fewer than 10.
+    assert "| Worse | +2.000 | [+2.000, +2.000] | n < 10: no verdict | 6 |" in md
+    assert "yes" not in md
+
+
+def test_bootstrap_markdown_says_yes_or_no_from_ten_paired_episodes():
+    ref = _episodes([1.0] * 10, list(np.linspace(10.0, 15.0, 10)), [1.0] * 10, seeds=list(range(10)))
+    res = {"VBLL": ref, "Worse": ref.assign(nll=ref["nll"] + 2.0), "Same": ref.copy()}
+    md = tables.bootstrap_markdown(tables.bootstrap_table(res, "VBLL", "nll", 500, 0))
+    assert "| Worse | +2.000 | [+2.000, +2.000] | yes | 10 |" in md
+    assert "| Same | +0.000 | [+0.000, +0.000] | no | 10 |" in md
 
 
 def test_bootstrap_table_rejects_unmatched_seeds():

@@ -1,0 +1,274 @@
+"""The paper's claims C1-C6 decided by code, from paired episodes (`../shared/DESIGN.md` section 7).
+
+A claim is a set of directed comparisons "method a does better than method b". Each comparison is the
+paired bootstrap 95 % interval of the mean per-episode difference (`tables.paired_bootstrap_ci`, episodes
+matched by seed):
+
+* NLL claims (C1-C5): d = NLL(a) - NLL(b) in nats; the comparison *holds* when the interval lies below
+  0, is *refuted* when it lies above 0, and is *unresolved* when it contains 0;
+* the time claim (C6): the relative overhead of a's mean per-step time over b's, against a threshold.
+
+A claim holds when every comparison holds, is refuted when any comparison is refuted, and is unresolved
+otherwise. Fewer than `MIN_PAIRED_EPISODES` paired episodes is always unresolved, whatever the interval
+says: five resamples of five numbers do not decide anything. Each interval is a 95 % interval on its own
+(no correction for the several comparisons of C1, C2 and C5), which the table's note states.
+
+Rows that are ours and not the paper's (e.g. Oracle-rule, VBLL-CF) take part in no claim.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+
+from components.reports.tables import MIN_PAIRED_EPISODES, paired_bootstrap_ci
+
+__all__ = [
+    "MIN_PAIRED_EPISODES",
+    "Claim",
+    "Comparison",
+    "claims_markdown",
+    "decide_claims",
+    "paper_claims",
+]
+
+Verdict = Literal["holds", "refuted", "unresolved"]
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One directed comparison: `better` should have the lower metric than `worse`."""
+
+    better: str
+    """Method the paper says is better (a results key)."""
+    worse: str
+    """Method it should beat."""
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim of the paper and the comparisons that decide it."""
+
+    id: str
+    """'C1'..'C6'."""
+    statement: str
+    """The paper's claim in words."""
+    comparisons: tuple[Comparison, ...]
+    """All must hold for the claim to hold."""
+    metric: Literal["nll", "step_ms_mean"] = "nll"
+    """Per-episode column compared: NLL (nats) or the mean per-step time (ms)."""
+    max_overhead: float | None = None
+    """For time claims: the largest relative overhead of `better` over `worse` that still holds."""
+
+
+def paper_claims(
+    rule_rows: Sequence[str],
+    learned_rows: Sequence[str],
+    lambda_rows: Mapping[float, str],
+    strategy_rows: Mapping[str, str],
+) -> tuple[Claim, ...]:
+    """C1-C6 over the paper's own rows.
+
+    Args:
+        rule_rows: Table I rule-based rows, VBLL-rule among them (ours excluded).
+        learned_rows: Table I learned rows, VBLL, MoE and MLP among them (ours excluded).
+        lambda_rows: lambda -> results key of Table III's sweep (0 among them).
+        strategy_rows: 'greedy', 'ucb', 'ts', 'lcb' -> results key of Table II.
+
+    Returns:
+        The six claims, in order.
+    """
+    if 0.0 not in lambda_rows:
+        raise ValueError("lambda_rows must hold the lambda = 0 run")
+    missing = {"greedy", "ucb", "ts", "lcb"} - set(strategy_rows)
+    if missing:
+        raise ValueError(f"strategy_rows lacks {sorted(missing)}")
+    for name, rows in (("rule_rows", rule_rows), ("learned_rows", learned_rows)):
+        if len(set(rows)) != len(rows):
+            raise ValueError(f"{name} repeats a row: {list(rows)}")
+    s = strategy_rows
+    return (
+        Claim(
+            "C1",
+            "VBLL-rule achieves the lowest NLL among rule-based methods",
+            tuple(Comparison("VBLL-rule", r) for r in rule_rows if r != "VBLL-rule"),
+        ),
+        Claim(
+            "C2",
+            "VBLL achieves the lowest NLL among learning-based methods",
+            tuple(Comparison("VBLL", r) for r in learned_rows if r != "VBLL"),
+        ),
+        Claim(
+            "C3",
+            "MLP regression selection beats MoE selection",
+            (Comparison("DDPM-MLP Regression", "DDPM-MoE Selection"),),
+        ),
+        Claim(
+            "C4",
+            "LCB beats Thompson sampling, which beats UCB, which beats greedy selection",
+            (
+                Comparison(s["lcb"], s["ts"]),
+                Comparison(s["ts"], s["ucb"]),
+                Comparison(s["ucb"], s["greedy"]),
+            ),
+        ),
+        Claim(
+            "C5",
+            "lambda = 0 (greedy) is the worst of the lambda sweep; pessimism (lambda > 0) helps",
+            tuple(Comparison(lambda_rows[lam], lambda_rows[0.0]) for lam in sorted(lambda_rows) if lam > 0),
+        ),
+        Claim(
+            "C6",
+            "VBLL adds under 10 % per-step inference time over MATT-Diff (paper: +6.8 %)",
+            (Comparison("VBLL", "MATT-Diff"),),
+            metric="step_ms_mean",
+            max_overhead=0.10,
+        ),
+    )
+
+
+def _paired(results: Mapping[str, pd.DataFrame], c: Comparison, metric: str) -> tuple[np.ndarray, ...]:
+    for name in (c.better, c.worse):
+        if name not in results:
+            raise ValueError(f"claims: no evaluation for {name!r}; have {sorted(results)}")
+        if not {"seed", metric} <= set(results[name].columns):
+            raise ValueError(f"claims: results[{name!r}] needs columns 'seed' and {metric!r}")
+    a = results[c.better].set_index("seed")[metric]
+    b = results[c.worse].set_index("seed")[metric]
+    if a.index.has_duplicates or b.index.has_duplicates:
+        raise ValueError(f"claims: {c.better!r} or {c.worse!r} repeats an episode seed")
+    seeds = sorted(set(a.index) & set(b.index))
+    return a.loc[seeds].to_numpy(np.float64), b.loc[seeds].to_numpy(np.float64)
+
+
+def _ratio_ci(a: np.ndarray, b: np.ndarray, n_boot: int, rng: np.random.Generator) -> tuple[float, ...]:
+    """Paired bootstrap 95 % interval of mean(a) / mean(b) - 1."""
+    idx = rng.integers(0, a.size, size=(n_boot, a.size))
+    boot = a[idx].mean(axis=1) / b[idx].mean(axis=1) - 1.0
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return float(a.mean() / b.mean() - 1.0), float(lo), float(hi)
+
+
+def _comparison_verdict(lo: float, hi: float, threshold: float, n: int) -> Verdict:
+    if n < MIN_PAIRED_EPISODES:
+        return "unresolved"
+    if hi < threshold:
+        return "holds"
+    if lo > threshold:
+        return "refuted"
+    return "unresolved"
+
+
+def decide_claims(
+    claims: Sequence[Claim], results: Mapping[str, pd.DataFrame], n_boot: int, seed: int
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Every comparison's interval and every claim's verdict.
+
+    Args:
+        claims: e.g. `paper_claims(...)`.
+        results: method -> per-episode DataFrame (columns seed, nll, step_ms_mean).
+        n_boot: bootstrap resamples.
+        seed: bootstrap seed; every comparison resamples with a fresh generator from it.
+
+    Returns:
+        (claims, comparisons): one row per claim (id, statement, verdict, n_paired, ours, intervals) and one
+        row per comparison (id, better, worse, metric, better_mean, worse_mean, diff, ci_lo, ci_hi,
+        threshold, n_paired, verdict). `diff` is NLL(better) - NLL(worse) in nats, or the relative time
+        overhead of better over worse.
+
+    Raises:
+        ValueError: for a claim without comparisons, a missing method, or non-finite values.
+    """
+    rows, details = [], []
+    for claim in claims:
+        if not claim.comparisons:
+            raise ValueError(f"claim {claim.id} has no comparison (too few rows evaluated?)")
+        verdicts = []
+        for c in claim.comparisons:
+            a, b = _paired(results, c, claim.metric)
+            if a.size == 0:
+                raise ValueError(f"claims: {c.better!r} and {c.worse!r} share no episode seed")
+            rng = np.random.default_rng(seed)
+            if claim.max_overhead is None:
+                diff, lo, hi = paired_bootstrap_ci(a, b, n_boot, rng)
+                threshold = 0.0
+            else:
+                if not (np.isfinite(a).all() and np.isfinite(b).all() and (b > 0).all()):
+                    raise ValueError(f"claims: step times of {c.better!r} / {c.worse!r} must be finite, > 0")
+                diff, lo, hi = _ratio_ci(a, b, n_boot, rng)
+                threshold = claim.max_overhead
+            verdict = _comparison_verdict(lo, hi, threshold, a.size)
+            verdicts.append(verdict)
+            details.append(
+                {
+                    "id": claim.id,
+                    "better": c.better,
+                    "worse": c.worse,
+                    "metric": claim.metric,
+                    "better_mean": float(a.mean()),
+                    "worse_mean": float(b.mean()),
+                    "diff": diff,
+                    "ci_lo": lo,
+                    "ci_hi": hi,
+                    "threshold": threshold,
+                    "n_paired": int(a.size),
+                    "verdict": verdict,
+                }
+            )
+        mine = [d for d in details if d["id"] == claim.id]
+        if "refuted" in verdicts:
+            verdict = "refuted"
+        elif all(v == "holds" for v in verdicts):
+            verdict = "holds"
+        else:
+            verdict = "unresolved"
+        rows.append(
+            {
+                "id": claim.id,
+                "statement": claim.statement,
+                "verdict": verdict,
+                "n_paired": min(d["n_paired"] for d in mine),
+                "ours": "; ".join(_ours(d) for d in mine),
+                "intervals": "; ".join(_interval(d) for d in mine),
+            }
+        )
+    return pd.DataFrame(rows), pd.DataFrame(details)
+
+
+def _ours(d: dict) -> str:
+    unit = " ms" if d["metric"] == "step_ms_mean" else ""
+    return f"{d['better']} {d['better_mean']:.3f}{unit} vs {d['worse']} {d['worse_mean']:.3f}{unit}"
+
+
+def _interval(d: dict) -> str:
+    if d["metric"] == "step_ms_mean":
+        return f"overhead {100 * d['diff']:+.1f} % [{100 * d['ci_lo']:+.1f}, {100 * d['ci_hi']:+.1f}]"
+    return f"{d['better']} - {d['worse']}: {d['diff']:+.3f} [{d['ci_lo']:+.3f}, {d['ci_hi']:+.3f}]"
+
+
+def claims_markdown(claims: pd.DataFrame, setting: str) -> str:
+    """The claims table as Markdown, with the rule that decides a verdict.
+
+    Args:
+        claims: the first frame of `decide_claims`.
+        setting: where the episodes ran (e.g. 'paper map' or 'held-out plans: a, b, c').
+    """
+    if len(claims) == 0:
+        raise ValueError("claims table is empty")
+    lines = [
+        f"Claims on the {setting}. Verdict from paired bootstrap 95 % intervals (each on its own); "
+        f"fewer than {MIN_PAIRED_EPISODES} paired episodes is always unresolved.",
+        "",
+        "| Claim | Paper's statement | Verdict | Ours | 95 % interval(s) | Paired episodes |",
+        "|---|---|:---:|---|---|:---:|",
+    ]
+    for _, r in claims.iterrows():
+        lines.append(
+            f"| {r['id']} | {r['statement']} | **{r['verdict']}** | {r['ours']} | {r['intervals']} | "
+            f"{r['n_paired']} |"
+        )
+    return "\n".join(lines) + "\n"

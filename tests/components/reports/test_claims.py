@@ -1,0 +1,157 @@
+"""Claims C1-C6 decided by code: verdicts on per-episode results whose answer is known by construction."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from components.reports.claims import (
+    MIN_PAIRED_EPISODES,
+    Claim,
+    Comparison,
+    claims_markdown,
+    decide_claims,
+    paper_claims,
+)
+
+RULE = ("Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule")
+LEARNED = ("MATT-Diff", "DDPM-MoE Selection", "DDPM-MLP Regression", "VBLL")
+LAMBDAS = {0.0: "VBLL lambda=0", 1.0: "VBLL", 3.0: "VBLL lambda=3"}
+STRATEGY = {"greedy": "VBLL lambda=0", "ucb": "VBLL-UCB", "ts": "VBLL-TS", "lcb": "VBLL"}
+
+
+def _episodes(nll: np.ndarray, step_ms: np.ndarray | None = None, seeds=None) -> pd.DataFrame:
+    E = len(nll)
+    return pd.DataFrame(
+        {
+            "seed": np.arange(E) if seeds is None else seeds,
+            "nll": nll,
+            "step_ms_mean": np.full(E, 10.0) if step_ms is None else step_ms,
+        }
+    )
+
+
+def _decide(claim: Claim, results, n_boot=2000):
+    claims, details = decide_claims([claim], results, n_boot=n_boot, seed=0)
+    return claims.iloc[0], details
+
+
+# Episode difficulty varies a lot (shared by both methods), the method effect is small: only pairing
+# resolves it.
+def _pair(effect: float, E: int, noise: float = 0.05, seed: int = 0) -> dict[str, pd.DataFrame]:
+    rng = np.random.default_rng(seed)
+    world = rng.normal(14.0, 1.0, E)
+    return {
+        "A": _episodes(world + effect + noise * rng.standard_normal(E)),
+        "B": _episodes(world + noise * rng.standard_normal(E)),
+    }
+
+
+ONE = Claim("X", "A beats B", (Comparison("A", "B"),))
+
+
+@pytest.mark.parametrize(
+    ("effect", "E", "verdict"),
+    [
+        (-0.3, 20, "holds"),
+        (+0.3, 20, "refuted"),
+        (0.0, 20, "unresolved"),
+        (-0.3, MIN_PAIRED_EPISODES - 1, "unresolved"),  # a clear interval, but too few episodes
+        (-0.3, MIN_PAIRED_EPISODES, "holds"),
+    ],
+)
+def test_a_paired_nll_comparison_decides_as_its_interval_says(effect, E, verdict):
+    row, details = _decide(ONE, _pair(effect, E))
+    assert row["verdict"] == verdict
+    d = details.iloc[0]
+    assert d["n_paired"] == E
+    assert d["ci_lo"] <= d["diff"] <= d["ci_hi"]
+    assert d["diff"] == pytest.approx(effect, abs=4 * 0.05 * np.sqrt(2 / E))
+
+
+def test_pairing_matters_unpaired_differences_would_not_resolve():
+    results = _pair(-0.3, 20)
+    # The same per-method values, but episode seeds shuffled in B: the pairing is lost and the episode
+    # spread (std 1 nat) swamps the 0.3 nat effect.
+    shuffled = results["B"].copy()
+    shuffled["seed"] = np.random.default_rng(5).permutation(shuffled["seed"].to_numpy())
+    row, _ = _decide(ONE, {"A": results["A"], "B": shuffled})
+    assert row["verdict"] == "unresolved"
+
+
+def test_a_claim_is_refuted_by_one_refuted_comparison_and_holds_only_if_all_hold():
+    rng = np.random.default_rng(1)
+    world = rng.normal(14.0, 1.0, 30)
+    results = {
+        "A": _episodes(world - 0.5 + 0.02 * rng.standard_normal(30)),
+        "B": _episodes(world + 0.02 * rng.standard_normal(30)),
+        "C": _episodes(world - 1.0 + 0.02 * rng.standard_normal(30)),
+        "D": _episodes(world - 0.5 + 2.0 * rng.standard_normal(30)),
+    }
+    assert _decide(Claim("X", "", (Comparison("A", "B"),)), results)[0]["verdict"] == "holds"
+    both = Claim("X", "", (Comparison("A", "B"), Comparison("A", "C")))
+    assert _decide(both, results)[0]["verdict"] == "refuted"
+    mixed = Claim("X", "", (Comparison("A", "B"), Comparison("A", "D")))
+    assert _decide(mixed, results)[0]["verdict"] == "unresolved"
+
+
+@pytest.mark.parametrize(("overhead", "verdict"), [(0.05, "holds"), (0.20, "refuted"), (0.10, "unresolved")])
+def test_the_time_claim_compares_the_relative_overhead_with_ten_percent(overhead, verdict):
+    rng = np.random.default_rng(2)
+    base = rng.uniform(10.0, 12.0, 25)
+    results = {
+        "VBLL": _episodes(np.zeros(25), base * (1 + overhead) + 0.01 * rng.standard_normal(25)),
+        "MATT-Diff": _episodes(np.zeros(25), base),
+    }
+    c6 = paper_claims(RULE, LEARNED, LAMBDAS, STRATEGY)[-1]
+    row, details = _decide(c6, results)
+    assert row["verdict"] == verdict
+    assert details.iloc[0]["diff"] == pytest.approx(overhead, abs=0.01)
+
+
+def test_paper_claims_compare_the_paper_rows_only():
+    claims = {c.id: c for c in paper_claims(RULE, LEARNED, LAMBDAS, STRATEGY)}
+    assert [c.worse for c in claims["C1"].comparisons] == [
+        "Track-rule",
+        "Reacq-rule",
+        "Explore-rule",
+        "Random-rule",
+    ]
+    assert {c.better for c in claims["C1"].comparisons} == {"VBLL-rule"}
+    assert [c.worse for c in claims["C2"].comparisons] == [
+        "MATT-Diff",
+        "DDPM-MoE Selection",
+        "DDPM-MLP Regression",
+    ]
+    assert [(c.better, c.worse) for c in claims["C4"].comparisons] == [
+        ("VBLL", "VBLL-TS"),
+        ("VBLL-TS", "VBLL-UCB"),
+        ("VBLL-UCB", "VBLL lambda=0"),
+    ]
+    assert [(c.better, c.worse) for c in claims["C5"].comparisons] == [
+        ("VBLL", "VBLL lambda=0"),
+        ("VBLL lambda=3", "VBLL lambda=0"),
+    ]
+    assert claims["C6"].metric == "step_ms_mean" and claims["C6"].max_overhead == 0.10
+
+
+def test_missing_rows_and_bad_inputs_fail_naming_what_is_wrong():
+    with pytest.raises(ValueError, match="no evaluation for 'B'"):
+        decide_claims([ONE], {"A": _episodes(np.zeros(12))}, 100, 0)
+    with pytest.raises(ValueError, match="lambda = 0"):
+        paper_claims(RULE, LEARNED, {1.0: "VBLL"}, STRATEGY)
+    with pytest.raises(ValueError, match=r"lacks \['ts'\]"):
+        paper_claims(RULE, LEARNED, LAMBDAS, {k: v for k, v in STRATEGY.items() if k != "ts"})
+    with pytest.raises(ValueError, match="share no episode seed"):
+        decide_claims(
+            [ONE],
+            {"A": _episodes(np.zeros(12)), "B": _episodes(np.zeros(12), seeds=np.arange(12) + 100)},
+            100,
+            0,
+        )
+
+
+def test_markdown_states_the_rule_and_every_verdict():
+    claims, _ = decide_claims([ONE], _pair(-0.3, 20), 500, 0)
+    md = claims_markdown(claims, "paper map")
+    assert "fewer than 10 paired episodes is always unresolved" in md
+    assert "| X | A beats B | **holds** |" in md
