@@ -53,12 +53,22 @@ class FloorplanParams(Section):
     png_paths: tuple[Path, ...] = ()
     """PNG maps (free iff grey >= 127), relative paths from the project root [MD]."""
     heldout_ids: tuple[str, ...] = ()
-    """Plan names kept out of demonstrations and the paired evaluation; no stage reads them yet [R]."""
+    """Names of loaded plans kept out of demonstrations and the paired evaluation; they are evaluated
+    only in the held-out evaluation (`eval_*_heldout`, `table_i_heldout`) [R]."""
+    heldout_houseexpo_ids: tuple[str, ...] = ()
+    """HouseExpo plan ids (files `<id>.json` in houseexpo_dir) loaded as held-out plans whatever `source`
+    is, e.g. real HouseExpo plans beside a PNG training map [R]."""
 
     @model_validator(mode="after")
     def _source_has_inputs(self) -> FloorplanParams:
         if self.source == "houseexpo" and self.houseexpo_dir is None:
             raise ValueError("floorplans.houseexpo_dir is required when floorplans.source is 'houseexpo'")
+        if self.heldout_houseexpo_ids and self.houseexpo_dir is None:
+            raise ValueError(
+                "floorplans.houseexpo_dir is required when floorplans.heldout_houseexpo_ids is set"
+            )
+        if len(set(self.heldout_houseexpo_ids)) != len(self.heldout_houseexpo_ids):
+            raise ValueError("floorplans.heldout_houseexpo_ids repeats an id")
         if self.source == "png" and not self.png_paths:
             raise ValueError(
                 "floorplans.png_paths must list at least one PNG when floorplans.source is 'png'"

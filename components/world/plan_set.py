@@ -9,7 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from components.artifacts import register
+from components.world.floorplan import FloorPlanError, load_floorplans, load_houseexpo
 from components.world.grid import FloorPlan
+from params import resolve_path
+from params.world import FloorplanParams
 
 
 @register
@@ -67,3 +70,43 @@ class FloorPlanSet:
             if plan.name == name:
                 return plan
         raise KeyError(f"no plan named {name!r}; have {[p.name for p in self.plans + self.heldout]}")
+
+
+def load_plan_set(p: FloorplanParams) -> FloorPlanSet:
+    """A profile's training and held-out plans.
+
+    Training plans are those `load_floorplans` gives minus `p.heldout_ids`; held-out plans are those named
+    by `p.heldout_ids`, then every `p.heldout_houseexpo_ids` plan from `p.houseexpo_dir` (whatever the
+    training source is), in that order.
+
+    Args:
+        p: the floor-plan params slice.
+
+    Returns:
+        The FloorPlanSet.
+
+    Raises:
+        FloorPlanError: for a missing or invalid file, a held-out id that names no plan, a held-out plan
+            that is also a training plan, or when every loaded plan is held out.
+    """
+    plans = load_floorplans(p)
+    held = set(p.heldout_ids)
+    train = tuple(pl for pl in plans if pl.name not in held)
+    heldout = [pl for pl in plans if pl.name in held]
+    if p.heldout_houseexpo_ids:
+        assert p.houseexpo_dir is not None  # guaranteed by FloorplanParams validation
+        folder = resolve_path(p.houseexpo_dir)
+        if not folder.is_dir():
+            raise FloorPlanError(
+                f"{folder}: HouseExpo directory of floorplans.heldout_houseexpo_ids not found"
+            )
+        clash = sorted(set(p.heldout_houseexpo_ids) & {pl.name for pl in train})
+        if clash:
+            raise FloorPlanError(f"floorplans.heldout_houseexpo_ids {clash} are also training plans")
+        heldout += [
+            load_houseexpo(folder / f"{plan_id}.json", p.px_per_m, margin_px=p.margin_px)
+            for plan_id in p.heldout_houseexpo_ids
+        ]
+    if not train:
+        raise FloorPlanError("floorplans: every loaded plan is held out; no training plan is left")
+    return FloorPlanSet(train, tuple(heldout))

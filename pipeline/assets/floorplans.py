@@ -2,8 +2,7 @@
 
 import dagster as dg
 
-from components.world.floorplan import load_floorplans
-from components.world.plan_set import FloorPlanSet
+from components.world.plan_set import FloorPlanSet, load_plan_set
 from components.world.render import plan_markdown_image, plan_png
 from params import Profile
 from pipeline.assets.common import versioned_asset
@@ -18,14 +17,8 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     def floorplans(context: dg.AssetExecutionContext) -> dg.Output[FloorPlanSet]:
         """Boolean free-space grids of every plan the profile uses, with a picture of each."""
         p = profile.floorplans
-        plans = load_floorplans(p)
-        held = set(p.heldout_ids)
-        unknown = held - {pl.name for pl in plans}
-        if unknown:
-            raise ValueError(f"floorplans.heldout_ids names plans that were not loaded: {sorted(unknown)}")
-        plan_set = FloorPlanSet(
-            tuple(pl for pl in plans if pl.name not in held), tuple(pl for pl in plans if pl.name in held)
-        )
+        plan_set = load_plan_set(p)
+        plans = plan_set.plans + plan_set.heldout
         pictures = "\n\n".join(
             f"**{pl.name}** ({pl.shape[1]} x {pl.shape[0]} px)\n\n"
             + plan_markdown_image(plan_png(pl, max_px=480))
