@@ -1,7 +1,7 @@
 """Demonstration collection: run each expert on each training plan and record every step (section IV-A).
 
 Paired worlds [R] (DESIGN.md section 7, as the evaluation's `rollout.paired_seeds`): the root
-`DataParams.seed` is split with `SeedSequence.spawn` into one stream per plan, and each plan's into one per
+`DataParams.seed` is split with `seeding.children` into one stream per plan, and each plan's into one per
 world i < episodes_per_expert; world i is split into the environment's stream (robot start, targets,
 target motion and sensor noise: `env._STREAMS`) and one stream per expert (its planner seeds). The i-th
 episode of every expert on a plan runs in world i: it starts from the same state and sees the same
@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from components.data.dataset import ARRAYS, Demonstrations
 from components.experts.experts import EXPERT_NAMES, make_expert
+from components.seeding import children
 from components.tracking.metrics import step_metrics
 from components.tracking.rewards import reward_labels
 from components.world.env import TrackingEnv, stack_snapshots
@@ -55,8 +56,8 @@ def episode_specs(
 ) -> list[EpisodeSpec]:
     """Every (plan, expert, episode) of a dataset with its seed streams, in a fixed order (see the module)."""
     worlds = []
-    for plan_seed in np.random.SeedSequence(p.seed).spawn(len(plans)):
-        worlds.append([w.spawn(1 + n_experts) for w in plan_seed.spawn(p.episodes_per_expert)])
+    for plan_seed in children(np.random.SeedSequence(p.seed), len(plans)):
+        worlds.append([children(w, 1 + n_experts) for w in children(plan_seed, p.episodes_per_expert)])
     specs = []
     for plan, plan_worlds in zip(plans, worlds, strict=True):
         for k in range(n_experts):
