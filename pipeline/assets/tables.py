@@ -113,13 +113,14 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         kinds={"markdown"},
     )
     def table_i_asset(**inputs) -> dg.Output[RenderedTable]:
-        """Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes."""
+        """Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes, with the
+        selection shares (ours) of every method that selects."""
         results = _results(inputs)
         boot = bootstrap_table(
             results, reference="VBLL", metric="nll", n_boot=p.bootstrap_samples, seed=p.bootstrap_seed
         )
         return _render(
-            table_i(results),
+            table_i(results, selecting=[s.name for s in t1 if s.selects]),
             profile,
             {"paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)": bootstrap_markdown(boot)},
         )
