@@ -107,7 +107,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         profile,
         name="table_i",
         params=LAM_PARAMS,
-        prefix="tab2",
+        prefix="tab3",
         group="tables",
         ins=_ins(t1),
         kinds={"markdown"},
