@@ -7,7 +7,7 @@ from components.evaluation.registry import MethodSpec, all_methods
 from components.evaluation.rollout import MethodEvaluation, evaluate_method
 from components.world.plan_set import FloorPlanSet
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
 from pipeline.resources import EpisodeEngine
 
 ROLLOUT_PARAMS = ("world", "horizons", "evaluation.episodes", "evaluation.steps", "evaluation.seed")
@@ -93,7 +93,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
         if spec.selector_asset:
             # Ours: share of decisions where the rule chose another expert than argmax of the mean.
             meta["rule_changed_share"] = float(ep["rule_changed_share"].mean())
-        return dg.Output(result, metadata=meta)
+        return output(result, meta)
 
     return evaluation
 
