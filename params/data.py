@@ -11,11 +11,11 @@ class DataParams(Section):
     """How many expert episodes are recorded, and their seeds."""
 
     episodes_per_expert: int = Field(2, ge=1)
-    """Episodes recorded for each expert on each training plan [R]."""
+    """Episodes per expert on each training plan; episode i of every expert runs in world i [R]."""
     steps_per_episode: int = Field(1000, ge=16)
     """Simulator steps per demonstration episode [P]."""
     seed: int = Field(0, ge=0)
-    """Root of every random draw in collection, split per plan, expert and episode [R]."""
+    """Root of every random draw in collection, split per plan and paired world, then per expert [R]."""
     counterfactual_every: int = Field(25, ge=0)
     """Every n-th step of each demonstration episode (t = 0, n, 2n, ... that start a training sample) gets
     counterfactual labels: every expert's eq. (8) reward from that state, by branching (ours); 0: none [R]."""

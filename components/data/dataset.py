@@ -6,7 +6,7 @@ reading the dataset:
 
 | file | shape / columns | meaning |
 |---|---|---|
-| `steps.parquet` | STEP_COLUMNS (episode, expert, t, pose, action, mode, nll, reward) | one row per step |
+| `steps.parquet` | STEP_COLUMNS (episode, plan, expert, world, t, pose, action, nll, reward) | per step |
 | `frames.npy` | (N, 4, S, S) uint8 | egocentric map frame o_t, channels scaled by 255 |
 | `targets.npy` | (N, J, F) float32 | target-slot features of o_t |
 | `target_mask.npy` | (N, J) bool | valid slots of o_t |
@@ -17,6 +17,9 @@ reading the dataset:
 Counterfactual labels (ours, DESIGN.md section 7), in `steps.parquet` when collected: `cf` (bool, the row was
 branched) and, per expert name, `cf_reward_<name>` (eq. (8) over T_act steps of that expert from this
 row's state) and `cf_reward_h_<name>` (over the long window H); NaN on rows that were not branched.
+
+Column `world` is the paired world on the plan (`collect.py`): the episodes of every expert with the same
+plan and world start in the same world and see the same target motion and measurement noise.
 
 Row t holds the state *before* action a_t = (v, omega) is taken. The reward of row t is eq. (8)
 `eq:reward_target` over the states t+1 .. t+T_act that follow it (NaN for the last T_act rows).
@@ -48,6 +51,7 @@ STEP_COLUMNS = (
     "episode",
     "plan",
     "expert",
+    "world",
     "t",
     "x",
     "y",
@@ -150,6 +154,9 @@ class Demonstrations:
 
     def heldout_episodes(self, n: int) -> np.ndarray:
         """The last n episodes (by index) of every (plan, expert): kept out of selector training.
+
+        Collection records each (plan, expert)'s episodes in world order, so these are the last n paired
+        worlds of every plan, the same worlds for every expert.
 
         Args:
             n: episodes per (plan, expert), >= 0.

@@ -33,11 +33,11 @@ def training_mask(features: FrozenFeatures, demos: Demonstrations, heldout: int)
 
 
 def counterfactual_params(p: SelectorParams) -> SelectorParams:
-    """The selector params VBLL-CF is fitted with: `p` with `counterfactual_standardization` for the VBLL
-    reward standardization (a per-head mean of counterfactual labels is an expert effect, measured on the
-    same states for every head)."""
-    vbll = p.vbll.model_copy(update={"reward_standardization": p.counterfactual_standardization})
-    return p.model_copy(update={"vbll": vbll})
+    """The selector params VBLL-CF is fitted with: `p` with `counterfactual_standardization` as the reward
+    standardization (a per-head mean of counterfactual labels is an expert effect, measured on the same
+    states for every head, unlike a per-head mean of the paper's labels)."""
+    std = p.standardization.model_copy(update={"rewards": p.counterfactual_standardization})
+    return p.model_copy(update={"standardization": std})
 
 
 def counterfactual_training_set(

@@ -7,10 +7,10 @@ from components.evaluation.diagnostics import cases_from_specs, selector_diagnos
 from components.evaluation.registry import selector_methods
 from components.evaluation.rollout import paired_seeds
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
+from components.reports.markdown import markdown_image
 from components.world.plan_set import FloorPlanSet
-from components.world.render import plan_markdown_image
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
 
 PARAMS = (
     "world",
@@ -65,11 +65,17 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
             p.diagnostics_every,
         )
         states = result.table.groupby("source")["states"].first().to_dict()
-        return dg.Output(
+        picture = markdown_image(
+            result.png,
+            "Calibration of the selectors' central predictive intervals",
+            "Observed coverage of the counterfactual rewards against the nominal level of the central "
+            "interval, per set of states and reward window; the dashed diagonal is perfect calibration.",
+        )
+        return output(
             result,
-            metadata={
+            {
                 "diagnostics": dg.MetadataValue.md(result.to_markdown()),
-                "calibration": dg.MetadataValue.md(plan_markdown_image(result.png, "calibration")),
+                "calibration": dg.MetadataValue.md(picture),
                 **{f"states_{k}": int(v) for k, v in states.items()},
             },
         )

@@ -7,7 +7,7 @@ from components.evaluation.registry import MethodSpec, all_methods
 from components.evaluation.rollout import MethodEvaluation, evaluate_method
 from components.world.plan_set import FloorPlanSet
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
 from pipeline.resources import EpisodeEngine
 
 ROLLOUT_PARAMS = ("world", "horizons", "evaluation.episodes", "evaluation.steps", "evaluation.seed")
@@ -49,7 +49,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
         profile,
         name=spec.asset_name,
         params=method_params(spec),
-        prefix="eval1",
+        prefix="eval3",
         group="evaluation",
         ins=ins,
         kinds={"parquet"},
@@ -82,19 +82,20 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
                 executor=executor,
             )
         ep = result.episodes
-        return dg.Output(
-            result,
-            metadata={
-                "episodes": len(ep),
-                "rmse_mean": float(ep["rmse"].mean()),
-                "nll_mean": float(ep["nll"].mean()),
-                "entropy_mean": float(ep["entropy"].mean()),
-                "step_ms_median": float(ep["step_ms_median"].median()),
-                "selection": dg.MetadataValue.md(
-                    ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")
-                ),
-            },
-        )
+        meta = {
+            "episodes": len(ep),
+            "rmse_mean": float(ep["rmse"].mean()),
+            "nll_mean": float(ep["nll"].mean()),
+            "entropy_mean": float(ep["entropy"].mean()),
+            "step_ms_median": float(ep["step_ms_median"].median()),
+            "selection": dg.MetadataValue.md(
+                ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")
+            ),
+        }
+        if spec.selector_asset:
+            # Ours: share of decisions where the rule chose another expert than argmax of the mean.
+            meta["rule_changed_share"] = float(ep["rule_changed_share"].mean())
+        return output(result, meta)
 
     return evaluation
 

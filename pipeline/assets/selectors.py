@@ -11,7 +11,7 @@ from components.selectors.artifact import FittedSelector
 from components.selectors.registry import fit_selector
 from components.selectors.training import counterfactual_params, counterfactual_training_set, training_mask
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
 
 SECTION = {
     "vbll": "selectors.vbll",
@@ -20,12 +20,16 @@ SECTION = {
     "mc_dropout": "selectors.mlp",
     "neuralcb": "selectors.mlp",
 }
+# The one standardization every reward head shares; the MoE gate has no reward head and reads only features.
+STANDARDIZATION = {name: "selectors.standardization" for name in SECTION} | {
+    "moe": "selectors.standardization.features"
+}
 DESCRIPTION = {
     "vbll": "Multi-head VBLL: one Bayesian last-layer head per expert, eq. (9)-(15).",
     "moe": "MoE softmax gate predicting the generating expert.",
     "mlp": "Deterministic multi-head MLP regression of each expert's reward.",
     "mc_dropout": "MLP regressor with dropout, scored by MC dropout passes.",
-    "neuralcb": "NeuraLCB: neural reward model with a last-layer confidence width.",
+    "neuralcb": "NeuraLCB: neural reward model with a network-gradient (NTK) confidence width.",
 }
 
 
@@ -33,8 +37,8 @@ def _selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefinit
     @versioned_asset(
         profile,
         name=asset,
-        params=(SECTION[name], "selectors.seed", "selectors.heldout_episodes"),
-        prefix="sel2",
+        params=(SECTION[name], STANDARDIZATION[name], "selectors.seed", "selectors.heldout_episodes"),
+        prefix="sel4",
         group="selectors",
         ins={"demonstration_features": dg.AssetIn(), "expert_demonstrations": dg.AssetIn()},
         kinds={"pytorch"},
@@ -59,7 +63,7 @@ def _selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefinit
         if std is not None:
             meta["mean_predictive_std"] = float(std.mean())
         context.log.info(f"{asset}: {meta}")
-        return dg.Output(FittedSelector(selector), metadata=meta)
+        return output(FittedSelector(selector), meta)
 
     return fitted
 
@@ -70,9 +74,11 @@ def _cf_selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefi
         name=asset,
         params=(
             SECTION[name],
+            STANDARDIZATION[name],
             "selectors.seed",
             "selectors.heldout_episodes",
             "selectors.counterfactual_label",
+            "selectors.counterfactual_standardization",
         ),
         prefix="selcf1",
         group="selectors",
@@ -102,7 +108,7 @@ def _cf_selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefi
             "wall_s": round(time.perf_counter() - start, 2),
         }
         context.log.info(f"{asset}: {meta}")
-        return dg.Output(FittedSelector(selector), metadata=meta)
+        return output(FittedSelector(selector), meta)
 
     return fitted
 

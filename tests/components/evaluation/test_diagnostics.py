@@ -122,7 +122,8 @@ def _labelled_demos() -> tuple[Demonstrations, FrozenFeatures]:
     for e in range(4):  # plan p: expert 0 episodes 0, 1; expert 1 episodes 2, 3
         for t in range(6):
             rows.append(
-                {"episode": e, "plan": "p", "expert": e // 2, "t": t, "x": 0.0, "y": 0.0, "theta": 0.0}
+                {"episode": e, "plan": "p", "world": e % 2, "expert": e // 2, "t": t, "x": 0.0, "y": 0.0}
+                | {"theta": 0.0}
                 | {"v": 0.0, "omega": 0.0, "mode": "explore", "n_targets": 1, "nll": 1.0, "rmse": 1.0}
                 | {"entropy": 1.0, "reward": -1.0, "cf": t % 3 == 0}
                 | {

@@ -71,6 +71,19 @@ def test_our_rows_are_marked_and_wired():
     assert by["oracle_rule"].horizon == 9 and by["vbll"].selector_asset == "vbll_heads"
 
 
+def test_selecting_rows_are_every_row_but_fixed_experts_and_mattdiff():
+    selecting = {s.name for s in table_i(1.0) if s.selects}
+    assert selecting == set(PAPER_TABLE_I) - {
+        "Track-rule",
+        "Reacq-rule",
+        "Explore-rule",
+        "MATT-Diff",
+        "DDPM-Track",
+        "DDPM-Reacq",
+        "DDPM-Explore",
+    }
+
+
 def test_table_iii_lambdas_are_fixed_per_row():
     specs = table_iii((0.0, 0.1, 3.0))
     assert [(s.rule, s.lam, s.reads_lam) for s in specs] == [

@@ -2,7 +2,9 @@
 
 Hand-made results with a known ordering check where bold and underline go; the std convention (ddof = 1,
 0.0 for one episode); the LaTeX skeleton; loud failures on missing methods and NaN; the bootstrap's
-degenerate case, its coverage of a known shift and its seeding; and the join with the paper's numbers.
+degenerate case, its coverage of a known shift and its seeding; the join with the paper's numbers; and
+the selection shares (mean over episodes of the selected_* fractions, in %, blank / '-' for methods that
+do not select).
 """
 
 from __future__ import annotations
@@ -64,8 +66,8 @@ def test_our_rows_are_shown_but_not_ranked(results):
     res = dict(results, D=_episodes([0.5, 0.5], [1.0, 1.0], [0.1, 0.1]))
     md = tables.build_table(res, blocks, "I").to_markdown()
     lines = {line.split(" | ")[0].strip("| "): line for line in md.splitlines()}
-    assert "**2.00 ± 1.41**" in lines["A"] and "<u>3.00 ± 1.41</u>" in lines["B"]
-    assert "**" not in lines["Oracle (ours)"] and "<u>" not in lines["Oracle (ours)"]
+    assert "**2.00 ± 1.41**" in lines["A"] and "*3.00 ± 1.41*" in lines["B"]
+    assert "*" not in lines["Oracle (ours)"]
     assert "0.50 ± 0.00" in lines["Oracle (ours)"]
 
 
@@ -76,18 +78,22 @@ def test_single_episode_std_is_zero():
 
 def test_markdown_marks_best_and_second(results):
     md = tables.build_table(results, BLOCKS, "I").to_markdown()
-    lines = {line.split(" | ")[0].strip("| "): line for line in md.splitlines()}
-    assert "**2.00 ± 1.41**" in lines["A"]  # best RMSE
-    assert "<u>3.00 ± 1.41</u>" in lines["B"]  # second RMSE
-    assert "**" not in lines["C"].split(" | ")[1] and "<u>" not in lines["C"].split(" | ")[1]
-    assert "**4.00 ± 0.00**" in lines["C"]  # best NLL
-    assert "<u>5.00 ± 0.00</u>" in lines["A"]  # second NLL
-    # entropy tie: A and B both bold, C (next distinct value) underlined
-    assert lines["A"].rstrip(" |").endswith("**1.00**")
-    assert lines["B"].rstrip(" |").endswith("**1.00**")
-    assert lines["C"].rstrip(" |").endswith("<u>2.00</u>")
-    # single-row block: bold, never underlined
-    assert "**9.00 ± 0.00**" in lines["Dee"] and "<u>" not in lines["Dee"]
+    cells = {
+        row[0]: row[1:]
+        for row in (line.strip("|").split(" | ") for line in md.splitlines() if line.startswith("| "))
+    }
+    cells = {k.strip(): [c.strip() for c in v] for k, v in cells.items()}
+    assert cells["A"][0] == "**2.00 ± 1.41**"  # best RMSE
+    assert cells["B"][0] == "*3.00 ± 1.41*"  # second RMSE, italic (Dagster's Markdown strips <u>)
+    assert cells["C"][0] == "4.00 ± 1.41"  # third: no mark
+    assert cells["C"][1] == "**4.00 ± 0.00**"  # best NLL
+    assert cells["A"][1] == "*5.00 ± 0.00*"  # second NLL
+    # entropy tie: A and B both bold, C (next distinct value) italic
+    assert cells["A"][2] == cells["B"][2] == "**1.00**"
+    assert cells["C"][2] == "*2.00*"
+    # single-row block: bold, never second
+    assert cells["Dee"] == ["**9.00 ± 0.00**", "**9.00 ± 0.00**", "**9.00**"]
+    assert "<u>" not in md and md.rstrip().endswith(tables.MARKDOWN_LEGEND)
     assert "| *First & one* |" in md
 
 
@@ -112,7 +118,8 @@ def test_blocks_hidden_for_tables_ii_and_iii(results):
     )
     assert "multicolumn" not in t.to_latex()
     assert t.to_markdown().splitlines()[0].startswith("| Selection Strategy |")
-    assert len(t.to_markdown().strip().splitlines()) == 4
+    table_lines = [line for line in t.to_markdown().splitlines() if line.startswith("|")]
+    assert len(table_lines) == 4  # header, rule, A, B: no block row
 
 
 def test_csv_round_trips(results):
@@ -174,8 +181,6 @@ def test_table_iii_and_paper_comparison(tmp_path):
 
 def test_paper_comparison_on_real_csv(results, shared_data):
     path = shared_data / "paper_tables.csv"
-    if not path.exists():
-        pytest.skip("shared paper_tables.csv not present")
     res = {name: results["A"] for _, rows in tables.TABLE_I_BLOCKS for name in rows}
     cmp = tables.paper_comparison(tables.table_i(res), path)
     paper_rows = ~cmp["method"].str.endswith(" (ours)")
@@ -183,6 +188,52 @@ def test_paper_comparison_on_real_csv(results, shared_data):
     assert cmp.loc[paper_rows, "paper_rmse_mean"].notna().all()
     assert cmp.loc[~paper_rows, "paper_rmse_mean"].isna().all()
     assert cmp.set_index("method").loc["VBLL", "paper_nll_mean"] == pytest.approx(14.06)
+
+
+def _with_shares(df: pd.DataFrame, shares: list[tuple[float, float, float]]) -> pd.DataFrame:
+    explore, reacquire, track = zip(*shares, strict=True)
+    return df.assign(selected_explore=explore, selected_reacquire=reacquire, selected_track=track)
+
+
+def test_selection_shares_in_frame_csv_and_markdown(results):
+    results["A"] = _with_shares(results["A"], [(0.5, 0.25, 0.25), (0.0, 0.5, 0.5)])
+    results["C"] = _with_shares(results["C"], [(0.1, 0.2, 0.7), (0.3, 0.2, 0.5)])
+    results["B"] = _with_shares(results["B"], [(1.0, 0.0, 0.0), (1.0, 0.0, 0.0)])  # a fixed expert
+    t = tables.build_table(results, BLOCKS, "I", selecting={"A", "C"})
+    f = t.frame.set_index("method")
+    assert list(t.frame.columns) == list(tables.COLUMNS) + list(tables.SHARE_COLUMNS)
+    assert list(tables.SHARE_COLUMNS) == ["explore_pct", "reacquire_pct", "track_pct"]
+    np.testing.assert_allclose(f.loc["A", list(tables.SHARE_COLUMNS)], [25.0, 37.5, 37.5])
+    np.testing.assert_allclose(f.loc["C", list(tables.SHARE_COLUMNS)], [20.0, 20.0, 60.0])
+    assert f.loc[["B", "Dee"], list(tables.SHARE_COLUMNS)].isna().all().all()
+    csv = t.to_csv().splitlines()
+    assert csv[0].endswith(",explore_pct,reacquire_pct,track_pct")
+    assert csv[2].startswith("B,") and csv[2].endswith(
+        ",2,,,"
+    )  # blank shares for a method that does not select
+    assert csv[1].endswith(",2,25.0,37.5,37.5")
+    back = pd.read_csv(pd.io.common.StringIO(t.to_csv()))
+    pd.testing.assert_frame_equal(back, t.frame, check_dtype=False)
+    md = t.to_markdown()
+    lines = {line.split(" | ")[0].strip("| "): line for line in md.splitlines()}
+    assert md.splitlines()[0].endswith("| Explore % | Reacquire % | Track % |")
+    assert lines["A"].endswith("| 25.0 | 37.5 | 37.5 |")
+    assert lines["B"].endswith("| - | - | - |") and lines["Dee"].endswith("| - | - | - |")
+    assert "| *First & one* |" + " |" * 6 in md
+    assert "%" not in t.to_latex() and "\\begin{tabular}{lccc}" in t.to_latex()
+
+
+def test_without_selecting_there_are_no_share_columns(results):
+    t = tables.build_table(results, BLOCKS, "I")
+    assert "explore_pct" not in t.to_csv() and "Explore %" not in t.to_markdown()
+
+
+def test_selecting_method_without_shares_raises(results):
+    with pytest.raises(ValueError, match=r"\['A'\] selects experts but lacks columns"):
+        tables.build_table(results, BLOCKS, "I", selecting={"A"})
+    results["A"] = _with_shares(results["A"], [(0.5, 0.25, 0.25), (np.nan, np.nan, np.nan)])
+    with pytest.raises(ValueError, match=r"\['A'\] selects experts but has a NaN"):
+        tables.build_table(results, BLOCKS, "I", selecting={"A"})
 
 
 def test_bootstrap_identical_arrays_is_zero():
@@ -236,7 +287,17 @@ def test_bootstrap_table_pairs_by_seed():
     again = tables.bootstrap_table(dict(reversed(list(res.items()))), "VBLL", "nll", 500, 0)
     pd.testing.assert_frame_equal(bt, again)
     md = tables.bootstrap_markdown(bt)
-    assert "| Worse | +2.000 | [+2.000, +2.000] | yes | 6 |" in md
+    # Six episodes exclude 0 numerically, but no verdict is drawn from fewer than 10.
+    assert "| Worse | +2.000 | [+2.000, +2.000] | n < 10: no verdict | 6 |" in md
+    assert "yes" not in md
+
+
+def test_bootstrap_markdown_says_yes_or_no_from_ten_paired_episodes():
+    ref = _episodes([1.0] * 10, list(np.linspace(10.0, 15.0, 10)), [1.0] * 10, seeds=list(range(10)))
+    res = {"VBLL": ref, "Worse": ref.assign(nll=ref["nll"] + 2.0), "Same": ref.copy()}
+    md = tables.bootstrap_markdown(tables.bootstrap_table(res, "VBLL", "nll", 500, 0))
+    assert "| Worse | +2.000 | [+2.000, +2.000] | yes | 10 |" in md
+    assert "| Same | +0.000 | [+0.000, +0.000] | no | 10 |" in md
 
 
 def test_bootstrap_table_rejects_unmatched_seeds():
@@ -284,3 +345,16 @@ def test_oracle_gap_names_the_best_fixed_row_and_the_paired_gap():
     res["Oracle (ours)"] = res["Oracle (ours)"].assign(seed=[5, 6, 7])
     with pytest.raises(ValueError, match="same paired episodes"):
         tables.oracle_gap(res, "Oracle (ours)", 20, 200, 0)
+
+
+def test_rule_changed_markdown_is_the_mean_share_in_percent(results):
+    results = dict(results)
+    results["A"] = results["A"].assign(rule_changed_share=[0.25, 0.5])
+    results["D"] = results["D"].assign(rule_changed_share=[0.0, 0.0])
+    md = tables.rule_changed_markdown(results, ["A", ("Dee", "D")])
+    assert md.splitlines()[2:] == ["| A | 37.5 |", "| Dee | 0.0 |"]
+    with pytest.raises(ValueError, match="lacks column 'rule_changed_share'"):
+        tables.rule_changed_markdown(results, ["B"])
+    results["C"] = results["C"].assign(rule_changed_share=[math.nan, math.nan])
+    with pytest.raises(ValueError, match="scores no experts"):
+        tables.rule_changed_markdown(results, ["C"])

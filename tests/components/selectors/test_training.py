@@ -16,7 +16,7 @@ from components.models.checkpoint import FrozenFeatures
 from components.selectors.registry import choose_expert
 from components.selectors.training import counterfactual_params, counterfactual_training_set, training_mask
 from components.selectors.vbll import fit_vbll_heads
-from params.selectors import VBLLParams
+from params.selectors import SelectorParams, StandardizationParams, VBLLParams
 
 NAMES = ("explore", "reacquire", "track")
 
@@ -29,7 +29,15 @@ def _demos(episodes: int = 4, T: int = 30, every: int = 5, gap: float = 0.0, see
         for t in range(T):
             cf = t % every == 0
             base = rng.normal(-10.0, 1.0)
-            row = {"episode": e, "plan": "p", "expert": e % 2, "t": t, "reward": base, "cf": cf}
+            row = {
+                "episode": e,
+                "plan": "p",
+                "world": e // 2,
+                "expert": e % 2,
+                "t": t,
+                "reward": base,
+                "cf": cf,
+            }
             for k, n in enumerate(NAMES):
                 row[f"cf_reward_{n}"] = base + gap * (k == 1) if cf else np.nan
                 row[f"cf_reward_h_{n}"] = 2 * base + gap * (k == 1) if cf else np.nan
@@ -71,15 +79,14 @@ def test_counterfactual_set_has_every_expert_at_every_training_state(long):
 def test_vbll_on_counterfactual_labels_finds_the_better_expert_everywhere():
     demos, feats = _demos(gap=1.0)
     phi, r, k = counterfactual_training_set(feats, demos, 1, False)
-    heads = fit_vbll_heads(phi, r, k, VBLLParams(epochs=60, reward_standardization="per_head"), seed=0)
+    std = StandardizationParams(rewards="per_head")
+    heads = fit_vbll_heads(phi, r, k, VBLLParams(epochs=60), seed=0, standardization=std)
     held = feats.phi[~training_mask(feats, demos, 1)]
     assert (choose_expert(heads, "lcb", 1.0, held) == 1).all()
 
 
 def test_counterfactual_params_replace_only_the_reward_standardization():
-    from params.selectors import SelectorParams
-
-    p = SelectorParams(vbll=VBLLParams(epochs=7, reward_standardization="global"))
+    p = SelectorParams(vbll=VBLLParams(epochs=7), standardization=StandardizationParams(features=False))
     cf = counterfactual_params(p.model_copy(update={"counterfactual_standardization": "none"}))
-    assert cf.vbll.reward_standardization == "none" and cf.vbll.epochs == 7 and cf.mlp == p.mlp
-    assert p.vbll.reward_standardization == "global"
+    assert cf.standardization.rewards == "none" and not cf.standardization.features
+    assert cf.vbll == p.vbll and cf.mlp == p.mlp and p.standardization.rewards == "shared"
