@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import pandas as pd
@@ -77,7 +77,14 @@ def main() -> None:
         for e in range(args.episodes)
     ]
     with ProcessPoolExecutor(max_workers=args.workers, max_tasks_per_child=1) as pool:
-        rows = list(pool.map(_job, jobs))
+        futures = {pool.submit(_job, job): i for i, job in enumerate(jobs)}
+        rows = [None] * len(jobs)
+        for future in as_completed(futures):
+            rows[futures[future]] = r = future.result()
+            print(
+                f"done {r['method']} episode {r['episode']}: NLL {r['nll']:.3f}, {r['wall_s']:.0f} s",
+                file=sys.stderr,
+            )
     df = pd.DataFrame(rows)
     if args.csv is not None:
         df.to_csv(args.csv, index=False)
