@@ -7,27 +7,21 @@ Each benchmark prints its results with `report`, one `name: value unit` line eac
 from __future__ import annotations
 
 import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
 
 import numpy as np
 
+from components.reports.machine import cpu_model
+
 __all__ = ["machine_description", "report", "time_call"]
 
 
 def machine_description() -> str:
-    """One line naming the CPU model, the core count, the load, and the numpy and torch versions."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    """One line naming the CPU model (`components.reports.machine.cpu_model`, as Table IV does), the core
+    count, the load, and the numpy and torch versions."""
+    cpu = cpu_model()
     try:
         import torch
 

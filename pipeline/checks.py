@@ -5,7 +5,7 @@ import io
 import dagster as dg
 import pandas as pd
 
-from components.evaluation.registry import table_i, table_iii
+from components.evaluation.registry import table_layouts
 from components.reports.artifact import RenderedTable
 from params import Profile
 
@@ -47,7 +47,10 @@ def _completeness_check(asset: str, rows: int, episodes: int) -> dg.AssetChecksD
 
 
 def build(profile: Profile) -> list[dg.AssetChecksDefinition]:
-    """One blocking completeness check per table."""
+    """One blocking completeness check per table of Tables I-III (its rows from the table's layout)."""
     p = profile.evaluation
-    expected = {"table_i": len(table_i(p.lam)), "table_ii": 4, "table_iii": len(table_iii(p.lambdas))}
-    return [_completeness_check(name, rows, p.episodes) for name, rows in expected.items()]
+    layouts = table_layouts(p)
+    return [
+        _completeness_check(asset, len(layouts[asset]), p.episodes)
+        for asset in ("table_i", "table_ii", "table_iii")
+    ]

@@ -4,7 +4,8 @@ The profile is chosen here and nowhere else: `MATT_PROFILE` names a file in para
 is the path of a profile YAML elsewhere (e.g. an edited copy). Every result-changing value lives in that file
 and is hashed into asset code versions; the store location (`MATT_ASSETS_STORE`, default
 `assets_store/<profile>`) only says where files land, and `MATT_EPISODE_ENGINE` (`local` | `dask`, default
-`local`) with `MATT_DASK_ADDRESS` only says where the evaluation episodes run (docs/DISTRIBUTED.md); neither
+`local`) with `MATT_DASK_ADDRESS` only says where demonstration and evaluation episodes run
+(docs/DISTRIBUTED.md); neither
 changes a result.
 """
 

@@ -31,6 +31,8 @@ class ArtifactIOManager(dg.ConfigurableIOManager):
             "asset_key": key.to_user_string(),
             "code_version": meta.get("code_version"),
             "params": _plain(meta.get("params")),
+            # The paths the body read (pipeline/assets/common.py); each lies inside a declared one.
+            "params_read": _plain((context.output_metadata or {}).get("params_read")),
             "run_id": context.run_id,
         }
         folder = save_artifact(obj, self._root(key), info)

@@ -10,10 +10,11 @@ from components.evaluation.executors import DaskExecutor, LocalExecutor
 
 
 class EpisodeEngine(dg.ConfigurableResource):
-    """Where the evaluation assets run their paired episodes; results are identical on either engine.
+    """Where demonstration and evaluation episodes run; results are identical on either engine.
 
     Invisible to staleness on purpose: every episode draws from its own seed stream, so switching the
-    engine never changes a table (tests/components/evaluation/test_executors.py proves it).
+    engine never changes a dataset or a table (tests/components/evaluation/test_executors.py and
+    tests/components/data/test_collect.py prove it).
     """
 
     engine: Literal["local", "dask"] = "local"

@@ -2,13 +2,13 @@
 
 Seeds: the root `DataParams.seed` is split with `SeedSequence.spawn` into one stream per
 (plan, expert, episode); each stream is split again into the environment's and the expert's, so an
-episode is reproducible on its own and independent of how many workers collect.
+episode is reproducible on its own and independent of where it runs. Episodes run on the same episode
+executor as the evaluation (components/evaluation/executors.py: a local loop or one Dask task each).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +16,8 @@ import pandas as pd
 from tqdm import tqdm
 
 from components.data.dataset import ARRAYS, Demonstrations
-from components.experts.experts import EXPERT_NAMES, make_expert
+from components.evaluation.executors import EpisodeExecutor, LocalExecutor
+from components.experts.experts import EXPERT_NAMES, K, make_expert
 from components.tracking.metrics import step_metrics
 from components.tracking.rewards import reward_labels
 from components.world.env import TrackingEnv, stack_snapshots
@@ -41,9 +42,7 @@ class EpisodeSpec:
     """The episode's own stream."""
 
 
-def episode_specs(
-    plans: tuple[FloorPlan, ...], p: DataParams, n_experts: int = len(EXPERT_NAMES)
-) -> list[EpisodeSpec]:
+def episode_specs(plans: tuple[FloorPlan, ...], p: DataParams, n_experts: int = K) -> list[EpisodeSpec]:
     """Every (plan, expert, episode) of a dataset, with its own seed stream, in a fixed order."""
     n = len(plans) * n_experts * p.episodes_per_expert
     seeds = np.random.SeedSequence(p.seed).spawn(n)
@@ -121,6 +120,7 @@ def record_episode(
 
 
 def _record(args: tuple) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
+    """`record_episode` on one job (module-level, so Dask workers unpickle it by reference)."""
     return record_episode(*args)
 
 
@@ -130,35 +130,30 @@ def collect_demonstrations(
     horizons: HorizonParams,
     experts: ExpertParams,
     p: DataParams,
-    workers: int = 1,
     log: Callable[[str], None] | None = None,
+    executor: EpisodeExecutor | None = None,
 ) -> Demonstrations:
     """Record `episodes_per_expert` episodes of every expert on every plan.
 
     Args:
-        workers: processes to record episodes in parallel; the result does not depend on it.
         log: called with one line per finished episode (the Dagster run log, say).
+        executor: where the episodes run (`LocalExecutor` when None); the dataset does not depend on it.
     """
     if not plans:
         raise ValueError("collect_demonstrations: no floor plan given")
     specs = episode_specs(plans, p)
     jobs = [(s, world, horizons, experts, p.steps_per_episode) for s in specs]
-    results: list[tuple[pd.DataFrame, dict[str, np.ndarray]]] = []
     bar = tqdm(total=len(jobs), desc="demonstrations", unit="episode")
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            stream = pool.map(_record, jobs)
-            for spec, res in zip(specs, stream, strict=True):
-                results.append(res)
-                _log_episode(spec, res[0], log)
-                bar.update()
-    else:
-        for spec, job in zip(specs, jobs, strict=True):
-            res = _record(job)
-            results.append(res)
-            _log_episode(spec, res[0], log)
-            bar.update()
-    bar.close()
+
+    def finished(i: int, result: tuple[pd.DataFrame, dict[str, np.ndarray]]) -> None:
+        _log_episode(specs[i], result[0], log)
+        bar.update()
+
+    # Progress is logged per episode as it finishes (in completion order on Dask).
+    try:
+        results = (executor or LocalExecutor()).map(_record, jobs, on_result=finished)
+    finally:
+        bar.close()
     steps = pd.concat([r[0] for r in results], ignore_index=True)
     arrays = {name: np.concatenate([r[1][name] for r in results]) for name in ARRAYS}
     S = arrays["frames"].shape[-1]

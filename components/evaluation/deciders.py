@@ -14,14 +14,12 @@ import torch
 
 from components.evaluation.registry import MethodSpec
 from components.evaluation.rollout import Decision
-from components.experts.experts import EXPERT_NAMES
+from components.experts.experts import K
 from components.models.policy import ExpertConditionedPolicy
 from components.selectors.base import Selector
 from components.selectors.registry import choose_expert
 from components.world.observation import Observation
 from params.models import DiffusionParams
-
-K = len(EXPERT_NAMES)
 
 
 def obs_batch(obs: Observation, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
@@ -100,8 +98,8 @@ class RuleDecider:
 class LearnedDecider:
     """Learning-based execution: choose k (or none, for MATT-Diff), then denoise T_pred actions (eq. 7)."""
 
-    def __init__(self, chooser, policy: ExpertConditionedPolicy, sampling: DiffusionParams) -> None:
-        self.chooser, self.policy, self.sampling = chooser, policy, sampling
+    def __init__(self, chooser, policy: ExpertConditionedPolicy, sampler: str, ddim_steps: int) -> None:
+        self.chooser, self.policy, self.sampler, self.ddim_steps = chooser, policy, sampler, ddim_steps
 
     def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
         with torch.no_grad():
@@ -111,17 +109,19 @@ class LearnedDecider:
                 phi,
                 k,
                 torch_generator(rng, self.policy.device),
-                self.sampling.sampler,
-                self.sampling.ddim_steps,
+                self.sampler,
+                self.ddim_steps,
             )
         return Decision(k, actions[0].cpu().numpy().astype(np.float64))
 
 
-def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams):
+def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams | None):
     """The decider of one registered method; raises naming the model the method lacks.
 
     Args:
-        sampling: the deployment sampler (`sampler`, `ddim_steps`) for learned execution.
+        sampling: the deployment sampler (`sampler`, `ddim_steps`) for learned execution; only those two
+            fields are read (the decider keeps them as plain values, so it pickles without the params).
+            Rule-based execution never samples and may pass None.
     """
     if spec.chooser == "fixed":
         chooser = FixedChooser(spec.fixed_k)
@@ -148,4 +148,6 @@ def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams):
         raise ValueError(f"{spec.name}: MATT-Diff needs the unconditioned checkpoint, got a conditioned one")
     if spec.chooser != "implicit" and not policy.conditioned:
         raise ValueError(f"{spec.name}: needs the expert-conditioned checkpoint, got the unconditioned one")
-    return LearnedDecider(chooser, policy, sampling)
+    if sampling is None:
+        raise ValueError(f"{spec.name}: learned execution needs the sampling params (sampler, ddim_steps)")
+    return LearnedDecider(chooser, policy, sampling.sampler, sampling.ddim_steps)

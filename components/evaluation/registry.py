@@ -1,31 +1,28 @@
-"""The method registry: every evaluated configuration of Tables I-III, what it executes and what it reads.
+"""The method registry: every evaluated configuration of Tables I-IV, what it executes and what it reads.
 
 A `MethodSpec` says how a row of the paper's tables acts (rule-based expert or the diffusion policy),
 how it chooses the expert k every T_act steps, and which trained models and parameters it depends on.
-The pipeline makes one `eval_<key>` asset per spec from this list, so adding a row is one entry here.
+A `TableLayout` says which specs a table shows, under which labels, in which blocks. The pipeline makes
+one `eval_<key>` asset per spec of the layouts (`all_methods`), so adding a row is one entry here.
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Literal
 
-from components.experts.experts import EXPERT_NAMES
+from components.experts.experts import K
+from components.selectors.registry import SELECTORS
+from components.selectors.rules import Rule
 from params.evaluation import EvaluationParams
 
 Execution = Literal["rule", "learned"]
 Chooser = Literal["fixed", "random", "vbll", "moe", "mlp", "mc_dropout", "neuralcb", "implicit"]
-Rule = Literal["greedy", "lcb", "ucb", "ts"]
 
-# Selector models each chooser reads (asset names of the trained selectors).
-SELECTOR_ASSETS: dict[str, str] = {
-    "vbll": "vbll_heads",
-    "moe": "moe_gate",
-    "mlp": "mlp_regressor",
-    "mc_dropout": "mc_dropout_regressor",
-    "neuralcb": "neuralcb_regressor",
-}
+SELECTOR_ASSETS: dict[str, str] = {name: s.asset for name, s in SELECTORS.items()}
+"""The trained selector asset each selector chooser reads (from the selector table)."""
 
 
 @dataclass(frozen=True)
@@ -52,8 +49,8 @@ class MethodSpec:
     def __post_init__(self) -> None:
         if not re.fullmatch(r"[a-z0-9_]+", self.key):
             raise ValueError(f"MethodSpec.key must be snake_case, got {self.key!r}")
-        if self.chooser == "fixed" and self.fixed_k not in range(len(EXPERT_NAMES)):
-            raise ValueError(f"{self.name}: a fixed chooser needs fixed_k in 0..{len(EXPERT_NAMES) - 1}")
+        if self.chooser == "fixed" and self.fixed_k not in range(K):
+            raise ValueError(f"{self.name}: a fixed chooser needs fixed_k in 0..{K - 1}")
         if self.rule in ("lcb", "ucb") and self.lam is None:
             raise ValueError(f"{self.name}: rule {self.rule!r} needs lam")
         if self.execution == "rule" and self.chooser == "implicit":
@@ -88,72 +85,180 @@ def lambda_key(lam: float) -> str:
     return text.replace(".", "p")
 
 
-def table_i(lam: float) -> list[MethodSpec]:
-    """The 15 rows of Table I, in the paper's order."""
-    return [
-        MethodSpec("Track-rule", "track_rule", "rule", "fixed", fixed_k=2),
-        MethodSpec("Reacq-rule", "reacq_rule", "rule", "fixed", fixed_k=1),
-        MethodSpec("Explore-rule", "explore_rule", "rule", "fixed", fixed_k=0),
-        MethodSpec("Random-rule", "random_rule", "rule", "random"),
-        MethodSpec("VBLL-rule", "vbll_rule", "rule", "vbll", rule="lcb", lam=lam, reads_lam=True),
-        MethodSpec("MATT-Diff", "mattdiff", "learned", "implicit"),
-        MethodSpec("DDPM-Track", "ddpm_track", "learned", "fixed", fixed_k=2),
-        MethodSpec("DDPM-Reacq", "ddpm_reacq", "learned", "fixed", fixed_k=1),
-        MethodSpec("DDPM-Explore", "ddpm_explore", "learned", "fixed", fixed_k=0),
-        MethodSpec("DDPM-Random", "ddpm_random", "learned", "random"),
-        MethodSpec("DDPM-MoE Selection", "ddpm_moe", "learned", "moe", rule="greedy"),
-        MethodSpec("DDPM-MLP Regression", "ddpm_mlp", "learned", "mlp", rule="greedy"),
-        MethodSpec(
-            "DDPM-MC Dropout", "ddpm_mc_dropout", "learned", "mc_dropout", rule="lcb", lam=lam, reads_lam=True
+@dataclass(frozen=True)
+class TableRow:
+    """One row of one of the paper's tables."""
+
+    label: str
+    """The row's label in the paper, e.g. 'VBLL-Greedy' (often the method's own name)."""
+    spec: MethodSpec
+    """The evaluation the row shows; its results are keyed by `spec.name`."""
+
+
+@dataclass(frozen=True)
+class TableLayout:
+    """Which evaluations a table shows, under which labels, in which blocks: the one declaration that the
+    report renderer (components/reports/tables.py), the table assets, their checks and the tests read.
+
+    Iterating a layout gives the specs of its rows in order, and `len` counts the rows.
+    """
+
+    name: str
+    """Paper table number, 'I' to 'IV' (the key of data/paper_tables.csv's `table` column)."""
+    asset: str
+    """The Dagster asset that renders the table, e.g. 'table_i'."""
+    blocks: tuple[tuple[str | None, tuple[TableRow, ...]], ...]
+    """(block title, rows) in the paper's order; a title of None draws no block header."""
+
+    def __post_init__(self) -> None:
+        labels = [r.label for r in self.rows]
+        dupes = sorted({x for x in labels if labels.count(x) > 1})
+        if dupes or any(not rows for _, rows in self.blocks):
+            raise ValueError(f"table {self.name}: empty block or repeated row labels {dupes}")
+
+    @property
+    def rows(self) -> tuple[TableRow, ...]:
+        """Every row, block after block."""
+        return tuple(r for _, rows in self.blocks for r in rows)
+
+    def __iter__(self) -> Iterator[MethodSpec]:
+        return (r.spec for r in self.rows)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+
+def _rows(*specs: MethodSpec) -> tuple[TableRow, ...]:
+    """Rows labelled with their methods' own names."""
+    return tuple(TableRow(s.name, s) for s in specs)
+
+
+def _vbll_sweep(lam: float) -> MethodSpec:
+    """The VBLL evaluation of Table III at a fixed lambda (lambda = 0 is Greedy, the others LCB)."""
+    return MethodSpec(
+        f"VBLL lambda={lam:g}",
+        f"vbll_lam_{lambda_key(lam)}",
+        "learned",
+        "vbll",
+        rule="greedy" if lam == 0 else "lcb",
+        lam=lam,
+    )
+
+
+def table_i(lam: float) -> TableLayout:
+    """Table I `tab:main_results`: the 15 rows in the paper's three blocks and order."""
+    return TableLayout(
+        "I",
+        "table_i",
+        (
+            (
+                "Rule-based execution",
+                _rows(
+                    MethodSpec("Track-rule", "track_rule", "rule", "fixed", fixed_k=2),
+                    MethodSpec("Reacq-rule", "reacq_rule", "rule", "fixed", fixed_k=1),
+                    MethodSpec("Explore-rule", "explore_rule", "rule", "fixed", fixed_k=0),
+                    MethodSpec("Random-rule", "random_rule", "rule", "random"),
+                    MethodSpec("VBLL-rule", "vbll_rule", "rule", "vbll", rule="lcb", lam=lam, reads_lam=True),
+                ),
+            ),
+            (
+                "Learning-based execution: fixed & deterministic",
+                _rows(
+                    MethodSpec("MATT-Diff", "mattdiff", "learned", "implicit"),
+                    MethodSpec("DDPM-Track", "ddpm_track", "learned", "fixed", fixed_k=2),
+                    MethodSpec("DDPM-Reacq", "ddpm_reacq", "learned", "fixed", fixed_k=1),
+                    MethodSpec("DDPM-Explore", "ddpm_explore", "learned", "fixed", fixed_k=0),
+                    MethodSpec("DDPM-Random", "ddpm_random", "learned", "random"),
+                    MethodSpec("DDPM-MoE Selection", "ddpm_moe", "learned", "moe", rule="greedy"),
+                    MethodSpec("DDPM-MLP Regression", "ddpm_mlp", "learned", "mlp", rule="greedy"),
+                ),
+            ),
+            (
+                "Learning-based execution: uncertainty-aware",
+                _rows(
+                    MethodSpec(
+                        "DDPM-MC Dropout",
+                        "ddpm_mc_dropout",
+                        "learned",
+                        "mc_dropout",
+                        rule="lcb",
+                        lam=lam,
+                        reads_lam=True,
+                    ),
+                    MethodSpec(
+                        "DDPM-Neuralbandit",
+                        "ddpm_neuralbandit",
+                        "learned",
+                        "neuralcb",
+                        rule="lcb",
+                        lam=lam,
+                        reads_lam=True,
+                    ),
+                    MethodSpec("VBLL", "vbll", "learned", "vbll", rule="lcb", lam=lam, reads_lam=True),
+                ),
+            ),
         ),
-        MethodSpec(
-            "DDPM-Neuralbandit",
-            "ddpm_neuralbandit",
-            "learned",
-            "neuralcb",
-            rule="lcb",
-            lam=lam,
-            reads_lam=True,
+    )
+
+
+def table_ii(lam: float) -> TableLayout:
+    """Table II `tab:ablation_strategy`: Greedy is the lambda = 0 run of Table III, LCB is Table I's VBLL."""
+    vbll = by_key(table_i(lam))["vbll"]
+    rows = (
+        TableRow("VBLL-Greedy", _vbll_sweep(0.0)),
+        TableRow(
+            "VBLL-UCB",
+            MethodSpec("VBLL-UCB", "vbll_ucb", "learned", "vbll", rule="ucb", lam=lam, reads_lam=True),
         ),
-        MethodSpec("VBLL", "vbll", "learned", "vbll", rule="lcb", lam=lam, reads_lam=True),
-    ]
+        TableRow("VBLL-TS", MethodSpec("VBLL-TS", "vbll_ts", "learned", "vbll", rule="ts")),
+        TableRow("VBLL-LCB", vbll),
+    )
+    return TableLayout("II", "table_ii", ((None, rows),))
 
 
-def table_ii_extra(lam: float) -> list[MethodSpec]:
-    """Table II rows not already evaluated elsewhere (Greedy is the lambda = 0 row, LCB is VBLL)."""
-    return [
-        MethodSpec("VBLL-UCB", "vbll_ucb", "learned", "vbll", rule="ucb", lam=lam, reads_lam=True),
-        MethodSpec("VBLL-TS", "vbll_ts", "learned", "vbll", rule="ts"),
-    ]
+def table_iii(lambdas: tuple[float, ...]) -> TableLayout:
+    """Table III `tab:beta_sensitivity`: one VBLL evaluation per lambda, labelled '0 (Greedy)', '0.1', ..."""
+    rows = tuple(TableRow("0 (Greedy)" if lam == 0 else f"{lam:g}", _vbll_sweep(lam)) for lam in lambdas)
+    return TableLayout("III", "table_iii", ((None, rows),))
 
 
-def table_iii(lambdas: tuple[float, ...]) -> list[MethodSpec]:
-    """One VBLL-LCB evaluation per lambda of the Table III sweep (lambda = 0 is Greedy)."""
-    return [
-        MethodSpec(
-            f"VBLL lambda={lam:g}",
-            f"vbll_lam_{lambda_key(lam)}",
-            "learned",
-            "vbll",
-            rule="greedy" if lam == 0 else "lcb",
-            lam=lam,
-        )
-        for lam in lambdas
-    ]
+def table_iv(lam: float) -> TableLayout:
+    """Table IV `tab:inference_time`: the per-step time of Explore-rule, MATT-Diff and VBLL."""
+    by = by_key(table_i(lam))
+    return TableLayout("IV", "table_iv", ((None, _rows(by["explore_rule"], by["mattdiff"], by["vbll"])),))
+
+
+def figure_1_methods(lam: float) -> list[MethodSpec]:
+    """Fig. 1 `fig:trajectory`: the methods whose trajectories are drawn, in the paper's order."""
+    by = by_key(table_i(lam))
+    return [by["mattdiff"], by["vbll_rule"], by["vbll"]]
+
+
+def table_layouts(p: EvaluationParams) -> dict[str, TableLayout]:
+    """Tables I-IV of the profile by asset name."""
+    if 0.0 not in p.lambdas:
+        raise ValueError("evaluation.lambdas must contain 0: Table II's Greedy row is the lambda = 0 run")
+    layouts = (table_i(p.lam), table_ii(p.lam), table_iii(p.lambdas), table_iv(p.lam))
+    return {t.asset: t for t in layouts}
 
 
 def all_methods(p: EvaluationParams) -> list[MethodSpec]:
-    """Every configuration the profile evaluates; keys are unique."""
-    if 0.0 not in p.lambdas:
-        raise ValueError("evaluation.lambdas must contain 0: Table II's Greedy row is the lambda = 0 run")
-    specs = table_i(p.lam) + table_ii_extra(p.lam) + table_iii(p.lambdas)
-    keys = [s.key for s in specs]
-    dupes = sorted({k for k in keys if keys.count(k) > 1})
-    if dupes:
-        raise ValueError(f"duplicate method keys {dupes}; evaluation.lambdas must not repeat a value")
-    return specs
+    """Every configuration the profile evaluates, each once: the rows of every table."""
+    specs: dict[str, MethodSpec] = {}
+    for layout in table_layouts(p).values():
+        for spec in layout:
+            if specs.setdefault(spec.key, spec) != spec:
+                raise ValueError(
+                    f"two different methods share the key {spec.key!r}: {specs[spec.key]} and {spec}"
+                )
+    return list(specs.values())
 
 
-def by_name(specs: list[MethodSpec]) -> dict[str, MethodSpec]:
+def by_key(specs: Iterable[MethodSpec]) -> dict[str, MethodSpec]:
+    """Map method key -> spec."""
+    return {s.key: s for s in specs}
+
+
+def by_name(specs: Iterable[MethodSpec]) -> dict[str, MethodSpec]:
     """Map row label -> spec."""
     return {s.name: s for s in specs}

@@ -22,7 +22,7 @@ import pandas as pd
 
 from components.artifacts import register
 from components.evaluation.executors import EpisodeExecutor, LocalExecutor
-from components.experts.experts import EXPERT_NAMES, make_expert
+from components.experts.experts import EXPERT_NAMES, K, make_expert
 from components.tracking.metrics import episode_metrics
 from components.world.env import TrackingEnv, stack_snapshots
 from components.world.grid import FloorPlan
@@ -84,10 +84,13 @@ def run_episode(
     execution: str,
     world: WorldParams,
     horizons: HorizonParams,
-    experts: ExpertParams,
+    experts: ExpertParams | None,
     steps: int,
 ) -> tuple[dict, pd.DataFrame]:
     """One closed-loop episode of Algorithm 1.
+
+    Args:
+        experts: the expert planners' params; read by rule-based execution only (None for learned).
 
     Returns:
         (summary, per_step): episode metrics, selection counts and timings; one row per step with the
@@ -95,14 +98,14 @@ def run_episode(
     """
     if execution not in ("rule", "learned"):
         raise ValueError(f"execution must be 'rule' or 'learned', got {execution!r}")
+    if execution == "rule" and experts is None:
+        raise ValueError("rule-based execution needs the experts params (its planners act)")
     env = TrackingEnv(plan, world, horizons, seeds.env)
     expert_seed, decide_seed = seeds.method.spawn(2)
-    expert_rngs = [np.random.default_rng(s) for s in expert_seed.spawn(len(EXPERT_NAMES))]
+    expert_rngs = [np.random.default_rng(s) for s in expert_seed.spawn(K)]
     # Only rule-based execution runs the planners; building them costs inflated maps and OMPL set-up.
     planners = (
-        [make_expert(k, experts, world, expert_rngs[k]) for k in range(len(EXPERT_NAMES))]
-        if execution == "rule"
-        else []
+        [make_expert(k, experts, world, expert_rngs[k]) for k in range(K)] if execution == "rule" else []
     )
     for pl in planners:
         pl.reset(env)
@@ -221,8 +224,8 @@ class EpisodeJob:
     """World params slice."""
     horizons: HorizonParams
     """T_obs, T_pred, T_act."""
-    experts: ExpertParams
-    """Expert planner params (read by rule-based execution)."""
+    experts: ExpertParams | None
+    """Expert planner params (read by rule-based execution only; None for learned execution)."""
     steps: int
     """Simulator steps of the episode."""
 
@@ -241,7 +244,7 @@ def evaluate_method(
     plans: tuple[FloorPlan, ...],
     world: WorldParams,
     horizons: HorizonParams,
-    experts: ExpertParams,
+    experts: ExpertParams | None,
     p: EvaluationParams,
     log: Callable[[str], None] | None = None,
     executor: EpisodeExecutor | None = None,
@@ -249,6 +252,7 @@ def evaluate_method(
     """Run every paired episode of one method.
 
     Args:
+        experts: the expert planners' params; rule-based execution only (None for learned).
         executor: where the episodes run (`LocalExecutor` when None); the results do not depend on it.
     """
     if not plans:

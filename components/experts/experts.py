@@ -42,6 +42,9 @@ from params.world import RobotParams, WorldParams
 EXPERT_NAMES = ("explore", "reacquire", "track")
 """Expert names by index k (k = 0, 1, 2 are the paper's pi_1, pi_2, pi_3)."""
 
+K = len(EXPERT_NAMES)
+"""Number of experts; every selector, policy embedding and fixed-expert method takes it from here."""
+
 MODES = ("explore", "reacquire", "track")
 """What an expert is doing at a step."""
 

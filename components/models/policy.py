@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from components.experts.experts import K
 from components.models.ddpm import ddim_sample, ddpm_sample, diffusion_loss, make_schedule
 from components.models.encoder import ObservationEncoder
 from components.models.unet import ConditionalUnet1D
@@ -35,7 +36,6 @@ from params.world import RobotParams
 __all__ = [
     "ACTION_DIM",
     "BATCH_KEYS",
-    "K_EXPERTS",
     "OBS_KEYS",
     "ExpertConditionedPolicy",
     "init_parameters_",
@@ -45,8 +45,6 @@ __all__ = [
 
 ACTION_DIM = 2
 """(v, omega)."""
-K_EXPERTS = 3
-"""Experts pi_1, pi_2, pi_3, indexed k = 0, 1, 2 (docs/ARCHITECTURE.md)."""
 OBS_KEYS = ("map", "targets", "target_mask")
 """Keys of an observation batch."""
 BATCH_KEYS = (*OBS_KEYS, "actions", "expert")
@@ -143,7 +141,7 @@ class ExpertConditionedPolicy(nn.Module):
         J: int,
         F: int,
         conditioned: bool = True,
-        K: int = K_EXPERTS,
+        K: int = K,
         generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()

@@ -27,8 +27,9 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, RandomSampler
 
+from components.experts.experts import K
 from components.models.favor import MultiheadAttention
-from components.models.policy import BATCH_KEYS, K_EXPERTS, OBS_KEYS, ExpertConditionedPolicy
+from components.models.policy import BATCH_KEYS, OBS_KEYS, ExpertConditionedPolicy
 from params.horizons import HorizonParams
 from params.models import ModelParams
 from params.world import RobotParams
@@ -51,6 +52,10 @@ CONFIG_FILE = "config.json"
 LOSS_FILE = "loss_curve.json"
 FORMAT_VERSION = 1
 """Bumped when the config layout or the state-dict keys change meaning."""
+TRAINED_DIFFUSION_FIELDS = ("I_diff", "schedule", "clip_sample")
+"""The DiffusionParams a network is trained with. `sampler` and `ddim_steps` are chosen by whoever samples
+(the evaluation passes them), so training neither reads them nor records them in a checkpoint: editing the
+deployment sampler never changes a checkpoint."""
 
 
 class CheckpointError(ValueError):
@@ -77,8 +82,12 @@ def policy_from_config(
     """Build an (untrained) policy from a checkpoint config (see `TrainResult.config`)."""
     if config.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"checkpoint format_version {config.get('format_version')} != {FORMAT_VERSION}")
+    trained = {f: config["models"]["diffusion"][f] for f in TRAINED_DIFFUSION_FIELDS}
+    # A checkpoint records no deployment sampler (older ones did; it is ignored): a caller that names none
+    # samples by eq. (7), and 'ddim' without a step count runs all I_diff steps.
+    diffusion = {**trained, "sampler": "ddpm", "ddim_steps": trained["I_diff"]}
     return ExpertConditionedPolicy(
-        ModelParams.model_validate(config["models"]),
+        ModelParams.model_validate({**config["models"], "diffusion": diffusion}),
         HorizonParams.model_validate(config["horizons"]),
         RobotParams.model_validate(config["robot"]),
         S=int(config["S"]),
@@ -151,7 +160,8 @@ def train_policy(
         dataset: items are dicts (unbatched) with map (T_obs, 4, S, S), targets (T_obs, J, F),
             target_mask (T_obs, J) bool, actions (T_pred, 2) raw (v px/s, omega rad/s),
             expert () int in {0, 1, 2}.
-        p: model params (encoder, policy, diffusion, train).
+        p: model params: encoder, policy, train, and the TRAINED_DIFFUSION_FIELDS of diffusion (the only
+            fields read, so a params view that holds just those is enough).
         horizons: T_obs and T_pred must match the items.
         robot: action limits for the [-1, 1] scaling.
         conditioned: True trains the expert-conditioned policy, False the MATT-Diff baseline.
@@ -169,11 +179,16 @@ def train_policy(
     S, J, F = _input_shapes(dataset)
     config = {
         "format_version": FORMAT_VERSION,
-        "models": p.model_dump(mode="json"),
+        "models": {
+            "encoder": p.encoder.model_dump(mode="json"),
+            "policy": p.policy.model_dump(mode="json"),
+            "diffusion": {f: getattr(p.diffusion, f) for f in TRAINED_DIFFUSION_FIELDS},
+            "train": tp.model_dump(mode="json"),
+        },
         "horizons": horizons.model_dump(mode="json"),
         "robot": robot.model_dump(mode="json"),
         "conditioned": conditioned,
-        "K": K_EXPERTS,
+        "K": K,
         "S": S,
         "J": J,
         "F": F,

@@ -13,7 +13,9 @@ Highlighting follows the paper: within each block and for each column separately
 and the second lowest is underlined (lower is better). Equal means share a mark; the second mark goes to the
 next distinct value. A block of one row gets only the bold mark.
 
-A layout is a list of blocks ``(title, rows)``; a row is a results key (which is also its label) or a pair
+Which rows a paper table has, under which labels and in which blocks is declared once, as a
+`TableLayout` in components/evaluation/registry.py; `render_table` draws one. Underneath, `build_table`
+takes plain blocks ``(title, rows)``: a row is a results key (which is also its label) or a pair
 ``(label, results key)``, so that e.g. Table II's "VBLL-LCB" row can show the "VBLL" evaluation. A block
 title of None draws no block header (Tables II and III).
 """
@@ -28,9 +30,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from components.evaluation.registry import TableLayout
+
 __all__ = [
-    "TABLE_II_BLOCKS",
-    "TABLE_I_BLOCKS",
     "InferenceTable",
     "Table",
     "bootstrap_markdown",
@@ -39,10 +41,7 @@ __all__ = [
     "inference_table",
     "paired_bootstrap_ci",
     "paper_comparison",
-    "table_i",
-    "table_ii",
-    "table_iii",
-    "table_iii_blocks",
+    "render_table",
 ]
 
 Row = str | tuple[str, str]
@@ -52,36 +51,12 @@ METRICS = ("rmse", "nll", "entropy")
 COLUMNS = ("method", "block", "rmse_mean", "rmse_std", "nll_mean", "nll_std", "entropy_mean", "n_episodes")
 _HEAD = {"rmse": "RMSE", "nll": "NLL", "entropy": "Entropy"}
 
-TABLE_I_BLOCKS: Blocks = (
-    ("Rule-based execution", ("Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule")),
-    (
-        "Learning-based execution: fixed & deterministic",
-        (
-            "MATT-Diff",
-            "DDPM-Track",
-            "DDPM-Reacq",
-            "DDPM-Explore",
-            "DDPM-Random",
-            "DDPM-MoE Selection",
-            "DDPM-MLP Regression",
-        ),
-    ),
-    ("Learning-based execution: uncertainty-aware", ("DDPM-MC Dropout", "DDPM-Neuralbandit", "VBLL")),
-)
-"""Table I `tab:main_results`: three blocks, rows named as in components/evaluation/registry.py."""
-
-TABLE_II_BLOCKS: Blocks = (
-    (
-        None,
-        (
-            ("VBLL-Greedy", "VBLL lambda=0"),
-            ("VBLL-UCB", "VBLL-UCB"),
-            ("VBLL-TS", "VBLL-TS"),
-            ("VBLL-LCB", "VBLL"),
-        ),
-    ),
-)
-"""Table II `tab:ablation_strategy`: Greedy is the lambda = 0 run and LCB is the Table I VBLL run."""
+_STYLE = {
+    "I": ("Method", True),
+    "II": ("Selection Strategy", False),
+    "III": ("$\\lambda$", False),
+}
+"""Per table: the heading of the first column and whether block titles are drawn."""
 
 _CAPTIONS = {
     "I": "Tracking performance over {E} episodes. \\textbf{{Best}} and \\underline{{second-best}} results "
@@ -92,23 +67,9 @@ _CAPTIONS = {
 _LABELS = {"I": "tab:main_results", "II": "tab:ablation_strategy", "III": "tab:beta_sensitivity"}
 
 
-def table_iii_blocks(lambdas: Sequence[float], key_format: str = "VBLL lambda={lam:g}") -> Blocks:
-    """Table III `tab:beta_sensitivity` layout: one row per lambda, labelled '0 (Greedy)', '0.1', '1', '3'.
-
-    Args:
-        lambdas: the swept pessimism coefficients (EvaluationParams.lambdas).
-        key_format: results key of each row; the default matches registry.table_iii's method names.
-
-    Returns:
-        A one-block layout without a block header.
-    """
-    rows = []
-    for lam in lambdas:
-        if not (math.isfinite(lam) and lam >= 0):
-            raise ValueError(f"lambdas must be finite and >= 0, got {lam!r}")
-        label = "0 (Greedy)" if lam == 0 else f"{lam:g}"
-        rows.append((label, key_format.format(lam=lam)))
-    return ((None, tuple(rows)),)
+def layout_blocks(layout: TableLayout) -> Blocks:
+    """A layout's blocks as ``build_table`` takes them: ``(title, ((label, results key), ...))``."""
+    return tuple((title, tuple((r.label, r.spec.name) for r in rows)) for title, rows in layout.blocks)
 
 
 def _escape_latex(text: str) -> str:
@@ -287,30 +248,20 @@ def build_table(
     return Table(name, frame, row_header, show_blocks, caption, label)
 
 
-def _caption(name: str, results: Mapping[str, pd.DataFrame]) -> str:
-    counts = sorted({len(df) for df in results.values()})
+def render_table(layout: TableLayout, results: Mapping[str, pd.DataFrame]) -> Table:
+    """One of Tables I-III from per-episode results keyed by method name, in the layout's rows and blocks.
+
+    Raises:
+        ValueError: for a layout other than Tables I-III, or as ``build_table``.
+    """
+    if layout.name not in _STYLE:
+        raise ValueError(f"render_table draws Tables {sorted(_STYLE)}, got table {layout.name!r}")
+    row_header, show_blocks = _STYLE[layout.name]
+    counts = sorted({len(results[s.name]) for s in layout if s.name in results})
     E = counts[0] if len(counts) == 1 else "/".join(map(str, counts))
-    return _CAPTIONS[name].format(E=E)
-
-
-def table_i(results: Mapping[str, pd.DataFrame]) -> Table:
-    """Table I `tab:main_results` from per-episode results (layout TABLE_I_BLOCKS)."""
-    used = {k for _, rows in TABLE_I_BLOCKS for k in rows}
-    caption = _caption("I", {k: v for k, v in results.items() if k in used})
-    return build_table(results, TABLE_I_BLOCKS, "I", caption=caption, label=_LABELS["I"])
-
-
-def table_ii(results: Mapping[str, pd.DataFrame]) -> Table:
-    """Table II `tab:ablation_strategy` from per-episode results (layout TABLE_II_BLOCKS)."""
+    caption = _CAPTIONS[layout.name].format(E=E)
     return build_table(
-        results, TABLE_II_BLOCKS, "II", "Selection Strategy", False, _CAPTIONS["II"], _LABELS["II"]
-    )
-
-
-def table_iii(results: Mapping[str, pd.DataFrame], lambdas: Sequence[float]) -> Table:
-    """Table III `tab:beta_sensitivity` from per-episode results (layout ``table_iii_blocks(lambdas)``)."""
-    return build_table(
-        results, table_iii_blocks(lambdas), "III", "$\\lambda$", False, _CAPTIONS["III"], _LABELS["III"]
+        results, layout_blocks(layout), layout.name, row_header, show_blocks, caption, _LABELS[layout.name]
     )
 
 

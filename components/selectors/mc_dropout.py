@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
+from components.experts.experts import K
 from components.selectors.base import check_features
 from components.selectors.mlp import NetworkSelector, fit_reward_network, network_from_state
 from components.selectors.network import DropoutMasks, dropout_masks
@@ -79,7 +80,7 @@ class MCDropoutRegressor(NetworkSelector):
 
 
 def fit_mc_dropout(
-    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = 3
+    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = K
 ) -> MCDropoutRegressor:
     """Fit the dropout regressor (masked MSE, rate ``p.dropout``) and draw its ``p.mc_passes`` masks."""
     if p.dropout <= 0.0:

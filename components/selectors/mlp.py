@@ -15,6 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
+from components.experts.experts import K
 from components.selectors.base import Standardizer, check_features, check_training_data
 from components.selectors.network import MLPNet, init_network, train_network
 from params.selectors import MLPSelectorParams
@@ -126,7 +127,7 @@ class MLPRegressor(NetworkSelector):
 
 
 def fit_mlp_regressor(
-    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = 3
+    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = K
 ) -> MLPRegressor:
     """Fit the MLP Regression baseline (masked MSE); deterministic given ``seed``."""
     return MLPRegressor(*fit_reward_network(phi, r, k, p, seed, n_experts))

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from components.experts.experts import K
 from components.selectors.base import Standardizer, check_features, check_training_data
 from components.selectors.mlp import NetworkSelector
 from components.selectors.network import MLPNet, init_network, train_network
@@ -34,7 +35,7 @@ class MoEGate(NetworkSelector):
 
 
 def fit_moe_gate(
-    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = 3
+    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = K
 ) -> MoEGate:
     """Fit the gate by cross-entropy on the generating expert ``k (N,)``; ``r`` is checked but unused."""
     phi, r, k = check_training_data(phi, r, k, n_experts)

@@ -25,6 +25,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
+from components.experts.experts import K
 from components.selectors.base import check_features, check_training_data
 from components.selectors.mlp import NetworkSelector, fit_reward_network, network_from_state
 from components.selectors.network import MLPNet
@@ -103,7 +104,7 @@ def design_matrices(
 
 
 def fit_neuralcb(
-    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = 3
+    phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: MLPSelectorParams, seed: int, *, n_experts: int = K
 ) -> NeuraLCB:
     """Fit the reward network (masked MSE), then Lambda from its last-layer gradients on the training set."""
     phi, r, k = check_training_data(phi, r, k, n_experts)

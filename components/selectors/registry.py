@@ -1,12 +1,17 @@
-"""Selector registry: name -> fit / save / load, and the evaluation-time decision ``choose_expert``.
+"""Selector registry: the one table of selector kinds, fit / save / load, and ``choose_expert``.
 
-| name       | fit                  | params slice             | typical rule |
-|------------|----------------------|--------------------------|--------------|
-| vbll       | ``fit_vbll_heads``   | ``SelectorParams.vbll``  | lcb          |
-| moe        | ``fit_moe_gate``     | ``SelectorParams.mlp``   | greedy       |
-| mlp        | ``fit_mlp_regressor``| ``SelectorParams.mlp``   | greedy       |
-| mc_dropout | ``fit_mc_dropout``   | ``SelectorParams.mlp``   | lcb          |
-| neuralcb   | ``fit_neuralcb``     | ``SelectorParams.mlp``   | lcb          |
+``SELECTORS`` says everything about a kind once: its name, the ``SelectorParams`` section its fit reads,
+a description, and the asset that holds the fitted selector. The pipeline's selector assets, the method
+registry's chooser -> asset map (components/evaluation/registry.py) and the params each selector asset
+hashes all derive from it.
+
+| name       | fit                   | params section          | asset                    | typical rule |
+|------------|-----------------------|-------------------------|--------------------------|--------------|
+| vbll       | ``fit_vbll_heads``    | ``SelectorParams.vbll`` | ``vbll_heads``           | lcb          |
+| moe        | ``fit_moe_gate``      | ``SelectorParams.mlp``  | ``moe_gate``             | greedy       |
+| mlp        | ``fit_mlp_regressor`` | ``SelectorParams.mlp``  | ``mlp_regressor``        | greedy       |
+| mc_dropout | ``fit_mc_dropout``    | ``SelectorParams.mlp``  | ``mc_dropout_regressor`` | lcb          |
+| neuralcb   | ``fit_neuralcb``      | ``SelectorParams.mlp``  | ``neuralcb_regressor``   | lcb          |
 
 A saved selector is a folder with ``config.json`` (its ``config()``, which names it) and
 ``state_dict.pt`` (a flat dict of tensors, read back with ``weights_only=True``; no pickled objects).
@@ -18,12 +23,12 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel
 
+from components.experts.experts import K
 from components.selectors import rules
 from components.selectors.base import Selector
 from components.selectors.mc_dropout import MCDropoutRegressor, fit_mc_dropout
@@ -42,22 +47,67 @@ class SelectorSpec:
     """How to fit and rebuild one selector kind."""
 
     name: str
-    """Registry key."""
-    params_slice: Callable[[SelectorParams], BaseModel]
-    """The params section ``fit`` reads (and an asset's code_version hashes)."""
+    """Registry key, also the method registry's chooser name."""
+    section: Literal["vbll", "mlp"]
+    """The ``SelectorParams`` field ``fit`` reads (with ``SelectorParams.seed``); the asset hashes both."""
+    description: str
+    """What the fitted selector is, shown on its asset."""
+    asset: str
+    """The Dagster asset that holds the fitted selector."""
     fit: Callable[..., Selector]
-    """``fit(phi (N, D), r (N,), k (N,), section, seed) -> Selector``."""
+    """``fit(phi (N, D), r (N,), k (N,), section, seed, n_experts=K) -> Selector``."""
     from_state: Callable[[dict[str, Any], dict[str, torch.Tensor]], Selector]
     """Rebuild from ``(config, state_dict)``."""
 
+    def params(self, p: SelectorParams) -> Any:
+        """The params section ``fit`` reads."""
+        return getattr(p, self.section)
 
-SELECTORS: dict[str, SelectorSpec] = {
-    "vbll": SelectorSpec("vbll", lambda p: p.vbll, fit_vbll_heads, VBLLHeads.from_state),
-    "moe": SelectorSpec("moe", lambda p: p.mlp, fit_moe_gate, MoEGate.from_state),
-    "mlp": SelectorSpec("mlp", lambda p: p.mlp, fit_mlp_regressor, MLPRegressor.from_state),
-    "mc_dropout": SelectorSpec("mc_dropout", lambda p: p.mlp, fit_mc_dropout, MCDropoutRegressor.from_state),
-    "neuralcb": SelectorSpec("neuralcb", lambda p: p.mlp, fit_neuralcb, NeuraLCB.from_state),
-}
+
+_TABLE = (
+    SelectorSpec(
+        "vbll",
+        "vbll",
+        "Multi-head VBLL: one Bayesian last-layer head per expert, eq. (9)-(15).",
+        "vbll_heads",
+        fit_vbll_heads,
+        VBLLHeads.from_state,
+    ),
+    SelectorSpec(
+        "moe",
+        "mlp",
+        "MoE softmax gate predicting the generating expert.",
+        "moe_gate",
+        fit_moe_gate,
+        MoEGate.from_state,
+    ),
+    SelectorSpec(
+        "mlp",
+        "mlp",
+        "Deterministic multi-head MLP regression of each expert's reward.",
+        "mlp_regressor",
+        fit_mlp_regressor,
+        MLPRegressor.from_state,
+    ),
+    SelectorSpec(
+        "mc_dropout",
+        "mlp",
+        "MLP regressor with dropout, scored by MC dropout passes.",
+        "mc_dropout_regressor",
+        fit_mc_dropout,
+        MCDropoutRegressor.from_state,
+    ),
+    SelectorSpec(
+        "neuralcb",
+        "mlp",
+        "NeuraLCB: neural reward model with a last-layer confidence width.",
+        "neuralcb_regressor",
+        fit_neuralcb,
+        NeuraLCB.from_state,
+    ),
+)
+SELECTORS: dict[str, SelectorSpec] = {s.name: s for s in _TABLE}
+"""Every selector kind by name, in the table's order."""
 
 
 def _spec(name: str) -> SelectorSpec:
@@ -67,11 +117,11 @@ def _spec(name: str) -> SelectorSpec:
 
 
 def fit_selector(
-    name: str, phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: SelectorParams, *, n_experts: int = 3
+    name: str, phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: SelectorParams, *, n_experts: int = K
 ) -> Selector:
-    """Fit ``name`` on ``phi (N, D)``, ``r (N,)`` nats, ``k (N,)`` with its params slice and ``p.seed``."""
+    """Fit ``name`` on ``phi (N, D)``, ``r (N,)`` nats, ``k (N,)`` with its params section and ``p.seed``."""
     spec = _spec(name)
-    return spec.fit(phi, r, k, spec.params_slice(p), p.seed, n_experts=n_experts)
+    return spec.fit(phi, r, k, spec.params(p), p.seed, n_experts=n_experts)
 
 
 def selector_from_state(config: dict[str, Any], state: dict[str, torch.Tensor]) -> Selector:

@@ -42,6 +42,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
+from components.experts.experts import K
 from components.selectors.base import Standardizer, check_features, check_training_data
 from params.selectors import VBLLParams
 
@@ -293,7 +294,7 @@ def fit_vbll_heads(
     p: VBLLParams,
     seed: int,
     *,
-    n_experts: int = 3,
+    n_experts: int = K,
     device: str | torch.device = "cpu",
 ) -> VBLLHeads:
     """Fit the K heads by Adam on eq. (12) `eq:vbll_loss`, with eq. (11) per head.

@@ -1,14 +1,25 @@
-"""The one way assets are declared: a params slice, a code-version prefix, and the automation rule."""
+"""The one way assets are declared: a params slice, a code-version prefix, and the automation rule.
+
+An asset body never sees the profile: it takes a `params` argument, a `ParamsView` that lets it read only
+the paths it declares (pipeline/versioning.py), and the paths it read go out as `params_read` metadata
+(the IO manager writes them into the artifact's manifest beside the declared values).
+"""
 
 from __future__ import annotations
 
+import functools
+import inspect
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import dagster as dg
 
 from params import Profile
-from pipeline.versioning import code_version, slice_values
+from params.base import Section
+from pipeline.versioning import ParamsView, code_version, slice_values
+
+PARAMS_ARG = "params"
+"""Name of the asset-body argument that receives the asset's ParamsView."""
 
 # Re-materialize what was materialized before when its own code version changes (e.g. lambda edited
 # in params and the code location reloaded) or when an upstream asset was re-materialized. Missing
@@ -36,11 +47,31 @@ def versioned_asset(
     kinds: set[str] | None = None,
     extra_version: dict[str, Any] | None = None,
 ) -> Callable[[Callable[..., Any]], dg.AssetsDefinition]:
-    """Decorator: an asset whose code_version hashes exactly `params` (dotted paths into the profile)."""
+    """Decorator: an asset whose code_version hashes exactly `params` (dotted paths into the profile).
+
+    The decorated body takes `params: ParamsView` (any position after `context`) and returns a
+    `dg.Output`; it may read only the declared paths, and must not close over params sections.
+    """
     version = code_version(prefix, profile, params, extra_version)
     values = slice_values(profile, params)
+    declared = tuple(params)
 
     def wrap(fn: Callable[..., Any]) -> dg.AssetsDefinition:
+        _check_body(name, fn)
+        sig = inspect.signature(fn)
+
+        @functools.wraps(fn)
+        def body(*args: Any, **kwargs: Any) -> dg.Output:
+            view = ParamsView(profile, declared, name)
+            out = fn(*args, **{PARAMS_ARG: view}, **kwargs)
+            if not isinstance(out, dg.Output):
+                raise TypeError(f"asset {name!r} must return a dg.Output, got {type(out).__name__}")
+            return out.with_metadata(
+                {**out.metadata, "params_read": dg.MetadataValue.json(sorted(view.reads))}
+            )
+
+        body.__signature__ = sig.replace(parameters=[p for n, p in sig.parameters.items() if n != PARAMS_ARG])
+        body.__annotations__ = {k: v for k, v in fn.__annotations__.items() if k != PARAMS_ARG}
         return dg.asset(
             name=name,
             ins=dict(ins or {}),
@@ -54,6 +85,22 @@ def versioned_asset(
             },
             kinds=kinds,
             automation_condition=REMATERIALIZE_WHEN_STALE,
-        )(fn)
+        )(body)
 
     return wrap
+
+
+def _check_body(asset: str, fn: Callable[..., Any]) -> None:
+    """The body reads params only through its view: it takes `params` and closes over no params section."""
+    if PARAMS_ARG not in inspect.signature(fn).parameters:
+        raise TypeError(f"asset {asset!r}: its body must take a {PARAMS_ARG!r} argument (its ParamsView)")
+    for var, cell in zip(fn.__code__.co_freevars, fn.__closure__ or (), strict=True):
+        try:
+            value = cell.cell_contents
+        except ValueError:  # an empty cell: a name assigned later in the enclosing scope
+            continue
+        if isinstance(value, Section):
+            raise TypeError(
+                f"asset {asset!r}: its body closes over params ({var!r}, a {type(value).__name__}); "
+                f"read them through its {PARAMS_ARG!r} view so that only declared paths can be read"
+            )

@@ -11,11 +11,13 @@ from components.world.plan_set import FloorPlanSet
 from components.world.render import plan_markdown_image
 from params import Profile
 from pipeline.assets.common import versioned_asset
+from pipeline.resources import EpisodeEngine
+from pipeline.versioning import ParamsView
 
 PARAMS = ("world", "horizons", "experts", "data")
 
 
-def build(profile: Profile, workers: int = 1) -> list[dg.AssetsDefinition]:
+def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Assets of this stage for `profile`."""
 
     @versioned_asset(
@@ -28,19 +30,23 @@ def build(profile: Profile, workers: int = 1) -> list[dg.AssetsDefinition]:
         kinds={"parquet"},
     )
     def expert_demonstrations(
-        context: dg.AssetExecutionContext, floorplans: FloorPlanSet
+        context: dg.AssetExecutionContext,
+        params: ParamsView,
+        episode_engine: EpisodeEngine,
+        floorplans: FloorPlanSet,
     ) -> dg.Output[Demonstrations]:
         """pi1-pi3 demonstrations on training plans: per-step states, actions, beliefs, frames, reward."""
         start = time.perf_counter()
-        demos = collect_demonstrations(
-            floorplans.plans,
-            profile.world,
-            profile.horizons,
-            profile.experts,
-            profile.data,
-            workers=workers,
-            log=context.log.info,
-        )
+        with episode_engine.executor() as executor:
+            demos = collect_demonstrations(
+                floorplans.plans,
+                params.world,
+                params.horizons,
+                params.experts,
+                params.data,
+                log=context.log.info,
+                executor=executor,
+            )
         summary = summarize(demos)
         return dg.Output(
             demos,

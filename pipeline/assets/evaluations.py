@@ -1,5 +1,7 @@
 """One `eval_<method>` asset per registered configuration, each depending only on the models it uses."""
 
+from dataclasses import replace
+
 import dagster as dg
 
 from components.evaluation.deciders import Models, make_decider
@@ -9,6 +11,7 @@ from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline.assets.common import versioned_asset
 from pipeline.resources import EpisodeEngine
+from pipeline.versioning import ParamsView
 
 ROLLOUT_PARAMS = ("world", "horizons", "evaluation.episodes", "evaluation.steps", "evaluation.seed")
 SAMPLER_PARAMS = ("models.diffusion.sampler", "models.diffusion.ddim_steps")
@@ -57,7 +60,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
         f"{f', lambda {spec.lam:g}' if spec.lam is not None else ''}).",
     )
     def evaluation(
-        context: dg.AssetExecutionContext, episode_engine: EpisodeEngine, **inputs
+        context: dg.AssetExecutionContext, params: ParamsView, episode_engine: EpisodeEngine, **inputs
     ) -> dg.Output[MethodEvaluation]:
         plans: FloorPlanSet = inputs["floorplans"]
         models = Models(
@@ -65,17 +68,21 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
             mattdiff=getattr(inputs.get("mattdiff_checkpoint"), "policy", None),
             selector=inputs[spec.selector_asset].selector if spec.selector_asset else None,
         )
-        decider = make_decider(spec, models, profile.models.diffusion)
+        # Read exactly what method_params declares: the sampler only for learned execution, the expert
+        # planners only for rule execution, evaluation.lam only where the method takes lambda from it.
+        learned = spec.execution == "learned"
+        run_spec = replace(spec, lam=params.evaluation.lam) if spec.reads_lam else spec
+        decider = make_decider(run_spec, models, params.models.diffusion if learned else None)
         with episode_engine.executor() as executor:
             result = evaluate_method(
                 spec.name,
                 decider,
                 spec.execution,
                 plans.plans,
-                profile.world,
-                profile.horizons,
-                profile.experts,
-                profile.evaluation,
+                params.world,
+                params.horizons,
+                None if learned else params.experts,
+                params.evaluation,
                 log=context.log.info,
                 executor=executor,
             )

@@ -7,6 +7,7 @@ from components.world.plan_set import FloorPlanSet
 from components.world.render import plan_markdown_image, plan_png
 from params import Profile
 from pipeline.assets.common import versioned_asset
+from pipeline.versioning import ParamsView
 
 PARAMS = ("floorplans",)
 
@@ -15,9 +16,9 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Assets of this stage for `profile`."""
 
     @versioned_asset(profile, name="floorplans", params=PARAMS, prefix="fp1", group="world", kinds={"numpy"})
-    def floorplans(context: dg.AssetExecutionContext) -> dg.Output[FloorPlanSet]:
+    def floorplans(context: dg.AssetExecutionContext, params: ParamsView) -> dg.Output[FloorPlanSet]:
         """Boolean free-space grids of every plan the profile uses, with a picture of each."""
-        p = profile.floorplans
+        p = params.floorplans
         plans = load_floorplans(p)
         held = set(p.heldout_ids)
         unknown = held - {pl.name for pl in plans}

@@ -12,6 +12,7 @@ from components.reports.curves import curve_png
 from components.world.render import plan_markdown_image
 from params import Profile
 from pipeline.assets.common import versioned_asset
+from pipeline.versioning import ParamsView
 
 # Sampler choice (sampler, ddim_steps) is read at evaluation time, so changing it never retrains.
 CHECKPOINT_PARAMS = (
@@ -49,15 +50,15 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool) -> dg.Asse
         description=f"EMA weights of the {what}, trained on eq. (6).",
     )
     def checkpoint(
-        context: dg.AssetExecutionContext, expert_demonstrations: Demonstrations
+        context: dg.AssetExecutionContext, params: ParamsView, expert_demonstrations: Demonstrations
     ) -> dg.Output[PolicyCheckpoint]:
         start = time.perf_counter()
         dev = device()
         result = train_policy(
             PolicySamples(expert_demonstrations),
-            profile.models,
-            profile.horizons,
-            profile.world.robot,
+            params.models,
+            params.horizons,
+            params.world.robot,
             conditioned=conditioned,
             device=dev,
             log=lambda step, loss: context.log.info(f"step {step}: loss {loss:.4f}"),
@@ -97,7 +98,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         kinds={"numpy"},
     )
     def demonstration_features(
-        diffusion_checkpoint: PolicyCheckpoint, expert_demonstrations: Demonstrations
+        params: ParamsView, diffusion_checkpoint: PolicyCheckpoint, expert_demonstrations: Demonstrations
     ) -> dg.Output[FrozenFeatures]:
         """phi_W(o) of every training sample from the frozen EMA encoder of the conditioned checkpoint."""
         samples = PolicySamples(expert_demonstrations)

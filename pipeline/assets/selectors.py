@@ -1,57 +1,48 @@
-"""One asset per trained expert selector, all fitted on the same frozen features."""
+"""One asset per trained expert selector, all fitted on the same frozen features (the selector table:
+components/selectors/registry.py `SELECTORS`)."""
 
 import time
 
 import dagster as dg
 
-from components.evaluation.registry import SELECTOR_ASSETS
 from components.models.checkpoint import FrozenFeatures
 from components.selectors.artifact import FittedSelector
-from components.selectors.registry import fit_selector
+from components.selectors.registry import SELECTORS, SelectorSpec, fit_selector
 from params import Profile
 from pipeline.assets.common import versioned_asset
-
-SECTION = {
-    "vbll": "selectors.vbll",
-    "moe": "selectors.mlp",
-    "mlp": "selectors.mlp",
-    "mc_dropout": "selectors.mlp",
-    "neuralcb": "selectors.mlp",
-}
-DESCRIPTION = {
-    "vbll": "Multi-head VBLL: one Bayesian last-layer head per expert, eq. (9)-(15).",
-    "moe": "MoE softmax gate predicting the generating expert.",
-    "mlp": "Deterministic multi-head MLP regression of each expert's reward.",
-    "mc_dropout": "MLP regressor with dropout, scored by MC dropout passes.",
-    "neuralcb": "NeuraLCB: neural reward model with a last-layer confidence width.",
-}
+from pipeline.versioning import ParamsView
 
 
-def _selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefinition:
+def selector_params(spec: SelectorSpec) -> tuple[str, ...]:
+    """Exactly the params one selector's fit reads."""
+    return (f"selectors.{spec.section}", "selectors.seed")
+
+
+def _selector_asset(profile: Profile, spec: SelectorSpec) -> dg.AssetsDefinition:
     @versioned_asset(
         profile,
-        name=asset,
-        params=(SECTION[name], "selectors.seed"),
+        name=spec.asset,
+        params=selector_params(spec),
         prefix="sel1",
         group="selectors",
         ins={"demonstration_features": dg.AssetIn()},
         kinds={"pytorch"},
-        description=DESCRIPTION[name],
+        description=spec.description,
     )
     def fitted(
-        context: dg.AssetExecutionContext, demonstration_features: FrozenFeatures
+        context: dg.AssetExecutionContext, params: ParamsView, demonstration_features: FrozenFeatures
     ) -> dg.Output[FittedSelector]:
         start = time.perf_counter()
         f = demonstration_features
-        selector = fit_selector(name, f.phi, f.reward, f.expert, profile.selectors)
+        selector = fit_selector(spec.name, f.phi, f.reward, f.expert, params.selectors)
         mean, std = selector.scores(f.phi)
         meta = {"samples": len(f.phi), "wall_s": round(time.perf_counter() - start, 2)}
-        if name != "moe":
+        if spec.name != "moe":
             own = mean[range(len(f.phi)), f.expert]
             meta["train_rmse_own_expert"] = float(((own - f.reward) ** 2).mean() ** 0.5)
         if std is not None:
             meta["mean_predictive_std"] = float(std.mean())
-        context.log.info(f"{asset}: {meta}")
+        context.log.info(f"{spec.asset}: {meta}")
         return dg.Output(FittedSelector(selector), metadata=meta)
 
     return fitted
@@ -59,4 +50,4 @@ def _selector_asset(profile: Profile, name: str, asset: str) -> dg.AssetsDefinit
 
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Assets of this stage for `profile`."""
-    return [_selector_asset(profile, name, asset) for name, asset in SELECTOR_ASSETS.items()]
+    return [_selector_asset(profile, spec) for spec in SELECTORS.values()]

@@ -1,176 +1,106 @@
-"""Tables I-IV, Fig. 1 and the paired-bootstrap intervals, built from the evaluation assets."""
+"""Tables I-IV, Fig. 1 and the paired-bootstrap intervals, built from the evaluation assets.
 
-import platform
+Which evaluations each table shows is its `TableLayout` (components/evaluation/registry.py); the
+rendering is components/reports/report.py.
+"""
 
 import dagster as dg
-import pandas as pd
-import torch
 
-from components.evaluation.registry import all_methods, table_ii_extra, table_iii
-from components.evaluation.registry import table_i as table_i_specs
-from components.evaluation.rollout import MethodEvaluation
+from components.evaluation.registry import TableLayout, figure_1_methods, table_layouts
+from components.evaluation.registry import table_iii as table_iii_layout
 from components.reports.artifact import Figure, RenderedTable
-from components.reports.figures import trajectory_figure
-from components.reports.tables import (
-    Table,
-    bootstrap_markdown,
-    bootstrap_table,
-    inference_table,
-    paper_comparison,
-    table_i,
-    table_ii,
+from components.reports.machine import machine_name
+from components.reports.report import (
+    episodes_by_method,
+    figure_1,
+    paper_csv,
+    render_inference_table,
+    render_paper_table,
+    settings_line,
+    ui_markdown,
 )
-from components.reports.tables import table_iii as render_table_iii
+from components.reports.tables import bootstrap_markdown, bootstrap_table
 from components.world.plan_set import FloorPlanSet
 from components.world.render import plan_markdown_image
-from params import Profile, resolve_path
+from params import Profile
 from pipeline.assets.common import versioned_asset
+from pipeline.versioning import ParamsView
 
-REPORT_PARAMS = ("evaluation.paper_tables_csv",)
-LAM_PARAMS = REPORT_PARAMS + ("evaluation.lam", "evaluation.episodes", "evaluation.steps")
-
-
-def machine_name() -> str:
-    """The device the decision times were measured on."""
-    if torch.cuda.is_available():
-        return f"{torch.cuda.get_device_name(0)} (CUDA), torch {torch.__version__}"
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return f"{cpu}, {torch.get_num_threads()} torch threads, torch {torch.__version__}"
-
-
-def _results(inputs: dict) -> dict[str, pd.DataFrame]:
-    evals: list[MethodEvaluation] = list(inputs.values())
-    return {ev.method: ev.episodes for ev in evals}
-
-
-def _paper_csv(profile: Profile, field: str):
-    path = getattr(profile.evaluation, field)
-    if path is None:
-        return None
-    resolved = resolve_path(path)
-    if not resolved.is_file():
-        raise FileNotFoundError(
-            f"evaluation.{field} = {path}: {resolved} does not exist; "
-            f"point it at the paper's CSV or set it to null"
-        )
-    return resolved
-
-
-def settings_line(profile: Profile) -> str:
-    """What produced the numbers, printed under every table."""
-    p = profile.evaluation
-    return (
-        f"{p.episodes} paired episodes of {p.steps} steps per method (profile `{profile.name}`); "
-        f"lambda = {p.lam:g} for every LCB/UCB method of Tables I-II."
-    )
-
-
-def _render(table: Table, profile: Profile, extras: dict[str, str]) -> dg.Output[RenderedTable]:
-    extras = {"settings": settings_line(profile), **extras}
-    paper = _paper_csv(profile, "paper_tables_csv")
-    if paper is not None:
-        cmp = paper_comparison(table, paper)
-        cols = [
-            "method",
-            "rmse_mean",
-            "paper_rmse_mean",
-            "nll_mean",
-            "paper_nll_mean",
-            "entropy_mean",
-            "paper_entropy_mean",
-        ]
-        extras = {"ours vs paper": cmp[cols].to_markdown(index=False, floatfmt=".2f"), **extras}
-    rendered = RenderedTable(table.name, table.to_markdown(), table.to_csv(), table.to_latex(), extras)
-    md = rendered.markdown + "".join(f"\n\n**{k}**\n\n{v}" for k, v in extras.items())
-    return dg.Output(rendered, metadata={"table": dg.MetadataValue.md(md), "rows": len(table.frame)})
+SETTINGS = ("evaluation.episodes", "evaluation.steps")
+"""What every settings line prints."""
+BOOTSTRAP = ("evaluation.bootstrap_samples", "evaluation.bootstrap_seed")
+BOOTSTRAP_TITLE = "paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)"
+TABLE_PARAMS = {
+    "table_i": ("evaluation.paper_tables_csv", *SETTINGS, "evaluation.lam", *BOOTSTRAP),
+    "table_ii": ("evaluation.paper_tables_csv", *SETTINGS, "evaluation.lam"),
+    # Table III's rows carry their own lambdas, so its settings line does not print evaluation.lam.
+    "table_iii": ("evaluation.paper_tables_csv", *SETTINGS, "evaluation.lambdas"),
+    "table_iv": ("evaluation.paper_times_csv",),
+}
+"""Exactly the params each table asset reads."""
+TABLE_PREFIX = {"table_i": "tab2", "table_ii": "tab2", "table_iii": "tab2", "table_iv": "tab1"}
+"""Code-version prefixes, bumped when a table's text changes meaning."""
 
 
 def _ins(specs) -> dict[str, dg.AssetIn]:
     return {s.asset_name: dg.AssetIn() for s in specs}
 
 
+def _output(table: RenderedTable, **metadata) -> dg.Output[RenderedTable]:
+    return dg.Output(table, metadata={"table": dg.MetadataValue.md(ui_markdown(table)), **metadata})
+
+
+def _table(profile: Profile, layout: TableLayout, description: str, body) -> dg.AssetsDefinition:
+    return versioned_asset(
+        profile,
+        name=layout.asset,
+        params=TABLE_PARAMS[layout.asset],
+        prefix=TABLE_PREFIX[layout.asset],
+        group="tables",
+        ins=_ins(layout),
+        kinds={"markdown"},
+        description=description,
+    )(body)
+
+
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Report assets for `profile`."""
-    p = profile.evaluation
-    by_key = {s.key: s for s in all_methods(p)}
-    t1 = table_i_specs(p.lam)
-    t2 = [by_key["vbll_lam_0"], *table_ii_extra(p.lam), by_key["vbll"]]
-    t3 = table_iii(p.lambdas)
+    layouts = table_layouts(profile.evaluation)
+    t1, t2, t3, t4 = (layouts[k] for k in ("table_i", "table_ii", "table_iii", "table_iv"))
 
-    @versioned_asset(
-        profile,
-        name="table_i",
-        params=LAM_PARAMS,
-        prefix="tab1",
-        group="tables",
-        ins=_ins(t1),
-        kinds={"markdown"},
-    )
-    def table_i_asset(**inputs) -> dg.Output[RenderedTable]:
-        """Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes."""
-        results = _results(inputs)
-        boot = bootstrap_table(
-            results, reference="VBLL", metric="nll", n_boot=p.bootstrap_samples, seed=p.bootstrap_seed
+    def table_i(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
+        e = params.evaluation
+        results = episodes_by_method(inputs.values())
+        boot = bootstrap_table(results, "VBLL", "nll", e.bootstrap_samples, e.bootstrap_seed)
+        paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
+        settings = settings_line(e.episodes, e.steps, e.lam)
+        rendered = render_paper_table(
+            t1, results, paper, settings, {BOOTSTRAP_TITLE: bootstrap_markdown(boot)}
         )
-        return _render(
-            table_i(results),
-            profile,
-            {"paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)": bootstrap_markdown(boot)},
+        return _output(rendered, rows=len(t1))
+
+    def table_ii(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
+        e = params.evaluation
+        paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
+        settings = settings_line(e.episodes, e.steps, e.lam)
+        return _output(
+            render_paper_table(t2, episodes_by_method(inputs.values()), paper, settings), rows=len(t2)
         )
 
-    @versioned_asset(
-        profile,
-        name="table_ii",
-        params=LAM_PARAMS,
-        prefix="tab1",
-        group="tables",
-        ins=_ins(t2),
-        kinds={"markdown"},
-    )
-    def table_ii_asset(**inputs) -> dg.Output[RenderedTable]:
-        """Table II `tab:ablation_strategy`: Greedy (lambda = 0), UCB, TS and LCB on the same VBLL heads."""
-        return _render(table_ii(_results(inputs)), profile, {})
+    def table_iii(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
+        e = params.evaluation
+        layout = table_iii_layout(e.lambdas)  # the row labels are the lambdas
+        paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
+        settings = settings_line(e.episodes, e.steps)
+        results = episodes_by_method(inputs.values())
+        return _output(render_paper_table(layout, results, paper, settings), rows=len(layout))
 
-    @versioned_asset(
-        profile,
-        name="table_iii",
-        params=REPORT_PARAMS + ("evaluation.lambdas", "evaluation.episodes", "evaluation.steps"),
-        prefix="tab1",
-        group="tables",
-        ins=_ins(t3),
-        kinds={"markdown"},
-    )
-    def table_iii_asset(**inputs) -> dg.Output[RenderedTable]:
-        """Table III `tab:beta_sensitivity`: VBLL-LCB for every lambda of the sweep."""
-        return _render(render_table_iii(_results(inputs), p.lambdas), profile, {})
+    def table_iv(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
+        paper = paper_csv(params.evaluation.paper_times_csv, "evaluation.paper_times_csv")
+        device = machine_name()
+        return _output(render_inference_table(t4, inputs.values(), device, paper), device=device)
 
-    t4 = [by_key["explore_rule"], by_key["mattdiff"], by_key["vbll"]]
-
-    @versioned_asset(
-        profile,
-        name="table_iv",
-        params=("evaluation.paper_times_csv",),
-        prefix="tab1",
-        group="tables",
-        ins=_ins(t4),
-        kinds={"markdown"},
-    )
-    def table_iv_asset(**inputs) -> dg.Output[RenderedTable]:
-        """Table IV `tab:inference_time`: median per-step decision time measured in the evaluations."""
-        times = {ev.method: float(ev.episodes["step_ms_median"].median()) for ev in inputs.values()}
-        times = {name: times[name] for name in ("Explore-rule", "MATT-Diff", "VBLL")}
-        table = inference_table(times, machine_name(), _paper_csv(profile, "paper_times_csv"))
-        rendered = RenderedTable("IV", table.to_markdown(), table.to_csv(), table.to_latex(), {})
-        return dg.Output(
-            rendered, metadata={"table": dg.MetadataValue.md(rendered.markdown), "device": machine_name()}
-        )
-
-    fig_specs = [by_key["mattdiff"], by_key["vbll_rule"], by_key["vbll"]]
+    fig_specs = figure_1_methods(profile.evaluation.lam)
 
     @versioned_asset(
         profile,
@@ -181,33 +111,37 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         ins={"floorplans": dg.AssetIn(), **_ins(fig_specs)},
         kinds={"png"},
     )
-    def figure_1(floorplans: FloorPlanSet, **inputs) -> dg.Output[Figure]:
+    def figure(params: ParamsView, floorplans: FloorPlanSet, **inputs) -> dg.Output[Figure]:
         """Fig. 1 `fig:trajectory`: MATT-Diff, VBLL-rule and VBLL trajectories of one paired episode."""
-        e = p.figure_episode
-        evals: list[MethodEvaluation] = list(inputs.values())
-        first = evals[0].steps[evals[0].steps["episode"] == e]
-        plan_name = evals[0].episodes.set_index("episode").loc[e, "plan"]
-        J = sum(1 for c in first.columns if c.endswith("_exists"))
-        targets = (
-            first[[f"target{j}_{a}" for j in range(J) for a in "xy"]].to_numpy().reshape(len(first), J, 2)
+        fig = figure_1(
+            floorplans, [inputs[s.asset_name] for s in fig_specs], params.evaluation.figure_episode
         )
-        exist = first[[f"target{j}_exists" for j in range(J)]].to_numpy()[0]
-        trajectories = {
-            ev.method: ev.steps.loc[ev.steps["episode"] == e, ["x", "y", "theta"]].to_numpy() for ev in evals
-        }
-        png = trajectory_figure(
-            floorplans.by_name(plan_name).free,
-            trajectories,
-            targets,
-            exist,
-            f"episode {e} on {plan_name}, {int(exist.sum())} targets",
-        )
-        caption = (
-            f"Trajectories of {', '.join(trajectories)} on paired episode {e} ({plan_name}); "
-            f"diamonds mark the targets' final positions."
-        )
-        return dg.Output(
-            Figure(png, caption), metadata={"figure": dg.MetadataValue.md(plan_markdown_image(png))}
-        )
+        return dg.Output(fig, metadata={"figure": dg.MetadataValue.md(plan_markdown_image(fig.png))})
 
-    return [table_i_asset, table_ii_asset, table_iii_asset, table_iv_asset, figure_1]
+    return [
+        _table(
+            profile,
+            t1,
+            "Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes.",
+            table_i,
+        ),
+        _table(
+            profile,
+            t2,
+            "Table II `tab:ablation_strategy`: Greedy (lambda = 0), UCB, TS and LCB on the same VBLL heads.",
+            table_ii,
+        ),
+        _table(
+            profile,
+            t3,
+            "Table III `tab:beta_sensitivity`: VBLL-LCB for every lambda of the sweep.",
+            table_iii,
+        ),
+        _table(
+            profile,
+            t4,
+            "Table IV `tab:inference_time`: median per-step decision time measured in the evaluations.",
+            table_iv,
+        ),
+        figure,
+    ]

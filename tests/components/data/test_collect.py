@@ -6,6 +6,7 @@ import pytest
 
 from components.data.collect import collect_demonstrations, episode_specs, summarize
 from components.data.dataset import ARRAYS, PolicySamples
+from components.evaluation.executors import DaskExecutor
 from components.tracking.rewards import reward_labels
 from components.world.floorplan import load_houseexpo
 from params.data import DataParams
@@ -50,9 +51,13 @@ def test_same_seed_same_dataset(plan, demos):
         np.testing.assert_array_equal(again.arrays[name], demos.arrays[name])
 
 
-def test_parallel_workers_give_the_same_dataset(plan, demos):
-    parallel = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), DATA, workers=2)
+def test_dask_workers_give_the_same_dataset(plan, demos):
+    """The evaluation's episode executor, with 2 worker processes, records exactly the local loop's data."""
+    with DaskExecutor(None, n_workers=2, threads_per_worker=1) as executor:
+        parallel = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), DATA, executor=executor)
     pd.testing.assert_frame_equal(parallel.steps, demos.steps)
+    for name in ARRAYS:
+        np.testing.assert_array_equal(parallel.arrays[name], demos.arrays[name])
 
 
 def test_other_seed_other_dataset(plan, demos):

@@ -1,0 +1,160 @@
+"""From evaluations to the rendered report values: Tables I-IV with their side tables, and Fig. 1.
+
+What the table assets store and show: a `RenderedTable` (Markdown, CSV, LaTeX) whose extras hold, in this
+order, our numbers beside the paper's (when the paper's CSV is given), the settings that produced the
+numbers, and any further side table (Table I's paired-bootstrap intervals); and the Fig. 1 `Figure`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import pandas as pd
+
+from components.evaluation.registry import TableLayout
+from components.evaluation.rollout import MethodEvaluation
+from components.reports.artifact import Figure, RenderedTable
+from components.reports.figures import trajectory_figure
+from components.reports.tables import inference_table, paper_comparison, render_table
+from components.world.plan_set import FloorPlanSet
+from params import resolve_path
+
+__all__ = [
+    "episodes_by_method",
+    "figure_1",
+    "paper_csv",
+    "render_inference_table",
+    "render_paper_table",
+    "settings_line",
+    "ui_markdown",
+]
+
+_COMPARED = [
+    "method",
+    "rmse_mean",
+    "paper_rmse_mean",
+    "nll_mean",
+    "paper_nll_mean",
+    "entropy_mean",
+    "paper_entropy_mean",
+]
+
+
+def episodes_by_method(evaluations: Iterable[MethodEvaluation]) -> dict[str, pd.DataFrame]:
+    """Method name -> its per-episode table, the results every table renderer takes."""
+    return {ev.method: ev.episodes for ev in evaluations}
+
+
+def paper_csv(path: Path | None, field: str) -> Path | None:
+    """The resolved path of one of the paper's CSVs (a params path, relative to the project root).
+
+    Args:
+        path: the params value; None skips the paper's numbers.
+        field: its params name, e.g. 'evaluation.paper_tables_csv', for the error message.
+
+    Raises:
+        FileNotFoundError: naming the field and the path when it does not exist.
+    """
+    if path is None:
+        return None
+    resolved = resolve_path(path)
+    if not resolved.is_file():
+        raise FileNotFoundError(
+            f"{field} = {path}: {resolved} does not exist; point it at the paper's CSV or set it to null"
+        )
+    return resolved
+
+
+def settings_line(episodes: int, steps: int, lam: float | None = None) -> str:
+    """What produced the numbers, printed under a table; `lam` only for tables whose rows read it."""
+    line = f"{episodes} paired episodes of {steps} steps per method"
+    if lam is None:
+        return line + "."
+    return line + f"; lambda = {lam:g} for every LCB/UCB method of Tables I-II."
+
+
+def render_paper_table(
+    layout: TableLayout,
+    results: Mapping[str, pd.DataFrame],
+    paper: Path | None,
+    settings: str,
+    extras: Mapping[str, str] | None = None,
+) -> RenderedTable:
+    """One of Tables I-III rendered three ways, with the paper's numbers beside ours and the settings line.
+
+    Args:
+        layout: the table (components/evaluation/registry.py).
+        results: method name -> per-episode DataFrame (`episodes_by_method`).
+        paper: the paper's tables CSV (`paper_csv`), or None.
+        settings: `settings_line(...)`.
+        extras: further side tables by title, after the settings.
+    """
+    table = render_table(layout, results)
+    sections = {"settings": settings, **(extras or {})}
+    if paper is not None:
+        cmp = paper_comparison(table, paper)
+        sections = {"ours vs paper": cmp[_COMPARED].to_markdown(index=False, floatfmt=".2f"), **sections}
+    return RenderedTable(table.name, table.to_markdown(), table.to_csv(), table.to_latex(), sections)
+
+
+def render_inference_table(
+    layout: TableLayout, evaluations: Iterable[MethodEvaluation], device: str, paper: Path | None
+) -> RenderedTable:
+    """Table IV: the median over episodes of each row's median per-step decision time, ms, on `device`.
+
+    Args:
+        layout: Table IV's layout; its rows name the methods, in display order.
+        evaluations: at least the evaluations of those methods.
+        device: the machine the times were measured on (`components.reports.machine.machine_name`).
+        paper: the paper's inference-time CSV (`paper_csv`), or None.
+    """
+    by_method = episodes_by_method(evaluations)
+    missing = [s.name for s in layout if s.name not in by_method]
+    if missing:
+        raise ValueError(f"Table {layout.name}: no evaluation of {missing}; have {sorted(by_method)}")
+    times = {r.label: float(by_method[r.spec.name]["step_ms_median"].median()) for r in layout.rows}
+    table = inference_table(times, device, paper)
+    return RenderedTable(layout.name, table.to_markdown(), table.to_csv(), table.to_latex(), {})
+
+
+def ui_markdown(table: RenderedTable) -> str:
+    """The Markdown shown in the Dagster UI: the table, then every side table under its title."""
+    return table.markdown + "".join(f"\n\n**{k}**\n\n{v}" for k, v in table.extras.items())
+
+
+def figure_1(plans: FloorPlanSet, evaluations: Iterable[MethodEvaluation], episode: int) -> Figure:
+    """Fig. 1 `fig:trajectory`: every method's robot path on one paired episode, over its floor plan.
+
+    The target paths are those recorded by the first evaluation (paired episodes share them).
+
+    Raises:
+        ValueError: if no evaluation is given or the episode was not evaluated.
+    """
+    evals = list(evaluations)
+    if not evals:
+        raise ValueError("figure_1 needs at least one evaluation")
+    first = evals[0]
+    if episode not in set(first.episodes["episode"]):
+        raise ValueError(f"episode {episode} was not evaluated; have {sorted(first.episodes['episode'])}")
+    steps = first.steps[first.steps["episode"] == episode]
+    plan_name = first.episodes.set_index("episode").loc[episode, "plan"]
+    J = sum(1 for c in steps.columns if c.endswith("_exists"))
+    targets = steps[[f"target{j}_{a}" for j in range(J) for a in "xy"]].to_numpy().reshape(len(steps), J, 2)
+    exist = steps[[f"target{j}_exists" for j in range(J)]].to_numpy()[0]
+    trajectories = {
+        ev.method: ev.steps.loc[ev.steps["episode"] == episode, ["x", "y", "theta"]].to_numpy()
+        for ev in evals
+    }
+    png = trajectory_figure(
+        plans.by_name(plan_name).free,
+        trajectories,
+        targets,
+        exist,
+        f"episode {episode} on {plan_name}, {int(exist.sum())} targets",
+    )
+    caption = (
+        f"Trajectories of {', '.join(trajectories)} on paired episode {episode} ({plan_name}); "
+        f"diamonds mark the targets' final positions."
+    )
+    return Figure(png, caption)
