@@ -1,8 +1,27 @@
 """The method registry: every row of Tables I-III, unique keys, and the lambda wiring."""
 
+from typing import get_args
+
 import pytest
 
-from components.evaluation.registry import MethodSpec, all_methods, lambda_key, table_i, table_iii
+from components.evaluation import registry
+from components.evaluation.registry import (
+    SELECTOR_ASSETS,
+    MethodSpec,
+    TableLayout,
+    TableRow,
+    all_methods,
+    by_key,
+    lambda_key,
+    table_i,
+    table_ii,
+    table_iii,
+    table_iv,
+    table_layouts,
+)
+from components.experts import EXPERT_NAMES, K
+from components.selectors import rules
+from components.selectors.registry import SELECTORS
 from params.evaluation import EvaluationParams
 
 PAPER_TABLE_I = [
@@ -40,6 +59,47 @@ def test_every_method_once_with_table_ii_and_iii():
 def test_only_uncertainty_aware_rows_read_evaluation_lam():
     readers = {s.name for s in all_methods(EvaluationParams()) if s.reads_lam}
     assert readers == {"VBLL-rule", "DDPM-MC Dropout", "DDPM-Neuralbandit", "VBLL", "VBLL-UCB"}
+
+
+def test_every_method_is_a_row_of_some_table():
+    p = EvaluationParams(lambdas=(0.0, 0.1, 1.0, 3.0))
+    rows = {s.key for layout in table_layouts(p).values() for s in layout}
+    assert rows == {s.key for s in all_methods(p)}
+
+
+def test_tables_share_evaluations_where_the_paper_does():
+    """Table II's Greedy is Table III's lambda = 0 run, its LCB is Table I's VBLL, and Table IV's rows are
+    Table I's evaluations: the same specs, so the same assets."""
+    one, two, three, four = table_i(1.0), table_ii(1.0), table_iii((0.0, 3.0)), table_iv(1.0)
+    labels = {r.label: r.spec for r in two.rows}
+    assert labels["VBLL-LCB"] == by_key(one)["vbll"]
+    assert labels["VBLL-Greedy"] == three.rows[0].spec and three.rows[0].label == "0 (Greedy)"
+    assert [s.key for s in four] == ["explore_rule", "mattdiff", "vbll"]
+    assert all(s == by_key(one)[s.key] for s in four)
+    assert [s.key for s in registry.figure_1_methods(1.0)] == ["mattdiff", "vbll_rule", "vbll"]
+    assert len(one) == 15 and [len(rows) for _, rows in one.blocks] == [5, 7, 3]
+
+
+def test_a_layout_refuses_repeated_labels_and_empty_blocks():
+    spec = MethodSpec("X", "x", "rule", "random")
+    with pytest.raises(ValueError, match="repeated row labels"):
+        TableLayout("II", "table_ii", ((None, (TableRow("a", spec), TableRow("a", spec))),))
+    with pytest.raises(ValueError, match="empty block"):
+        TableLayout("II", "table_ii", ((None, ()),))
+
+
+def test_selector_choosers_and_assets_come_from_the_selector_table():
+    choosers = set(get_args(registry.Chooser)) - {"fixed", "random", "implicit"}
+    assert choosers == set(SELECTORS)
+    assert SELECTOR_ASSETS == {name: s.asset for name, s in SELECTORS.items()}
+    assert registry.Rule is rules.Rule
+
+
+def test_fixed_experts_range_over_k():
+    assert K == len(EXPERT_NAMES)
+    MethodSpec("x", "x", "rule", "fixed", fixed_k=K - 1)
+    with pytest.raises(ValueError, match=f"0..{K - 1}"):
+        MethodSpec("x", "x", "rule", "fixed", fixed_k=K)
 
 
 def test_table_iii_lambdas_are_fixed_per_row():

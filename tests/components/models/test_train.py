@@ -20,6 +20,7 @@ import torch
 from components.models.policy import normalize_actions
 from components.models.train import (
     CONFIG_FILE,
+    TRAINED_DIFFUSION_FIELDS,
     WEIGHTS_FILE,
     CheckpointError,
     TrainResult,
@@ -107,6 +108,22 @@ def test_checkpoint_round_trips_exactly(tmp_path: Path) -> None:
         atol=0,
     )
     assert not any(name.startswith(".") for name in (p.name for p in folder.iterdir()))
+
+
+def test_checkpoint_neither_reads_nor_records_the_deployment_sampler(tmp_path: Path) -> None:
+    """sampler and ddim_steps are the evaluation's choice: two profiles that differ only there train the
+    same network into the same checkpoint, and a loaded checkpoint samples by eq. (7) unless told."""
+    data = gm.SyntheticDemos(40)
+    base = _params(2)
+    other = base.model_copy(
+        update={"diffusion": base.diffusion.model_copy(update={"sampler": "ddpm", "ddim_steps": 3})}
+    )
+    r1 = train_policy(data, base, gm.HORIZONS, gm.ROBOT, conditioned=True)
+    r2 = train_policy(data, other, gm.HORIZONS, gm.ROBOT, conditioned=True)
+    assert r1.config == r2.config and r1.losses == r2.losses
+    assert set(r1.config["models"]["diffusion"]) == set(TRAINED_DIFFUSION_FIELDS)
+    policy = load_policy(save_checkpoint(r1, tmp_path / "ckpt"))
+    assert (policy.p.diffusion.sampler, policy.p.diffusion.ddim_steps) == ("ddpm", base.diffusion.I_diff)
 
 
 def test_load_errors_name_the_folder(tmp_path: Path) -> None:

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from components.evaluation import registry
 from components.reports import tables
 
 PAPER_CSV = """table,block,method,rmse_mean,rmse_std,nll_mean,nll_std,entropy
@@ -130,15 +131,26 @@ def test_missing_column_and_duplicate_label_raise(results):
         tables.build_table(results, ((None, ("A", ("A", "B"))),), "II")
 
 
-def test_layouts_match_the_paper():
-    names = [[r if isinstance(r, str) else r[0] for r in rows] for _, rows in tables.TABLE_I_BLOCKS]
+def test_layouts_render_in_the_papers_blocks_and_labels():
+    """The renderer draws the registry's layouts: labels, blocks and the results key of every row."""
+    names = [[label for label, _ in rows] for _, rows in tables.layout_blocks(registry.table_i(1.0))]
     assert [len(n) for n in names] == [5, 7, 3]
     assert names[0][-1] == "VBLL-rule" and names[1][0] == "MATT-Diff" and names[2][-1] == "VBLL"
-    [(_, rows_ii)] = tables.TABLE_II_BLOCKS
-    assert [r[0] for r in rows_ii] == ["VBLL-Greedy", "VBLL-UCB", "VBLL-TS", "VBLL-LCB"]
-    [(_, rows_iii)] = tables.table_iii_blocks((0.0, 0.1, 1.0, 3.0))
+    [(_, rows_ii)] = tables.layout_blocks(registry.table_ii(1.0))
+    assert rows_ii == (
+        ("VBLL-Greedy", "VBLL lambda=0"),
+        ("VBLL-UCB", "VBLL-UCB"),
+        ("VBLL-TS", "VBLL-TS"),
+        ("VBLL-LCB", "VBLL"),
+    )
+    [(_, rows_iii)] = tables.layout_blocks(registry.table_iii((0.0, 0.1, 1.0, 3.0)))
     assert [r[0] for r in rows_iii] == ["0 (Greedy)", "0.1", "1", "3"]
     assert rows_iii[1][1] == "VBLL lambda=0.1"
+
+
+def test_render_table_refuses_table_iv():
+    with pytest.raises(ValueError, match="Tables"):
+        tables.render_table(registry.table_iv(1.0), {})
 
 
 def test_table_iii_and_paper_comparison(tmp_path):
@@ -149,7 +161,7 @@ def test_table_iii_and_paper_comparison(tmp_path):
         "VBLL lambda=0.1": _episodes([490.0, 491.0], [14.0, 14.0], [13.0, 13.0]),
         "VBLL lambda=0.5": _episodes([480.0, 481.0], [14.0, 14.0], [13.0, 13.0]),
     }
-    t = tables.table_iii(res, (0.0, 0.1, 0.5))
+    t = tables.render_table(registry.table_iii((0.0, 0.1, 0.5)), res)
     assert "$\\lambda$ & RMSE" in t.to_latex()
     cmp = tables.paper_comparison(t, path)
     assert list(cmp["method"]) == ["0 (Greedy)", "0.1", "0.5"]
@@ -163,8 +175,9 @@ def test_paper_comparison_on_real_csv(results, shared_data):
     path = shared_data / "paper_tables.csv"
     if not path.exists():
         pytest.skip("shared paper_tables.csv not present")
-    res = {name: results["A"] for _, rows in tables.TABLE_I_BLOCKS for name in rows}
-    cmp = tables.paper_comparison(tables.table_i(res), path)
+    layout = registry.table_i(1.0)
+    res = {spec.name: results["A"] for spec in layout}
+    cmp = tables.paper_comparison(tables.render_table(layout, res), path)
     assert len(cmp) == 15 and cmp["paper_rmse_mean"].notna().all()
     assert cmp.set_index("method").loc["VBLL", "paper_nll_mean"] == pytest.approx(14.06)
 

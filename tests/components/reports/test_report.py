@@ -1,0 +1,134 @@
+"""Tests for components/reports/report.py (evaluations -> rendered tables and Fig. 1) and machine.py.
+
+Hand-made evaluations with known numbers check that each table shows the layout's rows in order, that the
+side tables come in the documented order, that Table IV takes the median of the episode medians, and that
+Fig. 1 draws the requested episode; missing inputs fail naming what is missing.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from components.evaluation import registry
+from components.evaluation.rollout import MethodEvaluation
+from components.reports import machine, report
+from components.world.grid import FloorPlan
+from components.world.plan_set import FloorPlanSet
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _evaluation(
+    name: str, nll: float, step_ms: tuple[float, ...] = (2.0, 4.0, 9.0), T: int = 5
+) -> MethodEvaluation:
+    E = len(step_ms)
+    episodes = pd.DataFrame(
+        {
+            "episode": range(E),
+            "seed": [f"s{i}" for i in range(E)],
+            "plan": "room",
+            "rmse": [10.0 + i for i in range(E)],
+            "nll": [nll + 0.1 * i for i in range(E)],
+            "entropy": [3.0] * E,
+            "step_ms_median": list(step_ms),
+        }
+    )
+    rows = []
+    for e in range(E):
+        for t in range(T):
+            rows.append(
+                {
+                    "episode": e,
+                    "t": t + 1,
+                    "x": 5.0 + t + nll,
+                    "y": 5.0 + e,
+                    "theta": 0.0,
+                    "target0_x": 12.0,
+                    "target0_y": 3.0 + t,
+                    "target0_exists": True,
+                    "target1_x": np.nan,
+                    "target1_y": np.nan,
+                    "target1_exists": False,
+                }
+            )
+    return MethodEvaluation(name, episodes, pd.DataFrame(rows))
+
+
+def test_settings_line_prints_lambda_only_when_given():
+    assert report.settings_line(2, 120) == "2 paired episodes of 120 steps per method."
+    assert report.settings_line(5, 1000, 1.0) == (
+        "5 paired episodes of 1000 steps per method; lambda = 1 for every LCB/UCB method of Tables I-II."
+    )
+
+
+def test_paper_csv_resolves_or_names_the_field(tmp_path):
+    assert report.paper_csv(None, "evaluation.paper_tables_csv") is None
+    path = tmp_path / "paper.csv"
+    path.write_text("x\n")
+    assert report.paper_csv(path, "evaluation.paper_tables_csv") == path
+    with pytest.raises(FileNotFoundError, match="evaluation.paper_times_csv = .*missing.csv"):
+        report.paper_csv(tmp_path / "missing.csv", "evaluation.paper_times_csv")
+
+
+def test_paper_table_rows_follow_the_layout_and_side_tables_keep_their_order(tmp_path):
+    layout = registry.table_ii(1.0)
+    evals = [_evaluation(s.name, 14.0 + i) for i, s in enumerate(layout)]
+    results = report.episodes_by_method(evals)
+    paper = tmp_path / "paper.csv"
+    paper.write_text(
+        "table,block,method,rmse_mean,rmse_std,nll_mean,nll_std,entropy\nII,s,VBLL-TS,1,1,2,1,3\n"
+    )
+    rendered = report.render_paper_table(layout, results, paper, "SETTINGS", {"extra": "EXTRA"})
+    frame = pd.read_csv(io.StringIO(rendered.csv))
+    assert list(frame["method"]) == ["VBLL-Greedy", "VBLL-UCB", "VBLL-TS", "VBLL-LCB"]
+    assert frame["nll_mean"].tolist() == pytest.approx([14.1, 15.1, 16.1, 17.1])
+    assert list(rendered.extras) == ["ours vs paper", "settings", "extra"]
+    assert rendered.extras["settings"] == "SETTINGS"
+    md = report.ui_markdown(rendered)
+    assert md.startswith(rendered.markdown)
+    assert md.index("**ours vs paper**") < md.index("**settings**") < md.index("**extra**")
+    without = report.render_paper_table(layout, results, None, "SETTINGS")
+    assert list(without.extras) == ["settings"]
+
+
+def test_inference_table_takes_the_median_of_episode_medians_in_layout_order():
+    layout = registry.table_iv(1.0)
+    evals = [
+        _evaluation("VBLL", 1.0, (3.0, 5.0, 100.0)),
+        _evaluation("Explore-rule", 1.0, (20.0, 10.0, 30.0)),
+        _evaluation("MATT-Diff", 1.0, (1.0, 2.0, 3.0)),
+    ]
+    rendered = report.render_inference_table(layout, evals, "test CPU", None)
+    frame = pd.read_csv(io.StringIO(rendered.csv))
+    assert list(frame["method"]) == ["Explore-rule", "MATT-Diff", "VBLL"]
+    assert frame["ms_per_step"].tolist() == [20.0, 2.0, 5.0]
+    assert (frame["device"] == "test CPU").all()
+    with pytest.raises(ValueError, match="MATT-Diff"):
+        report.render_inference_table(layout, evals[:2], "test CPU", None)
+
+
+def test_figure_1_draws_the_requested_episode():
+    free = np.ones((20, 30), bool)
+    plans = FloorPlanSet((FloorPlan("room", free, 100.0, "procedural"),))
+    evals = [_evaluation(name, i) for i, name in enumerate(("MATT-Diff", "VBLL-rule", "VBLL"))]
+    fig = report.figure_1(plans, evals, 1)
+    assert fig.png[:8] == PNG_MAGIC
+    assert fig.caption.startswith("Trajectories of MATT-Diff, VBLL-rule, VBLL on paired episode 1 (room)")
+    with pytest.raises(ValueError, match="episode 7"):
+        report.figure_1(plans, evals, 7)
+    with pytest.raises(ValueError, match="at least one"):
+        report.figure_1(plans, [], 0)
+
+
+def test_machine_name_names_the_cpu_and_torch():
+    cpu = machine.cpu_model()
+    assert isinstance(cpu, str) and cpu.strip()
+    name = machine.machine_name()
+    assert f"torch {torch.__version__}" in name
+    if not torch.cuda.is_available():
+        assert name.startswith(cpu) and f"{torch.get_num_threads()} torch threads" in name
