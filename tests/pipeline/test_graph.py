@@ -3,11 +3,15 @@
 import importlib.util
 import json
 from pathlib import Path
+from typing import get_args
 
+import dagster as dg
 import pytest
+import yaml
 
-from params import load_profile, profile_path
+from params import Profile, ProfileError, load_profile, profile_path
 from pipeline.definitions import build_definitions
+from pipeline.versioning import covers
 from tests.pipeline.lambda_contract import LAMBDA_CODE_VERSION_CHANGED
 
 GOLDEN_DIR = Path(__file__).resolve().parents[1] / "golden"
@@ -85,3 +89,98 @@ def test_code_versions_hash_exactly_the_params_read(tmp_path, old, new, changed)
         assert not {"diffusion_checkpoint", "mattdiff_checkpoint"} & diff
     else:
         assert diff == changed
+
+
+# Every leaf of smoke.yaml, edited alone: the code versions that change are exactly those of the assets that
+# declare a path holding the leaf; everything downstream of them goes stale through Dagster's data versions
+# (tests/pipeline/test_automation.py and the lambda contract of test_end_to_end.py show that part).
+# With the recorded-reads check of tests/pipeline/test_end_to_end.py (every body reads exactly what it
+# declares), this is "an edit makes stale exactly the assets whose output depends on it".
+
+SMOKE = profile_path("smoke")
+
+
+def _leaves(node: dict, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    out = []
+    for key, value in node.items():
+        path = (*prefix, key)
+        out += _leaves(value, path) if isinstance(value, dict) else [path]
+    return out
+
+
+def _annotation(path: tuple[str, ...]):
+    model = Profile
+    for part in path[:-1]:
+        model = model.model_fields[part].annotation
+    return model.model_fields[path[-1]].annotation
+
+
+def _candidates(path: tuple[str, ...], value):
+    """Edits of one leaf, most natural first; the first that validates is used."""
+    if isinstance(value, bool):
+        return [not value]
+    if isinstance(value, int):
+        return [value + 1, value * 2, value - 1]
+    if isinstance(value, float):
+        return [value * 1.5, value + 0.5, value / 2]
+    if isinstance(value, str):
+        return [a for a in get_args(_annotation(path)) if a != value]
+    if isinstance(value, list) and value:
+        return [value[:-1] + [value[-1] + 1], value + [value[-1] + 1]]
+    raise AssertionError(f"smoke.yaml leaf {'.'.join(path)} has a value of unexpected type: {value!r}")
+
+
+NO_SINGLE_LEAF_EDIT = {
+    "floorplans.source": "'houseexpo' and 'png' need a data path beside them: no edit of it alone validates",
+}
+"""Leaves with no valid single-leaf edit, and why."""
+
+
+def _edited(tmp_path: Path, path: tuple[str, ...]):
+    raw = yaml.safe_load(SMOKE.read_text())
+    node = raw
+    for part in path[:-1]:
+        node = node[part]
+    for candidate in _candidates(path, node[path[-1]]):
+        node[path[-1]] = candidate
+        target = tmp_path / "smoke.yaml"  # same stem: the profile name stays 'smoke'
+        target.write_text(yaml.safe_dump(raw))
+        try:
+            return load_profile(target)
+        except ProfileError:
+            continue
+    return None
+
+
+def _declared(defs: dg.Definitions) -> dict[str, tuple[str, ...]]:
+    out = {}
+    for assets_def in defs.assets:
+        for key, meta in assets_def.metadata_by_key.items():
+            out[key.to_user_string()] = tuple(meta["params"].value)
+    return out
+
+
+@pytest.mark.parametrize("leaf", [".".join(p) for p in _leaves(yaml.safe_load(SMOKE.read_text()))])
+def test_editing_one_leaf_changes_the_code_version_of_exactly_its_declarers(tmp_path, leaf):
+    golden = json.loads((GOLDEN_DIR / "graph_smoke.json").read_text())["assets"]
+    profile = _edited(tmp_path, tuple(leaf.split(".")))
+    if profile is None:
+        assert leaf in NO_SINGLE_LEAF_EDIT, f"no valid edit of {leaf}: add a candidate in _candidates"
+        return
+    assert leaf not in NO_SINGLE_LEAF_EDIT, f"{leaf} has a valid edit now: drop it from NO_SINGLE_LEAF_EDIT"
+    defs = build_definitions(profile, tmp_path / "store")
+    graph = defs.resolve_asset_graph()
+    now = {k.to_user_string(): graph.get(k).code_version for k in graph.get_all_asset_keys()}
+    declaring = {name for name, paths in _declared(defs).items() if any(covers(d, leaf) for d in paths)}
+    common = set(now) & set(golden)
+    changed = {k for k in common if now[k] != golden[k]["code_version"]}
+    assert changed == declaring & common
+    assert declaring, f"no asset declares {leaf}: a smoke.yaml value nothing reads"
+    added, removed = set(now) - set(golden), set(golden) - set(now)
+    if leaf == "evaluation.lambdas":
+        # The Table III sweep: one evaluation per lambda, so the edited lambda's asset is replaced.
+        assert len(added) == len(removed) == 1 and all(
+            k.startswith("eval_vbll_lam_") for k in added | removed
+        )
+    else:
+        assert not added and not removed
