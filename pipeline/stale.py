@@ -13,11 +13,31 @@ slice) or a newer upstream materialization.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
 import dagster as dg
-from dagster._core.definitions.data_version import CachingStaleStatusResolver, StaleStatus
-from dagster._core.loader import LoadingContext
+
+DAGSTER_INTERNALS = (
+    ("dagster._core.definitions.data_version", "CachingStaleStatusResolver"),
+    ("dagster._core.definitions.data_version", "StaleStatus"),
+    ("dagster._core.loader", "LoadingContext"),
+)
+"""What this module takes from Dagster's private API (pinned dagster 1.13.27); tests/pipeline/test_stale.py
+fails naming the one a Dagster upgrade moved."""
+
+
+def _internal(module: str, name: str):
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as err:
+        raise ImportError(
+            f"pipeline.stale needs {module}.{name} from Dagster's private API (present in dagster 1.13.27, "
+            f"installed: {dg.__version__}); find where this Dagster moved it and update pipeline/stale.py"
+        ) from err
+
+
+CachingStaleStatusResolver, StaleStatus, LoadingContext = (_internal(m, n) for m, n in DAGSTER_INTERNALS)
 
 
 class _CommandLineLoadingContext(LoadingContext):
