@@ -1,7 +1,7 @@
 """Folder artifacts: how a materialized value lives on disk, written atomically.
 
-Every value that crosses an asset boundary is a frozen dataclass with `save(folder)` and a classmethod
-`load(folder)`, registered here under a `kind`. On disk an artifact is
+Every value that crosses an asset boundary is a frozen dataclass with a `KIND`, `save(folder)` and a
+classmethod `load(folder)`, listed in `ARTIFACT_KINDS` (explicit imports, one table). On disk an artifact is
 
     <root>/current -> v-<uuid>/     (a symlink, swapped with one atomic os.replace)
     <root>/v-<uuid>/artifact.json   (kind, code_version, params of the asset that wrote it)
@@ -12,14 +12,20 @@ A killed write leaves only a stray `tmp-*` folder and the previous `current` int
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import shutil
 import uuid
-from collections.abc import Callable
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Protocol
+
+from components.data.dataset import Demonstrations
+from components.evaluation.rollout import MethodEvaluation
+from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
+from components.reports.artifact import Figure, RenderedTable
+from components.selectors.artifact import FittedSelector
+from components.world.plan_set import FloorPlanSet
 
 CURRENT = "current"
 MANIFEST = "artifact.json"
@@ -37,28 +43,26 @@ class ArtifactError(RuntimeError):
     """An artifact folder is missing, corrupt or of the wrong kind; the message names the path."""
 
 
-_LOADERS: dict[str, Callable[[Path], Any]] = {}
-
-# Where each kind is defined, so `load_artifact` works without the caller importing the class first.
-KIND_MODULES = {
-    "floorplans": "components.world.plan_set",
-    "demonstrations": "components.data.dataset",
-    "policy_checkpoint": "components.models.checkpoint",
-    "frozen_features": "components.models.checkpoint",
-    "selector": "components.selectors.artifact",
-    "method_evaluation": "components.evaluation.rollout",
-    "rendered_table": "components.reports.artifact",
-    "figure": "components.reports.artifact",
-}
+def _kinds(*classes: type) -> dict[str, type]:
+    table: dict[str, type] = {}
+    for cls in classes:
+        if cls.KIND in table:
+            raise ValueError(f"artifact kind {cls.KIND!r} is claimed by {table[cls.KIND]} and {cls}")
+        table[cls.KIND] = cls
+    return table
 
 
-def register(cls: type) -> type:
-    """Class decorator: make `cls` loadable by its KIND."""
-    kind = cls.KIND
-    if kind in _LOADERS and _LOADERS[kind] is not cls.load:
-        raise ValueError(f"artifact kind {kind!r} registered twice")
-    _LOADERS[kind] = cls.load
-    return cls
+ARTIFACT_KINDS: dict[str, type] = _kinds(
+    FloorPlanSet,
+    Demonstrations,
+    PolicyCheckpoint,
+    FrozenFeatures,
+    FittedSelector,
+    MethodEvaluation,
+    RenderedTable,
+    Figure,
+)
+"""Every kind of value the store holds: kind -> class (its `load(folder)` rebuilds a value)."""
 
 
 def save_artifact(value: Artifact, root: Path, info: dict[str, Any] | None = None) -> Path:
@@ -105,19 +109,23 @@ def read_manifest(root: Path) -> dict[str, Any]:
         ) from exc
 
 
-def load_artifact(root: Path, expected_kind: str | None = None) -> Any:
-    """Rebuild the current value under `root`; a corrupt or foreign folder raises ArtifactError."""
+def load_artifact(
+    root: Path, expected_kind: str | None = None, kinds: Mapping[str, type] = ARTIFACT_KINDS
+) -> Any:
+    """Rebuild the current value under `root`; a corrupt or foreign folder raises ArtifactError.
+
+    Args:
+        kinds: kind -> class to rebuild with (the project's `ARTIFACT_KINDS`; tests pass their own).
+    """
     manifest = read_manifest(root)
     folder = artifact_folder(root)
     kind = manifest.get("kind")
     if expected_kind is not None and kind != expected_kind:
         raise ArtifactError(f"{folder}: holds a {kind!r} artifact, expected {expected_kind!r}")
-    if kind not in _LOADERS and kind in KIND_MODULES:
-        importlib.import_module(KIND_MODULES[kind])
-    if kind not in _LOADERS:
-        raise ArtifactError(f"{folder}: unknown artifact kind {kind!r}")
+    if kind not in kinds:
+        raise ArtifactError(f"{folder}: unknown artifact kind {kind!r}; known: {sorted(kinds)}")
     try:
-        return _LOADERS[kind](folder)
+        return kinds[kind].load(folder)
     except ArtifactError:
         raise
     except Exception as exc:  # noqa: BLE001 - re-raised with the path and the remedy

@@ -37,8 +37,6 @@ import pandas as pd
 import torch
 from torch.utils.data import Dataset
 
-from components.artifacts import register
-
 ARRAYS = ("frames", "targets", "target_mask", "x_true", "mu", "Sigma", "exist", "detected")
 STEP_COLUMNS = (
     "episode",
@@ -59,7 +57,6 @@ STEP_COLUMNS = (
 )
 
 
-@register
 @dataclass(frozen=True)
 class Demonstrations:
     """Recorded expert episodes (see the module docstring for the layout)."""

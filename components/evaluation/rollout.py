@@ -20,7 +20,6 @@ from typing import Protocol
 import numpy as np
 import pandas as pd
 
-from components.artifacts import register
 from components.evaluation.executors import EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, K, make_expert
 from components.tracking.metrics import episode_metrics
@@ -181,7 +180,6 @@ def run_episode(
     return summary, per_step
 
 
-@register
 @dataclass(frozen=True)
 class MethodEvaluation:
     """Every paired episode of one method: one row per episode, one row per step."""

@@ -8,12 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from components.artifacts import register
 from components.models.policy import ExpertConditionedPolicy
 from components.models.train import LOSS_FILE, TrainResult, load_policy, policy_from_config, save_checkpoint
 
 
-@register
 @dataclass(frozen=True)
 class PolicyCheckpoint:
     """A trained diffusion policy: its EMA network (eval mode, CPU) and its training curve."""
@@ -50,7 +48,6 @@ class PolicyCheckpoint:
         return cls(policy, losses)
 
 
-@register
 @dataclass(frozen=True)
 class FrozenFeatures:
     """phi_W(o_n) of every training sample from the frozen EMA encoder, with its reward and expert."""

@@ -6,10 +6,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from components.artifacts import register
 
-
-@register
 @dataclass(frozen=True)
 class RenderedTable:
     """One table rendered three ways, plus optional side tables (e.g. the paper's numbers beside ours)."""
@@ -47,7 +44,6 @@ class RenderedTable:
         )
 
 
-@register
 @dataclass(frozen=True)
 class Figure:
     """A PNG figure and its caption."""

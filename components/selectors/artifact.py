@@ -5,12 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from components.artifacts import register
 from components.selectors.base import Selector
 from components.selectors.registry import load_selector, save_selector
 
 
-@register
 @dataclass(frozen=True)
 class FittedSelector:
     """One trained selector (VBLL heads, MoE gate, MLP regressor, MC dropout or NeuraLCB)."""

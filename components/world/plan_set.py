@@ -8,11 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from components.artifacts import register
 from components.world.grid import FloorPlan
 
 
-@register
 @dataclass(frozen=True)
 class FloorPlanSet:
     """Training plans and held-out plans of a profile."""

@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from components.artifacts import ArtifactError, load_artifact, read_manifest, register, save_artifact
+from components.artifacts import ARTIFACT_KINDS, ArtifactError, read_manifest, save_artifact
+from components.artifacts import load_artifact as _load_artifact
 
 
-@register
 @dataclass(frozen=True)
 class _Vector:
     KIND = "test_vector"
@@ -21,6 +21,13 @@ class _Vector:
     @classmethod
     def load(cls, folder: Path) -> "_Vector":
         return cls(np.load(folder / "values.npy"))
+
+
+KINDS = {**ARTIFACT_KINDS, _Vector.KIND: _Vector}
+
+
+def load_artifact(root, expected_kind=None):
+    return _load_artifact(root, expected_kind, KINDS)
 
 
 class _Exploding(_Vector):
@@ -72,11 +79,16 @@ def test_wrong_kind_is_refused(tmp_path):
         load_artifact(tmp_path / "a", expected_kind="floorplans")
 
 
-def test_every_known_kind_is_registered_by_its_module():
-    import importlib
+def test_an_unknown_kind_names_the_folder_and_the_known_ones(tmp_path):
+    folder = save_artifact(_Vector(np.arange(3.0)), tmp_path / "a")
+    with pytest.raises(
+        ArtifactError, match=r"unknown artifact kind 'test_vector'; known: \['demonstrations'"
+    ):
+        _load_artifact(tmp_path / "a")  # the project's table does not hold the test kind
+    assert str(folder) in str(pytest.raises(ArtifactError, _load_artifact, tmp_path / "a").value)
 
-    from components.artifacts import _LOADERS, KIND_MODULES
 
-    for kind, module in KIND_MODULES.items():
-        importlib.import_module(module)
-        assert kind in _LOADERS, f"{module} does not register {kind!r}"
+def test_every_kind_is_listed_under_its_own_kind():
+    assert len(ARTIFACT_KINDS) == 8
+    for kind, cls in ARTIFACT_KINDS.items():
+        assert cls.KIND == kind and callable(cls.save) and callable(cls.load)
