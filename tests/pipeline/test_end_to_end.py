@@ -1,8 +1,10 @@
 """The smoke profile end to end through the Dagster CLI, exactly as the README tells a user, on a persistent
-temporary instance; then the lambda contract: edit lambda, exactly the lambda-dependent assets go stale, the
-stale re-run leaves checkpoints untouched and the tables carry the new lambda."""
+temporary instance; every asset read exactly the params it declares (recorded during this materialization);
+then the lambda contract: edit lambda, exactly the lambda-dependent assets go stale, the stale re-run leaves
+checkpoints untouched and the tables carry the new lambda."""
 
 import io
+import json
 import os
 import shutil
 import subprocess
@@ -12,7 +14,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from params import PROJECT_ROOT, profile_path
+from components.evaluation.registry import table_layouts
+from components.experts import K
+from params import PROJECT_ROOT, load_profile, profile_path
+from pipeline.definitions import build_definitions
+from pipeline.versioning import covers
 from tests.pipeline.lambda_contract import LAMBDA_STALE
 
 pytestmark = pytest.mark.slow
@@ -59,18 +65,39 @@ def _table(root: Path, name: str) -> pd.DataFrame:
 
 
 def test_every_table_and_the_figure_materialize(workspace):
-    root, env, _ = workspace
-    assert len(_table(root, "table_i")) == 15
-    assert len(_table(root, "table_ii")) == 4
-    assert len(_table(root, "table_iii")) == 4
+    root, env, profile = workspace
+    p = load_profile(profile).evaluation
+    layouts = table_layouts(p)
     for name in ("table_i", "table_ii", "table_iii"):
         frame = _table(root, name)
+        assert list(frame["method"]) == [r.label for r in layouts[name].rows], name
         assert not frame.select_dtypes("number").isna().any().any(), name
-        assert (frame["n_episodes"] == 2).all(), name
+        assert (frame["n_episodes"] == p.episodes).all(), name
     assert (root / "store" / "table_iv" / "current" / "table.tex").read_text().count("\\toprule") == 1
     png = (root / "store" / "figure_1" / "current" / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     assert _stale(env) == set()
+
+
+def test_every_asset_read_exactly_the_params_it_declares(workspace):
+    """The reads recorded by each body's params view during the materialization above (artifact.json's
+    `params_read`) lie inside its declared paths (so its code version hashes everything it read), and every
+    declared path was read (so no edit makes it stale for nothing)."""
+    root, _, profile = workspace
+    graph = build_definitions(load_profile(profile), root / "store").resolve_asset_graph()
+    assets = {k.to_user_string() for k in graph.get_all_asset_keys()}
+    manifests = {
+        name: json.loads((root / "store" / name / "current" / "artifact.json").read_text()) for name in assets
+    }
+    for name, manifest in manifests.items():
+        declared, read = list(manifest["params"]), manifest["params_read"]
+        assert read is not None, f"{name}: no params_read recorded"
+        undeclared = [r for r in read if not any(covers(d, r) for d in declared)]
+        assert not undeclared, f"{name} read {undeclared} outside its declared {declared}"
+        unread = [d for d in declared if not any(covers(d, r) for r in read)]
+        assert not unread, f"{name} declares {unread} but never read them (read: {read})"
+    # The frozen features are a pure function of their upstream assets; every other asset reads params.
+    assert {name for name, m in manifests.items() if not m["params_read"]} == {"demonstration_features"}
 
 
 def test_changing_lambda_reruns_exactly_the_lambda_dependent_assets(workspace):
@@ -114,7 +141,8 @@ def test_smoke_policy_learns_and_conditioning_matters(workspace):
     from components.artifacts import load_artifact
     from components.data.dataset import PolicySamples
 
-    root, _, _ = workspace
+    root, _, profile = workspace
+    sampling = load_profile(profile).models.diffusion
     ckpt = load_artifact(root / "store" / "diffusion_checkpoint")
     losses = np.asarray(ckpt.losses)
     n = max(1, len(losses) // 20)
@@ -132,21 +160,25 @@ def test_smoke_policy_learns_and_conditioning_matters(workspace):
             [
                 np.concatenate(
                     [
-                        ckpt.policy.sample_from_features(phi, k, torch.Generator().manual_seed(10 * k + r))[
-                            ..., 0
-                        ]
+                        ckpt.policy.sample_from_features(
+                            phi,
+                            k,
+                            torch.Generator().manual_seed(10 * k + r),
+                            sampling.sampler,
+                            sampling.ddim_steps,
+                        )[..., 0]
                         .mean(-1)
                         .numpy()
                         for r in range(8)
                     ]
                 )
-                for k in range(3)
+                for k in range(K)
             ]
         )
     # Paired over the same observations and draw index: the observation's own effect cancels.
     gaps = []
-    for a in range(3):
-        for b in range(a + 1, 3):
+    for a in range(K):
+        for b in range(a + 1, K):
             d = speeds[a] - speeds[b]
             gaps.append(abs(d.mean()) / (d.std(ddof=1) / np.sqrt(d.size)))
     assert max(gaps) > 3.0, f"per-expert speeds {speeds.mean(axis=1)} differ by at most {max(gaps):.1f} SE"

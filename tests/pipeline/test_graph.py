@@ -9,6 +9,7 @@ import dagster as dg
 import pytest
 import yaml
 
+from components.evaluation.registry import table_layouts
 from params import Profile, ProfileError, load_profile, profile_path
 from pipeline.definitions import build_definitions
 from pipeline.versioning import covers
@@ -33,7 +34,10 @@ def test_graph_matches_snapshot(smoke_defs):
 
 def test_every_table_row_has_an_evaluation_asset(smoke_defs):
     keys = {k.to_user_string() for k in smoke_defs.resolve_asset_graph().get_all_asset_keys()}
-    assert len([k for k in keys if k.startswith("eval_")]) == 21
+    layouts = table_layouts(load_profile(profile_path("smoke")).evaluation)
+    rows = {spec.asset_name for layout in layouts.values() for spec in layout}
+    assert {k for k in keys if k.startswith("eval_")} == rows
+    assert len(rows) == 15 + 2 + 4  # Table I, Table II's UCB and TS, Table III's four lambdas
     assert {
         "floorplans",
         "expert_demonstrations",
