@@ -9,7 +9,7 @@ from components.evaluation.registry import MethodSpec, all_methods
 from components.evaluation.rollout import MethodEvaluation, evaluate_method
 from components.world.plan_set import FloorPlanSet
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
 from pipeline.resources import EpisodeEngine
 from pipeline.versioning import ParamsView
 
@@ -50,7 +50,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
         profile,
         name=spec.asset_name,
         params=method_params(spec),
-        prefix="eval1",
+        prefix="eval2",
         group="evaluation",
         ins=ins,
         kinds={"parquet"},
@@ -87,9 +87,9 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
                 executor=executor,
             )
         ep = result.episodes
-        return dg.Output(
+        return output(
             result,
-            metadata={
+            {
                 "episodes": len(ep),
                 "rmse_mean": float(ep["rmse"].mean()),
                 "nll_mean": float(ep["nll"].mean()),

@@ -9,7 +9,7 @@ from components.models.checkpoint import FrozenFeatures
 from components.selectors.artifact import FittedSelector
 from components.selectors.registry import SELECTORS, SelectorSpec, fit_selector
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
 from pipeline.versioning import ParamsView
 
 
@@ -23,7 +23,7 @@ def _selector_asset(profile: Profile, spec: SelectorSpec) -> dg.AssetsDefinition
         profile,
         name=spec.asset,
         params=selector_params(spec),
-        prefix="sel1",
+        prefix="sel2",
         group="selectors",
         ins={"demonstration_features": dg.AssetIn()},
         kinds={"pytorch"},
@@ -43,7 +43,7 @@ def _selector_asset(profile: Profile, spec: SelectorSpec) -> dg.AssetsDefinition
         if std is not None:
             meta["mean_predictive_std"] = float(std.mean())
         context.log.info(f"{spec.asset}: {meta}")
-        return dg.Output(FittedSelector(selector), metadata=meta)
+        return output(FittedSelector(selector), meta)
 
     return fitted
 

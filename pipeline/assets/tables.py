@@ -10,6 +10,7 @@ from components.evaluation.registry import TableLayout, figure_1_methods, table_
 from components.evaluation.registry import table_iii as table_iii_layout
 from components.reports.artifact import Figure, RenderedTable
 from components.reports.machine import machine_name
+from components.reports.markdown import markdown_image
 from components.reports.report import (
     episodes_by_method,
     figure_1,
@@ -21,7 +22,6 @@ from components.reports.report import (
 )
 from components.reports.tables import bootstrap_markdown, bootstrap_table
 from components.world.plan_set import FloorPlanSet
-from components.world.render import plan_markdown_image
 from params import Profile
 from pipeline.assets.common import versioned_asset
 from pipeline.versioning import ParamsView
@@ -38,7 +38,7 @@ TABLE_PARAMS = {
     "table_iv": ("evaluation.paper_times_csv",),
 }
 """Exactly the params each table asset reads."""
-TABLE_PREFIX = {"table_i": "tab2", "table_ii": "tab2", "table_iii": "tab2", "table_iv": "tab1"}
+TABLE_PREFIX = {"table_i": "tab4", "table_ii": "tab3", "table_iii": "tab3", "table_iv": "tab1"}
 """Code-version prefixes, bumped when a table's text changes meaning."""
 
 
@@ -113,16 +113,17 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     )
     def figure(params: ParamsView, floorplans: FloorPlanSet, **inputs) -> dg.Output[Figure]:
         """Fig. 1 `fig:trajectory`: MATT-Diff, VBLL-rule and VBLL trajectories of one paired episode."""
-        fig = figure_1(
-            floorplans, [inputs[s.asset_name] for s in fig_specs], params.evaluation.figure_episode
-        )
-        return dg.Output(fig, metadata={"figure": dg.MetadataValue.md(plan_markdown_image(fig.png))})
+        e = params.evaluation.figure_episode
+        fig = figure_1(floorplans, [inputs[s.asset_name] for s in fig_specs], e)
+        picture = markdown_image(fig.png, f"Fig. 1: trajectories on paired episode {e}", fig.caption)
+        return dg.Output(fig, metadata={"figure": dg.MetadataValue.md(picture)})
 
     return [
         _table(
             profile,
             t1,
-            "Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes.",
+            "Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes, with the "
+            "selection shares (ours) of every method that selects.",
             table_i,
         ),
         _table(
