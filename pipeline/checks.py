@@ -1,7 +1,8 @@
 """Asset checks; each reports what it observed beside what it expected, as metadata.
 
 Blocking (a failure stops everything downstream in the run):
-- Tables I-III: every row, the params' episode count each, no NaN;
+- Tables I-III: the layout's rows, the params' episode count each, no NaN metric, selection shares exactly
+  on the rows that select;
 - Table IV: the three methods, a finite positive time each, the device named;
 - Fig. 1: the PNG file exists, is non-empty and decodes;
 - each checkpoint: every training loss finite, and the last 5 % mean below the first 5 % mean;
@@ -32,7 +33,7 @@ from components.reports.checks import (
     png_findings,
 )
 from components.reports.markdown import round_floats
-from components.reports.tables import COLUMNS
+from components.reports.tables import COLUMNS, SHARE_COLUMNS
 from params import Profile
 
 CHECKPOINTS = ("diffusion_checkpoint", "mattdiff_checkpoint")
@@ -40,34 +41,46 @@ COMPARED = tuple(c for c in COLUMNS if c.endswith(("_mean", "_std")))
 """Table I columns that make two rows identical."""
 
 
-def table_problems(table: RenderedTable, expected_rows: int, episodes: int) -> list[str]:
-    """What is wrong with a rendered Tables I-III value; empty when it is complete."""
+def table_problems(table: RenderedTable, layout: TableLayout, episodes: int) -> list[str]:
+    """What is wrong with a rendered Tables I-III value; empty when it is complete: the layout's rows in
+    order, each over `episodes` episodes, no NaN metric, and selection shares (Table I) on exactly the rows
+    whose method selects (the others are blank by design)."""
     frame = pd.read_csv(io.StringIO(table.csv))
     problems = []
-    if len(frame) != expected_rows:
-        problems.append(f"{len(frame)} rows, expected {expected_rows}")
-    numeric = frame.select_dtypes("number")
-    if numeric.isna().any().any():
-        problems.append(f"NaN in columns {list(numeric.columns[numeric.isna().any()])}")
+    labels = [r.label for r in layout.rows]
+    if frame["method"].tolist() != labels:
+        problems.append(f"rows {frame['method'].tolist()}, expected {labels}")
+    metrics = frame[[c for c in COLUMNS if c not in ("method", "block")]]
+    if metrics.isna().any().any():
+        problems.append(f"NaN in columns {list(metrics.columns[metrics.isna().any()])}")
+    shares = [c for c in SHARE_COLUMNS if c in frame.columns]
+    if shares:
+        selects = frame["method"].isin({r.label for r in layout.rows if r.spec.selects})
+        present = frame[shares].notna()
+        wrong = frame.loc[(selects & ~present.all(axis=1)) | (~selects & present.any(axis=1)), "method"]
+        if len(wrong):
+            problems.append(f"selection shares missing or unexpected for {wrong.tolist()}")
     bad = frame.loc[frame["n_episodes"] != episodes, "method"].tolist()
     if bad:
         problems.append(f"methods without {episodes} episodes: {bad}")
     return problems
 
 
-def _completeness_check(asset: str, rows: int, episodes: int) -> dg.AssetChecksDefinition:
+def _completeness_check(layout: TableLayout, episodes: int) -> dg.AssetChecksDefinition:
+    asset = layout.asset
+
     @dg.asset_check(
         asset=asset,
         name=f"{asset}_complete",
         blocking=True,
-        description=f"{asset} has all {rows} rows, {episodes} episodes each, and no NaN",
+        description=f"{asset} has all {len(layout)} rows, {episodes} episodes each, and no NaN metric",
     )
     def check(table: RenderedTable) -> dg.AssetCheckResult:
-        problems = table_problems(table, rows, episodes)
+        problems = table_problems(table, layout, episodes)
         return dg.AssetCheckResult(
             passed=not problems,
             metadata={
-                "expected_rows": rows,
+                "expected_rows": [r.label for r in layout.rows],
                 "expected_episodes": episodes,
                 "problems": "; ".join(problems) or "none",
             },
@@ -170,7 +183,7 @@ def build(profile: Profile) -> list[dg.AssetChecksDefinition]:
     p = profile.evaluation
     layouts = table_layouts(p)
     return [
-        *(_completeness_check(a, len(layouts[a]), p.episodes) for a in ("table_i", "table_ii", "table_iii")),
+        *(_completeness_check(layouts[a], p.episodes) for a in ("table_i", "table_ii", "table_iii")),
         _table_iv_check(layouts["table_iv"]),
         _figure_check(),
         *(_loss_check(asset) for asset in CHECKPOINTS),

@@ -147,6 +147,29 @@ def _table_i(duplicate: bool) -> RenderedTable:
     return RenderedTable("I", t.to_markdown(), t.to_csv(), t.to_latex(), {})
 
 
+def _with_csv(table: RenderedTable, frame: pd.DataFrame) -> RenderedTable:
+    return RenderedTable(table.name, table.markdown, frame.to_csv(index=False), table.latex, table.extras)
+
+
+def test_table_i_completeness_check():
+    """Blank selection shares on the rows that do not select are by design; a missing row, a share on a
+    fixed expert or a wrong episode count are not."""
+    check = BY_NAME["table_i_complete"]
+    good = _table_i(duplicate=False)
+    frame = pd.read_csv(io.StringIO(good.csv))
+    assert frame["explore_pct"].isna().any() and check(good).passed
+    assert _meta(check(good))["expected_rows"] == [r.label for r in table_i(SMOKE.evaluation.lam).rows]
+    missing = check(_with_csv(good, frame.drop(index=3)))
+    assert not missing.passed and "expected" in _meta(missing)["problems"]
+    fixed = frame.assign(explore_pct=frame["explore_pct"].fillna(50.0))
+    wrong = check(_with_csv(good, fixed))
+    assert not wrong.passed and "Track-rule" in _meta(wrong)["problems"]
+    short = check(_with_csv(good, frame.assign(n_episodes=1)))
+    assert not short.passed and "without 2 episodes" in _meta(short)["problems"]
+    nan = check(_with_csv(good, frame.assign(nll_mean=math.nan)))
+    assert not nan.passed and "NaN in columns ['nll_mean']" in _meta(nan)["problems"]
+
+
 def test_identical_rows_check_warns():
     check = BY_NAME["table_i_distinct_rows"]
     good = check(_table_i(duplicate=False))
