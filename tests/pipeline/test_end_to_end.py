@@ -14,9 +14,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from components.artifacts import load_artifact
 from components.evaluation.registry import table_layouts
 from components.experts import K
 from params import PROJECT_ROOT, load_profile, profile_path
+from pipeline.checks import table_problems
 from pipeline.definitions import build_definitions
 from pipeline.versioning import covers
 from tests.pipeline.lambda_contract import LAMBDA_STALE
@@ -71,10 +73,11 @@ def test_every_table_and_the_figure_materialize(workspace):
     p = load_profile(profile).evaluation
     layouts = table_layouts(p)
     for name in ("table_i", "table_ii", "table_iii"):
-        frame = _table(root, name)
-        assert list(frame["method"]) == [r.label for r in layouts[name].rows], name
-        assert not frame.select_dtypes("number").isna().any().any(), name
-        assert (frame["n_episodes"] == p.episodes).all(), name
+        # The layout's rows in order, every one over the profile's episodes, no NaN metric, and selection
+        # shares exactly on the rows that select (the same test as the blocking check).
+        table = load_artifact(root / "store" / name, expected_kind="rendered_table")
+        assert table_problems(table, layouts[name], p.episodes) == [], name
+        assert list(_table(root, name)["method"]) == [r.label for r in layouts[name].rows], name
     assert (root / "store" / "table_iv" / "current" / "table.tex").read_text().count("\\toprule") == 1
     png = (root / "store" / "figure_1" / "current" / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
@@ -140,7 +143,6 @@ def test_smoke_policy_learns_and_conditioning_matters(workspace):
     import numpy as np
     import torch
 
-    from components.artifacts import load_artifact
     from components.data.dataset import PolicySamples
 
     root, _, profile = workspace
