@@ -1,7 +1,8 @@
 """Selector registry: the one table of selector kinds, fit / save / load, and ``choose_expert``.
 
 ``SELECTORS`` says everything about a kind once: its name, the ``SelectorParams`` section its fit reads,
-a description, and the asset that holds the fitted selector. The pipeline's selector assets, the method
+the part of the shared standardization it reads, a description, and the asset that holds the fitted
+selector. The pipeline's selector assets, the method
 registry's chooser -> asset map (components/evaluation/registry.py) and the params each selector asset
 hashes all derive from it.
 
@@ -12,6 +13,9 @@ hashes all derive from it.
 | mlp        | ``fit_mlp_regressor`` | ``SelectorParams.mlp``  | ``mlp_regressor``        | greedy       |
 | mc_dropout | ``fit_mc_dropout``    | ``SelectorParams.mlp``  | ``mc_dropout_regressor`` | lcb          |
 | neuralcb   | ``fit_neuralcb``      | ``SelectorParams.mlp``  | ``neuralcb_regressor``   | lcb          |
+
+Every fit also reads ``SelectorParams.standardization``, the one reward and feature standardization all
+reward heads share (``base.py``; the MoE gate uses only its ``features``).
 
 A saved selector is a folder with ``config.json`` (its ``config()``, which names it) and
 ``state_dict.pt`` (a flat dict of tensors, read back with ``weights_only=True``; no pickled objects).
@@ -50,12 +54,15 @@ class SelectorSpec:
     """Registry key, also the method registry's chooser name."""
     section: Literal["vbll", "mlp"]
     """The ``SelectorParams`` field ``fit`` reads (with ``SelectorParams.seed``); the asset hashes both."""
+    standardization: Literal["standardization", "standardization.features"]
+    """The part of ``SelectorParams.standardization`` the fit reads: all of it for a reward model, only the
+    features for the MoE gate (it predicts no reward)."""
     description: str
     """What the fitted selector is, shown on its asset."""
     asset: str
     """The Dagster asset that holds the fitted selector."""
     fit: Callable[..., Selector]
-    """``fit(phi (N, D), r (N,), k (N,), section, seed, n_experts=K) -> Selector``."""
+    """``fit(phi (N, D), r (N,), k (N,), section, seed, *, standardization, n_experts=K) -> Selector``."""
     from_state: Callable[[dict[str, Any], dict[str, torch.Tensor]], Selector]
     """Rebuild from ``(config, state_dict)``."""
 
@@ -68,6 +75,7 @@ _TABLE = (
     SelectorSpec(
         "vbll",
         "vbll",
+        "standardization",
         "Multi-head VBLL: one Bayesian last-layer head per expert, eq. (9)-(15).",
         "vbll_heads",
         fit_vbll_heads,
@@ -76,6 +84,7 @@ _TABLE = (
     SelectorSpec(
         "moe",
         "mlp",
+        "standardization.features",
         "MoE softmax gate predicting the generating expert.",
         "moe_gate",
         fit_moe_gate,
@@ -84,6 +93,7 @@ _TABLE = (
     SelectorSpec(
         "mlp",
         "mlp",
+        "standardization",
         "Deterministic multi-head MLP regression of each expert's reward.",
         "mlp_regressor",
         fit_mlp_regressor,
@@ -92,6 +102,7 @@ _TABLE = (
     SelectorSpec(
         "mc_dropout",
         "mlp",
+        "standardization",
         "MLP regressor with dropout, scored by MC dropout passes.",
         "mc_dropout_regressor",
         fit_mc_dropout,
@@ -100,7 +111,8 @@ _TABLE = (
     SelectorSpec(
         "neuralcb",
         "mlp",
-        "NeuraLCB: neural reward model with a last-layer confidence width.",
+        "standardization",
+        "NeuraLCB: neural reward model with a network-gradient (NTK) confidence width.",
         "neuralcb_regressor",
         fit_neuralcb,
         NeuraLCB.from_state,
@@ -119,9 +131,10 @@ def _spec(name: str) -> SelectorSpec:
 def fit_selector(
     name: str, phi: np.ndarray, r: np.ndarray, k: np.ndarray, p: SelectorParams, *, n_experts: int = K
 ) -> Selector:
-    """Fit ``name`` on ``phi (N, D)``, ``r (N,)`` nats, ``k (N,)`` with its params section and ``p.seed``."""
+    """Fit ``name`` on ``phi (N, D)``, ``r (N,)`` nats, ``k (N,)`` with its params section, ``p.seed`` and the
+    standardization ``p.standardization`` that every selector shares."""
     spec = _spec(name)
-    return spec.fit(phi, r, k, spec.params(p), p.seed, n_experts=n_experts)
+    return spec.fit(phi, r, k, spec.params(p), p.seed, standardization=p.standardization, n_experts=n_experts)
 
 
 def selector_from_state(config: dict[str, Any], state: dict[str, torch.Tensor]) -> Selector:
@@ -145,6 +158,19 @@ def load_selector(folder: Path) -> Selector:
     return selector_from_state(config, state)
 
 
+def choose_expert_and_change(
+    selector: Selector, rule: rules.Rule, lam: float, phi: np.ndarray, rng: np.random.Generator | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``choose_expert`` plus, per context, whether the rule changed Greedy's choice (``greedy_changed``).
+
+    Returns:
+        ``k (B,) int64`` and ``changed (B,) bool``; one set of scores and one draw serve both.
+    """
+    mean, std = selector.scores(phi)
+    k = rules.select(rule, mean, std, lam, rng)
+    return k, rules.greedy_changed(mean, k)
+
+
 def choose_expert(
     selector: Selector, rule: rules.Rule, lam: float, phi: np.ndarray, rng: np.random.Generator | None = None
 ) -> np.ndarray:
@@ -160,5 +186,4 @@ def choose_expert(
     Returns:
         k (B,) int64.
     """
-    mean, std = selector.scores(phi)
-    return rules.select(rule, mean, std, lam, rng)
+    return choose_expert_and_change(selector, rule, lam, phi, rng)[0]

@@ -50,7 +50,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
         profile,
         name=spec.asset_name,
         params=method_params(spec),
-        prefix="eval2",
+        prefix="eval3",
         group="evaluation",
         ins=ins,
         kinds={"parquet"},
@@ -87,19 +87,20 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
                 executor=executor,
             )
         ep = result.episodes
-        return output(
-            result,
-            {
-                "episodes": len(ep),
-                "rmse_mean": float(ep["rmse"].mean()),
-                "nll_mean": float(ep["nll"].mean()),
-                "entropy_mean": float(ep["entropy"].mean()),
-                "step_ms_median": float(ep["step_ms_median"].median()),
-                "selection": dg.MetadataValue.md(
-                    ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")
-                ),
-            },
-        )
+        meta = {
+            "episodes": len(ep),
+            "rmse_mean": float(ep["rmse"].mean()),
+            "nll_mean": float(ep["nll"].mean()),
+            "entropy_mean": float(ep["entropy"].mean()),
+            "step_ms_median": float(ep["step_ms_median"].median()),
+            "selection": dg.MetadataValue.md(
+                ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")
+            ),
+        }
+        if spec.selector_asset:
+            # Ours: share of decisions where the rule chose another expert than argmax of the mean.
+            meta["rule_changed_share"] = float(ep["rule_changed_share"].mean())
+        return output(result, meta)
 
     return evaluation
 

@@ -15,7 +15,7 @@ from pipeline.versioning import ParamsView
 
 def selector_params(spec: SelectorSpec) -> tuple[str, ...]:
     """Exactly the params one selector's fit reads."""
-    return (f"selectors.{spec.section}", "selectors.seed")
+    return (f"selectors.{spec.section}", f"selectors.{spec.standardization}", "selectors.seed")
 
 
 def _selector_asset(profile: Profile, spec: SelectorSpec) -> dg.AssetsDefinition:
@@ -23,7 +23,7 @@ def _selector_asset(profile: Profile, spec: SelectorSpec) -> dg.AssetsDefinition
         profile,
         name=spec.asset,
         params=selector_params(spec),
-        prefix="sel2",
+        prefix="sel3",
         group="selectors",
         ins={"demonstration_features": dg.AssetIn()},
         kinds={"pytorch"},

@@ -20,7 +20,12 @@ from components.reports.report import (
     settings_line,
     ui_markdown,
 )
-from components.reports.tables import bootstrap_markdown, bootstrap_table
+from components.reports.tables import (
+    bootstrap_markdown,
+    bootstrap_table,
+    layout_blocks,
+    rule_changed_markdown,
+)
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline.assets.common import versioned_asset
@@ -30,6 +35,7 @@ SETTINGS = ("evaluation.episodes", "evaluation.steps")
 """What every settings line prints."""
 BOOTSTRAP = ("evaluation.bootstrap_samples", "evaluation.bootstrap_seed")
 BOOTSTRAP_TITLE = "paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)"
+RULE_CHANGED = "share of decisions where the rule changed the greedy choice (ours)"
 TABLE_PARAMS = {
     "table_i": ("evaluation.paper_tables_csv", *SETTINGS, "evaluation.lam", *BOOTSTRAP),
     "table_ii": ("evaluation.paper_tables_csv", *SETTINGS, "evaluation.lam"),
@@ -38,7 +44,7 @@ TABLE_PARAMS = {
     "table_iv": ("evaluation.paper_times_csv",),
 }
 """Exactly the params each table asset reads."""
-TABLE_PREFIX = {"table_i": "tab4", "table_ii": "tab3", "table_iii": "tab3", "table_iv": "tab1"}
+TABLE_PREFIX = {"table_i": "tab5", "table_ii": "tab4", "table_iii": "tab3", "table_iv": "tab1"}
 """Code-version prefixes, bumped when a table's text changes meaning."""
 
 
@@ -74,18 +80,20 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         boot = bootstrap_table(results, "VBLL", "nll", e.bootstrap_samples, e.bootstrap_seed)
         paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
         settings = settings_line(e.episodes, e.steps, e.lam)
-        rendered = render_paper_table(
-            t1, results, paper, settings, {BOOTSTRAP_TITLE: bootstrap_markdown(boot)}
-        )
-        return _output(rendered, rows=len(t1))
+        uncertain = [s.name for s in t1 if s.rule in ("lcb", "ucb", "ts")]
+        extras = {
+            BOOTSTRAP_TITLE: bootstrap_markdown(boot),
+            RULE_CHANGED: rule_changed_markdown(results, uncertain),
+        }
+        return _output(render_paper_table(t1, results, paper, settings, extras), rows=len(t1))
 
     def table_ii(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         e = params.evaluation
         paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
         settings = settings_line(e.episodes, e.steps, e.lam)
-        return _output(
-            render_paper_table(t2, episodes_by_method(inputs.values()), paper, settings), rows=len(t2)
-        )
+        results = episodes_by_method(inputs.values())
+        extras = {RULE_CHANGED: rule_changed_markdown(results, layout_blocks(t2)[0][1])}
+        return _output(render_paper_table(t2, results, paper, settings, extras), rows=len(t2))
 
     def table_iii(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         e = params.evaluation
