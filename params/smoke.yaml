@@ -47,3 +47,7 @@ evaluation:
   lam: 1.0
   lambdas: [0.0, 0.1, 1.0, 3.0]
   bootstrap_samples: 500
+  # The paper's numbers live in ../shared/data, which a fresh clone lacks; the smoke graph runs without
+  # them (the paper profile shows them beside ours).
+  paper_tables_csv: null
+  paper_times_csv: null
