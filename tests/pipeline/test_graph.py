@@ -129,6 +129,9 @@ def _candidates(path: tuple[str, ...], value):
         return [value * 1.5, value + 0.5, value / 2]
     if isinstance(value, str):
         return [a for a in get_args(_annotation(path)) if a != value]
+    if value is None:  # an optional field left unset: set it to a value of its type
+        kinds = set(get_args(_annotation(path))) - {type(None)}
+        return ["edited.csv"] if Path in kinds else [k() for k in kinds if k in (int, float, str)]
     if isinstance(value, list) and value:
         return [value[:-1] + [value[-1] + 1], value + [value[-1] + 1]]
     raise AssertionError(f"smoke.yaml leaf {'.'.join(path)} has a value of unexpected type: {value!r}")
