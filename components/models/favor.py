@@ -21,7 +21,8 @@ valid key returns zeros in both `favor_attention` and `exact_attention`.
 
 Numerical stabilisation subtracts a per-query maximum from the query exponents and one maximum over valid
 keys (per batch element and head) from the key exponents; both constants cancel between numerator and
-denominator.
+denominator. Masked keys get a -inf exponent before the exponential (not a zero factor after it), so padding
+whose exponent lies far above the valid keys' maximum cannot overflow to inf * 0 = NaN.
 
 Shapes: B batch, H heads, N queries, S keys, d_h head size, m random features.
 """
@@ -98,14 +99,13 @@ def positive_features(
     if is_query:
         c = logits.amax(dim=-1, keepdim=True).detach()
     else:
-        valid = None if key_mask is None else key_mask[:, None, :, None]
-        masked = logits if valid is None else logits.masked_fill(~valid, float("-inf"))
-        c = masked.amax(dim=(-2, -1), keepdim=True).detach()
+        # Mask BEFORE the exponential: a padded key's logit can exceed the valid maximum by more than
+        # float32 can hold (large-norm valid keys beside zero padding), and exp(+inf) * 0 is NaN.
+        if key_mask is not None:
+            logits = logits.masked_fill(~key_mask[:, None, :, None], float("-inf"))
+        c = logits.amax(dim=(-2, -1), keepdim=True).detach()
         c = torch.where(torch.isfinite(c), c, torch.zeros_like(c))
-    phi = torch.exp(logits - c) / math.sqrt(m)
-    if not is_query and key_mask is not None:
-        phi = phi * key_mask[:, None, :, None].to(phi.dtype)
-    return phi
+    return torch.exp(logits - c) / math.sqrt(m)
 
 
 def _check_qkv(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, key_mask: torch.Tensor | None) -> None:

@@ -3,7 +3,8 @@
 Cases: the random-feature estimate converges to the softmax kernel (a biased orthogonal draw plateaus, which
 the convergence case catches); attention output within a stated error at m = 256; masked keys and values
 change nothing and a masked call equals the call on the valid keys only (so the denominator is masked too); an
-all-masked row is zero, not NaN; feature draws are seeded and orthogonal within blocks.
+all-masked row is zero, not NaN; large-norm valid keys beside masked zero padding stay finite (mask before exp)
+and match exact attention where the kernel cannot matter; feature draws are seeded and orthogonal within blocks.
 """
 
 from __future__ import annotations
@@ -149,3 +150,47 @@ def test_bad_mask_raises() -> None:
         exact_attention(q, k, v, torch.ones(B, N + 1, dtype=torch.bool))
     with pytest.raises(ValueError, match="divisible"):
         MultiheadAttention(30, 4, "favor", 8)
+
+
+def _large_norm_keys_beside_padding(
+    identical: bool,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Valid keys of norm 80 (|k'| = 40, key exponents near -800) beside zero padding (exponent 0), masked."""
+    g = torch.Generator().manual_seed(11)
+    s, n_valid = 12, 8
+    q = torch.randn(B, H, s, D_H, generator=g)
+    k = torch.randn(B, H, 1 if identical else s, D_H, generator=g).expand(B, H, s, D_H).clone()
+    k = 80.0 * k / k.norm(dim=-1, keepdim=True)
+    v = torch.randn(B, H, s, D_H, generator=g)
+    mask = torch.zeros(B, s, dtype=torch.bool)
+    mask[:, :n_valid] = True
+    k = torch.where(mask[:, None, :, None], k, torch.zeros_like(k))
+    return q, k, v, mask
+
+
+def test_large_norm_valid_keys_beside_masked_padding_match_exact() -> None:
+    """Identical valid keys: softmax weights are uniform over them whatever the kernel, so FAVOR+ must equal
+    exact attention (the mean of the valid values). A mask applied after exp gives inf * 0 = NaN here."""
+    q, k, v, mask = _large_norm_keys_beside_padding(identical=True)
+    W = draw_orthogonal_features(64, D_H, torch.Generator().manual_seed(0))
+    exact = exact_attention(q, k, v, mask)
+    mean_valid = v[:, :, :8].mean(dim=2, keepdim=True).expand_as(exact)
+    torch.testing.assert_close(exact, mean_valid, rtol=0, atol=1e-5)
+    torch.testing.assert_close(favor_attention(q, k, v, W, mask), exact, rtol=0, atol=1e-5)
+
+
+def test_large_norm_distinct_valid_keys_beside_masked_padding_are_finite_and_drop_padding() -> None:
+    """Distinct large-norm valid keys: finite, equal to the call on the valid keys only and to the same
+    estimate in float64; the gradient is finite too."""
+    q, k, v, mask = _large_norm_keys_beside_padding(identical=False)
+    W = draw_orthogonal_features(64, D_H, torch.Generator().manual_seed(0))
+    k.requires_grad_(True)
+    out = favor_attention(q, k, v, W, mask)
+    assert bool(torch.isfinite(out).all())
+    assert bool(torch.isfinite(exact_attention(q, k, v, mask)).all())
+    dropped = favor_attention(q, k[:, :, :8], v[:, :, :8], W)
+    torch.testing.assert_close(out, dropped, rtol=1e-5, atol=1e-6)
+    wide = favor_attention(q.double(), k.double(), v.double(), W.double(), mask)
+    torch.testing.assert_close(out.double(), wide, rtol=0, atol=1e-4)  # float32 exponents near -800
+    out.sum().backward()
+    assert k.grad is not None and bool(torch.isfinite(k.grad).all())
