@@ -210,3 +210,12 @@ def test_clipped_reverse_step_is_eq7_inside_the_box_and_clamps_outside(t: int) -
     want = mean + np.sqrt((1 - ab_prev) / (1 - ab) * b[t]) * z.numpy()
     np.testing.assert_allclose(reverse_step(a_far, eps, t, sched, z, clip=True).numpy(), want, rtol=1e-10)
     assert float(ddim_step(a_far, eps, t, None, sched, clip=True).abs().max()) <= 1.0
+    # The clipped DDIM step to a real t' < t: eps_hat recomputed from the clamped a0_hat, then the DDIM map
+    a0_c = np.clip(((a_far - math.sqrt(1 - ab) * eps) / math.sqrt(ab)).numpy(), -1, 1)
+    eps_c = (a_far.numpy() - np.sqrt(ab) * a0_c) / np.sqrt(1 - ab)
+    for t_prev in sorted({t - 1, t // 2, 0}):
+        ab_t_prev = np.prod(1 - b[: t_prev + 1])
+        want_ddim = np.sqrt(ab_t_prev) * a0_c + np.sqrt(1 - ab_t_prev) * eps_c
+        got = ddim_step(a_far, eps, t, t_prev, sched, clip=True)
+        np.testing.assert_allclose(got.numpy(), want_ddim, rtol=1e-10, atol=1e-12)
+        assert float((got - ddim_step(a_far, eps, t, t_prev, sched)).abs().max()) > 0.1  # the clip acts

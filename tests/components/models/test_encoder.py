@@ -2,7 +2,8 @@
 kinds.
 
 Cases: features are (B, d_map + d_target) with the map part first; masked slots (even NaN ones) do not change
-the features; an all-masked target set gives finite features that differ from a set with one valid slot; the
+the features, and garbage embeddings of masked tokens (after the MLP) change nothing, so attention
+masks keys; an all-masked target set gives finite features that differ from a set with one valid slot; the
 map branch sees the whole history; wrong shapes and dtypes raise naming the expected shape.
 """
 
@@ -58,6 +59,35 @@ def test_masked_slots_do_not_change_features() -> None:
     other = targets.clone()
     other[0, 0, 0] += 1.0  # a valid slot: must matter
     assert float((enc(map_, other, mask) - enc(map_, targets, mask)).abs().max()) > 1e-4
+
+
+@pytest.mark.parametrize("attention", ["favor", "exact"])
+@torch.no_grad()
+def test_attention_masks_keys_garbage_tokens_after_the_mlp_change_nothing(attention: str) -> None:
+    """Masked slots are zeroed before the MLP, so every masked token would still be the same embedding
+    mlp(0) + time[t]; an attention that ignored the key mask would then pass the input-garbage case. Here
+    the masked tokens' embeddings themselves are replaced with garbage (a hook on the MLP's output): only a
+    key mask keeps them out of the null token's output."""
+    p = TINY.model_copy(update={"target_attention": attention, "target_layers": 2})
+    enc = _encoder(p)
+    map_, targets, mask = _obs()
+    clean = enc(map_, targets, mask)
+    g = torch.Generator().manual_seed(4)
+
+    def garbage(module: torch.nn.Module, args: tuple, out: torch.Tensor) -> torch.Tensor:
+        noise = 5.0 * torch.randn(out.shape, generator=g)
+        return torch.where(mask[..., None], out, noise)
+
+    handle = enc.target.mlp.register_forward_hook(garbage)
+    try:
+        dirty = enc(map_, targets, mask)
+        valid_changed = targets.clone()
+        valid_changed[0, 0, 0] += 1.0
+        still_matters = enc(map_, valid_changed, mask)
+    finally:
+        handle.remove()
+    torch.testing.assert_close(dirty, clean, rtol=0, atol=1e-5)
+    assert float((still_matters - clean).abs().max()) > 1e-4
 
 
 @torch.no_grad()

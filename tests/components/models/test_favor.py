@@ -3,8 +3,9 @@
 Cases: the random-feature estimate converges to the softmax kernel (a biased orthogonal draw plateaus, which
 the convergence case catches); attention output within a stated error at m = 256; masked keys and values
 change nothing and a masked call equals the call on the valid keys only (so the denominator is masked too); an
-all-masked row is zero, not NaN; large-norm valid keys beside masked zero padding stay finite (mask before exp)
-and match exact attention where the kernel cannot matter; feature draws are seeded and orthogonal within blocks.
+all-masked row is zero, not NaN; large-norm valid keys beside masked zero padding stay finite (mask before
+exp) and match exact attention where the kernel cannot matter; feature draws are seeded and orthogonal within
+blocks.
 """
 
 from __future__ import annotations

@@ -31,6 +31,33 @@ def test_rules_choose_as_their_formulas_say(rule: str, lam: float, expected: lis
     np.testing.assert_array_equal(k, expected)
 
 
+# Optimism changes the answer: expert 1 is worse on average but far wider. Row 0: a mean gap of 1 against a
+# width gap of 2.9 (UCB picks 1 from lam > 0.34); row 1: a mean gap of 0.2 (UCB picks 1 from lam > 0.069).
+MEAN_U = np.array([[-10.0, -11.0, -12.0], [-10.0, -10.2, -12.0]])
+STD_U = np.array([[0.1, 3.0, 0.1], [0.1, 3.0, 0.1]])
+
+
+@pytest.mark.parametrize(
+    "rule, lam, expected",
+    [
+        ("greedy", 1.0, [0, 0]),
+        ("lcb", 1.0, [0, 0]),  # mean - std: [-10.1, -14, -12.1], [-10.1, -13.2, -12.1]
+        ("ucb", 1.0, [1, 1]),  # mean + std: [-9.9, -8, -11.9], [-9.9, -7.2, -11.9]
+        ("ucb", 0.1, [0, 1]),  # [-9.99, -10.7, -11.99], [-9.99, -9.9, -11.99]
+        ("ucb", 0.05, [0, 0]),  # [-9.995, -10.85, -11.995], [-9.995, -10.05, -11.995]
+    ],
+)
+def test_ucb_differs_from_greedy_where_the_width_outweighs_the_mean(
+    rule: str, lam: float, expected: list[int]
+) -> None:
+    np.testing.assert_array_equal(select(rule, MEAN_U, STD_U, lam), expected)
+
+
+def test_ucb_score_is_mean_plus_lam_std() -> None:
+    np.testing.assert_array_equal(rule_scores("ucb", MEAN_U, STD_U, 0.7), MEAN_U + 0.7 * STD_U)
+    np.testing.assert_array_equal(rule_scores("lcb", MEAN_U, STD_U, 0.7), MEAN_U - 0.7 * STD_U)
+
+
 @pytest.mark.parametrize("lam", [0.0, 0.5, 2.0])
 def test_lcb_score_is_eq_16(lam: float) -> None:
     np.testing.assert_array_equal(lcb_score(MEAN, STD, lam), MEAN - lam * STD)
