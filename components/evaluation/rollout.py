@@ -96,7 +96,11 @@ def run_episode(
     if execution not in ("rule", "learned"):
         raise ValueError(f"execution must be 'rule' or 'learned', got {execution!r}")
     env = TrackingEnv(plan, world, horizons, seeds.env)
-    expert_seed, decide_seed = seeds.method.spawn(2)
+    # Spawn from a copy: `SeedSequence.spawn` advances its counter, and a second run of the same
+    # EpisodeSeeds object must replay the same method draws (TrackingEnv copies its seed the same way).
+    method = seeds.method
+    method = np.random.SeedSequence(method.entropy, spawn_key=method.spawn_key, pool_size=method.pool_size)
+    expert_seed, decide_seed = method.spawn(2)
     expert_rngs = [np.random.default_rng(s) for s in expert_seed.spawn(len(EXPERT_NAMES))]
     # Only rule-based execution runs the planners; building them costs inflated maps and OMPL set-up.
     planners = (

@@ -1,4 +1,7 @@
-"""The closed loop of Algorithm 1: paired seeds, rule-based execution, deciders that refuse wrong models."""
+"""The closed loop of Algorithm 1: paired seeds, rule-based execution, deciders that refuse wrong models.
+
+The paired protocol is checked with deciders that draw from their own stream at different rates; the episode
+summary is checked against `episode_metrics` of a replay of the executed actions."""
 
 import numpy as np
 import pandas as pd
@@ -7,6 +10,8 @@ import pytest
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.registry import MethodSpec, by_name, table_i
 from components.evaluation.rollout import Decision, evaluate_method, paired_seeds, run_episode
+from components.tracking.metrics import episode_metrics
+from components.world.env import TrackingEnv, stack_snapshots
 from components.world.floorplan import load_houseexpo
 from params.evaluation import EvaluationParams
 from params.experts import ExpertParams
@@ -49,12 +54,68 @@ def _targets(per_step):
     return per_step[cols].to_numpy()
 
 
+class RandomActions:
+    """A learned-style decider whose actions are drawn from the method stream `rng`, `draws` plans per
+    decision (the first is executed, the rest are discarded), so two instances consume that stream at
+    different rates; it records every executed plan for a replay."""
+
+    def __init__(self, draws: int) -> None:
+        self.draws = draws
+        self.plans: list[np.ndarray] = []
+
+    def decide(self, obs, rng):
+        lo = np.array([0.0, -WORLD.robot.omega_max])
+        hi = np.array([WORLD.robot.v_max, WORLD.robot.omega_max])
+        plans = [rng.uniform(lo, hi, (HORIZONS.T_pred, 2)) for _ in range(self.draws)]
+        self.plans.append(plans[0])
+        return Decision(None, plans[0])
+
+
 def test_two_methods_with_the_same_seed_see_identical_targets(plan):
     seeds = paired_seeds(EVAL)[0]
     _, a = run_episode(plan, seeds, ConstantActions(10.0, 0.3), "learned", WORLD, HORIZONS, EXPERTS, 40)
     _, b = run_episode(plan, seeds, ConstantActions(2.0, -1.0), "learned", WORLD, HORIZONS, EXPERTS, 40)
     assert not np.allclose(a[["x", "y"]].to_numpy(), b[["x", "y"]].to_numpy())
     np.testing.assert_array_equal(_targets(a), _targets(b))
+
+
+def test_methods_that_draw_from_their_stream_at_different_rates_see_identical_targets(plan):
+    """A decider that consumes `rng` must not move the targets: were `rng` the environment's motion or
+    sensor stream, one draw per decision against three would give different target paths and beliefs."""
+    seeds = paired_seeds(EVAL)[0]
+    runs = [
+        run_episode(plan, seeds, decider, "learned", WORLD, HORIZONS, EXPERTS, 40)[1]
+        for decider in (ConstantActions(6.0, 0.2), RandomActions(1), RandomActions(3))
+    ]
+    for other in runs[1:]:
+        np.testing.assert_array_equal(_targets(other), _targets(runs[0]))
+    assert not np.allclose(runs[1][["x", "y"]].to_numpy(), runs[2][["x", "y"]].to_numpy())
+    # The same EpisodeSeeds object again (run_episode must not consume it): the same episode.
+    again = run_episode(plan, seeds, RandomActions(3), "learned", WORLD, HORIZONS, EXPERTS, 40)[1]
+    pd.testing.assert_frame_equal(again, runs[2])
+
+
+def test_episode_summary_is_episode_metrics_of_the_replayed_trace(plan):
+    """Replay the executed actions in a fresh environment of the same seed, snapshot after every step, and
+    recompute `episode_metrics`: the summary and the per-step columns must be exactly those numbers."""
+    seeds = paired_seeds(EVAL.model_copy(update={"seed": 9}))[0]  # detects a target within 37 steps
+    decider = RandomActions(1)
+    summary, per_step = run_episode(plan, seeds, decider, "learned", WORLD, HORIZONS, EXPERTS, 37)
+    env = TrackingEnv(plan, WORLD, HORIZONS, seeds.env)
+    snaps = []
+    for t in range(37):
+        env.step(decider.plans[t // HORIZONS.T_act][t % HORIZONS.T_act])
+        snaps.append(env.snapshot())
+    tr = stack_snapshots(snaps)
+    m = episode_metrics(tr.mu, tr.Sigma, tr.x_true, tr.exist, detected_mask=tr.detected, p=WORLD.metrics)
+    assert len(decider.plans) == summary["decisions"] == -(-37 // HORIZONS.T_act)
+    for key in ("rmse", "nll", "entropy", "rmse_detected", "nll_detected", "entropy_detected"):
+        assert np.isfinite(summary[key]) and summary[key] == m[key], key
+    assert summary["n_targets"] == int(tr.exist[0].sum()) and summary["steps"] == 37
+    for col, key in (("nll", "nll_t"), ("rmse", "rmse_t"), ("entropy", "entropy_t")):
+        np.testing.assert_array_equal(per_step[col].to_numpy(), m[key])
+    np.testing.assert_array_equal(per_step[["x", "y", "theta"]].to_numpy(), tr.pose)
+    assert (per_step["k"] == -1).all() and np.isnan(summary["selected_explore"])
 
 
 def test_paired_seeds_differ_between_episodes_and_repeat_between_calls():
