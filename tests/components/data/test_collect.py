@@ -1,4 +1,6 @@
-"""Demonstration collection on a real plan: reproducible, every expert recorded, rewards follow eq. (8)."""
+"""Demonstration collection on a real plan: reproducible, every expert recorded, rewards follow eq. (8).
+
+The per-step metrics are tied to the observed state (before the action) by replaying the recorded actions."""
 
 import numpy as np
 import pandas as pd
@@ -6,7 +8,9 @@ import pytest
 
 from components.data.collect import collect_demonstrations, episode_specs, summarize
 from components.data.dataset import ARRAYS, PolicySamples
+from components.tracking.metrics import step_metrics
 from components.tracking.rewards import reward_labels
+from components.world.env import TrackingEnv
 from components.world.floorplan import load_houseexpo
 from params.data import DataParams
 from params.experts import ExpertParams
@@ -41,6 +45,36 @@ def test_rewards_are_eq8_of_the_recorded_nll(demos):
         np.testing.assert_allclose(
             ep["reward"].to_numpy(), reward_labels(ep["nll"].to_numpy(), HORIZONS.T_act), equal_nan=True
         )
+
+
+def test_nll_column_describes_the_observed_state_before_the_action(plan, demos):
+    """Replay each episode's recorded actions in a fresh environment of the same seed: row t's `nll`,
+    `rmse` and `entropy` are step_metrics of the state the expert observed (before its action), which is
+    also the state of the stored belief arrays; the state after the action gives other numbers."""
+    arrays = demos.arrays
+    for spec in episode_specs((plan,), DATA):
+        env = TrackingEnv(plan, WORLD, HORIZONS, spec.seed.spawn(2)[0])
+        rows = np.flatnonzero(demos.steps["episode"].to_numpy() == spec.episode)
+        after_differs = 0
+        for i in rows:
+            row = demos.steps.iloc[i]
+            before = step_metrics(env.mu, env.Sigma, env.x_true, env.exist, p=WORLD.metrics)
+            stored = step_metrics(
+                arrays["mu"][i].astype(np.float64),
+                arrays["Sigma"][i].astype(np.float64),
+                arrays["x_true"][i].astype(np.float64),
+                arrays["exist"][i],
+                p=WORLD.metrics,
+            )
+            assert row["t"] == env.t
+            np.testing.assert_array_equal(row[["x", "y", "theta"]].to_numpy(float), env.pose)
+            for key in ("nll", "rmse", "entropy"):
+                assert row[key] == before[key], (spec.episode, int(row["t"]), key)
+            assert row["nll"] == pytest.approx(stored["nll"], rel=1e-4, abs=1e-4)  # float32 storage
+            env.step(np.array([row["v"], row["omega"]]))
+            after = step_metrics(env.mu, env.Sigma, env.x_true, env.exist, p=WORLD.metrics)
+            after_differs += after["nll"] != row["nll"]
+        assert after_differs > 0.9 * len(rows)
 
 
 def test_same_seed_same_dataset(plan, demos):
