@@ -55,8 +55,25 @@ def test_input_not_mutated():
 
 
 @pytest.mark.parametrize(
-    "nll, T_act", [(np.zeros((3, 2)), 2), (np.zeros(5), 0), (np.zeros(5), 2.0), (np.zeros(5), True)]
+    "nll, T_act, message",
+    [
+        (np.zeros((3, 2)), 2, r"nll_t must have shape \(T,\), got \(3, 2\)"),
+        (np.zeros(5), 0, "T_act must be a positive int, got 0"),
+        (np.zeros(5), 2.0, "T_act must be a positive int, got 2.0"),
+        (np.zeros(5), True, "T_act must be a positive int, got True"),
+    ],
 )
-def test_bad_input_raises(nll, T_act):
-    with pytest.raises(ValueError):
+def test_bad_input_raises(nll, T_act, message):
+    with pytest.raises(ValueError, match=message):
         reward_labels(nll, T_act)
+
+
+def test_low_precision_input_is_summed_in_float64():
+    """float32 NLLs (as the dataset could store them) are widened before the window sums."""
+    nll32 = (np.arange(40, dtype=np.float32) * np.float32(0.1) + np.float32(1e4)).astype(np.float32)
+    got = reward_labels(nll32, 7)
+    want = reward_labels(nll32.astype(np.float64), 7)
+    assert got.dtype == np.float64
+    np.testing.assert_array_equal(got, want)
+    summed32 = -np.lib.stride_tricks.sliding_window_view(nll32[1:], 7).sum(axis=-1) / 7
+    assert not np.array_equal(summed32, want[:-7])  # a float32 sum would differ

@@ -1,0 +1,135 @@
+"""Mutation testing with mutmut: one module at a time, against its own fast test files only (ours).
+
+    ./dev mutate                                  # every module of MODULES, one after the other
+    ./dev mutate components/tracking/rewards.py   # one module (several may be listed)
+    ./dev mutate --list                           # the modules and the tests each is run against
+
+mutmut (https://github.com/boxed/mutmut) reads its settings from pyproject.toml in the folder it runs in,
+and those settings name the one module to mutate and the tests to run. So each module gets a scratch copy
+of the code, `.mutmut/<module>/` (git-ignored), whose pyproject.toml is the project's plus a
+`[tool.mutmut]` section for that module; `shared` there links to the real shared data folder, so tests that
+read `../shared/data` from the mutated tree still find it. mutmut then copies the tree into
+`.mutmut/<module>/mutants/`, mutates only the named module, and runs, for every mutant, the tests of the
+listed files that execute the mutated function.
+
+Output per module: the survivors (`mutmut show <name>` in the scratch folder prints a survivor's diff) and
+one line `mutation <module>: killed/total = score %` (timeouts count as killed, as mutmut's own score
+does). Scores and the survivors judged equivalent are recorded in docs/TESTING.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRATCH = ROOT / ".mutmut"
+PACKAGES = ("components", "params", "pipeline", "tests")
+
+MODULES: dict[str, tuple[str, ...]] = {
+    "components/tracking/rewards.py": ("tests/components/tracking/test_rewards.py",),
+    "components/tracking/kalman.py": ("tests/components/tracking/test_kalman.py",),
+    "components/selectors/rules.py": ("tests/components/selectors/test_rules.py",),
+    "pipeline/versioning.py": ("tests/pipeline/test_versioning.py",),
+    "components/models/favor.py": ("tests/components/models/test_favor.py",),
+    "components/models/ddpm.py": ("tests/components/models/test_ddpm.py",),
+    "components/tracking/metrics.py": ("tests/components/tracking/test_metrics.py",),
+    "pipeline/checks.py": ("tests/pipeline/test_checks.py",),
+    "components/artifacts.py": ("tests/components/test_artifacts.py",),
+    "components/evaluation/rollout.py": ("tests/components/evaluation/test_rollout.py",),
+    "components/data/collect.py": ("tests/components/data/test_collect.py",),
+    "components/selectors/vbll.py": ("tests/components/selectors/test_vbll.py",),
+}
+"""Module -> its fast test files, smallest modules first (the order of a bare `./dev mutate`)."""
+
+
+def _toml_list(items: tuple[str, ...] | list[str]) -> str:
+    return "[" + ", ".join(json.dumps(i) for i in items) + "]"
+
+
+def prepare(module: str, tests: tuple[str, ...]) -> Path:
+    """A fresh scratch copy of the code with a [tool.mutmut] section for `module`."""
+    folder = SCRATCH / module.replace("/", "__").removesuffix(".py")
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
+    for pkg in PACKAGES:
+        shutil.copytree(ROOT / pkg, folder / pkg, ignore=ignore)
+    shared = ROOT.parent / "shared"
+    if shared.exists():
+        (folder / "shared").symlink_to(shared.resolve(), target_is_directory=True)
+    section = "\n".join(
+        [
+            "",
+            "[tool.mutmut]",
+            f"source_paths = {_toml_list(list(PACKAGES[:-1]))}",
+            f"only_mutate = {_toml_list([module])}",
+            f"pytest_add_cli_args_test_selection = {_toml_list(tests)}",
+            'pytest_add_cli_args = ["-p", "no:cacheprovider", "-x"]',
+            "",
+        ]
+    )
+    (folder / "pyproject.toml").write_text((ROOT / "pyproject.toml").read_text() + section)
+    return folder
+
+
+def _mutmut(folder: Path, *args: str) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).with_name("mutmut")
+    env = {**os.environ, "PYTHONPATH": "", "TORCH_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    return subprocess.run([str(exe), *args], cwd=folder, env=env, text=True, capture_output=True)
+
+
+def run(module: str, max_children: int) -> dict[str, int]:
+    """Mutate one module; print its survivors and score; return mutmut's counts."""
+    tests = MODULES.get(module)
+    if tests is None:
+        raise SystemExit(f"mutate: unknown module {module!r}; known: {', '.join(MODULES)}")
+    for t in tests:
+        if not (ROOT / t).exists():
+            raise SystemExit(f"mutate: test file {t} for {module} does not exist")
+    folder = prepare(module, tests)
+    done = _mutmut(folder, "run", "--max-children", str(max_children))
+    if done.returncode != 0:
+        print(done.stdout[-4000:], done.stderr[-4000:], sep="\n", file=sys.stderr)
+        raise SystemExit(f"mutate: mutmut run failed on {module} (exit {done.returncode})")
+    _mutmut(folder, "export-cicd-stats")
+    stats = json.loads((folder / "mutants" / "mutmut-cicd-stats.json").read_text())
+    survivors = [
+        line.strip().split(":")[0]
+        for line in _mutmut(folder, "results").stdout.splitlines()
+        if line.strip().endswith(("survived", "no tests"))
+    ]
+    if survivors:
+        print(f"survivors of {module} (diffs: cd {folder.relative_to(ROOT)} && ../../.venv/bin/mutmut show NAME):")
+    for name in survivors:
+        print(f"  {name}")
+    tested = stats["total"] - stats.get("skipped", 0)
+    killed = stats["killed"] + stats.get("timeout", 0)
+    score = 100.0 * killed / tested if tested else float("nan")
+    print(f"mutation {module}: {killed}/{tested} = {score:.1f} %  ({json.dumps(stats, sort_keys=True)})")
+    return stats
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("modules", nargs="*", help="module paths (default: all of MODULES, in order)")
+    parser.add_argument("--list", action="store_true", help="print the modules and their test files")
+    parser.add_argument("--max-children", type=int, default=1, help="parallel mutant runs (default 1)")
+    args = parser.parse_args(argv)
+    if args.list:
+        for module, tests in MODULES.items():
+            print(f"{module}: {' '.join(tests)}")
+        return 0
+    for module in args.modules or list(MODULES):
+        run(module, args.max_children)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
