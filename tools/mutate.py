@@ -106,7 +106,8 @@ def run(module: str, max_children: int) -> dict[str, int]:
         if line.strip().endswith(("survived", "no tests"))
     ]
     if survivors:
-        print(f"survivors of {module} (diffs: cd {folder.relative_to(ROOT)} && ../../.venv/bin/mutmut show NAME):")
+        where = folder.relative_to(ROOT)
+        print(f"survivors of {module} (diffs: cd {where} && ../../.venv/bin/mutmut show NAME):")
     for name in survivors:
         print(f"  {name}")
     tested = stats["total"] - stats.get("skipped", 0)
