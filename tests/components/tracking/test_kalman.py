@@ -231,3 +231,97 @@ def test_singular_innovation_covariance_raises_only_when_detected():
     mask[1] = True
     with pytest.raises(ValueError, match="positive definite"):
         kalman.update(mu, P, z, R, mask)
+
+
+def _update_by_hand(mu, P, z, R):
+    """One slot, H = I, with numpy's inverse: K = P (P + R)^-1, mu + K (z - mu), K R."""
+    K = P @ np.linalg.inv(P + R)
+    return mu + K @ (z - mu), K @ R
+
+
+def test_single_slot_without_a_slot_axis():
+    """mu (2,), P (2, 2) is one slot: both functions accept it (the shape check asks only for ndim >= 1)."""
+    rng = np.random.default_rng(8)
+    mu, P, R, z = rng.normal(size=2), _random_spd(rng, 3.0), _random_spd(rng, 0.5), rng.normal(size=2)
+    mu_p, P_p = kalman.predict(mu, P, 0.1 * np.eye(2))
+    np.testing.assert_array_equal(P_p, P + 0.1 * np.eye(2))
+    mu_u, P_u = kalman.update(mu, P, z, R, np.array(True))
+    want_mu, want_P = _update_by_hand(mu, P, z, R)
+    np.testing.assert_allclose(mu_u, want_mu, rtol=1e-12)
+    np.testing.assert_allclose(P_u, 0.5 * (want_P + want_P.T), rtol=1e-12)
+
+
+def test_small_covariances_with_det_below_one_are_updated():
+    """det(S) < 1 px^4 is still positive definite."""
+    mu, z = np.zeros((2, 2)), np.array([[0.3, -0.2], [0.1, 0.1]])
+    P = np.tile(0.2 * np.eye(2), (2, 1, 1))
+    R = 0.1 * np.eye(2)
+    mu_u, P_u = kalman.update(mu, P, z, R, np.ones(2, dtype=bool))
+    for j in range(2):
+        want_mu, want_P = _update_by_hand(mu[j], P[j], z[j], R)
+        np.testing.assert_allclose(mu_u[j], want_mu, rtol=1e-12)
+        np.testing.assert_allclose(P_u[j], want_P, rtol=1e-12)
+
+
+def test_a_singular_undetected_slot_leaves_the_detected_ones_exact():
+    rng = np.random.default_rng(9)
+    mu, z = rng.normal(size=(3, 2)), rng.normal(size=(3, 2))
+    P = np.stack([_random_spd(rng, 4.0), np.zeros((2, 2)), _random_spd(rng, 2.0)])
+    R = np.zeros((2, 2))
+    mask = np.array([True, False, True])
+    mu_u, P_u = kalman.update(mu, P, z, R, mask)
+    np.testing.assert_array_equal(P_u[1], P[1])
+    for j in (0, 2):
+        want_mu, want_P = _update_by_hand(mu[j], P[j], z[j], R)
+        np.testing.assert_allclose(mu_u[j], want_mu, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(P_u[j], want_P, atol=1e-12)
+
+
+@pytest.mark.parametrize("field", ["mu", "P", "Q"])
+def test_predict_computes_and_returns_float64(field):
+    """Inputs are widened to float64 (a longdouble argument does not leak into the result)."""
+    mu, P, Q, _, _ = _ok()
+    args = {"mu": mu + 0.5, "P": 2 * P, "Q": Q}
+    ref = kalman.predict(**args)
+    args[field] = args[field].astype(np.longdouble)
+    out = kalman.predict(**args)
+    for got, want in zip(out, ref, strict=True):
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("field", ["mu", "P", "z", "R"])
+def test_update_computes_and_returns_float64(field):
+    rng = np.random.default_rng(10)
+    args = {
+        "mu": rng.normal(size=(3, 2)),
+        "P": np.stack([_random_spd(rng, 2.0) for _ in range(3)]),
+        "z": rng.normal(size=(3, 2)),
+        "R": _random_spd(rng, 0.3),
+        "mask": np.array([True, False, True]),
+    }
+    ref = kalman.update(**args)
+    args[field] = args[field].astype(np.longdouble)
+    out = kalman.update(**args)
+    for got, want in zip(out, ref, strict=True):
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, want)
+
+
+def test_error_messages_name_the_argument_and_the_expected_shape():
+    mu, P, R, z, mask = _ok()
+    with pytest.raises(ValueError, match=r"^mu must have shape \(\.\.\., J, 2\) px, got \(3, 3\)$"):
+        kalman.predict(np.zeros((3, 3)), np.zeros((3, 3, 2)), R)
+    with pytest.raises(
+        ValueError, match=r"^P must have shape mu.shape \+ \(2,\) = \(3, 2, 2\) px\^2, got \(3, 2\)$"
+    ):
+        kalman.predict(mu, np.zeros((3, 2)), R)
+    with pytest.raises(ValueError, match=r"^Q must have shape \(2, 2\) or P.shape = \(3, 2, 2\) px\^2"):
+        kalman.predict(mu, P, np.eye(3))
+    with pytest.raises(ValueError, match=r"^R must have shape \(2, 2\) or P.shape = \(3, 2, 2\) px\^2"):
+        kalman.update(mu, P, z, np.eye(3), mask)
+    batched = (np.zeros((2, 3, 2)), np.tile(np.eye(2), (2, 3, 1, 1)), np.zeros((2, 3, 2)), R)
+    with pytest.raises(ValueError, match=r"^mask must be a bool array of shape \(2, 3\), got bool \(3,\)$"):
+        kalman.update(*batched, mask)
+    with pytest.raises(ValueError, match=r"^S = P \+ R must be positive definite on every detected slot$"):
+        kalman.update(mu, np.zeros((3, 2, 2)), z, np.zeros((2, 2)), mask)
