@@ -127,5 +127,52 @@ def test_bad_arguments_raise(args, error) -> None:
         rule_scores(*args)
 
 
+@pytest.mark.parametrize(
+    "args, error, message",
+    [
+        (
+            ("softmax", MEAN, STD, 1.0),
+            ValueError,
+            r"^rule must be one of \('greedy', 'lcb', 'ucb', 'ts'\), got 'softmax'$",
+        ),
+        (("greedy", MEAN[0], None, 1.0), ValueError, r"^mean must be \(B, K\), got shape \(3,\)$"),
+        (
+            ("ucb", MEAN, None, 1.0),
+            ValueError,
+            r"^rule 'ucb' needs std \(B, K\); only 'greedy' works without it$",
+        ),
+        (
+            ("lcb", MEAN, STD[:2], 1.0),
+            ValueError,
+            r"^std must be non-negative with the shape of mean \(3, 3\), got \(2, 3\)$",
+        ),
+        (("ts", MEAN, STD, 1.0, 3), TypeError, r"^rule 'ts' needs rng: np.random.Generator, got int$"),
+        (("lcb", MEAN, STD, -1.0), ValueError, r"^lam must be >= 0, got -1.0$"),
+    ],
+)
+def test_error_messages_name_the_argument(args, error, message) -> None:
+    with pytest.raises(error, match=message):
+        rule_scores(*args)
+
+
+def test_zero_width_is_allowed_and_scores_are_float64() -> None:
+    std = STD.copy()
+    std[:, 0] = 0.0
+    np.testing.assert_array_equal(rule_scores("lcb", MEAN, std, 2.0), MEAN - 2.0 * std)
+    ints = rule_scores("greedy", np.array([[1, 3, 2]]), None, 0.0)
+    assert ints.dtype == np.float64
+    m32, s32 = MEAN.astype(np.float32) + np.float32(0.1), STD.astype(np.float32) * np.float32(0.3)
+    wide = m32.astype(np.float64), s32.astype(np.float64)
+    for rule in ("lcb", "ucb"):
+        got = rule_scores(rule, m32, s32, 0.7)
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, rule_scores(rule, *wide, 0.7))
+
+
+def test_thompson_draw_is_mean_plus_std_times_the_generators_normals() -> None:
+    got = rule_scores("ts", MEAN, STD, 1.0, np.random.default_rng(3))
+    np.testing.assert_array_equal(got, MEAN + STD * np.random.default_rng(3).standard_normal(MEAN.shape))
+
+
 def test_rule_names() -> None:
     assert RULES == ("greedy", "lcb", "ucb", "ts")
