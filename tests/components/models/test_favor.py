@@ -11,6 +11,7 @@ blocks.
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 import torch
@@ -195,3 +196,125 @@ def test_large_norm_distinct_valid_keys_beside_masked_padding_are_finite_and_dro
     torch.testing.assert_close(out.double(), wide, rtol=0, atol=1e-4)  # float32 exponents near -800
     out.sum().backward()
     assert k.grad is not None and bool(torch.isfinite(k.grad).all())
+
+
+def test_positive_features_by_hand() -> None:
+    """phi = exp(W x' - |x'|^2 / 2 - c) / sqrt(m), x' = x / d_h^(1/4); c is the row maximum for queries and
+    the maximum over the valid keys and features of each (batch, head) for keys; masked keys are zero."""
+    g = torch.Generator().manual_seed(21)
+    x = torch.randn(B, H, 6, D_H, generator=g, dtype=torch.float64) * torch.linspace(0.5, 3.0, 6)[:, None]
+    W = draw_orthogonal_features(24, D_H, torch.Generator().manual_seed(2)).double()
+    xs = x / D_H**0.25
+    logits = xs @ W.T - 0.5 * (xs**2).sum(-1, keepdim=True)
+    want_q = torch.exp(logits - logits.amax(-1, keepdim=True)) / math.sqrt(24)
+    torch.testing.assert_close(positive_features(x, W, is_query=True), want_q, rtol=1e-12, atol=0)
+    mask = torch.tensor([[True, True, False, True, False, True], [False, True, True, True, True, True]])
+    valid = mask[:, None, :, None]
+    c = torch.where(valid, logits, torch.tensor(-torch.inf, dtype=logits.dtype)).amax(
+        dim=(-2, -1), keepdim=True
+    )
+    want_k = torch.where(valid, torch.exp(logits - c), torch.zeros(())) / math.sqrt(24)
+    torch.testing.assert_close(
+        positive_features(x, W, is_query=False, key_mask=mask), want_k, rtol=1e-12, atol=0
+    )
+    c_all = logits.amax(dim=(-2, -1), keepdim=True)
+    want_all = torch.exp(logits - c_all) / math.sqrt(24)
+    torch.testing.assert_close(positive_features(x, W, is_query=False), want_all, rtol=1e-12, atol=0)
+
+
+def test_keys_of_different_norms_weigh_as_in_softmax() -> None:
+    """Keys of unequal norm: the -|k'|^2 / 2 term does not cancel, and FAVOR+ with many features must still
+    approach exact attention (a sign error in that term gives errors of order one)."""
+    g = torch.Generator().manual_seed(12)
+    q = torch.randn(1, 1, 8, D_H, generator=g)
+    q = q / q.norm(dim=-1, keepdim=True) * D_H**0.25
+    k = torch.randn(1, 1, 12, D_H, generator=g)
+    k = k / k.norm(dim=-1, keepdim=True) * torch.linspace(0.3, 1.6, 12)[:, None] * D_H**0.25
+    v = torch.randn(1, 1, 12, D_H, generator=g)
+    exact = exact_attention(q, k, v)
+    favor = favor_attention(q, k, v, draw_orthogonal_features(16384, D_H, torch.Generator().manual_seed(4)))
+    assert float((favor - exact).abs().mean()) < 0.03
+
+
+def test_queries_are_independent_even_beside_a_large_norm_query() -> None:
+    """Each query row has its own stabiliser: a row's output does not depend on the other queries, even when
+    one query's exponents lie ~800 below the others' (a shared constant would underflow it to zero)."""
+    q, k, v = _qkv(D_H**0.25, seed=13, n=10)
+    q = q.clone()
+    q[:, :, 3] = 80.0 * q[:, :, 3] / q[:, :, 3].norm(dim=-1, keepdim=True)
+    W = draw_orthogonal_features(64, D_H, torch.Generator().manual_seed(0))
+    together = favor_attention(q, k, v, W)
+    alone = torch.cat([favor_attention(q[:, :, i : i + 1], k, v, W) for i in range(10)], dim=2)
+    torch.testing.assert_close(together, alone, rtol=1e-5, atol=1e-6)
+    assert float(together[:, :, 3].abs().amin()) > 0.0
+
+
+def test_float64_inputs_with_float32_features() -> None:
+    q, k, v = _qkv(D_H**0.25, seed=14, n=8)
+    W = draw_orthogonal_features(32, D_H, torch.Generator().manual_seed(0))
+    out = favor_attention(q.double(), k.double(), v.double(), W)
+    assert out.dtype == torch.float64
+    torch.testing.assert_close(out, favor_attention(q.double(), k.double(), v.double(), W.double()))
+
+
+def test_feature_counts_are_validated() -> None:
+    assert draw_orthogonal_features(1, 1, torch.Generator().manual_seed(0)).shape == (1, 1)
+    assert draw_orthogonal_features(1, 4, torch.Generator().manual_seed(0)).shape == (1, 4)
+    assert draw_orthogonal_features(3, 1, torch.Generator().manual_seed(0)).shape == (3, 1)
+    for m, d_h in ((0, 4), (4, 0)):
+        with pytest.raises(ValueError, match=rf"^m and d_h must be positive, got m={m}, d_h={d_h}$"):
+            draw_orthogonal_features(m, d_h)
+
+
+def test_shape_errors_name_the_shapes() -> None:
+    q, k, v = _qkv(1.0, n=6)
+    W = draw_orthogonal_features(8, D_H, torch.Generator().manual_seed(0))
+    ndim = r"^q, k, v must be \(B, H, N, d_h\), got "
+    for args, shapes in (
+        ((q[0], k, v), "(2, 6, 16), (2, 2, 6, 16), (2, 2, 6, 16)"),
+        ((q, k[0], v), "(2, 2, 6, 16), (2, 6, 16), (2, 2, 6, 16)"),
+        ((q, k, v[0]), "(2, 2, 6, 16), (2, 2, 6, 16), (2, 6, 16)"),
+    ):
+        with pytest.raises(ValueError, match=ndim + re.escape(shapes) + "$"):
+            exact_attention(*args)
+    need = re.escape(": need (B, H, N, d_h), (B, H, S, d_h), (B, H, S, d_v)") + "$"
+    for args, shapes in (
+        ((q, k, v[:, :, :5]), "q (2, 2, 6, 16), k (2, 2, 6, 16), v (2, 2, 5, 16)"),
+        ((q[:, :1], k, v), "q (2, 1, 6, 16), k (2, 2, 6, 16), v (2, 2, 6, 16)"),
+        ((q[..., :8], k, v), "q (2, 2, 6, 8), k (2, 2, 6, 16), v (2, 2, 6, 16)"),
+    ):
+        with pytest.raises(ValueError, match="^incompatible " + re.escape(shapes) + need):
+            exact_attention(*args)
+    q3, k3, v3 = (torch.cat([t, t[:1]]) for t in (q, k, v))  # B = 3, H = 2, S = 6, d_h = 16
+    bad = torch.ones(3, 7, dtype=torch.bool)
+    msg = re.escape("key_mask must be bool (B, S) = (3, 6), got torch.bool (3, 7)")
+    with pytest.raises(ValueError, match=msg):
+        favor_attention(q3, k3, v3, W, bad)
+    with pytest.raises(ValueError, match=msg):
+        exact_attention(q3, k3, v3, bad)
+    with pytest.raises(ValueError, match=r"^attention kind must be 'favor' or 'exact', got 'linear'$"):
+        MultiheadAttention(32, 2, "linear", 8)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("kind", ["favor", "exact"])
+@torch.no_grad()
+def test_module_is_projection_attention_projection_by_hand(kind: str) -> None:
+    """forward = out(attention(split_heads(qkv(x)))) with heads merged back in (B, N, H * d_h) order; the
+    initial features come from the given generator."""
+    attn = MultiheadAttention(32, 4, kind, 4, torch.Generator().manual_seed(5))
+    torch.testing.assert_close(attn.W, draw_orthogonal_features(4, 8, torch.Generator().manual_seed(5)))
+    assert attn.kind == kind
+    for p in attn.parameters():
+        p.copy_(torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
+    x = torch.randn(2, 7, 32, generator=torch.Generator().manual_seed(6))
+    mask = torch.ones(2, 7, dtype=torch.bool)
+    mask[1, 5:] = False
+    qkv = attn.qkv(x)
+    heads = [qkv[..., i * 32 : (i + 1) * 32].reshape(2, 7, 4, 8).transpose(1, 2) for i in range(3)]
+    if kind == "favor":
+        y = favor_attention(*heads, attn.W, mask)
+        assert float((y - exact_attention(*heads, mask)).abs().mean()) > 0.01  # 4 features: not exact
+    else:
+        y = exact_attention(*heads, mask)
+    want = attn.out(torch.cat([y[:, h] for h in range(4)], dim=-1))
+    torch.testing.assert_close(attn(x, mask), want, rtol=1e-5, atol=1e-5)
