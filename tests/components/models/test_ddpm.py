@@ -20,6 +20,7 @@ import torch
 
 from components.models.ddpm import (
     BETA_MAX,
+    cosine_alpha_bar,
     ddim_sample,
     ddim_step,
     ddim_timesteps,
@@ -219,3 +220,93 @@ def test_clipped_reverse_step_is_eq7_inside_the_box_and_clamps_outside(t: int) -
         got = ddim_step(a_far, eps, t, t_prev, sched, clip=True)
         np.testing.assert_allclose(got.numpy(), want_ddim, rtol=1e-10, atol=1e-12)
         assert float((got - ddim_step(a_far, eps, t, t_prev, sched)).abs().max()) > 0.1  # the clip acts
+
+
+def test_cosine_alpha_bar_is_the_closed_form_for_integer_steps() -> None:
+    """abar(t) = f(t) / f(0) in float64, also for an integer t (abar(0) = 1 exactly)."""
+    t = torch.arange(0, 11)
+    got = cosine_alpha_bar(t, 10)
+    assert got.dtype == torch.float64
+    s = 0.008
+    f = [math.cos(((i / 10) + s) / (1 + s) * math.pi / 2) ** 2 for i in range(11)]
+    np.testing.assert_allclose(got.numpy(), np.array(f) / f[0], rtol=1e-13, atol=1e-16)
+    assert float(got[0]) == 1.0
+
+
+def test_two_steps_are_the_shortest_chain() -> None:
+    sched = make_schedule(2)
+    assert sched.I_diff == 2 and float(sched.alpha_bar_prev[0]) == 1.0
+    with pytest.raises(ValueError, match=r"^I_diff must be >= 2, got 1$"):
+        make_schedule(1)
+
+
+def test_diffusion_loss_draws_noise_in_the_actions_dtype() -> None:
+    sched = make_schedule(20)
+    a0 = torch.randn(5, 8, 2, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+
+    def model(a: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return 0.5 * a
+
+    loss = diffusion_loss(model, a0, sched, torch.Generator().manual_seed(3))
+    g = torch.Generator().manual_seed(3)
+    t = torch.randint(0, 20, (5,), generator=g)
+    eps = torch.randn(a0.shape, generator=g, dtype=torch.float64)
+    assert loss.dtype == torch.float64
+    torch.testing.assert_close(
+        loss, ((eps - model(q_sample(a0, t, eps, sched), t)) ** 2).mean(), rtol=0, atol=0
+    )
+
+
+def test_clipping_clamps_from_below_too() -> None:
+    sched = make_schedule(20)
+    g = torch.Generator().manual_seed(4)
+    a0 = -5.0 + 0.1 * torch.randn(2, 4, 2, generator=g, dtype=torch.float64)
+    eps = torch.randn(2, 4, 2, generator=g, dtype=torch.float64)
+    t = 7
+    a_t = q_sample(a0, torch.full((2,), t), eps, sched)
+    torch.testing.assert_close(ddim_step(a_t, eps, t, None, sched, clip=True), torch.full_like(a0, -1.0))
+    b = sched.betas.numpy()
+    ab, ab_prev, alpha = np.prod(1 - b[: t + 1]), np.prod(1 - b[:t]), 1 - b[t]
+    want = np.sqrt(ab_prev) * b[t] / (1 - ab) * -1.0 + np.sqrt(alpha) * (1 - ab_prev) / (1 - ab) * a_t.numpy()
+    np.testing.assert_allclose(reverse_step(a_t, eps, t, sched, None, clip=True).numpy(), want, rtol=1e-12)
+
+
+def _wild_eps(a: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """A noise predictor whose a0_hat leaves the action box (so clipping matters), depending on t."""
+    return torch.sin(3.0 * a) - 0.02 * t.to(a.dtype).reshape(-1, *([1] * (a.ndim - 1)))
+
+
+@pytest.mark.parametrize("clip", [False, True])
+def test_ddpm_sample_is_the_documented_loop(clip: bool) -> None:
+    """a^(I) ~ N(0, I), then for t = I-1 .. 0: eps_hat at (a, t), z ~ N(0, I) only for t > 0, eq. (7); the
+    generator is left exactly after those draws."""
+    sched = make_schedule(12)
+    g = torch.Generator().manual_seed(5)
+    got = ddpm_sample(_wild_eps, (3, 4, 2), sched, g, clip=clip)
+    ref = torch.Generator().manual_seed(5)
+    a = torch.randn((3, 4, 2), generator=ref)
+    for t in range(11, -1, -1):
+        t_vec = torch.full((3,), t, dtype=torch.long)
+        eps_hat = _wild_eps(a, t_vec)
+        z = torch.randn((3, 4, 2), generator=ref) if t > 0 else None
+        a = reverse_step(a, eps_hat, t, sched, z, clip)
+    torch.testing.assert_close(got, a, rtol=0, atol=0)
+    assert torch.equal(g.get_state(), ref.get_state())
+    again = ddpm_sample(_wild_eps, (3, 4, 2), sched, torch.Generator().manual_seed(5), clip=clip)
+    torch.testing.assert_close(again, got, rtol=0, atol=0)
+    other = ddpm_sample(_wild_eps, (3, 4, 2), sched, torch.Generator().manual_seed(5), clip=not clip)
+    assert float((other - got).abs().max()) > 1e-3
+
+
+@pytest.mark.parametrize("clip", [False, True])
+def test_ddim_sample_is_the_documented_loop(clip: bool) -> None:
+    sched = make_schedule(20)
+    got = ddim_sample(_wild_eps, (3, 4, 2), sched, 5, torch.Generator().manual_seed(6), clip=clip)
+    ts = ddim_timesteps(20, 5)
+    a = torch.randn((3, 4, 2), generator=torch.Generator().manual_seed(6))
+    for j, t in enumerate(ts):
+        t_prev = ts[j + 1] if j + 1 < len(ts) else None
+        a = ddim_step(a, _wild_eps(a, torch.full((3,), t, dtype=torch.long)), t, t_prev, sched, clip)
+    torch.testing.assert_close(got, a, rtol=0, atol=0)
+    other = ddim_sample(_wild_eps, (3, 4, 2), sched, 5, torch.Generator().manual_seed(6), clip=not clip)
+    assert float((other - got).abs().max()) > 1e-3
