@@ -8,6 +8,7 @@ reductions. Property tests check the clipping bounds on huge and tiny eigenvalue
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -306,3 +307,166 @@ def test_episode_bad_inputs_raise(field, bad, match):
 def test_component_bad_inputs_raise(call):
     with pytest.raises(ValueError):
         call()
+
+
+def _rotated(l1: float, l2: float, theta: float) -> np.ndarray:
+    c, s = math.cos(theta), math.sin(theta)
+    R = np.array([[c, -s], [s, c]])
+    return R @ np.diag([l1, l2]) @ R.T
+
+
+def test_step_metrics_by_hand_with_the_detected_variants():
+    """step_metrics over existing slots, and the *_detected values over existing & detected slots."""
+    mu = np.array([[0.0, 0.0], [3.0, 1.0], [5.0, 5.0], [9.0, 9.0]])
+    x = np.array([[1.0, 2.0], [3.0, -1.0], [4.0, 4.0], [0.0, 0.0]])
+    Sigma = np.stack([_rotated(4.0, 1.0, 0.3), _rotated(9.0, 2.0, 1.1), _rotated(1.0, 1.0, 0.0), np.eye(2)])
+    exist = np.array([True, True, True, False])
+    detected = np.array([True, False, True, True])  # slot 3 is detected but does not exist
+    p = MetricParams(eig_min=1.5, eig_max=8.0, jitter=0.25)
+    out = metrics.step_metrics(mu, Sigma, x, exist, detected, p=p)
+    assert set(out) == {"rmse", "nll", "entropy", "rmse_detected", "nll_detected", "entropy_detected"}
+    nll = [metrics.gaussian_nll(mu[j], Sigma[j], x[j], 1.5, 8.0, 0.25) for j in range(4)]
+    ent = [metrics.gaussian_entropy(Sigma[j], 1.5, 8.0, 0.25) for j in range(4)]
+    sq = ((mu - x) ** 2).sum(-1)
+    for key, idx in (("", [0, 1, 2]), ("_detected", [0, 2])):
+        assert out["rmse" + key] == pytest.approx(math.sqrt(sq[idx].mean()), rel=1e-12)
+        assert out["nll" + key] == pytest.approx(float(np.mean([nll[j] for j in idx])), rel=1e-12)
+        assert out["entropy" + key] == pytest.approx(float(np.mean([ent[j] for j in idx])), rel=1e-12)
+    assert metrics.step_nll(mu, Sigma, x, exist, p=p) == out["nll"]
+    assert metrics.step_nll(mu, Sigma, x, exist) != out["nll"]  # the default clipping gives another value
+    default = metrics.step_metrics(mu, Sigma, x, exist)
+    assert set(default) == {"rmse", "nll", "entropy"} and default["entropy"] != out["entropy"]
+    with pytest.raises(
+        ValueError, match=r"^detected must be a bool array of shape \(4,\), got int64 \(4,\)$"
+    ):
+        metrics.step_metrics(mu, Sigma, x, exist, detected.astype(np.int64))
+
+
+def test_no_detected_target_gives_nan_quietly():
+    """Empty detected sets are NaN without numpy warnings (runs with warnings as errors)."""
+    rng = np.random.default_rng(12)
+    mu, Sigma, x, exist, _ = _episode(rng, 6, 3)
+    none = np.zeros_like(exist)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        step = metrics.step_metrics(mu[0], Sigma[0], x[0], exist[0], none[0])
+        episode = metrics.episode_metrics(mu, Sigma, x, exist, detected_mask=none)
+    assert math.isnan(step["nll_detected"]) and math.isnan(step["rmse_detected"])
+    assert math.isnan(episode["nll_detected"]) and math.isnan(episode["entropy_detected"])
+
+
+def test_low_precision_inputs_are_widened():
+    rng = np.random.default_rng(13)
+    mu, Sigma, x, exist, detected = _episode(rng, 5, 3)
+    mu, Sigma, x = (a.astype(np.float32) for a in (mu, Sigma, x))
+    wide = [a.astype(np.float64) for a in (mu, Sigma, x)]
+    got = metrics.episode_metrics(mu, Sigma, x, exist, detected)
+    want = metrics.episode_metrics(*wide, exist, detected)
+    for key in ("rmse", "nll", "entropy"):
+        assert got[key] == want[key]
+    for one in range(3):
+        args = list(wide)
+        args[one] = (mu, Sigma, x)[one]
+        got = metrics.step_metrics(args[0][0], args[1][0], args[2][0], exist[0])
+        assert got == metrics.step_metrics(wide[0][0], wide[1][0], wide[2][0], exist[0])
+    S32 = Sigma[0].astype(np.float32)
+    np.testing.assert_array_equal(
+        metrics.gaussian_entropy(S32), metrics.gaussian_entropy(S32.astype(np.float64))
+    )
+    np.testing.assert_array_equal(
+        metrics.clip_covariance(S32), metrics.clip_covariance(S32.astype(np.float64))
+    )
+    assert metrics.clip_covariance(S32).dtype == np.float64
+    S3 = np.stack([_rotated(3.3, 0.7, t) for t in (0.1, 0.9, 2.0)])
+    args32 = tuple(a.astype(np.float32) for a in (rng.normal(size=(3, 2)), S3, rng.normal(size=(3, 2))))
+    for one in range(3):
+        args = [a.astype(np.float64) for a in args32]
+        args[one] = args32[one]
+        np.testing.assert_array_equal(
+            metrics.gaussian_nll(*args), metrics.gaussian_nll(*(a.astype(np.float64) for a in args32))
+        )
+
+
+def test_clip_covariance_keeps_rotated_matrices_inside_the_range():
+    S = np.stack([_rotated(5.0, 2.0, t) for t in (0.3, 1.0, 2.5)])
+    np.testing.assert_allclose(metrics.clip_covariance(S, 1.0, 10.0, 0.0), S, rtol=1e-12, atol=1e-12)
+    clipped = metrics.clip_covariance(_rotated(50.0, 0.5, 0.7), 1.0, 10.0, 0.0)
+    np.testing.assert_allclose(clipped, _rotated(10.0, 1.0, 0.7), rtol=1e-12, atol=1e-12)
+
+
+def test_only_the_symmetric_part_is_used():
+    A = np.array([[3.0, 1.5], [0.1, 2.0]])
+    sym = 0.5 * (A + A.T)
+    assert metrics.gaussian_entropy(A) == pytest.approx(float(metrics.gaussian_entropy(sym)), rel=1e-14)
+    np.testing.assert_allclose(metrics.clip_covariance(A), metrics.clip_covariance(sym), rtol=1e-14)
+    mu, x = np.array([0.5, -1.0]), np.array([2.0, 1.0])
+    assert metrics.gaussian_nll(mu, A, x) == pytest.approx(float(metrics.gaussian_nll(mu, sym, x)), rel=1e-14)
+
+
+def test_single_gaussian_nll_is_scipy():
+    mu, x, S = np.array([0.5, -1.0]), np.array([2.0, 1.0]), _rotated(4.0, 0.7, 0.9)
+    want = -multivariate_normal(mu, S).logpdf(x)
+    assert float(metrics.gaussian_nll(mu, S, x, jitter=0.0)) == pytest.approx(want, rel=1e-12)
+
+
+def test_component_error_messages():
+    with pytest.raises(
+        ValueError, match=r"^need 0 < eig_min <= eig_max < inf, got eig_min=2.0, eig_max=1.0$"
+    ):
+        metrics.clip_covariance(np.eye(2), eig_min=2.0, eig_max=1.0)
+    for jitter in (math.inf, -1.0):
+        with pytest.raises(ValueError, match=rf"^jitter must be finite and >= 0, got {jitter}$"):
+            metrics.clip_covariance(np.eye(2), jitter=jitter)
+    with pytest.raises(ValueError, match=r"^Sigma must have shape \(\.\.\., 2, 2\) px\^2, got \(4,\)$"):
+        metrics.clip_covariance(np.zeros(4))
+    with pytest.raises(ValueError, match=r"^Sigma must be finite$"):
+        metrics.gaussian_entropy(np.full((2, 2), np.nan))
+    bad_shape = r"^mu and x must have shape Sigma.shape\[:-1\] = \(3, 2\) px, got \(3, 2\) and \(2, 2\)$"
+    with pytest.raises(ValueError, match=bad_shape):
+        metrics.gaussian_nll(np.zeros((3, 2)), np.tile(np.eye(2), (3, 1, 1)), np.zeros((2, 2)))
+    for mu, x in ((np.full(2, np.nan), np.zeros(2)), (np.zeros(2), np.full(2, np.nan))):
+        with pytest.raises(ValueError, match=r"^mu and x must be finite$"):
+            metrics.gaussian_nll(mu, np.eye(2), x)
+
+
+@pytest.mark.parametrize(
+    "field, bad, message",
+    [
+        ("mu", np.zeros((3, 2, 3)), r"^mu must have shape \(T, J, 2\) = \(3, 2, 2\) px, got \(3, 2, 3\)$"),
+        ("Sigma", np.zeros((3, 2, 2)), r"^Sigma must have shape \(T, J, 2, 2\) = \(3, 2, 2, 2\) px\^2, got"),
+        ("x_true", np.zeros((3, 3, 2)), r"^x_true must have shape \(T, J, 2\) = \(3, 2, 2\) px, got"),
+        ("exist_mask", np.ones(3, dtype=bool), r"^exist must be a bool array of shape \(T, J,\), got bool"),
+    ],
+)
+def test_episode_error_messages_name_the_shapes(field, bad, message):
+    args = _valid()
+    args[field] = bad
+    with pytest.raises(ValueError, match=message):
+        metrics.episode_metrics(**args)
+    if field != "exist_mask":
+        step = {k: v[0] for k, v in _valid().items()}
+        step[field] = bad[0]
+        with pytest.raises(ValueError, match=message.replace("T, ", "").split(" = ")[0]):
+            metrics.step_metrics(step["mu"], step["Sigma"], step["x_true"], step["exist_mask"])
+
+
+@pytest.mark.parametrize("name", ["mu", "x_true", "Sigma"])
+def test_non_finite_values_on_existing_targets_are_named(name):
+    args = _valid()
+    args[name] = args[name].copy()
+    args[name][1, 0] = np.nan
+    with pytest.raises(ValueError, match=rf"^{name} must be finite on existing targets$"):
+        metrics.episode_metrics(**args)
+    args["exist_mask"] = args["exist_mask"].copy()
+    args["exist_mask"][1, 0] = False  # the NaN slot does not exist at that step: fine
+    metrics.episode_metrics(**args)
+
+
+def test_a_missing_step_list_is_cut_at_ten():
+    T, J = 14, 1
+    exist = np.zeros((T, J), dtype=bool)
+    exist[0] = True
+    with pytest.raises(ValueError, match=r"none at step\(s\) \[1, 2, 3, 4, 5, 6, 7, 8, 9, 10\]$"):
+        metrics.episode_metrics(
+            np.zeros((T, J, 2)), np.tile(np.eye(2), (T, J, 1, 1)), np.zeros((T, J, 2)), exist
+        )
