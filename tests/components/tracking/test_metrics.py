@@ -345,7 +345,7 @@ def test_step_metrics_by_hand_with_the_detected_variants():
 def test_no_detected_target_gives_nan_quietly():
     """Empty detected sets are NaN without numpy warnings (runs with warnings as errors)."""
     rng = np.random.default_rng(12)
-    mu, Sigma, x, exist, _ = _episode(rng, 6, 3)
+    mu, Sigma, x, exist, _ = _episode(rng, 6, 3, never=(2,))  # slot 2 never exists: 0 / 0 per target
     none = np.zeros_like(exist)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -353,6 +353,7 @@ def test_no_detected_target_gives_nan_quietly():
         episode = metrics.episode_metrics(mu, Sigma, x, exist, detected_mask=none)
     assert math.isnan(step["nll_detected"]) and math.isnan(step["rmse_detected"])
     assert math.isnan(episode["nll_detected"]) and math.isnan(episode["entropy_detected"])
+    assert np.isnan(episode["nll_per_target"][2]) and np.isfinite(episode["nll_per_target"][:2]).all()
 
 
 def test_low_precision_inputs_are_widened():
