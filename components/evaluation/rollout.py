@@ -23,6 +23,7 @@ import pandas as pd
 from components.artifacts import register
 from components.evaluation.executors import EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, make_expert
+from components.seeding import children
 from components.tracking.metrics import episode_metrics
 from components.world.env import TrackingEnv, stack_snapshots
 from components.world.grid import FloorPlan
@@ -41,6 +42,9 @@ class Decision:
     """Selected expert, None for MATT-Diff's implicit selection."""
     actions: np.ndarray | None
     """(T_pred, 2) generated (v px/s, omega rad/s), or None when expert k's planner acts."""
+    rule_changed: bool | None = None
+    """Whether the selection rule chose another expert than argmax of the predicted mean (Greedy); None
+    when no selector scored the experts (fixed, random, MATT-Diff)."""
 
 
 class Decider(Protocol):
@@ -66,8 +70,8 @@ class EpisodeSeeds:
 def paired_seeds(p: EvaluationParams) -> list[EpisodeSeeds]:
     """Episode seed streams shared by every method: (environment, method) per episode."""
     out = []
-    for i, ss in enumerate(np.random.SeedSequence(p.seed).spawn(p.episodes)):
-        env, method = ss.spawn(2)
+    for i, ss in enumerate(children(np.random.SeedSequence(p.seed), p.episodes)):
+        env, method = children(ss, 2)
         out.append(EpisodeSeeds(i, env, method))
     return out
 
@@ -96,12 +100,8 @@ def run_episode(
     if execution not in ("rule", "learned"):
         raise ValueError(f"execution must be 'rule' or 'learned', got {execution!r}")
     env = TrackingEnv(plan, world, horizons, seeds.env)
-    # Spawn from a copy: `SeedSequence.spawn` advances its counter, and a second run of the same
-    # EpisodeSeeds object must replay the same method draws (TrackingEnv copies its seed the same way).
-    method = seeds.method
-    method = np.random.SeedSequence(method.entropy, spawn_key=method.spawn_key, pool_size=method.pool_size)
-    expert_seed, decide_seed = method.spawn(2)
-    expert_rngs = [np.random.default_rng(s) for s in expert_seed.spawn(len(EXPERT_NAMES))]
+    expert_seed, decide_seed = children(seeds.method, 2)
+    expert_rngs = [np.random.default_rng(s) for s in children(expert_seed, len(EXPERT_NAMES))]
     # Only rule-based execution runs the planners; building them costs inflated maps and OMPL set-up.
     planners = (
         [make_expert(k, experts, world, expert_rngs[k]) for k in range(len(EXPERT_NAMES))]
@@ -114,7 +114,7 @@ def run_episode(
     J = env.J
     snapshots = []
     ks = np.full(steps, -1, dtype=np.int64)
-    decision_ms, step_ms = [], []
+    decision_ms, step_ms, changed = [], [], []
     t = 0
     while t < steps:
         t0 = time.perf_counter()
@@ -137,6 +137,8 @@ def run_episode(
             snapshots.append(env.snapshot())
             ks[t] = -1 if decision.k is None else decision.k
             t += 1
+        if decision.rule_changed is not None:
+            changed.append(decision.rule_changed)
         decision_ms.append(1e3 * t_decide)
         step_ms.append(1e3 * (t_decide + acting) / window)
     trace = stack_snapshots(snapshots)
@@ -152,10 +154,13 @@ def run_episode(
         "rmse": m["rmse"],
         "nll": m["nll"],
         "entropy": m["entropy"],
+        "rmse_step_mean": m["rmse_step_mean"],
         "rmse_detected": m["rmse_detected"],
+        "rmse_detected_step_mean": m["rmse_detected_step_mean"],
         "nll_detected": m["nll_detected"],
         "entropy_detected": m["entropy_detected"],
         "decisions": len(decision_ms),
+        "rule_changed_share": float(np.mean(changed)) if changed else float("nan"),
         "decision_ms_median": float(np.median(decision_ms)),
         "step_ms_median": float(np.median(step_ms)),
         "step_ms_mean": float(np.mean(step_ms)),

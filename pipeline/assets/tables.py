@@ -11,22 +11,26 @@ from components.evaluation.registry import table_i as table_i_specs
 from components.evaluation.rollout import MethodEvaluation
 from components.reports.artifact import Figure, RenderedTable
 from components.reports.figures import trajectory_figure
+from components.reports.markdown import markdown_image
 from components.reports.tables import (
+    TABLE_II_BLOCKS,
+    TABLE_IV_METHODS,
     Table,
     bootstrap_markdown,
     bootstrap_table,
     inference_table,
     paper_comparison,
+    rule_changed_markdown,
     table_i,
     table_ii,
 )
 from components.reports.tables import table_iii as render_table_iii
 from components.world.plan_set import FloorPlanSet
-from components.world.render import plan_markdown_image
 from params import Profile, resolve_path
 from pipeline.assets.common import versioned_asset
 
 REPORT_PARAMS = ("evaluation.paper_tables_csv",)
+RULE_CHANGED = "share of decisions where the rule changed the greedy choice (ours)"
 LAM_PARAMS = REPORT_PARAMS + ("evaluation.lam", "evaluation.episodes", "evaluation.steps")
 
 
@@ -106,41 +110,48 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         profile,
         name="table_i",
         params=LAM_PARAMS,
-        prefix="tab1",
+        prefix="tab4",
         group="tables",
         ins=_ins(t1),
         kinds={"markdown"},
     )
     def table_i_asset(**inputs) -> dg.Output[RenderedTable]:
-        """Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes."""
+        """Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes, with the
+        selection shares (ours) of every method that selects."""
         results = _results(inputs)
         boot = bootstrap_table(
             results, reference="VBLL", metric="nll", n_boot=p.bootstrap_samples, seed=p.bootstrap_seed
         )
+        uncertain = [s.name for s in t1 if s.rule in ("lcb", "ucb", "ts")]
         return _render(
-            table_i(results),
+            table_i(results, selecting=[s.name for s in t1 if s.selects]),
             profile,
-            {"paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)": bootstrap_markdown(boot)},
+            {
+                "paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)": bootstrap_markdown(boot),
+                RULE_CHANGED: rule_changed_markdown(results, uncertain),
+            },
         )
 
     @versioned_asset(
         profile,
         name="table_ii",
         params=LAM_PARAMS,
-        prefix="tab1",
+        prefix="tab3",
         group="tables",
         ins=_ins(t2),
         kinds={"markdown"},
     )
     def table_ii_asset(**inputs) -> dg.Output[RenderedTable]:
         """Table II `tab:ablation_strategy`: Greedy (lambda = 0), UCB, TS and LCB on the same VBLL heads."""
-        return _render(table_ii(_results(inputs)), profile, {})
+        results = _results(inputs)
+        rows = TABLE_II_BLOCKS[0][1]
+        return _render(table_ii(results), profile, {RULE_CHANGED: rule_changed_markdown(results, rows)})
 
     @versioned_asset(
         profile,
         name="table_iii",
         params=REPORT_PARAMS + ("evaluation.lambdas", "evaluation.episodes", "evaluation.steps"),
-        prefix="tab1",
+        prefix="tab2",
         group="tables",
         ins=_ins(t3),
         kinds={"markdown"},
@@ -163,7 +174,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     def table_iv_asset(**inputs) -> dg.Output[RenderedTable]:
         """Table IV `tab:inference_time`: median per-step decision time measured in the evaluations."""
         times = {ev.method: float(ev.episodes["step_ms_median"].median()) for ev in inputs.values()}
-        times = {name: times[name] for name in ("Explore-rule", "MATT-Diff", "VBLL")}
+        times = {name: times[name] for name in TABLE_IV_METHODS}
         table = inference_table(times, machine_name(), _paper_csv(profile, "paper_times_csv"))
         rendered = RenderedTable("IV", table.to_markdown(), table.to_csv(), table.to_latex(), {})
         return dg.Output(
@@ -206,8 +217,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
             f"Trajectories of {', '.join(trajectories)} on paired episode {e} ({plan_name}); "
             f"diamonds mark the targets' final positions."
         )
-        return dg.Output(
-            Figure(png, caption), metadata={"figure": dg.MetadataValue.md(plan_markdown_image(png))}
-        )
+        picture = markdown_image(png, f"Fig. 1: trajectories on paired episode {e}", caption)
+        return dg.Output(Figure(png, caption), metadata={"figure": dg.MetadataValue.md(picture)})
 
     return [table_i_asset, table_ii_asset, table_iii_asset, table_iv_asset, figure_1]
