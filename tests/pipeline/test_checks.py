@@ -280,3 +280,33 @@ def test_the_check_fails_a_broken_table_and_passes_a_complete_one() -> None:
     assert isinstance(ok, dg.AssetCheckResult) and ok.passed and ok.metadata["problems"].value == "none"
     assert not broken.passed
     assert broken.metadata["problems"].value == f"methods without {EPISODES} episodes: ['VBLL-TS']"
+
+
+def test_build_makes_every_check_of_the_graph() -> None:
+    """`build` called here (not at import), so mutation testing attributes it to a test."""
+    built = {key.name: c for c in checks.build(SMOKE) for key in c.check_keys}
+    evals = {f"{s.asset_name}_complete" for s in all_methods(SMOKE.evaluation)}
+    fixed = {
+        "table_i_complete",
+        "table_ii_complete",
+        "table_iii_complete",
+        "table_iv_complete",
+        "figure_1_png",
+        "diffusion_checkpoint_loss_fell",
+        "mattdiff_checkpoint_loss_fell",
+        "table_i_distinct_rows",
+    }
+    assert set(built) == fixed | evals and len(built) == len(fixed) + len(evals)
+    p = SMOKE.evaluation
+    (spec,) = built["table_iii_complete"].check_specs
+    assert (
+        spec.description == f"table_iii has all {len(p.lambdas)} rows, {p.episodes} episodes each, and no NaN"
+    )
+
+
+def test_problems_are_joined_and_none_is_said() -> None:
+    check = BY_NAME["eval_vbll_complete"]
+    p = SMOKE.evaluation
+    assert _meta(check(_evaluation(p.episodes)))["problems"] == "none"
+    both = _meta(check(_evaluation(p.episodes - 1, nll_nan=True)))["problems"]
+    assert "; " in both and len(both.split("; ")) == 2, both
