@@ -298,15 +298,22 @@ def test_build_makes_every_check_of_the_graph() -> None:
     }
     assert set(built) == fixed | evals and len(built) == len(fixed) + len(evals)
     p = SMOKE.evaluation
-    (spec,) = built["table_iii_complete"].check_specs
-    assert (
-        spec.description == f"table_iii has all {len(p.lambdas)} rows, {p.episodes} episodes each, and no NaN"
-    )
+    rows = {"table_i": len(registry_table_i(p.lam)), "table_ii": 4, "table_iii": len(p.lambdas)}
+    for asset, n in rows.items():
+        (spec,) = built[f"{asset}_complete"].check_specs
+        assert spec.description == f"{asset} has all {n} rows, {p.episodes} episodes each, and no NaN"
+    evaluation = built["eval_vbll_complete"]
+    assert evaluation(_evaluation(p.episodes)).passed
+    assert not evaluation(_evaluation(p.episodes - 1)).passed
+    meta = _meta(evaluation(_evaluation(p.episodes)))
+    assert meta["expected_episodes"] == p.episodes and meta["expected_steps"] == [p.steps]
 
 
 def test_problems_are_joined_and_none_is_said() -> None:
     check = BY_NAME["eval_vbll_complete"]
     p = SMOKE.evaluation
     assert _meta(check(_evaluation(p.episodes)))["problems"] == "none"
+    short = _meta(check(_evaluation(p.episodes - 1)))["problems"]
+    nan = _meta(check(_evaluation(p.episodes, nll_nan=True)))["problems"]
     both = _meta(check(_evaluation(p.episodes - 1, nll_nan=True)))["problems"]
-    assert "; " in both and len(both.split("; ")) == 2, both
+    assert both == f"{short}; {nan}", (short, nan, both)
