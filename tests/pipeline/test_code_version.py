@@ -1,4 +1,4 @@
-"""pipeline/versioning.py hashing: dotted params paths, JSON-ready slices, and code versions that hash exactly them.
+"""Code versions (pipeline/versioning.py): dotted params paths, JSON-ready slices, the hash of them.
 
 The expected hash is recomputed here from the documented payload ({"params": slice, "extra": extra}, sorted
 keys, SHA-256, first 12 hex digits), so a change of payload, ordering or digest length is caught.
