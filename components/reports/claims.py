@@ -25,15 +25,18 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
+from components.evaluation.registry import TableLayout
 from components.reports.tables import MIN_PAIRED_EPISODES, paired_bootstrap_ci
 
 __all__ = [
     "MIN_PAIRED_EPISODES",
     "Claim",
     "Comparison",
+    "claims_latex",
     "claims_markdown",
     "decide_claims",
     "paper_claims",
+    "paper_claims_of_layouts",
 ]
 
 Verdict = Literal["holds", "refuted", "unresolved"]
@@ -129,6 +132,24 @@ def paper_claims(
             max_overhead=0.10,
         ),
     )
+
+
+def _is_ours(name: str) -> bool:
+    return name.endswith("(ours)")
+
+
+def paper_claims_of_layouts(
+    table_i: TableLayout, table_ii: TableLayout, table_iii: TableLayout
+) -> tuple[Claim, ...]:
+    """C1-C6 over the rows the registry's Tables I-III lay out (rows marked '(ours)' left out).
+
+    Table I's first block is the rule-based one, its other blocks the learned ones; Table II's labels end in
+    the strategy ('VBLL-Greedy' ... 'VBLL-LCB'); Table III's specs carry their lambdas.
+    """
+    blocks = [[s.spec.name for s in rows if not _is_ours(s.spec.name)] for _, rows in table_i.blocks]
+    strategies = {r.label.rsplit("-", 1)[-1].lower(): r.spec.name for r in table_ii.rows}
+    lambdas = {float(s.lam): s.name for s in table_iii}
+    return paper_claims(blocks[0], [n for b in blocks[1:] for n in b], lambdas, strategies)
 
 
 def _paired(results: Mapping[str, pd.DataFrame], c: Comparison, metric: str) -> tuple[np.ndarray, ...]:
@@ -271,4 +292,30 @@ def claims_markdown(claims: pd.DataFrame, setting: str) -> str:
             f"| {r['id']} | {r['statement']} | **{r['verdict']}** | {r['ours']} | {r['intervals']} | "
             f"{r['n_paired']} |"
         )
+    return "\n".join(lines) + "\n"
+
+
+def claims_latex(claims: pd.DataFrame, setting: str) -> str:
+    """The claims table as a booktabs LaTeX table (id, verdict, paired episodes, intervals)."""
+    if len(claims) == 0:
+        raise ValueError("claims table is empty")
+
+    def tex(text: str) -> str:
+        for a, b in (("\\", "\\textbackslash{}"), ("%", "\\%"), ("_", "\\_"), ("&", "\\&"), ("#", "\\#")):
+            text = text.replace(a, b)
+        return text
+
+    lines = [
+        "\\begin{table}[t]",
+        "\\centering",
+        f"\\caption{{The paper's claims on the {tex(setting)}: paired bootstrap 95\\,\\% intervals; "
+        f"fewer than {MIN_PAIRED_EPISODES} paired episodes is unresolved.}}",
+        "\\begin{tabular}{llcp{0.55\\linewidth}}",
+        "\\toprule",
+        "Claim & Verdict & Episodes & Interval(s) \\\\",
+        "\\midrule",
+    ]
+    for _, r in claims.iterrows():
+        lines.append(f"{r['id']} & {r['verdict']} & {r['n_paired']} & {tex(r['intervals'])} \\\\")
+    lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
     return "\n".join(lines) + "\n"

@@ -9,6 +9,7 @@ import dagster as dg
 from components.evaluation.registry import TableLayout, figure_1_methods, table_layouts
 from components.evaluation.registry import table_iii as table_iii_layout
 from components.reports.artifact import Figure, RenderedTable
+from components.reports.claims import claims_latex, claims_markdown, decide_claims, paper_claims_of_layouts
 from components.reports.machine import machine_name
 from components.reports.markdown import markdown_image
 from components.reports.report import (
@@ -42,9 +43,16 @@ TABLE_PARAMS = {
     # Table III's rows carry their own lambdas, so its settings line does not print evaluation.lam.
     "table_iii": ("evaluation.paper_tables_csv", *SETTINGS, "evaluation.lambdas"),
     "table_iv": ("evaluation.paper_times_csv",),
+    "claims": ("evaluation.lam", "evaluation.lambdas", *BOOTSTRAP),
 }
 """Exactly the params each table asset reads."""
-TABLE_PREFIX = {"table_i": "tab5", "table_ii": "tab4", "table_iii": "tab3", "table_iv": "tab1"}
+TABLE_PREFIX = {
+    "table_i": "tab5",
+    "table_ii": "tab4",
+    "table_iii": "tab3",
+    "table_iv": "tab1",
+    "claims": "clm1",
+}
 """Code-version prefixes, bumped when a table's text changes meaning."""
 
 
@@ -108,6 +116,39 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         device = machine_name()
         return _output(render_inference_table(t4, inputs.values(), device, paper), device=device)
 
+    claim_specs = {s.asset_name: s for layout in (t1, t2, t3) for s in layout}
+
+    @versioned_asset(
+        profile,
+        name="claims",
+        params=TABLE_PARAMS["claims"],
+        prefix=TABLE_PREFIX["claims"],
+        group="tables",
+        ins={name: dg.AssetIn() for name in claim_specs},
+        kinds={"markdown"},
+    )
+    def claims(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
+        """The paper's claims C1-C6 (DESIGN.md section 7) decided from paired bootstrap intervals of the
+        paired evaluation episodes: holds, refuted or unresolved (always unresolved under 10 episodes)."""
+        e = params.evaluation
+        layouts = table_layouts(e)
+        decided, details = decide_claims(
+            paper_claims_of_layouts(layouts["table_i"], layouts["table_ii"], layouts["table_iii"]),
+            episodes_by_method(inputs.values()),
+            e.bootstrap_samples,
+            e.bootstrap_seed,
+        )
+        setting = "training plans"
+        table = RenderedTable(
+            "claims",
+            claims_markdown(decided, setting),
+            decided.to_csv(index=False),
+            claims_latex(decided, setting),
+            {"comparisons": details.to_markdown(index=False, floatfmt=".3f")},
+        )
+        verdicts = decided.set_index("id")["verdict"].to_dict()
+        return _output(table, **verdicts)
+
     fig_specs = figure_1_methods(profile.evaluation.lam)
 
     @versioned_asset(
@@ -153,4 +194,5 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
             table_iv,
         ),
         figure,
+        claims,
     ]

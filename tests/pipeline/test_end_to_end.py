@@ -81,6 +81,10 @@ def test_every_table_and_the_figure_materialize(workspace):
     assert (root / "store" / "table_iv" / "current" / "table.tex").read_text().count("\\toprule") == 1
     png = (root / "store" / "figure_1" / "current" / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    claims = _table(root, "claims")
+    assert list(claims["id"]) == ["C1", "C2", "C3", "C4", "C5", "C6"]
+    # Two paired episodes decide nothing, whatever the intervals say.
+    assert set(claims["verdict"]) == {"unresolved"} and set(claims["n_paired"]) == {p.episodes}
     assert _stale(env) == set()
 
 

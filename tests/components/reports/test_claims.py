@@ -11,6 +11,7 @@ from components.reports.claims import (
     claims_markdown,
     decide_claims,
     paper_claims,
+    paper_claims_of_layouts,
 )
 
 RULE = ("Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule")
@@ -155,3 +156,44 @@ def test_markdown_states_the_rule_and_every_verdict():
     md = claims_markdown(claims, "paper map")
     assert "fewer than 10 paired episodes is always unresolved" in md
     assert "| X | A beats B | **holds** |" in md
+
+
+def test_the_registry_layouts_give_the_paper_claims():
+    from components.evaluation import registry
+
+    claims = {
+        c.id: c
+        for c in paper_claims_of_layouts(
+            registry.table_i(1.0), registry.table_ii(1.0), registry.table_iii((0.0, 0.1, 1.0, 3.0))
+        )
+    }
+    assert [c.worse for c in claims["C1"].comparisons] == [
+        "Track-rule",
+        "Reacq-rule",
+        "Explore-rule",
+        "Random-rule",
+    ]
+    assert len(claims["C2"].comparisons) == 9 and "MATT-Diff" in {c.worse for c in claims["C2"].comparisons}
+    assert [(c.better, c.worse) for c in claims["C4"].comparisons] == [
+        ("VBLL", "VBLL-TS"),
+        ("VBLL-TS", "VBLL-UCB"),
+        ("VBLL-UCB", "VBLL lambda=0"),
+    ]
+    assert [c.better for c in claims["C5"].comparisons] == [
+        "VBLL lambda=0.1",
+        "VBLL lambda=1",
+        "VBLL lambda=3",
+    ]
+
+
+def test_latex_has_one_row_per_claim_and_escapes_percent():
+    from components.reports.claims import claims_latex
+
+    rng = np.random.default_rng(3)
+    base = rng.uniform(10.0, 12.0, 12)
+    results = {"VBLL": _episodes(np.zeros(12), base * 1.05), "MATT-Diff": _episodes(np.zeros(12), base)}
+    c6 = paper_claims(RULE, LEARNED, LAMBDAS, STRATEGY)[-1]
+    claims, _ = decide_claims([c6, ONE], {**results, **_pair(-0.3, 12)}, 500, 0)
+    tex = claims_latex(claims, "paper map")
+    assert tex.count("\\\\\n") == 1 + 2  # header and two claims
+    assert "overhead +5.0 \\%" in tex and "\\toprule" in tex
