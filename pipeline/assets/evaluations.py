@@ -5,7 +5,7 @@ from dataclasses import replace
 import dagster as dg
 
 from components.evaluation.deciders import Models, make_decider
-from components.evaluation.registry import MethodSpec, all_methods
+from components.evaluation.registry import MethodSpec, all_methods, table_i
 from components.evaluation.rollout import MethodEvaluation, evaluate_method
 from components.world.plan_set import FloorPlanSet
 from params import Profile
@@ -41,21 +41,31 @@ def method_inputs(spec: MethodSpec) -> dict[str, dg.AssetIn]:
     return ins
 
 
-def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
+HELDOUT_SUFFIX = "_heldout"
+"""Asset-name suffix of a method's evaluation on the held-out plans."""
+
+
+def has_heldout(profile: Profile) -> bool:
+    """The profile names held-out plans, so the held-out evaluation stage exists."""
+    return bool(profile.floorplans.heldout_ids or profile.floorplans.heldout_houseexpo_ids)
+
+
+def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg.AssetsDefinition:
     ins = method_inputs(spec)
+    where = "held-out plans (no demonstration ran on them)" if heldout else "training plans"
     # Table III's fixed lambdas are part of the spec itself, not of evaluation.lam.
     extra = {"lam": spec.lam} if spec.lam is not None and not spec.reads_lam else None
 
     @versioned_asset(
         profile,
-        name=spec.asset_name,
+        name=spec.asset_name + (HELDOUT_SUFFIX if heldout else ""),
         params=method_params(spec),
         prefix="eval3",
-        group="evaluation",
+        group="heldout" if heldout else "evaluation",
         ins=ins,
         kinds={"parquet"},
         extra_version=extra,
-        description=f"Paired closed-loop episodes of {spec.name} ({spec.execution} execution, "
+        description=f"Paired closed-loop episodes of {spec.name} on the {where} ({spec.execution} execution, "
         f"chooser {spec.chooser}{', rule ' + spec.rule if spec.rule else ''}"
         f"{f', lambda {spec.lam:g}' if spec.lam is not None else ''}).",
     )
@@ -78,7 +88,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
                 spec.name,
                 decider,
                 spec.execution,
-                plans.plans,
+                plans.heldout if heldout else plans.plans,
                 params.world,
                 params.horizons,
                 None if learned else params.experts,
@@ -106,5 +116,9 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
 
 
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
-    """Every method of the registry for `profile`."""
-    return [_eval_asset(profile, spec) for spec in all_methods(profile.evaluation)]
+    """Every method of the registry for `profile`, and every Table I method again on the held-out plans
+    when the profile names any."""
+    assets = [_eval_asset(profile, spec) for spec in all_methods(profile.evaluation)]
+    if has_heldout(profile):
+        assets += [_eval_asset(profile, spec, heldout=True) for spec in table_i(profile.evaluation.lam)]
+    return assets

@@ -30,6 +30,7 @@ from components.reports.tables import (
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline.assets.common import versioned_asset
+from pipeline.assets.evaluations import HELDOUT_SUFFIX, has_heldout
 from pipeline.versioning import ParamsView
 
 SETTINGS = ("evaluation.episodes", "evaluation.steps")
@@ -44,6 +45,8 @@ TABLE_PARAMS = {
     "table_iii": ("evaluation.paper_tables_csv", *SETTINGS, "evaluation.lambdas"),
     "table_iv": ("evaluation.paper_times_csv",),
     "claims": ("evaluation.lam", "evaluation.lambdas", *BOOTSTRAP),
+    "table_i_heldout": (*SETTINGS, "evaluation.lam", *BOOTSTRAP),
+    "claims_heldout": ("evaluation.lam", "evaluation.lambdas", *BOOTSTRAP),
 }
 """Exactly the params each table asset reads."""
 TABLE_PREFIX = {
@@ -52,6 +55,8 @@ TABLE_PREFIX = {
     "table_iii": "tab3",
     "table_iv": "tab1",
     "claims": "clm1",
+    "table_i_heldout": "tab1",
+    "claims_heldout": "clm1",
 }
 """Code-version prefixes, bumped when a table's text changes meaning."""
 
@@ -75,6 +80,60 @@ def _table(profile: Profile, layout: TableLayout, description: str, body) -> dg.
         kinds={"markdown"},
         description=description,
     )(body)
+
+
+def _claims(params: ParamsView, results, setting: str) -> dg.Output[RenderedTable]:
+    """The claims whose rows were all evaluated, decided on `results`."""
+    e = params.evaluation
+    layouts = table_layouts(e)
+    every = paper_claims_of_layouts(layouts["table_i"], layouts["table_ii"], layouts["table_iii"])
+    # The held-out stage evaluates Table I's rows only, so C4 and C5 (Tables II and III) drop out there.
+    claims = [c for c in every if all({x.better, x.worse} <= set(results) for x in c.comparisons)]
+    decided, details = decide_claims(claims, results, e.bootstrap_samples, e.bootstrap_seed)
+    table = RenderedTable(
+        "claims",
+        claims_markdown(decided, setting),
+        decided.to_csv(index=False),
+        claims_latex(decided, setting),
+        {"comparisons": details.to_markdown(index=False, floatfmt=".3f")},
+    )
+    return _output(table, **decided.set_index("id")["verdict"].to_dict())
+
+
+def _heldout(profile: Profile, t1: TableLayout) -> list[dg.AssetsDefinition]:
+    """Table I and the claims on the held-out plans (the same layout, the plans named)."""
+    ins = {"floorplans": dg.AssetIn(), **{s.asset_name + HELDOUT_SUFFIX: dg.AssetIn() for s in t1}}
+
+    def asset(name: str, kinds: set[str]):
+        return versioned_asset(
+            profile,
+            name=name,
+            params=TABLE_PARAMS[name],
+            prefix=TABLE_PREFIX[name],
+            group="heldout",
+            ins=ins,
+            kinds=kinds,
+        )
+
+    @asset("table_i_heldout", {"markdown"})
+    def table_i_heldout(params: ParamsView, floorplans: FloorPlanSet, **inputs) -> dg.Output[RenderedTable]:
+        """Table I's layout on the held-out plans (ours: the paper evaluates on its training map only)."""
+        e = params.evaluation
+        results = episodes_by_method(inputs.values())
+        boot = bootstrap_table(results, "VBLL", "nll", e.bootstrap_samples, e.bootstrap_seed)
+        plans = ", ".join(p.name for p in floorplans.heldout)
+        settings = settings_line(e.episodes, e.steps, e.lam).removesuffix(".") + f"; held-out plans: {plans}."
+        return _output(
+            render_paper_table(t1, results, None, settings, {BOOTSTRAP_TITLE: bootstrap_markdown(boot)})
+        )
+
+    @asset("claims_heldout", {"markdown"})
+    def claims_heldout(params: ParamsView, floorplans: FloorPlanSet, **inputs) -> dg.Output[RenderedTable]:
+        """The claims that Table I decides (C1, C2, C3, C6), on the held-out plans."""
+        plans = ", ".join(p.name for p in floorplans.heldout)
+        return _claims(params, episodes_by_method(inputs.values()), f"held-out plans ({plans})")
+
+    return [table_i_heldout, claims_heldout]
 
 
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
@@ -130,24 +189,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     def claims(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         """The paper's claims C1-C6 (DESIGN.md section 7) decided from paired bootstrap intervals of the
         paired evaluation episodes: holds, refuted or unresolved (always unresolved under 10 episodes)."""
-        e = params.evaluation
-        layouts = table_layouts(e)
-        decided, details = decide_claims(
-            paper_claims_of_layouts(layouts["table_i"], layouts["table_ii"], layouts["table_iii"]),
-            episodes_by_method(inputs.values()),
-            e.bootstrap_samples,
-            e.bootstrap_seed,
-        )
-        setting = "training plans"
-        table = RenderedTable(
-            "claims",
-            claims_markdown(decided, setting),
-            decided.to_csv(index=False),
-            claims_latex(decided, setting),
-            {"comparisons": details.to_markdown(index=False, floatfmt=".3f")},
-        )
-        verdicts = decided.set_index("id")["verdict"].to_dict()
-        return _output(table, **verdicts)
+        return _claims(params, episodes_by_method(inputs.values()), "training plans")
 
     fig_specs = figure_1_methods(profile.evaluation.lam)
 
@@ -195,4 +237,5 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         ),
         figure,
         claims,
+        *(_heldout(profile, t1) if has_heldout(profile) else []),
     ]

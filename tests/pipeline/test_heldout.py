@@ -1,0 +1,76 @@
+"""The held-out stage: a profile that names held-out plans gets every Table I method evaluated on them,
+`table_i_heldout` and `claims_heldout`; a profile without them gets none of it (the smoke graph)."""
+
+import dagster as dg
+import pandas as pd
+import pytest
+
+from components.artifacts import load_artifact
+from components.evaluation.registry import table_i
+from params import load_profile, profile_path
+from pipeline.definitions import build_definitions
+from pipeline.io_manager import ArtifactIOManager
+from pipeline.resources import EpisodeEngine
+
+SMOKE = load_profile(profile_path("smoke"))
+
+
+def _with_heldout():
+    fp = SMOKE.floorplans
+    floorplans = fp.model_copy(
+        update={
+            "procedural": fp.procedural.model_copy(update={"seeds": (0, 1, 2)}),
+            "heldout_ids": ("procedural-2",),
+        }
+    )
+    evaluation = SMOKE.evaluation.model_copy(update={"episodes": 2, "steps": 24})
+    return SMOKE.model_copy(update={"floorplans": floorplans, "evaluation": evaluation})
+
+
+def _graph(profile, tmp_path):
+    return build_definitions(profile, tmp_path, EpisodeEngine()).resolve_asset_graph()
+
+
+def test_the_smoke_graph_has_no_heldout_stage(tmp_path):
+    keys = {k.to_user_string() for k in _graph(SMOKE, tmp_path).get_all_asset_keys()}
+    assert not {k for k in keys if "heldout" in k}
+
+
+def test_heldout_plans_add_every_table_i_method_and_their_tables(tmp_path):
+    graph = _graph(_with_heldout(), tmp_path)
+    keys = {k.to_user_string() for k in graph.get_all_asset_keys()}
+    layout = table_i(SMOKE.evaluation.lam)
+    expected = {f"{s.asset_name}_heldout" for s in layout}
+    assert expected <= keys and len(expected) == len(layout)
+    for name in ("table_i_heldout", "claims_heldout"):
+        deps = {k.to_user_string() for k in graph.get(dg.AssetKey(name)).parent_keys}
+        assert deps == expected | {"floorplans"}
+    # A held-out evaluation reads the same models as its training-plan twin.
+    for s in layout:
+        twin = {k.to_user_string() for k in graph.get(dg.AssetKey(s.asset_name)).parent_keys}
+        held = {k.to_user_string() for k in graph.get(dg.AssetKey(f"{s.asset_name}_heldout")).parent_keys}
+        assert held == twin, s.name
+
+
+@pytest.mark.slow
+def test_a_heldout_evaluation_runs_on_the_heldout_plans_only(tmp_path):
+    profile = _with_heldout()
+    defs = build_definitions(profile, tmp_path, EpisodeEngine())
+    assets = [
+        defs.get_assets_def(dg.AssetKey(k))
+        for k in ("floorplans", "eval_explore_rule_heldout", "eval_explore_rule")
+    ]
+    result = dg.materialize(
+        assets,
+        resources={
+            "io_manager": ArtifactIOManager(base_dir=str(tmp_path)),
+            "episode_engine": EpisodeEngine(),
+        },
+    )
+    assert result.success
+    held = load_artifact(tmp_path / "eval_explore_rule_heldout", expected_kind="method_evaluation")
+    train = load_artifact(tmp_path / "eval_explore_rule", expected_kind="method_evaluation")
+    assert set(held.episodes["plan"]) == {"procedural-2"}
+    assert set(train.episodes["plan"]) == {"procedural-0", "procedural-1"}
+    assert len(held.episodes) == profile.evaluation.episodes
+    assert not pd.Series(held.episodes["nll"]).isna().any()
