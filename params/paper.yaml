@@ -2,6 +2,15 @@
 floorplans:
   source: png
   png_paths: ["../shared/data/mattdiff_maps/0a1a5807d65749c1194ce1840354be39.png"]
+  # Held-out evaluation: five real HouseExpo plans of about the training map's free area (1.2-2.0 M
+  # cells at 100 px/m), never used for demonstrations.
+  houseexpo_dir: ../shared/data/houseexpo
+  heldout_houseexpo_ids:
+    - 0a1b29dba355df2ab02630133187bfab
+    - 717c73fd00a2948be83ee7e054d2e7ba
+    - c6d16f35e1ba1a1086b45df0a94edbe4
+    - 7e80c5f4c9905bc273560854d8abe916
+    - 0aeb502469942cef9a7503c2c5fb4b0d
 world:
   observation:
     crop_px: 256
