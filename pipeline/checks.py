@@ -1,7 +1,8 @@
 """Asset checks; each reports what it observed beside what it expected, as metadata.
 
 Blocking (a failure stops everything downstream in the run):
-- Tables I-III: every row, the params' episode count each, no NaN;
+- Tables I-III: the layout's rows, the params' episode count each, no NaN metric, selection shares exactly
+  on the rows that select;
 - Table IV: the three methods, a finite positive time each, the device named;
 - Fig. 1: the PNG file exists, is non-empty and decodes;
 - each checkpoint: every training loss finite, and the last 5 % mean below the first 5 % mean;
@@ -19,7 +20,7 @@ from typing import Any
 import dagster as dg
 import pandas as pd
 
-from components.evaluation.registry import all_methods, table_i, table_i_ours, table_iii
+from components.evaluation.registry import TableLayout, all_methods, table_layouts
 from components.evaluation.rollout import MethodEvaluation
 from components.models.checkpoint import PolicyCheckpoint
 from components.reports.artifact import Figure, RenderedTable
@@ -32,7 +33,7 @@ from components.reports.checks import (
     png_findings,
 )
 from components.reports.markdown import round_floats
-from components.reports.tables import COLUMNS, TABLE_IV_METHODS
+from components.reports.tables import COLUMNS, SHARE_COLUMNS
 from params import Profile
 
 CHECKPOINTS = ("diffusion_checkpoint", "mattdiff_checkpoint")
@@ -40,34 +41,46 @@ COMPARED = tuple(c for c in COLUMNS if c.endswith(("_mean", "_std")))
 """Table I columns that make two rows identical."""
 
 
-def table_problems(table: RenderedTable, expected_rows: int, episodes: int) -> list[str]:
-    """What is wrong with a rendered Tables I-III value; empty when it is complete."""
+def table_problems(table: RenderedTable, layout: TableLayout, episodes: int) -> list[str]:
+    """What is wrong with a rendered Tables I-III value; empty when it is complete: the layout's rows in
+    order, each over `episodes` episodes, no NaN metric, and selection shares (Table I) on exactly the rows
+    whose method selects (the others are blank by design)."""
     frame = pd.read_csv(io.StringIO(table.csv))
     problems = []
-    if len(frame) != expected_rows:
-        problems.append(f"{len(frame)} rows, expected {expected_rows}")
-    numeric = frame.select_dtypes("number")
-    if numeric.isna().any().any():
-        problems.append(f"NaN in columns {list(numeric.columns[numeric.isna().any()])}")
+    labels = [r.label for r in layout.rows]
+    if frame["method"].tolist() != labels:
+        problems.append(f"rows {frame['method'].tolist()}, expected {labels}")
+    metrics = frame[[c for c in COLUMNS if c not in ("method", "block")]]
+    if metrics.isna().any().any():
+        problems.append(f"NaN in columns {list(metrics.columns[metrics.isna().any()])}")
+    shares = [c for c in SHARE_COLUMNS if c in frame.columns]
+    if shares:
+        selects = frame["method"].isin({r.label for r in layout.rows if r.spec.selects})
+        present = frame[shares].notna()
+        wrong = frame.loc[(selects & ~present.all(axis=1)) | (~selects & present.any(axis=1)), "method"]
+        if len(wrong):
+            problems.append(f"selection shares missing or unexpected for {wrong.tolist()}")
     bad = frame.loc[frame["n_episodes"] != episodes, "method"].tolist()
     if bad:
         problems.append(f"methods without {episodes} episodes: {bad}")
     return problems
 
 
-def _completeness_check(asset: str, rows: int, episodes: int) -> dg.AssetChecksDefinition:
+def _completeness_check(layout: TableLayout, episodes: int) -> dg.AssetChecksDefinition:
+    asset = layout.asset
+
     @dg.asset_check(
         asset=asset,
         name=f"{asset}_complete",
         blocking=True,
-        description=f"{asset} has all {rows} rows, {episodes} episodes each, and no NaN",
+        description=f"{asset} has all {len(layout)} rows, {episodes} episodes each, and no NaN metric",
     )
     def check(table: RenderedTable) -> dg.AssetCheckResult:
-        problems = table_problems(table, rows, episodes)
+        problems = table_problems(table, layout, episodes)
         return dg.AssetCheckResult(
             passed=not problems,
             metadata={
-                "expected_rows": rows,
+                "expected_rows": [r.label for r in layout.rows],
                 "expected_episodes": episodes,
                 "problems": "; ".join(problems) or "none",
             },
@@ -90,16 +103,18 @@ def _result(
     return dg.AssetCheckResult(passed=not problems, severity=severity, metadata=round_floats(metadata))
 
 
-def _table_iv_check() -> dg.AssetChecksDefinition:
+def _table_iv_check(layout: TableLayout) -> dg.AssetChecksDefinition:
+    rows = tuple(r.label for r in layout.rows)
+
     @dg.asset_check(
-        asset="table_iv",
-        name="table_iv_complete",
+        asset=layout.asset,
+        name=f"{layout.asset}_complete",
         blocking=True,
-        description=f"Table IV has rows {', '.join(TABLE_IV_METHODS)}, a positive time each, a named device",
+        description=f"Table IV has rows {', '.join(rows)}, a positive time each, a named device",
     )
     def check(table_iv: RenderedTable) -> dg.AssetCheckResult:
-        findings = inference_table_findings(table_iv.csv, TABLE_IV_METHODS)
-        return _result(findings, {"rows": list(TABLE_IV_METHODS), "device": "one named device"})
+        findings = inference_table_findings(table_iv.csv, rows)
+        return _result(findings, {"rows": list(rows), "device": "one named device"})
 
     return check
 
@@ -164,13 +179,12 @@ def _distinct_rows_check() -> dg.AssetChecksDefinition:
 
 
 def build(profile: Profile) -> list[dg.AssetChecksDefinition]:
-    """Every check of the graph for `profile` (module docstring)."""
+    """Every check of the graph for `profile` (module docstring); table rows come from the table layouts."""
     p = profile.evaluation
-    table_i_rows = len(table_i(p.lam)) + len(table_i_ours(p.lam, p.oracle_horizon))
-    expected = {"table_i": table_i_rows, "table_ii": 4, "table_iii": len(table_iii(p.lambdas))}
+    layouts = table_layouts(p)
     return [
-        *(_completeness_check(name, rows, p.episodes) for name, rows in expected.items()),
-        _table_iv_check(),
+        *(_completeness_check(layouts[a], p.episodes) for a in ("table_i", "table_ii", "table_iii")),
+        _table_iv_check(layouts["table_iv"]),
         _figure_check(),
         *(_loss_check(asset) for asset in CHECKPOINTS),
         *(_evaluation_check(spec.asset_name, p.episodes, p.steps) for spec in all_methods(p)),

@@ -7,7 +7,8 @@ target motion and sensor noise: `env._STREAMS`) and one stream per expert (its p
 episode of every expert on a plan runs in world i: it starts from the same state and sees the same
 target trajectories and measurement noise (the targets do not react to the robot), so the differences
 between the experts' labels are expert effects, not episode luck. Each episode is reproducible on its
-own and independent of how many workers collect.
+own and independent of where it runs: episodes run on the same episode executor as the evaluation
+(components/evaluation/executors.py: a local loop or one Dask task each).
 
 Counterfactual labels (ours, `DataParams.counterfactual_every`): at every n-th step that starts a training
 sample, before the demonstrator acts, every expert is branched from the state (components/evaluation/
@@ -19,7 +20,6 @@ with or without them, and the demonstrator's own short-window label equals the r
 from __future__ import annotations
 
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,7 +28,8 @@ from tqdm import tqdm
 
 from components.data.dataset import ARRAYS, CF_FLAG, Demonstrations, cf_columns
 from components.evaluation.branching import counterfactual_rewards, takeover_experts
-from components.experts.experts import EXPERT_NAMES, make_expert
+from components.evaluation.executors import EpisodeExecutor, LocalExecutor
+from components.experts.experts import EXPERT_NAMES, K, make_expert
 from components.seeding import children
 from components.tracking.metrics import step_metrics
 from components.tracking.rewards import reward_labels
@@ -58,9 +59,7 @@ class EpisodeSpec:
     """The expert's own stream in this world (planner seeds)."""
 
 
-def episode_specs(
-    plans: tuple[FloorPlan, ...], p: DataParams, n_experts: int = len(EXPERT_NAMES)
-) -> list[EpisodeSpec]:
+def episode_specs(plans: tuple[FloorPlan, ...], p: DataParams, n_experts: int = K) -> list[EpisodeSpec]:
     """Every (plan, expert, episode) of a dataset with its seed streams, in a fixed order (see the module)."""
     worlds = []
     for plan_seed in children(np.random.SeedSequence(p.seed), len(plans)):
@@ -166,6 +165,7 @@ def record_episode(
 
 
 def _record(args: tuple) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
+    """`record_episode` on one job (module-level, so Dask workers unpickle it by reference)."""
     return record_episode(*args)
 
 
@@ -175,14 +175,14 @@ def collect_demonstrations(
     horizons: HorizonParams,
     experts: ExpertParams,
     p: DataParams,
-    workers: int = 1,
     log: Callable[[str], None] | None = None,
+    executor: EpisodeExecutor | None = None,
 ) -> Demonstrations:
     """Record `episodes_per_expert` episodes of every expert on every plan.
 
     Args:
-        workers: processes to record episodes in parallel; the result does not depend on it.
         log: called with one line per finished episode (the Dagster run log, say).
+        executor: where the episodes run (`LocalExecutor` when None); the dataset does not depend on it.
     """
     if not plans:
         raise ValueError("collect_demonstrations: no floor plan given")
@@ -191,22 +191,17 @@ def collect_demonstrations(
         (s, world, horizons, experts, p.steps_per_episode, p.counterfactual_every, p.counterfactual_horizon)
         for s in specs
     ]
-    results: list[tuple[pd.DataFrame, dict[str, np.ndarray]]] = []
     bar = tqdm(total=len(jobs), desc="demonstrations", unit="episode")
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            stream = pool.map(_record, jobs)
-            for spec, res in zip(specs, stream, strict=True):
-                results.append(res)
-                _log_episode(spec, res[0], log)
-                bar.update()
-    else:
-        for spec, job in zip(specs, jobs, strict=True):
-            res = _record(job)
-            results.append(res)
-            _log_episode(spec, res[0], log)
-            bar.update()
-    bar.close()
+
+    def finished(i: int, result: tuple[pd.DataFrame, dict[str, np.ndarray]]) -> None:
+        _log_episode(specs[i], result[0], log)
+        bar.update()
+
+    # Progress is logged per episode as it finishes (in completion order on Dask).
+    try:
+        results = (executor or LocalExecutor()).map(_record, jobs, on_result=finished)
+    finally:
+        bar.close()
     steps = pd.concat([r[0] for r in results], ignore_index=True)
     arrays = {name: np.concatenate([r[1][name] for r in results]) for name in ARRAYS}
     S = arrays["frames"].shape[-1]

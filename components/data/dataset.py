@@ -44,8 +44,6 @@ import pandas as pd
 import torch
 from torch.utils.data import Dataset
 
-from components.artifacts import register
-
 ARRAYS = ("frames", "targets", "target_mask", "x_true", "mu", "Sigma", "exist", "detected")
 STEP_COLUMNS = (
     "episode",
@@ -74,7 +72,6 @@ def cf_columns(experts: list[str] | tuple[str, ...], long: bool) -> list[str]:
     return [f"cf_reward_{'h_' if long else ''}{name}" for name in experts]
 
 
-@register
 @dataclass(frozen=True)
 class Demonstrations:
     """Recorded expert episodes (see the module docstring for the layout)."""

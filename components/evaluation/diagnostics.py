@@ -35,7 +35,6 @@ import pandas as pd  # noqa: E402
 import torch  # noqa: E402
 from scipy import stats  # noqa: E402
 
-from components.artifacts import register  # noqa: E402
 from components.data.dataset import Demonstrations  # noqa: E402
 from components.evaluation.branching import counterfactual_rewards  # noqa: E402
 from components.evaluation.deciders import obs_batch  # noqa: E402
@@ -404,7 +403,6 @@ def selector_diagnostics(
     return SelectorDiagnostics(diagnose(cases, states), cal, calibration_png(cal))
 
 
-@register
 @dataclass(frozen=True)
 class SelectorDiagnostics:
     """Every selector's regret, accuracy, rank correlation and coverage, with its calibration curve."""

@@ -21,7 +21,9 @@ CSV and the Markdown also carry, per row, the percentage of decisions that chose
 ``selected_<expert>`` fractions, times 100). Rows whose method does not select (fixed experts, MATT-Diff)
 are blank in the CSV and '-' in the Markdown. The LaTeX keeps the paper's three metric columns.
 
-A layout is a list of blocks ``(title, rows)``; a row is a results key (which is also its label) or a pair
+Which rows a paper table has, under which labels and in which blocks is declared once, as a
+`TableLayout` in components/evaluation/registry.py; `render_table` draws one. Underneath, `build_table`
+takes plain blocks ``(title, rows)``: a row is a results key (which is also its label) or a pair
 ``(label, results key)``, so that e.g. Table II's "VBLL-LCB" row can show the "VBLL" evaluation. A block
 title of None draws no block header (Tables II and III).
 """
@@ -36,13 +38,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from components.evaluation.registry import OURS
+from components.evaluation.registry import OURS, TableLayout
 from components.experts.experts import EXPERT_NAMES
 
 __all__ = [
-    "TABLE_II_BLOCKS",
-    "TABLE_IV_METHODS",
-    "TABLE_I_BLOCKS",
     "SHARE_COLUMNS",
     "InferenceTable",
     "Table",
@@ -52,12 +51,11 @@ __all__ = [
     "inference_table",
     "oracle_gap",
     "paired_bootstrap_ci",
+    "layout_blocks",
     "paper_comparison",
+    "render_table",
     "rule_changed_markdown",
-    "table_i",
-    "table_ii",
-    "table_iii",
-    "table_iii_blocks",
+    "step_time_stats",
 ]
 
 Row = str | tuple[str, str]
@@ -74,46 +72,13 @@ SHARE_COLUMNS = tuple(f"{name}_pct" for name in EXPERT_NAMES)
 """Selection shares, % of decisions choosing each expert (ours), in expert order."""
 _SHARE_HEAD = tuple(f"{name.capitalize()} %" for name in EXPERT_NAMES)
 
-TABLE_I_BLOCKS: Blocks = (
-    (
-        "Rule-based execution",
-        ("Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule", f"Oracle-rule{OURS}"),
-    ),
-    (
-        "Learning-based execution: fixed & deterministic",
-        (
-            "MATT-Diff",
-            "DDPM-Track",
-            "DDPM-Reacq",
-            "DDPM-Explore",
-            "DDPM-Random",
-            "DDPM-MoE Selection",
-            "DDPM-MLP Regression",
-        ),
-    ),
-    (
-        "Learning-based execution: uncertainty-aware",
-        ("DDPM-MC Dropout", "DDPM-Neuralbandit", "VBLL", f"VBLL-CF{OURS}"),
-    ),
-)
-"""Table I `tab:main_results`: three blocks, rows named as in components/evaluation/registry.py; the paper's
-15 rows plus ours (Oracle-rule, VBLL-CF)."""
-
-TABLE_II_BLOCKS: Blocks = (
-    (
-        None,
-        (
-            ("VBLL-Greedy", "VBLL lambda=0"),
-            ("VBLL-UCB", "VBLL-UCB"),
-            ("VBLL-TS", "VBLL-TS"),
-            ("VBLL-LCB", "VBLL"),
-        ),
-    ),
-)
-"""Table II `tab:ablation_strategy`: Greedy is the lambda = 0 run and LCB is the Table I VBLL run."""
-
-TABLE_IV_METHODS = ("Explore-rule", "MATT-Diff", "VBLL")
-"""Table IV `tab:inference_time`: the methods timed, in the paper's order."""
+_STYLE = {
+    "I": ("Method", True, True),
+    "II": ("Selection Strategy", False, False),
+    "III": ("$\\lambda$", False, False),
+}
+"""Per table: the heading of the first column, whether block titles are drawn, whether selection shares are
+shown (Table I)."""
 
 _CAPTIONS = {
     "I": "Tracking performance over {E} episodes. \\textbf{{Best}} and \\underline{{second-best}} results "
@@ -124,23 +89,9 @@ _CAPTIONS = {
 _LABELS = {"I": "tab:main_results", "II": "tab:ablation_strategy", "III": "tab:beta_sensitivity"}
 
 
-def table_iii_blocks(lambdas: Sequence[float], key_format: str = "VBLL lambda={lam:g}") -> Blocks:
-    """Table III `tab:beta_sensitivity` layout: one row per lambda, labelled '0 (Greedy)', '0.1', '1', '3'.
-
-    Args:
-        lambdas: the swept pessimism coefficients (EvaluationParams.lambdas).
-        key_format: results key of each row; the default matches registry.table_iii's method names.
-
-    Returns:
-        A one-block layout without a block header.
-    """
-    rows = []
-    for lam in lambdas:
-        if not (math.isfinite(lam) and lam >= 0):
-            raise ValueError(f"lambdas must be finite and >= 0, got {lam!r}")
-        label = "0 (Greedy)" if lam == 0 else f"{lam:g}"
-        rows.append((label, key_format.format(lam=lam)))
-    return ((None, tuple(rows)),)
+def layout_blocks(layout: TableLayout) -> Blocks:
+    """A layout's blocks as ``build_table`` takes them: ``(title, ((label, results key), ...))``."""
+    return tuple((title, tuple((r.label, r.spec.name) for r in rows)) for title, rows in layout.blocks)
 
 
 def _escape_latex(text: str) -> str:
@@ -362,37 +313,29 @@ def build_table(
     return Table(name, frame, row_header, show_blocks, caption, label, show_shares=selecting is not None)
 
 
-def _caption(name: str, results: Mapping[str, pd.DataFrame]) -> str:
-    counts = sorted({len(df) for df in results.values()})
-    E = counts[0] if len(counts) == 1 else "/".join(map(str, counts))
-    return _CAPTIONS[name].format(E=E)
+def render_table(layout: TableLayout, results: Mapping[str, pd.DataFrame]) -> Table:
+    """One of Tables I-III from per-episode results keyed by method name, in the layout's rows and blocks;
+    Table I also shows the selection shares of the rows whose method selects (``MethodSpec.selects``).
 
-
-def table_i(results: Mapping[str, pd.DataFrame], selecting: Collection[str] = ()) -> Table:
-    """Table I `tab:main_results` from per-episode results (layout TABLE_I_BLOCKS), with selection shares.
-
-    Args:
-        results: method name -> per-episode results (see ``build_table``).
-        selecting: the methods that select an expert (``MethodSpec.selects``); the others show no share.
+    Raises:
+        ValueError: for a layout other than Tables I-III, or as ``build_table``.
     """
-    used = {k for _, rows in TABLE_I_BLOCKS for k in rows}
-    caption = _caption("I", {k: v for k, v in results.items() if k in used})
+    if layout.name not in _STYLE:
+        raise ValueError(f"render_table draws Tables {sorted(_STYLE)}, got table {layout.name!r}")
+    row_header, show_blocks, shares = _STYLE[layout.name]
+    counts = sorted({len(results[s.name]) for s in layout if s.name in results})
+    E = counts[0] if len(counts) == 1 else "/".join(map(str, counts))
+    caption = _CAPTIONS[layout.name].format(E=E)
+    selecting = frozenset(s.name for s in layout if s.selects) if shares else None
     return build_table(
-        results, TABLE_I_BLOCKS, "I", caption=caption, label=_LABELS["I"], selecting=frozenset(selecting)
-    )
-
-
-def table_ii(results: Mapping[str, pd.DataFrame]) -> Table:
-    """Table II `tab:ablation_strategy` from per-episode results (layout TABLE_II_BLOCKS)."""
-    return build_table(
-        results, TABLE_II_BLOCKS, "II", "Selection Strategy", False, _CAPTIONS["II"], _LABELS["II"]
-    )
-
-
-def table_iii(results: Mapping[str, pd.DataFrame], lambdas: Sequence[float]) -> Table:
-    """Table III `tab:beta_sensitivity` from per-episode results (layout ``table_iii_blocks(lambdas)``)."""
-    return build_table(
-        results, table_iii_blocks(lambdas), "III", "$\\lambda$", False, _CAPTIONS["III"], _LABELS["III"]
+        results,
+        layout_blocks(layout),
+        layout.name,
+        row_header,
+        show_blocks,
+        caption,
+        _LABELS[layout.name],
+        selecting=selecting,
     )
 
 
@@ -645,84 +588,130 @@ def paper_comparison(table: Table, paper_csv_path: Path | str) -> pd.DataFrame:
     return out
 
 
+TIME_STATS = ("mean", "median", "p95")
+"""Per-control-step statistics of Table IV: the paper's figure (mean) and ours (median, 95th percentile)."""
+
+
+def step_time_stats(step_ms: np.ndarray) -> dict[str, float]:
+    """Mean, median and 95th percentile of per-control-step inference times (ms), every step pooled.
+
+    Args:
+        step_ms: (N,) ms spent in each control step of every episode (`infer_ms` of an evaluation's step
+            table): a re-planning step carries its decision, so the mean includes every replanning burst.
+
+    Raises:
+        ValueError: when empty, negative or not finite.
+    """
+    x = np.asarray(step_ms, dtype=np.float64)
+    if x.size == 0 or not np.isfinite(x).all() or (x < 0).any():
+        raise ValueError(f"step times must be a non-empty array of finite ms >= 0, got {x.size} values")
+    return {"mean": float(x.mean()), "median": float(np.median(x)), "p95": float(np.percentile(x, 95))}
+
+
 @dataclass(frozen=True)
 class InferenceTable:
-    """Table IV `tab:inference_time`: per-step inference time, ms, on a named machine."""
+    """Table IV `tab:inference_time`: inference time per control step, ms, on a named machine."""
 
     frame: pd.DataFrame
-    """Columns method, ms_per_step (and paper_ms_per_step when the paper's numbers were joined)."""
+    """Columns method, ms_per_step (mean: the paper's figure), ms_per_step_median, ms_per_step_p95 (ours),
+    and paper_ms_per_step when the paper's numbers were joined."""
     device: str
     """The machine the times were measured on (CPU/GPU model, threads, library versions)."""
+    note: str = ""
+    """How the times were taken (e.g. decisions shared by a lockstep batch), shown under the table."""
+
+    def _caption(self) -> str:
+        return f"Inference time per control step on {self.device}" + (f"; {self.note}" if self.note else "")
 
     def to_markdown(self) -> str:
-        """Markdown table with the device in a caption line."""
+        """Markdown table with the device (and the note) in a caption line."""
         paper = "paper_ms_per_step" in self.frame.columns
-        head = "| Method | Time (ms) ↓ |" + (" paper (ms) |" if paper else "")
-        lines = [
-            f"Per-step inference time on {self.device}",
-            "",
-            head,
-            "|---|:---:|" + (":---:|" if paper else ""),
-        ]
+        head = "| Method | Mean (ms) ↓ | Median (ms) (ours) | 95th pct. (ms) (ours) |" + (
+            " paper mean (ms) |" if paper else ""
+        )
+        lines = [self._caption(), "", head, "|---|:---:|:---:|:---:|" + (":---:|" if paper else "")]
         for _, r in self.frame.iterrows():
             extra = f" {r['paper_ms_per_step']:.2f} |" if paper else ""
-            lines.append(f"| {r['method']} | {r['ms_per_step']:.2f} |{extra}")
+            lines.append(
+                f"| {r['method']} | {r['ms_per_step']:.2f} | {r['ms_per_step_median']:.2f} | "
+                f"{r['ms_per_step_p95']:.2f} |{extra}"
+            )
         return "\n".join(lines) + "\n"
 
     def to_csv(self) -> str:
-        """The frame as CSV plus a ``device`` column."""
-        return self.frame.assign(device=self.device).to_csv(index=False)
+        """The frame as CSV plus ``device`` and ``note`` columns."""
+        return self.frame.assign(device=self.device, note=self.note).to_csv(index=False)
 
     def to_latex(self) -> str:
-        """A booktabs LaTeX table like the paper's Table IV, the device named in the caption."""
+        """A booktabs LaTeX table like the paper's Table IV (its mean column first), device in the caption."""
         lines = [
             "\\begin{table}[t]",
             "\\centering",
-            f"\\caption{{Per-step inference time (ms) on {_escape_latex(self.device)}}}",
+            f"\\caption{{{_escape_latex(self._caption())}}}",
             "\\label{tab:inference_time}",
             "\\scriptsize",
             "\\setlength{\\tabcolsep}{3pt}",
-            "\\begin{tabular}{lc}",
+            "\\begin{tabular}{lccc}",
             "\\toprule",
-            "Method & Time (ms) $\\downarrow$ \\\\",
+            "Method & Mean (ms) $\\downarrow$ & Median (ms) & 95th pct. (ms) \\\\",
             "\\midrule",
         ]
         lines += [
-            f"{_escape_latex(r['method'])} & {r['ms_per_step']:.2f} \\\\" for _, r in self.frame.iterrows()
+            f"{_escape_latex(r['method'])} & {r['ms_per_step']:.2f} & {r['ms_per_step_median']:.2f} & "
+            f"{r['ms_per_step_p95']:.2f} \\\\"
+            for _, r in self.frame.iterrows()
         ]
         lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
         return "\n".join(lines) + "\n"
 
 
 def inference_table(
-    times: Mapping[str, float], device: str, paper_csv_path: Path | str | None = None
+    times: Mapping[str, Mapping[str, float]],
+    device: str,
+    paper_csv_path: Path | str | None = None,
+    note: str = "",
 ) -> InferenceTable:
-    """Table IV from measured per-step times.
+    """Table IV from measured per-control-step times.
 
     Args:
-        times: method name -> median per-step inference time, ms (> 0), in display order.
+        times: method name -> {"mean", "median", "p95"} ms per control step (`step_time_stats`), in display
+            order; the mean must be > 0.
         device: description of the machine that measured them (must be non-empty).
-        paper_csv_path: optional path of paper_inference_time.csv (columns method, ms_per_step) to join the
-            paper's times as ``paper_ms_per_step`` (NaN for methods the paper does not list).
+        paper_csv_path: optional path of paper_inference_time.csv (columns method, ms_per_step: the paper's
+            mean) to join as ``paper_ms_per_step`` (NaN for methods the paper does not list).
+        note: how the times were taken, shown in the caption.
 
     Returns:
         The InferenceTable.
 
     Raises:
-        ValueError: on an empty ``times``, a non-positive or non-finite time, or an empty device.
+        ValueError: on an empty ``times``, a missing statistic, a non-finite or negative time, a mean that is
+            not positive, or an empty device.
     """
     if not times:
         raise ValueError("times must name at least one method")
     if not device.strip():
         raise ValueError("device must describe the machine the times were measured on")
-    for name, ms in times.items():
-        if not (isinstance(ms, int | float | np.floating) and math.isfinite(ms) and ms > 0):
-            raise ValueError(f"time of {name!r} must be a finite positive number of ms, got {ms!r}")
-    frame = pd.DataFrame({"method": list(times), "ms_per_step": [float(v) for v in times.values()]})
+    for name, stats in times.items():
+        if not isinstance(stats, Mapping) or set(stats) != set(TIME_STATS):
+            raise ValueError(f"times of {name!r} must map {TIME_STATS} to ms, got {stats!r}")
+        values = [stats[k] for k in TIME_STATS]
+        if not all(isinstance(v, int | float | np.floating) and math.isfinite(v) and v >= 0 for v in values):
+            raise ValueError(f"times of {name!r} must be finite ms >= 0, got {stats!r}")
+        if not stats["mean"] > 0:
+            raise ValueError(f"mean time of {name!r} must be positive, got {stats['mean']!r}")
+    frame = pd.DataFrame(
+        {
+            "method": list(times),
+            "ms_per_step": [float(t["mean"]) for t in times.values()],
+            "ms_per_step_median": [float(t["median"]) for t in times.values()],
+            "ms_per_step_p95": [float(t["p95"]) for t in times.values()],
+        }
+    )
     if paper_csv_path is not None:
         paper = pd.read_csv(paper_csv_path)
         if not {"method", "ms_per_step"} <= set(paper.columns):
             raise ValueError(f"{paper_csv_path} must have columns method, ms_per_step")
         lookup = dict(zip(paper["method"], paper["ms_per_step"].astype(float), strict=True))
         frame["paper_ms_per_step"] = [lookup.get(m, math.nan) for m in frame["method"]]
-    return InferenceTable(frame, device)
+    return InferenceTable(frame, device, note)

@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
+from components.experts.experts import K
 from components.selectors.base import Standardizer, check_features, check_training_data
 from components.selectors.network import MLPNet, init_network, train_network
 from params.selectors import MLPSelectorParams, StandardizationParams
@@ -136,7 +137,7 @@ def fit_mlp_regressor(
     seed: int,
     *,
     standardization: StandardizationParams,
-    n_experts: int = 3,
+    n_experts: int = K,
 ) -> MLPRegressor:
     """Fit the MLP Regression baseline (masked MSE); deterministic given ``seed``."""
     return MLPRegressor(*fit_reward_network(phi, r, k, p, seed, n_experts, standardization))

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from components.experts.experts import K
 from components.selectors.base import Standardizer, check_features, check_training_data
 from components.selectors.mlp import NetworkSelector
 from components.selectors.network import MLPNet, init_network, train_network
@@ -42,7 +43,7 @@ def fit_moe_gate(
     seed: int,
     *,
     standardization: StandardizationParams,
-    n_experts: int = 3,
+    n_experts: int = K,
 ) -> MoEGate:
     """Fit the gate by cross-entropy on the generating expert ``k (N,)``; ``r`` is checked but unused.
 

@@ -38,6 +38,7 @@ from typing import Any, ClassVar, get_args
 import numpy as np
 import torch
 
+from components.experts.experts import K
 from components.selectors.base import check_features, check_training_data
 from components.selectors.mlp import NetworkSelector, fit_reward_network, network_from_state
 from components.selectors.network import MLPNet
@@ -222,7 +223,7 @@ def fit_neuralcb(
     seed: int,
     *,
     standardization: StandardizationParams,
-    n_experts: int = 3,
+    n_experts: int = K,
 ) -> NeuraLCB:
     """Fit the reward network (masked MSE), then Lambda from its gradients on the training set."""
     phi, r, k = check_training_data(phi, r, k, n_experts)

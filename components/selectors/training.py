@@ -16,9 +16,9 @@ import numpy as np
 
 from components.data.dataset import Demonstrations
 from components.models.checkpoint import FrozenFeatures
-from params.selectors import SelectorParams
+from params.selectors import SelectorParams, StandardizationParams
 
-__all__ = ["counterfactual_params", "counterfactual_training_set", "training_mask"]
+__all__ = ["counterfactual_standardization", "counterfactual_training_set", "training_mask"]
 
 
 def training_mask(features: FrozenFeatures, demos: Demonstrations, heldout: int) -> np.ndarray:
@@ -32,12 +32,11 @@ def training_mask(features: FrozenFeatures, demos: Demonstrations, heldout: int)
     return ~np.isin(features.episode, demos.heldout_episodes(heldout))
 
 
-def counterfactual_params(p: SelectorParams) -> SelectorParams:
-    """The selector params VBLL-CF is fitted with: `p` with `counterfactual_standardization` as the reward
-    standardization (a per-head mean of counterfactual labels is an expert effect, measured on the same
-    states for every head, unlike a per-head mean of the paper's labels)."""
-    std = p.standardization.model_copy(update={"rewards": p.counterfactual_standardization})
-    return p.model_copy(update={"standardization": std})
+def counterfactual_standardization(p: SelectorParams) -> StandardizationParams:
+    """The standardization VBLL-CF is fitted in: `p.standardization` with `p.counterfactual_standardization`
+    as its reward standardization (a per-head mean of counterfactual labels is an expert effect, measured
+    on the same states for every head, unlike a per-head mean of the paper's labels)."""
+    return p.standardization.model_copy(update={"rewards": p.counterfactual_standardization})
 
 
 def counterfactual_training_set(

@@ -40,6 +40,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
+from components.experts.experts import K
 from components.selectors.base import Standardizer, check_features, check_training_data
 from params.selectors import StandardizationParams, VBLLParams
 
@@ -292,7 +293,7 @@ def fit_vbll_heads(
     seed: int,
     *,
     standardization: StandardizationParams,
-    n_experts: int = 3,
+    n_experts: int = K,
     device: str | torch.device = "cpu",
 ) -> VBLLHeads:
     """Fit the K heads by Adam on eq. (12) `eq:vbll_loss`, with eq. (11) per head.

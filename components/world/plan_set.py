@@ -8,14 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
-from components.artifacts import register
 from components.world.floorplan import FloorPlanError, load_floorplans, load_houseexpo
 from components.world.grid import FloorPlan
 from params import resolve_path
 from params.world import FloorplanParams
 
 
-@register
 @dataclass(frozen=True)
 class FloorPlanSet:
     """Training plans and held-out plans of a profile."""

@@ -1,14 +1,17 @@
 """One `eval_<method>` asset per registered configuration, each depending only on the models it uses."""
 
+from dataclasses import replace
+
 import dagster as dg
 
 from components.evaluation.deciders import Models, make_decider
-from components.evaluation.registry import MethodSpec, all_methods
+from components.evaluation.registry import MethodSpec, all_methods, table_i
 from components.evaluation.rollout import MethodEvaluation, evaluate_method
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline.assets.common import output, versioned_asset
 from pipeline.resources import EpisodeEngine
+from pipeline.versioning import ParamsView
 
 ROLLOUT_PARAMS = ("world", "horizons", "evaluation.episodes", "evaluation.steps", "evaluation.seed")
 SAMPLER_PARAMS = ("models.diffusion.sampler", "models.diffusion.ddim_steps")
@@ -40,26 +43,36 @@ def method_inputs(spec: MethodSpec) -> dict[str, dg.AssetIn]:
     return ins
 
 
-def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
+HELDOUT_SUFFIX = "_heldout"
+"""Asset-name suffix of a method's evaluation on the held-out plans."""
+
+
+def has_heldout(profile: Profile) -> bool:
+    """The profile names held-out plans, so the held-out evaluation stage exists."""
+    return bool(profile.floorplans.heldout_ids or profile.floorplans.heldout_houseexpo_ids)
+
+
+def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg.AssetsDefinition:
     ins = method_inputs(spec)
+    where = "held-out plans (no demonstration ran on them)" if heldout else "training plans"
     # Table III's fixed lambdas are part of the spec itself, not of evaluation.lam.
     extra = {"lam": spec.lam} if spec.lam is not None and not spec.reads_lam else None
 
     @versioned_asset(
         profile,
-        name=spec.asset_name,
+        name=spec.asset_name + (HELDOUT_SUFFIX if heldout else ""),
         params=method_params(spec),
         prefix="eval3",
-        group="evaluation",
+        group="heldout" if heldout else "evaluation",
         ins=ins,
         kinds={"parquet"},
         extra_version=extra,
-        description=f"Paired closed-loop episodes of {spec.name} ({spec.execution} execution, "
+        description=f"Paired closed-loop episodes of {spec.name} on the {where} ({spec.execution} execution, "
         f"chooser {spec.chooser}{', rule ' + spec.rule if spec.rule else ''}"
         f"{f', lambda {spec.lam:g}' if spec.lam is not None else ''}).",
     )
     def evaluation(
-        context: dg.AssetExecutionContext, episode_engine: EpisodeEngine, **inputs
+        context: dg.AssetExecutionContext, params: ParamsView, episode_engine: EpisodeEngine, **inputs
     ) -> dg.Output[MethodEvaluation]:
         plans: FloorPlanSet = inputs["floorplans"]
         models = Models(
@@ -67,17 +80,21 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
             mattdiff=getattr(inputs.get("mattdiff_checkpoint"), "policy", None),
             selector=inputs[spec.selector_asset].selector if spec.selector_asset else None,
         )
-        decider = make_decider(spec, models, profile.models.diffusion)
+        # Read exactly what method_params declares: the sampler only for learned execution, the expert
+        # planners only for rule execution, evaluation.lam only where the method takes lambda from it.
+        learned = spec.execution == "learned"
+        run_spec = replace(spec, lam=params.evaluation.lam) if spec.reads_lam else spec
+        decider = make_decider(run_spec, models, params.models.diffusion if learned else None)
         with episode_engine.executor() as executor:
             result = evaluate_method(
                 spec.name,
                 decider,
                 spec.execution,
-                plans.plans,
-                profile.world,
-                profile.horizons,
-                profile.experts,
-                profile.evaluation,
+                plans.heldout if heldout else plans.plans,
+                params.world,
+                params.horizons,
+                None if learned else params.experts,
+                params.evaluation,
                 log=context.log.info,
                 executor=executor,
             )
@@ -101,5 +118,9 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
 
 
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
-    """Every method of the registry for `profile`."""
-    return [_eval_asset(profile, spec) for spec in all_methods(profile.evaluation)]
+    """Every method of the registry for `profile`, and every Table I method again on the held-out plans
+    when the profile names any."""
+    assets = [_eval_asset(profile, spec) for spec in all_methods(profile.evaluation)]
+    if has_heldout(profile):
+        assets += [_eval_asset(profile, spec, heldout=True) for spec in table_i(profile.evaluation.lam)]
+    return assets

@@ -16,8 +16,9 @@ import pytest
 from PIL import Image
 
 from components.artifacts import save_artifact
-from components.evaluation.registry import all_methods
+from components.evaluation.registry import all_methods, table_i, table_iv
 from components.evaluation.rollout import MethodEvaluation
+from components.experts.experts import EXPERT_NAMES
 from components.models.checkpoint import PolicyCheckpoint
 from components.reports import tables
 from components.reports.artifact import Figure, RenderedTable
@@ -59,7 +60,7 @@ def test_table_iv_check():
     assert good.passed and _meta(good)["observed_device"] == "Test CPU, 1 torch threads"
     bad = check(_table_iv({"Explore-rule": 3.0, "VBLL": 12.0}))
     assert not bad.passed and "expected" in _meta(bad)["problems"]
-    assert _meta(bad)["expected_rows"] == list(tables.TABLE_IV_METHODS)
+    assert _meta(bad)["expected_rows"] == [r.label for r in table_iv(SMOKE.evaluation.lam).rows]
     _assert_reports(bad)
 
 
@@ -128,21 +129,45 @@ def test_evaluation_check():
 
 def _table_i(duplicate: bool) -> RenderedTable:
     rng = np.random.default_rng(0)
+    layout = table_i(SMOKE.evaluation.lam)
     results = {}
-    for _, rows in tables.TABLE_I_BLOCKS:
-        for name in rows:
-            results[name] = pd.DataFrame(
-                {
-                    "seed": [0, 1],
-                    "rmse": rng.uniform(400, 500, 2),
-                    "nll": rng.uniform(14, 15, 2),
-                    "entropy": 13.0,
-                }
-            )
+    for spec in layout:
+        results[spec.name] = pd.DataFrame(
+            {
+                "seed": [0, 1],
+                "rmse": rng.uniform(400, 500, 2),
+                "nll": rng.uniform(14, 15, 2),
+                "entropy": 13.0,
+                **{f"selected_{name}": 1 / len(EXPERT_NAMES) for name in EXPERT_NAMES},
+            }
+        )
     if duplicate:
         results["VBLL-rule"] = results["Explore-rule"]
-    t = tables.table_i(results)
+    t = tables.render_table(layout, results)
     return RenderedTable("I", t.to_markdown(), t.to_csv(), t.to_latex(), {})
+
+
+def _with_csv(table: RenderedTable, frame: pd.DataFrame) -> RenderedTable:
+    return RenderedTable(table.name, table.markdown, frame.to_csv(index=False), table.latex, table.extras)
+
+
+def test_table_i_completeness_check():
+    """Blank selection shares on the rows that do not select are by design; a missing row, a share on a
+    fixed expert or a wrong episode count are not."""
+    check = BY_NAME["table_i_complete"]
+    good = _table_i(duplicate=False)
+    frame = pd.read_csv(io.StringIO(good.csv))
+    assert frame["explore_pct"].isna().any() and check(good).passed
+    assert _meta(check(good))["expected_rows"] == [r.label for r in table_i(SMOKE.evaluation.lam).rows]
+    missing = check(_with_csv(good, frame.drop(index=3)))
+    assert not missing.passed and "expected" in _meta(missing)["problems"]
+    fixed = frame.assign(explore_pct=frame["explore_pct"].fillna(50.0))
+    wrong = check(_with_csv(good, fixed))
+    assert not wrong.passed and "Track-rule" in _meta(wrong)["problems"]
+    short = check(_with_csv(good, frame.assign(n_episodes=1)))
+    assert not short.passed and "without 2 episodes" in _meta(short)["problems"]
+    nan = check(_with_csv(good, frame.assign(nll_mean=math.nan)))
+    assert not nan.passed and "NaN in columns ['nll_mean']" in _meta(nan)["problems"]
 
 
 def test_identical_rows_check_warns():

@@ -1,6 +1,6 @@
-"""Demonstration collection does not depend on scheduling (issue 13): 1 or 2 workers, or the episodes
-recorded in reverse order with the same specs in a process that already recorded them, give the same
-dataset, on the paper's map with episodes long enough that RRT* runs."""
+"""Demonstration collection does not depend on scheduling (issue 13): the local loop or 2 Dask workers,
+or the episodes recorded in reverse order with the same specs in a process that already recorded them,
+give the same dataset, on the paper's map with episodes long enough that RRT* runs."""
 
 import numpy as np
 import pandas as pd
@@ -9,6 +9,7 @@ import pytest
 import components.experts.planner as planner
 from components.data.collect import collect_demonstrations, episode_specs, record_episode
 from components.data.dataset import ARRAYS
+from components.evaluation.executors import DaskExecutor
 from components.world.floorplan import load_floorplans
 from params import load_profile, profile_path
 
@@ -25,13 +26,16 @@ def setting(shared_data):
 @pytest.fixture(scope="module")
 def in_order(setting):
     prof, plans, data = setting
-    return collect_demonstrations(plans, prof.world, prof.horizons, prof.experts, data, workers=1)
+    return collect_demonstrations(plans, prof.world, prof.horizons, prof.experts, data)
 
 
 @pytest.mark.slow
-def test_two_workers_give_the_one_worker_dataset(setting, in_order):
+def test_two_dask_workers_give_the_local_dataset(setting, in_order):
     prof, plans, data = setting
-    parallel = collect_demonstrations(plans, prof.world, prof.horizons, prof.experts, data, workers=2)
+    with DaskExecutor(None, n_workers=2, threads_per_worker=1) as executor:
+        parallel = collect_demonstrations(
+            plans, prof.world, prof.horizons, prof.experts, data, executor=executor
+        )
     pd.testing.assert_frame_equal(parallel.steps, in_order.steps)
     for name in ARRAYS:
         np.testing.assert_array_equal(parallel.arrays[name], in_order.arrays[name])

@@ -239,10 +239,10 @@ def test_oracle_first_decision_is_the_best_fixed_expert_window(plan):
 
 def test_the_registry_builds_the_oracle_from_its_spec():
     from components.evaluation.deciders import Models, make_decider
-    from components.evaluation.registry import table_i_ours
+    from components.evaluation.registry import oracle_rule
     from params.models import DiffusionParams
 
-    decider = make_decider(table_i_ours(1.0, 7)[0], Models(), DiffusionParams())
+    decider = make_decider(oracle_rule(7), Models(), DiffusionParams())
     assert isinstance(decider, OracleDecider) and decider.horizon == 7 and decider.reads_simulator
 
 

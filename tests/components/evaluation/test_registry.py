@@ -1,15 +1,28 @@
 """The method registry: every row of Tables I-III, unique keys, and the lambda wiring."""
 
+from typing import get_args
+
 import pytest
 
+from components.evaluation import registry
 from components.evaluation.registry import (
+    SELECTOR_ASSETS,
     MethodSpec,
+    TableLayout,
+    TableRow,
     all_methods,
+    by_key,
     lambda_key,
     table_i,
     table_i_ours,
+    table_ii,
     table_iii,
+    table_iv,
+    table_layouts,
 )
+from components.experts import EXPERT_NAMES, K
+from components.selectors import rules
+from components.selectors.registry import SELECTORS
 from params.evaluation import EvaluationParams
 
 PAPER_TABLE_I = [
@@ -57,7 +70,12 @@ def test_only_uncertainty_aware_rows_read_evaluation_lam():
 
 
 def test_our_rows_are_marked_and_wired():
-    oracle, cf = table_i_ours(0.5, 37)
+    by_row = by_key(table_i_ours(0.5, 37))
+    oracle, cf = by_row["oracle_rule"], by_row["vbll_cf"]
+    assert [s.key for s in table_i_ours(0.5, 37)] == [s.key for s in table_i(0.5)][:5] + ["oracle_rule"] + [
+        s.key for s in table_i(0.5)
+    ][5:] + ["vbll_cf"]
+    assert oracle.ours and cf.ours and not by_row["vbll"].ours
     assert oracle.name == "Oracle-rule (ours)" and cf.name == "VBLL-CF (ours)"
     assert (oracle.execution, oracle.chooser, oracle.horizon, oracle.selector_asset) == (
         "rule",
@@ -69,6 +87,47 @@ def test_our_rows_are_marked_and_wired():
     assert (cf.chooser, cf.rule, cf.lam, cf.selector_asset) == ("vbll", "lcb", 0.5, "vbll_cf_heads")
     by = {s.key: s for s in all_methods(EvaluationParams(oracle_horizon=9))}
     assert by["oracle_rule"].horizon == 9 and by["vbll"].selector_asset == "vbll_heads"
+
+
+def test_every_method_is_a_row_of_some_table():
+    p = EvaluationParams(lambdas=(0.0, 0.1, 1.0, 3.0))
+    rows = {s.key for layout in table_layouts(p).values() for s in layout}
+    assert rows == {s.key for s in all_methods(p)}
+
+
+def test_tables_share_evaluations_where_the_paper_does():
+    """Table II's Greedy is Table III's lambda = 0 run, its LCB is Table I's VBLL, and Table IV's rows are
+    Table I's evaluations: the same specs, so the same assets."""
+    one, two, three, four = table_i(1.0), table_ii(1.0), table_iii((0.0, 3.0)), table_iv(1.0)
+    labels = {r.label: r.spec for r in two.rows}
+    assert labels["VBLL-LCB"] == by_key(one)["vbll"]
+    assert labels["VBLL-Greedy"] == three.rows[0].spec and three.rows[0].label == "0 (Greedy)"
+    assert [s.key for s in four] == ["explore_rule", "mattdiff", "vbll"]
+    assert all(s == by_key(one)[s.key] for s in four)
+    assert [s.key for s in registry.figure_1_methods(1.0)] == ["mattdiff", "vbll_rule", "vbll"]
+    assert len(one) == 15 and [len(rows) for _, rows in one.blocks] == [5, 7, 3]
+
+
+def test_a_layout_refuses_repeated_labels_and_empty_blocks():
+    spec = MethodSpec("X", "x", "rule", "random")
+    with pytest.raises(ValueError, match="repeated row labels"):
+        TableLayout("II", "table_ii", ((None, (TableRow("a", spec), TableRow("a", spec))),))
+    with pytest.raises(ValueError, match="empty block"):
+        TableLayout("II", "table_ii", ((None, ()),))
+
+
+def test_selector_choosers_and_assets_come_from_the_selector_table():
+    choosers = set(get_args(registry.Chooser)) - {"fixed", "random", "implicit"}
+    assert choosers == set(SELECTORS)
+    assert SELECTOR_ASSETS == {name: s.asset for name, s in SELECTORS.items()}
+    assert registry.Rule is rules.Rule
+
+
+def test_fixed_experts_range_over_k():
+    assert K == len(EXPERT_NAMES)
+    MethodSpec("x", "x", "rule", "fixed", fixed_k=K - 1)
+    with pytest.raises(ValueError, match=f"0..{K - 1}"):
+        MethodSpec("x", "x", "rule", "fixed", fixed_k=K)
 
 
 def test_selecting_rows_are_every_row_but_fixed_experts_and_mattdiff():

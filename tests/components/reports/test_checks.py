@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
+from components.evaluation.registry import table_iv
 from components.reports.checks import (
     evaluation_findings,
     identical_rows,
@@ -22,9 +23,11 @@ from components.reports.checks import (
     loss_findings,
     png_findings,
 )
-from components.reports.tables import TABLE_IV_METHODS, inference_table
+from components.reports.tables import inference_table
 
 DEVICE = "AMD EPYC 7B13, 1 torch threads, torch 2.13.0"
+TABLE_IV_METHODS = tuple(r.label for r in table_iv(1.0).rows)
+"""Table IV's rows, from its layout."""
 
 
 def _table_iv_csv(times: dict[str, float], device: str = DEVICE) -> str:
