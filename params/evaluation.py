@@ -18,6 +18,10 @@ class EvaluationParams(Section):
     """Steps per episode [P]."""
     seed: int = Field(1000, ge=0)
     """Root of the episode seeds (map, spawns, motion noise) shared by every method [R]."""
+    lockstep: int = Field(20, ge=1)
+    """Episodes of a method advanced together in one process, one batched decision call for all of them
+    (ours); 1 = the per-episode loop. The episode and step tables are identical for every value; the timing
+    columns (and Table IV) are then per episode, the batch's decision time shared equally [R]."""
     lam: float = Field(1.0, ge=0.0)
     """Pessimism coefficient lambda of eq. (16) for every uncertainty-aware method [P]."""
     lambdas: tuple[float, ...] = (0.0, 0.1, 1.0, 3.0)

@@ -1,12 +1,15 @@
 """Deciders: how each registered method chooses k and its actions at a re-planning step (Algorithm 1, s2-s3).
 
 `make_decider(spec, models)` turns a `MethodSpec` and the loaded models it needs into an object with
-`decide(obs, rng) -> Decision`. Lines 4-9 of Algorithm 1 (encode, score every expert, LCB, argmax) are
-`SelectorChooser`; lines 10-15 (condition and denoise) are `LearnedDecider`.
+`decide_batch(obs, rngs) -> list[Decision]` (one decision per episode of a lockstep batch, each drawing from
+its own stream) and `decide(obs, rng)`, the same code on a batch of one. Lines 4-9 of Algorithm 1 (encode,
+score every expert, LCB, argmax) are `SelectorChooser`; lines 10-15 (condition and denoise) are
+`LearnedDecider`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,12 +27,11 @@ from params.models import DiffusionParams
 K = len(EXPERT_NAMES)
 
 
-def obs_batch(obs: Observation, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-    """Batch of one: map (1, T_obs, 4, S, S), targets (1, T_obs, J, F), mask (1, T_obs, J)."""
+def obs_batch(obs: Sequence[Observation], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """Batch of B observations: map (B, T_obs, 4, S, S), targets (B, T_obs, J, F), mask (B, T_obs, J)."""
     return {
-        "map": torch.from_numpy(np.ascontiguousarray(obs.map))[None].to(device),
-        "targets": torch.from_numpy(np.ascontiguousarray(obs.targets))[None].to(device),
-        "target_mask": torch.from_numpy(np.ascontiguousarray(obs.target_mask))[None].to(device),
+        key: torch.from_numpy(np.stack([getattr(o, attr) for o in obs])).to(device)
+        for key, attr in (("map", "map"), ("targets", "targets"), ("target_mask", "target_mask"))
     }
 
 
@@ -52,69 +54,105 @@ class Models:
     """The trained selector of the method's chooser."""
 
 
+PhiFn = Callable[[], torch.Tensor]
+"""Lazily encodes the decision's observations: () -> phi_W(o) (B, d); unused by fixed choosers."""
+
+
 class FixedChooser:
     """Always expert k (Track/Reacq/Explore rows)."""
 
     def __init__(self, k: int) -> None:
         self.k = k
 
-    def choose(self, phi_fn, rng: np.random.Generator) -> int:
-        return self.k
+    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[int]:
+        """k for every episode of the batch."""
+        return [self.k] * len(rngs)
 
 
 class RandomChooser:
     """Uniform over the experts at every re-planning step (Random rows)."""
 
-    def choose(self, phi_fn, rng: np.random.Generator) -> int:
-        return int(rng.integers(K))
+    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[int]:
+        """One uniform draw from each episode's own stream."""
+        return [int(rng.integers(K)) for rng in rngs]
 
 
 class SelectorChooser:
     """Score every expert on phi_W(o) and apply the method's rule (LCB eq. (16)-(17), UCB, TS, Greedy).
 
-    The MoE gate's scores are class probabilities, so its Greedy rule is the argmax of the gate.
+    The MoE gate's scores are class probabilities, so its Greedy rule is the argmax of the gate. The batch
+    is encoded once; each episode's row is scored on its own (scoring is a few small matmuls, and a BLAS
+    call on one row may round differently from the same row inside a batch), and Thompson draws come
+    from that episode's stream.
     """
 
     def __init__(self, selector: Selector, rule: str, lam: float | None) -> None:
         self.selector, self.rule, self.lam = selector, rule, lam
 
-    def choose(self, phi_fn, rng: np.random.Generator) -> int:
+    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[int]:
+        """argmax of the rule's score per episode."""
         phi = phi_fn().detach().cpu().numpy()
-        return int(choose_expert(self.selector, self.rule, self.lam or 0.0, phi, rng)[0])
+        return [
+            int(choose_expert(self.selector, self.rule, self.lam or 0.0, phi[b : b + 1], rng)[0])
+            for b, rng in enumerate(rngs)
+        ]
+
+
+Chooser = FixedChooser | RandomChooser | SelectorChooser
 
 
 class RuleDecider:
     """Rule-based execution: choose k, then expert k's planner acts for T_act steps."""
 
-    def __init__(self, chooser, policy: ExpertConditionedPolicy | None) -> None:
+    def __init__(self, chooser: Chooser, policy: ExpertConditionedPolicy | None) -> None:
         self.chooser, self.policy = chooser, policy
 
-    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
+    def decide_batch(self, obs: Sequence[Observation], rngs: Sequence[np.random.Generator]) -> list[Decision]:
+        """One decision per episode of a lockstep batch; the encoder (if needed) runs once on the batch."""
+
         def phi_fn() -> torch.Tensor:
-            with torch.no_grad():
+            with torch.inference_mode():
                 return self.policy.features(obs_batch(obs, self.policy.device))
 
-        return Decision(self.chooser.choose(phi_fn, rng), None)
+        return [Decision(k, None) for k in self.chooser.choose(phi_fn, rngs)]
+
+    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
+        """`decide_batch` on a batch of one (the same code path, so both give the same decision)."""
+        return self.decide_batch([obs], [rng])[0]
 
 
 class LearnedDecider:
     """Learning-based execution: choose k (or none, for MATT-Diff), then denoise T_pred actions (eq. 7)."""
 
-    def __init__(self, chooser, policy: ExpertConditionedPolicy, sampling: DiffusionParams) -> None:
+    def __init__(
+        self, chooser: Chooser | None, policy: ExpertConditionedPolicy, sampling: DiffusionParams
+    ) -> None:
         self.chooser, self.policy, self.sampling = chooser, policy, sampling
 
-    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
-        with torch.no_grad():
-            phi = self.policy.features(obs_batch(obs, self.policy.device))
-            k = None if self.chooser is None else self.chooser.choose(lambda: phi, rng)
+    def decide_batch(self, obs: Sequence[Observation], rngs: Sequence[np.random.Generator]) -> list[Decision]:
+        """Lines 4-15 of Algorithm 1 for a lockstep batch: one encoder pass and one sampler run on all B.
+
+        Each episode draws from its own stream in the order of a batch of one: the chooser's draws, then
+        the seed of its denoising noise, which `sample_from_features` takes per row.
+        """
+        dev = self.policy.device
+        with torch.inference_mode():
+            phi = self.policy.features(obs_batch(obs, dev))
+            ks = None if self.chooser is None else self.chooser.choose(lambda: phi, rngs)
+            generators = [torch_generator(rng, dev) for rng in rngs]
             actions = self.policy.sample_from_features(
                 phi,
-                k,
-                torch_generator(rng, self.policy.device),
+                None if ks is None else torch.tensor(ks, dtype=torch.int64, device=dev),
+                generators,
                 self.sampling.sampler,
                 self.sampling.ddim_steps,
             )
-        return Decision(k, actions[0].cpu().numpy().astype(np.float64))
+        actions = actions.cpu().numpy().astype(np.float64)
+        return [Decision(None if ks is None else ks[b], actions[b]) for b in range(len(obs))]
+
+    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
+        """`decide_batch` on a batch of one (the same code path, so both give the same decision)."""
+        return self.decide_batch([obs], [rng])[0]
 
 
 def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams):

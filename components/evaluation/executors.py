@@ -1,4 +1,7 @@
-"""Where the paired episodes of one method run: a plain local loop, or one Dask task per episode.
+"""Where the paired episodes of one method run: a plain local loop, or one Dask task per job.
+
+A job is a lockstep batch of episodes (`rollout.run_batch`); an error inside one arrives as an
+`EpisodeError` naming the episode, and leaves `map` as `EpisodeFailed` with that name.
 
 The engine decides where work runs, never what it computes: every episode draws only from its own
 `SeedSequence` streams (`rollout.paired_seeds`), so a job gives the same result in any process, in any
@@ -22,6 +25,22 @@ class EpisodeFailed(RuntimeError):
     """An episode raised; the message names its index, the original error is the `__cause__`."""
 
 
+class EpisodeError(RuntimeError):
+    """Raised inside a job that runs several episodes (a lockstep batch), naming the one that raised.
+
+    Args:
+        label: e.g. 'episode 3', or the episodes of a batched decision that raised.
+        cause: the original error (kept in `args`, so it survives pickling back from a Dask worker).
+    """
+
+    def __init__(self, label: str, cause: BaseException) -> None:
+        super().__init__(label, cause)
+        self.label, self.cause = label, cause
+
+    def __str__(self) -> str:
+        return f"{self.label}: {type(self.cause).__name__}: {self.cause}"
+
+
 class EpisodeExecutor(Protocol):
     """Runs one function over a list of per-episode jobs and returns the results in job order."""
 
@@ -31,7 +50,14 @@ class EpisodeExecutor(Protocol):
 
 
 def _failed(index: int, where: str, err: BaseException) -> EpisodeFailed:
-    return EpisodeFailed(f"episode {index} failed {where}: {type(err).__name__}: {err}")
+    """`EpisodeFailed` naming job `index`, or the episode an `EpisodeError` names, with the original cause."""
+    if isinstance(err, EpisodeError):
+        failed = EpisodeFailed(f"{err.label} failed {where}: {type(err.cause).__name__}: {err.cause}")
+        failed.__cause__ = err.cause
+        return failed
+    failed = EpisodeFailed(f"episode {index} failed {where}: {type(err).__name__}: {err}")
+    failed.__cause__ = err
+    return failed
 
 
 class LocalExecutor:
@@ -47,7 +73,8 @@ class LocalExecutor:
             try:
                 out.append(fn(job))
             except Exception as err:
-                raise _failed(i, "locally", err) from err
+                failed = _failed(i, "locally", err)
+                raise failed from failed.__cause__
             if on_result is not None:
                 on_result(i, out[-1])
         return out
@@ -120,7 +147,8 @@ class DaskExecutor:
                 err = future.exception()
                 client.cancel(futures)
                 where = f"on a Dask worker of {self.address or 'a local cluster'}"
-                raise _failed(index[future.key], where, err) from err
+                failed = _failed(index[future.key], where, err)
+                raise failed from failed.__cause__
             if on_result is not None:
                 on_result(index[future.key], future.result())
         return client.gather(futures)

@@ -7,12 +7,19 @@ updated inside the environment at every step.
 Paired protocol: episode i of every method uses the same environment seed stream (same plan, target
 spawns and target motion noise); only the method's own draws (denoising noise, random expert choice,
 Thompson samples, the experts' planners) come from a second stream, also the same for every method.
+
+Lockstep: a method's episodes advance together, `EvaluationParams.lockstep` at a time: every live episode
+observes, one `decide_batch` call decides for all of them (one encoder pass, one selector call, one sampler
+run on the batch), and each executes its own T_act steps. Each episode keeps its own streams and the
+networks' inference paths are batch-invariant (`components/models/batch_invariant.py`), so the episode and
+step tables equal the per-episode loop's exactly; only the timing columns change (`TIMING_COLUMNS`).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -21,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from components.artifacts import register
-from components.evaluation.executors import EpisodeExecutor, LocalExecutor
+from components.evaluation.executors import EpisodeError, EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, make_expert
 from components.tracking.metrics import episode_metrics
 from components.world.env import TrackingEnv, stack_snapshots
@@ -44,7 +51,12 @@ class Decision:
 
 
 class Decider(Protocol):
-    """A method's decision at each re-planning step (steps s2-s3 of Algorithm 1)."""
+    """A method's decision at each re-planning step (steps s2-s3 of Algorithm 1).
+
+    A decider may also have `decide_batch(obs, rngs) -> list[Decision]`, the decisions of a lockstep batch
+    of episodes in one call (`deciders.LearnedDecider`); it must return, for every episode, what `decide`
+    would return for that episode alone. Without it, a lockstep batch calls `decide` once per episode.
+    """
 
     def decide(self, obs: Observation, rng: np.random.Generator) -> Decision: ...
 
@@ -77,6 +89,275 @@ def episode_plan(plans: tuple[FloorPlan, ...], i: int) -> FloorPlan:
     return plans[i % len(plans)]
 
 
+@dataclass(frozen=True)
+class EpisodeJob:
+    """Everything one paired episode reads (an executor ships a lockstep batch of them to a worker)."""
+
+    plan: FloorPlan
+    """The episode's plan (`episode_plan`)."""
+    seeds: EpisodeSeeds
+    """Its environment and method streams; the only randomness the episode draws from."""
+    decider: Decider
+    """The method's decider, with any torch weights it holds (CPU)."""
+    execution: str
+    """'rule' or 'learned'."""
+    world: WorldParams
+    """World params slice."""
+    horizons: HorizonParams
+    """T_obs, T_pred, T_act."""
+    experts: ExpertParams
+    """Expert planner params (read by rule-based execution)."""
+    steps: int
+    """Simulator steps of the episode."""
+
+
+class EpisodeRun:
+    """One closed-loop episode of Algorithm 1 while it runs, advanced one decision window at a time.
+
+    The per-episode loop (`run_episode`) and lockstep evaluation (`run_lockstep`) drive the same object:
+    `observe()` (s1), a decision from outside (s2-s3), `execute(decision, decide_s)` (s4, T_act steps),
+    until `done`; `result()` then gives the tables. Everything random comes from the episode's own seed
+    streams, so a batch of episodes advanced together equals each advanced alone.
+
+    Timing: `observe_s` is the last observation's rendering time; the caller passes the decision's own
+    time (a lockstep batch's decision time is shared equally among its episodes). Each control step's
+    inference time (`infer_ms` in the step table) is the acting time of that step (expert k's planner
+    under rule execution, reading the generated action under learned execution) plus, on the step a
+    decision is made, the observation and the decision.
+    """
+
+    def __init__(self, job: EpisodeJob) -> None:
+        if job.execution not in ("rule", "learned"):
+            raise ValueError(f"execution must be 'rule' or 'learned', got {job.execution!r}")
+        self.job = job
+        self.env = TrackingEnv(job.plan, job.world, job.horizons, job.seeds.env)
+        expert_seed, decide_seed = job.seeds.method.spawn(2)
+        expert_rngs = [np.random.default_rng(s) for s in expert_seed.spawn(len(EXPERT_NAMES))]
+        # Only rule-based execution runs the planners; building them costs inflated maps and OMPL set-up.
+        self.planners = (
+            [make_expert(k, job.experts, job.world, expert_rngs[k]) for k in range(len(EXPERT_NAMES))]
+            if job.execution == "rule"
+            else []
+        )
+        for pl in self.planners:
+            pl.reset(self.env)
+        self.rng = np.random.default_rng(decide_seed)
+        """The method's own stream: choosers, Thompson draws, denoising seeds."""
+        self.t = 0
+        self.observe_s = 0.0
+        self._snapshots = []
+        self._ks = np.full(job.steps, -1, dtype=np.int64)
+        self._infer_ms = np.zeros(job.steps)
+        self._decision_ms: list[float] = []
+
+    @property
+    def done(self) -> bool:
+        """All steps taken."""
+        return self.t >= self.job.steps
+
+    def observe(self) -> Observation:
+        """Step s1: the T_obs history at the current step (its rendering time in `observe_s`)."""
+        t0 = time.perf_counter()
+        obs = self.env.observation()
+        self.observe_s = time.perf_counter() - t0
+        return obs
+
+    def execute(self, decision: Decision, decide_s: float) -> None:
+        """Step s4: run the decision for T_act steps (fewer at the episode's end).
+
+        Args:
+            decision: the method's decision for this episode.
+            decide_s: seconds of the decision attributed to this episode (without the observation).
+        """
+        job = self.job
+        if job.execution == "learned" and decision.actions is None:
+            raise RuntimeError("a learned method returned no actions")
+        if job.execution == "rule" and decision.k is None:
+            raise RuntimeError("a rule-based method returned no expert")
+        decided_ms = 1e3 * (self.observe_s + decide_s)
+        self._decision_ms.append(decided_ms)
+        self._infer_ms[self.t] += decided_ms
+        for j in range(min(job.horizons.T_act, job.steps - self.t)):
+            ta = time.perf_counter()
+            action = (
+                self.planners[decision.k].act(self.env) if job.execution == "rule" else decision.actions[j]
+            )
+            self._infer_ms[self.t] += 1e3 * (time.perf_counter() - ta)
+            self.env.step(np.asarray(action, dtype=np.float64))
+            self._snapshots.append(self.env.snapshot())
+            self._ks[self.t] = -1 if decision.k is None else decision.k
+            self.t += 1
+
+    def result(self, lockstep_batch: int = 1) -> tuple[dict, pd.DataFrame]:
+        """(summary, per_step) of the finished episode.
+
+        Args:
+            lockstep_batch: episodes that shared each decision call (recorded with the timings).
+
+        Returns:
+            episode metrics, selection shares and timings (mean, median and 95th percentile per control
+            step and per decision, ms); one row per step with the robot pose, selected expert, step metrics,
+            the step's inference time and the targets' truth (for figures).
+        """
+        if not self.done:
+            raise RuntimeError(f"episode {self.job.seeds.index} has run {self.t} of {self.job.steps} steps")
+        job, world = self.job, self.job.world
+        trace = stack_snapshots(self._snapshots)
+        x_true, exist, poses = trace.x_true, trace.exist, trace.pose
+        m = episode_metrics(
+            trace.mu, trace.Sigma, x_true, exist, detected_mask=trace.detected, p=world.metrics
+        )
+        decided = self._ks[:: job.horizons.T_act]
+        summary = {
+            "episode": job.seeds.index,
+            "seed": job.seeds.env_entropy,
+            "plan": job.plan.name,
+            "steps": job.steps,
+            "n_targets": int(exist[0].sum()),
+            "rmse": m["rmse"],
+            "nll": m["nll"],
+            "entropy": m["entropy"],
+            "rmse_detected": m["rmse_detected"],
+            "nll_detected": m["nll_detected"],
+            "entropy_detected": m["entropy_detected"],
+            "decisions": len(self._decision_ms),
+            **timing_summary(self._infer_ms, np.asarray(self._decision_ms)),
+            "lockstep_batch": lockstep_batch,
+        }
+        for k, name in enumerate(EXPERT_NAMES):
+            summary[f"selected_{name}"] = (
+                float(np.mean(decided == k)) if (decided >= 0).any() else float("nan")
+            )
+        per_step = pd.DataFrame(
+            {
+                "episode": job.seeds.index,
+                "t": np.arange(1, job.steps + 1),
+                "x": poses[:, 0],
+                "y": poses[:, 1],
+                "theta": poses[:, 2],
+                "k": self._ks,
+                "nll": m["nll_t"],
+                "rmse": m["rmse_t"],
+                "entropy": m["entropy_t"],
+                "infer_ms": self._infer_ms,
+            }
+        )
+        for j in range(self.env.J):
+            per_step[f"target{j}_x"] = x_true[:, j, 0]
+            per_step[f"target{j}_y"] = x_true[:, j, 1]
+            per_step[f"target{j}_exists"] = exist[:, j]
+        return summary, per_step
+
+
+TIMING_COLUMNS = (
+    "step_ms_mean",
+    "step_ms_median",
+    "step_ms_p95",
+    "decision_ms_mean",
+    "decision_ms_median",
+    "decision_ms_p95",
+    "lockstep_batch",
+)
+"""Episode-table columns that describe how fast and how an episode ran, not what happened in it."""
+STEP_TIMING_COLUMNS = ("infer_ms",)
+"""Step-table columns of the same kind."""
+
+
+def timing_summary(step_ms: np.ndarray, decision_ms: np.ndarray) -> dict[str, float]:
+    """Mean, median and 95th percentile of per-control-step and per-decision inference times, ms.
+
+    The mean per control step (total inference time / steps, replanning bursts included) is the paper's
+    Table IV figure; the median shows a typical step and the 95th percentile the bursts.
+    """
+    out = {}
+    for name, x in (("step", step_ms), ("decision", decision_ms)):
+        out[f"{name}_ms_mean"] = float(np.mean(x))
+        out[f"{name}_ms_median"] = float(np.median(x))
+        out[f"{name}_ms_p95"] = float(np.percentile(x, 95))
+    return out
+
+
+def _decide(decider: Decider, runs: Sequence[EpisodeRun], obs: Sequence[Observation]) -> list[Decision]:
+    """Every run's decision: one `decide_batch` call when the decider has it, else `decide` per episode.
+
+    An error is re-raised as `EpisodeError` naming the episode, or every episode of a batched call.
+    """
+    if hasattr(decider, "decide_batch") and len(runs) > 1 and not getattr(decider, "reads_simulator", False):
+        with _naming(_label([r.job.seeds.index for r in runs])):
+            decisions = decider.decide_batch(obs, [r.rng for r in runs])
+            if len(decisions) != len(runs):
+                raise RuntimeError(
+                    f"decide_batch returned {len(decisions)} decisions for {len(runs)} episodes"
+                )
+        return decisions
+    out = []
+    for r, o in zip(runs, obs, strict=True):
+        with _naming(f"episode {r.job.seeds.index}"):
+            if getattr(decider, "reads_simulator", False):  # Oracle-rule (branch i9c): reads its simulator
+                out.append(decider.decide_in(r.env, r.planners, o, r.rng))
+            else:
+                out.append(decider.decide(o, r.rng))
+    return out
+
+
+def run_lockstep(jobs: Sequence[EpisodeJob]) -> list[tuple[dict, pd.DataFrame]]:
+    """Episodes of one method advanced together: at each decision, one `decide_batch` call for all.
+
+    Every job must use the same decider, execution and horizons (one method's episodes). The result of each
+    episode equals `run_episode` on its job alone (tests/components/evaluation/test_lockstep.py); only the
+    timing columns differ, since a batch's decision time is shared among its episodes.
+
+    Raises:
+        EpisodeError: naming the episode whose simulation or decision raised (or the batch's episodes when
+            a batched decision did), the original error as its `cause`.
+    """
+    if not jobs:
+        return []
+    first = jobs[0]
+    for job in jobs[1:]:
+        if (
+            job.decider is not first.decider
+            or job.execution != first.execution
+            or job.horizons != first.horizons
+        ):
+            raise ValueError(
+                "a lockstep batch must hold episodes of one method (decider, execution, horizons)"
+            )
+    runs = []
+    for job in jobs:
+        with _naming(f"episode {job.seeds.index}"):
+            runs.append(EpisodeRun(job))
+    while live := [r for r in runs if not r.done]:
+        obs = []
+        for r in live:
+            with _naming(f"episode {r.job.seeds.index}"):
+                obs.append(r.observe())
+        t0 = time.perf_counter()
+        decisions = _decide(first.decider, live, obs)
+        share = (time.perf_counter() - t0) / len(live)
+        for r, d in zip(live, decisions, strict=True):
+            with _naming(f"episode {r.job.seeds.index}"):
+                r.execute(d, share)
+    return [r.result(len(jobs)) for r in runs]
+
+
+def _label(indices: Sequence[int]) -> str:
+    if len(indices) == 1:
+        return f"episode {indices[0]}"
+    return f"episodes {', '.join(map(str, indices))} (a lockstep decision)"
+
+
+@contextmanager
+def _naming(label: str) -> Iterator[None]:
+    """Re-raise any error as `EpisodeError(label, error)`."""
+    try:
+        yield
+    except EpisodeError:
+        raise
+    except Exception as err:
+        raise EpisodeError(label, err) from err
+
+
 def run_episode(
     plan: FloorPlan,
     seeds: EpisodeSeeds,
@@ -87,95 +368,12 @@ def run_episode(
     experts: ExpertParams,
     steps: int,
 ) -> tuple[dict, pd.DataFrame]:
-    """One closed-loop episode of Algorithm 1.
+    """One closed-loop episode of Algorithm 1 (the per-episode loop: a lockstep batch of one).
 
     Returns:
-        (summary, per_step): episode metrics, selection counts and timings; one row per step with the
-        robot pose, selected expert and step metrics (for figures).
+        (summary, per_step) as `EpisodeRun.result`.
     """
-    if execution not in ("rule", "learned"):
-        raise ValueError(f"execution must be 'rule' or 'learned', got {execution!r}")
-    env = TrackingEnv(plan, world, horizons, seeds.env)
-    expert_seed, decide_seed = seeds.method.spawn(2)
-    expert_rngs = [np.random.default_rng(s) for s in expert_seed.spawn(len(EXPERT_NAMES))]
-    # Only rule-based execution runs the planners; building them costs inflated maps and OMPL set-up.
-    planners = (
-        [make_expert(k, experts, world, expert_rngs[k]) for k in range(len(EXPERT_NAMES))]
-        if execution == "rule"
-        else []
-    )
-    for pl in planners:
-        pl.reset(env)
-    rng = np.random.default_rng(decide_seed)
-    J = env.J
-    snapshots = []
-    ks = np.full(steps, -1, dtype=np.int64)
-    decision_ms, step_ms = [], []
-    t = 0
-    while t < steps:
-        t0 = time.perf_counter()
-        decision = decider.decide(env.observation(), rng)
-        t_decide = time.perf_counter() - t0
-        if execution == "learned" and decision.actions is None:
-            raise RuntimeError("a learned method returned no actions")
-        if execution == "rule" and decision.k is None:
-            raise RuntimeError("a rule-based method returned no expert")
-        window = min(horizons.T_act, steps - t)
-        acting = 0.0
-        for j in range(window):
-            if execution == "rule":
-                ta = time.perf_counter()
-                action = planners[decision.k].act(env)
-                acting += time.perf_counter() - ta
-            else:
-                action = decision.actions[j]
-            env.step(np.asarray(action, dtype=np.float64))
-            snapshots.append(env.snapshot())
-            ks[t] = -1 if decision.k is None else decision.k
-            t += 1
-        decision_ms.append(1e3 * t_decide)
-        step_ms.append(1e3 * (t_decide + acting) / window)
-    trace = stack_snapshots(snapshots)
-    x_true, exist, poses = trace.x_true, trace.exist, trace.pose
-    m = episode_metrics(trace.mu, trace.Sigma, x_true, exist, detected_mask=trace.detected, p=world.metrics)
-    decided = ks[:: horizons.T_act]
-    summary = {
-        "episode": seeds.index,
-        "seed": seeds.env_entropy,
-        "plan": plan.name,
-        "steps": steps,
-        "n_targets": int(exist[0].sum()),
-        "rmse": m["rmse"],
-        "nll": m["nll"],
-        "entropy": m["entropy"],
-        "rmse_detected": m["rmse_detected"],
-        "nll_detected": m["nll_detected"],
-        "entropy_detected": m["entropy_detected"],
-        "decisions": len(decision_ms),
-        "decision_ms_median": float(np.median(decision_ms)),
-        "step_ms_median": float(np.median(step_ms)),
-        "step_ms_mean": float(np.mean(step_ms)),
-    }
-    for k, name in enumerate(EXPERT_NAMES):
-        summary[f"selected_{name}"] = float(np.mean(decided == k)) if (decided >= 0).any() else float("nan")
-    per_step = pd.DataFrame(
-        {
-            "episode": seeds.index,
-            "t": np.arange(1, steps + 1),
-            "x": poses[:, 0],
-            "y": poses[:, 1],
-            "theta": poses[:, 2],
-            "k": ks,
-            "nll": m["nll_t"],
-            "rmse": m["rmse_t"],
-            "entropy": m["entropy_t"],
-        }
-    )
-    for j in range(J):
-        per_step[f"target{j}_x"] = x_true[:, j, 0]
-        per_step[f"target{j}_y"] = x_true[:, j, 1]
-        per_step[f"target{j}_exists"] = exist[:, j]
-    return summary, per_step
+    return run_lockstep([EpisodeJob(plan, seeds, decider, execution, world, horizons, experts, steps)])[0]
 
 
 @register
@@ -205,33 +403,16 @@ class MethodEvaluation:
         return cls(method, episodes.drop(columns="method"), pd.read_parquet(folder / "steps.parquet"))
 
 
-@dataclass(frozen=True)
-class EpisodeJob:
-    """Everything one paired episode reads: the unit an `EpisodeExecutor` ships to a worker."""
-
-    plan: FloorPlan
-    """The episode's plan (`episode_plan`)."""
-    seeds: EpisodeSeeds
-    """Its environment and method streams; the only randomness the episode draws from."""
-    decider: Decider
-    """The method's decider, with any torch weights it holds (CPU)."""
-    execution: str
-    """'rule' or 'learned'."""
-    world: WorldParams
-    """World params slice."""
-    horizons: HorizonParams
-    """T_obs, T_pred, T_act."""
-    experts: ExpertParams
-    """Expert planner params (read by rule-based execution)."""
-    steps: int
-    """Simulator steps of the episode."""
+def run_batch(jobs: Sequence[EpisodeJob]) -> list[tuple[dict, pd.DataFrame]]:
+    """`run_lockstep` on one batch (module-level, so workers unpickle it by reference)."""
+    return run_lockstep(jobs)
 
 
-def run_job(job: EpisodeJob) -> tuple[dict, pd.DataFrame]:
-    """`run_episode` on one job (module-level, so workers unpickle it by reference)."""
-    return run_episode(
-        job.plan, job.seeds, job.decider, job.execution, job.world, job.horizons, job.experts, job.steps
-    )
+def lockstep_batches(jobs: Sequence[EpisodeJob], size: int) -> list[list[EpisodeJob]]:
+    """Consecutive batches of at most `size` jobs (the last may be smaller), in episode order."""
+    if size < 1:
+        raise ValueError(f"lockstep batch size must be >= 1, got {size}")
+    return [list(jobs[i : i + size]) for i in range(0, len(jobs), size)]
 
 
 def evaluate_method(
@@ -246,10 +427,11 @@ def evaluate_method(
     log: Callable[[str], None] | None = None,
     executor: EpisodeExecutor | None = None,
 ) -> MethodEvaluation:
-    """Run every paired episode of one method.
+    """Run every paired episode of one method, `p.lockstep` episodes at a time in lockstep.
 
     Args:
-        executor: where the episodes run (`LocalExecutor` when None); the results do not depend on it.
+        executor: where the batches run (`LocalExecutor` when None, one task per batch on Dask); the
+            results do not depend on it, nor on the batch size (only the timing columns do).
     """
     if not plans:
         raise ValueError(f"{name}: no floor plan to evaluate on")
@@ -259,20 +441,25 @@ def evaluate_method(
         )
         for seeds in paired_seeds(p)
     ]
+    batches = lockstep_batches(jobs, p.lockstep)
 
-    def finished(i: int, result: tuple[dict, pd.DataFrame]) -> None:
-        summary, job = result[0], jobs[i]
-        if not np.isfinite([summary["rmse"], summary["nll"], summary["entropy"]]).all():
-            raise RuntimeError(f"{name}: episode {job.seeds.index} produced non-finite metrics {summary}")
-        if log is not None:
-            log(
-                f"{name}: episode {job.seeds.index + 1}/{p.episodes} on {job.plan.name}: "
-                f"RMSE {summary['rmse']:.1f}, NLL {summary['nll']:.2f}, entropy {summary['entropy']:.2f}, "
-                f"{summary['step_ms_median']:.2f} ms/step"
-            )
+    def finished(i: int, results: list[tuple[dict, pd.DataFrame]]) -> None:
+        for job, (summary, _) in zip(batches[i], results, strict=True):
+            if not np.isfinite([summary["rmse"], summary["nll"], summary["entropy"]]).all():
+                raise RuntimeError(f"{name}: episode {job.seeds.index} produced non-finite metrics {summary}")
+            if log is not None:
+                log(
+                    f"{name}: episode {job.seeds.index + 1}/{p.episodes} on {job.plan.name}: "
+                    f"RMSE {summary['rmse']:.1f}, NLL {summary['nll']:.2f}, "
+                    f"entropy {summary['entropy']:.2f}, {summary['step_ms_mean']:.2f} ms/step"
+                )
 
-    # Progress is logged per episode as it finishes (in completion order on Dask).
-    results = (executor or LocalExecutor()).map(run_job, jobs, on_result=finished)
+    # Progress is logged per episode as its batch finishes (in completion order on Dask).
+    results = [
+        r
+        for batch in (executor or LocalExecutor()).map(run_batch, batches, on_result=finished)
+        for r in batch
+    ]
     return MethodEvaluation(
         name, pd.DataFrame([r for r, _ in results]), pd.concat([s for _, s in results], ignore_index=True)
     )

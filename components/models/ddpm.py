@@ -36,14 +36,16 @@ clamped a0_hat. Without it, the first steps of the cosine schedule (abar_I ~ 0 a
 multiply any error of eps_hat by 1 / sqrt(abar_I), and samples of a network that is not yet near-perfect land
 on the action box's corners.
 
-Randomness comes only from the torch.Generator arguments (on the same device as the tensors).
+Randomness comes only from the torch.Generator arguments (on the same device as the tensors). The samplers
+also take one generator per row: row b's noise then comes from generators[b] alone, drawn in the order a
+batch of one would draw it, so a lockstep batch samples exactly what its rows would sample one by one.
 Shapes: B batch, (B, ...) any action shape, typically (B, T_pred, 2).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -52,6 +54,7 @@ import torch
 __all__ = [
     "DiffusionSchedule",
     "EpsModel",
+    "Generators",
     "cosine_alpha_bar",
     "ddim_sample",
     "ddim_step",
@@ -60,8 +63,12 @@ __all__ = [
     "diffusion_loss",
     "make_schedule",
     "q_sample",
+    "randn",
     "reverse_step",
 ]
+
+Generators = torch.Generator | Sequence[torch.Generator] | None
+"""One generator for the whole batch, one per row, or None (torch's global generator)."""
 
 EpsModel = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """eps_theta(a^(t) (B, ...), t (B,) int64) -> eps_hat (B, ...); the condition c is bound by the caller."""
@@ -212,11 +219,24 @@ def reverse_step(
     return mean + math.sqrt(float(sched.posterior_var[t])) * z
 
 
+def randn(shape: tuple[int, ...], generator: Generators, device: torch.device | str = "cpu") -> torch.Tensor:
+    """Standard normal (B, ...) from one generator, or row b from generators[b] (len B) alone.
+
+    Raises:
+        ValueError: when the number of per-row generators is not B.
+    """
+    if generator is None or isinstance(generator, torch.Generator):
+        return torch.randn(shape, generator=generator, device=device)
+    if len(generator) != shape[0]:
+        raise ValueError(f"need one generator per row: {shape[0]} rows, {len(generator)} generators")
+    return torch.cat([torch.randn((1, *shape[1:]), generator=g, device=device) for g in generator])
+
+
 def ddpm_sample(
     eps_model: EpsModel,
     shape: tuple[int, ...],
     sched: DiffusionSchedule,
-    generator: torch.Generator | None = None,
+    generator: Generators = None,
     device: torch.device | str = "cpu",
     clip: bool = False,
 ) -> torch.Tensor:
@@ -226,18 +246,18 @@ def ddpm_sample(
         eps_model: the noise predictor with the condition bound.
         shape: (B, ...) of the sample.
         sched: the schedule (any device; CPU avoids a sync per step).
-        generator: torch.Generator on `device`.
+        generator: torch.Generator on `device`, or one per row (see `randn`).
         device: where to sample.
         clip: clamp a0_hat to [-1, 1] in every step (see `reverse_step`).
 
     Returns:
         (B, ...) a^(0).
     """
-    a = torch.randn(shape, generator=generator, device=device)
+    a = randn(shape, generator, device)
     for t in range(sched.I_diff - 1, -1, -1):  # a^(i) -> a^(i-1), i = t + 1
         t_vec = torch.full((shape[0],), t, dtype=torch.long, device=device)
         eps_hat = eps_model(a, t_vec)
-        z = torch.randn(shape, generator=generator, device=device) if t > 0 else None
+        z = randn(shape, generator, device) if t > 0 else None
         a = reverse_step(a, eps_hat, t, sched, z, clip)
     return a
 
@@ -288,7 +308,7 @@ def ddim_sample(
     shape: tuple[int, ...],
     sched: DiffusionSchedule,
     n_steps: int,
-    generator: torch.Generator | None = None,
+    generator: Generators = None,
     device: torch.device | str = "cpu",
     clip: bool = False,
 ) -> torch.Tensor:
@@ -299,7 +319,7 @@ def ddim_sample(
         shape: (B, ...) of the sample.
         sched: the schedule (any device; CPU avoids a sync per step).
         n_steps: number of network evaluations, 1 <= n_steps <= I_diff.
-        generator: torch.Generator on `device` (used once, for the start noise).
+        generator: torch.Generator on `device` (used once, for the start noise), or one per row.
         device: where to sample.
         clip: clamp a0_hat to [-1, 1] in every step (see `ddim_step`).
 
@@ -307,7 +327,7 @@ def ddim_sample(
         (B, ...) a^(0).
     """
     ts = ddim_timesteps(sched.I_diff, n_steps)
-    a = torch.randn(shape, generator=generator, device=device)
+    a = randn(shape, generator, device)
     for j, t in enumerate(ts):  # a^(t) -> a^(t'), t' the next index or the clean end
         t_vec = torch.full((shape[0],), t, dtype=torch.long, device=device)
         a = ddim_step(a, eps_model(a, t_vec), t, ts[j + 1] if j + 1 < len(ts) else None, sched, clip)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from components.models import batch_invariant as bi
 from components.models.favor import AttentionKind, MultiheadAttention
 from params.models import EncoderParams
 
@@ -101,7 +102,9 @@ class MapEncoder(nn.Module):
     def forward(self, map_: torch.Tensor) -> torch.Tensor:
         """map_: (B, T_obs, 4, S, S) in [0, 1] -> z_map (B, d_map)."""
         B = map_.shape[0]
-        x = self.stem(map_.reshape(B, -1, *map_.shape[-2:]))  # (B, C, S', S')
+        x = map_.reshape(B, -1, *map_.shape[-2:])
+        for mod in self.stem:  # a batch of one runs as two, so its features equal any batch's (lockstep)
+            x = bi.conv2d(mod, x) if isinstance(mod, nn.Conv2d) else mod(x)  # (B, C, S', S') at the end
         x = self.proj(x.flatten(2).transpose(1, 2)) + self.pos  # (B, S'^2, d_map)
         for layer in self.layers:
             x = layer(x)

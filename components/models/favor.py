@@ -150,7 +150,9 @@ def favor_attention(
     phi_k = positive_features(k, W, is_query=False, key_mask=key_mask)
     kv = torch.einsum("bhsm,bhsd->bhmd", phi_k, v)
     num = torch.einsum("bhnm,bhmd->bhnd", phi_q, kv)
-    den = torch.einsum("bhnm,bhm->bhn", phi_q, phi_k.sum(dim=2))
+    # A matmul, not einsum: einsum's "bhnm,bhm->bhn" folds the batch differently for B = 1, and lockstep
+    # evaluation needs each row's result independent of the batch (components/models/batch_invariant.py).
+    den = (phi_q @ phi_k.sum(dim=2)[..., None])[..., 0]
     den = torch.where(den > 0, den, torch.ones_like(den))
     return num / den[..., None]
 
@@ -170,7 +172,7 @@ def exact_attention(
         (B, H, N, d_v); rows whose keys are all masked are zero (not NaN).
     """
     _check_qkv(q, k, v, key_mask)
-    logits = torch.einsum("bhnd,bhsd->bhns", q, k) / math.sqrt(q.shape[-1])
+    logits = (q @ k.transpose(-1, -2)) / math.sqrt(q.shape[-1])
     if key_mask is None:
         return torch.softmax(logits, dim=-1) @ v
     valid = key_mask[:, None, None, :]

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from components.models.ddpm import ddim_sample, ddpm_sample, diffusion_loss, make_schedule
+from components.models.ddpm import Generators, ddim_sample, ddpm_sample, diffusion_loss, make_schedule
 from components.models.encoder import ObservationEncoder
 from components.models.unet import ConditionalUnet1D
 from params.horizons import HorizonParams
@@ -232,7 +232,7 @@ class ExpertConditionedPolicy(nn.Module):
         self,
         phi: torch.Tensor,
         k: int | torch.Tensor | None,
-        generator: torch.Generator | None = None,
+        generator: Generators = None,
         sampler: Literal["ddpm", "ddim"] | None = None,
         ddim_steps: int | None = None,
     ) -> torch.Tensor:
@@ -241,7 +241,8 @@ class ExpertConditionedPolicy(nn.Module):
         Args:
             phi: (B, d) features from `features`.
             k: expert index, int or (B,) int64; None for the unconditioned policy.
-            generator: torch.Generator on the model's device.
+            generator: torch.Generator on the model's device, or one per row (row b's noise from
+                generator[b] alone, as in a batch of one: lockstep evaluation).
             sampler: 'ddpm' (eq. (7), I_diff steps) or 'ddim' (eta = 0); default DiffusionParams.sampler.
             ddim_steps: DDIM steps; default DiffusionParams.ddim_steps.
 
@@ -269,7 +270,7 @@ class ExpertConditionedPolicy(nn.Module):
         self,
         obs: Mapping[str, torch.Tensor],
         k: int | torch.Tensor | None,
-        generator: torch.Generator | None = None,
+        generator: Generators = None,
         sampler: Literal["ddpm", "ddim"] | None = None,
         ddim_steps: int | None = None,
     ) -> torch.Tensor:

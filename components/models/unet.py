@@ -39,6 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from components.models import batch_invariant as bi
 from components.models.encoder import group_count
 
 __all__ = ["ConditionalUnet1D", "sinusoidal_embedding"]
@@ -68,7 +69,7 @@ def _conv_tm(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, s
     C_out, _, K = weight.shape
     cols = F.pad(x, (0, 0, padding, padding)).unfold(1, K, stride)  # (B, T', C_in, K)
     T_out = cols.shape[1]
-    y = F.linear(cols.reshape(B * T_out, C_in * K), weight.reshape(C_out, C_in * K), bias)
+    y = bi.linear(cols.reshape(B * T_out, C_in * K), weight.reshape(C_out, C_in * K), bias)
     return y.view(B, T_out, C_out)
 
 
@@ -80,7 +81,7 @@ def _conv_transpose_tm(x: torch.Tensor, up: nn.ConvTranspose1d) -> torch.Tensor:
     B, T, C_in = x.shape
     _, C_out, K = up.weight.shape
     stride, padding = up.stride[0], up.padding[0]
-    cols = torch.matmul(x, up.weight.reshape(C_in, C_out * K))  # (B, T, C_out K), ordered (c_out, k)
+    cols = bi.linear(x, up.weight.reshape(C_in, C_out * K).t())  # (B, T, C_out K), ordered (c_out, k)
     T_out = (T - 1) * stride - 2 * padding + K
     y = F.fold(cols.transpose(1, 2), (1, T_out), (1, K), padding=(0, padding), stride=(1, stride))
     return (y[:, :, 0] + up.bias[None, :, None]).transpose(1, 2)
@@ -93,7 +94,7 @@ def _conv_block_tm(block: _ConvBlock, x: torch.Tensor) -> torch.Tensor:
     B, T, C = h.shape
     # GroupNorm over (T, channels of the group): the native kernel on the (B, C, T) view, same statistics.
     h = F.group_norm(h.transpose(1, 2), norm.num_groups, norm.weight, norm.bias, norm.eps).transpose(1, 2)
-    return F.mish(h)
+    return bi.mish(h)
 
 
 class _ConvBlock(nn.Sequential):
@@ -132,7 +133,7 @@ class _ResidualFiLMBlock(nn.Module):
         out = _conv_block_tm(self.block2, h)
         if isinstance(self.res, nn.Identity):
             return out + x
-        return out + F.linear(x, self.res.weight[..., 0], self.res.bias)
+        return out + bi.linear(x, self.res.weight[..., 0], self.res.bias)
 
 
 class ConditionalUnet1D(nn.Module):
@@ -264,11 +265,12 @@ class ConditionalUnet1D(nn.Module):
         W_step = torch.cat([blk.film[1].weight[:, :d_s] for blk in blocks])  # (sum 2 C_out, d_s)
         # The c-part of every FiLM layer, once per condition: the full weight applied to [0, Mish(c)] (the
         # zero step entries add exact zeros), so the weight is read in place instead of sliced and copied.
-        padded = torch.cat([c.new_zeros(B, d_s), F.mish(c)], dim=1)
-        film_c = torch.cat([F.linear(padded, blk.film[1].weight, blk.film[1].bias) for blk in blocks], dim=1)
+        padded = torch.cat([c.new_zeros(B, d_s), bi.mish(c)], dim=1)
+        film_c = torch.cat([bi.linear(padded, blk.film[1].weight, blk.film[1].bias) for blk in blocks], dim=1)
         widths = [blk.film[1].out_features // 2 for blk in blocks]
         splits = [w for width in widths for w in (width, width)]
         final_block, final_conv = self.final[0], self.final[1]
+        mlp1, mlp2 = self.step_mlp[0], self.step_mlp[2]
 
         def eps(a: torch.Tensor, i: torch.Tensor) -> torch.Tensor:
             if a.shape != (B, self.T_pred, self.action_dim) or i.shape != (B,):
@@ -276,8 +278,9 @@ class ConditionalUnet1D(nn.Module):
                     f"a must be (B, T_pred, A) = {(B, self.T_pred, self.action_dim)} and i ({B},), "
                     f"got {tuple(a.shape)} and {tuple(i.shape)}"
                 )
-            s = F.mish(self.step_mlp(sinusoidal_embedding(i, self.step_embed)))
-            film = torch.addmm(film_c, s, W_step.t()).split(splits, dim=1)
+            s = sinusoidal_embedding(i, self.step_embed)
+            s = bi.linear(bi.mish(bi.linear(s, mlp1.weight, mlp1.bias)), mlp2.weight, mlp2.bias)
+            film = bi.addmm_rows(film_c, bi.mish(s), W_step.t()).split(splits, dim=1)
             films = iter(zip(film[0::2], film[1::2], strict=True))
 
             def res(blk: _ResidualFiLMBlock, x: torch.Tensor) -> torch.Tensor:
@@ -299,6 +302,6 @@ class ConditionalUnet1D(nn.Module):
                 x = torch.cat([x, skips.pop()], dim=-1)
                 x = res(res2, res(res1, x))
             x = _conv_block_tm(final_block, x)
-            return F.linear(x, final_conv.weight[..., 0], final_conv.bias)
+            return bi.linear(x, final_conv.weight[..., 0], final_conv.bias)
 
         return eps

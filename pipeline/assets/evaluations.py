@@ -10,7 +10,14 @@ from params import Profile
 from pipeline.assets.common import versioned_asset
 from pipeline.resources import EpisodeEngine
 
-ROLLOUT_PARAMS = ("world", "horizons", "evaluation.episodes", "evaluation.steps", "evaluation.seed")
+ROLLOUT_PARAMS = (
+    "world",
+    "horizons",
+    "evaluation.episodes",
+    "evaluation.steps",
+    "evaluation.seed",
+    "evaluation.lockstep",  # changes only the timing columns, which Table IV reports
+)
 SAMPLER_PARAMS = ("models.diffusion.sampler", "models.diffusion.ddim_steps")
 
 
@@ -47,7 +54,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
         profile,
         name=spec.asset_name,
         params=method_params(spec),
-        prefix="eval1",
+        prefix="eval2",
         group="evaluation",
         ins=ins,
         kinds={"parquet"},
@@ -87,7 +94,8 @@ def _eval_asset(profile: Profile, spec: MethodSpec) -> dg.AssetsDefinition:
                 "rmse_mean": float(ep["rmse"].mean()),
                 "nll_mean": float(ep["nll"].mean()),
                 "entropy_mean": float(ep["entropy"].mean()),
-                "step_ms_median": float(ep["step_ms_median"].median()),
+                "step_ms_mean": float(result.steps["infer_ms"].mean()),
+                "lockstep_batch": int(ep["lockstep_batch"].max()),
                 "selection": dg.MetadataValue.md(
                     ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")
                 ),

@@ -15,7 +15,13 @@ import pytest
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.executors import DaskExecutor, EpisodeFailed, LocalExecutor
 from components.evaluation.registry import MethodSpec, by_name, table_i
-from components.evaluation.rollout import Decision, evaluate_method, paired_seeds
+from components.evaluation.rollout import (
+    STEP_TIMING_COLUMNS,
+    TIMING_COLUMNS,
+    Decision,
+    evaluate_method,
+    paired_seeds,
+)
 from components.models.policy import ExpertConditionedPolicy
 from components.world.env import TrackingEnv
 from components.world.floorplan import load_houseexpo
@@ -28,9 +34,8 @@ from params.world import WorldParams
 WORLD = WorldParams()
 HORIZONS = HorizonParams()
 EXPERTS = ExpertParams()
-EVAL = EvaluationParams(episodes=3, steps=30)
+EVAL = EvaluationParams(episodes=3, steps=30, lockstep=2)  # two tasks: a batch of 2 and a batch of 1
 SAMPLING = DiffusionParams()
-TIMING = ["decision_ms_median", "step_ms_median", "step_ms_mean"]
 
 # The test deciders below live in this module, which workers cannot import: ship them by value.
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
@@ -65,8 +70,9 @@ class FailsInOneEpisode:
 
 def _assert_same(a, b):
     assert a.method == b.method
-    pd.testing.assert_frame_equal(a.episodes.drop(columns=TIMING), b.episodes.drop(columns=TIMING))
-    pd.testing.assert_frame_equal(a.steps, b.steps)
+    timing, step_timing = list(TIMING_COLUMNS), list(STEP_TIMING_COLUMNS)
+    pd.testing.assert_frame_equal(a.episodes.drop(columns=timing), b.episodes.drop(columns=timing))
+    pd.testing.assert_frame_equal(a.steps.drop(columns=step_timing), b.steps.drop(columns=step_timing))
 
 
 @pytest.mark.slow

@@ -6,7 +6,13 @@ import pytest
 
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.registry import MethodSpec, by_name, table_i
-from components.evaluation.rollout import Decision, evaluate_method, paired_seeds, run_episode
+from components.evaluation.rollout import (
+    STEP_TIMING_COLUMNS,
+    Decision,
+    evaluate_method,
+    paired_seeds,
+    run_episode,
+)
 from components.world.floorplan import load_houseexpo
 from params.evaluation import EvaluationParams
 from params.experts import ExpertParams
@@ -85,7 +91,8 @@ def test_random_rule_switches_experts_and_is_reproducible(plan):
         for _ in range(2)
     ]
     assert runs[0].steps["k"].nunique() == 3
-    pd.testing.assert_frame_equal(runs[0].steps, runs[1].steps)
+    timing = list(STEP_TIMING_COLUMNS)
+    pd.testing.assert_frame_equal(runs[0].steps.drop(columns=timing), runs[1].steps.drop(columns=timing))
 
 
 @pytest.mark.parametrize("name", ["VBLL", "VBLL-rule", "DDPM-Explore", "MATT-Diff", "DDPM-MoE Selection"])

@@ -1,0 +1,87 @@
+"""Batch-invariant inference kernels: a row's result does not depend on how many rows share the call.
+
+Lockstep evaluation (`components/evaluation/rollout.py`) runs the encoder and the sampler once on the batch
+of every live episode; its tables must equal the per-episode loop's bit for bit, because one flipped last
+bit in an action changes a closed-loop trajectory from then on. Each row of a batched network is computed
+independently, but CPU libraries choose their kernels by problem size, and two kernels may sum the same
+products in a different order. Measured on this project's CPUs (torch 2.13, MKL 2024.2, oneDNN 3.12;
+tests/components/models/test_batch_invariant.py checks it wherever the tests run):
+
+- MKL's sgemm gives row i of ``x @ W^T`` bit-identically for any number of rows M >= 16, but takes other
+  kernels for M <= 8, whose results differ in the last bits (K >= 256).
+- oneDNN's 2-D convolution gives sample i identically for every batch N >= 2, but not for N = 1 (seen on
+  the 64 -> 128 channel, 16 x 16 layer of the map stem).
+
+So the inference paths pad: a GEMM with fewer than `MIN_GEMM_ROWS` rows gets zero rows appended, and a
+convolution of one sample runs on two (the sample twice); the padding is sliced off. Training batches
+never need it. Elementwise ops, per-sample norms and batched matmuls (`torch.bmm`, one GEMM per batch
+entry) are invariant as they are.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = ["MIN_CONV_BATCH", "MIN_GEMM_ROWS", "addmm_rows", "conv2d", "linear", "mish"]
+
+MIN_GEMM_ROWS = 16
+"""Fewest rows a GEMM runs with; smaller calls are zero-padded up to it."""
+MIN_CONV_BATCH = 2
+"""Fewest samples a convolution runs with; a single sample is duplicated."""
+
+
+def _pad_rows(x: torch.Tensor, rows: int) -> torch.Tensor:
+    return torch.cat([x, x.new_zeros(rows - x.shape[0], *x.shape[1:])]) if x.shape[0] < rows else x
+
+
+def addmm_rows(bias: torch.Tensor, x: torch.Tensor, w_t: torch.Tensor) -> torch.Tensor:
+    """``bias + x @ w_t`` with at least `MIN_GEMM_ROWS` rows in the GEMM.
+
+    Args:
+        bias: (N,) or (M, N).
+        x: (M, K).
+        w_t: (K, N).
+
+    Returns:
+        (M, N), each row independent of M.
+    """
+    M = x.shape[0]
+    if M >= MIN_GEMM_ROWS:
+        return torch.addmm(bias, x, w_t)
+    if bias.ndim == 2:
+        bias = _pad_rows(bias, MIN_GEMM_ROWS)
+    return torch.addmm(bias, _pad_rows(x, MIN_GEMM_ROWS), w_t)[:M]
+
+
+def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+    """`F.linear` over the last axis of x (..., K) with weight (N, K), rows padded to `MIN_GEMM_ROWS`.
+
+    Returns:
+        (..., N), each row independent of how many rows x has.
+    """
+    lead = x.shape[:-1]
+    x2 = x.reshape(-1, x.shape[-1])
+    M = x2.shape[0]
+    y = F.linear(_pad_rows(x2, MIN_GEMM_ROWS), weight, bias)
+    return y[:M].reshape(*lead, weight.shape[0])
+
+
+def conv2d(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
+    """``conv(x)`` for x (B, C, H, W), run on at least `MIN_CONV_BATCH` samples."""
+    if x.shape[0] >= MIN_CONV_BATCH:
+        return conv(x)
+    return conv(x.expand(MIN_CONV_BATCH, *x.shape[1:]))[: x.shape[0]]
+
+
+def mish(x: torch.Tensor) -> torch.Tensor:
+    """Mish(x) = x tanh(softplus(x)) = x n / (n + 2) with n = e^x (e^x + 2), for inference.
+
+    tanh(log(1 + e^x)) = ((1 + e^x)^2 - 1) / ((1 + e^x)^2 + 1); e^x is clamped at x = 20, where the ratio is
+    1 in float32. Four elementwise passes, several times faster than torch's own CPU Mish on the activations
+    of a lockstep batch (about 20k entries); it agrees with `F.mish` to float32 rounding (tested).
+    """
+    e = x.clamp(max=20.0).exp_()
+    n = e.mul(e.add(2.0))
+    return n.div_(n.add(2.0)).mul_(x)
