@@ -18,9 +18,10 @@ import torch
 from components.evaluation.registry import MethodSpec
 from components.evaluation.rollout import Decision
 from components.experts.experts import EXPERT_NAMES
+from components.models import batch_invariant as bi
 from components.models.policy import ExpertConditionedPolicy
+from components.selectors import rules
 from components.selectors.base import Selector
-from components.selectors.registry import choose_expert
 from components.world.observation import Observation
 from params.models import DiffusionParams
 
@@ -81,9 +82,9 @@ class SelectorChooser:
     """Score every expert on phi_W(o) and apply the method's rule (LCB eq. (16)-(17), UCB, TS, Greedy).
 
     The MoE gate's scores are class probabilities, so its Greedy rule is the argmax of the gate. The batch
-    is encoded once; each episode's row is scored on its own (scoring is a few small matmuls, and a BLAS
-    call on one row may round differently from the same row inside a batch), and Thompson draws come
-    from that episode's stream.
+    is encoded and scored once; the scores are computed on at least `MIN_GEMM_ROWS` rows (zero-padded), so
+    each episode's scores do not depend on the batch (`batch_invariant.py`). Each episode then applies the
+    rule with its own stream (Thompson draws).
     """
 
     def __init__(self, selector: Selector, rule: str, lam: float | None) -> None:
@@ -92,8 +93,15 @@ class SelectorChooser:
     def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[int]:
         """argmax of the rule's score per episode."""
         phi = phi_fn().detach().cpu().numpy()
+        B = phi.shape[0]
+        mean, std = self.selector.scores(bi.pad_rows(phi))
+        mean, std = mean[:B], None if std is None else std[:B]
         return [
-            int(choose_expert(self.selector, self.rule, self.lam or 0.0, phi[b : b + 1], rng)[0])
+            int(
+                rules.select(
+                    self.rule, mean[b : b + 1], None if std is None else std[b : b + 1], self.lam or 0.0, rng
+                )[0]
+            )
             for b, rng in enumerate(rngs)
         ]
 

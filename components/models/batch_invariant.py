@@ -9,6 +9,7 @@ tests/components/models/test_batch_invariant.py checks it wherever the tests run
 
 - MKL's sgemm gives row i of ``x @ W^T`` bit-identically for any number of rows M >= 16, but takes other
   kernels for M <= 8, whose results differ in the last bits (K >= 256).
+- OpenBLAS (numpy's matmul, used by the VBLL heads) computes one row (M = 1) by another kernel than M >= 2.
 - oneDNN's 2-D convolution gives sample i identically for every batch N >= 2, but not for N = 1 (seen on
   the 64 -> 128 channel, 16 x 16 layer of the map stem).
 
@@ -20,11 +21,12 @@ entry) are invariant as they are.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["MIN_CONV_BATCH", "MIN_GEMM_ROWS", "addmm_rows", "conv2d", "linear", "mish"]
+__all__ = ["MIN_CONV_BATCH", "MIN_GEMM_ROWS", "addmm_rows", "conv2d", "linear", "mish", "pad_rows"]
 
 MIN_GEMM_ROWS = 16
 """Fewest rows a GEMM runs with; smaller calls are zero-padded up to it."""
@@ -34,6 +36,14 @@ MIN_CONV_BATCH = 2
 
 def _pad_rows(x: torch.Tensor, rows: int) -> torch.Tensor:
     return torch.cat([x, x.new_zeros(rows - x.shape[0], *x.shape[1:])]) if x.shape[0] < rows else x
+
+
+def pad_rows(x: np.ndarray, rows: int = MIN_GEMM_ROWS) -> np.ndarray:
+    """x (B, ...) with zero rows appended up to `rows` (unchanged when B >= rows), for row-wise models such
+    as the selectors: score the padded batch, keep the first B rows."""
+    if x.shape[0] >= rows:
+        return x
+    return np.concatenate([x, np.zeros((rows - x.shape[0], *x.shape[1:]), dtype=x.dtype)])
 
 
 def addmm_rows(bias: torch.Tensor, x: torch.Tensor, w_t: torch.Tensor) -> torch.Tensor:
