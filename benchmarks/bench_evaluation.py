@@ -23,11 +23,13 @@ Prints (`name: value unit`):
     learned episodes per hour, per-episode loop: X episodes/h
     learned episodes per hour, lockstep: Y episodes/h
     lockstep speedup: Z x
+    learned episodes per CPU hour, {per-episode loop, lockstep}; lockstep speedup, CPU time
+                                 the same from the process's CPU time (robust to other load on the cores)
     per_episode_decision_ms / lockstep_decision_ms   mean decision time per episode (lockstep: shared)
     tables identical: yes
     machine: ...
 
-Run: `python benchmarks/bench_evaluation.py [--episodes 20] [--steps 100] [--threads 1]`.
+Run: `python benchmarks/bench_evaluation.py [--episodes 20] [--steps 200] [--threads 1]`.
 Aim: a lockstep speedup of at least 8 x at E = 20 on one thread.
 """
 
@@ -61,7 +63,7 @@ from params.profile import load_profile, profile_path  # noqa: E402
 
 
 def _models(profile) -> Models:
-    """Expert-conditioned policy of the profile's sizes (seeded random weights) and fitted-shape VBLL heads."""
+    """Expert-conditioned policy of the profile's sizes (seeded random weights), VBLL heads of its shape."""
     S, J = profile.world.observation.map_px, profile.world.targets.n_max
     policy = ExpertConditionedPolicy(
         profile.models, profile.horizons, profile.world.robot, S, J, TARGET_FEATURES,
@@ -79,7 +81,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--profile", default="paper", choices=["paper", "smoke", "paper_full"])
     parser.add_argument("--episodes", type=int, default=20, help="E, paired episodes")
-    parser.add_argument("--steps", type=int, default=100, help="simulator steps per episode")
+    parser.add_argument("--steps", type=int, default=200, help="simulator steps per episode")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -91,18 +93,24 @@ def main(argv: list[str] | None = None) -> None:
     report("episodes", args.episodes, "episodes")
     report("steps_per_episode", args.steps, "steps")
 
-    results, hours = {}, {}
+    # The VBLL heads' predictive matrix is built on first use: build it before either run is timed.
+    decider.chooser.selector.scores(np.zeros((1, profile.models.encoder.d), dtype=np.float32))
+    results, hours, cpu_hours = {}, {}, {}
     for mode, lockstep in (("per-episode loop", 1), ("lockstep", args.episodes)):
         p = profile.evaluation.model_copy(
             update={"episodes": args.episodes, "steps": args.steps, "lockstep": lockstep}
         )
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         results[mode] = evaluate_method(
             spec.name, decider, "learned", plans, profile.world, profile.horizons, profile.experts, p
         )
-        hours[mode] = (time.perf_counter() - t0) / 3600
+        hours[mode], cpu_hours[mode] = (time.perf_counter() - t0) / 3600, (time.process_time() - c0) / 3600
         report(f"learned episodes per hour, {mode}", args.episodes / hours[mode], "episodes/h")
     report("lockstep speedup", hours["per-episode loop"] / hours["lockstep"], "x")
+    # Process CPU time: less disturbed than wall time when other processes share the cores.
+    for mode in hours:
+        report(f"learned episodes per CPU hour, {mode}", args.episodes / cpu_hours[mode], "episodes/h")
+    report("lockstep speedup, CPU time", cpu_hours["per-episode loop"] / cpu_hours["lockstep"], "x")
     for mode, name in (("per-episode loop", "per_episode"), ("lockstep", "lockstep")):
         report(f"{name}_decision_ms", float(results[mode].episodes["decision_ms_mean"].mean()), "ms")
 

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["MIN_CONV_BATCH", "MIN_GEMM_ROWS", "addmm_rows", "conv2d", "linear", "mish", "pad_rows"]
+__all__ = ["MIN_CONV_BATCH", "MIN_GEMM_ROWS", "Mish", "addmm_rows", "conv2d", "linear", "mish", "pad_rows"]
 
 MIN_GEMM_ROWS = 16
 """Fewest rows a GEMM runs with; smaller calls are zero-padded up to it."""
@@ -95,3 +95,11 @@ def mish(x: torch.Tensor) -> torch.Tensor:
     e = x.clamp(max=20.0).exp_()
     n = e.mul(e.add(2.0))
     return n.div_(n.add(2.0)).mul_(x)
+
+
+class Mish(nn.Module):
+    """nn.Mish for training (torch's kernel, with its gradient), `mish` when no gradient is recorded
+    (inference: evaluation, feature extraction)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.mish(x) if torch.is_grad_enabled() else mish(x)

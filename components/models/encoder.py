@@ -87,7 +87,7 @@ class MapEncoder(nn.Module):
         blocks: list[nn.Module] = []
         c_in, side = 4 * T_obs, S
         for c in p.cnn_channels:
-            blocks += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(group_count(c), c), nn.Mish()]
+            blocks += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(group_count(c), c), bi.Mish()]
             c_in, side = c, (side + 1) // 2
         self.stem = nn.Sequential(*blocks)
         self.n_tokens = side * side
@@ -126,7 +126,7 @@ class TargetEncoder(nn.Module):
     ) -> None:
         super().__init__()
         d = p.d_target
-        self.mlp = nn.Sequential(nn.Linear(F, d), nn.Mish(), nn.Linear(d, d))
+        self.mlp = nn.Sequential(nn.Linear(F, d), bi.Mish(), nn.Linear(d, d))
         self.time = nn.Parameter(torch.zeros(T_obs, d))
         self.null = nn.Parameter(torch.zeros(1, 1, d))
         self.layers = nn.ModuleList(

@@ -104,7 +104,7 @@ class _ConvBlock(nn.Sequential):
         super().__init__(
             nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(group_count(c_out), c_out),
-            nn.Mish(),
+            bi.Mish(),
         )
 
 
@@ -119,7 +119,7 @@ class _ResidualFiLMBlock(nn.Module):
         super().__init__()
         self.block1 = _ConvBlock(c_in, c_out, kernel_size)
         self.block2 = _ConvBlock(c_out, c_out, kernel_size)
-        self.film = nn.Sequential(nn.Mish(), nn.Linear(d_cond, 2 * c_out))
+        self.film = nn.Sequential(bi.Mish(), nn.Linear(d_cond, 2 * c_out))
         self.res = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
@@ -170,7 +170,7 @@ class ConditionalUnet1D(nn.Module):
         self.action_dim, self.global_cond_dim, self.T_pred = action_dim, global_cond_dim, T_pred
         self.step_embed = step_embed
         self.step_mlp = nn.Sequential(
-            nn.Linear(step_embed, 4 * step_embed), nn.Mish(), nn.Linear(4 * step_embed, step_embed)
+            nn.Linear(step_embed, 4 * step_embed), bi.Mish(), nn.Linear(4 * step_embed, step_embed)
         )
         d_cond = step_embed + global_cond_dim
         widths = (action_dim, *channels)

@@ -38,6 +38,7 @@ be kept by reference; `seen` and `visits` are read-only views updated in place (
 from __future__ import annotations
 
 import math
+import weakref
 from collections import deque
 from dataclasses import dataclass
 
@@ -145,6 +146,28 @@ class _Step:
     """(size^2,) int64 flat padded-grid cells whose visit count this step incremented."""
 
 
+_PLAN_MAPS: dict[tuple[int, int], tuple[weakref.ref, np.ndarray, np.ndarray]] = {}
+"""(id(plan), footprint_px) -> (a weak reference to the plan, clearance map, footprint-free cells)."""
+
+
+def _plan_maps(plan: FloorPlan, footprint_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Read-only clearance map and footprint-free cells of a plan, computed once per live plan object.
+
+    Every episode on a plan needs the same two maps (about 0.1 s on the 1909 x 955 map, a large share of a
+    short episode); the cache holds them while the plan object lives and never outlives it.
+    """
+    key = (id(plan), footprint_px)
+    hit = _PLAN_MAPS.get(key)
+    if hit is not None and hit[0]() is plan:
+        return hit[1], hit[2]
+    clearance = targets_mod.clearance_map(plan.free)
+    footprint_ok = robot_mod.footprint_free_cells(plan.free, footprint_px)
+    for a in (clearance, footprint_ok):
+        a.setflags(write=False)
+    _PLAN_MAPS[key] = (weakref.ref(plan, lambda _: _PLAN_MAPS.pop(key, None)), clearance, footprint_ok)
+    return clearance, footprint_ok
+
+
 class TrackingEnv:
     """One episode of active multi-target tracking on a floor plan (state persists across steps).
 
@@ -182,9 +205,7 @@ class TrackingEnv:
         self._free_pad.setflags(write=False)
         self._tables = sensor_mod.build_sensor_tables(world.sensor, self._free_pad.shape[1], self._pad)
         self._geom = crop_geometry(world.observation, world.sensor)
-        self._clearance = targets_mod.clearance_map(free)
-        self._footprint_ok = robot_mod.footprint_free_cells(free, world.robot.footprint_px)
-        self._footprint_ok.setflags(write=False)
+        self._clearance, self._footprint_ok = _plan_maps(plan, world.robot.footprint_px)
         self._robot_cells = np.flatnonzero(self._footprint_ok)
         if self._robot_cells.size == 0:
             raise ValueError(
