@@ -33,6 +33,7 @@ Shapes: B batch, T = T_pred, C channels, D_c = condition size.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Callable
 
 import torch
@@ -63,28 +64,63 @@ def sinusoidal_embedding(i: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.cat([arg.sin(), arg.cos()], dim=-1)
 
 
+_TAP_MAJOR: dict[tuple[int, bool], tuple[weakref.ref, int, torch.Tensor]] = {}
+"""(id(weight), transposed) -> (a weak reference to the weight, its version, the tap-major matrix)."""
+
+
+def _tap_major(weight: torch.Tensor, transposed: bool = False) -> torch.Tensor:
+    """A conv weight as the GEMM matrix of the time-major path, ordered by tap; kept per weight and version.
+
+    Conv1d weight (C_out, C_in, K) -> (C_out, K C_in), columns ordered (k, c_in); ConvTranspose1d weight
+    (C_in, C_out, K) (`transposed`) -> (K C_out, C_in), rows ordered (k, c_out).
+    """
+    key = (id(weight), transposed)
+    hit = _TAP_MAJOR.get(key)
+    if hit is not None and hit[0]() is weight and hit[1] == weight._version:
+        return hit[2]
+    w = weight.detach()
+    w2 = (
+        w.permute(2, 1, 0).reshape(-1, w.shape[0])
+        if transposed
+        else w.permute(0, 2, 1).reshape(w.shape[0], -1)
+    )
+    w2 = w2.contiguous()
+    _TAP_MAJOR[key] = (weakref.ref(weight, lambda _: _TAP_MAJOR.pop(key, None)), weight._version, w2)
+    return w2
+
+
 def _conv_tm(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: int, padding: int):
-    """nn.Conv1d in time-major layout, one GEMM: x (B, T, C_in), weight (C_out, C_in, K) -> (B, T', C_out)."""
+    """nn.Conv1d in time-major layout, one GEMM: x (B, T, C_in), weight (C_out, C_in, K) -> (B, T', C_out).
+
+    The unfolded windows are ordered (k, c_in): each row of the GEMM's input is K whole time steps of the
+    padded input, which copies in contiguous runs of C_in (ordered (c_in, k) the copy is a strided gather,
+    several times slower); the weight is kept in the same order (`_tap_major`).
+    """
     B, _, C_in = x.shape
     C_out, _, K = weight.shape
-    cols = F.pad(x, (0, 0, padding, padding)).unfold(1, K, stride)  # (B, T', C_in, K)
-    T_out = cols.shape[1]
-    y = bi.linear(cols.reshape(B * T_out, C_in * K), weight.reshape(C_out, C_in * K), bias)
+    xp = F.pad(x, (0, 0, padding, padding)).contiguous()  # (B, T + 2 padding, C_in)
+    T_out = (xp.shape[1] - K) // stride + 1
+    cols = xp.as_strided((B, T_out, K, C_in), (xp.stride(0), stride * C_in, C_in, 1))
+    y = bi.linear(cols.reshape(B * T_out, K * C_in), _tap_major(weight), bias)
     return y.view(B, T_out, C_out)
 
 
 def _conv_transpose_tm(x: torch.Tensor, up: nn.ConvTranspose1d) -> torch.Tensor:
-    """nn.ConvTranspose1d in time-major layout: one GEMM per input step, then overlap-add (col2im).
+    """nn.ConvTranspose1d in time-major layout: one GEMM for every input step and tap, then overlap-add.
 
-    x (B, T, C_in) -> (B, (T - 1) stride - 2 padding + K, C_out).
+    x (B, T, C_in) -> (B, (T - 1) stride - 2 padding + K, C_out). Tap k of input step t lands on output
+    step t stride + k - padding; the K taps are added as K strided slices (faster than `F.fold` here).
     """
     B, T, C_in = x.shape
     _, C_out, K = up.weight.shape
     stride, padding = up.stride[0], up.padding[0]
-    cols = bi.linear(x, up.weight.reshape(C_in, C_out * K).t())  # (B, T, C_out K), ordered (c_out, k)
+    taps = bi.linear(x, _tap_major(up.weight, transposed=True))  # (B, T, K C_out), ordered (k, c_out)
+    taps = taps.view(B, T, K, C_out)
+    full = x.new_zeros(B, (T - 1) * stride + K, C_out)
+    for k in range(K):
+        full[:, k : k + (T - 1) * stride + 1 : stride] += taps[:, :, k]
     T_out = (T - 1) * stride - 2 * padding + K
-    y = F.fold(cols.transpose(1, 2), (1, T_out), (1, K), padding=(0, padding), stride=(1, stride))
-    return (y[:, :, 0] + up.bias[None, :, None]).transpose(1, 2)
+    return full[:, padding : padding + T_out] + up.bias
 
 
 def _conv_block_tm(block: _ConvBlock, x: torch.Tensor) -> torch.Tensor:
