@@ -94,6 +94,10 @@ class TrainParams(Section):
     """Linear learning-rate warm-up steps, then cosine decay to zero (Chi et al. use 500 of ~1e5) [MD][R]."""
     favor_redraw_every: int = Field(0, ge=0)
     """Redraw the FAVOR+ random features every this many steps, seeded from `seed`; 0 = never [R]."""
+    precision: Literal["fp32", "bf16", "auto"] = "fp32"
+    """Forward-pass precision: fp32, or bf16 autocast with fp32 weights, gradients and optimizer state;
+    'auto' = bf16 on a CUDA GPU that supports it or a CPU with bf16 instructions (AMX-BF16 or AVX512-BF16,
+    read from /proc/cpuinfo), else fp32 (ours; the checkpoint records what ran) [R]."""
 
 
 class ModelParams(Section):

@@ -4,8 +4,9 @@ The profile is chosen here and nowhere else: `MATT_PROFILE` names a file in para
 is the path of a profile YAML elsewhere (e.g. an edited copy). Every result-changing value lives in that file
 and is hashed into asset code versions; the store location (`MATT_ASSETS_STORE`, default
 `assets_store/<profile>`) only says where files land, and `MATT_EPISODE_ENGINE` (`local` | `dask`, default
-`local`) with `MATT_DASK_ADDRESS` only says where the evaluation episodes run (docs/DISTRIBUTED.md); neither
-changes a result.
+`local`) with `MATT_DASK_ADDRESS` only says where the evaluation episodes run (docs/DISTRIBUTED.md), and
+`MATT_WORKERS` (default 1) how many processes record demonstrations, load training batches and (Dask's local
+cluster, default 2) run evaluation batches; none of them changes a result.
 """
 
 from __future__ import annotations
@@ -38,17 +39,28 @@ def _profile_file(choice: str) -> Path:
 
 PROFILE = load_profile(_profile_file(os.environ.get("MATT_PROFILE", "smoke")))
 STORE = Path(os.environ.get("MATT_ASSETS_STORE", PROJECT_ROOT / "assets_store" / PROFILE.name))
+WORKERS = int(os.environ.get("MATT_WORKERS", "1"))
 ENGINE = EpisodeEngine(
     engine=os.environ.get("MATT_EPISODE_ENGINE", "local"),
     dask_address=os.environ.get("MATT_DASK_ADDRESS") or None,
+    dask_workers=int(os.environ.get("MATT_WORKERS", "2")),
 )
 
 STAGES = (floorplans, demonstrations, models, selectors, evaluations, tables)
 
 
-def build_definitions(profile=PROFILE, store: Path = STORE, engine: EpisodeEngine = ENGINE) -> dg.Definitions:
+def build_definitions(
+    profile=PROFILE, store: Path = STORE, engine: EpisodeEngine = ENGINE, workers: int = WORKERS
+) -> dg.Definitions:
     """Definitions for one profile, store and episode engine; tests call this with their own."""
-    assets = [a for stage in STAGES for a in stage.build(profile)]
+    assets = []
+    for stage in STAGES:
+        if stage is demonstrations:
+            assets += stage.build(profile, workers=workers)
+        elif stage is models:
+            assets += stage.build(profile, workers=workers if workers > 1 else 0)
+        else:
+            assets += stage.build(profile)
     return dg.Definitions(
         assets=assets,
         asset_checks=checks.build(profile),

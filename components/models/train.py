@@ -2,7 +2,10 @@
 
 `train_policy` jointly optimizes the U-Net theta, the encoder W and the expert embedding E (eq. (4) `eq:c_n`)
 with AdamW, a linear warm-up then cosine learning-rate decay (Chi et al.'s recipe [MD]), and an exponential
-moving average of the weights that deployment and the selectors use. Every random draw comes from torch
+moving average of the weights that deployment and the selectors use. `TrainParams.precision` chooses the
+forward pass: fp32, or bf16 autocast (matmuls and convolutions in bfloat16, weights, gradients, optimizer
+state and EMA in fp32; no loss scaling is needed with bf16's fp32 exponent range); 'auto' picks bf16 where
+the hardware has it (`resolve_precision`). Every random draw comes from torch
 Generators seeded by `TrainParams.seed`: one (CPU) for the initial weights and FAVOR+ features, one (CPU) for
 the batch order, one (on the training device) for diffusion steps and noise, one (CPU) for FAVOR+ redraws.
 
@@ -35,6 +38,8 @@ from params.world import RobotParams
 
 __all__ = [
     "CONFIG_FILE",
+    "cpu_has_bf16",
+    "resolve_precision",
     "CheckpointError",
     "LOSS_FILE",
     "WEIGHTS_FILE",
@@ -66,9 +71,44 @@ class TrainResult:
     state: dict[str, torch.Tensor]
     """Raw weights after the last optimizer step (CPU tensors)."""
     config: dict[str, Any]
-    """JSON-serialisable: params slices (models, horizons, robot), conditioned, K and input shapes S, J, F."""
+    """JSON-serialisable: params slices (models, horizons, robot), conditioned, K, input shapes S, J, F, and
+    train_precision (the forward precision that ran)."""
     losses: list[float]
     """Training loss of every optimizer step."""
+
+
+def cpu_has_bf16(cpuinfo: str | None = None) -> bool:
+    """Whether the CPU has bf16 instructions: the `amx_bf16` or `avx512_bf16` flag of /proc/cpuinfo.
+
+    Args:
+        cpuinfo: the text of /proc/cpuinfo (read from the file when None; no file, e.g. not Linux: False).
+    """
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return False
+    flags = set()
+    for line in cpuinfo.splitlines():
+        if line.startswith("flags"):
+            flags.update(line.split(":", 1)[1].split())
+    return bool(flags & {"amx_bf16", "avx512_bf16"})
+
+
+def resolve_precision(precision: str, device: torch.device | str) -> str:
+    """'fp32' or 'bf16' for `TrainParams.precision` on `device` ('auto': bf16 where the hardware has it).
+
+    Raises:
+        ValueError: on a precision other than 'fp32', 'bf16', 'auto'.
+    """
+    if precision in ("fp32", "bf16"):
+        return precision
+    if precision != "auto":
+        raise ValueError(f"train.precision must be 'fp32', 'bf16' or 'auto', got {precision!r}")
+    device = torch.device(device)
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    return "bf16" if device.type == "cpu" and cpu_has_bf16() else "fp32"
 
 
 def policy_from_config(
@@ -107,11 +147,23 @@ def _input_shapes(dataset: Dataset) -> tuple[int, int, int]:
 
 
 def _batches(
-    dataset: Dataset, batch_size: int, generator: torch.Generator
+    dataset: Dataset, batch_size: int, generator: torch.Generator, workers: int = 0, pin: bool = False
 ) -> Iterator[dict[str, torch.Tensor]]:
-    """Endless shuffled mini-batches (a fresh seeded permutation per epoch)."""
+    """Endless shuffled mini-batches (a fresh seeded permutation per epoch).
+
+    The permutation is drawn in this process whatever `workers` is, so worker processes (which only load
+    the items) never change which samples form a batch.
+    """
     sampler = RandomSampler(dataset, generator=generator)
-    loader = DataLoader(dataset, batch_size=batch_size, sampler=sampler, drop_last=len(dataset) >= batch_size)
+    loader = DataLoader(
+        dataset,
+        batch_size=batch_size,
+        sampler=sampler,
+        drop_last=len(dataset) >= batch_size,
+        num_workers=workers,
+        persistent_workers=workers > 0,
+        pin_memory=pin,
+    )
     while True:
         yield from loader
 
@@ -126,8 +178,8 @@ def _lr_factor(step: int, warmup: int, total: int) -> float:
 
 @torch.no_grad()
 def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
-    for e, m in zip(ema.parameters(), model.parameters(), strict=True):
-        e.lerp_(m, 1 - decay)
+    """ema <- ema + (1 - decay) (model - ema) for every parameter (one foreach call); buffers copied."""
+    torch._foreach_lerp_(list(ema.parameters()), list(model.parameters()), 1 - decay)
     for e, m in zip(ema.buffers(), model.buffers(), strict=True):
         e.copy_(m)
 
@@ -144,6 +196,7 @@ def train_policy(
     conditioned: bool,
     device: torch.device | str = "cpu",
     log: Callable[[int, float], None] | None = None,
+    loader_workers: int = 0,
 ) -> TrainResult:
     """Minimize eq. (6) `eq:diffusion_loss` over the demonstrations with AdamW and an EMA of the weights.
 
@@ -157,6 +210,8 @@ def train_policy(
         conditioned: True trains the expert-conditioned policy, False the MATT-Diff baseline.
         device: 'cpu' or a CUDA device.
         log: called as log(step, loss) about 20 times over the run.
+        loader_workers: DataLoader worker processes that load the items (0 = in this process); where the
+            loading runs, never which batches: the result does not depend on it.
 
     Returns:
         TrainResult with EMA and raw state dicts on CPU, the rebuild config and the per-step loss curve.
@@ -184,11 +239,15 @@ def train_policy(
     noise_gen = torch.Generator(device=device).manual_seed(int(seeds[2]))
     redraw_gen = torch.Generator().manual_seed(int(seeds[3]))
 
+    precision = resolve_precision(tp.precision, device)
+    config["train_precision"] = precision  # what ran ('auto' resolved on this machine)
     model = policy_from_config(config, init_gen).to(device)
     ema = copy.deepcopy(model).requires_grad_(False)
-    opt = torch.optim.AdamW(model.parameters(), lr=tp.lr, weight_decay=tp.weight_decay)
+    # The fused kernel updates every parameter in one call per tensor group, about 3x faster on a CPU than
+    # the per-parameter loop (8M parameters in 210 tensors at paper sizes); same AdamW update.
+    opt = torch.optim.AdamW(model.parameters(), lr=tp.lr, weight_decay=tp.weight_decay, fused=True)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, tp.warmup_steps, tp.steps))
-    batches = _batches(dataset, tp.batch_size, order_gen)
+    batches = _batches(dataset, tp.batch_size, order_gen, loader_workers, pin=device.type == "cuda")
     log_every = max(1, tp.steps // 20)
     losses: list[float] = []
     model.train()
@@ -198,7 +257,8 @@ def train_policy(
                 if isinstance(mod, MultiheadAttention) and mod.kind == "favor":
                     mod.redraw_features(redraw_gen)
         batch = next(batches)
-        loss = model.compute_loss(batch, noise_gen)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16"):
+            loss = model.compute_loss(batch, noise_gen)
         value = float(loss.detach())
         if not math.isfinite(value):
             raise ValueError(f"diffusion loss became non-finite ({value}) at step {step}")

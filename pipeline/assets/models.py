@@ -31,7 +31,7 @@ def device() -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
-def _checkpoint_asset(profile: Profile, name: str, conditioned: bool) -> dg.AssetsDefinition:
+def _checkpoint_asset(profile: Profile, name: str, conditioned: bool, workers: int) -> dg.AssetsDefinition:
     what = (
         "expert-conditioned diffusion policy (eq. 4, one checkpoint for every k-conditioned method)"
         if conditioned
@@ -61,6 +61,7 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool) -> dg.Asse
             conditioned=conditioned,
             device=dev,
             log=lambda step, loss: context.log.info(f"step {step}: loss {loss:.4f}"),
+            loader_workers=workers,
         )
         ckpt = PolicyCheckpoint.from_training(result)
         losses = result.losses
@@ -70,6 +71,7 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool) -> dg.Asse
             ckpt,
             metadata={
                 "device": dev,
+                "precision": result.config["train_precision"],
                 "parameters": sum(p.numel() for p in ckpt.policy.parameters()),
                 "steps": len(losses),
                 "loss_first_5pct": head,
@@ -84,8 +86,8 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool) -> dg.Asse
     return checkpoint
 
 
-def build(profile: Profile) -> list[dg.AssetsDefinition]:
-    """Assets of this stage for `profile`."""
+def build(profile: Profile, workers: int = 0) -> list[dg.AssetsDefinition]:
+    """Assets of this stage for `profile`; `workers` DataLoader processes feed training (0: none)."""
 
     @versioned_asset(
         profile,
@@ -101,7 +103,8 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     ) -> dg.Output[FrozenFeatures]:
         """phi_W(o) of every training sample from the frozen EMA encoder of the conditioned checkpoint."""
         samples = PolicySamples(expert_demonstrations)
-        phi = extract_features(diffusion_checkpoint.policy, samples, batch_size=128)
+        # On the training device (a GPU when present): the same features up to float rounding.
+        phi = extract_features(diffusion_checkpoint.policy.to(device()), samples, batch_size=128)
         steps = expert_demonstrations.steps.iloc[samples.rows]
         feats = FrozenFeatures(
             phi,
@@ -119,7 +122,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         )
 
     return [
-        _checkpoint_asset(profile, "diffusion_checkpoint", conditioned=True),
-        _checkpoint_asset(profile, "mattdiff_checkpoint", conditioned=False),
+        _checkpoint_asset(profile, "diffusion_checkpoint", conditioned=True, workers=workers),
+        _checkpoint_asset(profile, "mattdiff_checkpoint", conditioned=False, workers=workers),
         demonstration_features,
     ]

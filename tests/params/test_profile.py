@@ -5,7 +5,7 @@ import pytest
 from params import ProfileError, load_profile, profile_path
 
 
-@pytest.mark.parametrize("name", ["smoke", "paper"])
+@pytest.mark.parametrize("name", ["smoke", "paper", "paper_full"])
 def test_shipped_profiles_load(name):
     profile = load_profile(profile_path(name))
     assert profile.name == name
@@ -23,6 +23,8 @@ def test_shipped_profiles_load(name):
         ("evaluation:\n  lambdas: [0.1, 1.0]\n", "evaluation"),
         ("evaluation:\n  lam: -1\n", "evaluation.lam"),
         ("data:\n  episodes: 3\n", "data.episodes"),
+        ("models:\n  train:\n    precision: fp16\n", "models.train.precision"),
+        ("evaluation:\n  lockstep: 0\n", "evaluation.lockstep"),
         ("unknown_section: {}\n", "unknown_section"),
     ],
 )
@@ -42,3 +44,17 @@ def test_missing_and_malformed_files(tmp_path):
     bad.write_text("world: [unclosed\n")
     with pytest.raises(ProfileError, match="not valid YAML"):
         load_profile(bad)
+
+
+def test_the_gpu_profile_has_mattdiffs_budget():
+    """paper_full: MATT-Diff's U-Net widths, 128 x 128 maps, >= 300 paired episodes per expert, about 40
+    epochs of its samples, >= 20 paired evaluation episodes, bf16 where the GPU has it."""
+    p = load_profile(profile_path("paper_full"))
+    assert p.models.policy.unet_channels == (256, 512, 1024)
+    assert p.world.observation.map_px == 128
+    assert p.data.episodes_per_expert >= 300
+    samples = len(p.floorplans.png_paths) * 3 * p.data.episodes_per_expert * p.data.steps_per_episode
+    epochs = p.models.train.steps * p.models.train.batch_size / samples
+    assert 35 <= epochs <= 45
+    assert p.evaluation.episodes >= 20
+    assert p.models.train.precision == "auto"

@@ -23,8 +23,10 @@ from components.models.train import (
     WEIGHTS_FILE,
     CheckpointError,
     TrainResult,
+    cpu_has_bf16,
     extract_features,
     load_policy,
+    resolve_precision,
     save_checkpoint,
     train_policy,
 )
@@ -151,3 +153,74 @@ def test_malformed_dataset_raises() -> None:
 
     with pytest.raises(ValueError, match="lacks"):
         train_policy(Bad(), _params(1), gm.HORIZONS, gm.ROBOT, conditioned=True)
+
+
+# ---- precision (TrainParams.precision) ---------------------------------------------------------------------
+
+CPUINFO_AMX = "processor\t: 0\nflags\t\t: fpu sse avx512f avx512_bf16 amx_bf16 amx_tile\n"
+CPUINFO_PLAIN = "processor\t: 0\nflags\t\t: fpu sse avx2 avx512f\n"
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [(CPUINFO_AMX, True), (CPUINFO_PLAIN, False), ("flags : avx512_bf16\n", True), ("", False)],
+)
+def test_cpu_bf16_is_read_from_the_cpuinfo_flags(text: str, expected: bool) -> None:
+    assert cpu_has_bf16(text) is expected
+
+
+def test_precision_resolves_auto_and_rejects_unknown_names(monkeypatch) -> None:
+    assert resolve_precision("fp32", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"
+    import components.models.train as train_mod
+
+    monkeypatch.setattr(train_mod, "cpu_has_bf16", lambda: True)
+    assert resolve_precision("auto", "cpu") == "bf16"
+    monkeypatch.setattr(train_mod, "cpu_has_bf16", lambda: False)
+    assert resolve_precision("auto", "cpu") == "fp32"
+    with pytest.raises(ValueError, match="train.precision"):
+        resolve_precision("fp16", "cpu")
+
+
+def _with_precision(steps: int, precision: str):
+    p = _params(steps)
+    return p.model_copy(update={"train": p.train.model_copy(update={"precision": precision})})
+
+
+BF16_LOSS_RTOL = 0.15
+"""bf16 and fp32 runs may end apart by this fraction of the fp32 loss (mean of the last 50 steps)."""
+
+
+@pytest.mark.slow
+def test_bf16_training_reaches_the_fp32_loss(trained: TrainResult) -> None:
+    """Same seed, data and 500 steps as `trained` (fp32): the bf16-autocast run ends at the same loss within
+    BF16_LOSS_RTOL, and both fall below half the starting loss. On a CPU without bf16 instructions torch
+    emulates bf16, slower but the same arithmetic, so the test runs everywhere."""
+    bf16 = train_policy(
+        gm.SyntheticDemos(192), _with_precision(500, "bf16"), gm.HORIZONS, gm.ROBOT, conditioned=True
+    )
+    assert trained.config["train_precision"] == "fp32" and bf16.config["train_precision"] == "bf16"
+    fp32_end, bf16_end = np.mean(trained.losses[-50:]), np.mean(bf16.losses[-50:])
+    assert bf16_end < 0.5 * np.mean(bf16.losses[:10])
+    assert abs(bf16_end - fp32_end) <= BF16_LOSS_RTOL * fp32_end
+    assert bf16.losses != trained.losses  # autocast really ran in bf16
+    assert all(v.dtype == torch.float32 for v in bf16.ema_state.values() if v.is_floating_point())
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU on this machine")
+@pytest.mark.parametrize("precision", ["fp32", "auto"])
+def test_training_on_cuda_learns_and_returns_cpu_weights(precision: str) -> None:
+    """The CUDA path (device='cuda', AMP bf16 where the GPU has it): the loss falls and the checkpoint's
+    tensors come back on the CPU, loadable as any other."""
+    result = train_policy(
+        gm.SyntheticDemos(192),
+        _with_precision(300, precision),
+        gm.HORIZONS,
+        gm.ROBOT,
+        conditioned=True,
+        device="cuda",
+    )
+    assert np.mean(result.losses[-30:]) < 0.5 * np.mean(result.losses[:10])
+    assert result.config["train_precision"] == (
+        "fp32" if precision == "fp32" else resolve_precision("auto", "cuda")
+    )
+    assert all(v.device.type == "cpu" for v in result.ema_state.values())
