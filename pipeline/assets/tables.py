@@ -17,6 +17,7 @@ from components.reports.tables import (
     bootstrap_table,
     inference_table,
     paper_comparison,
+    step_time_stats,
     table_i,
     table_ii,
 )
@@ -155,16 +156,24 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         profile,
         name="table_iv",
         params=("evaluation.paper_times_csv",),
-        prefix="tab1",
+        prefix="tab2",
         group="tables",
         ins=_ins(t4),
         kinds={"markdown"},
     )
     def table_iv_asset(**inputs) -> dg.Output[RenderedTable]:
-        """Table IV `tab:inference_time`: median per-step decision time measured in the evaluations."""
-        times = {ev.method: float(ev.episodes["step_ms_median"].median()) for ev in inputs.values()}
-        times = {name: times[name] for name in ("Explore-rule", "MATT-Diff", "VBLL")}
-        table = inference_table(times, machine_name(), _paper_csv(profile, "paper_times_csv"))
+        """Table IV `tab:inference_time`: mean (the paper's figure), median and 95th percentile of the
+        inference time per control step, every step of every episode pooled."""
+        evals = {ev.method: ev for ev in inputs.values()}
+        order = ("Explore-rule", "MATT-Diff", "VBLL")
+        times = {name: step_time_stats(evals[name].steps["infer_ms"].to_numpy()) for name in order}
+        batch = max(int(evals[name].episodes["lockstep_batch"].max()) for name in order)
+        note = (
+            f"decisions of up to {batch} episodes batched in lockstep, each episode's share counted"
+            if batch > 1
+            else ""
+        )
+        table = inference_table(times, machine_name(), _paper_csv(profile, "paper_times_csv"), note)
         rendered = RenderedTable("IV", table.to_markdown(), table.to_csv(), table.to_latex(), {})
         return dg.Output(
             rendered, metadata={"table": dg.MetadataValue.md(rendered.markdown), "device": machine_name()}
