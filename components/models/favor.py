@@ -82,6 +82,9 @@ def positive_features(
 ) -> torch.Tensor:
     """phi(x) = exp(W x' - |x'|^2 / 2 - c) / sqrt(m) with x' = x / d_h^(1/4) and a stabiliser c.
 
+    The stabiliser multiplies phi by exp(-c), which cancels in the attention ratio (`favor_attention`): for
+    queries c is per row, and the per-row |x'|^2 / 2 cancels with it, so it is not computed.
+
     Args:
         x: (B, H, N, d_h) queries or keys.
         W: (m, d_h) random features from `draw_orthogonal_features`.
@@ -93,19 +96,19 @@ def positive_features(
     """
     d_h = x.shape[-1]
     m = W.shape[0]
-    x = x * d_h**-0.25
-    logits = torch.einsum("bhnd,md->bhnm", x, W.to(x.dtype)) - 0.5 * (x * x).sum(-1, keepdim=True)
+    # W x' = (d_h^(-1/4) W) x, and the 1/sqrt(m) joins the stabiliser in the exponent: fewer full-size passes.
+    proj = torch.einsum("bhnd,md->bhnm", x, (W * d_h**-0.25).to(x.dtype))
+    log_sqrt_m = 0.5 * math.log(m)
     if is_query:
-        c = logits.amax(dim=-1, keepdim=True).detach()
-    else:
-        valid = None if key_mask is None else key_mask[:, None, :, None]
-        masked = logits if valid is None else logits.masked_fill(~valid, float("-inf"))
-        c = masked.amax(dim=(-2, -1), keepdim=True).detach()
-        c = torch.where(torch.isfinite(c), c, torch.zeros_like(c))
-    phi = torch.exp(logits - c) / math.sqrt(m)
-    if not is_query and key_mask is not None:
-        phi = phi * key_mask[:, None, :, None].to(phi.dtype)
-    return phi
+        # |x'|^2 / 2 is one constant per row, like c: it cancels, c = max of W x' alone.
+        c = proj.amax(dim=-1, keepdim=True).detach()
+        return torch.exp(proj - (c + log_sqrt_m))
+    logits = proj - (0.5 * d_h**-0.5) * (x * x).sum(-1, keepdim=True)
+    if key_mask is not None:
+        logits = logits.masked_fill(~key_mask[:, None, :, None], float("-inf"))  # exp(-inf) = 0: phi = 0
+    c = logits.amax(dim=(-2, -1), keepdim=True).detach()
+    c = torch.where(torch.isfinite(c), c, torch.zeros_like(c))
+    return torch.exp(logits - (c + log_sqrt_m))
 
 
 def _check_qkv(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, key_mask: torch.Tensor | None) -> None:

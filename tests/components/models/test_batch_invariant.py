@@ -156,3 +156,12 @@ def test_fast_mish_matches_torch_mish_over_the_whole_range():
     )
     torch.testing.assert_close(bi.mish(x.clone()), F.mish(x), rtol=2e-6, atol=1e-7)
     assert np.isfinite(bi.mish(torch.tensor([1e30, -1e30])).numpy()).all()
+
+
+def test_the_training_mish_has_the_true_gradient():
+    x = torch.linspace(-6.0, 24.0, 61, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(bi.Mish(), (x,))
+    y = torch.randn(4, 7, dtype=torch.float64, requires_grad=True)
+    torch.testing.assert_close(bi.Mish()(y), F.mish(y))
+    with torch.no_grad():
+        torch.testing.assert_close(bi.Mish()(y), F.mish(y))
