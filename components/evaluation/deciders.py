@@ -1,13 +1,16 @@
 """Deciders: how each registered method chooses k and its actions at a re-planning step (Algorithm 1, s2-s3).
 
 `make_decider(spec, models)` turns a `MethodSpec` and the loaded models it needs into an object with
-`decide(obs, rng) -> Decision`. Lines 4-9 of Algorithm 1 (encode, score every expert, LCB, argmax) are
-`SelectorChooser`; lines 10-15 (condition and denoise) are `LearnedDecider`. Every chooser returns the
-expert and whether its rule changed Greedy's choice (None where no selector scores the experts).
+`decide_batch(obs, rngs) -> list[Decision]` (one decision per episode of a lockstep batch, each drawing from
+its own stream) and `decide(obs, rng)`, the same code on a batch of one. Lines 4-9 of Algorithm 1 (encode,
+score every expert, LCB, argmax) are `SelectorChooser`; lines 10-15 (condition and denoise) are
+`LearnedDecider`. Every chooser returns, per episode, the expert and whether its rule changed Greedy's
+choice (None where no selector scores the experts).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,19 +19,19 @@ import torch
 from components.evaluation.registry import MethodSpec
 from components.evaluation.rollout import Decision
 from components.experts.experts import K
+from components.models import batch_invariant as bi
 from components.models.policy import ExpertConditionedPolicy
+from components.selectors import rules
 from components.selectors.base import Selector
-from components.selectors.registry import choose_expert_and_change
 from components.world.observation import Observation
 from params.models import DiffusionParams
 
 
-def obs_batch(obs: Observation, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-    """Batch of one: map (1, T_obs, 4, S, S), targets (1, T_obs, J, F), mask (1, T_obs, J)."""
+def obs_batch(obs: Sequence[Observation], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """Batch of B observations: map (B, T_obs, 4, S, S), targets (B, T_obs, J, F), mask (B, T_obs, J)."""
     return {
-        "map": torch.from_numpy(np.ascontiguousarray(obs.map))[None].to(device),
-        "targets": torch.from_numpy(np.ascontiguousarray(obs.targets))[None].to(device),
-        "target_mask": torch.from_numpy(np.ascontiguousarray(obs.target_mask))[None].to(device),
+        key: torch.from_numpy(np.stack([getattr(o, attr) for o in obs])).to(device)
+        for key, attr in (("map", "map"), ("targets", "targets"), ("target_mask", "target_mask"))
     }
 
 
@@ -51,72 +54,114 @@ class Models:
     """The trained selector of the method's chooser."""
 
 
+PhiFn = Callable[[], torch.Tensor]
+"""Lazily encodes the decision's observations: () -> phi_W(o) (B, d); unused by fixed choosers."""
+
+
 class FixedChooser:
     """Always expert k (Track/Reacq/Explore rows)."""
 
     def __init__(self, k: int) -> None:
         self.k = k
 
-    def choose(self, phi_fn, rng: np.random.Generator) -> tuple[int, None]:
-        return self.k, None
+    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[tuple[int, None]]:
+        """(k, no rule change) for every episode of the batch."""
+        return [(self.k, None)] * len(rngs)
 
 
 class RandomChooser:
     """Uniform over the experts at every re-planning step (Random rows)."""
 
-    def choose(self, phi_fn, rng: np.random.Generator) -> tuple[int, None]:
-        return int(rng.integers(K)), None
+    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[tuple[int, None]]:
+        """One uniform draw from each episode's own stream."""
+        return [(int(rng.integers(K)), None) for rng in rngs]
 
 
 class SelectorChooser:
     """Score every expert on phi_W(o) and apply the method's rule (LCB eq. (16)-(17), UCB, TS, Greedy).
 
-    The MoE gate's scores are class probabilities, so its Greedy rule is the argmax of the gate.
+    The MoE gate's scores are class probabilities, so its Greedy rule is the argmax of the gate. The batch
+    is encoded and scored once; the scores are computed on at least `MIN_GEMM_ROWS` rows (zero-padded), so
+    each episode's scores do not depend on the batch (`batch_invariant.py`). Each episode then applies the
+    rule with its own stream (Thompson draws).
     """
 
     def __init__(self, selector: Selector, rule: str, lam: float | None) -> None:
         self.selector, self.rule, self.lam = selector, rule, lam
 
-    def choose(self, phi_fn, rng: np.random.Generator) -> tuple[int, bool]:
-        """k and whether the rule chose another expert than argmax of the predicted mean."""
+    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[tuple[int, bool]]:
+        """Per episode: argmax of the rule's score, and whether it differs from argmax of the mean."""
         phi = phi_fn().detach().cpu().numpy()
-        k, changed = choose_expert_and_change(self.selector, self.rule, self.lam or 0.0, phi, rng)
-        return int(k[0]), bool(changed[0])
+        B = phi.shape[0]
+        mean, std = self.selector.scores(bi.pad_rows(phi))
+        mean, std = mean[:B], None if std is None else std[:B]
+        out = []
+        for b, rng in enumerate(rngs):
+            m, sd = mean[b : b + 1], None if std is None else std[b : b + 1]
+            k = rules.select(self.rule, m, sd, self.lam or 0.0, rng)
+            out.append((int(k[0]), bool(rules.greedy_changed(m, k)[0])))
+        return out
+
+
+Chooser = FixedChooser | RandomChooser | SelectorChooser
 
 
 class RuleDecider:
     """Rule-based execution: choose k, then expert k's planner acts for T_act steps."""
 
-    def __init__(self, chooser, policy: ExpertConditionedPolicy | None) -> None:
+    def __init__(self, chooser: Chooser, policy: ExpertConditionedPolicy | None) -> None:
         self.chooser, self.policy = chooser, policy
 
-    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
+    def decide_batch(self, obs: Sequence[Observation], rngs: Sequence[np.random.Generator]) -> list[Decision]:
+        """One decision per episode of a lockstep batch; the encoder (if needed) runs once on the batch."""
+
         def phi_fn() -> torch.Tensor:
-            with torch.no_grad():
+            with torch.inference_mode():
                 return self.policy.features(obs_batch(obs, self.policy.device))
 
-        k, changed = self.chooser.choose(phi_fn, rng)
-        return Decision(k, None, changed)
+        return [Decision(k, None, changed) for k, changed in self.chooser.choose(phi_fn, rngs)]
+
+    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
+        """`decide_batch` on a batch of one (the same code path, so both give the same decision)."""
+        return self.decide_batch([obs], [rng])[0]
 
 
 class LearnedDecider:
     """Learning-based execution: choose k (or none, for MATT-Diff), then denoise T_pred actions (eq. 7)."""
 
-    def __init__(self, chooser, policy: ExpertConditionedPolicy, sampler: str, ddim_steps: int) -> None:
+    def __init__(
+        self, chooser: Chooser | None, policy: ExpertConditionedPolicy, sampler: str, ddim_steps: int
+    ) -> None:
         self.chooser, self.policy, self.sampler, self.ddim_steps = chooser, policy, sampler, ddim_steps
 
-    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
-        with torch.no_grad():
-            phi = self.policy.features(obs_batch(obs, self.policy.device))
-            k, changed = (None, None) if self.chooser is None else self.chooser.choose(lambda: phi, rng)
+    def decide_batch(self, obs: Sequence[Observation], rngs: Sequence[np.random.Generator]) -> list[Decision]:
+        """Lines 4-15 of Algorithm 1 for a lockstep batch: one encoder pass and one sampler run on all B.
+
+        Each episode draws from its own stream in the order of a batch of one: the chooser's draws, then
+        the seed of its denoising noise, which `sample_from_features` takes per row.
+        """
+        dev = self.policy.device
+        with torch.inference_mode():
+            phi = self.policy.features(obs_batch(obs, dev))
+            chosen = None if self.chooser is None else self.chooser.choose(lambda: phi, rngs)
+            ks = None if chosen is None else [k for k, _ in chosen]
+            generators = [torch_generator(rng, dev) for rng in rngs]
             actions = self.policy.sample_from_features(
                 phi,
-                k,
-                torch_generator(rng, self.policy.device),
+                None if ks is None else torch.tensor(ks, dtype=torch.int64, device=dev),
+                generators,
                 self.sampler,
                 self.ddim_steps,
             )
-        return Decision(k, actions[0].cpu().numpy().astype(np.float64), changed)
+        actions = actions.cpu().numpy().astype(np.float64)
+        return [
+            Decision(None, actions[b]) if chosen is None else Decision(chosen[b][0], actions[b], chosen[b][1])
+            for b in range(len(obs))
+        ]
+
+    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
+        """`decide_batch` on a batch of one (the same code path, so both give the same decision)."""
+        return self.decide_batch([obs], [rng])[0]
 
 
 def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams | None):

@@ -16,7 +16,7 @@ from components.evaluation.registry import TableLayout
 from components.evaluation.rollout import MethodEvaluation
 from components.reports.artifact import Figure, RenderedTable
 from components.reports.figures import trajectory_figure
-from components.reports.tables import inference_table, paper_comparison, render_table
+from components.reports.tables import inference_table, paper_comparison, render_table, step_time_stats
 from components.world.plan_set import FloorPlanSet
 from params import resolve_path
 
@@ -101,7 +101,8 @@ def render_paper_table(
 def render_inference_table(
     layout: TableLayout, evaluations: Iterable[MethodEvaluation], device: str, paper: Path | None
 ) -> RenderedTable:
-    """Table IV: the median over episodes of each row's median per-step decision time, ms, on `device`.
+    """Table IV: mean (the paper's figure, every replanning burst included), median and 95th percentile of
+    the inference time per control step, every step of every episode pooled, ms, on `device`.
 
     Args:
         layout: Table IV's layout; its rows name the methods, in display order.
@@ -109,12 +110,17 @@ def render_inference_table(
         device: the machine the times were measured on (`components.reports.machine.machine_name`).
         paper: the paper's inference-time CSV (`paper_csv`), or None.
     """
-    by_method = episodes_by_method(evaluations)
+    by_method = {ev.method: ev for ev in evaluations}
     missing = [s.name for s in layout if s.name not in by_method]
     if missing:
         raise ValueError(f"Table {layout.name}: no evaluation of {missing}; have {sorted(by_method)}")
-    times = {r.label: float(by_method[r.spec.name]["step_ms_median"].median()) for r in layout.rows}
-    table = inference_table(times, device, paper)
+    rows = [(r.label, by_method[r.spec.name]) for r in layout.rows]
+    times = {label: step_time_stats(ev.steps["infer_ms"].to_numpy()) for label, ev in rows}
+    batch = max(int(ev.episodes["lockstep_batch"].max()) for _, ev in rows)
+    note = ""
+    if batch > 1:
+        note = f"decisions of up to {batch} episodes batched in lockstep, each episode's share counted"
+    table = inference_table(times, device, paper, note)
     return RenderedTable(layout.name, table.to_markdown(), table.to_csv(), table.to_latex(), {})
 
 

@@ -53,7 +53,7 @@ TABLE_PREFIX = {
     "table_i": "tab5",
     "table_ii": "tab4",
     "table_iii": "tab3",
-    "table_iv": "tab1",
+    "table_iv": "tab2",
     "claims": "clm1",
     "table_i_heldout": "tab1",
     "claims_heldout": "clm1",

@@ -50,7 +50,8 @@ def test_one_check_per_checkpoint_and_evaluation_and_only_the_rows_warning_is_no
 
 
 def _table_iv(times: dict[str, float]) -> RenderedTable:
-    t = tables.inference_table(times, "Test CPU, 1 torch threads")
+    stats = {m: {"mean": v, "median": v, "p95": v} for m, v in times.items()}
+    t = tables.inference_table(stats, "Test CPU, 1 torch threads")
     return RenderedTable("IV", t.to_markdown(), t.to_csv(), t.to_latex(), {})
 
 

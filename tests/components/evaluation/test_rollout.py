@@ -10,7 +10,13 @@ import torch
 
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.registry import MethodSpec, by_name, table_i
-from components.evaluation.rollout import Decision, evaluate_method, paired_seeds, run_episode
+from components.evaluation.rollout import (
+    STEP_TIMING_COLUMNS,
+    Decision,
+    evaluate_method,
+    paired_seeds,
+    run_episode,
+)
 from components.tracking.metrics import episode_metrics
 from components.world.env import TrackingEnv, stack_snapshots
 from components.world.floorplan import load_houseexpo
@@ -93,7 +99,8 @@ def test_methods_that_draw_from_their_stream_at_different_rates_see_identical_ta
     assert not np.allclose(runs[1][["x", "y"]].to_numpy(), runs[2][["x", "y"]].to_numpy())
     # The same EpisodeSeeds object again (run_episode must not consume it): the same episode.
     again = run_episode(plan, seeds, RandomActions(3), "learned", WORLD, HORIZONS, EXPERTS, 40)[1]
-    pd.testing.assert_frame_equal(again, runs[2])
+    timing = list(STEP_TIMING_COLUMNS)
+    pd.testing.assert_frame_equal(again.drop(columns=timing), runs[2].drop(columns=timing))
 
 
 def test_episode_summary_is_episode_metrics_of_the_replayed_trace(plan):
@@ -147,7 +154,8 @@ def test_random_rule_switches_experts_and_is_reproducible(plan):
         for _ in range(2)
     ]
     assert runs[0].steps["k"].nunique() == 3
-    pd.testing.assert_frame_equal(runs[0].steps, runs[1].steps)
+    timing = list(STEP_TIMING_COLUMNS)
+    pd.testing.assert_frame_equal(runs[0].steps.drop(columns=timing), runs[1].steps.drop(columns=timing))
 
 
 @pytest.mark.parametrize("name", ["VBLL", "VBLL-rule", "DDPM-Explore", "MATT-Diff", "DDPM-MoE Selection"])

@@ -31,7 +31,8 @@ TABLE_IV_METHODS = tuple(r.label for r in table_iv(1.0).rows)
 
 
 def _table_iv_csv(times: dict[str, float], device: str = DEVICE) -> str:
-    return inference_table(times, device).to_csv()
+    stats = {m: {"mean": v, "median": v, "p95": v} for m, v in times.items()}
+    return inference_table(stats, device).to_csv()
 
 
 def test_table_iv_complete_passes():

@@ -36,6 +36,7 @@ def _evaluation(
             "nll": [nll + 0.1 * i for i in range(E)],
             "entropy": [3.0] * E,
             "step_ms_median": list(step_ms),
+            "lockstep_batch": 1,
         }
     )
     rows = []
@@ -48,6 +49,7 @@ def _evaluation(
                     "x": 5.0 + t + nll,
                     "y": 5.0 + e,
                     "theta": 0.0,
+                    "infer_ms": step_ms[e],
                     "target0_x": 12.0,
                     "target0_y": 3.0 + t,
                     "target0_exists": True,
@@ -96,7 +98,7 @@ def test_paper_table_rows_follow_the_layout_and_side_tables_keep_their_order(tmp
     assert list(without.extras) == ["settings"]
 
 
-def test_inference_table_takes_the_median_of_episode_medians_in_layout_order():
+def test_inference_table_pools_every_control_step_in_layout_order():
     layout = registry.table_iv(1.0)
     evals = [
         _evaluation("VBLL", 1.0, (3.0, 5.0, 100.0)),
@@ -106,7 +108,10 @@ def test_inference_table_takes_the_median_of_episode_medians_in_layout_order():
     rendered = report.render_inference_table(layout, evals, "test CPU", None)
     frame = pd.read_csv(io.StringIO(rendered.csv))
     assert list(frame["method"]) == ["Explore-rule", "MATT-Diff", "VBLL"]
-    assert frame["ms_per_step"].tolist() == [20.0, 2.0, 5.0]
+    # Every step of every episode pooled: the mean (the paper's figure), the median and the 95th pct.
+    assert frame["ms_per_step"].tolist() == pytest.approx([20.0, 2.0, 36.0])
+    assert frame["ms_per_step_median"].tolist() == pytest.approx([20.0, 2.0, 5.0])
+    assert frame["ms_per_step_p95"].tolist() == pytest.approx([30.0, 3.0, 100.0])
     assert (frame["device"] == "test CPU").all()
     with pytest.raises(ValueError, match="MATT-Diff"):
         report.render_inference_table(layout, evals[:2], "test CPU", None)
