@@ -5,8 +5,8 @@ is the path of a profile YAML elsewhere (e.g. an edited copy). Every result-chan
 and is hashed into asset code versions; the store location (`MATT_ASSETS_STORE`, default
 `assets_store/<profile>`) only says where files land, and `MATT_EPISODE_ENGINE` (`local` | `dask`, default
 `local`) with `MATT_DASK_ADDRESS` only says where demonstration and evaluation episodes run
-(docs/DISTRIBUTED.md); neither
-changes a result.
+(docs/DISTRIBUTED.md), and `MATT_WORKERS` how many processes load training batches (default 1: none
+beside the trainer) and make up Dask's local cluster (default 2); none of them changes a result.
 """
 
 from __future__ import annotations
@@ -47,17 +47,26 @@ def _profile_file(choice: str) -> Path:
 
 PROFILE = load_profile(_profile_file(os.environ.get("MATT_PROFILE", "smoke")))
 STORE = Path(os.environ.get("MATT_ASSETS_STORE", PROJECT_ROOT / "assets_store" / PROFILE.name))
+WORKERS = int(os.environ.get("MATT_WORKERS", "1"))
 ENGINE = EpisodeEngine(
     engine=os.environ.get("MATT_EPISODE_ENGINE", "local"),
     dask_address=os.environ.get("MATT_DASK_ADDRESS") or None,
+    dask_workers=int(os.environ.get("MATT_WORKERS", "2")),
 )
 
 STAGES = (floorplans, demonstrations, models, selectors, evaluations, diagnostics, tables)
 
 
-def build_definitions(profile=PROFILE, store: Path = STORE, engine: EpisodeEngine = ENGINE) -> dg.Definitions:
+def build_definitions(
+    profile=PROFILE, store: Path = STORE, engine: EpisodeEngine = ENGINE, workers: int = WORKERS
+) -> dg.Definitions:
     """Definitions for one profile, store and episode engine; tests call this with their own."""
-    assets = [a for stage in STAGES for a in stage.build(profile)]
+    assets = []
+    for stage in STAGES:
+        if stage is models:
+            assets += stage.build(profile, workers=workers if workers > 1 else 0)
+        else:
+            assets += stage.build(profile)
     return dg.Definitions(
         assets=assets,
         asset_checks=checks.build(profile),

@@ -146,7 +146,7 @@ class CounterfactualProbe:
         if self._decisions % self.every == 0:
             self.rewards.append(counterfactual_rewards(env, planners, self.windows))
             with torch.no_grad():
-                phi = self.policy.features(obs_batch(obs, self.policy.device))
+                phi = self.policy.features(obs_batch([obs], self.policy.device))
             self.phi.append(phi[0].detach().cpu().numpy().astype(np.float32))
         self._decisions += 1
         return Decision(int(rng.integers(len(planners))), None)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from components.models import batch_invariant as bi
 from components.models.favor import AttentionKind, MultiheadAttention
 from params.models import EncoderParams
 
@@ -86,7 +87,7 @@ class MapEncoder(nn.Module):
         blocks: list[nn.Module] = []
         c_in, side = 4 * T_obs, S
         for c in p.cnn_channels:
-            blocks += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(group_count(c), c), nn.Mish()]
+            blocks += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(group_count(c), c), bi.Mish()]
             c_in, side = c, (side + 1) // 2
         self.stem = nn.Sequential(*blocks)
         self.n_tokens = side * side
@@ -101,7 +102,9 @@ class MapEncoder(nn.Module):
     def forward(self, map_: torch.Tensor) -> torch.Tensor:
         """map_: (B, T_obs, 4, S, S) in [0, 1] -> z_map (B, d_map)."""
         B = map_.shape[0]
-        x = self.stem(map_.reshape(B, -1, *map_.shape[-2:]))  # (B, C, S', S')
+        x = map_.reshape(B, -1, *map_.shape[-2:])
+        for mod in self.stem:  # a batch of one runs as two, so its features equal any batch's (lockstep)
+            x = bi.conv2d(mod, x) if isinstance(mod, nn.Conv2d) else mod(x)  # (B, C, S', S') at the end
         x = self.proj(x.flatten(2).transpose(1, 2)) + self.pos  # (B, S'^2, d_map)
         for layer in self.layers:
             x = layer(x)
@@ -123,7 +126,7 @@ class TargetEncoder(nn.Module):
     ) -> None:
         super().__init__()
         d = p.d_target
-        self.mlp = nn.Sequential(nn.Linear(F, d), nn.Mish(), nn.Linear(d, d))
+        self.mlp = nn.Sequential(nn.Linear(F, d), bi.Mish(), nn.Linear(d, d))
         self.time = nn.Parameter(torch.zeros(T_obs, d))
         self.null = nn.Parameter(torch.zeros(1, 1, d))
         self.layers = nn.ModuleList(

@@ -83,6 +83,9 @@ def positive_features(
 ) -> torch.Tensor:
     """phi(x) = exp(W x' - |x'|^2 / 2 - c) / sqrt(m) with x' = x / d_h^(1/4) and a stabiliser c.
 
+    The stabiliser multiplies phi by exp(-c), which cancels in the attention ratio (`favor_attention`): for
+    queries c is per row, and the per-row |x'|^2 / 2 cancels with it, so it is not computed.
+
     Args:
         x: (B, H, N, d_h) queries or keys.
         W: (m, d_h) random features from `draw_orthogonal_features`.
@@ -94,18 +97,19 @@ def positive_features(
     """
     d_h = x.shape[-1]
     m = W.shape[0]
-    x = x * d_h**-0.25
-    logits = torch.einsum("bhnd,md->bhnm", x, W.to(x.dtype)) - 0.5 * (x * x).sum(-1, keepdim=True)
+    # W x' = (d_h^(-1/4) W) x, and the 1/sqrt(m) joins the stabiliser in the exponent: fewer full-size passes.
+    proj = torch.einsum("bhnd,md->bhnm", x, (W * d_h**-0.25).to(x.dtype))
+    log_sqrt_m = 0.5 * math.log(m)
     if is_query:
-        c = logits.amax(dim=-1, keepdim=True).detach()
-    else:
-        # Mask BEFORE the exponential: a padded key's logit can exceed the valid maximum by more than
-        # float32 can hold (large-norm valid keys beside zero padding), and exp(+inf) * 0 is NaN.
-        if key_mask is not None:
-            logits = logits.masked_fill(~key_mask[:, None, :, None], float("-inf"))
-        c = logits.amax(dim=(-2, -1), keepdim=True).detach()
-        c = torch.where(torch.isfinite(c), c, torch.zeros_like(c))
-    return torch.exp(logits - c) / math.sqrt(m)
+        # |x'|^2 / 2 is one constant per row, like c: it cancels, c = max of W x' alone.
+        c = proj.amax(dim=-1, keepdim=True).detach()
+        return torch.exp(proj - (c + log_sqrt_m))
+    logits = proj - (0.5 * d_h**-0.5) * (x * x).sum(-1, keepdim=True)
+    if key_mask is not None:
+        logits = logits.masked_fill(~key_mask[:, None, :, None], float("-inf"))  # exp(-inf) = 0: phi = 0
+    c = logits.amax(dim=(-2, -1), keepdim=True).detach()
+    c = torch.where(torch.isfinite(c), c, torch.zeros_like(c))
+    return torch.exp(logits - (c + log_sqrt_m))
 
 
 def _check_qkv(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, key_mask: torch.Tensor | None) -> None:
@@ -150,7 +154,9 @@ def favor_attention(
     phi_k = positive_features(k, W, is_query=False, key_mask=key_mask)
     kv = torch.einsum("bhsm,bhsd->bhmd", phi_k, v)
     num = torch.einsum("bhnm,bhmd->bhnd", phi_q, kv)
-    den = torch.einsum("bhnm,bhm->bhn", phi_q, phi_k.sum(dim=2))
+    # A matmul, not einsum: einsum's "bhnm,bhm->bhn" folds the batch differently for B = 1, and lockstep
+    # evaluation needs each row's result independent of the batch (components/models/batch_invariant.py).
+    den = (phi_q @ phi_k.sum(dim=2)[..., None])[..., 0]
     den = torch.where(den > 0, den, torch.ones_like(den))
     return num / den[..., None]
 
@@ -170,7 +176,7 @@ def exact_attention(
         (B, H, N, d_v); rows whose keys are all masked are zero (not NaN).
     """
     _check_qkv(q, k, v, key_mask)
-    logits = torch.einsum("bhnd,bhsd->bhns", q, k) / math.sqrt(q.shape[-1])
+    logits = (q @ k.transpose(-1, -2)) / math.sqrt(q.shape[-1])
     if key_mask is None:
         return torch.softmax(logits, dim=-1) @ v
     valid = key_mask[:, None, None, :]

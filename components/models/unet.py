@@ -33,12 +33,14 @@ Shapes: B batch, T = T_pred, C channels, D_c = condition size.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Callable
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from components.models import batch_invariant as bi
 from components.models.encoder import group_count
 
 __all__ = ["ConditionalUnet1D", "sinusoidal_embedding"]
@@ -62,28 +64,63 @@ def sinusoidal_embedding(i: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.cat([arg.sin(), arg.cos()], dim=-1)
 
 
+_TAP_MAJOR: dict[tuple[int, bool], tuple[weakref.ref, int, torch.Tensor]] = {}
+"""(id(weight), transposed) -> (a weak reference to the weight, its version, the tap-major matrix)."""
+
+
+def _tap_major(weight: torch.Tensor, transposed: bool = False) -> torch.Tensor:
+    """A conv weight as the GEMM matrix of the time-major path, ordered by tap; kept per weight and version.
+
+    Conv1d weight (C_out, C_in, K) -> (C_out, K C_in), columns ordered (k, c_in); ConvTranspose1d weight
+    (C_in, C_out, K) (`transposed`) -> (K C_out, C_in), rows ordered (k, c_out).
+    """
+    key = (id(weight), transposed)
+    hit = _TAP_MAJOR.get(key)
+    if hit is not None and hit[0]() is weight and hit[1] == weight._version:
+        return hit[2]
+    w = weight.detach()
+    w2 = (
+        w.permute(2, 1, 0).reshape(-1, w.shape[0])
+        if transposed
+        else w.permute(0, 2, 1).reshape(w.shape[0], -1)
+    )
+    w2 = w2.contiguous()
+    _TAP_MAJOR[key] = (weakref.ref(weight, lambda _: _TAP_MAJOR.pop(key, None)), weight._version, w2)
+    return w2
+
+
 def _conv_tm(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: int, padding: int):
-    """nn.Conv1d in time-major layout, one GEMM: x (B, T, C_in), weight (C_out, C_in, K) -> (B, T', C_out)."""
+    """nn.Conv1d in time-major layout, one GEMM: x (B, T, C_in), weight (C_out, C_in, K) -> (B, T', C_out).
+
+    The unfolded windows are ordered (k, c_in): each row of the GEMM's input is K whole time steps of the
+    padded input, which copies in contiguous runs of C_in (ordered (c_in, k) the copy is a strided gather,
+    several times slower); the weight is kept in the same order (`_tap_major`).
+    """
     B, _, C_in = x.shape
     C_out, _, K = weight.shape
-    cols = F.pad(x, (0, 0, padding, padding)).unfold(1, K, stride)  # (B, T', C_in, K)
-    T_out = cols.shape[1]
-    y = F.linear(cols.reshape(B * T_out, C_in * K), weight.reshape(C_out, C_in * K), bias)
+    xp = F.pad(x, (0, 0, padding, padding)).contiguous()  # (B, T + 2 padding, C_in)
+    T_out = (xp.shape[1] - K) // stride + 1
+    cols = xp.as_strided((B, T_out, K, C_in), (xp.stride(0), stride * C_in, C_in, 1))
+    y = bi.linear(cols.reshape(B * T_out, K * C_in), _tap_major(weight), bias)
     return y.view(B, T_out, C_out)
 
 
 def _conv_transpose_tm(x: torch.Tensor, up: nn.ConvTranspose1d) -> torch.Tensor:
-    """nn.ConvTranspose1d in time-major layout: one GEMM per input step, then overlap-add (col2im).
+    """nn.ConvTranspose1d in time-major layout: one GEMM for every input step and tap, then overlap-add.
 
-    x (B, T, C_in) -> (B, (T - 1) stride - 2 padding + K, C_out).
+    x (B, T, C_in) -> (B, (T - 1) stride - 2 padding + K, C_out). Tap k of input step t lands on output
+    step t stride + k - padding; the K taps are added as K strided slices (faster than `F.fold` here).
     """
     B, T, C_in = x.shape
     _, C_out, K = up.weight.shape
     stride, padding = up.stride[0], up.padding[0]
-    cols = torch.matmul(x, up.weight.reshape(C_in, C_out * K))  # (B, T, C_out K), ordered (c_out, k)
+    taps = bi.linear(x, _tap_major(up.weight, transposed=True))  # (B, T, K C_out), ordered (k, c_out)
+    taps = taps.view(B, T, K, C_out)
+    full = x.new_zeros(B, (T - 1) * stride + K, C_out)
+    for k in range(K):
+        full[:, k : k + (T - 1) * stride + 1 : stride] += taps[:, :, k]
     T_out = (T - 1) * stride - 2 * padding + K
-    y = F.fold(cols.transpose(1, 2), (1, T_out), (1, K), padding=(0, padding), stride=(1, stride))
-    return (y[:, :, 0] + up.bias[None, :, None]).transpose(1, 2)
+    return full[:, padding : padding + T_out] + up.bias
 
 
 def _conv_block_tm(block: _ConvBlock, x: torch.Tensor) -> torch.Tensor:
@@ -93,7 +130,7 @@ def _conv_block_tm(block: _ConvBlock, x: torch.Tensor) -> torch.Tensor:
     B, T, C = h.shape
     # GroupNorm over (T, channels of the group): the native kernel on the (B, C, T) view, same statistics.
     h = F.group_norm(h.transpose(1, 2), norm.num_groups, norm.weight, norm.bias, norm.eps).transpose(1, 2)
-    return F.mish(h)
+    return bi.mish(h)
 
 
 class _ConvBlock(nn.Sequential):
@@ -103,7 +140,7 @@ class _ConvBlock(nn.Sequential):
         super().__init__(
             nn.Conv1d(c_in, c_out, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(group_count(c_out), c_out),
-            nn.Mish(),
+            bi.Mish(),
         )
 
 
@@ -118,7 +155,7 @@ class _ResidualFiLMBlock(nn.Module):
         super().__init__()
         self.block1 = _ConvBlock(c_in, c_out, kernel_size)
         self.block2 = _ConvBlock(c_out, c_out, kernel_size)
-        self.film = nn.Sequential(nn.Mish(), nn.Linear(d_cond, 2 * c_out))
+        self.film = nn.Sequential(bi.Mish(), nn.Linear(d_cond, 2 * c_out))
         self.res = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
@@ -132,7 +169,7 @@ class _ResidualFiLMBlock(nn.Module):
         out = _conv_block_tm(self.block2, h)
         if isinstance(self.res, nn.Identity):
             return out + x
-        return out + F.linear(x, self.res.weight[..., 0], self.res.bias)
+        return out + bi.linear(x, self.res.weight[..., 0], self.res.bias)
 
 
 class ConditionalUnet1D(nn.Module):
@@ -169,7 +206,7 @@ class ConditionalUnet1D(nn.Module):
         self.action_dim, self.global_cond_dim, self.T_pred = action_dim, global_cond_dim, T_pred
         self.step_embed = step_embed
         self.step_mlp = nn.Sequential(
-            nn.Linear(step_embed, 4 * step_embed), nn.Mish(), nn.Linear(4 * step_embed, step_embed)
+            nn.Linear(step_embed, 4 * step_embed), bi.Mish(), nn.Linear(4 * step_embed, step_embed)
         )
         d_cond = step_embed + global_cond_dim
         widths = (action_dim, *channels)
@@ -264,11 +301,12 @@ class ConditionalUnet1D(nn.Module):
         W_step = torch.cat([blk.film[1].weight[:, :d_s] for blk in blocks])  # (sum 2 C_out, d_s)
         # The c-part of every FiLM layer, once per condition: the full weight applied to [0, Mish(c)] (the
         # zero step entries add exact zeros), so the weight is read in place instead of sliced and copied.
-        padded = torch.cat([c.new_zeros(B, d_s), F.mish(c)], dim=1)
-        film_c = torch.cat([F.linear(padded, blk.film[1].weight, blk.film[1].bias) for blk in blocks], dim=1)
+        padded = torch.cat([c.new_zeros(B, d_s), bi.mish(c)], dim=1)
+        film_c = torch.cat([bi.linear(padded, blk.film[1].weight, blk.film[1].bias) for blk in blocks], dim=1)
         widths = [blk.film[1].out_features // 2 for blk in blocks]
         splits = [w for width in widths for w in (width, width)]
         final_block, final_conv = self.final[0], self.final[1]
+        mlp1, mlp2 = self.step_mlp[0], self.step_mlp[2]
 
         def eps(a: torch.Tensor, i: torch.Tensor) -> torch.Tensor:
             if a.shape != (B, self.T_pred, self.action_dim) or i.shape != (B,):
@@ -276,8 +314,9 @@ class ConditionalUnet1D(nn.Module):
                     f"a must be (B, T_pred, A) = {(B, self.T_pred, self.action_dim)} and i ({B},), "
                     f"got {tuple(a.shape)} and {tuple(i.shape)}"
                 )
-            s = F.mish(self.step_mlp(sinusoidal_embedding(i, self.step_embed)))
-            film = torch.addmm(film_c, s, W_step.t()).split(splits, dim=1)
+            s = sinusoidal_embedding(i, self.step_embed)
+            s = bi.linear(bi.mish(bi.linear(s, mlp1.weight, mlp1.bias)), mlp2.weight, mlp2.bias)
+            film = bi.addmm_rows(film_c, bi.mish(s), W_step.t()).split(splits, dim=1)
             films = iter(zip(film[0::2], film[1::2], strict=True))
 
             def res(blk: _ResidualFiLMBlock, x: torch.Tensor) -> torch.Tensor:
@@ -299,6 +338,6 @@ class ConditionalUnet1D(nn.Module):
                 x = torch.cat([x, skips.pop()], dim=-1)
                 x = res(res2, res(res1, x))
             x = _conv_block_tm(final_block, x)
-            return F.linear(x, final_conv.weight[..., 0], final_conv.bias)
+            return bi.linear(x, final_conv.weight[..., 0], final_conv.bias)
 
         return eps

@@ -1,9 +1,11 @@
 """The `selector_diagnostics` asset: every selector against counterfactual labels (ours, not the paper's)."""
 
+from dataclasses import replace
+
 import dagster as dg
 
 from components.data.dataset import Demonstrations
-from components.evaluation.diagnostics import cases_from_specs, selector_diagnostics
+from components.evaluation.diagnostics import SelectorDiagnostics, cases_from_specs, selector_diagnostics
 from components.evaluation.registry import selector_methods
 from components.evaluation.rollout import paired_seeds
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
@@ -11,6 +13,7 @@ from components.reports.markdown import markdown_image
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline.assets.common import output, versioned_asset
+from pipeline.versioning import ParamsView
 
 PARAMS = (
     "world",
@@ -27,8 +30,7 @@ PARAMS = (
 
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Assets of this stage for `profile`."""
-    p = profile.evaluation
-    specs = selector_methods(p.lam)
+    specs = selector_methods(profile.evaluation.lam)
     selector_assets = sorted({s.selector_asset for s in specs})
     ins = {
         "floorplans": dg.AssetIn(),
@@ -41,28 +43,31 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         profile, name="selector_diagnostics", params=PARAMS, prefix="diag1", group="evaluation", ins=ins
     )
     def diagnostics(
+        params: ParamsView,
         floorplans: FloorPlanSet,
         expert_demonstrations: Demonstrations,
         demonstration_features: FrozenFeatures,
         diffusion_checkpoint: PolicyCheckpoint,
         **fitted,
-    ):
+    ) -> dg.Output[SelectorDiagnostics]:
         """Regret, accuracy, rank correlation and interval coverage of every selector, on held-out
-        demonstration episodes and on Random-rule states of the paired evaluation episodes."""
-        cases = cases_from_specs(specs, {name: fitted[name].selector for name in selector_assets})
+        demonstration episodes and on Random-rule states of the paired evaluation episodes (ours)."""
+        e = params.evaluation
+        run_specs = [replace(s, lam=e.lam) if s.reads_lam else s for s in specs]
+        cases = cases_from_specs(run_specs, {name: fitted[name].selector for name in selector_assets})
         result = selector_diagnostics(
             cases,
             demonstration_features,
             expert_demonstrations,
-            profile.selectors.heldout_episodes,
+            params.selectors.heldout_episodes,
             floorplans.plans,
-            paired_seeds(p),
+            paired_seeds(e),
             diffusion_checkpoint.policy,
-            profile.world,
-            profile.horizons,
-            profile.experts,
-            p.steps,
-            p.diagnostics_every,
+            params.world,
+            params.horizons,
+            params.experts,
+            e.steps,
+            e.diagnostics_every,
         )
         states = result.table.groupby("source")["states"].first().to_dict()
         picture = markdown_image(

@@ -13,7 +13,14 @@ from pipeline.assets.common import output, versioned_asset
 from pipeline.resources import EpisodeEngine
 from pipeline.versioning import ParamsView
 
-ROLLOUT_PARAMS = ("world", "horizons", "evaluation.episodes", "evaluation.steps", "evaluation.seed")
+ROLLOUT_PARAMS = (
+    "world",
+    "horizons",
+    "evaluation.episodes",
+    "evaluation.steps",
+    "evaluation.seed",
+    "evaluation.lockstep",  # changes only the timing columns, which Table IV reports
+)
 SAMPLER_PARAMS = ("models.diffusion.sampler", "models.diffusion.ddim_steps")
 
 
@@ -62,7 +69,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg
         profile,
         name=spec.asset_name + (HELDOUT_SUFFIX if heldout else ""),
         params=method_params(spec),
-        prefix="eval3",
+        prefix="eval4",
         group="heldout" if heldout else "evaluation",
         ins=ins,
         kinds={"parquet"},
@@ -104,7 +111,8 @@ def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg
             "rmse_mean": float(ep["rmse"].mean()),
             "nll_mean": float(ep["nll"].mean()),
             "entropy_mean": float(ep["entropy"].mean()),
-            "step_ms_median": float(ep["step_ms_median"].median()),
+            "step_ms_mean": float(result.steps["infer_ms"].mean()),
+            "lockstep_batch": int(ep["lockstep_batch"].max()),
             "selection": dg.MetadataValue.md(
                 ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")
             ),

@@ -7,6 +7,8 @@ rendering is components/reports/report.py.
 import dagster as dg
 
 from components.evaluation.registry import TableLayout, figure_1_methods, table_layouts
+from components.evaluation.registry import table_i as table_i_layout
+from components.evaluation.registry import table_ii as table_ii_layout
 from components.evaluation.registry import table_iii as table_iii_layout
 from components.reports.artifact import Figure, RenderedTable
 from components.reports.claims import claims_latex, claims_markdown, decide_claims, paper_claims_of_layouts
@@ -93,8 +95,10 @@ def _table(profile: Profile, layout: TableLayout, description: str, body) -> dg.
 def _claims(params: ParamsView, results, setting: str) -> dg.Output[RenderedTable]:
     """The claims whose rows were all evaluated, decided on `results`."""
     e = params.evaluation
-    layouts = table_layouts(e)
-    every = paper_claims_of_layouts(layouts["table_i"], layouts["table_ii"], layouts["table_iii"])
+    # The paper's claims are about the paper's rows: its own Table I layout, without ours.
+    every = paper_claims_of_layouts(
+        table_i_layout(e.lam), table_ii_layout(e.lam), table_iii_layout(e.lambdas)
+    )
     # The held-out stage evaluates Table I's rows only, so C4 and C5 (Tables II and III) drop out there.
     claims = [c for c in every if all({x.better, x.worse} <= set(results) for x in c.comparisons)]
     decided, details = decide_claims(claims, results, e.bootstrap_samples, e.bootstrap_seed)
@@ -249,5 +253,6 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         ),
         figure,
         claims,
-        *(_heldout(profile, t1) if has_heldout(profile) else []),
+        # The held-out stage evaluates the paper's Table I rows only (not ours: the oracle costs minutes).
+        *(_heldout(profile, table_i_layout(profile.evaluation.lam)) if has_heldout(profile) else []),
     ]

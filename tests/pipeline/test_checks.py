@@ -16,7 +16,7 @@ import pytest
 from PIL import Image
 
 from components.artifacts import save_artifact
-from components.evaluation.registry import all_methods, table_i, table_iv
+from components.evaluation.registry import all_methods, table_iv, table_layouts
 from components.evaluation.rollout import MethodEvaluation
 from components.experts.experts import EXPERT_NAMES
 from components.models.checkpoint import PolicyCheckpoint
@@ -27,6 +27,8 @@ from pipeline import checks
 from pipeline.io_manager import ArtifactIOManager
 
 SMOKE = load_profile(profile_path("smoke"))
+TABLE_I = table_layouts(SMOKE.evaluation)["table_i"]
+"""The profile's Table I: the paper's rows and ours."""
 BY_NAME = {key.name: c for c in checks.build(SMOKE) for key in c.check_keys}
 
 
@@ -42,7 +44,7 @@ def _assert_reports(result: dg.AssetCheckResult) -> None:
 
 def test_one_check_per_checkpoint_and_evaluation_and_only_the_rows_warning_is_not_blocking():
     evals = {f"{s.asset_name}_complete" for s in all_methods(SMOKE.evaluation)}
-    assert len(evals) == 21 and evals <= set(BY_NAME)
+    assert len(evals) == 23 and evals <= set(BY_NAME)  # with ours: Oracle-rule, VBLL-CF
     assert {"diffusion_checkpoint_loss_fell", "mattdiff_checkpoint_loss_fell"} <= set(BY_NAME)
     assert {"table_iv_complete", "figure_1_png", "table_i_distinct_rows"} <= set(BY_NAME)
     blocking = {name for name, c in BY_NAME.items() if all(s.blocking for s in c.check_specs)}
@@ -50,7 +52,8 @@ def test_one_check_per_checkpoint_and_evaluation_and_only_the_rows_warning_is_no
 
 
 def _table_iv(times: dict[str, float]) -> RenderedTable:
-    t = tables.inference_table(times, "Test CPU, 1 torch threads")
+    stats = {m: {"mean": v, "median": v, "p95": v} for m, v in times.items()}
+    t = tables.inference_table(stats, "Test CPU, 1 torch threads")
     return RenderedTable("IV", t.to_markdown(), t.to_csv(), t.to_latex(), {})
 
 
@@ -129,7 +132,7 @@ def test_evaluation_check():
 
 def _table_i(duplicate: bool) -> RenderedTable:
     rng = np.random.default_rng(0)
-    layout = table_i(SMOKE.evaluation.lam)
+    layout = TABLE_I
     results = {}
     for spec in layout:
         results[spec.name] = pd.DataFrame(
@@ -158,7 +161,7 @@ def test_table_i_completeness_check():
     good = _table_i(duplicate=False)
     frame = pd.read_csv(io.StringIO(good.csv))
     assert frame["explore_pct"].isna().any() and check(good).passed
-    assert _meta(check(good))["expected_rows"] == [r.label for r in table_i(SMOKE.evaluation.lam).rows]
+    assert _meta(check(good))["expected_rows"] == [r.label for r in TABLE_I.rows]
     missing = check(_with_csv(good, frame.drop(index=3)))
     assert not missing.passed and "expected" in _meta(missing)["problems"]
     fixed = frame.assign(explore_pct=frame["explore_pct"].fillna(50.0))

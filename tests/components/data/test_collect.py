@@ -185,6 +185,7 @@ def test_counterfactual_rows_and_the_demonstrators_own_label(cf_demos):
     assert np.isnan(steps.loc[~steps["cf"], "cf_reward_track"]).all()
 
 
-def test_counterfactual_labels_are_reproducible_with_workers(plan, cf_demos):
-    parallel = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), CF_DATA, workers=2)
-    pd.testing.assert_frame_equal(parallel.steps, cf_demos.steps)
+def test_counterfactual_labels_are_reproducible(plan, cf_demos):
+    """Collected again in the same process (branches ran before): the same labels, bit for bit."""
+    again = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), CF_DATA)
+    pd.testing.assert_frame_equal(again.steps, cf_demos.steps)

@@ -33,7 +33,7 @@ from components.evaluation.diagnostics import (
     score_selector,
 )
 from components.evaluation.registry import by_name, table_i
-from components.evaluation.rollout import paired_seeds, run_episode
+from components.evaluation.rollout import STEP_TIMING_COLUMNS, paired_seeds, run_episode
 from components.experts.experts import make_expert
 from components.models.checkpoint import FrozenFeatures
 from components.models.policy import ExpertConditionedPolicy
@@ -189,7 +189,9 @@ def test_the_probe_runs_the_random_rule_episode_and_labels_it_by_branching(plan)
     s_probe, per_probe = run_episode(plan, seeds(), probe, "rule", world, gm.HORIZONS, experts, steps)
     random_rule = make_decider(by_name(table_i(1.0))["Random-rule"], Models(), DiffusionParams())
     s_rand, per_rand = run_episode(plan, seeds(), random_rule, "rule", world, gm.HORIZONS, experts, steps)
-    pd.testing.assert_frame_equal(per_probe, per_rand)
+    pd.testing.assert_frame_equal(
+        per_probe.drop(columns=list(STEP_TIMING_COLUMNS)), per_rand.drop(columns=list(STEP_TIMING_COLUMNS))
+    )
     assert s_probe["nll"] == s_rand["nll"]
     assert len(probe.phi) == 3 and probe.phi[0].shape == (gm.TINY.encoder.d,)
     # The first probe is at t = 0 with fresh planners: its labels are the branches of fresh experts.

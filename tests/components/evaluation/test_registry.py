@@ -117,7 +117,7 @@ def test_a_layout_refuses_repeated_labels_and_empty_blocks():
 
 
 def test_selector_choosers_and_assets_come_from_the_selector_table():
-    choosers = set(get_args(registry.Chooser)) - {"fixed", "random", "implicit"}
+    choosers = set(get_args(registry.Chooser)) - {"fixed", "random", "implicit", "oracle"}
     assert choosers == set(SELECTORS)
     assert SELECTOR_ASSETS == {name: s.asset for name, s in SELECTORS.items()}
     assert registry.Rule is rules.Rule

@@ -14,7 +14,11 @@ import pytest
 from components.data.dataset import Demonstrations
 from components.models.checkpoint import FrozenFeatures
 from components.selectors.registry import choose_expert
-from components.selectors.training import counterfactual_params, counterfactual_training_set, training_mask
+from components.selectors.training import (
+    counterfactual_standardization,
+    counterfactual_training_set,
+    training_mask,
+)
 from components.selectors.vbll import fit_vbll_heads
 from params.selectors import SelectorParams, StandardizationParams, VBLLParams
 
@@ -85,8 +89,8 @@ def test_vbll_on_counterfactual_labels_finds_the_better_expert_everywhere():
     assert (choose_expert(heads, "lcb", 1.0, held) == 1).all()
 
 
-def test_counterfactual_params_replace_only_the_reward_standardization():
+def test_counterfactual_standardization_replaces_only_the_reward_standardization():
     p = SelectorParams(vbll=VBLLParams(epochs=7), standardization=StandardizationParams(features=False))
-    cf = counterfactual_params(p.model_copy(update={"counterfactual_standardization": "none"}))
-    assert cf.standardization.rewards == "none" and not cf.standardization.features
-    assert cf.vbll == p.vbll and cf.mlp == p.mlp and p.standardization.rewards == "shared"
+    cf = counterfactual_standardization(p.model_copy(update={"counterfactual_standardization": "none"}))
+    assert cf.rewards == "none" and not cf.features and p.standardization.rewards == "shared"
+    assert counterfactual_standardization(p).rewards == "per_head"
