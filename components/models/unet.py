@@ -68,6 +68,10 @@ _TAP_MAJOR: dict[tuple[int, bool], tuple[weakref.ref, int, torch.Tensor]] = {}
 """(id(weight), transposed) -> (a weak reference to the weight, its version, the tap-major matrix)."""
 
 
+_FILM: dict[int, tuple[weakref.ref, tuple[int, ...], tuple[torch.Tensor, ...]]] = {}
+"""id(U-Net) -> (a weak reference to it, the FiLM weights' versions, `_film_weights`)."""
+
+
 def _tap_major(weight: torch.Tensor, transposed: bool = False) -> torch.Tensor:
     """A conv weight as the GEMM matrix of the time-major path, ordered by tap; kept per weight and version.
 
@@ -283,6 +287,22 @@ class ConditionalUnet1D(nn.Module):
         blocks += list(self.mid)
         return blocks + [blk for _, res1, res2 in self.up for blk in (res1, res2)]
 
+    def _film_weights(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Every FiLM linear stacked (in `_film_blocks` order): weight (sum 2 C_out, d_s + D_global), bias
+        (sum 2 C_out,), and the step part of the weight transposed, (d_s, sum 2 C_out); kept until a weight
+        changes."""
+        linears = [blk.film[1] for blk in self._film_blocks()]
+        versions = tuple(t._version for lin in linears for t in (lin.weight, lin.bias))
+        key = id(self)
+        hit = _FILM.get(key)
+        if hit is not None and hit[0]() is self and hit[1] == versions:
+            return hit[2]
+        W = torch.cat([lin.weight.detach() for lin in linears])
+        b = torch.cat([lin.bias.detach() for lin in linears])
+        stacked = (W, b, W[:, : self.step_embed].t().contiguous())
+        _FILM[key] = (weakref.ref(self, lambda _: _FILM.pop(key, None)), versions, stacked)
+        return stacked
+
     def bind(self, c: torch.Tensor) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
         """eps_theta(., ., c) for one fixed condition: the inference fast path of `forward` (see module doc).
 
@@ -298,11 +318,11 @@ class ConditionalUnet1D(nn.Module):
             raise ValueError(f"c must be (B, {self.global_cond_dim}), got {tuple(c.shape)}")
         blocks = self._film_blocks()
         d_s = self.step_embed
-        W_step = torch.cat([blk.film[1].weight[:, :d_s] for blk in blocks])  # (sum 2 C_out, d_s)
-        # The c-part of every FiLM layer, once per condition: the full weight applied to [0, Mish(c)] (the
-        # zero step entries add exact zeros), so the weight is read in place instead of sliced and copied.
+        W_film, b_film, W_step_t = self._film_weights()
+        # The c-part of every FiLM layer, once per condition and in one GEMM: the stacked weights applied to
+        # [0, Mish(c)] (the zero step entries add exact zeros).
         padded = torch.cat([c.new_zeros(B, d_s), bi.mish(c)], dim=1)
-        film_c = torch.cat([bi.linear(padded, blk.film[1].weight, blk.film[1].bias) for blk in blocks], dim=1)
+        film_c = bi.linear(padded, W_film, b_film)  # (B, sum 2 C_out)
         widths = [blk.film[1].out_features // 2 for blk in blocks]
         splits = [w for width in widths for w in (width, width)]
         final_block, final_conv = self.final[0], self.final[1]
@@ -316,7 +336,7 @@ class ConditionalUnet1D(nn.Module):
                 )
             s = sinusoidal_embedding(i, self.step_embed)
             s = bi.linear(bi.mish(bi.linear(s, mlp1.weight, mlp1.bias)), mlp2.weight, mlp2.bias)
-            film = bi.addmm_rows(film_c, bi.mish(s), W_step.t()).split(splits, dim=1)
+            film = bi.addmm_rows(film_c, bi.mish(s), W_step_t).split(splits, dim=1)
             films = iter(zip(film[0::2], film[1::2], strict=True))
 
             def res(blk: _ResidualFiLMBlock, x: torch.Tensor) -> torch.Tensor:
