@@ -14,6 +14,7 @@ models:
   train:
     steps: 3000
     batch_size: 64
+    precision: auto
 evaluation:
   episodes: 5
   steps: 1000
