@@ -1,43 +1,86 @@
-"""Blocking asset checks on the tables: every method present, episode counts as in params, no NaN."""
+"""Asset checks; each reports what it observed beside what it expected, as metadata.
+
+Blocking (a failure stops everything downstream in the run):
+- Tables I-III: the layout's rows, the params' episode count each, no NaN metric, selection shares exactly
+  on the rows that select;
+- Table IV: the three methods, a finite positive time each, the device named;
+- Fig. 1: the PNG file exists, is non-empty and decodes;
+- each checkpoint: every training loss finite, and the last 5 % mean below the first 5 % mean;
+- each evaluation: the params' episode count, each of the params' step count, no NaN RMSE/NLL/entropy.
+
+Warning only: two methods of Table I with identical rows (the same numbers from different methods usually
+means one silently ran the other).
+
+The tests live in components/reports/checks.py; this module wraps them as Dagster checks.
+"""
 
 import io
+from typing import Any
 
 import dagster as dg
 import pandas as pd
 
-from components.evaluation.registry import table_i, table_iii
-from components.reports.artifact import RenderedTable
+from components.evaluation.registry import TableLayout, all_methods, table_layouts
+from components.evaluation.rollout import MethodEvaluation
+from components.models.checkpoint import PolicyCheckpoint
+from components.reports.artifact import Figure, RenderedTable
+from components.reports.checks import (
+    Findings,
+    evaluation_findings,
+    identical_rows,
+    inference_table_findings,
+    loss_findings,
+    png_findings,
+)
+from components.reports.markdown import round_floats
+from components.reports.tables import COLUMNS, SHARE_COLUMNS
 from params import Profile
 
+CHECKPOINTS = ("diffusion_checkpoint", "mattdiff_checkpoint")
+COMPARED = tuple(c for c in COLUMNS if c.endswith(("_mean", "_std")))
+"""Table I columns that make two rows identical."""
 
-def table_problems(table: RenderedTable, expected_rows: int, episodes: int) -> list[str]:
-    """What is wrong with a rendered Tables I-III value; empty when it is complete."""
+
+def table_problems(table: RenderedTable, layout: TableLayout, episodes: int) -> list[str]:
+    """What is wrong with a rendered Tables I-III value; empty when it is complete: the layout's rows in
+    order, each over `episodes` episodes, no NaN metric, and selection shares (Table I) on exactly the rows
+    whose method selects (the others are blank by design)."""
     frame = pd.read_csv(io.StringIO(table.csv))
     problems = []
-    if len(frame) != expected_rows:
-        problems.append(f"{len(frame)} rows, expected {expected_rows}")
-    numeric = frame.select_dtypes("number")
-    if numeric.isna().any().any():
-        problems.append(f"NaN in columns {list(numeric.columns[numeric.isna().any()])}")
+    labels = [r.label for r in layout.rows]
+    if frame["method"].tolist() != labels:
+        problems.append(f"rows {frame['method'].tolist()}, expected {labels}")
+    metrics = frame[[c for c in COLUMNS if c not in ("method", "block")]]
+    if metrics.isna().any().any():
+        problems.append(f"NaN in columns {list(metrics.columns[metrics.isna().any()])}")
+    shares = [c for c in SHARE_COLUMNS if c in frame.columns]
+    if shares:
+        selects = frame["method"].isin({r.label for r in layout.rows if r.spec.selects})
+        present = frame[shares].notna()
+        wrong = frame.loc[(selects & ~present.all(axis=1)) | (~selects & present.any(axis=1)), "method"]
+        if len(wrong):
+            problems.append(f"selection shares missing or unexpected for {wrong.tolist()}")
     bad = frame.loc[frame["n_episodes"] != episodes, "method"].tolist()
     if bad:
         problems.append(f"methods without {episodes} episodes: {bad}")
     return problems
 
 
-def _completeness_check(asset: str, rows: int, episodes: int) -> dg.AssetChecksDefinition:
+def _completeness_check(layout: TableLayout, episodes: int) -> dg.AssetChecksDefinition:
+    asset = layout.asset
+
     @dg.asset_check(
         asset=asset,
         name=f"{asset}_complete",
         blocking=True,
-        description=f"{asset} has all {rows} rows, {episodes} episodes each, and no NaN",
+        description=f"{asset} has all {len(layout)} rows, {episodes} episodes each, and no NaN metric",
     )
     def check(table: RenderedTable) -> dg.AssetCheckResult:
-        problems = table_problems(table, rows, episodes)
+        problems = table_problems(table, layout, episodes)
         return dg.AssetCheckResult(
             passed=not problems,
             metadata={
-                "expected_rows": rows,
+                "expected_rows": [r.label for r in layout.rows],
                 "expected_episodes": episodes,
                 "problems": "; ".join(problems) or "none",
             },
@@ -46,8 +89,104 @@ def _completeness_check(asset: str, rows: int, episodes: int) -> dg.AssetChecksD
     return check
 
 
+def _result(
+    findings: Findings,
+    expected: dict[str, Any],
+    severity: dg.AssetCheckSeverity = dg.AssetCheckSeverity.ERROR,
+) -> dg.AssetCheckResult:
+    problems, observed = findings
+    metadata = {
+        **{f"observed_{k}": v for k, v in observed.items()},
+        **{f"expected_{k}": v for k, v in expected.items()},
+        "problems": "; ".join(problems) or "none",
+    }
+    return dg.AssetCheckResult(passed=not problems, severity=severity, metadata=round_floats(metadata))
+
+
+def _table_iv_check(layout: TableLayout) -> dg.AssetChecksDefinition:
+    rows = tuple(r.label for r in layout.rows)
+
+    @dg.asset_check(
+        asset=layout.asset,
+        name=f"{layout.asset}_complete",
+        blocking=True,
+        description=f"Table IV has rows {', '.join(rows)}, a positive time each, a named device",
+    )
+    def check(table_iv: RenderedTable) -> dg.AssetCheckResult:
+        findings = inference_table_findings(table_iv.csv, rows)
+        return _result(findings, {"rows": list(rows), "device": "one named device"})
+
+    return check
+
+
+def _figure_check() -> dg.AssetChecksDefinition:
+    @dg.asset_check(
+        asset="figure_1",
+        name="figure_1_png",
+        blocking=True,
+        description="Fig. 1's PNG file exists in the store, is non-empty and decodes",
+        required_resource_keys={"io_manager"},
+    )
+    def check(context: dg.AssetCheckExecutionContext) -> dg.AssetCheckResult:
+        path = context.resources.io_manager.current_path(dg.AssetKey("figure_1")) / Figure.PNG_FILE
+        return _result(png_findings(path), {"file": "a non-empty PNG, width and height > 0"})
+
+    return check
+
+
+def _loss_check(asset: str) -> dg.AssetChecksDefinition:
+    @dg.asset_check(
+        asset=asset,
+        name=f"{asset}_loss_fell",
+        blocking=True,
+        description=f"{asset}: every training loss finite, last 5 % mean below the first 5 % mean",
+    )
+    def check(checkpoint: PolicyCheckpoint) -> dg.AssetCheckResult:
+        return _result(loss_findings(checkpoint.losses), {"loss": "finite, last 5 % mean < first 5 % mean"})
+
+    return check
+
+
+def _evaluation_check(asset: str, episodes: int, steps: int) -> dg.AssetChecksDefinition:
+    @dg.asset_check(
+        asset=asset,
+        name=f"{asset}_complete",
+        blocking=True,
+        description=f"{asset}: {episodes} episodes of {steps} steps, no NaN RMSE, NLL or entropy",
+    )
+    def check(evaluation: MethodEvaluation) -> dg.AssetCheckResult:
+        findings = evaluation_findings(evaluation.episodes, episodes, steps)
+        return _result(findings, {"episodes": episodes, "steps": [steps], "metrics": "finite"})
+
+    return check
+
+
+def _distinct_rows_check() -> dg.AssetChecksDefinition:
+    @dg.asset_check(
+        asset="table_i",
+        name="table_i_distinct_rows",
+        blocking=False,
+        description="Warns when two methods of Table I give identical rows (every mean and std equal)",
+    )
+    def check(table_i: RenderedTable) -> dg.AssetCheckResult:
+        groups = identical_rows(pd.read_csv(io.StringIO(table_i.csv)), COMPARED)
+        problems = [f"{' = '.join(g)}: identical rows" for g in groups]
+        return _result(
+            (problems, {"identical_rows": groups}), {"identical_rows": []}, dg.AssetCheckSeverity.WARN
+        )
+
+    return check
+
+
 def build(profile: Profile) -> list[dg.AssetChecksDefinition]:
-    """One blocking completeness check per table."""
+    """Every check of the graph for `profile` (module docstring); table rows come from the table layouts."""
     p = profile.evaluation
-    expected = {"table_i": len(table_i(p.lam)), "table_ii": 4, "table_iii": len(table_iii(p.lambdas))}
-    return [_completeness_check(name, rows, p.episodes) for name, rows in expected.items()]
+    layouts = table_layouts(p)
+    return [
+        *(_completeness_check(layouts[a], p.episodes) for a in ("table_i", "table_ii", "table_iii")),
+        _table_iv_check(layouts["table_iv"]),
+        _figure_check(),
+        *(_loss_check(asset) for asset in CHECKPOINTS),
+        *(_evaluation_check(spec.asset_name, p.episodes, p.steps) for spec in all_methods(p)),
+        _distinct_rows_check(),
+    ]

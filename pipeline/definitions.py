@@ -4,9 +4,9 @@ The profile is chosen here and nowhere else: `MATT_PROFILE` names a file in para
 is the path of a profile YAML elsewhere (e.g. an edited copy). Every result-changing value lives in that file
 and is hashed into asset code versions; the store location (`MATT_ASSETS_STORE`, default
 `assets_store/<profile>`) only says where files land, and `MATT_EPISODE_ENGINE` (`local` | `dask`, default
-`local`) with `MATT_DASK_ADDRESS` only says where the evaluation episodes run (docs/DISTRIBUTED.md), and
-`MATT_WORKERS` (default 1) how many processes record demonstrations, load training batches and (Dask's local
-cluster, default 2) run evaluation batches; none of them changes a result.
+`local`) with `MATT_DASK_ADDRESS` only says where demonstration and evaluation episodes run
+(docs/DISTRIBUTED.md), and `MATT_WORKERS` how many processes load training batches (default 1: none
+beside the trainer) and make up Dask's local cluster (default 2); none of them changes a result.
 """
 
 from __future__ import annotations
@@ -55,9 +55,7 @@ def build_definitions(
     """Definitions for one profile, store and episode engine; tests call this with their own."""
     assets = []
     for stage in STAGES:
-        if stage is demonstrations:
-            assets += stage.build(profile, workers=workers)
-        elif stage is models:
+        if stage is models:
             assets += stage.build(profile, workers=workers if workers > 1 else 0)
         else:
             assets += stage.build(profile)

@@ -4,7 +4,8 @@
 `decide_batch(obs, rngs) -> list[Decision]` (one decision per episode of a lockstep batch, each drawing from
 its own stream) and `decide(obs, rng)`, the same code on a batch of one. Lines 4-9 of Algorithm 1 (encode,
 score every expert, LCB, argmax) are `SelectorChooser`; lines 10-15 (condition and denoise) are
-`LearnedDecider`.
+`LearnedDecider`. Every chooser returns, per episode, the expert and whether its rule changed Greedy's
+choice (None where no selector scores the experts).
 """
 
 from __future__ import annotations
@@ -17,15 +18,13 @@ import torch
 
 from components.evaluation.registry import MethodSpec
 from components.evaluation.rollout import Decision
-from components.experts.experts import EXPERT_NAMES
+from components.experts.experts import K
 from components.models import batch_invariant as bi
 from components.models.policy import ExpertConditionedPolicy
 from components.selectors import rules
 from components.selectors.base import Selector
 from components.world.observation import Observation
 from params.models import DiffusionParams
-
-K = len(EXPERT_NAMES)
 
 
 def obs_batch(obs: Sequence[Observation], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
@@ -65,17 +64,17 @@ class FixedChooser:
     def __init__(self, k: int) -> None:
         self.k = k
 
-    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[int]:
-        """k for every episode of the batch."""
-        return [self.k] * len(rngs)
+    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[tuple[int, None]]:
+        """(k, no rule change) for every episode of the batch."""
+        return [(self.k, None)] * len(rngs)
 
 
 class RandomChooser:
     """Uniform over the experts at every re-planning step (Random rows)."""
 
-    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[int]:
+    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[tuple[int, None]]:
         """One uniform draw from each episode's own stream."""
-        return [int(rng.integers(K)) for rng in rngs]
+        return [(int(rng.integers(K)), None) for rng in rngs]
 
 
 class SelectorChooser:
@@ -90,20 +89,18 @@ class SelectorChooser:
     def __init__(self, selector: Selector, rule: str, lam: float | None) -> None:
         self.selector, self.rule, self.lam = selector, rule, lam
 
-    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[int]:
-        """argmax of the rule's score per episode."""
+    def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[tuple[int, bool]]:
+        """Per episode: argmax of the rule's score, and whether it differs from argmax of the mean."""
         phi = phi_fn().detach().cpu().numpy()
         B = phi.shape[0]
         mean, std = self.selector.scores(bi.pad_rows(phi))
         mean, std = mean[:B], None if std is None else std[:B]
-        return [
-            int(
-                rules.select(
-                    self.rule, mean[b : b + 1], None if std is None else std[b : b + 1], self.lam or 0.0, rng
-                )[0]
-            )
-            for b, rng in enumerate(rngs)
-        ]
+        out = []
+        for b, rng in enumerate(rngs):
+            m, sd = mean[b : b + 1], None if std is None else std[b : b + 1]
+            k = rules.select(self.rule, m, sd, self.lam or 0.0, rng)
+            out.append((int(k[0]), bool(rules.greedy_changed(m, k)[0])))
+        return out
 
 
 Chooser = FixedChooser | RandomChooser | SelectorChooser
@@ -122,7 +119,7 @@ class RuleDecider:
             with torch.inference_mode():
                 return self.policy.features(obs_batch(obs, self.policy.device))
 
-        return [Decision(k, None) for k in self.chooser.choose(phi_fn, rngs)]
+        return [Decision(k, None, changed) for k, changed in self.chooser.choose(phi_fn, rngs)]
 
     def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """`decide_batch` on a batch of one (the same code path, so both give the same decision)."""
@@ -133,9 +130,9 @@ class LearnedDecider:
     """Learning-based execution: choose k (or none, for MATT-Diff), then denoise T_pred actions (eq. 7)."""
 
     def __init__(
-        self, chooser: Chooser | None, policy: ExpertConditionedPolicy, sampling: DiffusionParams
+        self, chooser: Chooser | None, policy: ExpertConditionedPolicy, sampler: str, ddim_steps: int
     ) -> None:
-        self.chooser, self.policy, self.sampling = chooser, policy, sampling
+        self.chooser, self.policy, self.sampler, self.ddim_steps = chooser, policy, sampler, ddim_steps
 
     def decide_batch(self, obs: Sequence[Observation], rngs: Sequence[np.random.Generator]) -> list[Decision]:
         """Lines 4-15 of Algorithm 1 for a lockstep batch: one encoder pass and one sampler run on all B.
@@ -146,28 +143,34 @@ class LearnedDecider:
         dev = self.policy.device
         with torch.inference_mode():
             phi = self.policy.features(obs_batch(obs, dev))
-            ks = None if self.chooser is None else self.chooser.choose(lambda: phi, rngs)
+            chosen = None if self.chooser is None else self.chooser.choose(lambda: phi, rngs)
+            ks = None if chosen is None else [k for k, _ in chosen]
             generators = [torch_generator(rng, dev) for rng in rngs]
             actions = self.policy.sample_from_features(
                 phi,
                 None if ks is None else torch.tensor(ks, dtype=torch.int64, device=dev),
                 generators,
-                self.sampling.sampler,
-                self.sampling.ddim_steps,
+                self.sampler,
+                self.ddim_steps,
             )
         actions = actions.cpu().numpy().astype(np.float64)
-        return [Decision(None if ks is None else ks[b], actions[b]) for b in range(len(obs))]
+        return [
+            Decision(None, actions[b]) if chosen is None else Decision(chosen[b][0], actions[b], chosen[b][1])
+            for b in range(len(obs))
+        ]
 
     def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """`decide_batch` on a batch of one (the same code path, so both give the same decision)."""
         return self.decide_batch([obs], [rng])[0]
 
 
-def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams):
+def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams | None):
     """The decider of one registered method; raises naming the model the method lacks.
 
     Args:
-        sampling: the deployment sampler (`sampler`, `ddim_steps`) for learned execution.
+        sampling: the deployment sampler (`sampler`, `ddim_steps`) for learned execution; only those two
+            fields are read (the decider keeps them as plain values, so it pickles without the params).
+            Rule-based execution never samples and may pass None.
     """
     if spec.chooser == "fixed":
         chooser = FixedChooser(spec.fixed_k)
@@ -194,4 +197,6 @@ def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams):
         raise ValueError(f"{spec.name}: MATT-Diff needs the unconditioned checkpoint, got a conditioned one")
     if spec.chooser != "implicit" and not policy.conditioned:
         raise ValueError(f"{spec.name}: needs the expert-conditioned checkpoint, got the unconditioned one")
-    return LearnedDecider(chooser, policy, sampling)
+    if sampling is None:
+        raise ValueError(f"{spec.name}: learned execution needs the sampling params (sampler, ddim_steps)")
+    return LearnedDecider(chooser, policy, sampling.sampler, sampling.ddim_steps)

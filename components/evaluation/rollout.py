@@ -27,9 +27,9 @@ from typing import Protocol
 import numpy as np
 import pandas as pd
 
-from components.artifacts import register
 from components.evaluation.executors import EpisodeError, EpisodeExecutor, LocalExecutor
-from components.experts.experts import EXPERT_NAMES, make_expert
+from components.experts.experts import EXPERT_NAMES, K, make_expert
+from components.seeding import children
 from components.tracking.metrics import episode_metrics
 from components.world.env import TrackingEnv, stack_snapshots
 from components.world.grid import FloorPlan
@@ -48,6 +48,9 @@ class Decision:
     """Selected expert, None for MATT-Diff's implicit selection."""
     actions: np.ndarray | None
     """(T_pred, 2) generated (v px/s, omega rad/s), or None when expert k's planner acts."""
+    rule_changed: bool | None = None
+    """Whether the selection rule chose another expert than argmax of the predicted mean (Greedy); None
+    when no selector scored the experts (fixed, random, MATT-Diff)."""
 
 
 class Decider(Protocol):
@@ -78,8 +81,8 @@ class EpisodeSeeds:
 def paired_seeds(p: EvaluationParams) -> list[EpisodeSeeds]:
     """Episode seed streams shared by every method: (environment, method) per episode."""
     out = []
-    for i, ss in enumerate(np.random.SeedSequence(p.seed).spawn(p.episodes)):
-        env, method = ss.spawn(2)
+    for i, ss in enumerate(children(np.random.SeedSequence(p.seed), p.episodes)):
+        env, method = children(ss, 2)
         out.append(EpisodeSeeds(i, env, method))
     return out
 
@@ -105,8 +108,8 @@ class EpisodeJob:
     """World params slice."""
     horizons: HorizonParams
     """T_obs, T_pred, T_act."""
-    experts: ExpertParams
-    """Expert planner params (read by rule-based execution)."""
+    experts: ExpertParams | None
+    """Expert planner params (read by rule-based execution only; None for learned execution)."""
     steps: int
     """Simulator steps of the episode."""
 
@@ -129,13 +132,16 @@ class EpisodeRun:
     def __init__(self, job: EpisodeJob) -> None:
         if job.execution not in ("rule", "learned"):
             raise ValueError(f"execution must be 'rule' or 'learned', got {job.execution!r}")
+        if job.execution == "rule" and job.experts is None:
+            raise ValueError("rule-based execution needs the experts params (its planners act)")
         self.job = job
         self.env = TrackingEnv(job.plan, job.world, job.horizons, job.seeds.env)
-        expert_seed, decide_seed = job.seeds.method.spawn(2)
-        expert_rngs = [np.random.default_rng(s) for s in expert_seed.spawn(len(EXPERT_NAMES))]
+        # children, not SeedSequence.spawn: the same seeds give the same streams however often they are used.
+        expert_seed, decide_seed = children(job.seeds.method, 2)
+        expert_rngs = [np.random.default_rng(s) for s in children(expert_seed, K)]
         # Only rule-based execution runs the planners; building them costs inflated maps and OMPL set-up.
         self.planners = (
-            [make_expert(k, job.experts, job.world, expert_rngs[k]) for k in range(len(EXPERT_NAMES))]
+            [make_expert(k, job.experts, job.world, expert_rngs[k]) for k in range(K)]
             if job.execution == "rule"
             else []
         )
@@ -149,6 +155,7 @@ class EpisodeRun:
         self._ks = np.full(job.steps, -1, dtype=np.int64)
         self._infer_ms = np.zeros(job.steps)
         self._decision_ms: list[float] = []
+        self._changed: list[bool] = []
 
     @property
     def done(self) -> bool:
@@ -174,6 +181,8 @@ class EpisodeRun:
             raise RuntimeError("a learned method returned no actions")
         if job.execution == "rule" and decision.k is None:
             raise RuntimeError("a rule-based method returned no expert")
+        if decision.rule_changed is not None:
+            self._changed.append(decision.rule_changed)
         decided_ms = 1e3 * (self.observe_s + decide_s)
         self._decision_ms.append(decided_ms)
         self._infer_ms[self.t] += decided_ms
@@ -217,10 +226,13 @@ class EpisodeRun:
             "rmse": m["rmse"],
             "nll": m["nll"],
             "entropy": m["entropy"],
+            "rmse_step_mean": m["rmse_step_mean"],
             "rmse_detected": m["rmse_detected"],
+            "rmse_detected_step_mean": m["rmse_detected_step_mean"],
             "nll_detected": m["nll_detected"],
             "entropy_detected": m["entropy_detected"],
             "decisions": len(self._decision_ms),
+            "rule_changed_share": float(np.mean(self._changed)) if self._changed else float("nan"),
             **timing_summary(self._infer_ms, np.asarray(self._decision_ms)),
             "lockstep_batch": lockstep_batch,
         }
@@ -365,10 +377,13 @@ def run_episode(
     execution: str,
     world: WorldParams,
     horizons: HorizonParams,
-    experts: ExpertParams,
+    experts: ExpertParams | None,
     steps: int,
 ) -> tuple[dict, pd.DataFrame]:
     """One closed-loop episode of Algorithm 1 (the per-episode loop: a lockstep batch of one).
+
+    Args:
+        experts: the expert planners' params; read by rule-based execution only (None for learned).
 
     Returns:
         (summary, per_step) as `EpisodeRun.result`.
@@ -376,7 +391,6 @@ def run_episode(
     return run_lockstep([EpisodeJob(plan, seeds, decider, execution, world, horizons, experts, steps)])[0]
 
 
-@register
 @dataclass(frozen=True)
 class MethodEvaluation:
     """Every paired episode of one method: one row per episode, one row per step."""
@@ -422,7 +436,7 @@ def evaluate_method(
     plans: tuple[FloorPlan, ...],
     world: WorldParams,
     horizons: HorizonParams,
-    experts: ExpertParams,
+    experts: ExpertParams | None,
     p: EvaluationParams,
     log: Callable[[str], None] | None = None,
     executor: EpisodeExecutor | None = None,
@@ -430,6 +444,7 @@ def evaluate_method(
     """Run every paired episode of one method, `p.lockstep` episodes at a time in lockstep.
 
     Args:
+        experts: the expert planners' params; rule-based execution only (None for learned).
         executor: where the batches run (`LocalExecutor` when None, one task per batch on Dask); the
             results do not depend on it, nor on the batch size (only the timing columns do).
     """

@@ -21,7 +21,8 @@ valid key returns zeros in both `favor_attention` and `exact_attention`.
 
 Numerical stabilisation subtracts a per-query maximum from the query exponents and one maximum over valid
 keys (per batch element and head) from the key exponents; both constants cancel between numerator and
-denominator.
+denominator. Masked keys get a -inf exponent before the exponential (not a zero factor after it), so padding
+whose exponent lies far above the valid keys' maximum cannot overflow to inf * 0 = NaN.
 
 Shapes: B batch, H heads, N queries, S keys, d_h head size, m random features.
 """

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from components.experts.experts import K
 from components.models.ddpm import Generators, ddim_sample, ddpm_sample, diffusion_loss, make_schedule
 from components.models.encoder import ObservationEncoder
 from components.models.unet import ConditionalUnet1D
@@ -35,7 +36,6 @@ from params.world import RobotParams
 __all__ = [
     "ACTION_DIM",
     "BATCH_KEYS",
-    "K_EXPERTS",
     "OBS_KEYS",
     "ExpertConditionedPolicy",
     "init_parameters_",
@@ -45,8 +45,6 @@ __all__ = [
 
 ACTION_DIM = 2
 """(v, omega)."""
-K_EXPERTS = 3
-"""Experts pi_1, pi_2, pi_3, indexed k = 0, 1, 2 (docs/ARCHITECTURE.md)."""
 OBS_KEYS = ("map", "targets", "target_mask")
 """Keys of an observation batch."""
 BATCH_KEYS = (*OBS_KEYS, "actions", "expert")
@@ -143,7 +141,7 @@ class ExpertConditionedPolicy(nn.Module):
         J: int,
         F: int,
         conditioned: bool = True,
-        K: int = K_EXPERTS,
+        K: int = K,
         generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
@@ -254,6 +252,8 @@ class ExpertConditionedPolicy(nn.Module):
         shape = (phi.shape[0], self.T_pred, ACTION_DIM)
 
         eps = self.unet.bind(c)  # eps_theta(., ., c): the U-Net's inference fast path, c fixed for all steps
+        # DEVIATION [P] alg:inference: Algorithm 1 runs the DDPM loop ('ddpm'); the profiles deploy 'ddim'
+        # with ddim_steps U-Net calls instead of I_diff, for cost (see params.models.DiffusionParams).
         if sampler == "ddpm":
             a0 = ddpm_sample(eps, shape, self.schedule, generator, self.device, self.p.diffusion.clip_sample)
         elif sampler == "ddim":

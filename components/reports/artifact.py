@@ -6,10 +6,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from components.artifacts import register
 
-
-@register
 @dataclass(frozen=True)
 class RenderedTable:
     """One table rendered three ways, plus optional side tables (e.g. the paper's numbers beside ours)."""
@@ -47,12 +44,12 @@ class RenderedTable:
         )
 
 
-@register
 @dataclass(frozen=True)
 class Figure:
     """A PNG figure and its caption."""
 
     KIND = "figure"
+    PNG_FILE = "figure.png"
 
     png: bytes
     """The PNG file."""
@@ -61,10 +58,10 @@ class Figure:
 
     def save(self, folder: Path) -> None:
         """`figure.png` and `caption.txt`."""
-        (folder / "figure.png").write_bytes(self.png)
+        (folder / self.PNG_FILE).write_bytes(self.png)
         (folder / "caption.txt").write_text(self.caption)
 
     @classmethod
     def load(cls, folder: Path) -> Figure:
         """Read both back."""
-        return cls((folder / "figure.png").read_bytes(), (folder / "caption.txt").read_text())
+        return cls((folder / cls.PNG_FILE).read_bytes(), (folder / "caption.txt").read_text())

@@ -8,10 +8,11 @@ import torch
 from components.data.dataset import Demonstrations, PolicySamples
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
 from components.models.train import extract_features, train_policy
-from components.reports.curves import curve_png
-from components.world.render import plan_markdown_image
+from components.reports.curves import curve_png, loss_caption, loss_ends
+from components.reports.markdown import markdown_image
 from params import Profile
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import output, versioned_asset
+from pipeline.versioning import ParamsView
 
 # Sampler choice (sampler, ddim_steps) is read at evaluation time, so changing it never retrains.
 CHECKPOINT_PARAMS = (
@@ -49,15 +50,15 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool, workers: i
         description=f"EMA weights of the {what}, trained on eq. (6).",
     )
     def checkpoint(
-        context: dg.AssetExecutionContext, expert_demonstrations: Demonstrations
+        context: dg.AssetExecutionContext, params: ParamsView, expert_demonstrations: Demonstrations
     ) -> dg.Output[PolicyCheckpoint]:
         start = time.perf_counter()
         dev = device()
         result = train_policy(
             PolicySamples(expert_demonstrations),
-            profile.models,
-            profile.horizons,
-            profile.world.robot,
+            params.models,
+            params.horizons,
+            params.world.robot,
             conditioned=conditioned,
             device=dev,
             log=lambda step, loss: context.log.info(f"step {step}: loss {loss:.4f}"),
@@ -65,11 +66,10 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool, workers: i
         )
         ckpt = PolicyCheckpoint.from_training(result)
         losses = result.losses
-        head = sum(losses[: max(1, len(losses) // 20)]) / max(1, len(losses) // 20)
-        tail = sum(losses[-max(1, len(losses) // 20) :]) / max(1, len(losses) // 20)
-        return dg.Output(
+        head, tail = loss_ends(losses)
+        return output(
             ckpt,
-            metadata={
+            {
                 "device": dev,
                 "precision": result.config["train_precision"],
                 "parameters": sum(p.numel() for p in ckpt.policy.parameters()),
@@ -77,7 +77,11 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool, workers: i
                 "loss_first_5pct": head,
                 "loss_last_5pct": tail,
                 "training_curve": dg.MetadataValue.md(
-                    plan_markdown_image(curve_png({name: losses}, "eq. (6) loss", f"{name} training"))
+                    markdown_image(
+                        curve_png({name: losses}, "eq. (6) loss", f"{name} training"),
+                        f"Training loss of {name}",
+                        loss_caption(losses, "Eq. (6) denoising loss"),
+                    )
                 ),
                 "wall_s": round(time.perf_counter() - start, 1),
             },
@@ -99,7 +103,7 @@ def build(profile: Profile, workers: int = 0) -> list[dg.AssetsDefinition]:
         kinds={"numpy"},
     )
     def demonstration_features(
-        diffusion_checkpoint: PolicyCheckpoint, expert_demonstrations: Demonstrations
+        params: ParamsView, diffusion_checkpoint: PolicyCheckpoint, expert_demonstrations: Demonstrations
     ) -> dg.Output[FrozenFeatures]:
         """phi_W(o) of every training sample from the frozen EMA encoder of the conditioned checkpoint."""
         samples = PolicySamples(expert_demonstrations)
@@ -112,9 +116,9 @@ def build(profile: Profile, workers: int = 0) -> list[dg.AssetsDefinition]:
             steps["expert"].to_numpy().astype("int64"),
             steps["episode"].to_numpy().astype("int64"),
         )
-        return dg.Output(
+        return output(
             feats,
-            metadata={
+            {
                 "samples": len(phi),
                 "d": int(phi.shape[1]),
                 "feature_std_mean": float(phi.std(axis=0).mean()),

@@ -12,7 +12,7 @@ import torch
 
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.executors import EpisodeFailed
-from components.evaluation.registry import by_name, table_i, table_ii_extra
+from components.evaluation.registry import by_name, table_i, table_ii
 from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
     TIMING_COLUMNS,
@@ -37,7 +37,7 @@ EXPERTS = ExpertParams()
 MODELS = ModelParams()  # the paper profile's network sizes
 PER_EPISODE = EvaluationParams(episodes=3, steps=24, seed=11, lockstep=1)
 LOCKSTEP = PER_EPISODE.model_copy(update={"lockstep": 3})
-SPECS = by_name(table_i(1.0) + table_ii_extra(1.0))
+SPECS = by_name([*table_i(1.0), *table_ii(1.0)])
 
 
 @pytest.fixture(scope="module")
