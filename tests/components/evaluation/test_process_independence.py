@@ -22,7 +22,7 @@ import pytest
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.executors import DaskExecutor
 from components.evaluation.registry import by_name, table_i
-from components.evaluation.rollout import evaluate_method
+from components.evaluation.rollout import STEP_TIMING_COLUMNS, TIMING_COLUMNS, evaluate_method
 from components.world.floorplan import load_floorplans
 from params import load_profile, profile_path
 
@@ -39,7 +39,7 @@ _RUNNER = textwrap.dedent(
     import components.experts.planner as planner
     from components.evaluation.deciders import Models, make_decider
     from components.evaluation.registry import by_name, table_i
-    from components.evaluation.rollout import episode_plan, paired_seeds, run_episode
+    from components.evaluation.rollout import STEP_TIMING_COLUMNS, episode_plan, paired_seeds, run_episode
     from components.world.floorplan import load_floorplans
     from params import load_profile, profile_path
 
@@ -65,7 +65,8 @@ _RUNNER = textwrap.dedent(
         summary, per_step = run_episode(
             plan, seeds, decider, "rule", prof.world, prof.horizons, prof.experts, steps
         )
-        digest = hashlib.sha256(per_step.to_csv(index=False).encode()).hexdigest()
+        table = per_step.drop(columns=list(STEP_TIMING_COLUMNS)).to_csv(index=False)  # no timings
+        digest = hashlib.sha256(table.encode()).hexdigest()
         out.append({"run": [name, episode, steps], "steps": digest, "rrt_star": calls[0],
                     "nll": summary["nll"], "rmse": summary["rmse"], "entropy": summary["entropy"]})
     print("RESULT " + json.dumps(out))
@@ -113,7 +114,7 @@ def test_the_dask_engine_gives_the_local_tables_on_the_paper_map(paper_profile):
     plans = tuple(load_floorplans(prof.floorplans))
     specs = by_name(table_i(prof.evaluation.lam))
     ev = prof.evaluation.model_copy(update={"episodes": 2, "steps": 300})
-    timing = ["decision_ms_median", "step_ms_median", "step_ms_mean"]
+    timing, step_timing = list(TIMING_COLUMNS), list(STEP_TIMING_COLUMNS)
     with DaskExecutor(None, n_workers=2, threads_per_worker=1) as dask:
         for name in (*RULE_ROWS, "Random-rule"):
             decider = make_decider(specs[name], Models(), prof.models.diffusion)
@@ -123,4 +124,6 @@ def test_the_dask_engine_gives_the_local_tables_on_the_paper_map(paper_profile):
             pd.testing.assert_frame_equal(
                 local.episodes.drop(columns=timing), remote.episodes.drop(columns=timing)
             )
-            pd.testing.assert_frame_equal(local.steps, remote.steps)
+            pd.testing.assert_frame_equal(
+                local.steps.drop(columns=step_timing), remote.steps.drop(columns=step_timing)
+            )
