@@ -23,7 +23,9 @@ models:
   train:
     steps: 3000
     batch_size: 64
-    precision: auto
+    # bf16 autocast named explicitly, not 'auto': the same params must train the same way on every
+    # machine (a CPU without AVX512-BF16/AMX emulates it, slower).
+    precision: bf16
 evaluation:
   episodes: 5
   steps: 1000

@@ -27,7 +27,9 @@ models:
     batch_size: 256
     lr: 0.0003
     warmup_steps: 800
-    precision: auto
+    # bf16 autocast named explicitly, not 'auto': the same params must train the same way on every
+    # machine (a CPU without AVX512-BF16/AMX emulates it, slower).
+    precision: bf16
 evaluation:
   episodes: 32
   steps: 1000

@@ -57,4 +57,4 @@ def test_the_gpu_profile_has_mattdiffs_budget():
     epochs = p.models.train.steps * p.models.train.batch_size / samples
     assert 35 <= epochs <= 45
     assert p.evaluation.episodes >= 20
-    assert p.models.train.precision == "auto"
+    assert p.models.train.precision == "bf16"
