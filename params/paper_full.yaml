@@ -5,8 +5,8 @@
 # episodes of 1000 steps per method.
 #
 # Run:  MATT_PROFILE=paper_full MATT_WORKERS=16 MATT_EPISODE_ENGINE=dask ./dev materialize
-# (16 processes record the demonstrations, 16 DataLoader workers feed the GPU, and a Dask cluster of 16
-# single-thread workers runs the evaluation batches; training and feature extraction use the GPU.)
+# (a Dask cluster of 16 single-thread workers records the demonstrations and runs the evaluation batches,
+# 16 DataLoader workers feed the GPU; training and feature extraction use the GPU.)
 # Needs about 30 GB of disk and 64 GB of RAM for the demonstration frames (450 k x 4 x 128 x 128 bytes).
 floorplans:
   source: png
@@ -27,7 +27,9 @@ models:
     batch_size: 256
     lr: 0.0003
     warmup_steps: 800
-    precision: auto
+    # bf16 autocast named explicitly, not 'auto': the same params must train the same way on every
+    # machine (a CPU without AVX512-BF16/AMX emulates it, slower).
+    precision: bf16
 evaluation:
   episodes: 32
   steps: 1000
