@@ -91,6 +91,8 @@ def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg
         # planners only for rule execution, evaluation.lam only where the method takes lambda from it.
         learned = spec.execution == "learned"
         run_spec = replace(spec, lam=params.evaluation.lam) if spec.reads_lam else spec
+        if spec.chooser == "oracle":  # its look-ahead comes from the view, as declared
+            run_spec = replace(run_spec, horizon=params.evaluation.oracle_horizon)
         decider = make_decider(run_spec, models, params.models.diffusion if learned else None)
         with episode_engine.executor() as executor:
             result = evaluate_method(

@@ -165,7 +165,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
             BOOTSTRAP_TITLE: bootstrap_markdown(boot),
             RULE_CHANGED: rule_changed_markdown(results, uncertain),
             ORACLE_GAP: oracle_gap(
-                results, oracle.name, oracle.horizon, e.bootstrap_samples, e.bootstrap_seed
+                results, oracle.name, e.oracle_horizon, e.bootstrap_samples, e.bootstrap_seed
             ),
         }
         return _output(render_paper_table(t1, results, paper, settings, extras), rows=len(t1))
