@@ -1,6 +1,8 @@
 """The held-out stage: a profile that names held-out plans gets every Table I method evaluated on them,
 `table_i_heldout` and `claims_heldout`; a profile without them gets none of it (the smoke graph)."""
 
+import io
+
 import dagster as dg
 import pandas as pd
 import pytest
@@ -74,3 +76,35 @@ def test_a_heldout_evaluation_runs_on_the_heldout_plans_only(tmp_path):
     assert set(train.episodes["plan"]) == {"procedural-0", "procedural-1"}
     assert len(held.episodes) == profile.evaluation.episodes
     assert not pd.Series(held.episodes["nll"]).isna().any()
+
+
+@pytest.mark.slow
+def test_the_whole_graph_with_a_heldout_plan_materializes_in_process(tmp_path):
+    """Every asset, the held-out stage included, on a micro variant of the smoke profile (tiny budgets: this
+    checks the wiring of the held-out tables and claims, not their numbers)."""
+    p = _with_heldout()
+    p = p.model_copy(
+        update={
+            "evaluation": p.evaluation.model_copy(update={"steps": 16, "episodes": 1, "oracle_horizon": 4}),
+            "data": p.data.model_copy(update={"episodes_per_expert": 2, "steps_per_episode": 40}),
+            "models": p.models.model_copy(update={"train": p.models.train.model_copy(update={"steps": 10})}),
+        }
+    )
+    defs = build_definitions(p, tmp_path, EpisodeEngine())
+    result = dg.materialize(
+        list(defs.assets),
+        resources={
+            "io_manager": ArtifactIOManager(base_dir=str(tmp_path)),
+            "episode_engine": EpisodeEngine(),
+        },
+    )
+    assert result.success
+    table = load_artifact(tmp_path / "table_i_heldout", expected_kind="rendered_table")
+    frame = pd.read_csv(io.StringIO(table.csv))
+    assert list(frame["method"]) == [r.label for r in table_i(p.evaluation.lam).rows]
+    assert "held-out plans: procedural-2" in table.extras["settings"]
+    claims = pd.read_csv(
+        io.StringIO(load_artifact(tmp_path / "claims_heldout", expected_kind="rendered_table").csv)
+    )
+    # Table I decides C1-C3 and C6; one paired episode decides nothing.
+    assert list(claims["id"]) == ["C1", "C2", "C3", "C6"] and set(claims["verdict"]) == {"unresolved"}
