@@ -13,7 +13,15 @@ class EvaluationParams(Section):
     """The paired protocol: every method runs the same episode seeds."""
 
     episodes: int = Field(5, ge=1)
-    """Episodes per method [P]."""
+    """Episodes per learned method (the diffusion policy acts) [P]."""
+    rule_episodes: int = Field(5, ge=1)
+    """Episodes per rule-based method other than Oracle-rule (the selected expert's planner acts). A rule
+    episode costs a few seconds against a learned one's tens, so a profile can afford more of them; the
+    paired protocol makes episode i the same world for every method, so comparisons pair the common
+    episodes [R]."""
+    oracle_episodes: int = Field(5, ge=1)
+    """Episodes of Oracle-rule (ours), which branches every expert at each decision and costs about 25 rule
+    episodes each [R]."""
     steps: int = Field(1000, ge=1)
     """Steps per episode [P]."""
     seed: int = Field(1000, ge=0)
@@ -51,8 +59,10 @@ class EvaluationParams(Section):
             raise ValueError(f"evaluation.lambdas must not repeat a value, got {self.lambdas}")
         if 0.0 not in self.lambdas:
             raise ValueError("evaluation.lambdas must contain 0: Table II's Greedy row is the lambda = 0 run")
-        if self.figure_episode >= self.episodes:
+        # Fig. 1 draws learned and rule-based rows (not Oracle-rule): the episode must exist in both.
+        if self.figure_episode >= min(self.episodes, self.rule_episodes):
             raise ValueError(
-                f"evaluation.figure_episode ({self.figure_episode}) must be < episodes ({self.episodes})"
+                f"evaluation.figure_episode ({self.figure_episode}) must be < episodes ({self.episodes}) "
+                f"and < rule_episodes ({self.rule_episodes})"
             )
         return self

@@ -1,4 +1,9 @@
-# Paper profile: the paper's setting (section V-A) on the first MATT-Diff map, 5 episodes of 1000 steps.
+# Paper profile: the paper's setting (section V-A) on the first MATT-Diff map, sized so that the whole graph
+# (plans to tables, held-out plans included) finishes in at most 90 minutes on 2 CPU cores. What costs what
+# on such a machine (results/paper_profile.md has the measured stage times): a demonstration episode of
+# 500 steps with counterfactual labels about 6 s, a training step of batch 64 (bf16) about 0.45-0.5 s, a
+# rule-based episode of 1000 steps about 3 s, an Oracle-rule episode about 70 s, a learned episode about
+# 3.5 s in lockstep batches of 20.
 floorplans:
   source: png
   png_paths: ["../shared/data/mattdiff_maps/0a1a5807d65749c1194ce1840354be39.png"]
@@ -16,20 +21,28 @@ world:
     crop_px: 256
     map_px: 64
 data:
-  episodes_per_expert: 4
-  steps_per_episode: 1000
+  # 30 paired worlds per expert, 500 steps each (MATT-Diff's episode length, params/paper_full.yaml).
+  episodes_per_expert: 30
+  steps_per_episode: 500
   seed: 0
   counterfactual_every: 25
   counterfactual_horizon: 20
 models:
   train:
-    steps: 3000
+    # The longest training that fits the 90 minutes beside everything else: about 18 minutes per
+    # checkpoint, the two checkpoints side by side (about 3 epochs of the 45 000 samples).
+    steps: 2200
     batch_size: 64
     # bf16 autocast named explicitly, not 'auto': the same params must train the same way on every
     # machine (a CPU without AVX512-BF16/AMX emulates it, slower).
     precision: bf16
+selectors:
+  # Three of the 30 worlds per expert kept out of every selector's training, for selector_diagnostics.
+  heldout_episodes: 3
 evaluation:
-  episodes: 5
+  episodes: 20
+  rule_episodes: 50
+  oracle_episodes: 20
   steps: 1000
   seed: 1000
   lam: 1.0

@@ -44,6 +44,10 @@ selectors:
     epochs: 60
 evaluation:
   episodes: 2
+  # More rule-based episodes than learned ones, as in the paper profile, so the graph's mixed counts
+  # (tables, checks, claims pairing the common episodes) run end to end.
+  rule_episodes: 3
+  oracle_episodes: 2
   steps: 120
   seed: 1000
   lam: 1.0

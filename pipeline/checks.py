@@ -1,12 +1,13 @@
 """Asset checks; each reports what it observed beside what it expected, as metadata.
 
 Blocking (a failure stops everything downstream in the run):
-- Tables I-III: the layout's rows, the params' episode count each, no NaN metric, selection shares exactly
+- Tables I-III: the layout's rows, each method's episode count, no NaN metric, selection shares exactly
   on the rows that select;
 - Table IV: the three methods, a finite positive time each, the device named;
 - Fig. 1: the PNG file exists, is non-empty and decodes;
 - each checkpoint: every training loss finite, and the last 5 % mean below the first 5 % mean;
-- each evaluation: the params' episode count, each of the params' step count, no NaN RMSE/NLL/entropy.
+- each evaluation: its method's episode count (learned, rule-based or Oracle-rule), each of the params'
+  step count, no NaN RMSE/NLL/entropy.
 
 Warning only: two methods of Table I with identical rows (the same numbers from different methods usually
 means one silently ran the other).
@@ -15,12 +16,13 @@ The tests live in components/reports/checks.py; this module wraps them as Dagste
 """
 
 import io
+from collections.abc import Mapping
 from typing import Any
 
 import dagster as dg
 import pandas as pd
 
-from components.evaluation.registry import TableLayout, all_methods, table_layouts
+from components.evaluation.registry import TableLayout, all_methods, episode_counts, table_layouts
 from components.evaluation.rollout import MethodEvaluation
 from components.models.checkpoint import PolicyCheckpoint
 from components.reports.artifact import Figure, RenderedTable
@@ -41,10 +43,11 @@ COMPARED = tuple(c for c in COLUMNS if c.endswith(("_mean", "_std")))
 """Table I columns that make two rows identical."""
 
 
-def table_problems(table: RenderedTable, layout: TableLayout, episodes: int) -> list[str]:
+def table_problems(table: RenderedTable, layout: TableLayout, episodes: Mapping[str, int]) -> list[str]:
     """What is wrong with a rendered Tables I-III value; empty when it is complete: the layout's rows in
-    order, each over `episodes` episodes, no NaN metric, and selection shares (Table I) on exactly the rows
-    whose method selects (the others are blank by design)."""
+    order, each over its method's episode count (`episodes`: method name -> count, `episode_counts`), no
+    NaN metric, and selection shares (Table I) on exactly the rows whose method selects (the others are
+    blank by design)."""
     frame = pd.read_csv(io.StringIO(table.csv))
     problems = []
     labels = [r.label for r in layout.rows]
@@ -60,20 +63,26 @@ def table_problems(table: RenderedTable, layout: TableLayout, episodes: int) -> 
         wrong = frame.loc[(selects & ~present.all(axis=1)) | (~selects & present.any(axis=1)), "method"]
         if len(wrong):
             problems.append(f"selection shares missing or unexpected for {wrong.tolist()}")
-    bad = frame.loc[frame["n_episodes"] != episodes, "method"].tolist()
-    if bad:
-        problems.append(f"methods without {episodes} episodes: {bad}")
+    expected = frame["method"].map({r.label: episodes[r.spec.name] for r in layout.rows})
+    bad = frame.loc[frame["n_episodes"] != expected, ["method", "n_episodes"]]
+    if len(bad):
+        problems.append(
+            "methods without their episode count: "
+            + ", ".join(f"{m} ({n}, expected {expected[i]})" for i, (m, n) in bad.iterrows())
+        )
     return problems
 
 
-def _completeness_check(layout: TableLayout, episodes: int) -> dg.AssetChecksDefinition:
+def _completeness_check(layout: TableLayout, episodes: Mapping[str, int]) -> dg.AssetChecksDefinition:
     asset = layout.asset
+    counts = sorted({episodes[s.name] for s in layout})
 
     @dg.asset_check(
         asset=asset,
         name=f"{asset}_complete",
         blocking=True,
-        description=f"{asset} has all {len(layout)} rows, {episodes} episodes each, and no NaN metric",
+        description=f"{asset} has all {len(layout)} rows, each over its method's episode count "
+        f"({' or '.join(map(str, counts))}), and no NaN metric",
     )
     def check(table: RenderedTable) -> dg.AssetCheckResult:
         problems = table_problems(table, layout, episodes)
@@ -81,7 +90,7 @@ def _completeness_check(layout: TableLayout, episodes: int) -> dg.AssetChecksDef
             passed=not problems,
             metadata={
                 "expected_rows": [r.label for r in layout.rows],
-                "expected_episodes": episodes,
+                "expected_episodes": {r.label: episodes[r.spec.name] for r in layout.rows},
                 "problems": "; ".join(problems) or "none",
             },
         )
@@ -182,11 +191,12 @@ def build(profile: Profile) -> list[dg.AssetChecksDefinition]:
     """Every check of the graph for `profile` (module docstring); table rows come from the table layouts."""
     p = profile.evaluation
     layouts = table_layouts(p)
+    counts = episode_counts(all_methods(p), p)
     return [
-        *(_completeness_check(layouts[a], p.episodes) for a in ("table_i", "table_ii", "table_iii")),
+        *(_completeness_check(layouts[a], counts) for a in ("table_i", "table_ii", "table_iii")),
         _table_iv_check(layouts["table_iv"]),
         _figure_check(),
         *(_loss_check(asset) for asset in CHECKPOINTS),
-        *(_evaluation_check(spec.asset_name, p.episodes, p.steps) for spec in all_methods(p)),
+        *(_evaluation_check(spec.asset_name, counts[spec.name], p.steps) for spec in all_methods(p)),
         _distinct_rows_check(),
     ]

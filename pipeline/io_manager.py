@@ -9,6 +9,9 @@ import dagster as dg
 
 from components.artifacts import CURRENT, artifact_folder, load_artifact, save_artifact
 
+TIMING = ("started_at", "wall_s", "cpu_s")
+"""Output metadata the manifest keeps (pipeline/assets/common.py measures it)."""
+
 
 def _plain(value: Any) -> Any:
     """Definition metadata arrives wrapped in MetadataValue objects; the manifest wants plain JSON."""
@@ -31,13 +34,17 @@ class ArtifactIOManager(dg.ConfigurableIOManager):
     def handle_output(self, context: dg.OutputContext, obj: Any) -> None:
         key = context.asset_key
         meta = context.definition_metadata or {}
+        out_meta = context.output_metadata or {}
         info = {
             "asset_key": key.to_user_string(),
             "code_version": meta.get("code_version"),
             "params": _plain(meta.get("params")),
             # The paths the body read (pipeline/assets/common.py); each lies inside a declared one.
-            "params_read": _plain((context.output_metadata or {}).get("params_read")),
+            "params_read": _plain(out_meta.get("params_read")),
             "run_id": context.run_id,
+            # When the body started and what it cost (wall and its process's CPU seconds), for the stage
+            # timings of pipeline/export_results.py.
+            **{k: _plain(out_meta[k]) for k in TIMING if k in out_meta},
         }
         folder = save_artifact(obj, self._root(key), info)
         size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())

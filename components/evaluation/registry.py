@@ -102,9 +102,29 @@ class MethodSpec:
         return SELECTOR_ASSETS.get(self.chooser)
 
     @property
+    def episodes_field(self) -> str:
+        """The `EvaluationParams` field with this method's episode count."""
+        if self.chooser == "oracle":
+            return "oracle_episodes"
+        return "rule_episodes" if self.execution == "rule" else "episodes"
+
+    @property
     def ours(self) -> bool:
         """The configuration is ours, not the paper's (its label ends in OURS)."""
         return self.name.endswith(OURS)
+
+
+EPISODE_COUNTS = {
+    "episodes": "per learned method",
+    "rule_episodes": "per rule-based method",
+    "oracle_episodes": f"for Oracle-rule{OURS}",
+}
+"""`EvaluationParams` episode-count field -> the methods it counts, as a settings line names them."""
+
+
+def episode_counts(specs: Iterable[MethodSpec], p: EvaluationParams) -> dict[str, int]:
+    """Each method's paired-episode count by name (what its evaluation runs and its checks expect)."""
+    return {s.name: int(getattr(p, s.episodes_field)) for s in specs}
 
 
 def lambda_key(lam: float) -> str:
@@ -150,6 +170,12 @@ class TableLayout:
     def rows(self) -> tuple[TableRow, ...]:
         """Every row, block after block."""
         return tuple(r for _, rows in self.blocks for r in rows)
+
+    @property
+    def episode_fields(self) -> tuple[str, ...]:
+        """The `EvaluationParams` episode-count fields its rows read, in `EPISODE_COUNTS` order."""
+        used = {s.episodes_field for s in self}
+        return tuple(f for f in EPISODE_COUNTS if f in used)
 
     def __iter__(self) -> Iterator[MethodSpec]:
         return (r.spec for r in self.rows)

@@ -81,10 +81,17 @@ class EpisodeSeeds:
         return f"{self.env.entropy}:{'/'.join(map(str, self.env.spawn_key))}"
 
 
-def paired_seeds(p: EvaluationParams) -> list[EpisodeSeeds]:
-    """Episode seed streams shared by every method: (environment, method) per episode."""
+def paired_seeds(p: EvaluationParams, n: int | None = None) -> list[EpisodeSeeds]:
+    """Episode seed streams shared by every method: (environment, method) per episode.
+
+    Episode i's streams depend only on `p.seed` and i, not on how many episodes are drawn, so a method
+    run for 50 episodes and one run for 20 share their first 20 worlds.
+
+    Args:
+        n: episodes (`p.episodes` when None; rule-based methods pass `p.rule_episodes`).
+    """
     out = []
-    for i, ss in enumerate(children(np.random.SeedSequence(p.seed), p.episodes)):
+    for i, ss in enumerate(children(np.random.SeedSequence(p.seed), p.episodes if n is None else n)):
         env, method = children(ss, 2)
         out.append(EpisodeSeeds(i, env, method))
     return out
@@ -443,11 +450,14 @@ def evaluate_method(
     p: EvaluationParams,
     log: Callable[[str], None] | None = None,
     executor: EpisodeExecutor | None = None,
+    episodes: int | None = None,
 ) -> MethodEvaluation:
     """Run every paired episode of one method, `p.lockstep` episodes at a time in lockstep.
 
     Args:
         experts: the expert planners' params; rule-based execution only (None for learned).
+        episodes: how many of the paired episodes (`p.episodes` when None; the registry's
+            `MethodSpec.episodes_field` names the method's own count).
         executor: where the batches run (`LocalExecutor` when None, one task per batch on Dask); the
             results do not depend on it, nor on the batch size (only the timing columns do).
     """
@@ -457,7 +467,7 @@ def evaluate_method(
         EpisodeJob(
             episode_plan(plans, seeds.index), seeds, decider, execution, world, horizons, experts, p.steps
         )
-        for seeds in paired_seeds(p)
+        for seeds in paired_seeds(p, episodes)
     ]
     batches = lockstep_batches(jobs, p.lockstep)
 
@@ -467,7 +477,7 @@ def evaluate_method(
                 raise RuntimeError(f"{name}: episode {job.seeds.index} produced non-finite metrics {summary}")
             if log is not None:
                 log(
-                    f"{name}: episode {job.seeds.index + 1}/{p.episodes} on {job.plan.name}: "
+                    f"{name}: episode {job.seeds.index + 1}/{len(jobs)} on {job.plan.name}: "
                     f"RMSE {summary['rmse']:.1f}, NLL {summary['nll']:.2f}, "
                     f"entropy {summary['entropy']:.2f}, {summary['step_ms_mean']:.2f} ms/step"
                 )

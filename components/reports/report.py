@@ -66,9 +66,20 @@ def paper_csv(path: Path | None, field: str) -> Path | None:
     return resolved
 
 
-def settings_line(episodes: int, steps: int, lam: float | None = None) -> str:
-    """What produced the numbers, printed under a table; `lam` only for tables whose rows read it."""
-    line = f"{episodes} paired episodes of {steps} steps per method"
+def settings_line(episodes: int | Mapping[str, int], steps: int, lam: float | None = None) -> str:
+    """What produced the numbers, printed under a table; `lam` only for tables whose rows read it.
+
+    Args:
+        episodes: paired episodes per method, or, when the table's kinds of methods run different counts,
+            which methods -> count (e.g. {'per learned method': 20, 'per rule-based method': 50}).
+    """
+    counts = {"per method": episodes} if isinstance(episodes, int) else dict(episodes)
+    if len(set(counts.values())) == 1:
+        line = f"{next(iter(counts.values()))} paired episodes of {steps} steps per method"
+    else:
+        each = ", ".join(f"{n} {which}" for which, n in counts.items())
+        line = f"paired episodes of {steps} steps: {each} (comparisons pair the episodes two methods share)"
+        line = line[0].upper() + line[1:]
     if lam is None:
         return line + "."
     return line + f"; lambda = {lam:g} for every LCB/UCB method of Tables I-II."

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import functools
 import inspect
+import time
 from collections.abc import Callable, Mapping, Sequence
+from datetime import UTC, datetime
 from typing import Any
 
 import dagster as dg
@@ -36,6 +38,21 @@ REMATERIALIZE_WHEN_STALE = (
 ).with_label("rematerialize_when_stale")
 
 
+PRIORITY = {
+    "expert_demonstrations": 40,
+    "eval_oracle_rule": 30,
+    "diffusion_checkpoint": 20,
+    "mattdiff_checkpoint": 20,
+    "demonstration_features": 15,
+}
+"""Run order among ready steps (the `dagster/priority` op tag; higher first, default 0), not a result: the
+critical path plans -> demonstrations -> training -> learned evaluations starts first, and the single
+longest task (Oracle-rule, branching every expert at each decision) starts beside it, so the many short
+rule-based evaluations fill the idle core instead of delaying training. Selector heads come before the
+evaluations that read them."""
+SELECTOR_PRIORITY = 10
+
+
 def output(value: Any, metadata: Mapping[str, Any]) -> dg.Output:
     """An asset's value with its metadata, floats rounded to 4 significant digits for the UI."""
     return dg.Output(value, metadata=round_floats(dict(metadata)))
@@ -52,11 +69,13 @@ def versioned_asset(
     description: str | None = None,
     kinds: set[str] | None = None,
     extra_version: dict[str, Any] | None = None,
+    priority: int | None = None,
 ) -> Callable[[Callable[..., Any]], dg.AssetsDefinition]:
     """Decorator: an asset whose code_version hashes exactly `params` (dotted paths into the profile).
 
     The decorated body takes `params: ParamsView` (any position after `context`) and returns a
     `dg.Output`; it may read only the declared paths, and must not close over params sections.
+    `priority` (default `PRIORITY.get(name, 0)`) orders ready steps; it changes no result or version.
     """
     version = code_version(prefix, profile, params, extra_version)
     values = slice_values(profile, params)
@@ -69,11 +88,18 @@ def versioned_asset(
         @functools.wraps(fn)
         def body(*args: Any, **kwargs: Any) -> dg.Output:
             view = ParamsView(profile, declared, name)
+            started, wall, cpu = time.time(), time.perf_counter(), time.process_time()
             out = fn(*args, **{PARAMS_ARG: view}, **kwargs)
             if not isinstance(out, dg.Output):
                 raise TypeError(f"asset {name!r} must return a dg.Output, got {type(out).__name__}")
+            # The body's own cost (the export's stage timings), never part of a result or a version.
+            timing = {
+                "started_at": datetime.fromtimestamp(started, UTC).isoformat(timespec="seconds"),
+                "wall_s": round(time.perf_counter() - wall, 1),
+                "cpu_s": round(time.process_time() - cpu, 1),
+            }
             return out.with_metadata(
-                {**out.metadata, "params_read": dg.MetadataValue.json(sorted(view.reads))}
+                {**out.metadata, "params_read": dg.MetadataValue.json(sorted(view.reads)), **timing}
             )
 
         body.__signature__ = sig.replace(parameters=[p for n, p in sig.parameters.items() if n != PARAMS_ARG])
@@ -90,6 +116,7 @@ def versioned_asset(
                 "profile": profile.name,
             },
             kinds=kinds,
+            op_tags={"dagster/priority": str(PRIORITY.get(name, 0) if priority is None else priority)},
             automation_condition=REMATERIALIZE_WHEN_STALE,
         )(body)
 

@@ -16,7 +16,6 @@ from pipeline.versioning import ParamsView
 ROLLOUT_PARAMS = (
     "world",
     "horizons",
-    "evaluation.episodes",
     "evaluation.steps",
     "evaluation.seed",
     "evaluation.lockstep",  # changes only the timing columns, which Table IV reports
@@ -26,7 +25,7 @@ SAMPLER_PARAMS = ("models.diffusion.sampler", "models.diffusion.ddim_steps")
 
 def method_params(spec: MethodSpec) -> tuple[str, ...]:
     """Exactly the params one method's evaluation reads."""
-    paths = list(ROLLOUT_PARAMS)
+    paths = [*ROLLOUT_PARAMS, f"evaluation.{spec.episodes_field}"]
     if spec.execution == "rule":
         paths.append("experts")
     else:
@@ -106,6 +105,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg
                 params.evaluation,
                 log=context.log.info,
                 executor=executor,
+                episodes=getattr(params.evaluation, spec.episodes_field),
             )
         ep = result.episodes
         meta = {

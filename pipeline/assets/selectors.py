@@ -16,7 +16,7 @@ from components.selectors.training import (
     training_mask,
 )
 from params import Profile
-from pipeline.assets.common import output, versioned_asset
+from pipeline.assets.common import SELECTOR_PRIORITY, output, versioned_asset
 from pipeline.versioning import ParamsView
 
 
@@ -40,6 +40,7 @@ def _selector_asset(profile: Profile, spec: SelectorSpec) -> dg.AssetsDefinition
         ins={"demonstration_features": dg.AssetIn(), "expert_demonstrations": dg.AssetIn()},
         kinds={"pytorch"},
         description=spec.description,
+        priority=SELECTOR_PRIORITY,
     )
     def fitted(
         context: dg.AssetExecutionContext,
@@ -76,6 +77,7 @@ def _cf_selector_asset(profile: Profile, spec: SelectorSpec, asset: str) -> dg.A
         group="selectors",
         ins={"demonstration_features": dg.AssetIn(), "expert_demonstrations": dg.AssetIn()},
         kinds={"pytorch"},
+        priority=SELECTOR_PRIORITY,
         description=f"{spec.description} Fitted on counterfactual labels: every head sees every labelled "
         "state (ours, not the paper's).",
     )

@@ -6,7 +6,7 @@ rendering is components/reports/report.py.
 
 import dagster as dg
 
-from components.evaluation.registry import TableLayout, figure_1_methods, table_layouts
+from components.evaluation.registry import EPISODE_COUNTS, TableLayout, figure_1_methods, table_layouts
 from components.evaluation.registry import table_i as table_i_layout
 from components.evaluation.registry import table_ii as table_ii_layout
 from components.evaluation.registry import table_iii as table_iii_layout
@@ -36,39 +36,44 @@ from pipeline.assets.common import versioned_asset
 from pipeline.assets.evaluations import HELDOUT_SUFFIX, has_heldout
 from pipeline.versioning import ParamsView
 
-SETTINGS = ("evaluation.episodes", "evaluation.steps")
-"""What every settings line prints."""
+SETTINGS = ("evaluation.steps",)
+"""What every settings line prints, beside the episode counts of the table's rows (`_settings`)."""
 BOOTSTRAP = ("evaluation.bootstrap_samples", "evaluation.bootstrap_seed")
 BOOTSTRAP_TITLE = "paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)"
 RULE_CHANGED = "share of decisions where the rule changed the greedy choice (ours)"
 ORACLE_GAP = "oracle gap: the best fixed rule row against Oracle-rule (ours)"
 TABLE_PARAMS = {
-    "table_i": (
-        "evaluation.paper_tables_csv",
-        *SETTINGS,
-        "evaluation.lam",
-        "evaluation.oracle_horizon",
-        *BOOTSTRAP,
-    ),
-    "table_ii": ("evaluation.paper_tables_csv", *SETTINGS, "evaluation.lam"),
+    "table_i": ("evaluation.paper_tables_csv", "evaluation.lam", "evaluation.oracle_horizon", *BOOTSTRAP),
+    "table_ii": ("evaluation.paper_tables_csv", "evaluation.lam"),
     # Table III's rows carry their own lambdas, so its settings line does not print evaluation.lam.
-    "table_iii": ("evaluation.paper_tables_csv", *SETTINGS, "evaluation.lambdas"),
+    "table_iii": ("evaluation.paper_tables_csv", "evaluation.lambdas"),
     "table_iv": ("evaluation.paper_times_csv",),
     "claims": ("evaluation.lam", "evaluation.lambdas", *BOOTSTRAP),
-    "table_i_heldout": (*SETTINGS, "evaluation.lam", *BOOTSTRAP),
+    "table_i_heldout": ("evaluation.lam", *BOOTSTRAP),
     "claims_heldout": ("evaluation.lam", "evaluation.lambdas", *BOOTSTRAP),
 }
-"""Exactly the params each table asset reads."""
+"""The params each table asset reads besides its settings line's (`_settings_params`)."""
 TABLE_PREFIX = {
-    "table_i": "tab6",
-    "table_ii": "tab4",
-    "table_iii": "tab3",
+    "table_i": "tab7",
+    "table_ii": "tab5",
+    "table_iii": "tab4",
     "table_iv": "tab2",
     "claims": "clm1",
-    "table_i_heldout": "tab1",
+    "table_i_heldout": "tab2",
     "claims_heldout": "clm1",
 }
 """Code-version prefixes, bumped when a table's text changes meaning."""
+
+
+def _settings_params(layout: TableLayout) -> tuple[str, ...]:
+    """What a table's settings line reads: its rows' episode counts and the episode length."""
+    return (*(f"evaluation.{f}" for f in layout.episode_fields), *SETTINGS)
+
+
+def _settings(e, layout: TableLayout, lam: float | None = None) -> str:
+    """The settings line of `layout` (e: the asset's view of `evaluation`)."""
+    counts = {EPISODE_COUNTS[f]: getattr(e, f) for f in layout.episode_fields}
+    return settings_line(counts, e.steps, lam)
 
 
 def _ins(specs) -> dict[str, dg.AssetIn]:
@@ -83,7 +88,8 @@ def _table(profile: Profile, layout: TableLayout, description: str, body) -> dg.
     return versioned_asset(
         profile,
         name=layout.asset,
-        params=TABLE_PARAMS[layout.asset],
+        # Table IV prints the device, not a settings line.
+        params=TABLE_PARAMS[layout.asset] + (_settings_params(layout) if layout.asset != "table_iv" else ()),
         prefix=TABLE_PREFIX[layout.asset],
         group="tables",
         ins=_ins(layout),
@@ -117,10 +123,11 @@ def _heldout(profile: Profile, t1: TableLayout) -> list[dg.AssetsDefinition]:
     ins = {"floorplans": dg.AssetIn(), **{s.asset_name + HELDOUT_SUFFIX: dg.AssetIn() for s in t1}}
 
     def asset(name: str, kinds: set[str]):
+        settings = _settings_params(t1) if name == "table_i_heldout" else ()
         return versioned_asset(
             profile,
             name=name,
-            params=TABLE_PARAMS[name],
+            params=TABLE_PARAMS[name] + settings,
             prefix=TABLE_PREFIX[name],
             group="heldout",
             ins=ins,
@@ -134,7 +141,7 @@ def _heldout(profile: Profile, t1: TableLayout) -> list[dg.AssetsDefinition]:
         results = episodes_by_method(inputs.values())
         boot = bootstrap_table(results, "VBLL", "nll", e.bootstrap_samples, e.bootstrap_seed)
         plans = ", ".join(p.name for p in floorplans.heldout)
-        settings = settings_line(e.episodes, e.steps, e.lam).removesuffix(".") + f"; held-out plans: {plans}."
+        settings = _settings(e, t1, e.lam).removesuffix(".") + f"; held-out plans: {plans}."
         return _output(
             render_paper_table(t1, results, None, settings, {BOOTSTRAP_TITLE: bootstrap_markdown(boot)})
         )
@@ -158,7 +165,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         results = episodes_by_method(inputs.values())
         boot = bootstrap_table(results, "VBLL", "nll", e.bootstrap_samples, e.bootstrap_seed)
         paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
-        settings = settings_line(e.episodes, e.steps, e.lam)
+        settings = _settings(e, t1, e.lam)
         uncertain = [s.name for s in t1 if s.rule in ("lcb", "ucb", "ts")]
         oracle = next(s for s in t1 if s.chooser == "oracle")
         extras = {
@@ -173,7 +180,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     def table_ii(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         e = params.evaluation
         paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
-        settings = settings_line(e.episodes, e.steps, e.lam)
+        settings = _settings(e, t2, e.lam)
         results = episodes_by_method(inputs.values())
         extras = {RULE_CHANGED: rule_changed_markdown(results, layout_blocks(t2)[0][1])}
         return _output(render_paper_table(t2, results, paper, settings, extras), rows=len(t2))
@@ -182,7 +189,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         e = params.evaluation
         layout = table_iii_layout(e.lambdas)  # the row labels are the lambdas
         paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
-        settings = settings_line(e.episodes, e.steps)
+        settings = _settings(e, layout)
         results = episodes_by_method(inputs.values())
         return _output(render_paper_table(layout, results, paper, settings), rows=len(layout))
 

@@ -58,3 +58,16 @@ def test_the_gpu_profile_has_mattdiffs_budget():
     assert 35 <= epochs <= 45
     assert p.evaluation.episodes >= 20
     assert p.models.train.precision == "bf16"
+
+
+def test_the_paper_profile_can_decide_the_claims():
+    """paper: enough paired episodes to decide a claim (issue 10), on the paper map and >= 5 held-out
+    plans: >= 30 demonstration worlds per expert, >= 50 per rule-based row, >= 20 for Oracle-rule and per
+    learned row, and the selector diagnostics' held-out demonstrations kept out of training."""
+    p = load_profile(profile_path("paper"))
+    assert p.data.episodes_per_expert >= 30
+    assert p.evaluation.rule_episodes >= 50
+    assert p.evaluation.oracle_episodes >= 20
+    assert p.evaluation.episodes >= 20
+    assert len(p.floorplans.heldout_houseexpo_ids) >= 5
+    assert 0 < p.selectors.heldout_episodes < p.data.episodes_per_expert

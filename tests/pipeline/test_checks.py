@@ -16,7 +16,7 @@ import pytest
 from PIL import Image
 
 from components.artifacts import save_artifact
-from components.evaluation.registry import all_methods, table_iv, table_layouts
+from components.evaluation.registry import all_methods, episode_counts, table_iv, table_layouts
 from components.evaluation.rollout import MethodEvaluation
 from components.experts.experts import EXPERT_NAMES
 from components.models.checkpoint import PolicyCheckpoint
@@ -134,12 +134,14 @@ def _table_i(duplicate: bool) -> RenderedTable:
     rng = np.random.default_rng(0)
     layout = TABLE_I
     results = {}
+    counts = episode_counts(layout, SMOKE.evaluation)  # rule rows run more episodes than learned ones
     for spec in layout:
+        n = counts[spec.name]
         results[spec.name] = pd.DataFrame(
             {
-                "seed": [0, 1],
-                "rmse": rng.uniform(400, 500, 2),
-                "nll": rng.uniform(14, 15, 2),
+                "seed": range(n),
+                "rmse": rng.uniform(400, 500, n),
+                "nll": rng.uniform(14, 15, n),
                 "entropy": 13.0,
                 **{f"selected_{name}": 1 / len(EXPERT_NAMES) for name in EXPERT_NAMES},
             }
@@ -168,7 +170,13 @@ def test_table_i_completeness_check():
     wrong = check(_with_csv(good, fixed))
     assert not wrong.passed and "Track-rule" in _meta(wrong)["problems"]
     short = check(_with_csv(good, frame.assign(n_episodes=1)))
-    assert not short.passed and "without 2 episodes" in _meta(short)["problems"]
+    problems = _meta(short)["problems"]
+    assert not short.passed
+    assert "VBLL (1, expected 2)" in problems and "Track-rule (1, expected 3)" in problems
+    # A rule-based row over the learned rows' count is as incomplete as one over too few.
+    track = frame["method"] == "Track-rule"
+    swapped = check(_with_csv(good, frame.assign(n_episodes=frame["n_episodes"].where(~track, 2))))
+    assert not swapped.passed and "Track-rule (2, expected 3)" in _meta(swapped)["problems"]
     nan = check(_with_csv(good, frame.assign(nll_mean=math.nan)))
     assert not nan.passed and "NaN in columns ['nll_mean']" in _meta(nan)["problems"]
 
@@ -194,3 +202,15 @@ def test_figure_check_gets_the_store_from_the_io_manager_in_a_run(tmp_path):
     )
     (evaluation,) = result.get_asset_check_evaluations()
     assert evaluation.passed and evaluation.metadata["observed_width"].value == 30
+
+
+def test_a_rule_evaluation_is_checked_against_rule_episodes():
+    """Each evaluation's check expects its own kind's count: the smoke profile runs more rule-based
+    episodes than learned ones, so a rule row with the learned count fails and one with its own passes."""
+    p = SMOKE.evaluation
+    assert p.rule_episodes != p.episodes
+    check = BY_NAME["eval_track_rule_complete"]
+    assert check(_evaluation(p.rule_episodes)).passed
+    wrong = check(_evaluation(p.episodes))
+    assert not wrong.passed and _meta(wrong)["expected_episodes"] == p.rule_episodes
+    assert BY_NAME["eval_oracle_rule_complete"](_evaluation(p.oracle_episodes)).passed

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from components.artifacts import load_artifact
-from components.evaluation.registry import table_layouts
+from components.evaluation.registry import all_methods, episode_counts, table_layouts
 from components.experts import K
 from params import PROJECT_ROOT, load_profile, profile_path
 from pipeline.checks import table_problems
@@ -76,7 +76,7 @@ def test_every_table_and_the_figure_materialize(workspace):
         # The layout's rows in order, every one over the profile's episodes, no NaN metric, and selection
         # shares exactly on the rows that select (the same test as the blocking check).
         table = load_artifact(root / "store" / name, expected_kind="rendered_table")
-        assert table_problems(table, layouts[name], p.episodes) == [], name
+        assert table_problems(table, layouts[name], episode_counts(all_methods(p), p)) == [], name
         assert list(_table(root, name)["method"]) == [r.label for r in layouts[name].rows], name
     assert (root / "store" / "table_iv" / "current" / "table.tex").read_text().count("\\toprule") == 1
     png = (root / "store" / "figure_1" / "current" / "figure.png").read_bytes()
@@ -84,7 +84,12 @@ def test_every_table_and_the_figure_materialize(workspace):
     claims = _table(root, "claims")
     assert list(claims["id"]) == ["C1", "C2", "C3", "C4", "C5", "C6"]
     # Two paired episodes decide nothing, whatever the intervals say.
-    assert set(claims["verdict"]) == {"unresolved"} and set(claims["n_paired"]) == {p.episodes}
+    # C1 compares rule-based rows only, so it pairs their rule_episodes; every other claim a learned row's.
+    assert set(claims["verdict"]) == {"unresolved"}
+    assert claims.set_index("id")["n_paired"].to_dict() == {
+        "C1": p.rule_episodes,
+        **{c: p.episodes for c in ("C2", "C3", "C4", "C5", "C6")},
+    }
     assert _stale(env) == set()
 
 

@@ -68,6 +68,17 @@ def test_settings_line_prints_lambda_only_when_given():
     )
 
 
+def test_settings_line_names_each_kind_of_method_when_their_counts_differ():
+    same = {"per learned method": 20, "per rule-based method": 20}
+    assert report.settings_line(same, 1000) == "20 paired episodes of 1000 steps per method."
+    mixed = {"per learned method": 20, "per rule-based method": 50, "for Oracle-rule (ours)": 20}
+    assert report.settings_line(mixed, 1000, 1.0) == (
+        "Paired episodes of 1000 steps: 20 per learned method, 50 per rule-based method, 20 for "
+        "Oracle-rule (ours) (comparisons pair the episodes two methods share); lambda = 1 for every "
+        "LCB/UCB method of Tables I-II."
+    )
+
+
 def test_paper_csv_resolves_or_names_the_field(tmp_path):
     assert report.paper_csv(None, "evaluation.paper_tables_csv") is None
     path = tmp_path / "paper.csv"
