@@ -3,16 +3,24 @@
     MATT_PROFILE=paper python -m pipeline.export_results            # -> results/paper_profile.md
     python -m pipeline.export_results --out somewhere.md --notes my_notes.md
 
-The file holds what the table assets hold (ours, the paper's numbers beside them, the paired-bootstrap
-intervals, Table IV with its device) and, when `--notes` is given, a reader's commentary appended after them.
-Nothing is recomputed: an asset that was never materialized is an error naming it.
+The file holds what the assets hold: the claims C1-C6 (and on the held-out plans, when the profile has
+them), Tables I-IV (ours, the paper's numbers beside them, the paired-bootstrap intervals, Table IV with its
+device), Table I on the held-out plans, the selector diagnostics, Fig. 1's caption, and the stage timings
+that each asset's manifest recorded (`started_at`, `wall_s`, `cpu_s`: pipeline/assets/common.py), with the
+machine named; when `--notes` is given, a reader's commentary after them. Nothing is recomputed: an asset
+that was never materialized is an error naming it.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import sys
+from collections.abc import Mapping
+from datetime import datetime, timedelta
 from pathlib import Path
+
+import pandas as pd
 
 from components.artifacts import load_artifact, read_manifest
 from params import PROJECT_ROOT
@@ -23,20 +31,96 @@ TABLES = (
     ("table_iii", "Table III: sensitivity to lambda"),
     ("table_iv", "Table IV: per-step inference time"),
 )
-
-
+CLAIMS = ("claims", "Claims C1-C6 on the training map")
+HELDOUT = (
+    ("claims_heldout", "Claims on the held-out plans (ours)"),
+    ("table_i_heldout", "Table I on the held-out plans (ours)"),
+)
 DIAGNOSTICS = "selector_diagnostics"
 
 
-def export(store: Path, profile_name: str, notes: str | None = None) -> str:
-    """The Markdown document for the tables under `store`."""
+def _rendered(store: Path, key: str, title: str) -> list[str]:
+    table = load_artifact(store / key, expected_kind="rendered_table")
+    version = read_manifest(store / key).get("code_version")
+    parts = [f"## {title}", "", f"(asset `{key}`, code version `{version}`)", "", table.markdown, ""]
+    for name, body in table.extras.items():
+        parts += [f"**{name}**", "", body, ""]
+    return parts
+
+
+def machine(store: Path) -> str | None:
+    """The device Table IV was measured on (its CSV's `device` column), or None if it names none."""
+    csv = load_artifact(store / "table_iv", expected_kind="rendered_table").csv
+    frame = pd.read_csv(io.StringIO(csv))
+    return str(frame["device"].iloc[0]) if "device" in frame.columns and len(frame) else None
+
+
+def stage_timings(store: Path, stages: Mapping[str, str]) -> pd.DataFrame:
+    """Per stage: assets, first start and last finish (UTC), the span between them, and the sums of the
+    asset bodies' wall and CPU minutes, from the manifests of the current versions.
+
+    Args:
+        stages: asset key -> stage label, in the order the table lists the stages.
+
+    Raises:
+        ValueError: if a manifest lacks the timing fields (an asset written before they were recorded).
+    """
+    rows = []
+    for key, stage in stages.items():
+        m = read_manifest(store / key)
+        if not {"started_at", "wall_s", "cpu_s"} <= set(m):
+            raise ValueError(f"{store / key}: the manifest records no timing; materialize {key} again")
+        start = datetime.fromisoformat(m["started_at"])
+        end = start + timedelta(seconds=float(m["wall_s"]))
+        rows.append({"stage": stage, "start": start, "end": end, "wall": m["wall_s"], "cpu": m["cpu_s"]})
+    frame = pd.DataFrame(rows)
+    order = list(dict.fromkeys(stages.values()))
+    g = frame.groupby("stage", sort=False)
+    out = pd.DataFrame(
+        {
+            "assets": g.size(),
+            "first start (UTC)": g["start"].min().dt.strftime("%H:%M:%S"),
+            "last finish (UTC)": g["end"].max().dt.strftime("%H:%M:%S"),
+            "span, min": ((g["end"].max() - g["start"].min()).dt.total_seconds() / 60).round(1),
+            "body wall, min": (g["wall"].sum() / 60).round(1),
+            "body CPU, min": (g["cpu"].sum() / 60).round(1),
+        }
+    ).loc[order]
+    total = {
+        "assets": len(frame),
+        "first start (UTC)": frame["start"].min().strftime("%H:%M:%S"),
+        "last finish (UTC)": frame["end"].max().strftime("%H:%M:%S"),
+        "span, min": round((frame["end"].max() - frame["start"].min()).total_seconds() / 60, 1),
+        "body wall, min": round(frame["wall"].sum() / 60, 1),
+        "body CPU, min": round(frame["cpu"].sum() / 60, 1),
+    }
+    return pd.concat([out, pd.DataFrame([total], index=["whole graph"])]).rename_axis("stage")
+
+
+def export(
+    store: Path,
+    profile_name: str,
+    notes: str | None = None,
+    heldout: bool = False,
+    stages: Mapping[str, str] | None = None,
+) -> str:
+    """The Markdown document for the assets under `store`.
+
+    Args:
+        heldout: the profile evaluates held-out plans: include their claims and Table I.
+        stages: asset key -> stage label for the stage timings (none when None).
+    """
     parts = [f"# Results of the `{profile_name}` profile", ""]
+    device = machine(store)
+    if device:
+        parts += [f"Machine: {device} (Table IV's device; every asset of the run materialized there).", ""]
+    parts += _rendered(store, *CLAIMS)
+    if heldout:
+        parts += _rendered(store, *HELDOUT[0])
     for key, title in TABLES:
-        table = load_artifact(store / key, expected_kind="rendered_table")
-        version = read_manifest(store / key).get("code_version")
-        parts += [f"## {title}", "", f"(asset `{key}`, code version `{version}`)", "", table.markdown, ""]
-        for name, body in table.extras.items():
-            parts += [f"**{name}**", "", body, ""]
+        parts += _rendered(store, key, title)
+    if heldout:
+        parts += _rendered(store, *HELDOUT[1])
     diag = load_artifact(store / DIAGNOSTICS, expected_kind="selector_diagnostics")
     version = read_manifest(store / DIAGNOSTICS).get("code_version")
     parts += [
@@ -57,9 +141,46 @@ def export(store: Path, profile_name: str, notes: str | None = None) -> str:
         f"The PNG is `{store / 'figure_1' / 'current' / 'figure.png'}`.",
         "",
     ]
+    if stages:
+        parts += [
+            "## Stage timings",
+            "",
+            "From each asset's manifest: when its body started and its wall and CPU time (its own process; "
+            "two assets run at a time). The span runs from a stage's first start to its last finish; stages "
+            "overlap, so the spans do not add up to the whole graph's.",
+            "",
+            stage_timings(store, stages).to_markdown(),
+            "",
+        ]
     if notes:
         parts += [notes.strip(), ""]
     return "\n".join(parts)
+
+
+def stage_labels(defs, profile) -> dict[str, str]:
+    """Asset key -> stage label of `profile`'s graph `defs`: the asset's group, evaluations split by plans
+    (training map or held-out) and execution (rule-based, learned, Oracle-rule), stages in graph order."""
+    from components.evaluation.registry import all_methods, table_i
+    from pipeline.assets.evaluations import HELDOUT_SUFFIX
+
+    specs = {s.asset_name: s for s in all_methods(profile.evaluation)}
+    specs |= {s.asset_name + HELDOUT_SUFFIX: s for s in table_i(profile.evaluation.lam)}
+    graph = defs.resolve_asset_graph()
+    labels = {}
+    for key in graph.toposorted_asset_keys:
+        name = key.to_user_string()
+        group = graph.get(key).group_name
+        spec = specs.get(name)
+        if spec is not None:
+            kind = (
+                "Oracle-rule"
+                if spec.chooser == "oracle"
+                else {"rule": "rule-based"}.get(spec.execution, "learned")
+            )
+            group = f"{'held-out' if name.endswith(HELDOUT_SUFFIX) else 'training-map'} evaluation, {kind}"
+        labels[name] = group
+    order = sorted(set(labels.values()), key=list(labels.values()).index)
+    return {k: v for stage in order for k, v in labels.items() if v == stage}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,11 +188,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="default: results/<profile>_profile.md")
     parser.add_argument("--notes", type=Path, default=None, help="Markdown appended after the tables")
     args = parser.parse_args(argv)
-    from pipeline.definitions import PROFILE, STORE
+    from pipeline.assets.evaluations import has_heldout
+    from pipeline.definitions import PROFILE, STORE, defs
 
     out = args.out or PROJECT_ROOT / "results" / f"{PROFILE.name}_profile.md"
     notes = args.notes.read_text() if args.notes else None
-    text = export(STORE, PROFILE.name, notes)
+    text = export(
+        STORE, PROFILE.name, notes, heldout=has_heldout(PROFILE), stages=stage_labels(defs, PROFILE)
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(out.suffix + ".tmp")
     tmp.write_text(text)

@@ -374,6 +374,23 @@ def paired_bootstrap_ci(
     return float(d.mean()), float(lo), float(hi)
 
 
+def common_seeds(a: pd.Index, b: pd.Index, what: str) -> list:
+    """The episode seeds two methods share, sorted: the paired protocol's episodes 0..n-1 of the one with
+    fewer episodes (a rule-based row may run more episodes than a learned one; episode i is the same world
+    for both).
+
+    Raises:
+        ValueError: if neither seed set contains the other (the two were not run on the paired seeds).
+    """
+    sa, sb = set(a), set(b)
+    if not (sa <= sb or sb <= sa):
+        raise ValueError(
+            f"{what}: seeds {sorted(sa)} and {sorted(sb)} are not the paired protocol's (neither contains "
+            "the other)"
+        )
+    return sorted(sa & sb)
+
+
 def bootstrap_table(
     results: Mapping[str, pd.DataFrame],
     reference: str = "VBLL",
@@ -383,10 +400,10 @@ def bootstrap_table(
 ) -> pd.DataFrame:
     """Paired-bootstrap comparison of every method with ``reference`` on one metric.
 
-    Episodes are matched by their ``seed`` column, and every method must have exactly the reference's seeds
-    (the paired protocol). Every method is resampled with a fresh ``np.random.default_rng(seed)``: with equal
-    E this uses the same resampled episode sets for every method, and the result does not depend on the
-    order of ``results``.
+    Episodes are matched by their ``seed`` column: each comparison pairs the episodes the method and the
+    reference share (`common_seeds`: one's seeds must contain the other's, the paired protocol). Every
+    method is resampled with a fresh ``np.random.default_rng(seed)``: with equal E this uses the same
+    resampled episode sets for every method, and the result does not depend on the order of ``results``.
 
     Args:
         results: method name -> per-episode DataFrame (columns ``seed`` and ``metric``).
@@ -407,21 +424,18 @@ def bootstrap_table(
     ref = _episode_values(results, reference, reference)
     if ref["seed"].duplicated().any():
         raise ValueError(f"results[{reference!r}] repeats a seed")
-    ref_seeds = set(ref["seed"])
     ref_by_seed = ref.set_index("seed")[metric]
     rows = []
     for name in sorted(results):
         if name == reference:
             continue
         df = _episode_values(results, name, name)
-        if set(df["seed"]) != ref_seeds or df["seed"].duplicated().any():
-            raise ValueError(
-                f"results[{name!r}] seeds {sorted(df['seed'])} do not match "
-                f"the reference's {sorted(ref_seeds)}"
-            )
-        df = df.sort_values("seed")
-        a = df[metric].to_numpy(dtype=np.float64)
-        b = ref_by_seed.loc[df["seed"]].to_numpy(dtype=np.float64)
+        if df["seed"].duplicated().any():
+            raise ValueError(f"results[{name!r}] repeats a seed")
+        by_seed = df.set_index("seed")[metric]
+        seeds = common_seeds(by_seed.index, ref_by_seed.index, f"{name} against {reference}")
+        a = by_seed.loc[seeds].to_numpy(dtype=np.float64)
+        b = ref_by_seed.loc[seeds].to_numpy(dtype=np.float64)
         mean, lo, hi = paired_bootstrap_ci(a, b, n_boot, np.random.default_rng(seed))
         rows.append(
             {
@@ -432,7 +446,7 @@ def bootstrap_table(
                 "ci_lo": lo,
                 "ci_hi": hi,
                 "excludes_zero": bool(lo > 0 or hi < 0),
-                "n_episodes": len(df),
+                "n_episodes": len(seeds),
             }
         )
     columns = ["method", "reference", "metric", "mean_diff", "ci_lo", "ci_hi", "excludes_zero", "n_episodes"]
@@ -467,10 +481,13 @@ def oracle_gap(
         One Markdown paragraph.
     """
     nll = {m: _episode_values(results, m, m).set_index("seed")["nll"] for m in (*fixed, oracle)}
+    # The oracle may run fewer episodes than the fixed rows: the best fixed row is chosen, and compared,
+    # on the episodes the oracle ran.
+    seeds = nll[oracle].index
+    for m in fixed:
+        seeds = common_seeds(seeds, nll[m].index, f"{oracle} against {m}")
+    nll = {m: v.loc[seeds] for m, v in nll.items()}
     best = min(fixed, key=lambda m: float(nll[m].mean()))
-    seeds = sorted(nll[oracle].index)
-    if sorted(nll[best].index) != seeds:
-        raise ValueError(f"{oracle} and {best} were not run on the same paired episodes")
     gap, lo, hi = paired_bootstrap_ci(
         nll[best].loc[seeds].to_numpy(),
         nll[oracle].loc[seeds].to_numpy(),

@@ -6,15 +6,22 @@ import pytest
 from components.artifacts import ArtifactError, save_artifact
 from components.evaluation.diagnostics import SelectorDiagnostics
 from components.reports.artifact import Figure, RenderedTable
-from pipeline.export_results import TABLES, export
+from params import load_profile, profile_path
+from pipeline.definitions import build_definitions
+from pipeline.export_results import CLAIMS, HELDOUT, TABLES, export, stage_labels, stage_timings
+from pipeline.resources import EpisodeEngine
+
+EVERY_TABLE = (*TABLES, CLAIMS, *HELDOUT)
 
 
-def test_export_holds_every_table_its_extras_and_the_notes(tmp_path):
-    for key, _ in TABLES:
+def _store(tmp_path, timing=None):
+    """Every rendered table, the diagnostics and the figure, as the assets would write them."""
+    for key, _ in EVERY_TABLE:
+        csv = "method,device\nVBLL,Some CPU\n" if key == "table_iv" else "a,b\n"
         save_artifact(
-            RenderedTable(key, f"| {key} |", "a,b\n", "\\toprule", {"ours vs paper": f"cmp {key}"}),
+            RenderedTable(key, f"| {key} |", csv, "\\toprule", {"ours vs paper": f"cmp {key}"}),
             tmp_path / key,
-            {"code_version": f"v-{key}"},
+            {"code_version": f"v-{key}", **((timing or {}).get(key, {}))},
         )
     save_artifact(Figure(b"\x89PNG\r\n\x1a\n", "three trajectories"), tmp_path / "figure_1")
     cols = ["method", "rule", "source", "window", "states", "distinct", "regret", "accuracy", "rank_corr"]
@@ -25,8 +32,15 @@ def test_export_holds_every_table_its_extras_and_the_notes(tmp_path):
     cal = pd.DataFrame(columns=["method", "level", "coverage"])
     png = b"\x89PNG\r\n\x1a\n"
     save_artifact(SelectorDiagnostics(diag, cal, png), tmp_path / "selector_diagnostics")
+
+
+def test_export_holds_every_table_its_extras_and_the_notes(tmp_path):
+    _store(tmp_path)
     text = export(tmp_path, "paper", notes="## What holds\n\nVBLL beats MATT-Diff.")
-    for key, title in TABLES:
+    assert "Machine: Some CPU" in text
+    assert text.index("## Claims C1-C6") < text.index("## Table I:")
+    assert not any(f"## {title}" in text for _, title in HELDOUT)
+    for key, title in (*TABLES, CLAIMS):
         assert f"## {title}" in text and f"| {key} |" in text and f"cmp {key}" in text and f"v-{key}" in text
     assert "## Selector diagnostics (ours)" in text and "| VBLL " in text and "0.250" in text
     assert "three trajectories" in text and text.rstrip().endswith("VBLL beats MATT-Diff.")
@@ -35,3 +49,40 @@ def test_export_holds_every_table_its_extras_and_the_notes(tmp_path):
 def test_export_names_a_missing_table(tmp_path):
     with pytest.raises(ArtifactError, match="table_i"):
         export(tmp_path, "paper")
+
+
+def test_export_adds_the_heldout_stage_and_the_stage_timings(tmp_path):
+    timing = {
+        "table_i": {"started_at": "2026-12-15T05:00:00+00:00", "wall_s": 120.0, "cpu_s": 100.0},
+        "table_ii": {"started_at": "2026-12-15T05:01:00+00:00", "wall_s": 240.0, "cpu_s": 200.0},
+        "claims": {"started_at": "2026-12-15T05:10:00+00:00", "wall_s": 60.0, "cpu_s": 30.0},
+    }
+    _store(tmp_path, timing)
+    stages = {"table_i": "tables", "table_ii": "tables", "claims": "claims"}
+    frame = stage_timings(tmp_path, stages)
+    assert list(frame.index) == ["tables", "claims", "whole graph"]
+    # tables: 05:00:00 -> max(05:02:00, 05:05:00); the whole graph ends with claims at 05:11:00.
+    assert frame.loc["tables", "span, min"] == 5.0 and frame.loc["tables", "body wall, min"] == 6.0
+    assert frame.loc["tables", "body CPU, min"] == 5.0 and frame.loc["tables", "assets"] == 2
+    assert frame.loc["whole graph", "span, min"] == 11.0
+    assert frame.loc["whole graph", "last finish (UTC)"] == "05:11:00"
+    text = export(tmp_path, "paper", heldout=True, stages=stages)
+    for key, title in HELDOUT:
+        assert f"## {title}" in text and f"| {key} |" in text
+    assert "## Stage timings" in text and "| whole graph" in text
+    with pytest.raises(ValueError, match="table_iii.*records no timing"):
+        stage_timings(tmp_path, {"table_iii": "tables"})
+
+
+def test_stage_labels_cover_the_graph_and_split_the_evaluations(tmp_path):
+    smoke = load_profile(profile_path("smoke"))
+    defs = build_definitions(smoke, tmp_path, EpisodeEngine())
+    labels = stage_labels(defs, smoke)
+    keys = {k.to_user_string() for k in defs.resolve_asset_graph().get_all_asset_keys()}
+    assert set(labels) == keys
+    assert labels["eval_track_rule"] == "training-map evaluation, rule-based"
+    assert labels["eval_vbll"] == "training-map evaluation, learned"
+    assert labels["eval_oracle_rule"] == "training-map evaluation, Oracle-rule"
+    assert labels["floorplans"] == "world" and labels["table_i"] == "tables"
+    stages = list(dict.fromkeys(labels.values()))
+    assert stages[0] == "world" and stages.index("tables") > stages.index("training-map evaluation, learned")

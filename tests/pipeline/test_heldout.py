@@ -74,7 +74,7 @@ def test_a_heldout_evaluation_runs_on_the_heldout_plans_only(tmp_path):
     train = load_artifact(tmp_path / "eval_explore_rule", expected_kind="method_evaluation")
     assert set(held.episodes["plan"]) == {"procedural-2"}
     assert set(train.episodes["plan"]) == {"procedural-0", "procedural-1"}
-    assert len(held.episodes) == profile.evaluation.episodes
+    assert len(held.episodes) == profile.evaluation.rule_episodes
     assert not pd.Series(held.episodes["nll"]).isna().any()
 
 

@@ -319,10 +319,20 @@ def test_bootstrap_markdown_says_yes_or_no_from_ten_paired_episodes():
     assert "| Same | +0.000 | [+0.000, +0.000] | no | 10 |" in md
 
 
+def test_bootstrap_table_pairs_the_episodes_two_methods_share():
+    """A rule-based row may run more paired episodes than the reference: only the shared ones count, and
+    the extra episodes change nothing."""
+    ref = _episodes([1.0] * 3, [10.0, 11.0, 12.0], [1.0] * 3, seeds=[0, 1, 2])
+    longer = _episodes([1.0] * 5, [11.0, 12.0, 13.0, 0.0, 0.0], [1.0] * 5, seeds=[0, 1, 2, 3, 4])
+    row = tables.bootstrap_table({"VBLL": ref, "Longer": longer}, n_boot=200).iloc[0]
+    assert row["n_episodes"] == 3 and row["mean_diff"] == pytest.approx(1.0)
+    assert (row["ci_lo"], row["ci_hi"]) == pytest.approx((1.0, 1.0))
+
+
 def test_bootstrap_table_rejects_unmatched_seeds():
     ref = _episodes([1.0, 2.0], [1.0, 2.0], [1.0, 2.0])
     other = _episodes([1.0, 2.0], [1.0, 2.0], [1.0, 2.0], seeds=[0, 7])
-    with pytest.raises(ValueError, match="'Other'"):
+    with pytest.raises(ValueError, match="Other against VBLL.*not the paired protocol"):
         tables.bootstrap_table({"VBLL": ref, "Other": other}, n_boot=100)
     with pytest.raises(ValueError, match="metric"):
         tables.bootstrap_table({"VBLL": ref}, metric="mse", n_boot=100)
@@ -376,8 +386,16 @@ def test_oracle_gap_names_the_best_fixed_row_and_the_paired_gap():
     text = tables.oracle_gap(res, "Oracle (ours)", 20, 200, 0)
     assert "Best fixed rule row: Track-rule, NLL 13.000" in text and "H = 20 steps" in text
     assert "= +0.500 nats" in text and "[+0.500, +0.500]" in text and "over 3 episodes" in text
+    # Fixed rows with more episodes than the oracle: the best one is chosen, and compared, on the oracle's.
+    longer = {
+        m: pd.concat([df, _episodes([1.0], [0.0 if m == "Reacq-rule" else 20.0], [1.0], seeds=[3])])
+        for m, df in res.items()
+        if m != "Oracle (ours)"
+    }
+    text = tables.oracle_gap({**res, **longer}, "Oracle (ours)", 20, 200, 0)
+    assert "Best fixed rule row: Track-rule, NLL 13.000" in text and "over 3 episodes" in text
     res["Oracle (ours)"] = res["Oracle (ours)"].assign(seed=[5, 6, 7])
-    with pytest.raises(ValueError, match="same paired episodes"):
+    with pytest.raises(ValueError, match="not the paired protocol"):
         tables.oracle_gap(res, "Oracle (ours)", 20, 200, 0)
 
 
