@@ -1,5 +1,8 @@
 """The artifact store: atomic swaps; a killed write keeps the old version; corrupt folders name themselves."""
 
+import json
+import re
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -92,3 +95,58 @@ def test_every_kind_is_listed_under_its_own_kind():
     assert len(ARTIFACT_KINDS) == 9
     for kind, cls in ARTIFACT_KINDS.items():
         assert cls.KIND == kind and callable(cls.save) and callable(cls.load)
+
+
+def test_kinds_table_refuses_two_classes_of_one_kind():
+    from components.artifacts import _kinds
+
+    class _Other(_Vector):
+        pass
+
+    assert _kinds(_Vector) == {"test_vector": _Vector}
+    with pytest.raises(
+        ValueError, match=r"artifact kind 'test_vector' is claimed by .*_Vector.* and .*_Other"
+    ):
+        _kinds(_Vector, _Other)
+
+
+def test_manifest_is_sorted_indented_json_with_paths_as_strings(tmp_path):
+    folder = save_artifact(_Vector(np.zeros(1)), tmp_path / "deep" / "er" / "a", {"b": 1, "a": Path("x/y")})
+    assert re.fullmatch(r"v-[0-9a-f]{12}", folder.name)
+    text = (folder / "artifact.json").read_text()
+    assert text == json.dumps({"a": "x/y", "b": 1, "kind": "test_vector"}, indent=2, sort_keys=True)
+
+
+def test_unreadable_manifest_names_the_file(tmp_path):
+    folder = save_artifact(_Vector(np.zeros(1)), tmp_path / "a")
+    (folder / "artifact.json").write_text("{not json")
+    with pytest.raises(ArtifactError, match="unreadable manifest") as err:
+        read_manifest(tmp_path / "a")
+    assert str(folder / "artifact.json") in str(err.value)
+
+
+def test_corrupt_artifact_names_the_exception_type(tmp_path):
+    folder = save_artifact(_Vector(np.arange(3.0)), tmp_path / "a")
+    (folder / "values.npy").write_bytes(b"not a numpy file")
+    with pytest.raises(ArtifactError, match=r"\((ValueError|UnpicklingError|OSError): "):
+        load_artifact(tmp_path / "a")
+
+
+class _Vanishing(_Vector):
+    KIND = "test_vector"
+
+    def save(self, folder: Path) -> None:
+        shutil.rmtree(folder)  # the clean-up then finds nothing to remove
+        raise RuntimeError("the writer's own error")
+
+
+def test_a_failed_write_raises_its_own_error_even_when_its_folder_is_gone(tmp_path):
+    with pytest.raises(RuntimeError, match="the writer's own error"):
+        save_artifact(_Vanishing(np.zeros(1)), tmp_path / "a")
+
+
+def test_an_old_version_that_cannot_be_removed_does_not_fail_the_write(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "v-stray-file").write_text("not a folder")  # rmtree refuses a plain file
+    save_artifact(_Vector(np.ones(2)), tmp_path / "a")
+    np.testing.assert_array_equal(load_artifact(tmp_path / "a").values, np.ones(2))
