@@ -192,3 +192,22 @@ def test_selector_methods_are_the_learned_rows_with_a_selector():
         "VBLL",
         "VBLL-CF (ours)",
     ]
+
+
+def test_each_kind_of_method_reads_its_own_episode_count():
+    p = EvaluationParams(episodes=20, rule_episodes=50, oracle_episodes=7)
+    counts = registry.episode_counts(registry.all_methods(p), p)
+    by = registry.by_key(registry.all_methods(p))
+    assert counts[by["vbll"].name] == counts[by["mattdiff"].name] == 20
+    assert counts[by["track_rule"].name] == counts[by["vbll_rule"].name] == 50
+    assert counts[by["oracle_rule"].name] == 7
+    layouts = registry.table_layouts(p)
+    assert layouts["table_i"].episode_fields == ("episodes", "rule_episodes", "oracle_episodes")
+    assert layouts["table_ii"].episode_fields == layouts["table_iii"].episode_fields == ("episodes",)
+    assert set(registry.EPISODE_COUNTS) == {s.episodes_field for s in registry.all_methods(p)}
+
+
+def test_fig_1_episode_must_exist_for_learned_and_rule_rows():
+    with pytest.raises(ValueError, match="figure_episode .* rule_episodes"):
+        EvaluationParams(episodes=20, rule_episodes=3, figure_episode=5)
+    EvaluationParams(episodes=20, rule_episodes=50, oracle_episodes=1, figure_episode=5)

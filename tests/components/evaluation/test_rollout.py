@@ -256,3 +256,17 @@ def test_rule_changed_share_is_the_mean_over_decisions(plan):
     summary, _ = run_episode(plan, paired_seeds(EVAL)[0], Alternating(), "rule", WORLD, HORIZONS, EXPERTS, 40)
     assert summary["decisions"] == 10
     assert summary["rule_changed_share"] == 0.5
+
+
+def test_paired_episode_i_does_not_depend_on_how_many_are_drawn():
+    """A rule row run for 50 episodes shares its first 20 worlds with a learned row run for 20."""
+    from components.evaluation.rollout import paired_seeds
+
+    many, few = paired_seeds(EVAL, 7), paired_seeds(EVAL, 3)
+    assert [s.index for s in many[:3]] == [s.index for s in few] == [0, 1, 2]
+    for a, b in zip(many[:3], few, strict=True):
+        for stream in ("env", "method"):
+            x, y = getattr(a, stream), getattr(b, stream)
+            assert (x.entropy, x.spawn_key) == (y.entropy, y.spawn_key)
+            assert np.array_equal(x.generate_state(4), y.generate_state(4))
+    assert len(paired_seeds(EVAL)) == EVAL.episodes
