@@ -44,6 +44,7 @@ MODULES: dict[str, tuple[str, ...]] = {
     "components/evaluation/rollout.py": ("tests/components/evaluation/test_rollout.py",),
     "components/data/collect.py": ("tests/components/data/test_collect.py",),
     "components/selectors/vbll.py": ("tests/components/selectors/test_vbll.py",),
+    "components/evaluation/branching.py": ("tests/components/evaluation/test_branching.py",),
 }
 """Module -> its fast test files, smallest modules first (the order of a bare `./dev mutate`)."""
 

@@ -256,3 +256,74 @@ def test_an_expert_clone_keeps_one_random_stream_and_shares_the_maps(plan):
     assert twin._env_id == id(twin_env) and expert._env_id == id(env)
     other = make_expert(0, EXPERTS, WORLD, np.random.default_rng(0))  # never bound: the copy is not bound
     assert other.clone(env, twin_env)._env_id is None
+
+
+def test_branch_nll_uses_the_worlds_metric_params(plan):
+    """A world with its own covariance clip scores branches with it, not with the defaults."""
+    from params.world import MetricParams
+
+    world = WORLD.model_copy(update={"metrics": MetricParams(eig_min=1e-6, eig_max=30.0**2)})
+    env = TrackingEnv(plan, world, HORIZONS, 5)
+    expert = make_expert(2, EXPERTS, world, np.random.default_rng(105))
+    expert.reset(env)
+    b = branch(env, expert, 12)
+    t = b.trace
+    own = [step_nll(t.mu[i], t.Sigma[i], t.x_true[i], t.exist[i], p=world.metrics) for i in range(b.H)]
+    default = [step_nll(t.mu[i], t.Sigma[i], t.x_true[i], t.exist[i]) for i in range(b.H)]
+    np.testing.assert_array_equal(b.nll_t, own)
+    assert not np.allclose(own, default)
+
+
+def test_horizons_of_one_step_are_valid_and_others_are_refused(plan):
+    env, expert = _state_at(plan, 0, 2)
+    assert branch(env, expert, 1).H == 1 and OracleDecider(1).horizon == 1
+    assert counterfactual_rewards(env, takeover_experts(env, expert, EXPERTS, WORLD), (1,)).shape == (K, 1)
+    for bad in (True, 2.0, -1):
+        with pytest.raises(ValueError, match="positive int"):
+            branch(env, expert, bad)
+        with pytest.raises(ValueError, match="oracle horizon must be a positive int"):
+            OracleDecider(bad)
+    for bad in ((), (0, 4)):
+        with pytest.raises(ValueError, match="horizons must be positive ints"):
+            counterfactual_rewards(env, [expert], bad)
+    with pytest.raises(ValueError, match="^branch_experts needs at least one expert$"):
+        branch_experts(env, [], 4)
+    with pytest.raises(
+        RuntimeError, match="^OracleDecider reads the simulator: the rollout must call decide_in$"
+    ):
+        OracleDecider(4).decide(env.observation(), np.random.default_rng(0))
+
+
+def test_horizon_reward_refuses_a_non_vector_and_a_bool_window_and_sums_in_float64():
+    with pytest.raises(ValueError, match="1 <= h <= H"):
+        horizon_reward(np.ones((2, 2)), 1)
+    with pytest.raises(ValueError, match="1 <= h <= H"):
+        horizon_reward(np.ones(3), True)
+    # float32 would round 2^24 + 1 + 1 to 2^24; the reward is taken in float64.
+    nll = np.array([2.0**24, 1.0, 1.0], dtype=np.float32)
+    assert horizon_reward(nll, 3) == -(2.0**24 + 2.0) / 3
+
+
+def test_takeover_experts_leave_the_drivers_stream_alone(plan):
+    """The taken-over experts draw from copies: labelling a state must not advance the demonstrator's
+    stream, or the demonstration would depend on whether it is labelled."""
+    env, expert = _state_at(plan, 2, 20)
+    before = copy.deepcopy(expert.rng.bit_generator.state)
+    experts = takeover_experts(env, expert, EXPERTS, WORLD)
+    for x in experts[:2]:
+        x.rng.random(8)
+        assert x.rng.bit_generator is not expert.rng.bit_generator
+    assert expert.rng.bit_generator.state == before
+
+
+def test_the_oracle_executes_the_argmax_of_the_branch_rewards(plan):
+    """decide_in against the branches computed by hand, on states where different experts are best."""
+    chosen = set()
+    for k, steps in ((0, 8), (1, 40), (2, 40), (2, 120), (1, 120)):
+        env, expert = _state_at(plan, k, steps)
+        planners = takeover_experts(env, expert, EXPERTS, WORLD)
+        rewards = [branch(env, x, 8).reward() for x in planners]
+        decision = OracleDecider(8).decide_in(env, planners, env.observation(), np.random.default_rng(0))
+        assert decision.k == int(np.argmax(rewards)) and decision.actions is None
+        chosen.add(decision.k)
+    assert chosen - {0}, "every state chose expert 0: the test cannot tell argmax from a constant"
