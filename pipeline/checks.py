@@ -37,10 +37,17 @@ from components.reports.checks import (
 from components.reports.markdown import round_floats
 from components.reports.tables import COLUMNS, SHARE_COLUMNS
 from params import Profile
+from pipeline.assets.common import PRIORITY
 
 CHECKPOINTS = ("diffusion_checkpoint", "mattdiff_checkpoint")
 COMPARED = tuple(c for c in COLUMNS if c.endswith(("_mean", "_std")))
 """Table I columns that make two rows identical."""
+
+
+def _priority(asset: str) -> dict[str, str]:
+    """A blocking check runs before its asset's dependents, so it takes its asset's step priority (a
+    checkpoint's loss check at priority 0 would let every ready rule-based evaluation go first)."""
+    return {"dagster/priority": str(PRIORITY.get(asset, 0))}
 
 
 def table_problems(table: RenderedTable, layout: TableLayout, episodes: Mapping[str, int]) -> list[str]:
@@ -79,6 +86,7 @@ def _completeness_check(layout: TableLayout, episodes: Mapping[str, int]) -> dg.
 
     @dg.asset_check(
         asset=asset,
+        op_tags=_priority(asset),
         name=f"{asset}_complete",
         blocking=True,
         description=f"{asset} has all {len(layout)} rows, each over its method's episode count "
@@ -117,6 +125,7 @@ def _table_iv_check(layout: TableLayout) -> dg.AssetChecksDefinition:
 
     @dg.asset_check(
         asset=layout.asset,
+        op_tags=_priority(layout.asset),
         name=f"{layout.asset}_complete",
         blocking=True,
         description=f"Table IV has rows {', '.join(rows)}, a positive time each, a named device",
@@ -131,6 +140,7 @@ def _table_iv_check(layout: TableLayout) -> dg.AssetChecksDefinition:
 def _figure_check() -> dg.AssetChecksDefinition:
     @dg.asset_check(
         asset="figure_1",
+        op_tags=_priority("figure_1"),
         name="figure_1_png",
         blocking=True,
         description="Fig. 1's PNG file exists in the store, is non-empty and decodes",
@@ -146,6 +156,7 @@ def _figure_check() -> dg.AssetChecksDefinition:
 def _loss_check(asset: str) -> dg.AssetChecksDefinition:
     @dg.asset_check(
         asset=asset,
+        op_tags=_priority(asset),
         name=f"{asset}_loss_fell",
         blocking=True,
         description=f"{asset}: every training loss finite, last 5 % mean below the first 5 % mean",
@@ -159,6 +170,7 @@ def _loss_check(asset: str) -> dg.AssetChecksDefinition:
 def _evaluation_check(asset: str, episodes: int, steps: int) -> dg.AssetChecksDefinition:
     @dg.asset_check(
         asset=asset,
+        op_tags=_priority(asset),
         name=f"{asset}_complete",
         blocking=True,
         description=f"{asset}: {episodes} episodes of {steps} steps, no NaN RMSE, NLL or entropy",
@@ -173,6 +185,7 @@ def _evaluation_check(asset: str, episodes: int, steps: int) -> dg.AssetChecksDe
 def _distinct_rows_check() -> dg.AssetChecksDefinition:
     @dg.asset_check(
         asset="table_i",
+        op_tags=_priority("table_i"),
         name="table_i_distinct_rows",
         blocking=False,
         description="Warns when two methods of Table I give identical rows (every mean and std equal)",

@@ -197,3 +197,26 @@ def test_editing_one_leaf_changes_the_code_version_of_exactly_its_declarers(tmp_
         )
     else:
         assert not added and not removed
+
+
+def test_the_critical_path_runs_first_and_checks_keep_their_assets_priority(smoke_defs):
+    """Step order (`dagster/priority`): demonstrations, then Oracle-rule and training, then the encoder
+    features and the selectors before any evaluation; a blocking check takes its asset's priority, so it
+    does not queue behind the rule-based evaluations that are ready at the same time."""
+    graph = smoke_defs.resolve_asset_graph()
+
+    def priority(name: str) -> int:
+        return int(graph.get(dg.AssetKey(name)).assets_def.op.tags["dagster/priority"])
+
+    assert priority("expert_demonstrations") > priority("eval_oracle_rule") > priority("diffusion_checkpoint")
+    assert (
+        priority("diffusion_checkpoint")
+        == priority("mattdiff_checkpoint")
+        > priority("demonstration_features")
+    )
+    assert priority("demonstration_features") > priority("vbll_heads") > priority("eval_track_rule") == 0
+    for check in smoke_defs.asset_checks:
+        (key,) = {k.asset_key for k in check.check_keys}
+        assert check.node_def.tags["dagster/priority"] == str(priority(key.to_user_string())), (
+            check.node_def.name
+        )
