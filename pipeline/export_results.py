@@ -97,19 +97,44 @@ def stage_timings(store: Path, stages: Mapping[str, str]) -> pd.DataFrame:
     return pd.concat([out, pd.DataFrame([total], index=["whole graph"])]).rename_axis("stage")
 
 
+PICTURES = {"fig1": ("figure_1", "figure.png"), "calibration": (DIAGNOSTICS, "calibration.png")}
+"""Picture name -> (asset, file in its current version) that the document shows."""
+
+
+def pictures(store: Path) -> dict[str, bytes]:
+    """The PNG bytes of every picture of `PICTURES`, read from the store."""
+    out = {}
+    for name, (key, file) in PICTURES.items():
+        path = store / key / "current" / file
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no {file} in the current version of {key}; materialize {key}")
+        out[name] = path.read_bytes()
+    return out
+
+
 def export(
     store: Path,
     profile_name: str,
     notes: str | None = None,
     heldout: bool = False,
     stages: Mapping[str, str] | None = None,
+    picture_files: Mapping[str, str] | None = None,
 ) -> str:
     """The Markdown document for the assets under `store`.
 
     Args:
         heldout: the profile evaluates held-out plans: include their claims and Table I.
         stages: asset key -> stage label for the stage timings (none when None).
+        picture_files: picture name (`PICTURES`) -> file name beside the document to show it from; None
+            names the files in the store instead.
     """
+
+    def picture(name: str, alt: str) -> str:
+        key, file = PICTURES[name]
+        if picture_files is None:
+            return f"The PNG is `{store / key / 'current' / file}`."
+        return f"![{alt}]({picture_files[name]})"
+
     parts = [f"# Results of the `{profile_name}` profile", ""]
     device = machine(store)
     if device:
@@ -130,7 +155,7 @@ def export(
         "counterfactual best expert; coverage of central predictive intervals)",
         "",
         diag.to_markdown(),
-        f"The calibration plot is `{store / DIAGNOSTICS / 'current' / 'calibration.png'}`.",
+        picture("calibration", "Calibration: central predictive interval against observed coverage"),
         "",
     ]
     figure = load_artifact(store / "figure_1", expected_kind="figure")
@@ -138,7 +163,8 @@ def export(
         "## Fig. 1",
         "",
         figure.caption,
-        f"The PNG is `{store / 'figure_1' / 'current' / 'figure.png'}`.",
+        "",
+        picture("fig1", "Fig. 1: trajectories of one paired episode"),
         "",
     ]
     if stages:
@@ -193,14 +219,19 @@ def main(argv: list[str] | None = None) -> int:
 
     out = args.out or PROJECT_ROOT / "results" / f"{PROFILE.name}_profile.md"
     notes = args.notes.read_text() if args.notes else None
-    text = export(
-        STORE, PROFILE.name, notes, heldout=has_heldout(PROFILE), stages=stage_labels(defs, PROFILE)
-    )
+    files = {name: f"{out.stem}_{name}.png" for name in PICTURES}
+    stages = stage_labels(defs, PROFILE)
+    text = export(STORE, PROFILE.name, notes, has_heldout(PROFILE), stages, picture_files=files)
     out.parent.mkdir(parents=True, exist_ok=True)
+    # Every file is written to a temporary name first and renamed, the document last.
+    for name, data in pictures(STORE).items():
+        tmp = out.parent / (files[name] + ".tmp")
+        tmp.write_bytes(data)
+        tmp.replace(out.parent / files[name])
     tmp = out.with_suffix(out.suffix + ".tmp")
     tmp.write_text(text)
     tmp.replace(out)
-    print(f"wrote {out}")
+    print(f"wrote {out} and {', '.join(files.values())}")
     return 0
 
 

@@ -86,3 +86,18 @@ def test_stage_labels_cover_the_graph_and_split_the_evaluations(tmp_path):
     assert labels["floorplans"] == "world" and labels["table_i"] == "tables"
     stages = list(dict.fromkeys(labels.values()))
     assert stages[0] == "world" and stages.index("tables") > stages.index("training-map evaluation, learned")
+
+
+def test_pictures_are_read_from_the_store_and_linked_beside_the_document(tmp_path):
+    from pipeline.export_results import PICTURES, pictures
+
+    _store(tmp_path)
+    data = pictures(tmp_path)
+    assert set(data) == set(PICTURES) and all(png.startswith(b"\x89PNG") for png in data.values())
+    files = {"fig1": "paper_profile_fig1.png", "calibration": "paper_profile_calibration.png"}
+    text = export(tmp_path, "paper", picture_files=files)
+    assert "](paper_profile_fig1.png)" in text and "](paper_profile_calibration.png)" in text
+    assert str(tmp_path) not in text.split("## Selector diagnostics")[1]
+    (tmp_path / "figure_1" / "current" / "figure.png").unlink()
+    with pytest.raises(FileNotFoundError, match="figure.png.*materialize figure_1"):
+        pictures(tmp_path)
