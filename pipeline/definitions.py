@@ -37,7 +37,6 @@ from pipeline.assets import (  # noqa: E402
     selectors,
     tables,
 )
-from pipeline.assets.common import EXCLUSIVE_TAG  # noqa: E402
 from pipeline.io_manager import ArtifactIOManager  # noqa: E402
 from pipeline.resources import EpisodeEngine  # noqa: E402
 
@@ -70,10 +69,6 @@ def build_definitions(
             assets += stage.build(profile)
     return dg.Definitions(
         assets=assets,
-        # One training at a time (EXCLUSIVE_TAG says why); otherwise up to one step per core.
-        executor=dg.multiprocess_executor.configured(
-            {"tag_concurrency_limits": [{"key": EXCLUSIVE_TAG, "value": "training", "limit": 1}]}
-        ),
         asset_checks=checks.build(profile),
         sensors=sensors.build(),
         resources={"io_manager": ArtifactIOManager(base_dir=str(store)), "episode_engine": engine},

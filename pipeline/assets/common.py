@@ -52,12 +52,6 @@ rule-based evaluations fill the idle core instead of delaying training. Selector
 evaluations that read them."""
 SELECTOR_PRIORITY = 10
 
-EXCLUSIVE_TAG = "matt/exclusive"
-"""Op tag of steps that must not run beside another step with the same value (the executor's
-`tag_concurrency_limits`, pipeline/definitions.py): the two checkpoints' training. Side by side on the
-2-core machine each trained at 0.79 s per step against 0.50 s beside a rule-based evaluation (paper
-profile run, results/paper_profile.md), so one at a time beside the short evaluations finishes sooner."""
-
 
 def output(value: Any, metadata: Mapping[str, Any]) -> dg.Output:
     """An asset's value with its metadata, floats rounded to 4 significant digits for the UI."""
@@ -76,14 +70,12 @@ def versioned_asset(
     kinds: set[str] | None = None,
     extra_version: dict[str, Any] | None = None,
     priority: int | None = None,
-    exclusive: str | None = None,
 ) -> Callable[[Callable[..., Any]], dg.AssetsDefinition]:
     """Decorator: an asset whose code_version hashes exactly `params` (dotted paths into the profile).
 
     The decorated body takes `params: ParamsView` (any position after `context`) and returns a
     `dg.Output`; it may read only the declared paths, and must not close over params sections.
-    `priority` (default `PRIORITY.get(name, 0)`) orders ready steps and `exclusive` names a group of steps
-    that run one at a time (`EXCLUSIVE_TAG`); neither changes a result or a version.
+    `priority` (default `PRIORITY.get(name, 0)`) orders ready steps; it changes no result or version.
     """
     version = code_version(prefix, profile, params, extra_version)
     values = slice_values(profile, params)
@@ -124,10 +116,7 @@ def versioned_asset(
                 "profile": profile.name,
             },
             kinds=kinds,
-            op_tags={
-                "dagster/priority": str(PRIORITY.get(name, 0) if priority is None else priority),
-                **({EXCLUSIVE_TAG: exclusive} if exclusive else {}),
-            },
+            op_tags={"dagster/priority": str(PRIORITY.get(name, 0) if priority is None else priority)},
             automation_condition=REMATERIALIZE_WHEN_STALE,
         )(body)
 

@@ -48,7 +48,6 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool, workers: i
         ins={"expert_demonstrations": dg.AssetIn()},
         kinds={"pytorch"},
         description=f"EMA weights of the {what}, trained on eq. (6).",
-        exclusive="training",
     )
     def checkpoint(
         context: dg.AssetExecutionContext, params: ParamsView, expert_demonstrations: Demonstrations

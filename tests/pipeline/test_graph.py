@@ -220,19 +220,3 @@ def test_the_critical_path_runs_first_and_checks_keep_their_assets_priority(smok
         assert check.node_def.tags["dagster/priority"] == str(priority(key.to_user_string())), (
             check.node_def.name
         )
-
-
-def test_the_two_trainings_never_run_side_by_side(smoke_defs):
-    """Both checkpoints carry the exclusive tag and the executor limits that tag to one step at a time."""
-    from pipeline.assets.common import EXCLUSIVE_TAG
-
-    graph = smoke_defs.resolve_asset_graph()
-    tagged = {
-        k.to_user_string()
-        for k in graph.get_all_asset_keys()
-        if graph.get(k).assets_def.op.tags.get(EXCLUSIVE_TAG) == "training"
-    }
-    assert tagged == {"diffusion_checkpoint", "mattdiff_checkpoint"}
-    config = smoke_defs.executor.config_schema.resolve_config({}).value["config"]
-    assert config["tag_concurrency_limits"] == [{"key": EXCLUSIVE_TAG, "value": "training", "limit": 1}]
-    assert smoke_defs.resolve_implicit_global_asset_job_def().executor_def.name == "multiprocess"
