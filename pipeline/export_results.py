@@ -57,10 +57,11 @@ def machine(store: Path) -> str | None:
 
 def stage_timings(store: Path, stages: Mapping[str, str]) -> pd.DataFrame:
     """Per stage: assets, first start and last finish (UTC), the span between them, and the sums of the
-    asset bodies' wall and CPU minutes, from the manifests of the current versions.
+    asset bodies' wall and CPU minutes, from the manifests of the current versions; stages in the order
+    they started.
 
     Args:
-        stages: asset key -> stage label, in the order the table lists the stages.
+        stages: asset key -> stage label.
 
     Raises:
         ValueError: if a manifest lacks the timing fields (an asset written before they were recorded).
@@ -74,8 +75,8 @@ def stage_timings(store: Path, stages: Mapping[str, str]) -> pd.DataFrame:
         end = start + timedelta(seconds=float(m["wall_s"]))
         rows.append({"stage": stage, "start": start, "end": end, "wall": m["wall_s"], "cpu": m["cpu_s"]})
     frame = pd.DataFrame(rows)
-    order = list(dict.fromkeys(stages.values()))
     g = frame.groupby("stage", sort=False)
+    order = list(g["start"].min().sort_values(kind="stable").index)
     out = pd.DataFrame(
         {
             "assets": g.size(),
@@ -184,18 +185,25 @@ def export(
 
 
 def stage_labels(defs, profile) -> dict[str, str]:
-    """Asset key -> stage label of `profile`'s graph `defs`: the asset's group, evaluations split by plans
-    (training map or held-out) and execution (rule-based, learned, Oracle-rule), stages in graph order."""
+    """Asset key -> stage label of `profile`'s graph `defs`: the asset's group in words, the models group
+    split into training and encoder features, evaluations split by plans (training map or held-out) and
+    execution (rule-based, learned, Oracle-rule)."""
     from components.evaluation.registry import all_methods, table_i
     from pipeline.assets.evaluations import HELDOUT_SUFFIX
 
     specs = {s.asset_name: s for s in all_methods(profile.evaluation)}
     specs |= {s.asset_name + HELDOUT_SUFFIX: s for s in table_i(profile.evaluation.lam)}
     graph = defs.resolve_asset_graph()
+    names = {"world": "floor plans", "data": "demonstrations", "selectors": "selector heads"}
+    names |= {"evaluation": "selector diagnostics", "heldout": "held-out tables", "tables": "tables"}
     labels = {}
     for key in graph.toposorted_asset_keys:
         name = key.to_user_string()
         group = graph.get(key).group_name
+        if group == "models":
+            group = "training" if name.endswith("_checkpoint") else "encoder features"
+        else:
+            group = names.get(group, group)
         spec = specs.get(name)
         if spec is not None:
             kind = (
@@ -205,8 +213,7 @@ def stage_labels(defs, profile) -> dict[str, str]:
             )
             group = f"{'held-out' if name.endswith(HELDOUT_SUFFIX) else 'training-map'} evaluation, {kind}"
         labels[name] = group
-    order = sorted(set(labels.values()), key=list(labels.values()).index)
-    return {k: v for stage in order for k, v in labels.items() if v == stage}
+    return labels
 
 
 def main(argv: list[str] | None = None) -> int:

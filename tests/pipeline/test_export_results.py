@@ -60,7 +60,7 @@ def test_export_adds_the_heldout_stage_and_the_stage_timings(tmp_path):
     _store(tmp_path, timing)
     stages = {"table_i": "tables", "table_ii": "tables", "claims": "claims"}
     frame = stage_timings(tmp_path, stages)
-    assert list(frame.index) == ["tables", "claims", "whole graph"]
+    assert list(frame.index) == ["tables", "claims", "whole graph"]  # in the order they started
     # tables: 05:00:00 -> max(05:02:00, 05:05:00); the whole graph ends with claims at 05:11:00.
     assert frame.loc["tables", "span, min"] == 5.0 and frame.loc["tables", "body wall, min"] == 6.0
     assert frame.loc["tables", "body CPU, min"] == 5.0 and frame.loc["tables", "assets"] == 2
@@ -83,9 +83,10 @@ def test_stage_labels_cover_the_graph_and_split_the_evaluations(tmp_path):
     assert labels["eval_track_rule"] == "training-map evaluation, rule-based"
     assert labels["eval_vbll"] == "training-map evaluation, learned"
     assert labels["eval_oracle_rule"] == "training-map evaluation, Oracle-rule"
-    assert labels["floorplans"] == "world" and labels["table_i"] == "tables"
-    stages = list(dict.fromkeys(labels.values()))
-    assert stages[0] == "world" and stages.index("tables") > stages.index("training-map evaluation, learned")
+    assert labels["floorplans"] == "floor plans" and labels["table_i"] == "tables"
+    assert labels["diffusion_checkpoint"] == labels["mattdiff_checkpoint"] == "training"
+    assert labels["demonstration_features"] == "encoder features"
+    assert labels["selector_diagnostics"] == "selector diagnostics"
 
 
 def test_pictures_are_read_from_the_store_and_linked_beside_the_document(tmp_path):
