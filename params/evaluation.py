@@ -15,13 +15,13 @@ class EvaluationParams(Section):
     episodes: int = Field(5, ge=1)
     """Episodes per learned method (the diffusion policy acts) [P]."""
     rule_episodes: int = Field(5, ge=1)
-    """Episodes per rule-based method other than Oracle-rule (the selected expert's planner acts). A rule
-    episode costs a few seconds against a learned one's tens, so a profile can afford more of them; the
-    paired protocol makes episode i the same world for every method, so comparisons pair the common
-    episodes [R]."""
+    """Episodes per rule-based method other than Oracle-rule (the selected expert's planner acts; about
+    3.5 s per 1000-step episode on the paper map), so that the rule-based claim (C1) can get more paired
+    episodes than the learned rows; the paired protocol makes episode i the same world for every method,
+    so comparisons pair the common episodes [R]."""
     oracle_episodes: int = Field(5, ge=1)
-    """Episodes of Oracle-rule (ours), which branches every expert at each decision and costs about 25 rule
-    episodes each [R]."""
+    """Episodes of Oracle-rule (ours), which branches every expert at each decision: about 20 rule-based
+    episodes' cost each (61 s per 1000-step episode on the paper map) [R]."""
     steps: int = Field(1000, ge=1)
     """Steps per episode [P]."""
     seed: int = Field(1000, ge=0)

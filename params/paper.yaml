@@ -1,9 +1,9 @@
-# Paper profile: the paper's setting (section V-A) on the first MATT-Diff map, sized so that the whole graph
-# (plans to tables, held-out plans included) finishes in at most 90 minutes on 2 CPU cores. What costs what
-# on such a machine (results/paper_profile.md has the measured stage times): a demonstration episode of
-# 500 steps with counterfactual labels about 6 s, a training step of batch 64 (bf16) about 0.45-0.5 s, a
-# rule-based episode of 1000 steps about 3 s, an Oracle-rule episode about 70 s, a learned episode about
-# 3.5 s in lockstep batches of 20.
+# Paper profile: the paper's setting (section V-A) on the first MATT-Diff map, the whole graph (plans to
+# tables, held-out plans included) sized for 90 minutes on 2 CPU cores. Costs measured in its run of
+# 2026-12-15 (results/paper_profile.md has every stage): a demonstration episode of 500 steps with
+# counterfactual labels about 7 s, a training step of batch 64 (bf16) 0.43 s, a rule-based episode of 1000
+# steps about 3.5 s, an Oracle-rule episode about 61 s, a learned episode about 3.4 s in lockstep batches
+# of 20; 148 CPU minutes in all (74 min of the 2 cores; that run took 91.7 min beside other processes).
 floorplans:
   source: png
   png_paths: ["../shared/data/mattdiff_maps/0a1a5807d65749c1194ce1840354be39.png"]
@@ -29,7 +29,7 @@ data:
   counterfactual_horizon: 20
 models:
   train:
-    # The longest training that fits the 90 minutes beside everything else: about 18 minutes per
+    # The longest training that fits the 90 minutes beside everything else: about 16 CPU minutes per
     # checkpoint, the two checkpoints side by side (about 3 epochs of the 45 000 samples).
     steps: 2200
     batch_size: 64
