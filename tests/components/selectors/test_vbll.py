@@ -446,3 +446,25 @@ def test_golden_loss_grad_norm_and_fit() -> None:
     assert now["grad_norm"] == pytest.approx(golden["grad_norm"], rel=1e-5)
     np.testing.assert_allclose(now["fit_mean"], golden["fit_mean"], rtol=1e-5)
     np.testing.assert_allclose(now["fit_std"], golden["fit_std"], rtol=1e-5)
+
+
+def test_conjugate_posterior_computes_in_float64_and_names_bad_shapes() -> None:
+    rng = np.random.default_rng(3)
+    phi32 = rng.normal(size=(40, 5)).astype(np.float32)
+    r32 = rng.normal(size=40).astype(np.float32)
+    mu, Sigma = conjugate_posterior(phi32, r32, 2.0, 0.3)
+    mu64, Sigma64 = conjugate_posterior(phi32.astype(np.float64), r32.astype(np.float64), 2.0, 0.3)
+    assert mu.dtype == Sigma.dtype == np.float64
+    np.testing.assert_array_equal(mu, mu64)
+    np.testing.assert_array_equal(Sigma, Sigma64)
+    for phi, r in ((np.ones(5), np.ones(5)), (np.ones((5, 3)), np.ones(4))):
+        with pytest.raises(ValueError, match=r"^need phi \(N, D\) and r \(N,\), got "):
+            conjugate_posterior(phi, r, 2.0, 0.3)
+
+
+def test_config_names_the_shapes_and_from_state_refuses_another_expert_count(fixed_noise_fit) -> None:
+    _, _, _, heads = fixed_noise_fit
+    assert heads.config() == {"name": heads.name, "d": heads.d, "n_experts": heads.n_experts}
+    wrong = {**heads.config(), "n_experts": heads.n_experts + 1}
+    with pytest.raises(ValueError, match=r"^state dict shapes .* do not match config "):
+        VBLLHeads.from_state(wrong, heads.state_dict())
