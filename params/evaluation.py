@@ -15,8 +15,8 @@ class EvaluationParams(Section):
     episodes: int = Field(5, ge=1)
     """Episodes per learned method (the diffusion policy acts) [P]."""
     rule_episodes: int = Field(5, ge=1)
-    """Episodes per rule-based method other than Oracle-rule (the selected expert's planner acts; about
-    3.5 s per 1000-step episode on the paper map), so that the rule-based claim (C1) can get more paired
+    """Episodes per rule-based method other than Oracle-rule (the selected expert's planner acts; 3-5 CPU
+    seconds per 1000-step episode on the paper map), so that the rule-based claim (C1) can get more paired
     episodes than the learned rows; the paired protocol makes episode i the same world for every method,
     so comparisons pair the common episodes [R]."""
     oracle_episodes: int = Field(5, ge=1)

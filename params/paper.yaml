@@ -2,7 +2,7 @@
 # tables, held-out plans included) sized for 90 minutes on 2 CPU cores. Costs measured in its run of
 # 2026-12-15 (results/paper_profile.md has every stage): a demonstration episode of 500 steps with
 # counterfactual labels about 7 s, a training step of batch 64 (bf16) 0.43 s, a rule-based episode of 1000
-# steps about 3.5 s, an Oracle-rule episode about 61 s, a learned episode about 3.4 s in lockstep batches
+# steps 3-5 CPU s, an Oracle-rule episode about 61 s, a learned episode about 3.4 s in lockstep batches
 # of 20; 148 CPU minutes in all (74 min of the 2 cores; that run took 91.7 min beside other processes).
 floorplans:
   source: png
