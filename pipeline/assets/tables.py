@@ -84,12 +84,14 @@ def _output(table: RenderedTable, **metadata) -> dg.Output[RenderedTable]:
     return dg.Output(table, metadata={"table": dg.MetadataValue.md(ui_markdown(table)), **metadata})
 
 
-def _table(profile: Profile, layout: TableLayout, description: str, body) -> dg.AssetsDefinition:
+def _table(
+    profile: Profile, layout: TableLayout, description: str, body, settings: bool = True
+) -> dg.AssetsDefinition:
+    """A table asset; `settings`: it prints a settings line (Table IV prints the device instead)."""
     return versioned_asset(
         profile,
         name=layout.asset,
-        # Table IV prints the device, not a settings line.
-        params=TABLE_PARAMS[layout.asset] + (_settings_params(layout) if layout.asset != "table_iv" else ()),
+        params=TABLE_PARAMS[layout.asset] + (_settings_params(layout) if settings else ()),
         prefix=TABLE_PREFIX[layout.asset],
         group="tables",
         ins=_ins(layout),
@@ -255,8 +257,10 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         _table(
             profile,
             t4,
-            "Table IV `tab:inference_time`: median per-step decision time measured in the evaluations.",
+            "Table IV `tab:inference_time`: mean per-step inference time (the paper's figure) with the "
+            "median and the 95th percentile, measured in the evaluations.",
             table_iv,
+            settings=False,
         ),
         figure,
         claims,
