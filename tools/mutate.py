@@ -45,6 +45,14 @@ MODULES: dict[str, tuple[str, ...]] = {
     "components/data/collect.py": ("tests/components/data/test_collect.py",),
     "components/selectors/vbll.py": ("tests/components/selectors/test_vbll.py",),
     "components/evaluation/branching.py": ("tests/components/evaluation/test_branching.py",),
+    "components/selectors/base.py": ("tests/components/selectors/test_base.py",),
+    "components/selectors/network.py": ("tests/components/selectors/test_network.py",),
+    "components/selectors/mlp.py": ("tests/components/selectors/test_baselines.py",),
+    "components/selectors/moe.py": ("tests/components/selectors/test_baselines.py",),
+    "components/selectors/mc_dropout.py": ("tests/components/selectors/test_baselines.py",),
+    "components/selectors/neuralcb.py": ("tests/components/selectors/test_baselines.py",),
+    "components/selectors/registry.py": ("tests/components/selectors/test_baselines.py",),
+    "components/selectors/training.py": ("tests/components/selectors/test_training.py",),
 }
 """Module -> its fast test files, smallest modules first (the order of a bare `./dev mutate`)."""
 

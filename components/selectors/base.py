@@ -76,6 +76,7 @@ def check_training_data(
         ValueError: on a wrong shape, a non-finite value, an expert index out of range, or an expert with
             no sample (each head must see its own expert's data).
     """
+    phi, r, k = (x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x for x in (phi, r, k))
     phi = np.array(phi, dtype=np.float32)
     r = np.array(r, dtype=np.float64)
     k_raw = np.asarray(k)

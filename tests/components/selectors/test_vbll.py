@@ -468,3 +468,20 @@ def test_config_names_the_shapes_and_from_state_refuses_another_expert_count(fix
     wrong = {**heads.config(), "n_experts": heads.n_experts + 1}
     with pytest.raises(ValueError, match=r"^state dict shapes .* do not match config "):
         VBLLHeads.from_state(wrong, heads.state_dict())
+
+
+def test_training_evaluates_eq_12_in_float32(monkeypatch) -> None:
+    """Heads train in float32 (features, rewards and parameters): a float64 reward tensor would promote the
+    loss to float64 and move the fit at float32 rounding, below what the golden and `vbll` tolerances see."""
+    import components.selectors.vbll as module
+
+    seen = []
+
+    def spy(phi, r, k, mu, L, log_sigma_eta2, sigma_beta2, n_per_head):
+        seen.append((phi.dtype, r.dtype, mu.dtype, L.dtype, log_sigma_eta2.dtype))
+        return vbll_loss(phi, r, k, mu, L, log_sigma_eta2, sigma_beta2, n_per_head)
+
+    monkeypatch.setattr(module, "vbll_loss", spy)
+    phi, r, k, _ = _linear_data(4, N=60, D=3)
+    fit_vbll_heads(phi, r, k, VBLLParams(epochs=1, batch_size=30), seed=0, standardization=SHARED)
+    assert seen and set(seen) == {(torch.float32,) * 5}
