@@ -8,7 +8,7 @@ import torch
 
 from components.selectors.base import Selector
 from components.selectors.mc_dropout import fit_mc_dropout
-from components.selectors.mlp import fit_mlp_regressor
+from components.selectors.mlp import fit_mlp_regressor, masked_mse
 from components.selectors.moe import fit_moe_gate
 from components.selectors.neuralcb import NeuraLCB, design_matrices, fit_neuralcb
 from components.selectors.registry import (
@@ -270,3 +270,150 @@ def test_moe_rejects_uncertainty_rules_and_unknown_names_raise() -> None:
         choose_expert(gate, "lcb", 1.0, phi[:2])
     with pytest.raises(ValueError, match="unknown selector"):
         fit_selector("ensemble", phi, r, k, TINY)
+
+
+# Each baseline written out from its parts (network.py's loop and init, base.py's Standardizer, both tested
+# on their own): catches a fit that drops the standardization, the seed, the dropout rate or the loss.
+
+
+def test_masked_mse_by_hand() -> None:
+    out = torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    r = torch.tensor([0.5, 7.0])
+    k = torch.tensor([2, 0])
+    assert masked_mse(out, r, k).item() == pytest.approx(((3.0 - 0.5) ** 2 + (4.0 - 7.0) ** 2) / 2)
+
+
+def _fit_by_hand(phi, r, k, p, seed, standardization, loss, dropout=0.0):
+    from components.selectors.base import Standardizer
+    from components.selectors.network import MLPNet, init_network, train_network
+
+    phi32 = phi.astype(np.float32)
+    std = Standardizer.from_params(phi32, r.astype(np.float64), k, 3, standardization)
+    gen = torch.Generator().manual_seed(seed)
+    net = MLPNet(phi.shape[1], p.hidden, 3)
+    init_network(net, gen)
+    train_network(net, std.features(phi32), loss(std), p, gen, dropout)
+    return net, std
+
+
+@pytest.mark.parametrize(
+    "standardization", [SHARED, StandardizationParams(rewards="per_head", features=False)]
+)
+def test_mlp_regression_is_masked_mse_in_standardized_units(standardization) -> None:
+    phi, r, k, _ = _linear_rewards(11, N=120, D=3)
+    p = MLPSelectorParams(hidden=8, epochs=4, batch_size=32, lr=3e-3, weight_decay=1e-4)
+
+    def loss(std):
+        r_s = torch.as_tensor(std.rewards(r, k), dtype=torch.float32)
+        return lambda out, idx: masked_mse(out, r_s[idx], torch.as_tensor(k)[idx])
+
+    net, std = _fit_by_hand(phi, r, k, p, 5, standardization, loss)
+    reg = fit_mlp_regressor(phi, r, k, p, seed=5, standardization=standardization)
+    for a, b in zip(reg.net.parameters(), net.parameters(), strict=True):
+        assert torch.equal(a, b)
+    for name in ("phi_mean", "phi_scale", "r_mean", "r_scale"):
+        np.testing.assert_array_equal(getattr(reg.standardizer, name), getattr(std, name))
+    with torch.no_grad():
+        mean_s = net(torch.from_numpy(std.features(phi[:6]))).double().numpy()
+    mean, width = reg.predict(phi[:6])
+    np.testing.assert_allclose(mean, std.r_mean + std.r_scale * mean_s, rtol=1e-12)
+    assert mean.dtype == np.float64 and width.dtype == np.float64
+    np.testing.assert_array_equal(width, np.zeros((6, 3)))
+    assert reg.config() == {"name": "mlp", "d": 3, "hidden": 8, "n_experts": 3}
+
+
+@pytest.mark.parametrize("features", [True, False])
+def test_moe_gate_is_cross_entropy_on_the_generating_expert(features: bool) -> None:
+    phi, r, k, _ = _linear_rewards(12, N=120, D=3)
+    phi = phi * 3.0 + 1.0
+    p = MLPSelectorParams(hidden=8, epochs=4, batch_size=32, lr=3e-3)
+    # The gate reads only the features flag: rewards are never standardized (they are not used).
+    standardization = StandardizationParams(rewards="per_head", features=features)
+
+    def loss(std):
+        return lambda out, idx: torch.nn.functional.cross_entropy(out, torch.as_tensor(k)[idx])
+
+    net, std = _fit_by_hand(phi, r, k, p, 2, StandardizationParams(rewards="none", features=features), loss)
+    gate = fit_moe_gate(phi, r, k, p, seed=2, standardization=standardization)
+    for a, b in zip(gate.net.parameters(), net.parameters(), strict=True):
+        assert torch.equal(a, b)
+    np.testing.assert_array_equal(gate.standardizer.r_mean, np.zeros(3))
+    np.testing.assert_array_equal(gate.standardizer.r_scale, np.ones(3))
+    np.testing.assert_array_equal(gate.standardizer.phi_mean, std.phi_mean)
+    assert (gate.standardizer.phi_mean != 0).all() == features
+    with torch.no_grad():
+        logits = net(torch.from_numpy(std.features(phi[:6]))).double()
+    probs, width = gate.predict(phi[:6])
+    assert width is None and probs.dtype == np.float64
+    np.testing.assert_allclose(probs, torch.softmax(logits, 1).numpy(), rtol=1e-12)
+    # The rewards do not enter the fit.
+    again = fit_moe_gate(phi, r * 0.0 + 3.0, k, p, seed=2, standardization=standardization)
+    np.testing.assert_array_equal(again.predict(phi[:6])[0], probs)
+
+
+def test_mc_dropout_fit_and_passes_by_hand() -> None:
+    phi, r, k, _ = _linear_rewards(13, N=120, D=3)
+    p = MLPSelectorParams(hidden=8, epochs=3, batch_size=32, lr=3e-3, dropout=0.3, mc_passes=4)
+
+    def loss(std):
+        r_s = torch.as_tensor(std.rewards(r, k), dtype=torch.float32)
+        return lambda out, idx: masked_mse(out, r_s[idx], torch.as_tensor(k)[idx])
+
+    net, std = _fit_by_hand(phi, r, k, p, 6, SHARED, loss, dropout=0.3)
+    mc = fit_mc_dropout(phi, r, k, p, seed=6, standardization=SHARED)
+    for a, b in zip(mc.net.parameters(), net.parameters(), strict=True):
+        assert torch.equal(a, b)
+    # The T test-time masks come from the seed + 1 stream, one (T, m) table per hidden layer.
+    from components.selectors.network import dropout_masks
+
+    masks = dropout_masks(4, 8, 0.3, torch.Generator().manual_seed(7))
+    for ours, theirs in zip(mc.masks, masks, strict=True):
+        assert torch.equal(ours, theirs)
+    assert mc.dropout == 0.3 and mc.mc_passes == 4
+    x = torch.from_numpy(std.features(phi[:5]))
+    with torch.no_grad():
+        passes = np.stack(
+            [net(x, (masks[0][t : t + 1], masks[1][t : t + 1])).double().numpy() for t in range(4)]
+        )
+    mean, width = mc.predict(phi[:5])
+    np.testing.assert_allclose(mean, std.r_mean + std.r_scale * passes.mean(0), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(width, std.r_scale * passes.std(0, ddof=1), rtol=1e-5, atol=1e-6)
+    assert mc.config() == {
+        "name": "mc_dropout",
+        "d": 3,
+        "hidden": 8,
+        "n_experts": 3,
+        "dropout": 0.3,
+        "mc_passes": 4,
+    }
+
+
+def test_mc_dropout_fresh_masks_are_T_per_context_from_the_generator() -> None:
+    phi, r, k, _ = _linear_rewards(13, N=120, D=3)
+    p = MLPSelectorParams(hidden=8, epochs=2, batch_size=32, dropout=0.3, mc_passes=4)
+    mc = fit_mc_dropout(phi, r, k, p, seed=6, standardization=SHARED)
+    from components.selectors.network import dropout_masks
+
+    masks = dropout_masks(4 * 5, 8, 0.3, torch.Generator().manual_seed(9))
+    x = torch.from_numpy(mc.standardizer.features(phi[:5])).repeat(4, 1)
+    with torch.no_grad():
+        passes = mc.net(x, masks).double().reshape(4, 5, 3).numpy()
+    mean, width = mc.predict(phi[:5], torch.Generator().manual_seed(9))
+    s = mc.standardizer
+    np.testing.assert_allclose(mean, s.r_mean + s.r_scale * passes.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(width, s.r_scale * passes.std(0, ddof=1), rtol=1e-12)
+
+
+def test_mc_dropout_refuses_no_dropout_and_a_mask_table_of_the_wrong_length() -> None:
+    phi, r, k, _ = _linear_rewards(13, N=60, D=3)
+    with pytest.raises(ValueError, match=r"^MC dropout needs p.dropout > 0$"):
+        fit_mc_dropout(phi, r, k, MLPSelectorParams(hidden=4, dropout=0.0), seed=0, standardization=SHARED)
+    mc = fit_mc_dropout(
+        phi, r, k, MLPSelectorParams(hidden=4, epochs=1, mc_passes=3), seed=0, standardization=SHARED
+    )
+    config = {**mc.config(), "mc_passes": 5}
+    with pytest.raises(ValueError, match=r"^mask table has 3 passes, config says 5$"):
+        type(mc).from_state(config, mc.state_dict())
+    state = mc.state_dict()
+    state["masks.0"][0, 0] = 123.0
+    assert mc.masks[0][0, 0] != 123.0  # the state dict holds copies
