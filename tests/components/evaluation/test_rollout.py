@@ -9,13 +9,21 @@ import pytest
 import torch
 
 from components.evaluation.deciders import Models, make_decider
+from components.evaluation.executors import EpisodeError
 from components.evaluation.registry import MethodSpec, by_name, table_i
 from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
     Decision,
+    EpisodeJob,
+    EpisodeRun,
+    MethodEvaluation,
+    episode_plan,
     evaluate_method,
+    lockstep_batches,
     paired_seeds,
     run_episode,
+    run_lockstep,
+    timing_summary,
 )
 from components.tracking.metrics import episode_metrics
 from components.world.env import TrackingEnv, stack_snapshots
@@ -270,3 +278,150 @@ def test_paired_episode_i_does_not_depend_on_how_many_are_drawn():
             assert (x.entropy, x.spawn_key) == (y.entropy, y.spawn_key)
             assert np.array_equal(x.generate_state(4), y.generate_state(4))
     assert len(paired_seeds(EVAL)) == EVAL.episodes
+
+
+def test_method_evaluation_round_trips_through_its_parquet_files(plan, tmp_path):
+    result = evaluate_method("always-pi2", AlwaysExpert(1), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
+    result.save(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["episodes.parquet", "steps.parquet"]
+    stored = pd.read_parquet(tmp_path / "episodes.parquet")
+    assert stored["method"].tolist() == ["always-pi2"] * EVAL.episodes
+    assert "method" not in result.episodes.columns  # save does not change the object it writes
+    back = MethodEvaluation.load(tmp_path)
+    assert back.method == "always-pi2"
+    pd.testing.assert_frame_equal(back.episodes, result.episodes)
+    pd.testing.assert_frame_equal(back.steps, result.steps)
+
+
+def test_lockstep_batches_are_consecutive_and_refuse_an_empty_size():
+    assert lockstep_batches(list(range(5)), 2) == [[0, 1], [2, 3], [4]]
+    assert lockstep_batches(list(range(3)), 8) == [[0, 1, 2]]
+    assert lockstep_batches(list(range(3)), 1) == [[0], [1], [2]]
+    assert lockstep_batches([], 4) == []
+    with pytest.raises(ValueError, match=r"^lockstep batch size must be >= 1, got 0$"):
+        lockstep_batches([1], 0)
+
+
+def test_episodes_cycle_through_the_plans_and_seeds_print_their_stream():
+    assert [episode_plan(("a", "b", "c"), i) for i in range(5)] == ["a", "b", "c", "a", "b"]
+    seeds = paired_seeds(EVAL)
+    entropy = np.random.SeedSequence(EVAL.seed).entropy
+    assert seeds[1].env_entropy == f"{entropy}:1/0"  # root entropy : episode 1 / its env stream 0
+    assert [s.index for s in seeds] == list(range(EVAL.episodes))
+
+
+def test_timing_summary_by_hand():
+    step = np.array([1.0, 2.0, 3.0, 10.0])
+    decision = np.array([4.0, 8.0])
+    assert timing_summary(step, decision) == {
+        "step_ms_mean": 4.0,
+        "step_ms_median": 2.5,
+        "step_ms_p95": float(np.percentile(step, 95)),
+        "decision_ms_mean": 6.0,
+        "decision_ms_median": 6.0,
+        "decision_ms_p95": float(np.percentile(decision, 95)),
+    }
+
+
+class Raises:
+    def decide(self, obs, rng):
+        raise KeyError("no such head")
+
+
+class NoActions:
+    def decide(self, obs, rng):
+        return Decision(None, None)
+
+
+def _job(plan, decider, execution, experts=EXPERTS, steps=12):
+    return EpisodeJob(plan, paired_seeds(EVAL)[1], decider, execution, WORLD, HORIZONS, experts, steps)
+
+
+def test_a_failing_decision_is_named_by_its_episode(plan):
+    with pytest.raises(EpisodeError) as info:
+        run_lockstep([_job(plan, Raises(), "learned")])
+    assert str(info.value) == "episode 1: KeyError: 'no such head'"
+    assert isinstance(info.value.cause, KeyError)
+
+
+@pytest.mark.parametrize(
+    "decider, execution, message",
+    [
+        (NoActions(), "learned", "episode 1: RuntimeError: a learned method returned no actions"),
+        (NoActions(), "rule", "episode 1: RuntimeError: a rule-based method returned no expert"),
+    ],
+)
+def test_a_decision_the_execution_cannot_run_is_refused(plan, decider, execution, message):
+    with pytest.raises(EpisodeError) as info:
+        run_lockstep([_job(plan, decider, execution)])
+    assert str(info.value) == message
+
+
+def test_episode_runs_refuse_bad_jobs(plan):
+    with pytest.raises(ValueError, match=r"^execution must be 'rule' or 'learned', got 'mixed'$"):
+        EpisodeRun(_job(plan, AlwaysExpert(0), "mixed"))
+    with pytest.raises(
+        ValueError, match=r"^rule-based execution needs the experts params \(its planners act\)$"
+    ):
+        EpisodeRun(_job(plan, AlwaysExpert(0), "rule", experts=None))
+    run = EpisodeRun(_job(plan, AlwaysExpert(0), "rule"))
+    run.execute(Decision(0, None), 0.0)
+    assert run.t == HORIZONS.T_act and not run.done
+    with pytest.raises(RuntimeError, match=rf"^episode 1 has run {HORIZONS.T_act} of 12 steps$"):
+        run.result()
+    # Learned execution builds no planners (rule execution builds one per expert).
+    assert EpisodeRun(_job(plan, NoActions(), "learned", experts=None)).planners == []
+    assert len(run.planners) == 3
+
+
+def test_a_lockstep_batch_holds_one_method(plan):
+    a, b = AlwaysExpert(0), AlwaysExpert(0)
+    message = r"^a lockstep batch must hold episodes of one method \(decider, execution, horizons\)$"
+    for second in (
+        _job(plan, b, "rule"),
+        _job(plan, a, "learned"),
+        EpisodeJob(plan, paired_seeds(EVAL)[0], a, "rule", WORLD, HorizonParams(T_act=2), EXPERTS, 12),
+    ):
+        with pytest.raises(ValueError, match=message):
+            run_lockstep([_job(plan, a, "rule"), second])
+    assert run_lockstep([]) == []
+
+
+def test_the_last_window_is_cut_at_the_episode_end(plan):
+    summary, per_step = run_lockstep([_job(plan, AlwaysExpert(2), "rule", steps=10)])[0]
+    assert len(per_step) == 10 and per_step["t"].tolist() == list(range(1, 11))
+    assert summary["decisions"] == -(-10 // HORIZONS.T_act)
+    assert (per_step["k"] == 2).all() and summary["selected_track"] == 1.0
+    assert summary["selected_explore"] == summary["selected_reacquire"] == 0.0
+    assert summary["lockstep_batch"] == 1 and summary["plan"] == plan.name and summary["episode"] == 1
+    J = sum(c.endswith("_exists") for c in per_step.columns)
+    assert J == WORLD.targets.n_max  # one slot per possible target
+    assert per_step.filter(like="_exists").iloc[0].sum() == summary["n_targets"]
+    assert [f"target{j}_x" for j in range(J)] == [c for c in per_step.columns if c.endswith("_x")]
+
+
+def test_evaluation_refuses_no_plans_and_non_finite_metrics(plan, monkeypatch):
+    with pytest.raises(ValueError, match=r"^m: no floor plan to evaluate on$"):
+        evaluate_method("m", AlwaysExpert(0), "rule", (), WORLD, HORIZONS, EXPERTS, EVAL)
+    import components.evaluation.rollout as rollout
+
+    real = rollout.episode_metrics
+
+    def nan_nll(*args, **kwargs):
+        return {**real(*args, **kwargs), "nll": float("nan")}
+
+    monkeypatch.setattr(rollout, "episode_metrics", nan_nll)
+    with pytest.raises(RuntimeError, match=r"^m: episode 0 produced non-finite metrics \{"):
+        evaluate_method("m", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
+
+
+def test_progress_lines_name_the_method_episode_plan_and_metrics(plan):
+    lines: list[str] = []
+    result = evaluate_method(
+        "m", AlwaysExpert(2), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL, log=lines.append
+    )
+    row = result.episodes.iloc[1]
+    assert lines[1] == (
+        f"m: episode 2/2 on {plan.name}: RMSE {row['rmse']:.1f}, NLL {row['nll']:.2f}, "
+        f"entropy {row['entropy']:.2f}, {row['step_ms_mean']:.2f} ms/step"
+    )
