@@ -3,6 +3,7 @@
     ./dev mutate                                  # every module of MODULES, one after the other
     ./dev mutate components/tracking/rewards.py   # one module (several may be listed)
     ./dev mutate --list                           # the modules and the tests each is run against
+    ./dev mutate --survivors MODULE               # re-test the last run's survivors and untested mutants
 
 mutmut (https://github.com/boxed/mutmut) reads its settings from pyproject.toml in the folder it runs in,
 and those settings name the one module to mutate and the tests to run. So each module gets a scratch copy
@@ -107,6 +108,11 @@ def run(module: str, max_children: int) -> dict[str, int]:
     if done.returncode != 0:
         print(done.stdout[-4000:], done.stderr[-4000:], sep="\n", file=sys.stderr)
         raise SystemExit(f"mutate: mutmut run failed on {module} (exit {done.returncode})")
+    return report(folder, module)
+
+
+def report(folder: Path, module: str) -> dict[str, int]:
+    """Print the survivors and the score of the scratch copy's current verdicts; return mutmut's counts."""
     _mutmut(folder, "export-cicd-stats")
     stats = json.loads((folder / "mutants" / "mutmut-cicd-stats.json").read_text())
     survivors = [
@@ -126,18 +132,57 @@ def run(module: str, max_children: int) -> dict[str, int]:
     return stats
 
 
+def _verdicts(folder: Path, module: str) -> dict[str, int | None]:
+    meta = folder / "mutants" / (module + ".meta")
+    if not meta.exists():
+        raise SystemExit(f"mutate: {meta.relative_to(ROOT)} is missing: run `./dev mutate {module}` first")
+    return json.loads(meta.read_text())["exit_code_by_key"]
+
+
+def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
+    """Re-test the survivors of an earlier run of `module`, and the mutants it did not reach (a stopped
+    run), against the current tests.
+
+    The scratch copy keeps every other verdict: its tests are refreshed from the project (mutmut picks up
+    the new and edited tests incrementally), its test selection is left as it was (changing it would make
+    mutmut reset every result), and the module's source must be unchanged since that run, or the mutants
+    would no longer be the module's.
+    """
+    folder = SCRATCH / module.replace("/", "__").removesuffix(".py")
+    if not folder.exists():
+        raise SystemExit(f"mutate: no earlier run of {module} in {folder.relative_to(ROOT)}")
+    if (folder / module).read_bytes() != (ROOT / module).read_bytes():
+        raise SystemExit(f"mutate: {module} changed since its last run; run `./dev mutate {module}` in full")
+    survivors = [name for name, code in _verdicts(folder, module).items() if code in (0, 33, None)]
+    if not survivors:
+        print(f"mutate: {module} has no survivors and no untested mutants")
+        return {}
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
+    shutil.copytree(ROOT / "tests", folder / "tests", ignore=ignore, dirs_exist_ok=True)
+    done = _mutmut(folder, "run", "--max-children", str(max_children), *survivors)
+    if done.returncode != 0:
+        print(done.stdout[-4000:], done.stderr[-4000:], sep="\n", file=sys.stderr)
+        raise SystemExit(f"mutate: mutmut run failed on {module} (exit {done.returncode})")
+    return report(folder, module)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("modules", nargs="*", help="module paths (default: all of MODULES, in order)")
     parser.add_argument("--list", action="store_true", help="print the modules and their test files")
     parser.add_argument("--max-children", type=int, default=1, help="parallel mutant runs (default 1)")
+    parser.add_argument(
+        "--survivors",
+        action="store_true",
+        help="re-test the survivors and untested mutants of each module's last run with the current tests",
+    )
     args = parser.parse_args(argv)
     if args.list:
         for module, tests in MODULES.items():
             print(f"{module}: {' '.join(tests)}")
         return 0
     for module in args.modules or list(MODULES):
-        run(module, args.max_children)
+        (rerun_survivors if args.survivors else run)(module, args.max_children)
     return 0
 
 

@@ -7,7 +7,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from components.data.collect import collect_demonstrations, episode_specs, summarize
+from components.data.collect import (
+    collect_demonstrations,
+    counterfactual_steps,
+    episode_specs,
+    frame_to_uint8,
+    summarize,
+)
 from components.data.dataset import ARRAYS, STEP_COLUMNS, PolicySamples
 from components.evaluation.executors import DaskExecutor
 from components.tracking.metrics import step_metrics
@@ -189,3 +195,97 @@ def test_counterfactual_labels_are_reproducible(plan, cf_demos):
     """Collected again in the same process (branches ran before): the same labels, bit for bit."""
     again = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), CF_DATA)
     pd.testing.assert_frame_equal(again.steps, cf_demos.steps)
+
+
+def test_frames_are_stored_as_rounded_clipped_bytes():
+    frame = np.array([-0.2, 0.0, 0.3, 0.5, 1.0, 1.7]).reshape(1, 1, 6)
+    out = frame_to_uint8(frame)
+    assert out.dtype == np.uint8
+    assert out.ravel().tolist() == [0, 0, 76, 128, 255, 255]  # rint(76.5) = 76, rint(127.5) = 128
+
+
+def test_counterfactual_steps_start_full_training_samples():
+    assert counterfactual_steps(40, 8, HORIZONS) == {0, 8, 16, 24}  # the last sample starts at 40 - T_pred
+    assert counterfactual_steps(40, 0, HORIZONS) == set()
+    assert counterfactual_steps(40, 7, HORIZONS) == {0, 7, 14, 21}
+    # With T_pred = T_act the reward window (t + 1 ... t + T_act) decides where the last sample starts.
+    equal = HorizonParams(T_pred=4, T_act=4)
+    assert counterfactual_steps(20, 5, equal) == {0, 5, 10, 15}
+    assert counterfactual_steps(19, 5, equal) == {0, 5, 10}
+    # Every such step is one that `sample_rows` keeps.
+    assert max(counterfactual_steps(40, 1, HORIZONS)) == 40 - max(HORIZONS.T_pred, HORIZONS.T_act + 1)
+
+
+def test_collection_without_a_plan_is_refused():
+    with pytest.raises(ValueError, match=r"^collect_demonstrations: no floor plan given$"):
+        collect_demonstrations((), WORLD, HORIZONS, ExpertParams(), DATA)
+
+
+def test_metadata_describes_the_dataset(plan, demos):
+    assert demos.meta == {
+        "T_obs": HORIZONS.T_obs,
+        "T_pred": HORIZONS.T_pred,
+        "T_act": HORIZONS.T_act,
+        "S": WORLD.observation.map_px,
+        "J": WORLD.targets.n_max,
+        "F": demos.arrays["targets"].shape[-1],
+        "v_max": WORLD.robot.v_max,
+        "omega_max": WORLD.robot.omega_max,
+        "experts": ["explore", "reacquire", "track"],
+        "plans": [plan.name],
+        "counterfactual_every": 0,
+        "counterfactual_horizon": DATA.counterfactual_horizon,
+    }
+    n = 6 * 40
+    assert {name: demos.arrays[name].shape[0] for name in ARRAYS} == dict.fromkeys(ARRAYS, n)
+    assert demos.arrays["frames"].dtype == np.uint8 and demos.arrays["frames"].shape[1:] == (4, 32, 32)
+    for name in ("x_true", "mu", "Sigma"):
+        assert demos.arrays[name].dtype == np.float32, name
+
+
+def test_each_row_records_the_expert_world_and_action(plan, demos):
+    steps = demos.steps
+    assert steps["t"].tolist() == list(range(40)) * 6
+    assert steps["plan"].eq(plan.name).all()
+    assert steps["world"].tolist() == ([0] * 40 + [1] * 40) * 3
+    assert steps["expert"].tolist() == [0] * 80 + [1] * 80 + [2] * 80
+    # n_targets counts the targets in the world, the same for the three experts of a world.
+    per_world = steps.groupby(["world", "expert"])["n_targets"].first().unstack()
+    assert (per_world.nunique(axis=1) == 1).all()
+    assert steps["n_targets"].between(WORLD.targets.n_min, WORLD.targets.n_max).all()
+    assert set(steps.loc[steps["expert"] == 0, "mode"]) == {"explore"}
+
+
+def test_summary_statistics_by_hand(demos):
+    summary = summarize(demos)
+    s = demos.steps.iloc[demos.sample_rows()]
+    for k, row in summary.iterrows():
+        r = s.loc[s["expert"] == k, "reward"]
+        assert row["samples"] == len(r) and row["episodes"] == 2
+        assert row["reward_mean"] == pytest.approx(r.mean(), rel=1e-12)
+        assert row["reward_std"] == pytest.approx(r.std(), rel=1e-12)
+        assert row["reward_p10"] == pytest.approx(r.quantile(0.1), rel=1e-12)
+        assert row["reward_p90"] == pytest.approx(r.quantile(0.9), rel=1e-12)
+    assert list(summary.columns) == [
+        "expert",
+        "samples",
+        "episodes",
+        "reward_mean",
+        "reward_std",
+        "reward_p10",
+        "reward_p90",
+    ]
+
+
+def test_one_log_line_per_episode(plan):
+    lines: list[str] = []
+    data = DATA.model_copy(update={"episodes_per_expert": 1, "steps_per_episode": 20})
+    demos = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), data, log=lines.append)
+    assert len(lines) == 3
+    first = demos.steps[demos.steps["episode"] == 0]
+    modes = first["mode"].value_counts(normalize=True).round(2).to_dict()
+    assert lines[0] == (
+        f"episode 0: plan {plan.name}, expert explore, 20 steps, mean NLL {first['nll'].mean():.2f}, "
+        f"modes {modes}"
+    )
+    assert lines[2].startswith(f"episode 2: plan {plan.name}, expert track, 20 steps, mean NLL ")
