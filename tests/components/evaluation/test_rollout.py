@@ -425,3 +425,53 @@ def test_progress_lines_name_the_method_episode_plan_and_metrics(plan):
         f"m: episode 2/2 on {plan.name}: RMSE {row['rmse']:.1f}, NLL {row['nll']:.2f}, "
         f"entropy {row['entropy']:.2f}, {row['step_ms_mean']:.2f} ms/step"
     )
+
+
+def test_a_method_runs_its_own_episode_count(plan):
+    """`episodes` (a method's own count, e.g. `rule_episodes`) replaces `p.episodes` and keeps the pairing."""
+    three = evaluate_method("m", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL, episodes=3)
+    assert three.episodes["episode"].tolist() == [0, 1, 2]
+    assert three.episodes["seed"].tolist() == [s.env_entropy for s in paired_seeds(EVAL, 3)]
+    two = evaluate_method("m", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
+    assert len(two.episodes) == EVAL.episodes == 2
+    cols = ["seed", "rmse", "nll", "entropy"]
+    pd.testing.assert_frame_equal(three.episodes[cols].iloc[:2], two.episodes[cols])
+
+
+class LosesAnEpisode:
+    """An executor whose worker returns one result fewer than its batch has episodes."""
+
+    def map(self, fn, jobs, on_result=None):
+        out = []
+        for i, job in enumerate(jobs):
+            out.append(fn(job)[:-1])
+            on_result(i, out[-1])
+        return out
+
+
+def test_a_batch_result_of_the_wrong_length_is_refused(plan):
+    p = EVAL.model_copy(update={"lockstep": 2})
+    with pytest.raises(ValueError, match="zip"):
+        evaluate_method(
+            "m", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, p, executor=LosesAnEpisode()
+        )
+
+
+class FailsBatched:
+    def decide(self, obs, rng):
+        return Decision(0, None)
+
+    def decide_batch(self, obs, rngs):
+        raise ZeroDivisionError("bad batch")
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_a_failing_batched_decision_names_every_episode_of_the_batch(plan, n):
+    decider = FailsBatched()  # one method: every job holds the same decider
+    jobs = [EpisodeJob(plan, s, decider, "rule", WORLD, HORIZONS, EXPERTS, 8) for s in paired_seeds(EVAL, n)]
+    with pytest.raises(EpisodeError) as info:
+        run_lockstep(jobs)
+    names = ", ".join(map(str, range(n)))
+    assert str(info.value) == f"episodes {names} (a lockstep decision): ZeroDivisionError: bad batch"
+    # A batch of one decides per episode (no decide_batch call), so it does not fail here.
+    assert len(run_lockstep(jobs[:1])) == 1
