@@ -139,9 +139,15 @@ def _verdicts(folder: Path, module: str) -> dict[str, int | None]:
     return json.loads(meta.read_text())["exit_code_by_key"]
 
 
+RETEST = (0, 33, None, 24, -24, 152)
+"""mutmut exit codes `--survivors` re-tests: survived, no tests, not run yet, and timeouts. mutmut also
+stops a mutant at a wall-clock limit (15 x its tests' measured time), so on a loaded machine a mutant can
+"time out" without its tests ever failing; such a timeout is a kill only if it repeats on a quiet one."""
+
+
 def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
-    """Re-test the survivors of an earlier run of `module`, and the mutants it did not reach (a stopped
-    run), against the current tests.
+    """Re-test the survivors of an earlier run of `module`, the mutants it did not reach (a stopped run)
+    and its timeouts (`RETEST`), against the current tests.
 
     The scratch copy keeps every other verdict: its tests are refreshed from the project (mutmut picks up
     the new and edited tests incrementally), its test selection is left as it was (changing it would make
@@ -153,7 +159,7 @@ def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
         raise SystemExit(f"mutate: no earlier run of {module} in {folder.relative_to(ROOT)}")
     if (folder / module).read_bytes() != (ROOT / module).read_bytes():
         raise SystemExit(f"mutate: {module} changed since its last run; run `./dev mutate {module}` in full")
-    survivors = [name for name, code in _verdicts(folder, module).items() if code in (0, 33, None)]
+    survivors = [name for name, code in _verdicts(folder, module).items() if code in RETEST]
     if not survivors:
         print(f"mutate: {module} has no survivors and no untested mutants")
         return {}
