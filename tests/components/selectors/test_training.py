@@ -94,3 +94,24 @@ def test_counterfactual_standardization_replaces_only_the_reward_standardization
     cf = counterfactual_standardization(p.model_copy(update={"counterfactual_standardization": "none"}))
     assert cf.rewards == "none" and not cf.features and p.standardization.rewards == "shared"
     assert counterfactual_standardization(p).rewards == "per_head"
+
+
+def test_a_counterfactual_set_without_training_labels_is_refused():
+    demos, feats = _demos()
+    demos.steps.loc[demos.steps["episode"].isin([0, 1]), "cf"] = False  # labels only in held-out episodes
+    message = r"^no counterfactual labels in the training episodes \(data.counterfactual_every\)$"
+    with pytest.raises(ValueError, match=message):
+        counterfactual_training_set(feats, demos, 1, False)
+    phi, r, k = counterfactual_training_set(feats, demos, 0, False)
+    assert len(r) == 3 * 2 * 6 and r.dtype == np.float64 and k.dtype == np.int64  # episodes 2 and 3
+
+
+def test_counterfactual_rows_are_found_among_a_subset_of_feature_rows():
+    """Features are extracted for the training samples only; a labelled row is looked up by its row index,
+    not by its position in the feature table."""
+    demos, feats = _demos()
+    keep = np.flatnonzero(demos.steps["cf"].to_numpy() | (np.arange(len(feats.phi)) % 3 == 0))
+    sub = FrozenFeatures(feats.phi[keep], feats.reward[keep], feats.expert[keep], feats.episode[keep], keep)
+    phi, r, k = counterfactual_training_set(sub, demos, 1, False)
+    rows = np.flatnonzero(demos.steps["cf"] & demos.steps["episode"].isin([0, 1]))
+    np.testing.assert_array_equal(phi[::3], feats.phi[rows])
