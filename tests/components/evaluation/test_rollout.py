@@ -475,3 +475,58 @@ def test_a_failing_batched_decision_names_every_episode_of_the_batch(plan, n):
     assert str(info.value) == f"episodes {names} (a lockstep decision): ZeroDivisionError: bad batch"
     # A batch of one decides per episode (no decide_batch call), so it does not fail here.
     assert len(run_lockstep(jobs[:1])) == 1
+
+
+class FakeClock:
+    """`time` for rollout.py alone: every perf_counter() call advances one second, so each timed interval
+    between two consecutive calls is exactly 1 s (nothing else the episode runs reads this clock)."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def perf_counter(self) -> float:
+        self.now += 1.0
+        return self.now
+
+
+@pytest.mark.parametrize("batch", [1, 2])
+def test_inference_time_accounting_with_a_clock_that_ticks_per_reading(plan, monkeypatch, batch):
+    """Per decision window: observe 1 s; the decision 1 s shared by the batch's episodes; each acting step
+    1 s. The decision's share and the observation fall on the step that makes the decision (Table IV)."""
+    import components.evaluation.rollout as rollout
+
+    monkeypatch.setattr(rollout, "time", FakeClock())
+    decider = ConstantActions(5.0, 0.1)
+    jobs = [
+        EpisodeJob(plan, s, decider, "learned", WORLD, HORIZONS, None, 12) for s in paired_seeds(EVAL, batch)
+    ]
+    decided = 1000.0 * (1.0 + 1.0 / batch)
+    for summary, per_step in run_lockstep(jobs):
+        window = [decided + 1000.0] + [1000.0] * (HORIZONS.T_act - 1)
+        np.testing.assert_array_equal(per_step["infer_ms"].to_numpy(), window * 3)
+        assert summary["decisions"] == 3
+        assert (
+            summary["decision_ms_mean"]
+            == summary["decision_ms_median"]
+            == summary["decision_ms_p95"]
+            == decided
+        )
+        assert summary["step_ms_mean"] == pytest.approx(np.mean(window))
+        assert summary["step_ms_median"] == 1000.0
+        assert summary["step_ms_p95"] == pytest.approx(np.percentile(window * 3, 95))
+        assert summary["lockstep_batch"] == batch
+
+
+def test_actions_are_executed_in_float64_whatever_their_dtype(plan):
+    """A sampler may return float32 actions; the simulator must step on the same float64 values."""
+    seeds = paired_seeds(EVAL)[0]
+
+    class Float32Actions(ConstantActions):
+        def decide(self, obs, rng):
+            return Decision(None, np.tile(self.action, (HORIZONS.T_pred, 1)).astype(np.float32))
+
+    low = Float32Actions(10.1, 0.3)
+    wide = ConstantActions(float(np.float32(10.1)), float(np.float32(0.3)))
+    _, a = run_episode(plan, seeds, low, "learned", WORLD, HORIZONS, None, 20)
+    _, b = run_episode(plan, seeds, wide, "learned", WORLD, HORIZONS, None, 20)
+    np.testing.assert_array_equal(a[["x", "y", "theta"]].to_numpy(), b[["x", "y", "theta"]].to_numpy())
