@@ -214,3 +214,62 @@ def test_state_dict_round_trip_is_exact(prefix: str) -> None:
         assert getattr(back, name).dtype == getattr(std, name).dtype
     state[prefix + "r_mean"][0] = 123.0
     assert back.r_mean[0] != 123.0 and std.r_mean[0] != 123.0  # no shared memory either way
+
+
+def test_tensors_are_converted_without_numpys_array_protocol() -> None:
+    """A tensor that requires grad cannot go through np.array; a plain one would warn under numpy 2."""
+    import warnings
+
+    phi, r, k = _data()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = check_training_data(
+            torch.tensor(phi, requires_grad=True), torch.from_numpy(r), torch.from_numpy(k), 3
+        )
+    np.testing.assert_array_equal(out[0], phi.astype(np.float32))
+    np.testing.assert_array_equal(out[2], k)
+
+
+def test_a_missing_last_expert_is_refused() -> None:
+    phi, r, k = _data()
+    message = r"^every expert needs at least one sample, counts per expert: \[60, 30, 0\]$"
+    with pytest.raises(ValueError, match=message):
+        check_training_data(phi, r, np.where(k == 2, 0, k), 3)
+
+
+def test_feature_statistics_are_accumulated_in_float64() -> None:
+    """Large offset, small spread: float32 accumulation would lose most of the std's digits."""
+    rng = np.random.default_rng(0)
+    phi = (1e4 + 1e-2 * rng.normal(size=(3000, 2))).astype(np.float32)
+    r, k = rng.normal(size=3000), np.arange(3000) % 3
+    std = Standardizer.fit(phi, r, k, 3, "shared", True)
+    wide = phi.astype(np.float64)
+    np.testing.assert_array_equal(std.phi_mean, wide.mean(0).astype(np.float32))
+    np.testing.assert_array_equal(std.phi_scale, wide.std(0).astype(np.float32))
+
+
+def test_the_scale_cut_is_strict_and_a_small_spread_is_kept() -> None:
+    """A std of exactly 1e-8 counts as constant (scale 1); a feature std below 1 is kept as it is."""
+    k = np.array([0, 0, 1, 1, 2, 2])
+    edge = np.array([0.0, 2e-8] * 3)
+    assert edge.std() == 1e-8 and edge[:2].std() == 1e-8
+    phi = np.stack([np.array([0.0, 1.0] * 3), np.zeros(6)], axis=1).astype(np.float32)
+    shared = Standardizer.fit(phi, edge, k, 3, "shared", True)
+    np.testing.assert_array_equal(shared.r_scale, np.ones(3))
+    np.testing.assert_array_equal(shared.phi_scale, np.array([0.5, 1.0], np.float32))
+    per_head = Standardizer.fit(phi, edge, k, 3, "per_head", True)
+    np.testing.assert_array_equal(per_head.r_scale, np.ones(3))
+
+
+def test_from_params_passes_the_features_flag() -> None:
+    phi, r, k = check_training_data(*_data(), 3)
+    std = Standardizer.from_params(phi, r, k, 3, StandardizationParams(rewards="shared", features=True))
+    assert (std.phi_mean != 0).all() and (std.phi_scale != 1).all()
+
+
+def test_state_dict_keys_default_to_the_field_names() -> None:
+    phi, r, k = check_training_data(*_data(), 3)
+    std = Standardizer.fit(phi, r, k, 3, "shared", True)
+    assert sorted(std.state_dict()) == ["phi_mean", "phi_scale", "r_mean", "r_scale"]
+    back = Standardizer.from_state_dict(std.state_dict())
+    np.testing.assert_array_equal(back.phi_scale, std.phi_scale)

@@ -149,3 +149,14 @@ def test_non_finite_loss_is_refused() -> None:
     p = MLPSelectorParams(hidden=4)
     with pytest.raises(ValueError, match=r"^non-finite selector loss nan$"):
         train_network(net, phi, lambda out, idx: out.sum() * float("nan"), p, torch.Generator())
+
+
+def test_float64_features_train_the_float32_network() -> None:
+    phi, target = _problem()
+    p = MLPSelectorParams(hidden=4, epochs=2, batch_size=16)
+    nets = [MLPNet(3, 4, 2), MLPNet(3, 4, 2)]
+    for net, features in zip(nets, (phi, phi.astype(np.float64)), strict=True):
+        init_network(net, torch.Generator().manual_seed(0))
+        train_network(net, features, lambda out, idx: ((out - target[idx]) ** 2).mean(), p, torch.Generator())
+    for a, b in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
+        assert a.dtype == torch.float32 and torch.equal(a, b)
