@@ -132,11 +132,11 @@ def report(folder: Path, module: str) -> dict[str, int]:
     return stats
 
 
-def _verdicts(folder: Path, module: str) -> dict[str, int | None]:
+def _meta(folder: Path, module: str) -> Path:
     meta = folder / "mutants" / (module + ".meta")
     if not meta.exists():
         raise SystemExit(f"mutate: {meta.relative_to(ROOT)} is missing: run `./dev mutate {module}` first")
-    return json.loads(meta.read_text())["exit_code_by_key"]
+    return meta
 
 
 RETEST = (0, 33, None, 24, -24, 152)
@@ -147,28 +147,36 @@ stops a mutant at a wall-clock limit (15 x its tests' measured time), so on a lo
 
 def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
     """Re-test the survivors of an earlier run of `module`, the mutants it did not reach (a stopped run)
-    and its timeouts (`RETEST`), against the current tests.
+    and its timeouts (`RETEST`), against the current tests; keep every other verdict of that run.
 
-    The scratch copy keeps every other verdict: its tests are refreshed from the project (mutmut picks up
-    the new and edited tests incrementally), its test selection is left as it was (changing it would make
-    mutmut reset every result), and the module's source must be unchanged since that run, or the mutants
-    would no longer be the module's.
+    The scratch copy's tests are refreshed from the project; its test selection is left as it was and the
+    module's source must be unchanged since that run (else the mutants are no longer the module's). mutmut
+    forgets every verdict whose tests changed, so the other verdicts are written back from before the
+    re-test: a mutant the earlier tests killed is still killed, as long as tests were only added or
+    sharpened since, which is how survivors are killed here.
     """
     folder = SCRATCH / module.replace("/", "__").removesuffix(".py")
     if not folder.exists():
         raise SystemExit(f"mutate: no earlier run of {module} in {folder.relative_to(ROOT)}")
     if (folder / module).read_bytes() != (ROOT / module).read_bytes():
         raise SystemExit(f"mutate: {module} changed since its last run; run `./dev mutate {module}` in full")
-    survivors = [name for name, code in _verdicts(folder, module).items() if code in RETEST]
-    if not survivors:
-        print(f"mutate: {module} has no survivors and no untested mutants")
-        return {}
+    meta = _meta(folder, module)
+    before = json.loads(meta.read_text())["exit_code_by_key"]
+    retest = [name for name, code in before.items() if code in RETEST]
+    if not retest:
+        print(f"mutate: {module} has no survivors, untested mutants or timeouts")
+        return report(folder, module)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
     shutil.copytree(ROOT / "tests", folder / "tests", ignore=ignore, dirs_exist_ok=True)
-    done = _mutmut(folder, "run", "--max-children", str(max_children), *survivors)
+    done = _mutmut(folder, "run", "--max-children", str(max_children), *retest)
     if done.returncode != 0:
         print(done.stdout[-4000:], done.stderr[-4000:], sep="\n", file=sys.stderr)
         raise SystemExit(f"mutate: mutmut run failed on {module} (exit {done.returncode})")
+    data = json.loads(meta.read_text())
+    after = data["exit_code_by_key"]
+    data["exit_code_by_key"] = {name: after.get(name) if name in retest else before[name] for name in before}
+    meta.write_text(json.dumps(data))
+    print(f"re-tested {len(retest)} mutants of {module}: {sum(after.get(n) == 1 for n in retest)} killed")
     return report(folder, module)
 
 
