@@ -32,6 +32,11 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRATCH = ROOT / ".mutmut"
 PACKAGES = ("components", "params", "pipeline", "tests")
 
+TIMEOUT_MULTIPLIER = 3.0
+"""mutmut stops a mutant after this many times its tests' measured time (its default, 15, lets a mutant that
+loops forever in rollout.py's step loop run 50 minutes before it counts as killed). Run on a quiet machine:
+a mutant slowed down more than this by other processes is reported as a timeout, a false kill."""
+
 MODULES: dict[str, tuple[str, ...]] = {
     "components/tracking/rewards.py": ("tests/components/tracking/test_rewards.py",),
     "components/tracking/kalman.py": ("tests/components/tracking/test_kalman.py",),
@@ -82,6 +87,7 @@ def prepare(module: str, tests: tuple[str, ...]) -> Path:
             f"only_mutate = {_toml_list([module])}",
             f"pytest_add_cli_args_test_selection = {_toml_list(tests)}",
             'pytest_add_cli_args = ["-p", "no:cacheprovider", "-x"]',
+            f"timeout_multiplier = {TIMEOUT_MULTIPLIER}",
             "",
         ]
     )

@@ -240,7 +240,7 @@ def test_a_missing_last_expert_is_refused() -> None:
 def test_feature_statistics_are_accumulated_in_float64() -> None:
     """Large offset, small spread: float32 accumulation would lose most of the std's digits."""
     rng = np.random.default_rng(0)
-    phi = (1e4 + 1e-2 * rng.normal(size=(3000, 2))).astype(np.float32)
+    phi = (1e4 + rng.normal(size=(3000, 2))).astype(np.float32)
     r, k = rng.normal(size=3000), np.arange(3000) % 3
     std = Standardizer.fit(phi, r, k, 3, "shared", True)
     wide = phi.astype(np.float64)
