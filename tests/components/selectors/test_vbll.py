@@ -485,3 +485,11 @@ def test_training_evaluates_eq_12_in_float32(monkeypatch) -> None:
     phi, r, k, _ = _linear_data(4, N=60, D=3)
     fit_vbll_heads(phi, r, k, VBLLParams(epochs=1, batch_size=30), seed=0, standardization=SHARED)
     assert seen and set(seen) == {(torch.float32,) * 5}
+
+
+def test_scores_are_the_eq_14_15_prediction(fixed_noise_fit) -> None:
+    phi, _, _, heads = fixed_noise_fit
+    mean, std = heads.scores(phi[:5])
+    want_mean, want_std = predict(heads, phi[:5])
+    np.testing.assert_array_equal(mean, want_mean)
+    np.testing.assert_array_equal(std, want_std)
