@@ -4,6 +4,7 @@
     ./dev mutate components/tracking/rewards.py   # one module (several may be listed)
     ./dev mutate --list                           # the modules and the tests each is run against
     ./dev mutate --survivors MODULE               # re-test the last run's survivors and untested mutants
+    ./dev mutate --confirm MODULE                 # each survivor against the module's whole test files
 
 mutmut (https://github.com/boxed/mutmut) reads its settings from pyproject.toml in the folder it runs in,
 and those settings name the one module to mutate and the tests to run. So each module gets a scratch copy
@@ -186,6 +187,43 @@ def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
     return report(folder, module)
 
 
+def confirm_survivors(module: str, max_children: int) -> dict[str, int]:
+    """Run every survivor of `module`'s last run against the module's whole test files, mutant active.
+
+    mutmut runs, for a mutant, only the tests its stats run saw calling the mutated function; a
+    module-scoped fixture is attributed to the first test that requests it, so the later tests that read
+    the fixture's result are never run against the mutant (e.g. collect.py's counterfactual tests). Here
+    each survivor gets `pytest -x` over the files of `MODULES` with `MUTANT_UNDER_TEST` set, in the scratch
+    copy's `mutants/` tree; a failing run records it as killed.
+    """
+    del max_children  # one survivor at a time: each runs whole test files
+    folder = SCRATCH / module.replace("/", "__").removesuffix(".py")
+    meta = _meta(folder, module)
+    data = json.loads(meta.read_text())
+    survivors = [name for name, code in data["exit_code_by_key"].items() if code in (0, 33)]
+    tree = folder / "mutants"
+    killed = 0
+    for name in survivors:
+        env = {**os.environ, "PYTHONPATH": str(tree), "MUTANT_UNDER_TEST": name, "TORCH_NUM_THREADS": "1"}
+        done = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *MODULES[module]],
+            cwd=tree,
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+        if done.returncode == 1:  # a test failed (2-5: pytest could not run, not a kill)
+            data["exit_code_by_key"][name] = 1
+            killed += 1
+        elif done.returncode != 0:
+            print(done.stdout[-2000:], done.stderr[-2000:], sep="\n", file=sys.stderr)
+            raise SystemExit(f"mutate: pytest could not run {name} (exit {done.returncode})")
+        print(f"  {name}: {'killed' if done.returncode == 1 else 'survives'} by the whole test files")
+    meta.write_text(json.dumps(data))
+    print(f"confirmed {len(survivors)} survivors of {module} with the whole test files: {killed} killed")
+    return report(folder, module)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("modules", nargs="*", help="module paths (default: all of MODULES, in order)")
@@ -196,13 +234,19 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="re-test the survivors and untested mutants of each module's last run with the current tests",
     )
+    parser.add_argument(
+        "--confirm",
+        action="store_true",
+        help="run each survivor of the last run against the whole test files of its module",
+    )
     args = parser.parse_args(argv)
     if args.list:
         for module, tests in MODULES.items():
             print(f"{module}: {' '.join(tests)}")
         return 0
     for module in args.modules or list(MODULES):
-        (rerun_survivors if args.survivors else run)(module, args.max_children)
+        action = confirm_survivors if args.confirm else rerun_survivors if args.survivors else run
+        action(module, args.max_children)
     return 0
 
 
