@@ -3,6 +3,8 @@
 The paired protocol is checked with deciders that draw from their own stream at different rates; the episode
 summary is checked against `episode_metrics` of a replay of the executed actions."""
 
+import warnings
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -13,6 +15,7 @@ from components.evaluation.executors import EpisodeError
 from components.evaluation.registry import MethodSpec, by_name, table_i
 from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
+    TIMING_COLUMNS,
     Decision,
     EpisodeJob,
     EpisodeRun,
@@ -530,3 +533,51 @@ def test_actions_are_executed_in_float64_whatever_their_dtype(plan):
     _, a = run_episode(plan, seeds, low, "learned", WORLD, HORIZONS, None, 20)
     _, b = run_episode(plan, seeds, wide, "learned", WORLD, HORIZONS, None, 20)
     np.testing.assert_array_equal(a[["x", "y", "theta"]].to_numpy(), b[["x", "y", "theta"]].to_numpy())
+
+
+def test_summary_uses_the_worlds_metric_params_and_names_every_column(plan):
+    """A covariance cap below the default changes the NLL; the summary must be computed with the world's
+    own metric params. The episode table's columns are named exactly, and the step table's target columns
+    are the true target positions."""
+    from params.world import MetricParams
+
+    world = WORLD.model_copy(update={"metrics": MetricParams(eig_max=20.0**2)})
+    seeds = paired_seeds(EVAL.model_copy(update={"seed": 9}))[0]  # detects a target within 37 steps
+    decider = RandomActions(1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # e.g. a mean over no rule decisions
+        summary, per_step = run_episode(plan, seeds, decider, "learned", world, HORIZONS, None, 37)
+    env = TrackingEnv(plan, world, HORIZONS, seeds.env)
+    snaps = []
+    for t in range(37):
+        env.step(decider.plans[t // HORIZONS.T_act][t % HORIZONS.T_act])
+        snaps.append(env.snapshot())
+    tr = stack_snapshots(snaps)
+    mine = episode_metrics(tr.mu, tr.Sigma, tr.x_true, tr.exist, detected_mask=tr.detected, p=world.metrics)
+    default = episode_metrics(tr.mu, tr.Sigma, tr.x_true, tr.exist, detected_mask=tr.detected)
+    assert mine["nll"] != default["nll"]
+    for key in ("nll", "entropy", "rmse_step_mean", "rmse_detected_step_mean", "nll_detected"):
+        assert np.isfinite(mine[key]) and summary[key] == mine[key], key
+    assert list(summary) == [
+        "episode", "seed", "plan", "steps", "n_targets", "rmse", "nll", "entropy", "rmse_step_mean",
+        "rmse_detected", "rmse_detected_step_mean", "nll_detected", "entropy_detected", "decisions",
+        "rule_changed_share", *TIMING_COLUMNS[:-1], "lockstep_batch",
+        "selected_explore", "selected_reacquire", "selected_track",
+    ]  # fmt: skip
+    assert np.isnan(summary["rule_changed_share"])
+    for j in range(env.J):
+        np.testing.assert_array_equal(per_step[f"target{j}_x"].to_numpy(), tr.x_true[:, j, 0])
+        np.testing.assert_array_equal(per_step[f"target{j}_y"].to_numpy(), tr.x_true[:, j, 1])
+        np.testing.assert_array_equal(per_step[f"target{j}_exists"].to_numpy(), tr.exist[:, j])
+    assert list(per_step.columns[:10]) == [
+        "episode",
+        "t",
+        "x",
+        "y",
+        "theta",
+        "k",
+        "nll",
+        "rmse",
+        "entropy",
+        "infer_ms",
+    ]
