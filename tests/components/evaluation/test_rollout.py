@@ -581,3 +581,83 @@ def test_summary_uses_the_worlds_metric_params_and_names_every_column(plan):
         "entropy",
         "infer_ms",
     ]
+
+
+class ReadsSimulator:
+    """An Oracle-style decider: called per episode with that episode's simulator, planners and stream."""
+
+    reads_simulator = True
+
+    def __init__(self) -> None:
+        self.seen = []
+
+    def decide_batch(self, obs, rngs):
+        raise AssertionError("a decider that reads the simulator is never batched")
+
+    def decide_in(self, env, planners, obs, rng):
+        self.seen.append((env, planners, obs, rng))
+        return Decision(1, None)
+
+
+def test_a_decider_that_reads_the_simulator_is_called_per_episode_with_its_own_simulator(plan):
+    from components.world.observation import Observation
+
+    decider = ReadsSimulator()
+    jobs = [EpisodeJob(plan, s, decider, "rule", WORLD, HORIZONS, EXPERTS, 8) for s in paired_seeds(EVAL, 2)]
+    results = run_lockstep(jobs)
+    assert len(decider.seen) == 2 * 2  # 2 episodes x 2 decisions
+    first, second = decider.seen[0], decider.seen[1]
+    assert first[0] is not second[0] and isinstance(first[0], TrackingEnv)
+    assert len(first[1]) == 3 and first[1] is not second[1]
+    assert isinstance(first[2], Observation) and isinstance(first[3], np.random.Generator)
+    assert first[3] is not second[3]
+    assert all((per_step["k"] == 1).all() for _, per_step in results)
+
+
+class Batched:
+    """A batched decider that records what it was given."""
+
+    def __init__(self, short: bool = False) -> None:
+        self.calls = []
+        self.short = short
+
+    def decide(self, obs, rng):
+        return Decision(2, None)
+
+    def decide_batch(self, obs, rngs):
+        self.calls.append((list(obs), list(rngs)))
+        decisions = [Decision(2, None) for _ in obs]
+        return decisions[:-1] if self.short else decisions
+
+
+def test_a_batched_decision_gets_every_live_episodes_observation_and_stream(plan):
+    from components.world.observation import Observation
+
+    decider = Batched()
+    jobs = [EpisodeJob(plan, s, decider, "rule", WORLD, HORIZONS, EXPERTS, 8) for s in paired_seeds(EVAL, 2)]
+    run_lockstep(jobs)
+    assert len(decider.calls) == 2
+    obs, rngs = decider.calls[0]
+    assert len(obs) == len(rngs) == 2 and all(isinstance(o, Observation) for o in obs)
+    assert rngs[0] is not rngs[1]
+    short = Batched(short=True)
+    jobs = [EpisodeJob(plan, s, short, "rule", WORLD, HORIZONS, EXPERTS, 8) for s in paired_seeds(EVAL, 2)]
+    with pytest.raises(EpisodeError) as info:
+        run_lockstep(jobs)
+    assert str(info.value) == (
+        "episodes 0, 1 (a lockstep decision): RuntimeError: decide_batch returned 1 decisions for 2 episodes"
+    )
+
+
+def test_failures_building_or_observing_an_episode_name_it(plan, monkeypatch):
+    with pytest.raises(EpisodeError) as info:
+        run_lockstep([_job(plan, AlwaysExpert(0), "mixed")])
+    assert str(info.value) == "episode 1: ValueError: execution must be 'rule' or 'learned', got 'mixed'"
+
+    def broken(self):
+        raise OSError("render failed")
+
+    monkeypatch.setattr(EpisodeRun, "observe", broken)
+    with pytest.raises(EpisodeError) as info:
+        run_lockstep([_job(plan, AlwaysExpert(0), "rule")])
+    assert str(info.value) == "episode 1: OSError: render failed"
