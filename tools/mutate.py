@@ -187,14 +187,15 @@ def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
     return report(folder, module)
 
 
-def confirm_survivors(module: str, max_children: int) -> dict[str, int]:
+def confirm_survivors(module: str, max_children: int, select: str | None = None) -> dict[str, int]:
     """Run every survivor of `module`'s last run against the module's whole test files, mutant active.
 
     mutmut runs, for a mutant, only the tests its stats run saw calling the mutated function; a
     module-scoped fixture is attributed to the first test that requests it, so the later tests that read
     the fixture's result are never run against the mutant (e.g. collect.py's counterfactual tests). Here
     each survivor gets `pytest -x` over the files of `MODULES` with `MUTANT_UNDER_TEST` set, in the scratch
-    copy's `mutants/` tree; a failing run records it as killed.
+    copy's `mutants/` tree; a failing run records it as killed. `select` (pytest -k) narrows the tests to
+    the ones that read such fixtures, when the whole files are too slow to run once per survivor.
     """
     del max_children  # one survivor at a time: each runs whole test files
     folder = SCRATCH / module.replace("/", "__").removesuffix(".py")
@@ -206,12 +207,16 @@ def confirm_survivors(module: str, max_children: int) -> dict[str, int]:
     for name in survivors:
         env = {**os.environ, "PYTHONPATH": str(tree), "MUTANT_UNDER_TEST": name, "TORCH_NUM_THREADS": "1"}
         done = subprocess.run(
-            [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *MODULES[module]],
+            [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *MODULES[module]]
+            + (["-k", select] if select else []),
             cwd=tree,
             env=env,
             capture_output=True,
             text=True,
         )
+        if done.returncode == 5 and select:  # -k selected no test that runs this mutant's code
+            print(f"  {name}: no selected test")
+            continue
         if done.returncode == 1:  # a test failed (2-5: pytest could not run, not a kill)
             data["exit_code_by_key"][name] = 1
             killed += 1
@@ -239,14 +244,17 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="run each survivor of the last run against the whole test files of its module",
     )
+    parser.add_argument("-k", dest="select", default=None, help="with --confirm: pytest -k expression")
     args = parser.parse_args(argv)
     if args.list:
         for module, tests in MODULES.items():
             print(f"{module}: {' '.join(tests)}")
         return 0
     for module in args.modules or list(MODULES):
-        action = confirm_survivors if args.confirm else rerun_survivors if args.survivors else run
-        action(module, args.max_children)
+        if args.confirm:
+            confirm_survivors(module, args.max_children, args.select)
+        else:
+            (rerun_survivors if args.survivors else run)(module, args.max_children)
     return 0
 
 
