@@ -294,6 +294,20 @@ def test_method_evaluation_round_trips_through_its_parquet_files(plan, tmp_path)
     assert back.method == "always-pi2"
     pd.testing.assert_frame_equal(back.episodes, result.episodes)
     pd.testing.assert_frame_equal(back.steps, result.steps)
+    # Readers other than pandas see exactly the table's columns (no stored index column).
+    import pyarrow.parquet as pq
+
+    assert pq.read_schema(tmp_path / "episodes.parquet").names == [*result.episodes.columns, "method"]
+    assert pq.read_schema(tmp_path / "steps.parquet").names == list(result.steps.columns)
+    one = evaluate_method("one", AlwaysExpert(1), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL, episodes=1)
+    one.save(tmp_path)
+    assert MethodEvaluation.load(tmp_path).method == "one"
+
+
+def test_a_finished_run_alone_is_a_batch_of_one(plan):
+    run = EpisodeRun(_job(plan, AlwaysExpert(0), "rule", steps=4))
+    run.execute(Decision(0, None), 0.0)
+    assert run.done and run.result()[0]["lockstep_batch"] == 1
 
 
 def test_lockstep_batches_are_consecutive_and_refuse_an_empty_size():
@@ -481,21 +495,22 @@ def test_a_failing_batched_decision_names_every_episode_of_the_batch(plan, n):
 
 
 class FakeClock:
-    """`time` for rollout.py alone: every perf_counter() call advances one second, so each timed interval
-    between two consecutive calls is exactly 1 s (nothing else the episode runs reads this clock)."""
+    """`time` for rollout.py alone: every perf_counter() call advances a quarter second, so each timed
+    interval between two consecutive calls is exactly 0.25 s (nothing else the episode runs reads this
+    clock; not 1 s, where dividing by the interval would equal multiplying by it)."""
 
     def __init__(self) -> None:
         self.now = 0.0
 
     def perf_counter(self) -> float:
-        self.now += 1.0
+        self.now += 0.25
         return self.now
 
 
 @pytest.mark.parametrize("batch", [1, 2])
 def test_inference_time_accounting_with_a_clock_that_ticks_per_reading(plan, monkeypatch, batch):
-    """Per decision window: observe 1 s; the decision 1 s shared by the batch's episodes; each acting step
-    1 s. The decision's share and the observation fall on the step that makes the decision (Table IV)."""
+    """Per decision window: observe 0.25 s; the decision 0.25 s shared by the batch's episodes; each acting
+    step 0.25 s. The decision's share and the observation fall on the step that makes it (Table IV)."""
     import components.evaluation.rollout as rollout
 
     monkeypatch.setattr(rollout, "time", FakeClock())
@@ -503,9 +518,9 @@ def test_inference_time_accounting_with_a_clock_that_ticks_per_reading(plan, mon
     jobs = [
         EpisodeJob(plan, s, decider, "learned", WORLD, HORIZONS, None, 12) for s in paired_seeds(EVAL, batch)
     ]
-    decided = 1000.0 * (1.0 + 1.0 / batch)
+    decided = 1000.0 * (0.25 + 0.25 / batch)
     for summary, per_step in run_lockstep(jobs):
-        window = [decided + 1000.0] + [1000.0] * (HORIZONS.T_act - 1)
+        window = [decided + 250.0] + [250.0] * (HORIZONS.T_act - 1)
         np.testing.assert_array_equal(per_step["infer_ms"].to_numpy(), window * 3)
         assert summary["decisions"] == 3
         assert (
@@ -515,7 +530,7 @@ def test_inference_time_accounting_with_a_clock_that_ticks_per_reading(plan, mon
             == decided
         )
         assert summary["step_ms_mean"] == pytest.approx(np.mean(window))
-        assert summary["step_ms_median"] == 1000.0
+        assert summary["step_ms_median"] == 250.0
         assert summary["step_ms_p95"] == pytest.approx(np.percentile(window * 3, 95))
         assert summary["lockstep_batch"] == batch
 
