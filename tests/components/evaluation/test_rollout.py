@@ -676,3 +676,9 @@ def test_failures_building_or_observing_an_episode_name_it(plan, monkeypatch):
     with pytest.raises(EpisodeError) as info:
         run_lockstep([_job(plan, AlwaysExpert(0), "rule")])
     assert str(info.value) == "episode 1: OSError: render failed"
+
+
+def test_a_one_step_episode(plan):
+    summary, per_step = run_lockstep([_job(plan, AlwaysExpert(1), "rule", steps=1)])[0]
+    assert len(per_step) == 1 and summary["decisions"] == 1 and summary["selected_reacquire"] == 1.0
+    assert summary["n_targets"] == int(per_step.filter(like="_exists").iloc[0].sum()) >= WORLD.targets.n_min
