@@ -204,6 +204,7 @@ def confirm_survivors(module: str, max_children: int, select: str | None = None)
     survivors = [name for name, code in data["exit_code_by_key"].items() if code in (0, 33)]
     tree = folder / "mutants"
     killed = 0
+    tests = f"the tests matching -k {select!r}" if select else "the whole test files"
     for name in survivors:
         env = {**os.environ, "PYTHONPATH": str(tree), "MUTANT_UNDER_TEST": name, "TORCH_NUM_THREADS": "1"}
         done = subprocess.run(
@@ -223,9 +224,9 @@ def confirm_survivors(module: str, max_children: int, select: str | None = None)
         elif done.returncode != 0:
             print(done.stdout[-2000:], done.stderr[-2000:], sep="\n", file=sys.stderr)
             raise SystemExit(f"mutate: pytest could not run {name} (exit {done.returncode})")
-        print(f"  {name}: {'killed' if done.returncode == 1 else 'survives'} by the whole test files")
+        print(f"  {name}: {'killed by' if done.returncode == 1 else 'survives'} {tests}")
     meta.write_text(json.dumps(data))
-    print(f"confirmed {len(survivors)} survivors of {module} with the whole test files: {killed} killed")
+    print(f"ran {len(survivors)} survivors of {module} against {tests}: {killed} killed")
     return report(folder, module)
 
 
