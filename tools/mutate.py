@@ -203,6 +203,9 @@ def confirm_survivors(module: str, max_children: int, select: str | None = None)
     data = json.loads(meta.read_text())
     survivors = [name for name, code in data["exit_code_by_key"].items() if code in (0, 33)]
     tree = folder / "mutants"
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
+    for where in (folder, tree):  # the current tests (the mutated sources stay as they are)
+        shutil.copytree(ROOT / "tests", where / "tests", ignore=ignore, dirs_exist_ok=True)
     killed = 0
     tests = f"the tests matching -k {select!r}" if select else "the whole test files"
     for name in survivors:

@@ -12,6 +12,7 @@ from components.data.collect import (
     counterfactual_steps,
     episode_specs,
     frame_to_uint8,
+    record_episode,
     summarize,
 )
 from components.data.dataset import ARRAYS, STEP_COLUMNS, PolicySamples
@@ -289,3 +290,28 @@ def test_one_log_line_per_episode(plan):
         f"modes {modes}"
     )
     assert lines[2].startswith(f"episode 2: plan {plan.name}, expert track, 20 steps, mean NLL ")
+
+
+def test_one_episode_records_the_observed_slots_with_the_worlds_metric_params(plan):
+    """`record_episode` on its own: no counterfactual columns by default; the stored target slots are the
+    observation's current (last) slots; the metrics use the world's own metric params (a covariance cap
+    below the default changes the NLL)."""
+    from params.world import MetricParams
+
+    world = WORLD.model_copy(update={"metrics": MetricParams(eig_max=20.0**2)})
+    spec = episode_specs((plan,), DATA)[0]
+    table, arrays = record_episode(spec, world, HORIZONS, ExpertParams(), 12)
+    assert "cf" not in table.columns and not any(c.startswith("cf_") for c in table.columns)
+    env = TrackingEnv(plan, world, HORIZONS, spec.env_seed)
+    differs = False
+    for t in range(12):
+        obs = env.observation()
+        np.testing.assert_array_equal(arrays["targets"][t], obs.targets[-1])
+        np.testing.assert_array_equal(arrays["target_mask"][t], obs.target_mask[-1])
+        mine = step_metrics(env.mu, env.Sigma, env.x_true, env.exist, p=world.metrics)
+        default = step_metrics(env.mu, env.Sigma, env.x_true, env.exist)
+        assert table["nll"].iloc[t] == mine["nll"]
+        differs |= mine["nll"] != default["nll"]
+        env.step(table[["v", "omega"]].iloc[t].to_numpy(float))
+    assert differs
+    assert arrays["target_mask"].dtype == bool
