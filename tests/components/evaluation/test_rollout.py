@@ -114,18 +114,24 @@ def test_methods_that_draw_from_their_stream_at_different_rates_see_identical_ta
     pd.testing.assert_frame_equal(again.drop(columns=timing), runs[2].drop(columns=timing))
 
 
+def _replay(plan, world, seeds, plans, steps):
+    """The trace of the executed plans replayed in a fresh environment of the same seed, snapshot after
+    every step."""
+    env = TrackingEnv(plan, world, HORIZONS, seeds.env)
+    snaps = []
+    for t in range(steps):
+        env.step(plans[t // HORIZONS.T_act][t % HORIZONS.T_act])
+        snaps.append(env.snapshot())
+    return stack_snapshots(snaps)
+
+
 def test_episode_summary_is_episode_metrics_of_the_replayed_trace(plan):
     """Replay the executed actions in a fresh environment of the same seed, snapshot after every step, and
     recompute `episode_metrics`: the summary and the per-step columns must be exactly those numbers."""
     seeds = paired_seeds(EVAL.model_copy(update={"seed": 9}))[0]  # detects a target within 37 steps
     decider = RandomActions(1)
     summary, per_step = run_episode(plan, seeds, decider, "learned", WORLD, HORIZONS, EXPERTS, 37)
-    env = TrackingEnv(plan, WORLD, HORIZONS, seeds.env)
-    snaps = []
-    for t in range(37):
-        env.step(decider.plans[t // HORIZONS.T_act][t % HORIZONS.T_act])
-        snaps.append(env.snapshot())
-    tr = stack_snapshots(snaps)
+    tr = _replay(plan, WORLD, seeds, decider.plans, 37)
     m = episode_metrics(tr.mu, tr.Sigma, tr.x_true, tr.exist, detected_mask=tr.detected, p=WORLD.metrics)
     assert len(decider.plans) == summary["decisions"] == -(-37 // HORIZONS.T_act)
     for key in ("rmse", "nll", "entropy", "rmse_detected", "nll_detected", "entropy_detected"):
@@ -562,12 +568,7 @@ def test_summary_uses_the_worlds_metric_params_and_names_every_column(plan):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # e.g. a mean over no rule decisions
         summary, per_step = run_episode(plan, seeds, decider, "learned", world, HORIZONS, None, 37)
-    env = TrackingEnv(plan, world, HORIZONS, seeds.env)
-    snaps = []
-    for t in range(37):
-        env.step(decider.plans[t // HORIZONS.T_act][t % HORIZONS.T_act])
-        snaps.append(env.snapshot())
-    tr = stack_snapshots(snaps)
+    tr = _replay(plan, world, seeds, decider.plans, 37)
     mine = episode_metrics(tr.mu, tr.Sigma, tr.x_true, tr.exist, detected_mask=tr.detected, p=world.metrics)
     default = episode_metrics(tr.mu, tr.Sigma, tr.x_true, tr.exist, detected_mask=tr.detected)
     assert mine["nll"] != default["nll"]
@@ -580,7 +581,7 @@ def test_summary_uses_the_worlds_metric_params_and_names_every_column(plan):
         "selected_explore", "selected_reacquire", "selected_track",
     ]  # fmt: skip
     assert np.isnan(summary["rule_changed_share"])
-    for j in range(env.J):
+    for j in range(tr.x_true.shape[1]):
         np.testing.assert_array_equal(per_step[f"target{j}_x"].to_numpy(), tr.x_true[:, j, 0])
         np.testing.assert_array_equal(per_step[f"target{j}_y"].to_numpy(), tr.x_true[:, j, 1])
         np.testing.assert_array_equal(per_step[f"target{j}_exists"].to_numpy(), tr.exist[:, j])
