@@ -198,7 +198,13 @@ def confirm_survivors(module: str, max_children: int, select: str | None = None)
     the ones that read such fixtures, when the whole files are too slow to run once per survivor.
     """
     del max_children  # one survivor at a time: each runs whole test files
+    if module not in MODULES:
+        raise SystemExit(f"mutate: unknown module {module!r}; known: {', '.join(MODULES)}")
     folder = SCRATCH / module.replace("/", "__").removesuffix(".py")
+    if not folder.exists():
+        raise SystemExit(f"mutate: no earlier run of {module} in {folder.relative_to(ROOT)}")
+    if (folder / module).read_bytes() != (ROOT / module).read_bytes():
+        raise SystemExit(f"mutate: {module} changed since its last run; run `./dev mutate {module}` in full")
     meta = _meta(folder, module)
     data = json.loads(meta.read_text())
     survivors = [name for name, code in data["exit_code_by_key"].items() if code in (0, 33)]
@@ -208,19 +214,19 @@ def confirm_survivors(module: str, max_children: int, select: str | None = None)
         shutil.copytree(ROOT / "tests", where / "tests", ignore=ignore, dirs_exist_ok=True)
     killed = 0
     tests = f"the tests matching -k {select!r}" if select else "the whole test files"
-    for name in survivors:
+    command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *MODULES[module]]
+    command += ["-k", select] if select else []
+
+    def with_mutant(name: str) -> subprocess.CompletedProcess:
         env = {**os.environ, "PYTHONPATH": str(tree), "MUTANT_UNDER_TEST": name, "TORCH_NUM_THREADS": "1"}
-        done = subprocess.run(
-            [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *MODULES[module]]
-            + (["-k", select] if select else []),
-            cwd=tree,
-            env=env,
-            capture_output=True,
-            text=True,
-        )
-        if done.returncode == 5 and select:  # -k selected no test that runs this mutant's code
-            print(f"  {name}: no selected test")
-            continue
+        return subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True)
+
+    clean = with_mutant("")  # a failure without any mutant would count as a kill of every survivor
+    if clean.returncode != 0:
+        print(clean.stdout[-2000:], clean.stderr[-2000:], sep="\n", file=sys.stderr)
+        raise SystemExit(f"mutate: {tests} of {module} fail without a mutant (exit {clean.returncode})")
+    for name in survivors:
+        done = with_mutant(name)
         if done.returncode == 1:  # a test failed (2-5: pytest could not run, not a kill)
             data["exit_code_by_key"][name] = 1
             killed += 1
