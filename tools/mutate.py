@@ -68,15 +68,22 @@ def _toml_list(items: tuple[str, ...] | list[str]) -> str:
     return "[" + ", ".join(json.dumps(i) for i in items) + "]"
 
 
+IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
+
+
+def scratch(module: str) -> Path:
+    """The module's scratch copy, `.mutmut/<module path with __ for />`."""
+    return SCRATCH / module.replace("/", "__").removesuffix(".py")
+
+
 def prepare(module: str, tests: tuple[str, ...]) -> Path:
     """A fresh scratch copy of the code with a [tool.mutmut] section for `module`."""
-    folder = SCRATCH / module.replace("/", "__").removesuffix(".py")
+    folder = scratch(module)
     if folder.exists():
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
-    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
     for pkg in PACKAGES:
-        shutil.copytree(ROOT / pkg, folder / pkg, ignore=ignore)
+        shutil.copytree(ROOT / pkg, folder / pkg, ignore=IGNORE)
     shared = ROOT.parent / "shared"
     if shared.exists():
         (folder / "shared").symlink_to(shared.resolve(), target_is_directory=True)
@@ -152,6 +159,23 @@ stops a mutant at a wall-clock limit (15 x its tests' measured time), so on a lo
 "time out" without its tests ever failing; such a timeout is a kill only if it repeats on a quiet one."""
 
 
+def _earlier_run(module: str) -> Path:
+    """The scratch copy of an earlier run of `module`, refused when missing or when the module's source
+    changed since (its mutants would no longer be the module's)."""
+    folder = scratch(module)
+    if not folder.exists():
+        raise SystemExit(f"mutate: no earlier run of {module} in {folder.relative_to(ROOT)}")
+    if (folder / module).read_bytes() != (ROOT / module).read_bytes():
+        raise SystemExit(f"mutate: {module} changed since its last run; run `./dev mutate {module}` in full")
+    return folder
+
+
+def _refresh_tests(*folders: Path) -> None:
+    """Copy the project's current tests into each folder (the mutated sources stay as they are)."""
+    for folder in folders:
+        shutil.copytree(ROOT / "tests", folder / "tests", ignore=IGNORE, dirs_exist_ok=True)
+
+
 def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
     """Re-test the survivors of an earlier run of `module`, the mutants it did not reach (a stopped run)
     and its timeouts (`RETEST`), against the current tests; keep every other verdict of that run.
@@ -162,19 +186,14 @@ def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
     re-test: a mutant the earlier tests killed is still killed, as long as tests were only added or
     sharpened since, which is how survivors are killed here.
     """
-    folder = SCRATCH / module.replace("/", "__").removesuffix(".py")
-    if not folder.exists():
-        raise SystemExit(f"mutate: no earlier run of {module} in {folder.relative_to(ROOT)}")
-    if (folder / module).read_bytes() != (ROOT / module).read_bytes():
-        raise SystemExit(f"mutate: {module} changed since its last run; run `./dev mutate {module}` in full")
+    folder = _earlier_run(module)
     meta = _meta(folder, module)
     before = json.loads(meta.read_text())["exit_code_by_key"]
     retest = [name for name, code in before.items() if code in RETEST]
     if not retest:
         print(f"mutate: {module} has no survivors, untested mutants or timeouts")
         return report(folder, module)
-    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
-    shutil.copytree(ROOT / "tests", folder / "tests", ignore=ignore, dirs_exist_ok=True)
+    _refresh_tests(folder)
     done = _mutmut(folder, "run", "--max-children", str(max_children), *retest)
     if done.returncode != 0:
         print(done.stdout[-4000:], done.stderr[-4000:], sep="\n", file=sys.stderr)
@@ -200,18 +219,12 @@ def confirm_survivors(module: str, max_children: int, select: str | None = None)
     del max_children  # one survivor at a time: each runs whole test files
     if module not in MODULES:
         raise SystemExit(f"mutate: unknown module {module!r}; known: {', '.join(MODULES)}")
-    folder = SCRATCH / module.replace("/", "__").removesuffix(".py")
-    if not folder.exists():
-        raise SystemExit(f"mutate: no earlier run of {module} in {folder.relative_to(ROOT)}")
-    if (folder / module).read_bytes() != (ROOT / module).read_bytes():
-        raise SystemExit(f"mutate: {module} changed since its last run; run `./dev mutate {module}` in full")
+    folder = _earlier_run(module)
     meta = _meta(folder, module)
     data = json.loads(meta.read_text())
     survivors = [name for name, code in data["exit_code_by_key"].items() if code in (0, 33)]
     tree = folder / "mutants"
-    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
-    for where in (folder, tree):  # the current tests (the mutated sources stay as they are)
-        shutil.copytree(ROOT / "tests", where / "tests", ignore=ignore, dirs_exist_ok=True)
+    _refresh_tests(folder, tree)
     killed = 0
     tests = f"the tests matching -k {select!r}" if select else "the whole test files"
     command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *MODULES[module]]
