@@ -292,10 +292,11 @@ def test_one_log_line_per_episode(plan):
     assert lines[2].startswith(f"episode 2: plan {plan.name}, expert track, 20 steps, mean NLL ")
 
 
-def test_one_episode_records_the_observed_slots_with_the_worlds_metric_params(plan):
-    """`record_episode` on its own: no counterfactual columns by default; the stored target slots are the
-    observation's current (last) slots; the metrics use the world's own metric params (a covariance cap
-    below the default changes the NLL)."""
+def test_one_episode_uses_the_worlds_metric_params_and_has_no_counterfactual_columns(plan):
+    """`record_episode` on its own: no counterfactual columns by default; the metrics use the world's own
+    metric params (a covariance cap below the default changes the NLL). The stored target slots equal the
+    observation's current ones, but no target reaches a slot in this episode, so that part only checks
+    shapes and dtypes (docs/TESTING.md: collect.py mutants 158-162 are open for this reason)."""
     from params.world import MetricParams
 
     world = WORLD.model_copy(update={"metrics": MetricParams(eig_max=20.0**2)})
