@@ -38,6 +38,12 @@ TIMEOUT_MULTIPLIER = 3.0
 loops forever in rollout.py's step loop run 50 minutes before it counts as killed). Run on a quiet machine:
 a mutant slowed down more than this by other processes is reported as a timeout, a false kill."""
 
+TIMEOUT_CONSTANT = 10.0
+"""Seconds mutmut adds to a mutant's measured test time before multiplying (its default, 1). The measured
+time of a test leaves out the set-up of a module-scoped fixture charged to another test (collect.py's
+demonstrations take up to 4 s to record), so a mutant that builds one itself would time out with 1 s:
+mutmut's limit is (measured time + TIMEOUT_CONSTANT) x TIMEOUT_MULTIPLIER seconds of wall clock."""
+
 MODULES: dict[str, tuple[str, ...]] = {
     "components/tracking/rewards.py": ("tests/components/tracking/test_rewards.py",),
     "components/tracking/kalman.py": ("tests/components/tracking/test_kalman.py",),
@@ -96,6 +102,7 @@ def prepare(module: str, tests: tuple[str, ...]) -> Path:
             f"pytest_add_cli_args_test_selection = {_toml_list(tests)}",
             'pytest_add_cli_args = ["-p", "no:cacheprovider", "-x"]',
             f"timeout_multiplier = {TIMEOUT_MULTIPLIER}",
+            f"timeout_constant = {TIMEOUT_CONSTANT}",
             "",
         ]
     )
@@ -155,7 +162,7 @@ def _meta(folder: Path, module: str) -> Path:
 
 RETEST = (0, 33, None, 24, -24, 152)
 """mutmut exit codes `--survivors` re-tests: survived, no tests, not run yet, and timeouts. mutmut also
-stops a mutant at a wall-clock limit (15 x its tests' measured time), so on a loaded machine a mutant can
+stops a mutant at a wall-clock limit (see TIMEOUT_CONSTANT), so on a loaded machine a mutant can
 "time out" without its tests ever failing; such a timeout is a kill only if it repeats on a quiet one."""
 
 

@@ -92,18 +92,21 @@ def record_episode(
     experts: ExpertParams,
     steps: int,
     cf_every: int = 0,
-    cf_horizon: int = 1,
+    cf_horizon: int | None = None,
 ) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
     """Run one expert for `steps` steps in the episode's world and record every state and action.
 
     Args:
         cf_every: label every n-th step with counterfactual rewards (`counterfactual_steps`); 0: none.
-        cf_horizon: long window H of those labels, steps.
+        cf_horizon: long window H of those labels, steps; required when cf_every > 0 (no default, so that
+            a direct call cannot silently label with a window other than the params' one).
 
     Returns:
         (table, arrays): `steps` rows with the dataset's scalar columns (and the counterfactual columns
         when cf_every > 0), and per-step arrays keyed by ARRAYS.
     """
+    if cf_every and cf_horizon is None:
+        raise ValueError(f"record_episode: cf_every = {cf_every} needs cf_horizon (the long window H, steps)")
     env = TrackingEnv(spec.plan, world, horizons, spec.env_seed)
     expert = make_expert(spec.expert, experts, world, np.random.default_rng(spec.expert_seed))
     expert.reset(env)

@@ -292,27 +292,56 @@ def test_one_log_line_per_episode(plan):
     assert lines[2].startswith(f"episode 2: plan {plan.name}, expert track, 20 steps, mean NLL ")
 
 
-def test_one_episode_uses_the_worlds_metric_params_and_has_no_counterfactual_columns(plan):
-    """`record_episode` on its own: no counterfactual columns by default; the metrics use the world's own
-    metric params (a covariance cap below the default changes the NLL). The stored target slots equal the
-    observation's current ones, but no target reaches a slot in this episode, so that part only checks
-    shapes and dtypes (docs/TESTING.md: collect.py mutants 158-162 are open for this reason)."""
+DETECTING = DATA.model_copy(update={"seed": 1})
+"""Seed 1 on this plan: in world 0 a target enters the field of view at t = 4, so within 12 steps the stored
+slots change and the T_obs history entries differ (seed 3, DATA's, never puts a target in a slot)."""
+
+
+def test_one_episode_stores_the_current_slots_and_uses_the_worlds_metric_params(plan):
+    """`record_episode` on its own: the stored target slots are the observation's current ones (not an
+    older history entry); no counterfactual columns by default; the metrics use the world's own metric
+    params (a covariance cap below the default changes the NLL)."""
     from params.world import MetricParams
 
     world = WORLD.model_copy(update={"metrics": MetricParams(eig_max=20.0**2)})
-    spec = episode_specs((plan,), DATA)[0]
+    spec = episode_specs((plan,), DETECTING)[0]
     table, arrays = record_episode(spec, world, HORIZONS, ExpertParams(), 12)
     assert "cf" not in table.columns and not any(c.startswith("cf_") for c in table.columns)
     env = TrackingEnv(plan, world, HORIZONS, spec.env_seed)
-    differs = False
+    differs = history_differs = False
     for t in range(12):
         obs = env.observation()
         np.testing.assert_array_equal(arrays["targets"][t], obs.targets[-1])
         np.testing.assert_array_equal(arrays["target_mask"][t], obs.target_mask[-1])
+        history_differs |= not np.array_equal(obs.target_mask[-1], obs.target_mask[-2])
+        history_differs |= not np.array_equal(obs.target_mask[-1], obs.target_mask[0])
         mine = step_metrics(env.mu, env.Sigma, env.x_true, env.exist, p=world.metrics)
         default = step_metrics(env.mu, env.Sigma, env.x_true, env.exist)
         assert table["nll"].iloc[t] == mine["nll"]
         differs |= mine["nll"] != default["nll"]
         env.step(table[["v", "omega"]].iloc[t].to_numpy(float))
     assert differs
+    assert history_differs and arrays["target_mask"].any(), "the episode must put a target in a slot"
     assert arrays["target_mask"].dtype == bool
+
+
+def test_an_episode_too_short_for_a_label_still_has_float_counterfactual_columns(plan):
+    """12 steps < T_pred: no step starts a training sample, so none is labelled, yet the columns exist as
+    float64 NaN (the dataset's schema; an object column of None would not concatenate with other episodes
+    as floats), and every other column is the same as without labels."""
+    spec = episode_specs((plan,), DATA)[0]
+    plain, _ = record_episode(spec, WORLD, HORIZONS, ExpertParams(), 12)
+    table, _ = record_episode(spec, WORLD, HORIZONS, ExpertParams(), 12, cf_every=8, cf_horizon=10)
+    labels = [c for c in table.columns if c.startswith("cf_")]
+    assert len(labels) == 6
+    assert table["cf"].dtype == bool and not table["cf"].any()
+    for c in labels:
+        assert table[c].dtype == np.float64 and table[c].isna().all(), c
+    pd.testing.assert_frame_equal(table[list(plain.columns)], plain)
+
+
+def test_labels_without_a_long_window_are_refused(plan):
+    spec = episode_specs((plan,), DATA)[0]
+    message = r"^record_episode: cf_every = 8 needs cf_horizon \(the long window H, steps\)$"
+    with pytest.raises(ValueError, match=message):
+        record_episode(spec, WORLD, HORIZONS, ExpertParams(), 12, cf_every=8)
