@@ -74,8 +74,11 @@ class MCDropoutRegressor(NetworkSelector):
         """Rebuild from ``config()`` and ``state_dict()``."""
         net, std = network_from_state(config, state)
         masks = (state["masks.0"].clone(), state["masks.1"].clone())
-        if masks[0].shape[0] != config["mc_passes"]:
-            raise ValueError(f"mask table has {masks[0].shape[0]} passes, config says {config['mc_passes']}")
+        for layer, table in enumerate(masks):
+            if table.shape[0] != config["mc_passes"]:
+                raise ValueError(
+                    f"mask table {layer} has {table.shape[0]} passes, config says {config['mc_passes']}"
+                )
         return cls(net, std, masks, float(config["dropout"]))
 
 

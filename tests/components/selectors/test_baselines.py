@@ -263,6 +263,54 @@ def test_choose_expert_returns_one_expert_per_context(name: str, rule: str) -> N
     assert choice.shape == (11,) and choice.dtype == np.int64 and set(choice) <= {0, 1, 2}
 
 
+def test_fit_selector_uses_the_standardization_it_is_given_in_place_of_the_params_one() -> None:
+    """VBLL-CF passes its own standardization (training.py): every kind must fit with that one."""
+    phi, r, k, _ = _linear_rewards(14, N=150, D=4)
+    own = StandardizationParams(rewards="per_head", features=False)
+    assert own != TINY.standardization
+    for name, spec in SELECTORS.items():
+        given = fit_selector(name, phi, r, k, TINY, standardization=own).scores(phi[:5])[0]
+        direct = spec.fit(phi, r, k, spec.params(TINY), TINY.seed, standardization=own).scores(phi[:5])[0]
+        np.testing.assert_array_equal(given, direct)
+        default = fit_selector(name, phi, r, k, TINY).scores(phi[:5])[0]
+        assert not np.array_equal(given, default), name
+
+
+@pytest.mark.parametrize("name", sorted(SELECTORS))
+def test_fit_selector_passes_the_number_of_experts(name: str) -> None:
+    phi, r, k, _ = _linear_rewards(15, N=150, D=4)
+    sel = fit_selector(name, phi, r, k % 2, TINY, n_experts=2)
+    assert sel.scores(phi[:4])[0].shape == (4, 2)
+
+
+def test_save_creates_missing_folders_replaces_an_earlier_save_and_writes_readable_json(tmp_path) -> None:
+    phi, r, k, _ = _linear_rewards(5, N=200, D=6)
+    first = fit_selector("mlp", phi, r, k, TINY)
+    second = fit_selector("mlp", phi, r, k, TINY.model_copy(update={"seed": 9}))
+    folder = tmp_path / "a" / "b"
+    save_selector(first, folder)
+    save_selector(second, folder)
+    np.testing.assert_array_equal(load_selector(folder).scores(phi[:3])[0], second.scores(phi[:3])[0])
+    # Indented, keys sorted: the same selector always writes the same bytes, readable in a diff.
+    assert (folder / "config.json").read_text() == (
+        '{\n  "d": 6,\n  "hidden": 16,\n  "n_experts": 3,\n  "name": "mlp"\n}'
+    )
+
+
+def test_load_refuses_a_state_file_holding_pickled_objects(tmp_path) -> None:
+    """The state is read with weights_only=True: a file with anything but tensors and plain containers is
+    refused, not unpickled (the module docstring's contract)."""
+    import argparse
+    import pickle
+
+    phi, r, k, _ = _linear_rewards(5, N=200, D=6)
+    sel = fit_selector("mlp", phi, r, k, TINY)
+    save_selector(sel, tmp_path)
+    torch.save({**sel.state_dict(), "extra": argparse.Namespace(a=1)}, tmp_path / "state_dict.pt")
+    with pytest.raises(pickle.UnpicklingError, match="Weights only load failed"):
+        load_selector(tmp_path)
+
+
 def test_moe_rejects_uncertainty_rules_and_unknown_names_raise() -> None:
     phi, r, k, _ = _linear_rewards(8, N=150, D=4)
     gate = fit_selector("moe", phi, r, k, TINY)
@@ -412,8 +460,12 @@ def test_mc_dropout_refuses_no_dropout_and_a_mask_table_of_the_wrong_length() ->
         phi, r, k, MLPSelectorParams(hidden=4, epochs=1, mc_passes=3), seed=0, standardization=SHARED
     )
     config = {**mc.config(), "mc_passes": 5}
-    with pytest.raises(ValueError, match=r"^mask table has 3 passes, config says 5$"):
+    with pytest.raises(ValueError, match=r"^mask table 0 has 3 passes, config says 5$"):
         type(mc).from_state(config, mc.state_dict())
+    # Each hidden layer's table is checked, not only the first.
+    short = {**mc.state_dict(), "masks.1": mc.state_dict()["masks.1"][:2]}
+    with pytest.raises(ValueError, match=r"^mask table 1 has 2 passes, config says 3$"):
+        type(mc).from_state(mc.config(), short)
     state = mc.state_dict()
     state["masks.0"][0, 0] = 123.0
     assert mc.masks[0][0, 0] != 123.0  # the state dict holds copies
