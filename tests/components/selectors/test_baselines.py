@@ -10,7 +10,7 @@ from components.selectors.base import Selector
 from components.selectors.mc_dropout import fit_mc_dropout
 from components.selectors.mlp import fit_mlp_regressor, masked_mse
 from components.selectors.moe import fit_moe_gate
-from components.selectors.neuralcb import NeuraLCB, design_matrices, fit_neuralcb
+from components.selectors.neuralcb import NeuraLCB, _split, design_matrices, fit_neuralcb, layer_signals
 from components.selectors.registry import (
     SELECTORS,
     choose_expert,
@@ -213,6 +213,79 @@ def test_neuralcb_rejects_a_lambda_of_the_wrong_shape(neuralcb_fit) -> None:
     other = "last_layer" if sel.gradient == "network" else "network"
     with pytest.raises(ValueError, match="Lambda must be"):
         NeuraLCB(sel.net, sel.standardizer, sel.Lambda, sel.beta, other)
+
+
+def test_layer_signals_take_relus_derivative_at_zero_as_zero_like_autograd() -> None:
+    """At pre-activations of exactly 0 (zero biases, x = 0) the signals are autograd's bias gradients:
+    ReLU'(0) = 0 in both layers."""
+    from components.selectors.network import MLPNet, init_network
+
+    net = MLPNet(3, 5, 3)
+    init_network(net, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        net.fc1.bias.zero_()
+        net.fc2.bias[:2] = 0.0  # z1 = 0 everywhere, so h1 = 0 and z2 = b2: two units at exactly 0
+    x = torch.zeros(1, 3)
+    for arm in range(3):
+        (d1, _), (d2, _), (d_out, _) = layer_signals(net, x, torch.tensor([arm]))
+        net.zero_grad()
+        net(x)[0, arm].backward()
+        for delta, layer in ((d1, net.fc1), (d2, net.fc2), (d_out, net.out)):
+            torch.testing.assert_close(delta[0], layer.bias.grad.double(), rtol=0, atol=0)
+    assert (d1 == 0).all()
+
+
+def test_network_width_is_accumulated_in_float64(neuralcb_fit) -> None:
+    """g^T Lambda^-1 g from the layer signals, summed in float64 by hand, to float64 rounding."""
+    phi, _, _, sel = neuralcb_fit
+    if sel.gradient != "network":
+        pytest.skip("the layer-by-layer sum is the 'network' width's")
+    x = torch.from_numpy(sel.standardizer.features(phi[:7]))
+    inverse = [(W.numpy(), b.numpy()) for W, b in _split(1.0 / sel.Lambda, sel.net)]
+    quad = np.zeros((7, 3))
+    for arm in range(3):
+        signals = layer_signals(sel.net, x, torch.full((7,), arm))
+        for (delta, a), (W_inv, b_inv) in zip(signals, inverse, strict=True):
+            d2, a2 = delta.numpy() ** 2, a.numpy() ** 2
+            quad[:, arm] += np.einsum("bo,oi,bi->b", d2, W_inv[arm], a2) + d2 @ b_inv[arm]
+    quad /= sel.net.fc1.out_features
+    ours = sel._quadratic_form(x, sel.net.hidden_features(x))
+    assert ours.dtype == np.float64
+    np.testing.assert_allclose(ours, quad, rtol=1e-12, atol=0)
+
+
+def test_neuralcb_round_trip_keeps_the_gradient_choice(neuralcb_fit) -> None:
+    phi, _, _, sel = neuralcb_fit
+    back = NeuraLCB.from_state(sel.config(), sel.state_dict())
+    assert back.gradient == sel.gradient and back.beta == sel.beta
+    for a, b in zip(back.scores(phi[:6]), sel.scores(phi[:6]), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_design_matrices_take_float64_features(neuralcb_fit) -> None:
+    phi, _, k, sel = neuralcb_fit
+    phi_s = sel.standardizer.features(phi)
+    single = design_matrices(sel.net, phi_s, k, 3, 0.5, sel.gradient)
+    double = design_matrices(sel.net, phi_s.astype(np.float64), k, 3, 0.5, sel.gradient)
+    assert double.dtype == torch.float64
+    torch.testing.assert_close(double, single, rtol=0, atol=0)
+
+
+def test_neuralcb_refusals_name_what_is_wrong(neuralcb_fit) -> None:
+    phi, _, k, sel = neuralcb_fit
+    with pytest.raises(ValueError, match=r"^gradient must be one of \('network', 'last_layer'\), got 'all'$"):
+        NeuraLCB(sel.net, sel.standardizer, sel.Lambda, sel.beta, "all")
+    with pytest.raises(ValueError, match=r"^gradient must be one of \('network', 'last_layer'\), got 'all'$"):
+        design_matrices(sel.net, sel.standardizer.features(phi), k, 3, 0.5, "all")
+    K, m = 3, sel.net.fc1.out_features
+    P = sum(t.numel() for t in sel.net.parameters())
+    want, wrong = ((K, P), (K, P + 1)) if sel.gradient == "network" else ((K, m + 1, m + 1), (K, m, m))
+    with pytest.raises(ValueError) as refused:
+        NeuraLCB(sel.net, sel.standardizer, torch.ones(wrong, dtype=torch.float64), sel.beta, sel.gradient)
+    assert str(refused.value) == f"Lambda must be {want} for gradient {sel.gradient!r}, got {wrong}"
+    with pytest.raises(ValueError) as refused:
+        _split(torch.ones(K, P - 1), sel.net)
+    assert str(refused.value) == f"flat must be (K, P) with P the network's parameter count, got {(K, P - 1)}"
 
 
 TINY = SelectorParams(
