@@ -297,10 +297,10 @@ DETECTING = DATA.model_copy(update={"seed": 1})
 slots change and the T_obs history entries differ (seed 3, DATA's, never puts a target in a slot)."""
 
 
-def test_one_episode_stores_the_current_slots_and_uses_the_worlds_metric_params(plan):
-    """`record_episode` on its own: the stored target slots are the observation's current ones (not an
-    older history entry); no counterfactual columns by default; the metrics use the world's own metric
-    params (a covariance cap below the default changes the NLL)."""
+def test_one_episode_stores_the_current_slots_and_frame_and_uses_the_worlds_metric_params(plan):
+    """`record_episode` on its own: the stored target slots and map frame are the observation's current
+    ones (not an older history entry); no counterfactual columns by default; the metrics use the world's
+    own metric params (a covariance cap below the default changes the NLL)."""
     from params.world import MetricParams
 
     world = WORLD.model_copy(update={"metrics": MetricParams(eig_max=20.0**2)})
@@ -313,6 +313,7 @@ def test_one_episode_stores_the_current_slots_and_uses_the_worlds_metric_params(
         obs = env.observation()
         np.testing.assert_array_equal(arrays["targets"][t], obs.targets[-1])
         np.testing.assert_array_equal(arrays["target_mask"][t], obs.target_mask[-1])
+        np.testing.assert_array_equal(arrays["frames"][t], frame_to_uint8(obs.map[-1]))
         history_differs |= not np.array_equal(obs.target_mask[-1], obs.target_mask[-2])
         history_differs |= not np.array_equal(obs.target_mask[-1], obs.target_mask[0])
         mine = step_metrics(env.mu, env.Sigma, env.x_true, env.exist, p=world.metrics)
