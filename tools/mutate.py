@@ -177,21 +177,31 @@ def _earlier_run(module: str) -> Path:
     return folder
 
 
-def _refresh_tests(*folders: Path) -> None:
-    """Copy the project's current tests into each folder (the mutated sources stay as they are)."""
+def _refresh(module: str, *folders: Path) -> None:
+    """Copy the project's current tests and every source file except `module` into each folder.
+
+    A re-test then runs against the project as it is now (a changed message in another module would
+    otherwise fail the new tests in the scratch copy), while `module`, unchanged by `_earlier_run`'s check,
+    keeps the mutated version mutmut made from it."""
+    mutated = ROOT / module
+
+    def ignore(directory: str, names: list[str]) -> set[str]:
+        return set(IGNORE(directory, names)) | {n for n in names if Path(directory) / n == mutated}
+
     for folder in folders:
-        shutil.copytree(ROOT / "tests", folder / "tests", ignore=IGNORE, dirs_exist_ok=True)
+        for pkg in PACKAGES:
+            shutil.copytree(ROOT / pkg, folder / pkg, ignore=ignore, dirs_exist_ok=True)
 
 
 def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
     """Re-test the survivors of an earlier run of `module`, the mutants it did not reach (a stopped run)
     and its timeouts (`RETEST`), against the current tests; keep every other verdict of that run.
 
-    The scratch copy's tests are refreshed from the project; its test selection is left as it was and the
-    module's source must be unchanged since that run (else the mutants are no longer the module's). mutmut
-    forgets every verdict whose tests changed, so the other verdicts are written back from before the
-    re-test: a mutant the earlier tests killed is still killed, as long as tests were only added or
-    sharpened since, which is how survivors are killed here.
+    The scratch copy's tests and other sources are refreshed from the project (`_refresh`); its test
+    selection is left as it was and the module's source must be unchanged since that run (else the
+    mutants are no longer the module's). mutmut forgets every verdict whose tests changed, so the other
+    verdicts are written back from before the re-test: a mutant the earlier tests killed is still killed,
+    as long as tests were only added or sharpened since, which is how survivors are killed here.
     """
     folder = _earlier_run(module)
     meta = _meta(folder, module)
@@ -200,7 +210,7 @@ def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
     if not retest:
         print(f"mutate: {module} has no survivors, untested mutants or timeouts")
         return report(folder, module)
-    _refresh_tests(folder)
+    _refresh(module, folder)
     done = _mutmut(folder, "run", "--max-children", str(max_children), *retest)
     if done.returncode != 0:
         print(done.stdout[-4000:], done.stderr[-4000:], sep="\n", file=sys.stderr)
@@ -231,7 +241,7 @@ def confirm_survivors(module: str, max_children: int, select: str | None = None)
     data = json.loads(meta.read_text())
     survivors = [name for name, code in data["exit_code_by_key"].items() if code in (0, 33)]
     tree = folder / "mutants"
-    _refresh_tests(folder, tree)
+    _refresh(module, folder, tree)
     killed = 0
     tests = f"the tests matching -k {select!r}" if select else "the whole test files"
     command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *MODULES[module]]
