@@ -77,6 +77,29 @@ def _toml_list(items: tuple[str, ...] | list[str]) -> str:
 IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
 
 
+FORK_SAFE_CONFTEST = """
+
+# Added by tools/mutate.py for mutation runs only. tqdm's default lock is a multiprocessing semaphore,
+# created once in mutmut's parent process and shared by every test process forked from it: a mutant's
+# tests killed at the timeout while a progress bar holds it leave it taken, and every later mutant whose
+# tests draw a bar then waits forever (collect.py: all of `collect_demonstrations`' mutants "timed out").
+# A thread lock is private to each fork; no monitor thread, so none holds a lock at a fork either.
+import threading as _threading
+
+from tqdm import tqdm as _tqdm
+
+_tqdm.set_lock(_threading.RLock())
+_tqdm.monitor_interval = 0
+"""
+"""Appended to the scratch copies' tests/conftest.py (`_fork_safe`)."""
+
+
+def _fork_safe(folder: Path) -> None:
+    """Append FORK_SAFE_CONFTEST to `folder`'s tests/conftest.py (a fresh copy of the project's)."""
+    conftest = folder / "tests" / "conftest.py"
+    conftest.write_text(conftest.read_text() + FORK_SAFE_CONFTEST)
+
+
 def scratch(module: str) -> Path:
     """The module's scratch copy, `.mutmut/<module path with __ for />`."""
     return SCRATCH / module.replace("/", "__").removesuffix(".py")
@@ -90,6 +113,7 @@ def prepare(module: str, tests: tuple[str, ...]) -> Path:
     folder.mkdir(parents=True)
     for pkg in PACKAGES:
         shutil.copytree(ROOT / pkg, folder / pkg, ignore=IGNORE)
+    _fork_safe(folder)
     shared = ROOT.parent / "shared"
     if shared.exists():
         (folder / "shared").symlink_to(shared.resolve(), target_is_directory=True)
@@ -191,6 +215,7 @@ def _refresh(module: str, *folders: Path) -> None:
     for folder in folders:
         for pkg in PACKAGES:
             shutil.copytree(ROOT / pkg, folder / pkg, ignore=ignore, dirs_exist_ok=True)
+        _fork_safe(folder)
 
 
 def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
