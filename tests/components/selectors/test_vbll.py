@@ -493,3 +493,25 @@ def test_scores_are_the_eq_14_15_prediction(fixed_noise_fit) -> None:
     want_mean, want_std = predict(heads, phi[:5])
     np.testing.assert_array_equal(mean, want_mean)
     np.testing.assert_array_equal(std, want_std)
+
+
+@pytest.mark.parametrize("sigma_beta2", [0.25, 4.0])
+def test_a_vanishing_step_returns_the_isotropic_conjugate_start(sigma_beta2: float) -> None:
+    """lr = 1e-12: Adam moves each parameter by about 1e-12, so the heads are the initialization, mu = 0 and
+    Sigma_k = s_k I with 1 / s_k = N_k E|phi|^2 / (D sigma_eta2_init) + 1 / sigma_beta2 over each head's
+    standardized features, and sigma_eta^2 = sigma_eta2_init. Unequal head sizes and sigma_beta2 != 1
+    (where 1 / sigma_beta2 and sigma_beta2 differ)."""
+    rng = np.random.default_rng(21)
+    N, D = 600, 3
+    phi = (rng.normal(size=(N, D)) * [1.0, 2.0, 0.5] + 3.0).astype(np.float32)
+    k = rng.choice(3, size=N, p=[0.5, 0.3, 0.2])
+    r = rng.normal(size=N) - 10.0
+    p = VBLLParams(lr=1e-12, epochs=1, batch_size=64, sigma_beta2=sigma_beta2, sigma_eta2_init=0.3)
+    heads = fit_vbll_heads(phi, r, k, p, seed=0, standardization=SHARED)
+    phi_s = Standardizer.from_params(phi, r, k, 3, SHARED).features(phi).astype(np.float64)
+    for j in range(3):
+        rows = phi_s[k == j]
+        s = 1.0 / (len(rows) * (rows**2).sum(1).mean() / (D * 0.3) + 1.0 / sigma_beta2)
+        np.testing.assert_allclose(heads.Sigma[j], s * np.eye(D), rtol=1e-5, atol=1e-9)
+    assert np.abs(heads.mu).max() < 1e-9
+    np.testing.assert_allclose(heads.sigma_eta2, 0.3, rtol=1e-6)
