@@ -69,6 +69,17 @@ MODULES: dict[str, tuple[str, ...]] = {
 }
 """Module -> its fast test files, smallest modules first (the order of a bare `./dev mutate`)."""
 
+NOT_IN_FORKS: dict[str, tuple[str, ...]] = {
+    "components/data/collect.py": (
+        "tests/components/data/test_collect.py::test_dask_workers_give_the_same_dataset",
+    ),
+}
+"""Tests left out of mutmut's runs (not of `--confirm`, which runs plain pytest). A Dask local cluster
+started in mutmut's forked test process never finishes: the test runs into the wall-clock limit (80 s,
+where it takes 21 s in a plain pytest with the same mutant switched on) and leaves an orphaned
+`dask scheduler` behind, so every mutant reaching it would count as a timeout, a false kill. Survivors of
+such a module still meet these tests through `--confirm`."""
+
 
 def _toml_list(items: tuple[str, ...] | list[str]) -> str:
     return "[" + ", ".join(json.dumps(i) for i in items) + "]"
@@ -117,6 +128,13 @@ def prepare(module: str, tests: tuple[str, ...]) -> Path:
     shared = ROOT.parent / "shared"
     if shared.exists():
         (folder / "shared").symlink_to(shared.resolve(), target_is_directory=True)
+    _write_settings(folder, module, tests)
+    return folder
+
+
+def _write_settings(folder: Path, module: str, tests: tuple[str, ...]) -> None:
+    """The scratch copy's pyproject.toml: the project's plus a [tool.mutmut] section for `module`."""
+    deselect = [arg for test in NOT_IN_FORKS.get(module, ()) for arg in ("--deselect", test)]
     section = "\n".join(
         [
             "",
@@ -124,14 +142,13 @@ def prepare(module: str, tests: tuple[str, ...]) -> Path:
             f"source_paths = {_toml_list(list(PACKAGES[:-1]))}",
             f"only_mutate = {_toml_list([module])}",
             f"pytest_add_cli_args_test_selection = {_toml_list(tests)}",
-            'pytest_add_cli_args = ["-p", "no:cacheprovider", "-x"]',
+            f"pytest_add_cli_args = {_toml_list(['-p', 'no:cacheprovider', '-x', *deselect])}",
             f"timeout_multiplier = {TIMEOUT_MULTIPLIER}",
             f"timeout_constant = {TIMEOUT_CONSTANT}",
             "",
         ]
     )
     (folder / "pyproject.toml").write_text((ROOT / "pyproject.toml").read_text() + section)
-    return folder
 
 
 def _mutmut(folder: Path, *args: str) -> subprocess.CompletedProcess:
@@ -222,12 +239,15 @@ def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
     """Re-test the survivors of an earlier run of `module`, the mutants it did not reach (a stopped run)
     and its timeouts (`RETEST`), against the current tests; keep every other verdict of that run.
 
-    The scratch copy's tests and other sources are refreshed from the project (`_refresh`); its test
-    selection is left as it was and the module's source must be unchanged since that run (else the
-    mutants are no longer the module's). mutmut forgets every verdict whose tests changed, so the other
-    verdicts are written back from before the re-test: a mutant the earlier tests killed is still killed,
-    as long as tests were only added or sharpened since, which is how survivors are killed here.
+    The scratch copy's tests and other sources are refreshed from the project (`_refresh`), and its
+    mutmut settings rewritten (`_write_settings`); the module's source must be unchanged since that run
+    (else the mutants are no longer the module's). mutmut forgets every verdict whose tests changed, so
+    the other verdicts are written back from before the re-test: a mutant the earlier tests killed is
+    still killed, as long as tests were only added or sharpened since, which is how survivors are killed
+    here.
     """
+    if module not in MODULES:
+        raise SystemExit(f"mutate: unknown module {module!r}; known: {', '.join(MODULES)}")
     folder = _earlier_run(module)
     meta = _meta(folder, module)
     before = json.loads(meta.read_text())["exit_code_by_key"]
@@ -236,6 +256,7 @@ def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
         print(f"mutate: {module} has no survivors, untested mutants or timeouts")
         return report(folder, module)
     _refresh(module, folder)
+    _write_settings(folder, module, MODULES[module])
     done = _mutmut(folder, "run", "--max-children", str(max_children), *retest)
     if done.returncode != 0:
         print(done.stdout[-4000:], done.stderr[-4000:], sep="\n", file=sys.stderr)
