@@ -66,6 +66,7 @@ MODULES: dict[str, tuple[str, ...]] = {
     "components/selectors/neuralcb.py": ("tests/components/selectors/test_baselines.py",),
     "components/selectors/registry.py": ("tests/components/selectors/test_baselines.py",),
     "components/selectors/training.py": ("tests/components/selectors/test_training.py",),
+    "components/selectors/artifact.py": ("tests/components/selectors/test_artifact.py",),
 }
 """Module -> its fast test files, smallest modules first (the order of a bare `./dev mutate`)."""
 
