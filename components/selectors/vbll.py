@@ -208,9 +208,16 @@ class VBLLHeads:
     def __post_init__(self) -> None:
         K, D = self.mu.shape
         if self.Sigma.shape != (K, D, D) or self.sigma_eta2.shape != (K,):
-            raise ValueError(f"need mu (K, D), Sigma (K, D, D), sigma_eta2 (K,); got {self.Sigma.shape}")
-        if self.standardizer.phi_mean.shape != (D,) or self.standardizer.r_mean.shape != (K,):
-            raise ValueError("standardizer shapes do not match the heads")
+            raise ValueError(
+                f"need mu (K, D), Sigma (K, D, D), sigma_eta2 (K,); got mu {self.mu.shape}, "
+                f"Sigma {self.Sigma.shape}, sigma_eta2 {self.sigma_eta2.shape}"
+            )
+        std = self.standardizer
+        if std.phi_mean.shape != (D,) or std.r_mean.shape != (K,):
+            raise ValueError(
+                f"standardizer shapes do not match the heads (D = {D}, K = {K}): "
+                f"phi_mean {std.phi_mean.shape}, r_mean {std.r_mean.shape}"
+            )
 
     @property
     def n_experts(self) -> int:

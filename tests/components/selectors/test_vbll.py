@@ -515,3 +515,74 @@ def test_a_vanishing_step_returns_the_isotropic_conjugate_start(sigma_beta2: flo
         np.testing.assert_allclose(heads.Sigma[j], s * np.eye(D), rtol=1e-5, atol=1e-9)
     assert np.abs(heads.mu).max() < 1e-9
     np.testing.assert_allclose(heads.sigma_eta2, 0.3, rtol=1e-6)
+
+
+def test_elbo_refuses_each_bad_shape_by_name() -> None:
+    """Each shape is checked on its own (one wrong argument among right ones), with the shapes it got."""
+    phi, r, mu, L, s2 = torch.zeros(5, 2), torch.zeros(5), torch.zeros(2), torch.eye(2), torch.tensor(0.0)
+    need = r"^need phi \(B, D\), r \(B,\), mu \(D,\); got "
+    for args, got in (
+        ((torch.zeros(5), r, mu), r"\(5,\), \(5,\), \(2,\)$"),
+        ((phi, torch.zeros(4), mu), r"\(5, 2\), \(4,\), \(2,\)$"),
+        ((phi, r, torch.zeros(3)), r"\(5, 2\), \(5,\), \(3,\)$"),
+    ):
+        with pytest.raises(ValueError, match=need + got):
+            elbo(*args, L, s2, 1.0)
+    with pytest.raises(ValueError, match=r"^L must be \(D, D\) = \(2, 2\), got \(3, 3\)$"):
+        elbo(phi, r, mu, torch.eye(3), s2, 1.0)
+    with pytest.raises(ValueError, match=r"^n_k must be >= 1, got 0$"):
+        elbo(phi, r, mu, L, s2, 1.0, n_k=0)
+    # One sample in the whole training set is a valid head (n_k = 1 is the smallest).
+    assert torch.isfinite(elbo(phi[:1], r[:1], mu, L, s2, 1.0, n_k=1))
+
+
+def test_vbll_loss_refuses_each_bad_shape() -> None:
+    B, K, D = 6, 3, 2
+    phi, r, k = torch.zeros(B, D), torch.zeros(B), torch.arange(B) % K
+    mu, L, s2, n = torch.zeros(K, D), torch.eye(D).repeat(K, 1, 1), torch.zeros(K), np.full(K, 2)
+    message = r"^need k \(B,\), mu \(K, D\), L \(K, D, D\), log_sigma_eta2 \(K,\), n_per_head \(K,\)$"
+    for bad in (
+        (phi, r, k[:-1], mu, L, s2, 1.0, n),
+        (phi, r, k, mu, L[:-1], s2, 1.0, n),
+        (phi, r, k, mu, L, s2[:-1], 1.0, n),
+        (phi, r, k, mu, L, s2, 1.0, n[:-1]),
+    ):
+        with pytest.raises(ValueError, match=message):
+            vbll_loss(*bad)
+    assert torch.isfinite(vbll_loss(phi, r, k, mu, L, s2, 1.0, n))
+
+
+def test_heads_refuse_shapes_that_do_not_match() -> None:
+    rng = np.random.default_rng(0)
+    phi = rng.normal(size=(30, 2)).astype(np.float32)
+    r, k = rng.normal(size=30), np.arange(30) % 3
+    std = Standardizer.fit(phi, r, k, 3, "shared", True)
+    mu, Sigma, s2 = np.zeros((3, 2)), np.tile(np.eye(2), (3, 1, 1)), np.ones(3)
+    VBLLHeads(mu, Sigma, s2, std)  # consistent
+    need = r"^need mu \(K, D\), Sigma \(K, D, D\), sigma_eta2 \(K,\); got mu \(3, 2\), "
+    with pytest.raises(ValueError, match=need + r"Sigma \(2, 2, 2\), sigma_eta2 \(3,\)$"):
+        VBLLHeads(mu, Sigma[:2], s2, std)
+    with pytest.raises(ValueError, match=need + r"Sigma \(3, 2, 2\), sigma_eta2 \(2,\)$"):
+        VBLLHeads(mu, Sigma, s2[:2], std)
+    other_d = Standardizer.fit(np.zeros((30, 3), np.float32), r, k, 3, "shared", True)
+    other_k = Standardizer.fit(phi, r, k % 2, 2, "shared", True)
+    for wrong, shapes in (
+        (other_d, r"phi_mean \(3,\), r_mean \(3,\)"),
+        (other_k, r"phi_mean \(2,\), r_mean \(2,\)"),
+    ):
+        with pytest.raises(
+            ValueError, match=r"^standardizer shapes do not match the heads \(D = 2, K = 3\): " + shapes + "$"
+        ):
+            VBLLHeads(mu, Sigma, s2, wrong)
+
+
+def test_a_diverging_fit_is_refused_and_fitted_heads_are_float32() -> None:
+    rng = np.random.default_rng(1)
+    phi = rng.normal(size=(90, 3)).astype(np.float32)
+    r, k = rng.normal(size=90), np.arange(90) % 3
+    with pytest.raises(ValueError, match=r"^non-finite VBLL loss (nan|inf|-inf)$"):
+        fit_vbll_heads(
+            phi, r, k, VBLLParams(lr=1e12, epochs=20, batch_size=30), seed=0, standardization=SHARED
+        )
+    heads = fit_vbll_heads(phi, r, k, VBLLParams(epochs=2, batch_size=30), seed=0, standardization=SHARED)
+    assert heads.mu.dtype == heads.Sigma.dtype == heads.sigma_eta2.dtype == np.float32
