@@ -29,6 +29,9 @@ from params.world import ObservationParams, WorldParams
 WORLD = WorldParams(observation=ObservationParams(crop_px=256, map_px=32))
 HORIZONS = HorizonParams()
 DATA = DataParams(episodes_per_expert=2, steps_per_episode=40, seed=3, counterfactual_every=0)
+DETECTING = DATA.model_copy(update={"seed": 1})
+"""Seed 1 on this plan: in world 0 a target enters the field of view at t = 4, so within 12 steps the stored
+slots change and the T_obs history entries differ (seed 3, DATA's, never puts a target in a slot)."""
 
 
 @pytest.fixture(scope="module")
@@ -247,6 +250,7 @@ def test_metadata_describes_the_dataset(plan, demos):
 def test_each_row_records_the_expert_world_and_action(plan, demos):
     steps = demos.steps
     assert steps["t"].tolist() == list(range(40)) * 6
+    assert steps.index.equals(pd.RangeIndex(6 * 40))  # one row number per step of the dataset
     assert steps["plan"].eq(plan.name).all()
     assert steps["world"].tolist() == ([0] * 40 + [1] * 40) * 3
     assert steps["expert"].tolist() == [0] * 80 + [1] * 80 + [2] * 80
@@ -278,23 +282,26 @@ def test_summary_statistics_by_hand(demos):
     ]
 
 
-def test_one_log_line_per_episode(plan):
+def test_one_log_line_per_episode_and_a_progress_bar(plan, capsys):
+    """30 steps on the detecting world: the track expert switches modes, so its mode shares have more
+    than two decimals and the line shows them rounded to two."""
     lines: list[str] = []
-    data = DATA.model_copy(update={"episodes_per_expert": 1, "steps_per_episode": 20})
+    data = DETECTING.model_copy(update={"episodes_per_expert": 1, "steps_per_episode": 30})
     demos = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), data, log=lines.append)
     assert len(lines) == 3
-    first = demos.steps[demos.steps["episode"] == 0]
-    modes = first["mode"].value_counts(normalize=True).round(2).to_dict()
-    assert lines[0] == (
-        f"episode 0: plan {plan.name}, expert explore, 20 steps, mean NLL {first['nll'].mean():.2f}, "
-        f"modes {modes}"
-    )
-    assert lines[2].startswith(f"episode 2: plan {plan.name}, expert track, 20 steps, mean NLL ")
-
-
-DETECTING = DATA.model_copy(update={"seed": 1})
-"""Seed 1 on this plan: in world 0 a target enters the field of view at t = 4, so within 12 steps the stored
-slots change and the T_obs history entries differ (seed 3, DATA's, never puts a target in a slot)."""
+    unrounded = False
+    for episode, name in enumerate(("explore", "reacquire", "track")):
+        steps = demos.steps[demos.steps["episode"] == episode]
+        shares = steps["mode"].value_counts(normalize=True)
+        unrounded |= bool((shares.round(2) != shares.round(3)).any())
+        assert lines[episode] == (
+            f"episode {episode}: plan {plan.name}, expert {name}, 30 steps, "
+            f"mean NLL {steps['nll'].mean():.2f}, modes {shares.round(2).to_dict()}"
+        )
+    assert unrounded, "some mode share must need rounding"
+    # tqdm's bar on stderr: named, counting episodes to the total.
+    bar = capsys.readouterr().err
+    assert "demonstrations: 100%" in bar and " 3/3 " in bar and "episode/s" in bar
 
 
 def test_one_episode_stores_the_current_slots_and_frame_and_uses_the_worlds_metric_params(plan):
