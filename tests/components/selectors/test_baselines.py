@@ -235,11 +235,12 @@ def test_layer_signals_take_relus_derivative_at_zero_as_zero_like_autograd() -> 
     assert (d1 == 0).all()
 
 
-def test_network_width_is_accumulated_in_float64(neuralcb_fit) -> None:
-    """g^T Lambda^-1 g from the layer signals, summed in float64 by hand, to float64 rounding."""
-    phi, _, _, sel = neuralcb_fit
-    if sel.gradient != "network":
-        pytest.skip("the layer-by-layer sum is the 'network' width's")
+def test_network_width_is_accumulated_in_float64() -> None:
+    """g^T Lambda^-1 g from the layer signals, summed in float64 by hand, to float64 rounding ('network':
+    the layer-by-layer sum is this width's)."""
+    phi, r, k, _ = _linear_rewards(4, N=300)
+    p = MLPSelectorParams(hidden=8, epochs=40, batch_size=64, lr=3e-3, neuralcb_gradient="network")
+    sel = fit_neuralcb(phi, r, k, p, seed=0, standardization=SHARED)
     x = torch.from_numpy(sel.standardizer.features(phi[:7]))
     inverse = [(W.numpy(), b.numpy()) for W, b in _split(1.0 / sel.Lambda, sel.net)]
     quad = np.zeros((7, 3))
