@@ -76,10 +76,10 @@ NOT_IN_FORKS: dict[str, tuple[str, ...]] = {
     ),
 }
 """Tests left out of mutmut's runs (not of `--confirm`, which runs plain pytest). A Dask local cluster
-started in mutmut's forked test process never finishes: the test runs into the wall-clock limit (80 s,
-where it takes 21 s in a plain pytest with the same mutant switched on) and leaves an orphaned
-`dask scheduler` behind, so every mutant reaching it would count as a timeout, a false kill. Survivors of
-such a module still meet these tests through `--confirm`."""
+started in mutmut's forked test process never finishes: the test runs into the wall-clock limit (80 s;
+in a plain pytest with the same mutant switched on, it and the log test took 21 s together) and leaves an
+orphaned `dask scheduler` behind, so every mutant reaching it would count as a timeout, a false kill.
+Survivors of such a module still meet these tests through `--confirm`."""
 
 
 def _toml_list(items: tuple[str, ...] | list[str]) -> str:
@@ -158,14 +158,20 @@ def _mutmut(folder: Path, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run([str(exe), *args], cwd=folder, env=env, text=True, capture_output=True)
 
 
-def run(module: str, max_children: int) -> dict[str, int]:
-    """Mutate one module; print its survivors and score; return mutmut's counts."""
+def _tests_of(module: str) -> tuple[str, ...]:
+    """`module`'s test files from MODULES, refused when the module is not listed or a file is missing."""
     tests = MODULES.get(module)
     if tests is None:
         raise SystemExit(f"mutate: unknown module {module!r}; known: {', '.join(MODULES)}")
     for t in tests:
         if not (ROOT / t).exists():
             raise SystemExit(f"mutate: test file {t} for {module} does not exist")
+    return tests
+
+
+def run(module: str, max_children: int) -> dict[str, int]:
+    """Mutate one module; print its survivors and score; return mutmut's counts."""
+    tests = _tests_of(module)
     folder = prepare(module, tests)
     done = _mutmut(folder, "run", "--max-children", str(max_children))
     if done.returncode != 0:
@@ -247,8 +253,7 @@ def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
     still killed, as long as tests were only added or sharpened since, which is how survivors are killed
     here.
     """
-    if module not in MODULES:
-        raise SystemExit(f"mutate: unknown module {module!r}; known: {', '.join(MODULES)}")
+    tests = _tests_of(module)
     folder = _earlier_run(module)
     meta = _meta(folder, module)
     before = json.loads(meta.read_text())["exit_code_by_key"]
@@ -257,7 +262,7 @@ def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
         print(f"mutate: {module} has no survivors, untested mutants or timeouts")
         return report(folder, module)
     _refresh(module, folder)
-    _write_settings(folder, module, MODULES[module])
+    _write_settings(folder, module, tests)
     done = _mutmut(folder, "run", "--max-children", str(max_children), *retest)
     if done.returncode != 0:
         print(done.stdout[-4000:], done.stderr[-4000:], sep="\n", file=sys.stderr)
@@ -270,7 +275,7 @@ def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
     return report(folder, module)
 
 
-def confirm_survivors(module: str, max_children: int, select: str | None = None) -> dict[str, int]:
+def confirm_survivors(module: str, select: str | None = None) -> dict[str, int]:
     """Run every survivor of `module`'s last run against the module's whole test files, mutant active.
 
     mutmut runs, for a mutant, only the tests its stats run saw calling the mutated function; a
@@ -280,9 +285,7 @@ def confirm_survivors(module: str, max_children: int, select: str | None = None)
     copy's `mutants/` tree; a failing run records it as killed. `select` (pytest -k) narrows the tests to
     the ones that read such fixtures, when the whole files are too slow to run once per survivor.
     """
-    del max_children  # one survivor at a time: each runs whole test files
-    if module not in MODULES:
-        raise SystemExit(f"mutate: unknown module {module!r}; known: {', '.join(MODULES)}")
+    tests_run = _tests_of(module)  # one survivor at a time: each runs whole test files
     folder = _earlier_run(module)
     meta = _meta(folder, module)
     data = json.loads(meta.read_text())
@@ -291,7 +294,7 @@ def confirm_survivors(module: str, max_children: int, select: str | None = None)
     _refresh(module, folder, tree)
     killed = 0
     tests = f"the tests matching -k {select!r}" if select else "the whole test files"
-    command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *MODULES[module]]
+    command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests_run]
     command += ["-k", select] if select else []
 
     def with_mutant(name: str) -> subprocess.CompletedProcess:
@@ -339,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for module in args.modules or list(MODULES):
         if args.confirm:
-            confirm_survivors(module, args.max_children, args.select)
+            confirm_survivors(module, args.select)
         else:
             (rerun_survivors if args.survivors else run)(module, args.max_children)
     return 0
