@@ -13,10 +13,19 @@ tests/components/models/test_batch_invariant.py checks it wherever the tests run
 - oneDNN's 2-D convolution gives sample i identically for every batch N >= 2, but not for N = 1 (seen on
   the 64 -> 128 channel, 16 x 16 layer of the map stem).
 
-So the inference paths pad: a GEMM with fewer than `MIN_GEMM_ROWS` rows gets zero rows appended, and a
-convolution of one sample runs on two (the sample twice); the padding is sliced off. Training batches
-never need it. Elementwise ops, per-sample norms and batched matmuls (`torch.bmm`, one GEMM per batch
-entry) are invariant as they are.
+- Layout matters as much as row count. A GEMM whose input is a strided view (a transposed (B, T, C) view
+  of a (B, C, T) tensor, overlapping unfolded windows, an expanded batch) runs another kernel than the same
+  values stored row-major: `x.reshape(-1, C)` of such a view is itself a view for B = 1 (MKL then runs a
+  transposed-A GEMM) but a row-major copy for B >= 2. On the Intel Xeon the two kernels happened to agree bit
+  for bit; on the AMD EPYC (Zen 4) they differ by up to 4e-6, which broke lockstep = per-episode there.
+
+So the inference paths pad and copy: a GEMM with fewer than `MIN_GEMM_ROWS` rows gets zero rows appended,
+a convolution of one sample runs on two (the sample twice), the padding is sliced off, and every operand a
+helper hands to a GEMM or a convolution is contiguous (row-major), whatever the caller's layout; a copy of
+an already contiguous tensor is free. Training batches never need the padding. Elementwise ops, per-sample
+norms and batched matmuls (`torch.bmm`, one GEMM per batch entry, given contiguous entries) are invariant
+as they are. tests/components/models/test_gemm_layout.py records the layout of every GEMM the inference
+path issues, so a strided operand fails on any CPU, not only where the BLAS happens to differ.
 """
 
 from __future__ import annotations
@@ -35,14 +44,17 @@ MIN_CONV_BATCH = 2
 
 
 def _pad_rows(x: torch.Tensor, rows: int) -> torch.Tensor:
-    return torch.cat([x, x.new_zeros(rows - x.shape[0], *x.shape[1:])]) if x.shape[0] < rows else x
+    """x with zero rows appended up to `rows`, always contiguous (row-major: see the module doc)."""
+    if x.shape[0] < rows:
+        return torch.cat([x, x.new_zeros(rows - x.shape[0], *x.shape[1:])])
+    return x.contiguous()
 
 
 def pad_rows(x: np.ndarray, rows: int = MIN_GEMM_ROWS) -> np.ndarray:
-    """x (B, ...) with zero rows appended up to `rows` (unchanged when B >= rows), for row-wise models such
-    as the selectors: score the padded batch, keep the first B rows."""
+    """x (B, ...) with zero rows appended up to `rows`, C-contiguous (a copy only when x is not), for
+    row-wise models such as the selectors: score the padded batch, keep the first B rows."""
     if x.shape[0] >= rows:
-        return x
+        return np.ascontiguousarray(x)
     return np.concatenate([x, np.zeros((rows - x.shape[0], *x.shape[1:]), dtype=x.dtype)])
 
 
@@ -55,34 +67,38 @@ def addmm_rows(bias: torch.Tensor, x: torch.Tensor, w_t: torch.Tensor) -> torch.
         w_t: (K, N).
 
     Returns:
-        (M, N), each row independent of M.
+        (M, N), each row independent of M and of x's layout.
     """
     M = x.shape[0]
-    if M >= MIN_GEMM_ROWS:
-        return torch.addmm(bias, x, w_t)
     if bias.ndim == 2:
         bias = _pad_rows(bias, MIN_GEMM_ROWS)
-    return torch.addmm(bias, _pad_rows(x, MIN_GEMM_ROWS), w_t)[:M]
+    y = torch.addmm(bias, _pad_rows(x, MIN_GEMM_ROWS), w_t.contiguous())
+    return y[:M] if M < MIN_GEMM_ROWS else y
 
 
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
     """`F.linear` over the last axis of x (..., K) with weight (N, K), rows padded to `MIN_GEMM_ROWS`.
 
     Returns:
-        (..., N), each row independent of how many rows x has.
+        (..., N), each row independent of how many rows x has and of x's layout.
     """
     lead = x.shape[:-1]
-    x2 = x.reshape(-1, x.shape[-1])
+    x2 = x.reshape(-1, x.shape[-1])  # a strided view for some layouts: _pad_rows makes it row-major
     M = x2.shape[0]
-    y = F.linear(_pad_rows(x2, MIN_GEMM_ROWS), weight, bias)
+    y = F.linear(_pad_rows(x2, MIN_GEMM_ROWS), _weight_layout(weight), bias)
     return y[:M].reshape(*lead, weight.shape[0])
 
 
+def _weight_layout(weight: torch.Tensor) -> torch.Tensor:
+    """weight (N, K) contiguous: `F.linear` hands the GEMM its transpose, so every call sees one layout."""
+    return weight.contiguous()
+
+
 def conv2d(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
-    """``conv(x)`` for x (B, C, H, W), run on at least `MIN_CONV_BATCH` samples."""
+    """``conv(x)`` for x (B, C, H, W), run on at least `MIN_CONV_BATCH` samples, stored contiguously."""
     if x.shape[0] >= MIN_CONV_BATCH:
-        return conv(x)
-    return conv(x.expand(MIN_CONV_BATCH, *x.shape[1:]))[: x.shape[0]]
+        return conv(x.contiguous())
+    return conv(x.expand(MIN_CONV_BATCH, *x.shape[1:]).contiguous())[: x.shape[0]]
 
 
 def mish(x: torch.Tensor) -> torch.Tensor:

@@ -105,7 +105,9 @@ class MapEncoder(nn.Module):
         x = map_.reshape(B, -1, *map_.shape[-2:])
         for mod in self.stem:  # a batch of one runs as two, so its features equal any batch's (lockstep)
             x = bi.conv2d(mod, x) if isinstance(mod, nn.Conv2d) else mod(x)  # (B, C, S', S') at the end
-        x = self.proj(x.flatten(2).transpose(1, 2)) + self.pos  # (B, S'^2, d_map)
+        # Tokens row-major before the GEMM: the transposed view is a column-major matrix for B = 1 and a
+        # row-major copy for B >= 2, two kernels (components/models/batch_invariant.py).
+        x = self.proj(x.flatten(2).transpose(1, 2).contiguous()) + self.pos  # (B, S'^2, d_map)
         for layer in self.layers:
             x = layer(x)
         return self.norm(x).mean(dim=1)

@@ -234,7 +234,10 @@ class MultiheadAttention(nn.Module):
             (B, N, D).
         """
         B, N, D = x.shape
-        q, k, v = self.qkv(x).reshape(B, N, 3, self.heads, self.d_h).permute(2, 0, 3, 1, 4)
+        qkv = self.qkv(x).reshape(B, N, 3, self.heads, self.d_h).permute(2, 0, 3, 1, 4)
+        # Each (B, H, N, d_h) contiguous: matmul folds a permuted view into a view for B = 1 and a copy for
+        # B >= 2, so its GEMMs would see other layouts (components/models/batch_invariant.py).
+        q, k, v = (t.contiguous() for t in qkv)
         if self.kind == "favor":
             y = favor_attention(q, k, v, self.W, key_mask)
         else:

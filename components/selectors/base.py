@@ -101,10 +101,15 @@ def check_training_data(
 
 
 def check_features(phi: np.ndarray | torch.Tensor, d: int) -> np.ndarray:
-    """Validate contexts to score: ``phi (B, D)`` with ``D = d``; returns a float32 numpy array."""
+    """Validate contexts to score: ``phi (B, D)`` with ``D = d``; returns a C-contiguous float32 array.
+
+    Row-major whatever the caller's layout: BLAS runs a transposed (F-ordered) or strided operand by another
+    kernel, whose last bits differ on some CPUs, and a row's score must not depend on how it was sliced
+    (components/models/batch_invariant.py).
+    """
     if isinstance(phi, torch.Tensor):
         phi = phi.detach().cpu().numpy()
-    phi = np.asarray(phi, dtype=np.float32)
+    phi = np.ascontiguousarray(phi, dtype=np.float32)
     if phi.ndim != 2 or phi.shape[1] != d:
         raise ValueError(f"phi must be (B, {d}), got shape {phi.shape}")
     return phi
