@@ -1,4 +1,5 @@
-"""The asset graph itself: a snapshot of keys, deps and code versions, and what each code version hashes."""
+"""The asset graph itself: a snapshot of keys, deps, groups and declared params, and what each code version
+hashes, tested by property (an edit of a declared param changes the version, of any other leaves it alone)."""
 
 import importlib.util
 import json
@@ -24,6 +25,16 @@ _spec.loader.exec_module(regenerate_graph)
 @pytest.fixture(scope="module")
 def smoke_defs():
     return build_definitions(load_profile(profile_path("smoke")), Path("/nonexistent-store"))
+
+
+def _versions(defs: dg.Definitions) -> dict[str, str]:
+    graph = defs.resolve_asset_graph()
+    return {k.to_user_string(): graph.get(k).code_version for k in graph.get_all_asset_keys()}
+
+
+@pytest.fixture(scope="module")
+def smoke_versions(smoke_defs) -> dict[str, str]:
+    return _versions(smoke_defs)
 
 
 def test_graph_matches_snapshot(smoke_defs):
@@ -72,8 +83,7 @@ def _code_versions(tmp_path: Path, old: str = "", new: str = "") -> dict[str, st
     assert old in text, f"smoke.yaml no longer contains {old!r}"
     path = tmp_path / "edited.yaml"
     path.write_text(text.replace(old, new, 1))
-    graph = build_definitions(load_profile(path), tmp_path / "store").resolve_asset_graph()
-    return {k.to_user_string(): graph.get(k).code_version for k in graph.get_all_asset_keys()}
+    return _versions(build_definitions(load_profile(path), tmp_path / "store"))
 
 
 @pytest.mark.parametrize(
@@ -165,31 +175,24 @@ def _edited(tmp_path: Path, path: tuple[str, ...]):
     return None
 
 
-def _declared(defs: dg.Definitions) -> dict[str, tuple[str, ...]]:
-    out = {}
-    for assets_def in defs.assets:
-        for key, meta in assets_def.metadata_by_key.items():
-            out[key.to_user_string()] = tuple(meta["params"].value)
-    return out
-
-
 @pytest.mark.parametrize("leaf", [".".join(p) for p in _leaves(yaml.safe_load(SMOKE.read_text()))])
-def test_editing_one_leaf_changes_the_code_version_of_exactly_its_declarers(tmp_path, leaf):
-    golden = json.loads((GOLDEN_DIR / "graph_smoke.json").read_text())["assets"]
+def test_editing_one_leaf_changes_the_code_version_of_exactly_its_declarers(tmp_path, smoke_versions, leaf):
+    """The code-version property, for every asset at once: against the unedited smoke profile's versions,
+    an edit changes the version of every asset that declares the leaf and of no other."""
     profile = _edited(tmp_path, tuple(leaf.split(".")))
     if profile is None:
         assert leaf in NO_SINGLE_LEAF_EDIT, f"no valid edit of {leaf}: add a candidate in _candidates"
         return
     assert leaf not in NO_SINGLE_LEAF_EDIT, f"{leaf} has a valid edit now: drop it from NO_SINGLE_LEAF_EDIT"
     defs = build_definitions(profile, tmp_path / "store")
-    graph = defs.resolve_asset_graph()
-    now = {k.to_user_string(): graph.get(k).code_version for k in graph.get_all_asset_keys()}
-    declaring = {name for name, paths in _declared(defs).items() if any(covers(d, leaf) for d in paths)}
-    common = set(now) & set(golden)
-    changed = {k for k in common if now[k] != golden[k]["code_version"]}
+    now = _versions(defs)
+    declared = regenerate_graph.declared_params(defs)
+    declaring = {name for name, paths in declared.items() if any(covers(d, leaf) for d in paths)}
+    common = set(now) & set(smoke_versions)
+    changed = {k for k in common if now[k] != smoke_versions[k]}
     assert changed == declaring & common
     assert declaring, f"no asset declares {leaf}: a smoke.yaml value nothing reads"
-    added, removed = set(now) - set(golden), set(golden) - set(now)
+    added, removed = set(now) - set(smoke_versions), set(smoke_versions) - set(now)
     if leaf == "evaluation.lambdas":
         # The Table III sweep: one evaluation per lambda, so the edited lambda's asset is replaced.
         assert len(added) == len(removed) == 1 and all(
