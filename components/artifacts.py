@@ -8,6 +8,9 @@ classmethod `load(folder)`, listed in `ARTIFACT_KINDS` (explicit imports, one ta
     <root>/v-<uuid>/...             (Parquet tables, .npy arrays, torch state dicts, JSON)
 
 A killed write leaves only a stray `tmp-*` folder and the previous `current` intact. Nothing is pickled.
+The store keeps the current version and `KEEP_PREVIOUS` earlier ones whole; an older version folder is
+emptied down to a `GONE.md` that says it is gone and what it held (its manifest), so the path an old
+materialization shows in the UI still exists and explains itself.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ import json
 import os
 import shutil
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -30,6 +34,10 @@ from components.world.plan_set import FloorPlanSet
 
 CURRENT = "current"
 MANIFEST = "artifact.json"
+GONE = "GONE.md"
+"""The one file left in a version folder that the store no longer keeps."""
+KEEP_PREVIOUS = 1
+"""Earlier versions kept whole beside `current` (the one a failed or unwanted re-run replaced)."""
 
 
 class Artifact(Protocol):
@@ -67,8 +75,18 @@ ARTIFACT_KINDS: dict[str, type] = _kinds(
 """Every kind of value the store holds: kind -> class (its `load(folder)` rebuilds a value)."""
 
 
-def save_artifact(value: Artifact, root: Path, info: dict[str, Any] | None = None) -> Path:
-    """Write `value` under `root` and atomically make it the current version; return its folder."""
+def save_artifact(
+    value: Artifact,
+    root: Path,
+    info: dict[str, Any] | None = None,
+    before_swap: Callable[[], None] | None = None,
+) -> Path:
+    """Write `value` under `root` and atomically make it the current version; return its folder.
+
+    Args:
+        before_swap: called once the new folder is complete, right before `current` moves to it; whatever
+            it raises aborts the write (the new folder is removed, `current` and every old version stay).
+    """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     tag = uuid.uuid4().hex[:12]
@@ -79,6 +97,8 @@ def save_artifact(value: Artifact, root: Path, info: dict[str, Any] | None = Non
         value.save(tmp)
         manifest = {"kind": value.KIND, **(info or {})}
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True, default=str))
+        if before_swap is not None:
+            before_swap()
         os.rename(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -86,10 +106,33 @@ def save_artifact(value: Artifact, root: Path, info: dict[str, Any] | None = Non
     link_tmp = root / f"current-{tag}"
     os.symlink(final.name, link_tmp)
     os.replace(link_tmp, root / CURRENT)
-    for old in root.iterdir():
-        if old.name.startswith("v-") and old != final:
-            shutil.rmtree(old, ignore_errors=True)
+    _retire_old_versions(root, final)
     return final
+
+
+def _retire_old_versions(root: Path, current: Path) -> None:
+    """Keep the `KEEP_PREVIOUS` newest versions before `current` whole; empty the older ones to a GONE.md."""
+    kept = [
+        old
+        for old in root.iterdir()
+        if old.name.startswith("v-") and old != current and old.is_dir() and (old / MANIFEST).is_file()
+    ]
+    kept.sort(key=lambda folder: (folder / MANIFEST).stat().st_mtime_ns, reverse=True)
+    for old in kept[KEEP_PREVIOUS:]:
+        try:
+            manifest = (old / MANIFEST).read_text()
+            note = (
+                f"# This version of `{root.name}` is gone\n\n"
+                f"Replaced by `{current.name}`; emptied {datetime.now(UTC).isoformat(timespec='seconds')}. "
+                f"The store keeps the current version and {KEEP_PREVIOUS} earlier one(s) whole "
+                "(components/artifacts.py). Its manifest was:\n\n```json\n" + manifest + "\n```\n"
+            )
+            (old / GONE).write_text(note)
+            for entry in old.iterdir():
+                if entry.name != GONE:
+                    shutil.rmtree(entry) if entry.is_dir() and not entry.is_symlink() else entry.unlink()
+        except OSError:  # an old version that cannot be emptied never fails the write that replaced it
+            continue
 
 
 def artifact_folder(root: Path) -> Path:

@@ -1,4 +1,8 @@
-"""IO manager: every asset value is a folder artifact under `<base_dir>/<asset_key>/` (atomic writes)."""
+"""IO manager: every asset value is a folder artifact under `<base_dir>/<asset_key>/` (atomic writes).
+
+A step process that initializes it is bound to its run's process (pipeline/lifeline.py), and a value is
+swapped in as `current` only while that run is alive and not marked failed or canceled.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,7 @@ from typing import Any
 import dagster as dg
 
 from components.artifacts import CURRENT, artifact_folder, load_artifact, save_artifact
+from pipeline import lifeline
 
 TIMING = ("started_at", "wall_s", "cpu_s")
 """Output metadata the manifest keeps (pipeline/assets/common.py measures it)."""
@@ -23,6 +28,10 @@ class ArtifactIOManager(dg.ConfigurableIOManager):
 
     base_dir: str
     """Root of the store, e.g. assets_store/smoke. Where files land, never what they contain."""
+
+    def setup_for_execution(self, context: dg.InitResourceContext) -> None:
+        # Every step process that writes or reads an asset initializes this resource first.
+        lifeline.bind_step_to_run()
 
     def _root(self, key: dg.AssetKey) -> Path:
         return Path(self.base_dir).joinpath(*key.path)
@@ -46,7 +55,17 @@ class ArtifactIOManager(dg.ConfigurableIOManager):
             # timings of pipeline/export_results.py.
             **{k: _plain(out_meta[k]) for k in TIMING if k in out_meta},
         }
-        folder = save_artifact(obj, self._root(key), info)
+
+        def run_alive() -> None:
+            try:
+                instance = context.step_context.instance
+            except dg.DagsterInvariantViolationError:  # an OutputContext built without a run (unit tests)
+                instance = None
+            run = instance.get_run_by_id(context.run_id) if instance is not None else None
+            status = run.status.value if run is not None else None
+            lifeline.ensure_run_alive(key.to_user_string(), status)
+
+        folder = save_artifact(obj, self._root(key), info, before_swap=run_alive)
         size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
         context.add_output_metadata({"path": dg.MetadataValue.path(str(folder)), "bytes_on_disk": size})
 

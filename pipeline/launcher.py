@@ -7,11 +7,18 @@ with the server (`kill -9`, a reboot) stayed "Started" forever. This launcher an
 the run recorded in its own event log: the first engine event with a `pid` ("Started process for run" of a
 run launched from the UI, or the executor's "parent process" of `dagster asset materialize`).
 
+A dead worker may leave step processes behind (each step is a child process of the worker; a step outlived
+its killed run, finished training and swapped the store: pipeline/lifeline.py). Before the run is marked
+failed, every later pid the run recorded (its step processes) that is still the same process is ended,
+with its own children (data loaders, Dask workers).
+
 Dagster APIs used beyond the top-level `dagster` package (checked by tests/pipeline/test_launcher.py):
 `dagster._core.launcher.{CheckRunHealthResult, WorkerStatus}` and `dagster._core.events.DagsterEventType`.
 """
 
 from __future__ import annotations
+
+import os
 
 import psutil
 from dagster import DefaultRunLauncher
@@ -24,15 +31,56 @@ from dagster._core.storage.dagster_run import DagsterRun
 _START_SLACK_S = 1.0
 
 
-def run_worker_pid(instance, run_id: str) -> tuple[int, float] | None:
-    """(pid, event timestamp, s since the epoch) of the run's worker process; None if not recorded yet."""
-    for entry in instance.all_logs(run_id, of_type=DagsterEventType.ENGINE_EVENT):
+def recorded_pids(instance, run_id: str) -> list[tuple[int, float]]:
+    """(pid, event timestamp, s since the epoch) of every engine event of the run that names a pid, in
+    order: the run's worker first, then its step processes."""
+    found = []
+    kinds = {DagsterEventType.ENGINE_EVENT, DagsterEventType.STEP_WORKER_STARTED}
+    for entry in instance.all_logs(run_id, of_type=kinds):
         event = entry.dagster_event
         data = event.engine_event_data if event is not None else None
         pid = data.metadata.get("pid") if data is not None else None
         if pid is not None:
-            return int(getattr(pid, "value", pid)), float(entry.timestamp)
-    return None
+            found.append((int(getattr(pid, "value", pid)), float(entry.timestamp)))
+    return found
+
+
+def run_worker_pid(instance, run_id: str) -> tuple[int, float] | None:
+    """(pid, event timestamp, s since the epoch) of the run's worker process; None if not recorded yet."""
+    found = recorded_pids(instance, run_id)
+    return found[0] if found else None
+
+
+def _same_process(pid: int, recorded_at: float) -> psutil.Process | None:
+    """The live process `pid` if it existed when `recorded_at` was stamped (not a reused pid), else None."""
+    try:
+        process = psutil.Process(pid)
+        if process.status() == psutil.STATUS_ZOMBIE or process.create_time() > recorded_at + _START_SLACK_S:
+            return None
+        return process
+    except psutil.NoSuchProcess:
+        return None
+
+
+def end_leftover_processes(instance, run_id: str) -> list[int]:
+    """SIGKILL every recorded step process of the run that still lives, children first; returns their pids."""
+    ended = []
+    for pid, recorded_at in recorded_pids(instance, run_id)[1:]:
+        process = _same_process(pid, recorded_at)
+        if process is None or pid == os.getpid():
+            continue
+        try:
+            family = [*process.children(recursive=True), process]
+        except psutil.NoSuchProcess:
+            continue
+        for member in family:
+            try:
+                member.kill()
+                ended.append(member.pid)
+            except psutil.NoSuchProcess:
+                pass
+        psutil.wait_procs(family, timeout=5)
+    return ended
 
 
 def worker_health(pid: int, recorded_at: float) -> CheckRunHealthResult:
@@ -64,4 +112,10 @@ class MonitoredRunLauncher(DefaultRunLauncher):
         if found is None:
             # The process has not written its pid yet (it does so before the run starts): nothing to judge.
             return CheckRunHealthResult(WorkerStatus.RUNNING, "run worker pid not recorded yet")
-        return worker_health(*found)
+        health = worker_health(*found)
+        if health.status == WorkerStatus.FAILED:
+            ended = end_leftover_processes(self._instance, run.run_id)
+            if ended:
+                msg = f"{health.msg}; ended its leftover processes {', '.join(map(str, sorted(ended)))}"
+                return CheckRunHealthResult(WorkerStatus.FAILED, msg)
+        return health

@@ -19,6 +19,7 @@ import dagster as dg
 from components.reports.markdown import round_floats
 from params import Profile
 from params.base import Section
+from pipeline import lifeline
 from pipeline.versioning import ParamsView, code_version, slice_values
 
 PARAMS_ARG = "params"
@@ -87,6 +88,7 @@ def versioned_asset(
 
         @functools.wraps(fn)
         def body(*args: Any, **kwargs: Any) -> dg.Output:
+            lifeline.bind_step_to_run()  # the step dies with its run (pipeline/lifeline.py)
             view = ParamsView(profile, declared, name)
             started, wall, cpu = time.time(), time.perf_counter(), time.process_time()
             out = fn(*args, **{PARAMS_ARG: view}, **kwargs)

@@ -9,7 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from components.artifacts import ARTIFACT_KINDS, ArtifactError, read_manifest, save_artifact
+from components.artifacts import (
+    ARTIFACT_KINDS,
+    GONE,
+    KEEP_PREVIOUS,
+    ArtifactError,
+    read_manifest,
+    save_artifact,
+)
 from components.artifacts import load_artifact as _load_artifact
 
 
@@ -48,11 +55,43 @@ def test_round_trip_and_manifest(tmp_path):
     assert read_manifest(tmp_path / "a")["code_version"] == "v1-abc"
 
 
-def test_second_write_replaces_and_cleans_old_version(tmp_path):
-    save_artifact(_Vector(np.zeros(2)), tmp_path / "a")
-    save_artifact(_Vector(np.ones(2)), tmp_path / "a")
+def _versions(root: Path) -> list[Path]:
+    return [p for p in root.iterdir() if p.name.startswith("v-")]
+
+
+def test_the_store_keeps_one_earlier_version_whole_and_says_older_ones_are_gone(tmp_path):
+    assert KEEP_PREVIOUS == 1
+    first = save_artifact(_Vector(np.zeros(2)), tmp_path / "a", {"code_version": "first", "run_id": "r1"})
+    second = save_artifact(_Vector(np.ones(2)), tmp_path / "a")
     np.testing.assert_array_equal(load_artifact(tmp_path / "a").values, np.ones(2))
-    assert len([p for p in (tmp_path / "a").iterdir() if p.name.startswith("v-")]) == 1
+    assert sorted(_versions(tmp_path / "a")) == sorted([first, second])
+    assert (first / "values.npy").is_file()  # the version a failed or unwanted re-run replaced
+    third = save_artifact(_Vector(np.full(2, 2.0)), tmp_path / "a")
+    assert sorted(_versions(tmp_path / "a")) == sorted([first, second, third])
+    assert (second / "values.npy").is_file() and (tmp_path / "a" / "current").resolve() == third
+    # The oldest is emptied to a note that names it gone, the version that replaced it and its manifest.
+    assert [p.name for p in first.iterdir()] == [GONE]
+    note = (first / GONE).read_text()
+    assert "is gone" in note and third.name in note and '"code_version": "first"' in note and "r1" in note
+    save_artifact(_Vector(np.full(2, 3.0)), tmp_path / "a")
+    assert [p.name for p in second.iterdir()] == [GONE] and [p.name for p in first.iterdir()] == [GONE]
+    assert (third / "values.npy").is_file()
+
+
+def test_a_refused_swap_writes_nothing_and_keeps_current(tmp_path):
+    kept = save_artifact(_Vector(np.full(3, 7.0)), tmp_path / "a")
+    seen = []
+
+    def refuse() -> None:
+        seen.append(sorted(p.name for p in (tmp_path / "a").iterdir() if p.name.startswith("tmp-")))
+        raise RuntimeError("the run is gone")
+
+    with pytest.raises(RuntimeError, match="the run is gone"):
+        save_artifact(_Vector(np.zeros(3)), tmp_path / "a", before_swap=refuse)
+    assert len(seen) == 1 and len(seen[0]) == 1  # asked once, with the complete new folder still aside
+    assert (tmp_path / "a" / "current").resolve() == kept and _versions(tmp_path / "a") == [kept]
+    assert not [p for p in (tmp_path / "a").iterdir() if p.name.startswith("tmp-")]
+    np.testing.assert_array_equal(load_artifact(tmp_path / "a").values, np.full(3, 7.0))
 
 
 def test_killed_write_leaves_previous_version_intact(tmp_path):

@@ -16,6 +16,7 @@ import sys
 import time
 
 import dagster as dg
+import psutil
 import pytest
 from dagster._core.events import DagsterEventType, EngineEventData
 from dagster._core.launcher import WorkerStatus
@@ -79,3 +80,39 @@ def test_a_reused_pid_counts_as_gone():
     result = worker_health(os.getpid(), recorded_at=time.time() - 86400)
     assert result.status == WorkerStatus.FAILED and "newer process" in result.msg
     assert worker_health(os.getpid(), recorded_at=time.time()).status == WorkerStatus.RUNNING
+
+
+def test_the_monitor_ends_the_steps_a_dead_worker_left_behind(instance):
+    # A dead worker and a live "step" with a child of its own (a data loader, a Dask worker): the monitor
+    # ends both before it marks the run failed; a process the run never recorded is left alone.
+    worker = subprocess.Popen([sys.executable, "-c", "pass"])
+    worker.wait()
+    step = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import subprocess, sys, time; subprocess.Popen([sys.executable, '-c', "
+            "'import time; time.sleep(120)']); time.sleep(120)",
+        ]
+    )
+    bystander = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    try:
+        time.sleep(1.0)
+        grandchild = psutil.Process(step.pid).children()[0]
+        run = DagsterRun(job_name="stand_in", run_id=make_new_run_id(), status=DagsterRunStatus.STARTED)
+        instance.add_run(run)
+        instance.report_engine_event(
+            f"worker (pid: {worker.pid})", run, EngineEventData.in_process(worker.pid)
+        )
+        instance.report_engine_event("a step process", run, EngineEventData.in_process(step.pid))
+        assert _monitor(instance, run) == DagsterRunStatus.FAILURE
+        step.wait(timeout=5)
+        psutil.wait_procs([grandchild], timeout=5)
+        assert not grandchild.is_running() or grandchild.status() == psutil.STATUS_ZOMBIE
+        assert bystander.poll() is None
+        messages = [e.message for e in instance.all_logs(run.run_id, of_type=DagsterEventType.RUN_FAILURE)]
+        assert any("ended its leftover processes" in m and str(step.pid) in m for m in messages), messages
+    finally:
+        for proc in (step, bystander):
+            proc.kill()
+            proc.wait()
