@@ -1,12 +1,13 @@
 """The paper's claims C1-C6 decided by code, from paired episodes (`../shared/DESIGN.md` section 7).
 
 A claim is a set of directed comparisons "method a does better than method b". Each comparison is the
-paired bootstrap 95 % interval of the mean per-episode difference (`tables.paired_bootstrap_ci`, episodes
-matched by seed):
+paired bootstrap 95 % interval of the mean per-episode difference (components/reports/stats.py: episodes
+paired by `pair_episodes`, the interval of `paired_bootstrap_ci`):
 
 * NLL claims (C1-C5): d = NLL(a) - NLL(b) in nats; the comparison *holds* when the interval lies below
   0, is *refuted* when it lies above 0, and is *unresolved* when it contains 0;
-* the time claim (C6): the relative overhead of a's mean per-step time over b's, against a threshold.
+* the time claim (C6): the relative overhead of a's mean per-step time over b's (`paired_ratio_ci`),
+  against a threshold.
 
 A claim holds when every comparison holds, is refuted when any comparison is refuted, and is unresolved
 otherwise. Fewer than `MIN_PAIRED_EPISODES` paired episodes is always unresolved, whatever the interval
@@ -26,10 +27,9 @@ import numpy as np
 import pandas as pd
 
 from components.evaluation.registry import TableLayout
-from components.reports.tables import MIN_PAIRED_EPISODES, paired_bootstrap_ci
+from components.reports.stats import MIN_PAIRED_EPISODES, pair_episodes, paired_bootstrap_ci, paired_ratio_ci
 
 __all__ = [
-    "MIN_PAIRED_EPISODES",
     "Claim",
     "Comparison",
     "claims_latex",
@@ -156,22 +156,8 @@ def _paired(results: Mapping[str, pd.DataFrame], c: Comparison, metric: str) -> 
     for name in (c.better, c.worse):
         if name not in results:
             raise ValueError(f"claims: no evaluation for {name!r}; have {sorted(results)}")
-        if not {"seed", metric} <= set(results[name].columns):
-            raise ValueError(f"claims: results[{name!r}] needs columns 'seed' and {metric!r}")
-    a = results[c.better].set_index("seed")[metric]
-    b = results[c.worse].set_index("seed")[metric]
-    if a.index.has_duplicates or b.index.has_duplicates:
-        raise ValueError(f"claims: {c.better!r} or {c.worse!r} repeats an episode seed")
-    seeds = sorted(set(a.index) & set(b.index))
-    return a.loc[seeds].to_numpy(np.float64), b.loc[seeds].to_numpy(np.float64)
-
-
-def _ratio_ci(a: np.ndarray, b: np.ndarray, n_boot: int, rng: np.random.Generator) -> tuple[float, ...]:
-    """Paired bootstrap 95 % interval of mean(a) / mean(b) - 1."""
-    idx = rng.integers(0, a.size, size=(n_boot, a.size))
-    boot = a[idx].mean(axis=1) / b[idx].mean(axis=1) - 1.0
-    lo, hi = np.percentile(boot, [2.5, 97.5])
-    return float(a.mean() / b.mean() - 1.0), float(lo), float(hi)
+    paired = pair_episodes({c.better: results[c.better], c.worse: results[c.worse]}, metric)
+    return paired[c.better].to_numpy(np.float64), paired[c.worse].to_numpy(np.float64)
 
 
 def _comparison_verdict(lo: float, hi: float, threshold: float, n: int) -> Verdict:
@@ -202,7 +188,8 @@ def decide_claims(
         overhead of better over worse.
 
     Raises:
-        ValueError: for a claim without comparisons, a missing method, or non-finite values.
+        ValueError: for a claim without comparisons, a missing method, two methods that share no episode
+            seed, or non-finite values.
     """
     rows, details = [], []
     for claim in claims:
@@ -211,8 +198,6 @@ def decide_claims(
         verdicts = []
         for c in claim.comparisons:
             a, b = _paired(results, c, claim.metric)
-            if a.size == 0:
-                raise ValueError(f"claims: {c.better!r} and {c.worse!r} share no episode seed")
             rng = np.random.default_rng(seed)
             if claim.max_overhead is None:
                 diff, lo, hi = paired_bootstrap_ci(a, b, n_boot, rng)
@@ -220,7 +205,7 @@ def decide_claims(
             else:
                 if not (np.isfinite(a).all() and np.isfinite(b).all() and (b > 0).all()):
                     raise ValueError(f"claims: step times of {c.better!r} / {c.worse!r} must be finite, > 0")
-                diff, lo, hi = _ratio_ci(a, b, n_boot, rng)
+                diff, lo, hi = paired_ratio_ci(a, b, n_boot, rng)
                 threshold = claim.max_overhead
             verdict = _comparison_verdict(lo, hi, threshold, a.size)
             verdicts.append(verdict)

@@ -1,5 +1,6 @@
 """The paper's Tables I-IV (`tab:main_results`, `tab:ablation_strategy`, `tab:beta_sensitivity`,
-`tab:inference_time`) built from per-episode results, plus paired-bootstrap intervals.
+`tab:inference_time`) built from per-episode results; the paired-bootstrap intervals are
+components/reports/stats.py.
 
 Each metric is the episode value of components/tracking/metrics.py (RMSE px, NLL of eq. (2)
 `eq:nll_aggregate` in nats, entropy in nats). A table row reports, over the E evaluated episodes,
@@ -45,12 +46,8 @@ __all__ = [
     "SHARE_COLUMNS",
     "InferenceTable",
     "Table",
-    "bootstrap_markdown",
-    "bootstrap_table",
     "build_table",
     "inference_table",
-    "oracle_gap",
-    "paired_bootstrap_ci",
     "layout_blocks",
     "paper_comparison",
     "render_table",
@@ -62,8 +59,6 @@ Row = str | tuple[str, str]
 Blocks = Sequence[tuple[str | None, Sequence[Row]]]
 
 METRICS = ("rmse", "nll", "entropy")
-MIN_PAIRED_EPISODES = 10
-"""Below this many paired episodes an interval decides nothing: no 'excludes 0', no verdict [R]."""
 COLUMNS = ("method", "block", "rmse_mean", "rmse_std", "nll_mean", "nll_std", "entropy_mean", "n_episodes")
 _HEAD = {"rmse": "RMSE", "nll": "NLL", "entropy": "Entropy"}
 MARKDOWN_LEGEND = "Best **bold**, second best *italic*, within each block and column; lower is better."
@@ -337,193 +332,6 @@ def render_table(layout: TableLayout, results: Mapping[str, pd.DataFrame]) -> Ta
         _LABELS[layout.name],
         selecting=selecting,
     )
-
-
-def paired_bootstrap_ci(
-    a: np.ndarray, b: np.ndarray, n_boot: int, rng: np.random.Generator
-) -> tuple[float, float, float]:
-    """Paired bootstrap 95 % percentile interval of mean(a - b) over matched episodes.
-
-    Episodes are resampled with replacement (the same index for a and b, so the pairing is kept), the mean
-    difference is taken per resample, and the 2.5 / 97.5 percentiles of those means bound the interval.
-
-    Args:
-        a: (E,) per-episode metric of one method (episodes in the same order as ``b``).
-        b: (E,) per-episode metric of the reference method.
-        n_boot: number of resamples, >= 1.
-        rng: random generator (seeded by the caller).
-
-    Returns:
-        (mean_diff, lo, hi): the observed mean difference and the interval bounds, in the metric's unit.
-
-    Raises:
-        ValueError: on mismatched or empty shapes, non-finite values, or n_boot < 1.
-    """
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    if a.ndim != 1 or a.shape != b.shape or a.size == 0:
-        raise ValueError(f"a and b must have the same shape (E,) with E >= 1, got {a.shape} and {b.shape}")
-    if not (np.isfinite(a).all() and np.isfinite(b).all()):
-        raise ValueError("a and b must be finite")
-    if isinstance(n_boot, bool) or not isinstance(n_boot, int | np.integer) or n_boot < 1:
-        raise ValueError(f"n_boot must be a positive int, got {n_boot!r}")
-    d = a - b
-    idx = rng.integers(0, d.size, size=(int(n_boot), d.size))
-    boot = d[idx].mean(axis=1)
-    lo, hi = np.percentile(boot, [2.5, 97.5])
-    return float(d.mean()), float(lo), float(hi)
-
-
-def common_seeds(a: pd.Index, b: pd.Index, what: str) -> list:
-    """The episode seeds two methods share, sorted: the paired protocol's episodes 0..n-1 of the one with
-    fewer episodes (a rule-based row may run more episodes than a learned one; episode i is the same world
-    for both).
-
-    Raises:
-        ValueError: if neither seed set contains the other (the two were not run on the paired seeds).
-    """
-    sa, sb = set(a), set(b)
-    if not (sa <= sb or sb <= sa):
-        raise ValueError(
-            f"{what}: seeds {sorted(sa)} and {sorted(sb)} are not the paired protocol's (neither contains "
-            "the other)"
-        )
-    return sorted(sa & sb)
-
-
-def bootstrap_table(
-    results: Mapping[str, pd.DataFrame],
-    reference: str = "VBLL",
-    metric: str = "nll",
-    n_boot: int = 2000,
-    seed: int = 0,
-) -> pd.DataFrame:
-    """Paired-bootstrap comparison of every method with ``reference`` on one metric.
-
-    Episodes are matched by their ``seed`` column: each comparison pairs the episodes the method and the
-    reference share (`common_seeds`: one's seeds must contain the other's, the paired protocol). Every
-    method is resampled with a fresh ``np.random.default_rng(seed)``: with equal E this uses the same
-    resampled episode sets for every method, and the result does not depend on the order of ``results``.
-
-    Args:
-        results: method name -> per-episode DataFrame (columns ``seed`` and ``metric``).
-        reference: the method every other one is compared with (its own row is omitted).
-        metric: 'rmse', 'nll' or 'entropy'.
-        n_boot: bootstrap resamples (EvaluationParams.bootstrap_samples).
-        seed: bootstrap seed.
-
-    Returns:
-        DataFrame with columns method, reference, metric, mean_diff (method - reference; negative means the
-        method is better), ci_lo, ci_hi, excludes_zero (bool), n_episodes; rows sorted by method name.
-
-    Raises:
-        ValueError: on an unknown metric, a missing reference, unmatched seeds or non-finite values.
-    """
-    if metric not in METRICS:
-        raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
-    ref = _episode_values(results, reference, reference)
-    if ref["seed"].duplicated().any():
-        raise ValueError(f"results[{reference!r}] repeats a seed")
-    ref_by_seed = ref.set_index("seed")[metric]
-    rows = []
-    for name in sorted(results):
-        if name == reference:
-            continue
-        df = _episode_values(results, name, name)
-        if df["seed"].duplicated().any():
-            raise ValueError(f"results[{name!r}] repeats a seed")
-        by_seed = df.set_index("seed")[metric]
-        seeds = common_seeds(by_seed.index, ref_by_seed.index, f"{name} against {reference}")
-        a = by_seed.loc[seeds].to_numpy(dtype=np.float64)
-        b = ref_by_seed.loc[seeds].to_numpy(dtype=np.float64)
-        mean, lo, hi = paired_bootstrap_ci(a, b, n_boot, np.random.default_rng(seed))
-        rows.append(
-            {
-                "method": name,
-                "reference": reference,
-                "metric": metric,
-                "mean_diff": mean,
-                "ci_lo": lo,
-                "ci_hi": hi,
-                "excludes_zero": bool(lo > 0 or hi < 0),
-                "n_episodes": len(seeds),
-            }
-        )
-    columns = ["method", "reference", "metric", "mean_diff", "ci_lo", "ci_hi", "excludes_zero", "n_episodes"]
-    return pd.DataFrame(rows, columns=columns)
-
-
-FIXED_RULE_ROWS = ("Track-rule", "Reacq-rule", "Explore-rule")
-"""The rule rows that run one expert for the whole episode."""
-
-
-def oracle_gap(
-    results: Mapping[str, pd.DataFrame],
-    oracle: str,
-    horizon: int,
-    n_boot: int,
-    seed: int,
-    fixed: Sequence[str] = FIXED_RULE_ROWS,
-) -> str:
-    """Markdown: the NLL gap between the best fixed rule row and Oracle-rule, with its paired 95 % interval.
-
-    Oracle-rule executes, at every decision, the expert whose H-step branch scores best; the gap bounds
-    what choosing among the experts can gain under rule execution with that look-ahead.
-
-    Args:
-        results: method name -> per-episode DataFrame (columns seed, nll), with the oracle and fixed rows.
-        oracle: the oracle row's results key.
-        horizon: its look-ahead H, steps.
-        n_boot, seed: paired bootstrap resamples and seed.
-        fixed: the fixed-expert rows to compare with.
-
-    Returns:
-        One Markdown paragraph.
-    """
-    nll = {m: _episode_values(results, m, m).set_index("seed")["nll"] for m in (*fixed, oracle)}
-    # The oracle may run fewer episodes than the fixed rows: the best fixed row is chosen, and compared,
-    # on the episodes the oracle ran.
-    seeds = nll[oracle].index
-    for m in fixed:
-        seeds = common_seeds(seeds, nll[m].index, f"{oracle} against {m}")
-    nll = {m: v.loc[seeds] for m, v in nll.items()}
-    best = min(fixed, key=lambda m: float(nll[m].mean()))
-    gap, lo, hi = paired_bootstrap_ci(
-        nll[best].loc[seeds].to_numpy(),
-        nll[oracle].loc[seeds].to_numpy(),
-        n_boot,
-        np.random.default_rng(seed),
-    )
-    return (
-        f"Best fixed rule row: {best}, NLL {nll[best].mean():.3f}. {oracle} (H = {horizon} steps): NLL "
-        f"{nll[oracle].mean():.3f}. Gap NLL({best}) - NLL(oracle) = {gap:+.3f} nats, paired bootstrap 95 % "
-        f"interval [{lo:+.3f}, {hi:+.3f}] over {len(seeds)} episodes: the most choosing among the experts "
-        f"gained at this look-ahead (positive: the oracle is better)."
-    )
-
-
-def bootstrap_markdown(frame: pd.DataFrame) -> str:
-    """Markdown rendering of ``bootstrap_table``: difference, [lo, hi] and whether the interval excludes 0.
-
-    With fewer than MIN_PAIRED_EPISODES paired episodes the last column says that no verdict is drawn.
-    """
-    if len(frame) == 0:
-        raise ValueError("bootstrap table is empty")
-    ref, metric = frame["reference"].iloc[0], frame["metric"].iloc[0]
-    lines = [
-        f"| Method | {_HEAD[metric]} - {ref} | 95 % CI | excludes 0 | episodes |",
-        "|---|:---:|:---:|:---:|:---:|",
-    ]
-    for _, r in frame.iterrows():
-        if r["n_episodes"] < MIN_PAIRED_EPISODES:
-            decided = f"n < {MIN_PAIRED_EPISODES}: no verdict"
-        else:
-            decided = "yes" if r["excludes_zero"] else "no"
-        lines.append(
-            f"| {r['method']} | {r['mean_diff']:+.3f} | [{r['ci_lo']:+.3f}, {r['ci_hi']:+.3f}] | "
-            f"{decided} | {r['n_episodes']} |"
-        )
-    return "\n".join(lines) + "\n"
 
 
 def rule_changed_markdown(results: Mapping[str, pd.DataFrame], rows: Sequence[Row]) -> str:

@@ -23,13 +23,8 @@ from components.reports.report import (
     settings_line,
     ui_markdown,
 )
-from components.reports.tables import (
-    bootstrap_markdown,
-    bootstrap_table,
-    layout_blocks,
-    oracle_gap,
-    rule_changed_markdown,
-)
+from components.reports.stats import bootstrap_markdown, bootstrap_table, oracle_gap
+from components.reports.tables import layout_blocks, rule_changed_markdown
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline.assets.common import versioned_asset

@@ -5,7 +5,6 @@ import pandas as pd
 import pytest
 
 from components.reports.claims import (
-    MIN_PAIRED_EPISODES,
     Claim,
     Comparison,
     claims_markdown,
@@ -13,6 +12,7 @@ from components.reports.claims import (
     paper_claims,
     paper_claims_of_layouts,
 )
+from components.reports.stats import MIN_PAIRED_EPISODES
 
 RULE = ("Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule")
 LEARNED = ("MATT-Diff", "DDPM-MoE Selection", "DDPM-MLP Regression", "VBLL")

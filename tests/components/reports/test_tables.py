@@ -1,10 +1,9 @@
 """Tests for components/reports/tables.py.
 
 Hand-made results with a known ordering check where bold and underline go; the std convention (ddof = 1,
-0.0 for one episode); the LaTeX skeleton; loud failures on missing methods and NaN; the bootstrap's
-degenerate case, its coverage of a known shift and its seeding; the join with the paper's numbers; and
-the selection shares (mean over episodes of the selected_* fractions, in %, blank / '-' for methods that
-do not select).
+0.0 for one episode); the LaTeX skeleton; loud failures on missing methods and NaN; the join with the
+paper's numbers; and the selection shares (mean over episodes of the selected_* fractions, in %, blank /
+'-' for methods that do not select).
 """
 
 from __future__ import annotations
@@ -255,91 +254,6 @@ def test_selecting_method_without_shares_raises(results):
         tables.build_table(results, BLOCKS, "I", selecting={"A"})
 
 
-def test_bootstrap_identical_arrays_is_zero():
-    a = np.array([1.0, 2.0, 5.0, 7.0])
-    assert tables.paired_bootstrap_ci(a, a.copy(), 500, np.random.default_rng(0)) == (0.0, 0.0, 0.0)
-
-
-@pytest.mark.parametrize("shift", [-3.0, 0.5, 10.0])
-def test_bootstrap_covers_known_shift(shift):
-    rng = np.random.default_rng(1)
-    b = rng.normal(14.0, 1.0, size=40)
-    a = b + shift + rng.normal(0.0, 0.1, size=40)
-    mean, lo, hi = tables.paired_bootstrap_ci(a, b, 2000, np.random.default_rng(2))
-    assert lo <= shift <= hi
-    assert lo < mean < hi
-    assert hi - lo < 0.2  # paired: the large shared episode variance cancels
-
-
-def test_bootstrap_is_seeded_and_inputs_unmodified():
-    rng = np.random.default_rng(3)
-    a, b = rng.normal(size=7), rng.normal(size=7)
-    a0, b0 = a.copy(), b.copy()
-    r1 = tables.paired_bootstrap_ci(a, b, 300, np.random.default_rng(42))
-    r2 = tables.paired_bootstrap_ci(a, b, 300, np.random.default_rng(42))
-    r3 = tables.paired_bootstrap_ci(a, b, 300, np.random.default_rng(43))
-    assert r1 == r2 and r1 != r3
-    np.testing.assert_array_equal(a, a0)
-    np.testing.assert_array_equal(b, b0)
-
-
-@pytest.mark.parametrize(
-    "a, b, n_boot",
-    [(np.zeros(3), np.zeros(4), 10), (np.zeros((2, 2)), np.zeros((2, 2)), 10), (np.zeros(3), np.zeros(3), 0)],
-)
-def test_bootstrap_bad_input_raises(a, b, n_boot):
-    with pytest.raises(ValueError):
-        tables.paired_bootstrap_ci(a, b, n_boot, np.random.default_rng(0))
-
-
-def test_bootstrap_table_pairs_by_seed():
-    ref = _episodes([1.0] * 6, [10.0, 11.0, 12.0, 13.0, 14.0, 15.0], [1.0] * 6, seeds=[5, 6, 7, 8, 9, 10])
-    worse = ref.assign(nll=ref["nll"] + 2.0).iloc[::-1].reset_index(drop=True)  # shuffled rows, same seeds
-    same = ref.copy()
-    res = {"VBLL": ref, "Worse": worse, "Same": same}
-    bt = tables.bootstrap_table(res, reference="VBLL", metric="nll", n_boot=500, seed=0)
-    f = bt.set_index("method")
-    assert list(bt["method"]) == ["Same", "Worse"]
-    assert f.loc["Worse", "mean_diff"] == pytest.approx(2.0)
-    assert f.loc["Worse", "ci_lo"] == pytest.approx(2.0) and bool(f.loc["Worse", "excludes_zero"])
-    assert not bool(f.loc["Same", "excludes_zero"])
-    again = tables.bootstrap_table(dict(reversed(list(res.items()))), "VBLL", "nll", 500, 0)
-    pd.testing.assert_frame_equal(bt, again)
-    md = tables.bootstrap_markdown(bt)
-    # Six episodes exclude 0 numerically, but no verdict is drawn from fewer than 10.
-    assert "| Worse | +2.000 | [+2.000, +2.000] | n < 10: no verdict | 6 |" in md
-    assert "yes" not in md
-
-
-def test_bootstrap_markdown_says_yes_or_no_from_ten_paired_episodes():
-    ref = _episodes([1.0] * 10, list(np.linspace(10.0, 15.0, 10)), [1.0] * 10, seeds=list(range(10)))
-    res = {"VBLL": ref, "Worse": ref.assign(nll=ref["nll"] + 2.0), "Same": ref.copy()}
-    md = tables.bootstrap_markdown(tables.bootstrap_table(res, "VBLL", "nll", 500, 0))
-    assert "| Worse | +2.000 | [+2.000, +2.000] | yes | 10 |" in md
-    assert "| Same | +0.000 | [+0.000, +0.000] | no | 10 |" in md
-
-
-def test_bootstrap_table_pairs_the_episodes_two_methods_share():
-    """A rule-based row may run more paired episodes than the reference: only the shared ones count, and
-    the extra episodes change nothing."""
-    ref = _episodes([1.0] * 3, [10.0, 11.0, 12.0], [1.0] * 3, seeds=[0, 1, 2])
-    longer = _episodes([1.0] * 5, [11.0, 12.0, 13.0, 0.0, 0.0], [1.0] * 5, seeds=[0, 1, 2, 3, 4])
-    row = tables.bootstrap_table({"VBLL": ref, "Longer": longer}, n_boot=200).iloc[0]
-    assert row["n_episodes"] == 3 and row["mean_diff"] == pytest.approx(1.0)
-    assert (row["ci_lo"], row["ci_hi"]) == pytest.approx((1.0, 1.0))
-
-
-def test_bootstrap_table_rejects_unmatched_seeds():
-    ref = _episodes([1.0, 2.0], [1.0, 2.0], [1.0, 2.0])
-    other = _episodes([1.0, 2.0], [1.0, 2.0], [1.0, 2.0], seeds=[0, 7])
-    with pytest.raises(ValueError, match="Other against VBLL.*not the paired protocol"):
-        tables.bootstrap_table({"VBLL": ref, "Other": other}, n_boot=100)
-    with pytest.raises(ValueError, match="metric"):
-        tables.bootstrap_table({"VBLL": ref}, metric="mse", n_boot=100)
-    with pytest.raises(ValueError, match="'VBLL'"):
-        tables.bootstrap_table({"Other": other}, n_boot=100)
-
-
 def _stats(mean, median, p95):
     return {"mean": mean, "median": median, "p95": p95}
 
@@ -374,29 +288,6 @@ def test_inference_table(tmp_path):
 def test_inference_table_bad_input_raises(times, device):
     with pytest.raises(ValueError):
         tables.inference_table(times, device)
-
-
-def test_oracle_gap_names_the_best_fixed_row_and_the_paired_gap():
-    res = {
-        "Track-rule": _episodes([1.0, 1.0, 1.0], [12.0, 13.0, 14.0], [1.0] * 3),
-        "Reacq-rule": _episodes([1.0, 1.0, 1.0], [13.0, 14.0, 15.0], [1.0] * 3),
-        "Explore-rule": _episodes([1.0, 1.0, 1.0], [12.5, 13.5, 14.5], [1.0] * 3),
-        "Oracle (ours)": _episodes([1.0, 1.0, 1.0], [11.5, 12.5, 13.5], [1.0] * 3),
-    }
-    text = tables.oracle_gap(res, "Oracle (ours)", 20, 200, 0)
-    assert "Best fixed rule row: Track-rule, NLL 13.000" in text and "H = 20 steps" in text
-    assert "= +0.500 nats" in text and "[+0.500, +0.500]" in text and "over 3 episodes" in text
-    # Fixed rows with more episodes than the oracle: the best one is chosen, and compared, on the oracle's.
-    longer = {
-        m: pd.concat([df, _episodes([1.0], [0.0 if m == "Reacq-rule" else 20.0], [1.0], seeds=[3])])
-        for m, df in res.items()
-        if m != "Oracle (ours)"
-    }
-    text = tables.oracle_gap({**res, **longer}, "Oracle (ours)", 20, 200, 0)
-    assert "Best fixed rule row: Track-rule, NLL 13.000" in text and "over 3 episodes" in text
-    res["Oracle (ours)"] = res["Oracle (ours)"].assign(seed=[5, 6, 7])
-    with pytest.raises(ValueError, match="not the paired protocol"):
-        tables.oracle_gap(res, "Oracle (ours)", 20, 200, 0)
 
 
 def test_rule_changed_markdown_is_the_mean_share_in_percent(results):
