@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     profile = load_profile(profile_path(args.profile))
     plans = tuple(load_floorplans(profile.floorplans)[:1])
-    spec = by_name(table_i(1.0))["VBLL"]
+    spec = by_name(table_i())["VBLL"].bind(profile.evaluation)
     decider = make_decider(spec, _models(profile), profile.models.diffusion)
     report("threads", torch.get_num_threads(), "threads")
     report("episodes", args.episodes, "episodes")

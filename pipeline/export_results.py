@@ -192,7 +192,7 @@ def stage_labels(defs, profile) -> dict[str, str]:
     from pipeline.assets.evaluations import HELDOUT_SUFFIX
 
     specs = {s.asset_name: s for s in all_methods(profile.evaluation)}
-    specs |= {s.asset_name + HELDOUT_SUFFIX: s for s in table_i(profile.evaluation.lam)}
+    specs |= {s.asset_name + HELDOUT_SUFFIX: s for s in table_i()}
     graph = defs.resolve_asset_graph()
     names = {"world": "floor plans", "data": "demonstrations", "selectors": "selector heads"}
     names |= {"evaluation": "selector diagnostics", "heldout": "held-out tables", "tables": "tables"}

@@ -4,13 +4,17 @@ A `MethodSpec` says how a row of the paper's tables acts (rule-based expert or t
 how it chooses the expert k every T_act steps, and which trained models and parameters it depends on.
 A `TableLayout` says which specs a table shows, under which labels, in which blocks. The pipeline makes
 one `eval_<key>` asset per spec of the layouts (`all_methods`), so adding a row is one entry here.
+
+A spec says *which* profile values it reads (`reads_lam`: `evaluation.lam`; the oracle chooser:
+`evaluation.oracle_horizon`), never the values themselves: the layouts take no lambda, and
+`MethodSpec.bind` fills the values in at run time from the evaluation asset's params view.
 """
 
 from __future__ import annotations
 
 import re
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 from components.experts.experts import K
@@ -44,35 +48,89 @@ class MethodSpec:
     """How k is chosen every T_act steps; 'implicit' is MATT-Diff (no k at all)."""
     rule: Rule | None = None
     """Selection rule applied to the selector's scores (eq. 16-17 for 'lcb')."""
-    lam: float | None = None
-    """Pessimism coefficient lambda, when the rule uses one."""
+    fixed_lam: float | None = None
+    """A lambda the method fixes itself (Table III's sweep: one evaluation per value)."""
     fixed_k: int | None = None
     """The expert of a fixed-expert method."""
     reads_lam: bool = False
-    """True when `lam` comes from `evaluation.lam` (so editing lambda re-runs this method)."""
-    horizon: int | None = None
-    """Look-ahead H, steps, of the 'oracle' chooser (`evaluation.oracle_horizon`)."""
+    """The rule's lambda is the profile's `evaluation.lam` (so editing lambda re-runs this method)."""
     labels: Literal["demonstration", "counterfactual"] = "demonstration"
     """Reward labels the selector was fitted on: the paper's eq. (8) labels of the demonstrating expert, or
     every expert's counterfactual eq. (8) label at the same state (ours)."""
+    bound_lam: float | None = None
+    """`evaluation.lam` once `bind` filled it in (None in the layouts; never set by hand)."""
+    bound_horizon: int | None = None
+    """`evaluation.oracle_horizon` once `bind` filled it in (None in the layouts; never set by hand)."""
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"[a-z0-9_]+", self.key):
             raise ValueError(f"MethodSpec.key must be snake_case, got {self.key!r}")
         if self.chooser == "fixed" and self.fixed_k not in range(K):
             raise ValueError(f"{self.name}: a fixed chooser needs fixed_k in 0..{K - 1}")
-        if self.rule in ("lcb", "ucb") and self.lam is None:
-            raise ValueError(f"{self.name}: rule {self.rule!r} needs lam")
+        if self.reads_lam and self.fixed_lam is not None:
+            raise ValueError(f"{self.name}: lambda is either fixed by the method or read from evaluation.lam")
+        if self.rule in ("lcb", "ucb") and self.fixed_lam is None and not self.reads_lam:
+            raise ValueError(f"{self.name}: rule {self.rule!r} needs lam (fixed_lam, or reads_lam)")
         if self.execution == "rule" and self.chooser == "implicit":
             raise ValueError(f"{self.name}: implicit selection exists only for the learned policy")
-        if self.chooser == "oracle" and (self.execution != "rule" or not self.horizon or self.horizon < 1):
-            raise ValueError(
-                f"{self.name}: the oracle branches the planners: rule execution and a horizon >= 1"
-            )
+        if self.chooser == "oracle" and self.execution != "rule":
+            raise ValueError(f"{self.name}: the oracle branches the planners, so it needs rule execution")
         if self.labels == "counterfactual" and self.chooser not in CF_SELECTOR_ASSETS:
             raise ValueError(
                 f"{self.name}: counterfactual labels exist for {sorted(CF_SELECTOR_ASSETS)} only"
             )
+        if self.bound_lam is not None and not self.reads_lam:
+            raise ValueError(f"{self.name}: bound_lam is set by bind, for a method that reads_lam")
+        if self.bound_horizon is not None and not (self.reads_oracle_horizon and self.bound_horizon >= 1):
+            raise ValueError(f"{self.name}: bound_horizon is set by bind: the oracle's horizon >= 1")
+
+    @property
+    def reads_oracle_horizon(self) -> bool:
+        """The look-ahead H is the profile's `evaluation.oracle_horizon` (the 'oracle' chooser)."""
+        return self.chooser == "oracle"
+
+    @property
+    def params_fields(self) -> tuple[str, ...]:
+        """The `EvaluationParams` fields the spec reads: 'lam' where `reads_lam`, 'oracle_horizon' where
+        `reads_oracle_horizon`. `bind` fills in exactly these, and the evaluation asset declares them."""
+        fields = ("lam",) if self.reads_lam else ()
+        return fields + (("oracle_horizon",) if self.reads_oracle_horizon else ())
+
+    def bind(self, p: EvaluationParams) -> MethodSpec:
+        """This spec with the profile values it reads (`params_fields`) filled in, reading nothing else of `p`
+        (an asset passes its params view, which holds only what it declares). A spec that reads no field
+        comes back equal to itself."""
+        values = {f: getattr(p, f) for f in self.params_fields}
+        return replace(self, bound_lam=values.get("lam"), bound_horizon=values.get("oracle_horizon"))
+
+    @property
+    def lam(self) -> float | None:
+        """The rule's lambda: `fixed_lam`, or `evaluation.lam` once bound; None for a rule without one.
+
+        Raises:
+            ValueError: the spec reads `evaluation.lam` and was not bound (a decider would otherwise run
+                its LCB rule without lambda).
+        """
+        if not self.reads_lam:
+            return self.fixed_lam
+        if self.bound_lam is None:
+            raise ValueError(f"{self.name} reads evaluation.lam: bind the spec to the profile first (bind)")
+        return self.bound_lam
+
+    @property
+    def horizon(self) -> int | None:
+        """Look-ahead H, steps, of the 'oracle' chooser once bound; None for every other chooser.
+
+        Raises:
+            ValueError: the oracle's spec was not bound to `evaluation.oracle_horizon`.
+        """
+        if not self.reads_oracle_horizon:
+            return None
+        if self.bound_horizon is None:
+            raise ValueError(
+                f"{self.name} reads evaluation.oracle_horizon: bind the spec to the profile first (bind)"
+            )
+        return self.bound_horizon
 
     @property
     def asset_name(self) -> str:
@@ -197,11 +255,11 @@ def _vbll_sweep(lam: float) -> MethodSpec:
         "learned",
         "vbll",
         rule="greedy" if lam == 0 else "lcb",
-        lam=lam,
+        fixed_lam=lam,
     )
 
 
-def table_i(lam: float) -> TableLayout:
+def table_i() -> TableLayout:
     """Table I `tab:main_results`: the 15 rows in the paper's three blocks and order."""
     return TableLayout(
         "I",
@@ -214,7 +272,7 @@ def table_i(lam: float) -> TableLayout:
                     MethodSpec("Reacq-rule", "reacq_rule", "rule", "fixed", fixed_k=1),
                     MethodSpec("Explore-rule", "explore_rule", "rule", "fixed", fixed_k=0),
                     MethodSpec("Random-rule", "random_rule", "rule", "random"),
-                    MethodSpec("VBLL-rule", "vbll_rule", "rule", "vbll", rule="lcb", lam=lam, reads_lam=True),
+                    MethodSpec("VBLL-rule", "vbll_rule", "rule", "vbll", rule="lcb", reads_lam=True),
                 ),
             ),
             (
@@ -238,7 +296,6 @@ def table_i(lam: float) -> TableLayout:
                         "learned",
                         "mc_dropout",
                         rule="lcb",
-                        lam=lam,
                         reads_lam=True,
                     ),
                     MethodSpec(
@@ -247,23 +304,22 @@ def table_i(lam: float) -> TableLayout:
                         "learned",
                         "neuralcb",
                         rule="lcb",
-                        lam=lam,
                         reads_lam=True,
                     ),
-                    MethodSpec("VBLL", "vbll", "learned", "vbll", rule="lcb", lam=lam, reads_lam=True),
+                    MethodSpec("VBLL", "vbll", "learned", "vbll", rule="lcb", reads_lam=True),
                 ),
             ),
         ),
     )
 
 
-def oracle_rule(oracle_horizon: int) -> MethodSpec:
-    """Oracle-rule (ours): branch every expert for `oracle_horizon` steps at each decision, execute the best
-    (`branching.OracleDecider`); what choosing among the experts can gain under rule execution."""
-    return MethodSpec(f"Oracle-rule{OURS}", "oracle_rule", "rule", "oracle", horizon=oracle_horizon)
+def oracle_rule() -> MethodSpec:
+    """Oracle-rule (ours): branch every expert for `evaluation.oracle_horizon` steps at each decision, execute
+    the best (`OracleDecider`); what choosing among the experts can gain under rule execution."""
+    return MethodSpec(f"Oracle-rule{OURS}", "oracle_rule", "rule", "oracle")
 
 
-def vbll_cf(lam: float) -> MethodSpec:
+def vbll_cf() -> MethodSpec:
     """VBLL-CF (ours): VBLL with LCB on heads fitted on counterfactual labels (every head sees every
     labelled state), beside the paper's VBLL."""
     return MethodSpec(
@@ -272,37 +328,36 @@ def vbll_cf(lam: float) -> MethodSpec:
         "learned",
         "vbll",
         rule="lcb",
-        lam=lam,
         reads_lam=True,
         labels="counterfactual",
     )
 
 
-def table_i_ours(lam: float, oracle_horizon: int) -> TableLayout:
+def table_i_ours() -> TableLayout:
     """Table I with our rows (not the paper's) at the end of their blocks: Oracle-rule after the rule
     rows, VBLL-CF after VBLL. The table assets, checks and reports show this layout; the paper's own
-    15 rows are `table_i(lam)`."""
-    paper = table_i(lam)
-    extra = ((oracle_rule(oracle_horizon),), (), (vbll_cf(lam),))
+    15 rows are `table_i()`."""
+    paper = table_i()
+    extra = ((oracle_rule(),), (), (vbll_cf(),))
     blocks = tuple(
         (title, rows + _rows(*more)) for (title, rows), more in zip(paper.blocks, extra, strict=True)
     )
     return TableLayout(paper.name, paper.asset, blocks)
 
 
-def selector_methods(lam: float) -> list[MethodSpec]:
+def selector_methods() -> list[MethodSpec]:
     """The learned-execution rows of Table I that choose with a trained selector (the paper's and VBLL-CF)."""
-    return [s for s in [*table_i(lam), vbll_cf(lam)] if s.selector_asset and s.execution == "learned"]
+    return [s for s in [*table_i(), vbll_cf()] if s.selector_asset and s.execution == "learned"]
 
 
-def table_ii(lam: float) -> TableLayout:
+def table_ii() -> TableLayout:
     """Table II `tab:ablation_strategy`: Greedy is the lambda = 0 run of Table III, LCB is Table I's VBLL."""
-    vbll = by_key(table_i(lam))["vbll"]
+    vbll = by_key(table_i())["vbll"]
     rows = (
         TableRow("VBLL-Greedy", _vbll_sweep(0.0)),
         TableRow(
             "VBLL-UCB",
-            MethodSpec("VBLL-UCB", "vbll_ucb", "learned", "vbll", rule="ucb", lam=lam, reads_lam=True),
+            MethodSpec("VBLL-UCB", "vbll_ucb", "learned", "vbll", rule="ucb", reads_lam=True),
         ),
         TableRow("VBLL-TS", MethodSpec("VBLL-TS", "vbll_ts", "learned", "vbll", rule="ts")),
         TableRow("VBLL-LCB", vbll),
@@ -316,23 +371,23 @@ def table_iii(lambdas: tuple[float, ...]) -> TableLayout:
     return TableLayout("III", "table_iii", ((None, rows),))
 
 
-def table_iv(lam: float) -> TableLayout:
+def table_iv() -> TableLayout:
     """Table IV `tab:inference_time`: the per-step time of Explore-rule, MATT-Diff and VBLL."""
-    by = by_key(table_i(lam))
+    by = by_key(table_i())
     return TableLayout("IV", "table_iv", ((None, _rows(by["explore_rule"], by["mattdiff"], by["vbll"])),))
 
 
-def figure_1_methods(lam: float) -> list[MethodSpec]:
+def figure_1_methods() -> list[MethodSpec]:
     """Fig. 1 `fig:trajectory`: the methods whose trajectories are drawn, in the paper's order."""
-    by = by_key(table_i(lam))
+    by = by_key(table_i())
     return [by["mattdiff"], by["vbll_rule"], by["vbll"]]
 
 
 def table_layouts(p: EvaluationParams) -> dict[str, TableLayout]:
-    """Tables I-IV of the profile by asset name."""
+    """Tables I-IV of the profile by asset name (only Table III's rows depend on it: `p.lambdas`)."""
     if 0.0 not in p.lambdas:
         raise ValueError("evaluation.lambdas must contain 0: Table II's Greedy row is the lambda = 0 run")
-    layouts = (table_i_ours(p.lam, p.oracle_horizon), table_ii(p.lam), table_iii(p.lambdas), table_iv(p.lam))
+    layouts = (table_i_ours(), table_ii(), table_iii(p.lambdas), table_iv())
     return {t.asset: t for t in layouts}
 
 

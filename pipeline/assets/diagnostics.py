@@ -1,18 +1,19 @@
 """The `selector_diagnostics` asset: every selector against counterfactual labels (ours, not the paper's)."""
 
-from dataclasses import replace
-
 import dagster as dg
 
 from components.data.dataset import Demonstrations
-from components.evaluation.diagnostics import SelectorDiagnostics, cases_from_specs, selector_diagnostics
+from components.evaluation.diagnostics import cases_from_specs, selector_diagnostics
 from components.evaluation.registry import selector_methods
 from components.evaluation.rollout import paired_seeds
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
+from components.reports.artifact import SelectorDiagnostics
 from components.reports.markdown import markdown_image
+from components.reports.report import selector_report
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline.assets.common import output, versioned_asset
+from pipeline.assets.evaluations import spec_params
 from pipeline.versioning import ParamsView
 
 PARAMS = (
@@ -22,15 +23,16 @@ PARAMS = (
     "evaluation.episodes",
     "evaluation.steps",
     "evaluation.seed",
-    "evaluation.lam",
     "evaluation.diagnostics_every",
     "selectors.heldout_episodes",
 )
+"""What the diagnostics read besides the values their selector methods read (`spec_params`)."""
 
 
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Assets of this stage for `profile`."""
-    specs = selector_methods(profile.evaluation.lam)
+    specs = selector_methods()
+    reads = tuple(dict.fromkeys(path for s in specs for path in spec_params(s)))
     selector_assets = sorted({s.selector_asset for s in specs})
     ins = {
         "floorplans": dg.AssetIn(),
@@ -40,7 +42,12 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     } | {name: dg.AssetIn() for name in selector_assets}
 
     @versioned_asset(
-        profile, name="selector_diagnostics", params=PARAMS, prefix="diag1", group="evaluation", ins=ins
+        profile,
+        name="selector_diagnostics",
+        params=PARAMS + reads,
+        prefix="diag1",
+        group="evaluation",
+        ins=ins,
     )
     def diagnostics(
         params: ParamsView,
@@ -53,9 +60,10 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         """Regret, accuracy, rank correlation and interval coverage of every selector, on held-out
         demonstration episodes and on Random-rule states of the paired evaluation episodes (ours)."""
         e = params.evaluation
-        run_specs = [replace(s, lam=e.lam) if s.reads_lam else s for s in specs]
-        cases = cases_from_specs(run_specs, {name: fitted[name].selector for name in selector_assets})
-        result = selector_diagnostics(
+        cases = cases_from_specs(
+            [s.bind(e) for s in specs], {name: fitted[name].selector for name in selector_assets}
+        )
+        scores = selector_diagnostics(
             cases,
             demonstration_features,
             expert_demonstrations,
@@ -69,6 +77,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
             e.steps,
             e.diagnostics_every,
         )
+        result = selector_report(scores)
         states = result.table.groupby("source")["states"].first().to_dict()
         picture = markdown_image(
             result.png,

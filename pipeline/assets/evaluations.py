@@ -1,7 +1,5 @@
 """One `eval_<method>` asset per registered configuration, each depending only on the models it uses."""
 
-from dataclasses import replace
-
 import dagster as dg
 
 from components.evaluation.deciders import Models, make_decider
@@ -23,6 +21,11 @@ ROLLOUT_PARAMS = (
 SAMPLER_PARAMS = ("models.diffusion.sampler", "models.diffusion.ddim_steps")
 
 
+def spec_params(spec: MethodSpec) -> tuple[str, ...]:
+    """The profile values a spec reads, which `MethodSpec.bind` fills in (lambda, the oracle's look-ahead)."""
+    return tuple(f"evaluation.{f}" for f in spec.params_fields)
+
+
 def method_params(spec: MethodSpec) -> tuple[str, ...]:
     """Exactly the params one method's evaluation reads."""
     paths = [*ROLLOUT_PARAMS, f"evaluation.{spec.episodes_field}"]
@@ -30,11 +33,7 @@ def method_params(spec: MethodSpec) -> tuple[str, ...]:
         paths.append("experts")
     else:
         paths.extend(SAMPLER_PARAMS)
-    if spec.reads_lam:
-        paths.append("evaluation.lam")
-    if spec.chooser == "oracle":
-        paths.append("evaluation.oracle_horizon")
-    return tuple(paths)
+    return (*paths, *spec_params(spec))
 
 
 def method_inputs(spec: MethodSpec) -> dict[str, dg.AssetIn]:
@@ -62,7 +61,8 @@ def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg
     ins = method_inputs(spec)
     where = "held-out plans (no demonstration ran on them)" if heldout else "training plans"
     # Table III's fixed lambdas are part of the spec itself, not of evaluation.lam.
-    extra = {"lam": spec.lam} if spec.lam is not None and not spec.reads_lam else None
+    extra = {"lam": spec.fixed_lam} if spec.fixed_lam is not None else None
+    lam = spec.bind(profile.evaluation).lam  # for the description only
 
     @versioned_asset(
         profile,
@@ -75,7 +75,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg
         extra_version=extra,
         description=f"Paired closed-loop episodes of {spec.name} on the {where} ({spec.execution} execution, "
         f"chooser {spec.chooser}{', rule ' + spec.rule if spec.rule else ''}"
-        f"{f', lambda {spec.lam:g}' if spec.lam is not None else ''}).",
+        f"{f', lambda {lam:g}' if lam is not None else ''}).",
     )
     def evaluation(
         context: dg.AssetExecutionContext, params: ParamsView, episode_engine: EpisodeEngine, **inputs
@@ -87,12 +87,11 @@ def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg
             selector=inputs[spec.selector_asset].selector if spec.selector_asset else None,
         )
         # Read exactly what method_params declares: the sampler only for learned execution, the expert
-        # planners only for rule execution, evaluation.lam only where the method takes lambda from it.
+        # planners only for rule execution, lambda and the oracle's look-ahead only where the spec reads them.
         learned = spec.execution == "learned"
-        run_spec = replace(spec, lam=params.evaluation.lam) if spec.reads_lam else spec
-        if spec.chooser == "oracle":  # its look-ahead comes from the view, as declared
-            run_spec = replace(run_spec, horizon=params.evaluation.oracle_horizon)
-        decider = make_decider(run_spec, models, params.models.diffusion if learned else None)
+        decider = make_decider(
+            spec.bind(params.evaluation), models, params.models.diffusion if learned else None
+        )
         with episode_engine.executor() as executor:
             result = evaluate_method(
                 spec.name,
@@ -132,5 +131,5 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
     when the profile names any."""
     assets = [_eval_asset(profile, spec) for spec in all_methods(profile.evaluation)]
     if has_heldout(profile):
-        assets += [_eval_asset(profile, spec, heldout=True) for spec in table_i(profile.evaluation.lam)]
+        assets += [_eval_asset(profile, spec, heldout=True) for spec in table_i()]
     return assets

@@ -43,9 +43,10 @@ TABLE_PARAMS = {
     # Table III's rows carry their own lambdas, so its settings line does not print evaluation.lam.
     "table_iii": ("evaluation.paper_tables_csv", "evaluation.lambdas"),
     "table_iv": ("evaluation.paper_times_csv",),
-    "claims": ("evaluation.lam", "evaluation.lambdas", *BOOTSTRAP),
+    # The claims address their rows by method, so of lambda they read Table III's sweep only.
+    "claims": ("evaluation.lambdas", *BOOTSTRAP),
     "table_i_heldout": ("evaluation.lam", *BOOTSTRAP),
-    "claims_heldout": ("evaluation.lam", "evaluation.lambdas", *BOOTSTRAP),
+    "claims_heldout": ("evaluation.lambdas", *BOOTSTRAP),
 }
 """The params each table asset reads besides its settings line's (`_settings_params`)."""
 TABLE_PREFIX = {
@@ -99,9 +100,7 @@ def _claims(params: ParamsView, results, setting: str) -> dg.Output[RenderedTabl
     """The claims whose rows were all evaluated, decided on `results`."""
     e = params.evaluation
     # The paper's claims are about the paper's rows: its own Table I layout, without ours.
-    every = paper_claims_of_layouts(
-        table_i_layout(e.lam), table_ii_layout(e.lam), table_iii_layout(e.lambdas)
-    )
+    every = paper_claims_of_layouts(table_i_layout(), table_ii_layout(), table_iii_layout(e.lambdas))
     # The held-out stage evaluates Table I's rows only, so C4 and C5 (Tables II and III) drop out there.
     claims = [c for c in every if all({x.better, x.worse} <= set(results) for x in c.comparisons)]
     decided, details = decide_claims(claims, results, e.bootstrap_samples, e.bootstrap_seed)
@@ -211,7 +210,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         paired evaluation episodes: holds, refuted or unresolved (always unresolved under 10 episodes)."""
         return _claims(params, episodes_by_method(inputs.values()), "training plans")
 
-    fig_specs = figure_1_methods(profile.evaluation.lam)
+    fig_specs = figure_1_methods()
 
     @versioned_asset(
         profile,
@@ -260,5 +259,5 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         figure,
         claims,
         # The held-out stage evaluates the paper's Table I rows only (not ours: the oracle costs minutes).
-        *(_heldout(profile, table_i_layout(profile.evaluation.lam)) if has_heldout(profile) else []),
+        *(_heldout(profile, table_i_layout()) if has_heldout(profile) else []),
     ]

@@ -11,9 +11,9 @@ LAMBDA_READERS = frozenset(
     }
 )
 """Evaluations whose params slice holds evaluation.lam (every LCB/UCB method of Tables I-II, VBLL-CF)."""
-LAMBDA_CODE_VERSION_CHANGED = LAMBDA_READERS | {"table_i", "table_ii", "claims", "selector_diagnostics"}
-"""Assets whose code version changes: Tables I and II also print lambda in their caption; the claims
-build their comparisons from the layouts, which carry lambda; the selector diagnostics apply each
-selector's LCB rule."""
-LAMBDA_STALE = LAMBDA_CODE_VERSION_CHANGED | {"table_iv", "figure_1"}
-"""Everything stale after the edit: Table IV and Fig. 1 read eval_vbll; Table III has fixed lambdas."""
+LAMBDA_CODE_VERSION_CHANGED = LAMBDA_READERS | {"table_i", "table_ii", "selector_diagnostics"}
+"""Assets whose code version changes: Tables I and II also print lambda in their settings line; the selector
+diagnostics apply each selector's LCB rule. No layout carries lambda, so nothing else reads it."""
+LAMBDA_STALE = LAMBDA_CODE_VERSION_CHANGED | {"table_iv", "figure_1", "claims"}
+"""Everything stale after the edit: Table IV, Fig. 1 and the claims read the lambda readers' evaluations;
+Table III has fixed lambdas."""

@@ -15,7 +15,7 @@ What the ticks show about Dagster 1.13's semantics:
   code version of the latest materialization. A cursor that never saw the old version requests nothing,
   which is why DAGSTER_HOME must persist.
 - `any_deps_updated` includes parents that `will_be_requested` on the same tick, so the lambda edit
-  requests the five evaluations, table_i/table_ii (own code version) and table_iv/figure_1 (deps) in one
+  requests the six evaluations, table_i/table_ii (own code version) and table_iv/figure_1/claims (deps) in one
   tick, not two.
 - `since_last_handled` resets on `newly_requested`: the tick after a request asks for nothing again, even
   before the run has finished.

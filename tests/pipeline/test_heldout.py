@@ -41,7 +41,7 @@ def test_the_smoke_graph_has_no_heldout_stage(tmp_path):
 def test_heldout_plans_add_every_table_i_method_and_their_tables(tmp_path):
     graph = _graph(_with_heldout(), tmp_path)
     keys = {k.to_user_string() for k in graph.get_all_asset_keys()}
-    layout = table_i(SMOKE.evaluation.lam)
+    layout = table_i()
     expected = {f"{s.asset_name}_heldout" for s in layout}
     assert expected <= keys and len(expected) == len(layout)
     for name in ("table_i_heldout", "claims_heldout"):
@@ -101,7 +101,7 @@ def test_the_whole_graph_with_a_heldout_plan_materializes_in_process(tmp_path):
     assert result.success
     table = load_artifact(tmp_path / "table_i_heldout", expected_kind="rendered_table")
     frame = pd.read_csv(io.StringIO(table.csv))
-    assert list(frame["method"]) == [r.label for r in table_i(p.evaluation.lam).rows]
+    assert list(frame["method"]) == [r.label for r in table_i().rows]
     assert "held-out plans: procedural-2" in table.extras["settings"]
     claims = pd.read_csv(
         io.StringIO(load_artifact(tmp_path / "claims_heldout", expected_kind="rendered_table").csv)

@@ -242,7 +242,9 @@ def test_the_registry_builds_the_oracle_from_its_spec():
     from components.evaluation.registry import oracle_rule
     from params.models import DiffusionParams
 
-    decider = make_decider(oracle_rule(7), Models(), DiffusionParams())
+    decider = make_decider(
+        oracle_rule().bind(EvaluationParams(oracle_horizon=7)), Models(), DiffusionParams()
+    )
     assert isinstance(decider, OracleDecider) and decider.horizon == 7 and decider.reads_simulator
 
 

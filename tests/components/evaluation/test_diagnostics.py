@@ -187,7 +187,7 @@ def test_the_probe_runs_the_random_rule_episode_and_labels_it_by_branching(plan)
 
     probe = CounterfactualProbe(policy, 2, (gm.HORIZONS.T_act, 10))
     s_probe, per_probe = run_episode(plan, seeds(), probe, "rule", world, gm.HORIZONS, experts, steps)
-    random_rule = make_decider(by_name(table_i(1.0))["Random-rule"], Models(), DiffusionParams())
+    random_rule = make_decider(by_name(table_i())["Random-rule"], Models(), DiffusionParams())
     s_rand, per_rand = run_episode(plan, seeds(), random_rule, "rule", world, gm.HORIZONS, experts, steps)
     pd.testing.assert_frame_equal(
         per_probe.drop(columns=list(STEP_TIMING_COLUMNS)), per_rand.drop(columns=list(STEP_TIMING_COLUMNS))

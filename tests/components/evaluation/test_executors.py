@@ -77,7 +77,7 @@ def _assert_same(a, b):
 
 @pytest.mark.slow
 def test_random_rule_on_dask_workers_equals_the_local_loop(plan, dask):
-    spec = by_name(table_i(1.0))["Random-rule"]
+    spec = by_name(table_i())["Random-rule"]
     decider = make_decider(spec, Models(), SAMPLING)
     local = evaluate_method(spec.name, decider, "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
     remote = evaluate_method(

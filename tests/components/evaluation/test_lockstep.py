@@ -37,7 +37,7 @@ EXPERTS = ExpertParams()
 MODELS = ModelParams()  # the paper profile's network sizes
 PER_EPISODE = EvaluationParams(episodes=3, steps=24, seed=11, lockstep=1)
 LOCKSTEP = PER_EPISODE.model_copy(update={"lockstep": 3})
-SPECS = by_name([*table_i(1.0), *table_ii(1.0)])
+SPECS = by_name(s.bind(PER_EPISODE) for s in [*table_i(), *table_ii()])  # lambda: the default 1
 
 
 @pytest.fixture(scope="module")

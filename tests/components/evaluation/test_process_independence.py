@@ -53,7 +53,7 @@ _RUNNER = textwrap.dedent(
     planner._rrt_star = counted
     prof = load_profile(profile_path("paper"))
     plans = tuple(load_floorplans(prof.floorplans))
-    specs = by_name(table_i(prof.evaluation.lam))
+    specs = by_name(table_i())
     # One set of episode seeds for every run, as a process evaluating several methods holds it.
     episode_seeds = paired_seeds(prof.evaluation)
     out = []
@@ -112,7 +112,7 @@ def test_a_rule_episode_is_the_same_alone_and_after_other_episodes_and_methods(r
 def test_the_dask_engine_gives_the_local_tables_on_the_paper_map(paper_profile):
     prof = paper_profile
     plans = tuple(load_floorplans(prof.floorplans))
-    specs = by_name(table_i(prof.evaluation.lam))
+    specs = by_name(table_i())
     ev = prof.evaluation.model_copy(update={"episodes": 2, "steps": 300})
     timing, step_timing = list(TIMING_COLUMNS), list(STEP_TIMING_COLUMNS)
     with DaskExecutor(None, n_workers=2, threads_per_worker=1) as dask:

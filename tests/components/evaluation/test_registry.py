@@ -1,4 +1,5 @@
-"""The method registry: every row of Tables I-III, unique keys, and the lambda wiring."""
+"""The method registry: every row of Tables I-III, unique keys, and the lambda wiring (specs say that they
+read lambda and the oracle horizon; `bind` fills the values in from the params, reading nothing else)."""
 
 from typing import get_args
 
@@ -45,7 +46,7 @@ PAPER_TABLE_I = [
 
 
 def test_table_i_has_the_papers_rows_in_order():
-    assert [s.name for s in table_i(1.0)] == PAPER_TABLE_I
+    assert [s.name for s in table_i()] == PAPER_TABLE_I
 
 
 def test_every_method_once_with_table_ii_and_iii():
@@ -70,10 +71,11 @@ def test_only_uncertainty_aware_rows_read_evaluation_lam():
 
 
 def test_our_rows_are_marked_and_wired():
-    by_row = by_key(table_i_ours(0.5, 37))
+    p = EvaluationParams(lam=0.5, oracle_horizon=37)
+    by_row = by_key(s.bind(p) for s in table_i_ours())
     oracle, cf = by_row["oracle_rule"], by_row["vbll_cf"]
-    assert [s.key for s in table_i_ours(0.5, 37)] == [s.key for s in table_i(0.5)][:5] + ["oracle_rule"] + [
-        s.key for s in table_i(0.5)
+    assert [s.key for s in table_i_ours()] == [s.key for s in table_i()][:5] + ["oracle_rule"] + [
+        s.key for s in table_i()
     ][5:] + ["vbll_cf"]
     assert oracle.ours and cf.ours and not by_row["vbll"].ours
     assert oracle.name == "Oracle-rule (ours)" and cf.name == "VBLL-CF (ours)"
@@ -85,7 +87,8 @@ def test_our_rows_are_marked_and_wired():
     )
     assert not oracle.uses_conditioned_policy
     assert (cf.chooser, cf.rule, cf.lam, cf.selector_asset) == ("vbll", "lcb", 0.5, "vbll_cf_heads")
-    by = {s.key: s for s in all_methods(EvaluationParams(oracle_horizon=9))}
+    p = EvaluationParams(oracle_horizon=9)
+    by = {s.key: s.bind(p) for s in all_methods(p)}
     assert by["oracle_rule"].horizon == 9 and by["vbll"].selector_asset == "vbll_heads"
 
 
@@ -98,13 +101,13 @@ def test_every_method_is_a_row_of_some_table():
 def test_tables_share_evaluations_where_the_paper_does():
     """Table II's Greedy is Table III's lambda = 0 run, its LCB is Table I's VBLL, and Table IV's rows are
     Table I's evaluations: the same specs, so the same assets."""
-    one, two, three, four = table_i(1.0), table_ii(1.0), table_iii((0.0, 3.0)), table_iv(1.0)
+    one, two, three, four = table_i(), table_ii(), table_iii((0.0, 3.0)), table_iv()
     labels = {r.label: r.spec for r in two.rows}
     assert labels["VBLL-LCB"] == by_key(one)["vbll"]
     assert labels["VBLL-Greedy"] == three.rows[0].spec and three.rows[0].label == "0 (Greedy)"
     assert [s.key for s in four] == ["explore_rule", "mattdiff", "vbll"]
     assert all(s == by_key(one)[s.key] for s in four)
-    assert [s.key for s in registry.figure_1_methods(1.0)] == ["mattdiff", "vbll_rule", "vbll"]
+    assert [s.key for s in registry.figure_1_methods()] == ["mattdiff", "vbll_rule", "vbll"]
     assert len(one) == 15 and [len(rows) for _, rows in one.blocks] == [5, 7, 3]
 
 
@@ -131,7 +134,7 @@ def test_fixed_experts_range_over_k():
 
 
 def test_selecting_rows_are_every_row_but_fixed_experts_and_mattdiff():
-    selecting = {s.name for s in table_i(1.0) if s.selects}
+    selecting = {s.name for s in table_i() if s.selects}
     assert selecting == set(PAPER_TABLE_I) - {
         "Track-rule",
         "Reacq-rule",
@@ -173,9 +176,15 @@ def test_bad_specs_are_refused():
     with pytest.raises(ValueError, match="snake_case"):
         MethodSpec("x", "Bad-Key", "rule", "random")
     with pytest.raises(ValueError, match="oracle"):
-        MethodSpec("x", "x", "learned", "oracle", horizon=4)
-    with pytest.raises(ValueError, match="oracle"):
-        MethodSpec("x", "x", "rule", "oracle")
+        MethodSpec("x", "x", "learned", "oracle")
+    with pytest.raises(ValueError, match="either fixed"):
+        MethodSpec("x", "x", "learned", "vbll", rule="lcb", fixed_lam=1.0, reads_lam=True)
+    with pytest.raises(ValueError, match="bound_lam"):
+        MethodSpec("x", "x", "learned", "vbll", rule="lcb", fixed_lam=1.0, bound_lam=2.0)
+    with pytest.raises(ValueError, match="horizon >= 1"):
+        MethodSpec("x", "x", "rule", "oracle", bound_horizon=0)
+    with pytest.raises(ValueError, match="bound_horizon"):
+        MethodSpec("x", "x", "rule", "random", bound_horizon=4)
     with pytest.raises(ValueError, match="counterfactual"):
         MethodSpec("x", "x", "learned", "mlp", rule="greedy", labels="counterfactual")
 
@@ -183,7 +192,7 @@ def test_bad_specs_are_refused():
 def test_selector_methods_are_the_learned_rows_with_a_selector():
     from components.evaluation.registry import selector_methods
 
-    names = [s.name for s in selector_methods(1.0)]
+    names = [s.name for s in selector_methods()]
     assert names == [
         "DDPM-MoE Selection",
         "DDPM-MLP Regression",
@@ -211,3 +220,45 @@ def test_fig_1_episode_must_exist_for_learned_and_rule_rows():
     with pytest.raises(ValueError, match="figure_episode .* rule_episodes"):
         EvaluationParams(episodes=20, rule_episodes=3, figure_episode=5)
     EvaluationParams(episodes=20, rule_episodes=50, oracle_episodes=1, figure_episode=5)
+
+
+class _Recording:
+    """An `EvaluationParams` stand-in that records which fields are read (as an asset's params view does)."""
+
+    def __init__(self, p: EvaluationParams) -> None:
+        self.p, self.read = p, set()
+
+    def __getattr__(self, name):
+        self.read.add(name)
+        return getattr(self.p, name)
+
+
+@pytest.mark.parametrize(
+    ("key", "fields"),
+    [("vbll", {"lam"}), ("vbll_ucb", {"lam"}), ("oracle_rule", {"oracle_horizon"}), ("vbll_lam_0p1", set())],
+)
+def test_bind_reads_exactly_the_fields_a_spec_declares(key, fields):
+    p = EvaluationParams(lam=0.25, oracle_horizon=6)
+    spec = by_key(all_methods(p))[key]
+    view = _Recording(p)
+    bound = spec.bind(view)
+    assert view.read == fields == set(spec.params_fields)
+    assert (bound.lam, bound.horizon) == {
+        "vbll": (0.25, None),
+        "vbll_ucb": (0.25, None),
+        "oracle_rule": (None, 6),
+        "vbll_lam_0p1": (0.1, None),
+    }[key]
+
+
+def test_a_spec_carries_no_profile_value_until_bound():
+    """No layout takes lambda or the horizon: an unbound reader refuses to give them (a decider would run
+    its LCB rule without lambda), and a spec that reads neither binds to itself."""
+    by = by_key(all_methods(EvaluationParams()))
+    with pytest.raises(ValueError, match="VBLL reads evaluation.lam"):
+        _ = by["vbll"].lam
+    with pytest.raises(ValueError, match=r"Oracle-rule \(ours\) reads evaluation.oracle_horizon"):
+        _ = by["oracle_rule"].horizon
+    assert by["explore_rule"].bind(EvaluationParams(lam=7.0)) == by["explore_rule"]
+    assert by["vbll_lam_3"].bind(EvaluationParams(lam=7.0)).lam == 3.0
+    assert by["vbll"].bind(EvaluationParams(lam=7.0)) != by["vbll"]

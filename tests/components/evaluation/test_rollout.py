@@ -150,7 +150,7 @@ def test_paired_seeds_differ_between_episodes_and_repeat_between_calls():
 
 
 def test_rule_method_that_always_selects_pi1_reproduces_explore_rule(plan):
-    explore = by_name(table_i(1.0))["Explore-rule"]
+    explore = by_name(table_i())["Explore-rule"]
     decider = make_decider(explore, Models(), SAMPLING)
     ref = evaluate_method("Explore-rule", decider, "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
     mine = evaluate_method("always-pi1", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
@@ -163,7 +163,7 @@ def test_rule_method_that_always_selects_pi1_reproduces_explore_rule(plan):
 
 
 def test_random_rule_switches_experts_and_is_reproducible(plan):
-    spec = by_name(table_i(1.0))["Random-rule"]
+    spec = by_name(table_i())["Random-rule"]
     runs = [
         evaluate_method(
             spec.name, make_decider(spec, Models(), SAMPLING), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL
@@ -177,7 +177,7 @@ def test_random_rule_switches_experts_and_is_reproducible(plan):
 
 @pytest.mark.parametrize("name", ["VBLL", "VBLL-rule", "DDPM-Explore", "MATT-Diff", "DDPM-MoE Selection"])
 def test_a_method_without_its_models_fails_loudly(name):
-    spec = by_name(table_i(1.0))[name]
+    spec = by_name(table_i())[name]
     with pytest.raises(ValueError, match=name):
         make_decider(spec, Models(), SAMPLING)
 
@@ -195,8 +195,8 @@ def _tiny_policy(conditioned: bool):
 
 
 def test_incompatible_checkpoint_is_refused():
-    ddpm_explore = by_name(table_i(1.0))["DDPM-Explore"]
-    mattdiff = by_name(table_i(1.0))["MATT-Diff"]
+    ddpm_explore = by_name(table_i())["DDPM-Explore"]
+    mattdiff = by_name(table_i())["MATT-Diff"]
     with pytest.raises(ValueError, match="expert-conditioned checkpoint"):
         make_decider(ddpm_explore, Models(conditioned=_tiny_policy(conditioned=False)), SAMPLING)
     with pytest.raises(ValueError, match="unconditioned checkpoint"):
@@ -248,7 +248,7 @@ class ZeroFeatures:
 def test_rule_changed_share_is_recorded_per_episode(plan, rule, lam, share, chosen):
     """Greedy never changes its own choice; LCB (mean - width = [0, -0.5, 0]) moves every decision from
     expert 1 to expert 0. Methods that score no experts record NaN."""
-    spec = MethodSpec("VBLL-rule", "vbll_rule", "rule", "vbll", rule=rule, lam=lam)
+    spec = MethodSpec("VBLL-rule", "vbll_rule", "rule", "vbll", rule=rule, fixed_lam=lam)
     decider = make_decider(spec, Models(conditioned=ZeroFeatures(), selector=ConstantScores()), SAMPLING)
     one = EvaluationParams(episodes=1, steps=40, seed=7)
     ep = evaluate_method(spec.name, decider, "rule", (plan,), WORLD, HORIZONS, EXPERTS, one).episodes

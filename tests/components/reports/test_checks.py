@@ -26,7 +26,7 @@ from components.reports.checks import (
 from components.reports.tables import inference_table
 
 DEVICE = "AMD EPYC 7B13, 1 torch threads, torch 2.13.0"
-TABLE_IV_METHODS = tuple(r.label for r in table_iv(1.0).rows)
+TABLE_IV_METHODS = tuple(r.label for r in table_iv().rows)
 """Table IV's rows, from its layout."""
 
 

@@ -164,7 +164,7 @@ def test_the_registry_layouts_give_the_paper_claims():
     claims = {
         c.id: c
         for c in paper_claims_of_layouts(
-            registry.table_i(1.0), registry.table_ii(1.0), registry.table_iii((0.0, 0.1, 1.0, 3.0))
+            registry.table_i(), registry.table_ii(), registry.table_iii((0.0, 0.1, 1.0, 3.0))
         )
     }
     assert [c.worse for c in claims["C1"].comparisons] == [

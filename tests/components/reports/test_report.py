@@ -89,7 +89,7 @@ def test_paper_csv_resolves_or_names_the_field(tmp_path):
 
 
 def test_paper_table_rows_follow_the_layout_and_side_tables_keep_their_order(tmp_path):
-    layout = registry.table_ii(1.0)
+    layout = registry.table_ii()
     evals = [_evaluation(s.name, 14.0 + i) for i, s in enumerate(layout)]
     results = report.episodes_by_method(evals)
     paper = tmp_path / "paper.csv"
@@ -110,7 +110,7 @@ def test_paper_table_rows_follow_the_layout_and_side_tables_keep_their_order(tmp
 
 
 def test_inference_table_pools_every_control_step_in_layout_order():
-    layout = registry.table_iv(1.0)
+    layout = registry.table_iv()
     evals = [
         _evaluation("VBLL", 1.0, (3.0, 5.0, 100.0)),
         _evaluation("Explore-rule", 1.0, (20.0, 10.0, 30.0)),

@@ -151,10 +151,10 @@ def test_missing_column_and_duplicate_label_raise(results):
 
 def test_layouts_render_in_the_papers_blocks_and_labels():
     """The renderer draws the registry's layouts: labels, blocks and the results key of every row."""
-    names = [[label for label, _ in rows] for _, rows in tables.layout_blocks(registry.table_i(1.0))]
+    names = [[label for label, _ in rows] for _, rows in tables.layout_blocks(registry.table_i())]
     assert [len(n) for n in names] == [5, 7, 3]
     assert names[0][-1] == "VBLL-rule" and names[1][0] == "MATT-Diff" and names[2][-1] == "VBLL"
-    [(_, rows_ii)] = tables.layout_blocks(registry.table_ii(1.0))
+    [(_, rows_ii)] = tables.layout_blocks(registry.table_ii())
     assert rows_ii == (
         ("VBLL-Greedy", "VBLL lambda=0"),
         ("VBLL-UCB", "VBLL-UCB"),
@@ -162,7 +162,7 @@ def test_layouts_render_in_the_papers_blocks_and_labels():
         ("VBLL-LCB", "VBLL"),
     )
     [(_, rows_iii)] = tables.layout_blocks(registry.table_iii((0.0, 0.1, 1.0, 3.0)))
-    ours = [[label for label, _ in rows] for _, rows in tables.layout_blocks(registry.table_i_ours(1.0, 20))]
+    ours = [[label for label, _ in rows] for _, rows in tables.layout_blocks(registry.table_i_ours())]
     assert [n[: len(p)] for n, p in zip(ours, names, strict=True)] == names
     assert ours[0][-1] == "Oracle-rule (ours)" and ours[2][-1] == "VBLL-CF (ours)" and len(ours[1]) == 7
     assert [r[0] for r in rows_iii] == ["0 (Greedy)", "0.1", "1", "3"]
@@ -171,7 +171,7 @@ def test_layouts_render_in_the_papers_blocks_and_labels():
 
 def test_render_table_refuses_table_iv():
     with pytest.raises(ValueError, match="Tables"):
-        tables.render_table(registry.table_iv(1.0), {})
+        tables.render_table(registry.table_iv(), {})
 
 
 def test_table_iii_and_paper_comparison(tmp_path):
@@ -194,12 +194,12 @@ def test_table_iii_and_paper_comparison(tmp_path):
 
 def test_paper_comparison_on_real_csv(results, shared_data):
     path = shared_data / "paper_tables.csv"
-    layout = registry.table_i(1.0)
+    layout = registry.table_i()
     shares = {f"selected_{name}": 1 / 3 for name in EXPERT_NAMES}
     res = {spec.name: results["A"].assign(**shares) for spec in layout}
     cmp = tables.paper_comparison(tables.render_table(layout, res), path)
     assert len(cmp) == 15 and cmp["paper_rmse_mean"].notna().all()
-    ours = registry.table_i_ours(1.0, 20)
+    ours = registry.table_i_ours()
     res = {spec.name: results["A"].assign(**shares) for spec in ours}
     cmp = tables.paper_comparison(tables.render_table(ours, res), path)
     paper_rows = ~cmp["method"].str.endswith(" (ours)")
