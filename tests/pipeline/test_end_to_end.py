@@ -5,10 +5,13 @@ checkpoints untouched and the tables carry the new lambda."""
 
 import io
 import json
+import logging
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pandas as pd
@@ -195,3 +198,96 @@ def test_smoke_policy_learns_and_conditioning_matters(workspace):
             d = speeds[a] - speeds[b]
             gaps.append(abs(d.mean()) / (d.std(ddof=1) / np.sqrt(d.size)))
     assert max(gaps) > 3.0, f"per-expert speeds {speeds.mean(axis=1)} differ by at most {max(gaps):.1f} SE"
+
+
+def _versions(root: Path) -> list[str]:
+    return sorted(p.name for p in root.iterdir() if p.name.startswith("v-"))
+
+
+def _step_worker(instance, asset: str, timeout: float) -> tuple[str, int]:
+    """(run id, pid) of the newest run's step process of `asset`, once it has started (polls)."""
+    import dagster as dg
+    from dagster._core.events import DagsterEventType
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        runs = instance.get_runs(limit=1)
+        if runs and runs[0].status == dg.DagsterRunStatus.STARTED:
+            for entry in instance.all_logs(runs[0].run_id, of_type=DagsterEventType.STEP_WORKER_STARTED):
+                if entry.step_key == asset:
+                    pid = entry.dagster_event.engine_event_data.metadata["pid"]
+                    return runs[0].run_id, int(getattr(pid, "value", pid))
+        time.sleep(0.2)
+    raise AssertionError(f"no step process of {asset} started within {timeout} s")
+
+
+def test_killing_a_run_kills_its_steps_and_keeps_the_store(workspace):
+    """kill -9 of `dagster asset materialize diffusion_checkpoint` mid-training (README "Stopping"): no
+    process of the run is left, `current` still points at the previous version and its folder exists, the
+    run monitor marks the run failed, and nothing was materialized, so nothing downstream goes stale."""
+    import dagster as dg
+    import psutil
+    from dagster._core.events import DagsterEventType
+    from dagster._daemon.monitoring.run_monitoring import monitor_started_run
+
+    from pipeline.instance import write_instance_yaml
+
+    root, env, _ = workspace
+    home = root / "home"
+    write_instance_yaml(home)  # the monitored run launcher `./dev` configures
+    link = root / "store" / "diffusion_checkpoint" / "current"
+    before = link.resolve()
+    versions_before = _versions(link.parent)
+    stale_before = _stale(env)
+    exe = Path(sys.executable).with_name("dagster")
+    args = [
+        str(exe),
+        "asset",
+        "materialize",
+        "-m",
+        "pipeline.definitions",
+        "--select",
+        "diffusion_checkpoint",
+    ]
+    cli = subprocess.Popen(
+        args,
+        cwd=PROJECT_ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        with dg.DagsterInstance.from_config(str(home)) as instance:
+            run_id, step_pid = _step_worker(instance, "diffusion_checkpoint", timeout=180)
+            time.sleep(8.0)  # training under way (about 35 s on 2 cores)
+            family = psutil.Process(cli.pid).children(recursive=True)
+            assert step_pid in {p.pid for p in family}
+            os.kill(cli.pid, signal.SIGKILL)
+            cli.wait()
+            _, alive = psutil.wait_procs(family, timeout=15)
+            assert not alive, f"processes of the killed run outlived it: {alive}"
+
+            assert (
+                link.resolve() == before
+                and (before / "artifact.json").is_file()
+                and (before / "model.pt").is_file()
+            )
+            assert _versions(link.parent) == versions_before, "the killed run wrote a version"
+            logs = instance.all_logs(run_id)
+            kinds = {e.dagster_event.event_type for e in logs if e.dagster_event is not None}
+            assert (
+                DagsterEventType.STEP_SUCCESS not in kinds
+                and DagsterEventType.ASSET_MATERIALIZATION not in kinds
+            )
+
+            monitor_started_run(
+                instance, None, instance.get_run_record_by_id(run_id), logging.getLogger("e2e")
+            )
+            assert instance.get_run_by_id(run_id).status == dg.DagsterRunStatus.FAILURE
+    finally:
+        try:
+            os.killpg(cli.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    assert _stale(env) == stale_before
