@@ -16,7 +16,8 @@ Cases:
   profile's network size issues the same sequence of GEMM layouts for B = 1, 2 and 5, each operand either
   contiguous or the transpose of a contiguous weight;
 * the selectors' boundary (`check_features`) makes any layout of phi row-major, and every selector scores
-  an F-ordered or sliced phi with the bits of the contiguous one.
+  an F-ordered or sliced phi with the bits and (for the torch selectors) the kernel layouts of the
+  contiguous one; the VBLL heads' numpy matmul is checked by its bits and by `check_features`.
 """
 
 from __future__ import annotations
@@ -231,9 +232,10 @@ def test_every_selector_scores_any_layout_of_phi_with_the_same_bits(name):
     torch.manual_seed(0)
     selector = fit_selector(name, phi, r, k, FAST)
     test = rng.normal(size=(32, 6)).astype(np.float32)
-    mean, std = selector.scores(test)
+    (mean, std), want_calls = recorded(selector.scores, test)
     for v in (np.asfortranarray(test), np.hstack([test, test])[:, :6], test[::-1][::-1]):
-        got_mean, got_std = selector.scores(v)
+        (got_mean, got_std), calls = recorded(selector.scores, v)
+        assert calls == want_calls and all(lay in ("C", "T") for c in calls for lay in c[1]), calls
         np.testing.assert_array_equal(got_mean, mean)
         if std is None:
             assert got_std is None
