@@ -25,10 +25,9 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from components.data.dataset import Demonstrations
-from components.evaluation.diagnostics import SelectorDiagnostics
 from components.evaluation.rollout import MethodEvaluation
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
-from components.reports.artifact import Figure, RenderedTable
+from components.reports.artifact import Figure, RenderedTable, SelectorDiagnostics
 from components.selectors.artifact import FittedSelector
 from components.world.plan_set import FloorPlanSet
 

@@ -16,47 +16,43 @@ for each label window (T_act and the long H) and for two sets of states: held-ou
 (`selectors.heldout_episodes`, never seen by any selector; the diffusion encoder did see them), and states of
 Random-rule episodes on the paired evaluation seeds, probed every few decisions (`CounterfactualProbe`).
 `distinct` is the share of states whose best expert is unique (on the others every choice is correct).
+
+This module collects and scores; components/reports draws the calibration curve (`figures.py`) and stores
+the diagnostics (`artifact.py` `SelectorDiagnostics`, made by `report.selector_report`).
 """
 
 from __future__ import annotations
 
-import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
-import matplotlib
+import numpy as np
+import pandas as pd
+import torch
+from scipy import stats
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-import torch  # noqa: E402
-from scipy import stats  # noqa: E402
-
-from components.data.dataset import Demonstrations  # noqa: E402
-from components.evaluation.branching import counterfactual_rewards  # noqa: E402
-from components.evaluation.deciders import obs_batch  # noqa: E402
-from components.evaluation.registry import MethodSpec  # noqa: E402
-from components.evaluation.rollout import Decision, EpisodeSeeds, episode_plan, run_episode  # noqa: E402
-from components.models.checkpoint import FrozenFeatures  # noqa: E402
-from components.models.policy import ExpertConditionedPolicy  # noqa: E402
-from components.selectors.base import Selector  # noqa: E402
-from components.selectors.rules import select  # noqa: E402
-from components.world.grid import FloorPlan  # noqa: E402
-from params.experts import ExpertParams  # noqa: E402
-from params.horizons import HorizonParams  # noqa: E402
-from params.world import WorldParams  # noqa: E402
+from components.data.dataset import Demonstrations
+from components.evaluation.branching import counterfactual_rewards
+from components.evaluation.deciders import obs_batch
+from components.evaluation.registry import MethodSpec
+from components.evaluation.rollout import Decision, EpisodeSeeds, episode_plan, run_episode
+from components.models.checkpoint import FrozenFeatures
+from components.models.policy import ExpertConditionedPolicy
+from components.selectors.base import Selector
+from components.selectors.rules import select
+from components.world.grid import FloorPlan
+from params.experts import ExpertParams
+from params.horizons import HorizonParams
+from params.world import WorldParams
 
 __all__ = [
     "CALIBRATION_LEVELS",
     "CounterfactualProbe",
     "CounterfactualStates",
     "SelectorCase",
-    "SelectorDiagnostics",
+    "SelectorScores",
     "calibration",
-    "calibration_png",
     "cases_from_specs",
     "diagnose",
     "evaluation_states",
@@ -346,28 +342,6 @@ def calibration(
     return pd.DataFrame(rows, columns=["method", "source", "window", "level", "coverage"])
 
 
-def calibration_png(cal: pd.DataFrame) -> bytes:
-    """PNG: observed vs nominal coverage, one panel per (source, window), one line per selector."""
-    panels = list(cal.groupby(["source", "window"]).groups) or [("none", 0)]
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.0), dpi=100, squeeze=False)
-    for ax, (source, window) in zip(axes[0], panels, strict=True):
-        ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="calibrated")
-        part = cal[(cal["source"] == source) & (cal["window"] == window)]
-        for method, g in part.groupby("method", sort=False):
-            ax.plot(g["level"], g["coverage"], marker="o", ms=3, label=method)
-        ax.set_title(f"{source}, window {window} steps", fontsize=9)
-        ax.set_xlabel("nominal central interval")
-        ax.set_ylabel("observed coverage")
-        ax.set_xlim(0, 1)
-        ax.set_ylim(0, 1)
-        ax.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    return buf.getvalue()
-
-
 def selector_diagnostics(
     cases: Sequence[SelectorCase],
     features: FrozenFeatures,
@@ -381,7 +355,7 @@ def selector_diagnostics(
     experts: ExpertParams,
     steps: int,
     every: int,
-) -> SelectorDiagnostics:
+) -> SelectorScores:
     """`diagnose` and `calibration` on the held-out demonstration states and the evaluation states.
 
     Args:
@@ -391,7 +365,7 @@ def selector_diagnostics(
             window is the demonstrations' (`meta['counterfactual_horizon']`).
 
     Returns:
-        The diagnostics with the calibration plot.
+        The scores and the calibration curve.
     """
     states = [
         heldout_states(features, demos, heldout),
@@ -400,40 +374,14 @@ def selector_diagnostics(
         ),
     ]
     cal = calibration(cases, states)
-    return SelectorDiagnostics(diagnose(cases, states), cal, calibration_png(cal))
+    return SelectorScores(diagnose(cases, states), cal)
 
 
 @dataclass(frozen=True)
-class SelectorDiagnostics:
+class SelectorScores:
     """Every selector's regret, accuracy, rank correlation and coverage, with its calibration curve."""
-
-    KIND = "selector_diagnostics"
 
     table: pd.DataFrame
     """`diagnose` output."""
     calibration: pd.DataFrame
     """`calibration` output."""
-    png: bytes
-    """`calibration_png` of the calibration."""
-
-    def to_markdown(self) -> str:
-        """The table as Markdown (nats, shares)."""
-        cols = ["method", "rule", "source", "window", "states", "distinct", "regret", "accuracy", "rank_corr"]
-        cols += ["rank_corr_pooled", "coverage_50", "coverage_90"]
-        return self.table[cols].to_markdown(index=False, floatfmt=".3f") + "\n"
-
-    def save(self, folder: Path) -> None:
-        """`diagnostics.csv`, `diagnostics.md`, `calibration.csv`, `calibration.png`."""
-        self.table.to_csv(folder / "diagnostics.csv", index=False)
-        (folder / "diagnostics.md").write_text(self.to_markdown())
-        self.calibration.to_csv(folder / "calibration.csv", index=False)
-        (folder / "calibration.png").write_bytes(self.png)
-
-    @classmethod
-    def load(cls, folder: Path) -> SelectorDiagnostics:
-        """Read the tables and the PNG back."""
-        return cls(
-            pd.read_csv(folder / "diagnostics.csv"),
-            pd.read_csv(folder / "calibration.csv"),
-            (folder / "calibration.png").read_bytes(),
-        )

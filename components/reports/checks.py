@@ -18,7 +18,7 @@ from PIL import Image, UnidentifiedImageError
 
 from components.reports.curves import loss_ends
 from components.reports.markdown import PNG_SIGNATURE
-from components.reports.tables import METRICS
+from components.reports.stats import METRICS
 
 __all__ = [
     "Findings",

@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from components.evaluation.registry import TableLayout
+from components.reports.render import escape_latex
 from components.reports.stats import MIN_PAIRED_EPISODES, pair_episodes, paired_bootstrap_ci, paired_ratio_ci
 
 __all__ = [
@@ -284,16 +285,10 @@ def claims_latex(claims: pd.DataFrame, setting: str) -> str:
     """The claims table as a booktabs LaTeX table (id, verdict, paired episodes, intervals)."""
     if len(claims) == 0:
         raise ValueError("claims table is empty")
-
-    def tex(text: str) -> str:
-        for a, b in (("\\", "\\textbackslash{}"), ("%", "\\%"), ("_", "\\_"), ("&", "\\&"), ("#", "\\#")):
-            text = text.replace(a, b)
-        return text
-
     lines = [
         "\\begin{table}[t]",
         "\\centering",
-        f"\\caption{{The paper's claims on the {tex(setting)}: paired bootstrap 95\\,\\% intervals; "
+        f"\\caption{{The paper's claims on the {escape_latex(setting)}: paired bootstrap 95\\,\\% intervals; "
         f"fewer than {MIN_PAIRED_EPISODES} paired episodes is unresolved.}}",
         "\\begin{tabular}{llcp{0.55\\linewidth}}",
         "\\toprule",
@@ -301,6 +296,6 @@ def claims_latex(claims: pd.DataFrame, setting: str) -> str:
         "\\midrule",
     ]
     for _, r in claims.iterrows():
-        lines.append(f"{r['id']} & {r['verdict']} & {r['n_paired']} & {tex(r['intervals'])} \\\\")
+        lines.append(f"{r['id']} & {r['verdict']} & {r['n_paired']} & {escape_latex(r['intervals'])} \\\\")
     lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
     return "\n".join(lines) + "\n"

@@ -1,10 +1,14 @@
-"""Fig. 1 `fig:trajectory`: robot trajectories of several methods on one episode over the floor plan.
+"""Figures as PNG bytes, drawn on bare matplotlib `Figure` objects (no pyplot state, no global backend).
 
-Frame convention (components/world/grid.py): positions are (x, y) px with x the column and y the row of
-the (H, W) grid, y growing downward, so the map is drawn with ``origin="upper"`` and the axes in px. Colours
-follow the paper's Fig. 1: MATT-Diff blue, VBLL-rule green, VBLL orange; other methods take the remaining
-colours of matplotlib's tab10 cycle. Targets' true paths are thin black lines and their final positions
-coloured diamonds.
+`trajectory_figure`: Fig. 1 `fig:trajectory`, robot trajectories of several methods on one episode over
+the floor plan. Frame convention (components/world/grid.py): positions are (x, y) px with x the column and
+y the row of the (H, W) grid, y growing downward, so the map is drawn with ``origin="upper"`` and the axes
+in px. Colours follow the paper's Fig. 1: MATT-Diff blue, VBLL-rule green, VBLL orange; other methods take
+the remaining colours of matplotlib's tab10 cycle. Targets' true paths are thin black lines and their final
+positions coloured diamonds.
+
+`calibration_figure` (ours): the selectors' observed coverage of the counterfactual rewards against the
+nominal level of their central predictive intervals (components/evaluation/diagnostics.py `calibration`).
 """
 
 from __future__ import annotations
@@ -13,10 +17,11 @@ import io
 from collections.abc import Mapping
 
 import numpy as np
+import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-__all__ = ["METHOD_COLOURS", "trajectory_figure"]
+__all__ = ["METHOD_COLOURS", "calibration_figure", "trajectory_figure"]
 
 METHOD_COLOURS: dict[str, str] = {"MATT-Diff": "tab:blue", "VBLL-rule": "tab:green", "VBLL": "tab:orange"}
 """Fixed colours of the paper's Fig. 1."""
@@ -111,4 +116,46 @@ def trajectory_figure(
     ax.legend(loc="upper right", fontsize=8)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
+
+
+CALIBRATION_COLUMNS = ("method", "source", "window", "level", "coverage")
+"""The columns `calibration_figure` reads (those of components/evaluation/diagnostics.py `calibration`)."""
+
+
+def calibration_figure(cal: pd.DataFrame) -> bytes:
+    """PNG: observed vs nominal coverage, one panel per (source, window), one line per selector.
+
+    Args:
+        cal: one row per (method, source, window, level) with the columns CALIBRATION_COLUMNS: level and
+            coverage are shares in [0, 1], window in steps (components/evaluation/diagnostics.py
+            `calibration`). Empty gives one empty panel.
+
+    Returns:
+        The PNG file's bytes, 420 px wide per panel and 400 px high.
+
+    Raises:
+        ValueError: if `cal` lacks a column.
+    """
+    missing = [c for c in CALIBRATION_COLUMNS if c not in cal.columns]
+    if missing:
+        raise ValueError(f"calibration frame lacks columns {missing}; need {CALIBRATION_COLUMNS}")
+    panels = list(cal.groupby(["source", "window"]).groups) or [("none", 0)]
+    fig = Figure(figsize=(4.2 * len(panels), 4.0), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(panels), squeeze=False)
+    for ax, (source, window) in zip(axes[0], panels, strict=True):
+        ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="calibrated")
+        part = cal[(cal["source"] == source) & (cal["window"] == window)]
+        for method, g in part.groupby("method", sort=False):
+            ax.plot(g["level"], g["coverage"], marker="o", ms=3, label=method)
+        ax.set_title(f"{source}, window {window} steps", fontsize=9)
+        ax.set_xlabel("nominal central interval")
+        ax.set_ylabel("observed coverage")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
     return buf.getvalue()

@@ -1,4 +1,5 @@
-"""From evaluations to the rendered report values: Tables I-IV with their side tables, and Fig. 1.
+"""From evaluations to the rendered report values: Tables I-IV with their side tables, Fig. 1, and the
+selector diagnostics with their calibration figure.
 
 What the table assets store and show: a `RenderedTable` (Markdown, CSV, LaTeX) whose extras hold, in this
 order, our numbers beside the paper's (when the paper's CSV is given), the settings that produced the
@@ -12,11 +13,13 @@ from pathlib import Path
 
 import pandas as pd
 
+from components.evaluation.diagnostics import SelectorScores
 from components.evaluation.registry import TableLayout
 from components.evaluation.rollout import MethodEvaluation
-from components.reports.artifact import Figure, RenderedTable
-from components.reports.figures import trajectory_figure
-from components.reports.tables import inference_table, paper_comparison, render_table, step_time_stats
+from components.reports.artifact import Figure, RenderedTable, SelectorDiagnostics
+from components.reports.figures import calibration_figure, trajectory_figure
+from components.reports.inference_time import inference_table, step_time_stats
+from components.reports.tables import paper_comparison, render_table
 from components.world.plan_set import FloorPlanSet
 from params import resolve_path
 
@@ -26,6 +29,7 @@ __all__ = [
     "paper_csv",
     "render_inference_table",
     "render_paper_table",
+    "selector_report",
     "settings_line",
     "ui_markdown",
 ]
@@ -175,3 +179,8 @@ def figure_1(plans: FloorPlanSet, evaluations: Iterable[MethodEvaluation], episo
         f"diamonds mark the targets' final positions."
     )
     return Figure(png, caption)
+
+
+def selector_report(scores: SelectorScores) -> SelectorDiagnostics:
+    """The selector diagnostics as stored and shown: the scores with their calibration figure."""
+    return SelectorDiagnostics(scores.table, scores.calibration, calibration_figure(scores.calibration))

@@ -16,6 +16,8 @@ min(n_a, n_b); a rule-based row's extra episodes take part in no comparison with
 Paired bootstrap (`paired_bootstrap_ci`): resample the paired episodes with replacement, the same index for
 both methods, and take the 2.5 / 97.5 percentiles of the resampled mean differences. Fewer than
 `MIN_PAIRED_EPISODES` paired episodes decide nothing.
+
+The per-episode results every table and comparison reads are checked once, by `episode_values`.
 """
 
 from __future__ import annotations
@@ -25,23 +27,55 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from components.reports.tables import _HEAD, METRICS, _episode_values
+from components.reports.render import METRIC_HEADS
 
 __all__ = [
     "FIXED_RULE_ROWS",
+    "METRICS",
     "MIN_PAIRED_EPISODES",
     "bootstrap_markdown",
     "bootstrap_table",
+    "episode_values",
     "oracle_gap",
     "pair_episodes",
     "paired_bootstrap_ci",
     "paired_ratio_ci",
 ]
 
+METRICS = ("rmse", "nll", "entropy")
+"""Per-episode metrics of Tables I-III (components/tracking/metrics.py): RMSE px, NLL nats, entropy nats."""
 MIN_PAIRED_EPISODES = 10
 """Below this many paired episodes an interval decides nothing: no 'excludes 0', no verdict [R]."""
 FIXED_RULE_ROWS = ("Track-rule", "Reacq-rule", "Explore-rule")
 """The rule rows that run one expert for the whole episode."""
+
+
+def episode_values(results: Mapping[str, pd.DataFrame], key: str, label: str) -> pd.DataFrame:
+    """One method's per-episode results, checked: the columns ``seed`` and METRICS, >= 1 episode, finite.
+
+    Args:
+        results: method name -> per-episode DataFrame.
+        key: the method's results key.
+        label: the row that shows it (named in the error).
+
+    Raises:
+        ValueError: naming the method, on a missing method or column, no episode, or a NaN or infinite metric.
+    """
+    if key not in results:
+        raise ValueError(f"results lack method {key!r} (row {label!r}); have {sorted(results)}")
+    df = results[key]
+    missing = [c for c in ("seed",) + METRICS if c not in df.columns]
+    if missing:
+        raise ValueError(f"results[{key!r}] lacks columns {missing}")
+    if len(df) == 0:
+        raise ValueError(f"results[{key!r}] has no episodes")
+    for m in METRICS:
+        values = df[m].to_numpy(dtype=np.float64)
+        if not np.isfinite(values).all():
+            raise ValueError(
+                f"results[{key!r}] has a NaN or infinite {m!r} (episode seeds {df['seed'].tolist()})"
+            )
+    return df
 
 
 def _names(names: Sequence[str]) -> str:
@@ -174,12 +208,12 @@ def bootstrap_table(
     """
     if metric not in METRICS:
         raise ValueError(f"metric must be one of {METRICS}, got {metric!r}")
-    ref = _episode_values(results, reference, reference)
+    ref = episode_values(results, reference, reference)
     rows = []
     for name in sorted(results):
         if name == reference:
             continue
-        paired = pair_episodes({name: _episode_values(results, name, name), reference: ref}, metric)
+        paired = pair_episodes({name: episode_values(results, name, name), reference: ref}, metric)
         a = paired[name].to_numpy(dtype=np.float64)
         b = paired[reference].to_numpy(dtype=np.float64)
         mean, lo, hi = paired_bootstrap_ci(a, b, n_boot, np.random.default_rng(seed))
@@ -208,7 +242,7 @@ def bootstrap_markdown(frame: pd.DataFrame) -> str:
         raise ValueError("bootstrap table is empty")
     ref, metric = frame["reference"].iloc[0], frame["metric"].iloc[0]
     lines = [
-        f"| Method | {_HEAD[metric]} - {ref} | 95 % CI | excludes 0 | episodes |",
+        f"| Method | {METRIC_HEADS[metric]} - {ref} | 95 % CI | excludes 0 | episodes |",
         "|---|:---:|:---:|:---:|:---:|",
     ]
     for _, r in frame.iterrows():
@@ -248,7 +282,7 @@ def oracle_gap(
     Returns:
         One Markdown paragraph.
     """
-    nll = pair_episodes({m: _episode_values(results, m, m) for m in (*fixed, oracle)}, "nll")
+    nll = pair_episodes({m: episode_values(results, m, m) for m in (*fixed, oracle)}, "nll")
     best = min(fixed, key=lambda m: float(nll[m].mean()))
     gap, lo, hi = paired_bootstrap_ci(
         nll[best].to_numpy(), nll[oracle].to_numpy(), n_boot, np.random.default_rng(seed)

@@ -1,6 +1,7 @@
-"""The paper's Tables I-IV (`tab:main_results`, `tab:ablation_strategy`, `tab:beta_sensitivity`,
-`tab:inference_time`) built from per-episode results; the paired-bootstrap intervals are
-components/reports/stats.py.
+"""The paper's Tables I-III (`tab:main_results`, `tab:ablation_strategy`, `tab:beta_sensitivity`) built
+from per-episode results. Table IV is components/reports/inference_time.py, the paired-bootstrap
+intervals beside Table I are components/reports/stats.py, the shared cell helpers
+components/reports/render.py.
 
 Each metric is the episode value of components/tracking/metrics.py (RMSE px, NLL of eq. (2)
 `eq:nll_aggregate` in nats, entropy in nats). A table row reports, over the E evaluated episodes,
@@ -41,26 +42,24 @@ import pandas as pd
 
 from components.evaluation.registry import OURS, TableLayout
 from components.experts.experts import EXPERT_NAMES
+from components.reports.render import METRIC_HEADS, escape_latex, marks
+from components.reports.stats import METRICS, episode_values
 
 __all__ = [
+    "COLUMNS",
     "SHARE_COLUMNS",
-    "InferenceTable",
     "Table",
     "build_table",
-    "inference_table",
     "layout_blocks",
     "paper_comparison",
     "render_table",
     "rule_changed_markdown",
-    "step_time_stats",
 ]
 
 Row = str | tuple[str, str]
 Blocks = Sequence[tuple[str | None, Sequence[Row]]]
 
-METRICS = ("rmse", "nll", "entropy")
 COLUMNS = ("method", "block", "rmse_mean", "rmse_std", "nll_mean", "nll_std", "entropy_mean", "n_episodes")
-_HEAD = {"rmse": "RMSE", "nll": "NLL", "entropy": "Entropy"}
 MARKDOWN_LEGEND = "Best **bold**, second best *italic*, within each block and column; lower is better."
 """The line under every Markdown Table I-III (the paper's caption says bold and underlined)."""
 SHARE_COLUMNS = tuple(f"{name}_pct" for name in EXPERT_NAMES)
@@ -87,29 +86,6 @@ _LABELS = {"I": "tab:main_results", "II": "tab:ablation_strategy", "III": "tab:b
 def layout_blocks(layout: TableLayout) -> Blocks:
     """A layout's blocks as ``build_table`` takes them: ``(title, ((label, results key), ...))``."""
     return tuple((title, tuple((r.label, r.spec.name) for r in rows)) for title, rows in layout.blocks)
-
-
-def _escape_latex(text: str) -> str:
-    for a, b in (("\\", "\\textbackslash{}"), ("&", "\\&"), ("%", "\\%"), ("_", "\\_"), ("#", "\\#")):
-        text = text.replace(a, b)
-    return text
-
-
-def _marks(values: np.ndarray, ranked: np.ndarray | None = None) -> list[str]:
-    """'best' / 'second' / '' per value of one block column (lowest is best) among the `ranked` rows."""
-    ranked = np.ones(len(values), dtype=bool) if ranked is None else np.asarray(ranked, dtype=bool)
-    distinct = np.unique(values[ranked])
-    out = []
-    for v, r in zip(values, ranked, strict=True):
-        if not r:
-            out.append("")
-        elif v == distinct[0]:
-            out.append("best")
-        elif len(distinct) > 1 and v == distinct[1]:
-            out.append("second")
-        else:
-            out.append("")
-    return out
 
 
 @dataclass(frozen=True)
@@ -144,7 +120,7 @@ class Table:
     def _cells(self, block: pd.DataFrame, style: dict[str, tuple[str, str]]) -> list[list[str]]:
         """Formatted cells per row: label, 'mean +- std' RMSE, NLL, entropy mean, with marks applied."""
         ranked = ~block["method"].astype(str).str.endswith(OURS).to_numpy()
-        marks = {m: _marks(block[f"{m}_mean"].to_numpy(), ranked) for m in METRICS}
+        marked = {m: marks(block[f"{m}_mean"].to_numpy(), ranked) for m in METRICS}
         rows = []
         for i, (_, r) in enumerate(block.iterrows()):
             cells = [str(r["method"])]
@@ -152,7 +128,7 @@ class Table:
                 body = f"{r[f'{m}_mean']:.2f}"
                 if m != "entropy":
                     body = f"{body}{style['pm'][0]}{r[f'{m}_std']:.2f}"
-                open_, close = style.get(marks[m][i], style["plain"])
+                open_, close = style.get(marked[m][i], style["plain"])
                 cells.append(f"{open_}{body}{close}")
             rows.append(cells)
         return rows
@@ -171,7 +147,7 @@ class Table:
         """
         style = {"pm": (" ± ", ""), "plain": ("", ""), "best": ("**", "**"), "second": ("*", "*")}
         shares = _SHARE_HEAD if self.show_shares else ()
-        head = [self.row_header] + [f"{_HEAD[m]} ↓" for m in METRICS] + list(shares)
+        head = [self.row_header] + [f"{METRIC_HEADS[m]} ↓" for m in METRICS] + list(shares)
         n = len(METRICS) + len(shares)
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" + ":---:|" * n]
         for title, block in self._blocks():
@@ -198,7 +174,7 @@ class Table:
             "second": ("$\\underline{", "}$"),
         }
         n_col = 1 + len(METRICS)
-        head = " & ".join([self.row_header] + [f"{_HEAD[m]} $\\downarrow$" for m in METRICS])
+        head = " & ".join([self.row_header] + [f"{METRIC_HEADS[m]} $\\downarrow$" for m in METRICS])
         lines = [
             "\\begin{table}[t]",
             "\\centering",
@@ -213,29 +189,11 @@ class Table:
         for title, block in self._blocks():
             lines.append("\\midrule")
             if self.show_blocks:
-                lines.append(f"\\multicolumn{{{n_col}}}{{l}}{{\\textit{{{_escape_latex(title)}}}}} \\\\")
+                lines.append(f"\\multicolumn{{{n_col}}}{{l}}{{\\textit{{{escape_latex(title)}}}}} \\\\")
             for cells in self._cells(block, style):
-                lines.append(" & ".join([_escape_latex(cells[0])] + cells[1:]) + " \\\\")
+                lines.append(" & ".join([escape_latex(cells[0])] + cells[1:]) + " \\\\")
         lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
         return "\n".join(lines) + "\n"
-
-
-def _episode_values(results: Mapping[str, pd.DataFrame], key: str, label: str) -> pd.DataFrame:
-    if key not in results:
-        raise ValueError(f"results lack method {key!r} (row {label!r}); have {sorted(results)}")
-    df = results[key]
-    missing = [c for c in ("seed",) + METRICS if c not in df.columns]
-    if missing:
-        raise ValueError(f"results[{key!r}] lacks columns {missing}")
-    if len(df) == 0:
-        raise ValueError(f"results[{key!r}] has no episodes")
-    for m in METRICS:
-        values = df[m].to_numpy(dtype=np.float64)
-        if not np.isfinite(values).all():
-            raise ValueError(
-                f"results[{key!r}] has a NaN or infinite {m!r} (episode seeds {df['seed'].tolist()})"
-            )
-    return df
 
 
 def _shares(df: pd.DataFrame, key: str) -> dict[str, float]:
@@ -289,7 +247,7 @@ def build_table(
             raise ValueError(f"table {name}: block {title!r} has no rows")
         for member in members:
             row_label, key = (member, member) if isinstance(member, str) else member
-            df = _episode_values(results, key, row_label)
+            df = episode_values(results, key, row_label)
             row = {"method": row_label, "block": title if title is not None else f"block {b_index}"}
             for m in METRICS:
                 v = df[m].to_numpy(dtype=np.float64)
@@ -352,7 +310,7 @@ def rule_changed_markdown(results: Mapping[str, pd.DataFrame], rows: Sequence[Ro
     lines = ["| Method | rule changed the greedy choice (% of decisions) |", "|---|:---:|"]
     for member in rows:
         label, key = (member, member) if isinstance(member, str) else member
-        df = _episode_values(results, key, label)
+        df = episode_values(results, key, label)
         if "rule_changed_share" not in df.columns:
             raise ValueError(f"results[{key!r}] lacks column 'rule_changed_share'")
         values = df["rule_changed_share"].to_numpy(dtype=np.float64)
@@ -411,132 +369,3 @@ def paper_comparison(table: Table, paper_csv_path: Path | str) -> pd.DataFrame:
     for m in METRICS:
         out[f"d_{m}"] = out[f"{m}_mean"] - out[f"paper_{m}_mean"]
     return out
-
-
-TIME_STATS = ("mean", "median", "p95")
-"""Per-control-step statistics of Table IV: the paper's figure (mean) and ours (median, 95th percentile)."""
-
-
-def step_time_stats(step_ms: np.ndarray) -> dict[str, float]:
-    """Mean, median and 95th percentile of per-control-step inference times (ms), every step pooled.
-
-    Args:
-        step_ms: (N,) ms spent in each control step of every episode (`infer_ms` of an evaluation's step
-            table): a re-planning step carries its decision, so the mean includes every replanning burst.
-
-    Raises:
-        ValueError: when empty, negative or not finite.
-    """
-    x = np.asarray(step_ms, dtype=np.float64)
-    if x.size == 0 or not np.isfinite(x).all() or (x < 0).any():
-        raise ValueError(f"step times must be a non-empty array of finite ms >= 0, got {x.size} values")
-    return {"mean": float(x.mean()), "median": float(np.median(x)), "p95": float(np.percentile(x, 95))}
-
-
-@dataclass(frozen=True)
-class InferenceTable:
-    """Table IV `tab:inference_time`: inference time per control step, ms, on a named machine."""
-
-    frame: pd.DataFrame
-    """Columns method, ms_per_step (mean: the paper's figure), ms_per_step_median, ms_per_step_p95 (ours),
-    and paper_ms_per_step when the paper's numbers were joined."""
-    device: str
-    """The machine the times were measured on (CPU/GPU model, threads, library versions)."""
-    note: str = ""
-    """How the times were taken (e.g. decisions shared by a lockstep batch), shown under the table."""
-
-    def _caption(self) -> str:
-        return f"Inference time per control step on {self.device}" + (f"; {self.note}" if self.note else "")
-
-    def to_markdown(self) -> str:
-        """Markdown table with the device (and the note) in a caption line."""
-        paper = "paper_ms_per_step" in self.frame.columns
-        head = "| Method | Mean (ms) ↓ | Median (ms) (ours) | 95th pct. (ms) (ours) |" + (
-            " paper mean (ms) |" if paper else ""
-        )
-        lines = [self._caption(), "", head, "|---|:---:|:---:|:---:|" + (":---:|" if paper else "")]
-        for _, r in self.frame.iterrows():
-            extra = f" {r['paper_ms_per_step']:.2f} |" if paper else ""
-            lines.append(
-                f"| {r['method']} | {r['ms_per_step']:.2f} | {r['ms_per_step_median']:.2f} | "
-                f"{r['ms_per_step_p95']:.2f} |{extra}"
-            )
-        return "\n".join(lines) + "\n"
-
-    def to_csv(self) -> str:
-        """The frame as CSV plus ``device`` and ``note`` columns."""
-        return self.frame.assign(device=self.device, note=self.note).to_csv(index=False)
-
-    def to_latex(self) -> str:
-        """A booktabs LaTeX table like the paper's Table IV (its mean column first), device in the caption."""
-        lines = [
-            "\\begin{table}[t]",
-            "\\centering",
-            f"\\caption{{{_escape_latex(self._caption())}}}",
-            "\\label{tab:inference_time}",
-            "\\scriptsize",
-            "\\setlength{\\tabcolsep}{3pt}",
-            "\\begin{tabular}{lccc}",
-            "\\toprule",
-            "Method & Mean (ms) $\\downarrow$ & Median (ms) & 95th pct. (ms) \\\\",
-            "\\midrule",
-        ]
-        lines += [
-            f"{_escape_latex(r['method'])} & {r['ms_per_step']:.2f} & {r['ms_per_step_median']:.2f} & "
-            f"{r['ms_per_step_p95']:.2f} \\\\"
-            for _, r in self.frame.iterrows()
-        ]
-        lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
-        return "\n".join(lines) + "\n"
-
-
-def inference_table(
-    times: Mapping[str, Mapping[str, float]],
-    device: str,
-    paper_csv_path: Path | str | None = None,
-    note: str = "",
-) -> InferenceTable:
-    """Table IV from measured per-control-step times.
-
-    Args:
-        times: method name -> {"mean", "median", "p95"} ms per control step (`step_time_stats`), in display
-            order; the mean must be > 0.
-        device: description of the machine that measured them (must be non-empty).
-        paper_csv_path: optional path of paper_inference_time.csv (columns method, ms_per_step: the paper's
-            mean) to join as ``paper_ms_per_step`` (NaN for methods the paper does not list).
-        note: how the times were taken, shown in the caption.
-
-    Returns:
-        The InferenceTable.
-
-    Raises:
-        ValueError: on an empty ``times``, a missing statistic, a non-finite or negative time, a mean that is
-            not positive, or an empty device.
-    """
-    if not times:
-        raise ValueError("times must name at least one method")
-    if not device.strip():
-        raise ValueError("device must describe the machine the times were measured on")
-    for name, stats in times.items():
-        if not isinstance(stats, Mapping) or set(stats) != set(TIME_STATS):
-            raise ValueError(f"times of {name!r} must map {TIME_STATS} to ms, got {stats!r}")
-        values = [stats[k] for k in TIME_STATS]
-        if not all(isinstance(v, int | float | np.floating) and math.isfinite(v) and v >= 0 for v in values):
-            raise ValueError(f"times of {name!r} must be finite ms >= 0, got {stats!r}")
-        if not stats["mean"] > 0:
-            raise ValueError(f"mean time of {name!r} must be positive, got {stats['mean']!r}")
-    frame = pd.DataFrame(
-        {
-            "method": list(times),
-            "ms_per_step": [float(t["mean"]) for t in times.values()],
-            "ms_per_step_median": [float(t["median"]) for t in times.values()],
-            "ms_per_step_p95": [float(t["p95"]) for t in times.values()],
-        }
-    )
-    if paper_csv_path is not None:
-        paper = pd.read_csv(paper_csv_path)
-        if not {"method", "ms_per_step"} <= set(paper.columns):
-            raise ValueError(f"{paper_csv_path} must have columns method, ms_per_step")
-        lookup = dict(zip(paper["method"], paper["ms_per_step"].astype(float), strict=True))
-        frame["paper_ms_per_step"] = [lookup.get(m, math.nan) for m in frame["method"]]
-    return InferenceTable(frame, device, note)

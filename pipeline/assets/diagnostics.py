@@ -3,11 +3,13 @@
 import dagster as dg
 
 from components.data.dataset import Demonstrations
-from components.evaluation.diagnostics import SelectorDiagnostics, cases_from_specs, selector_diagnostics
+from components.evaluation.diagnostics import cases_from_specs, selector_diagnostics
 from components.evaluation.registry import selector_methods
 from components.evaluation.rollout import paired_seeds
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
+from components.reports.artifact import SelectorDiagnostics
 from components.reports.markdown import markdown_image
+from components.reports.report import selector_report
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline.assets.common import output, versioned_asset
@@ -61,7 +63,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         cases = cases_from_specs(
             [s.bind(e) for s in specs], {name: fitted[name].selector for name in selector_assets}
         )
-        result = selector_diagnostics(
+        scores = selector_diagnostics(
             cases,
             demonstration_features,
             expert_demonstrations,
@@ -75,6 +77,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
             e.steps,
             e.diagnostics_every,
         )
+        result = selector_report(scores)
         states = result.table.groupby("source")["states"].first().to_dict()
         picture = markdown_image(
             result.png,

@@ -22,6 +22,7 @@ from components.experts.experts import EXPERT_NAMES
 from components.models.checkpoint import PolicyCheckpoint
 from components.reports import tables
 from components.reports.artifact import Figure, RenderedTable
+from components.reports.inference_time import inference_table
 from params import load_profile, profile_path
 from pipeline import checks
 from pipeline.io_manager import ArtifactIOManager
@@ -53,7 +54,7 @@ def test_one_check_per_checkpoint_and_evaluation_and_only_the_rows_warning_is_no
 
 def _table_iv(times: dict[str, float]) -> RenderedTable:
     stats = {m: {"mean": v, "median": v, "p95": v} for m, v in times.items()}
-    t = tables.inference_table(stats, "Test CPU, 1 torch threads")
+    t = inference_table(stats, "Test CPU, 1 torch threads")
     return RenderedTable("IV", t.to_markdown(), t.to_csv(), t.to_latex(), {})
 
 

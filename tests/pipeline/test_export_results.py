@@ -4,8 +4,7 @@ import pandas as pd
 import pytest
 
 from components.artifacts import ArtifactError, save_artifact
-from components.evaluation.diagnostics import SelectorDiagnostics
-from components.reports.artifact import Figure, RenderedTable
+from components.reports.artifact import Figure, RenderedTable, SelectorDiagnostics
 from params import load_profile, profile_path
 from pipeline.definitions import build_definitions
 from pipeline.export_results import CLAIMS, HELDOUT, TABLES, export, stage_labels, stage_timings

@@ -3,7 +3,8 @@
 Cases: the metrics on hand-computed rewards; a calibrated Gaussian predictive covers its nominal share; a
 selector that knows the counterfactual rewards has no regret and rank correlation 1; held-out states are
 exactly the labelled rows of the held-out episodes; the probe's episode is the Random-rule episode and its
-labels are the branches' rewards; the artifact round-trips.
+labels are the branches' rewards; the scores make the stored diagnostics (components/reports), which
+round-trip.
 """
 
 from __future__ import annotations
@@ -24,9 +25,8 @@ from components.evaluation.diagnostics import (
     CounterfactualProbe,
     CounterfactualStates,
     SelectorCase,
-    SelectorDiagnostics,
+    SelectorScores,
     calibration,
-    calibration_png,
     coverage,
     diagnose,
     heldout_states,
@@ -37,6 +37,8 @@ from components.evaluation.rollout import STEP_TIMING_COLUMNS, paired_seeds, run
 from components.experts.experts import make_expert
 from components.models.checkpoint import FrozenFeatures
 from components.models.policy import ExpertConditionedPolicy
+from components.reports.artifact import SelectorDiagnostics
+from components.reports.report import selector_report
 from components.world.env import TrackingEnv
 from components.world.floorplan import load_houseexpo
 from components.world.observation import TARGET_FEATURES
@@ -113,8 +115,6 @@ def test_a_perfect_selector_has_no_regret_and_a_wrong_one_has():
         set(cal["window"]) == {4, 20}
         and (np.diff(cal[cal["method"] == "Perfect"]["coverage"][:10]) >= 0).all()
     )
-    png = calibration_png(cal)
-    assert png[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def _labelled_demos() -> tuple[Demonstrations, FrozenFeatures]:
@@ -206,12 +206,13 @@ def test_the_probe_runs_the_random_rule_episode_and_labels_it_by_branching(plan)
     )
 
 
-def test_artifact_round_trips(tmp_path):
+def test_the_scores_make_the_stored_diagnostics_which_round_trip(tmp_path):
     rng = np.random.default_rng(2)
     st = _states(rng.normal(-10, 1, size=(8, 3, 2)))
     cases = [SelectorCase("Perfect", "a", KnownRewards(), "lcb", 1.0)]
     cal = calibration(cases, [st])
-    art = SelectorDiagnostics(diagnose(cases, [st]), cal, calibration_png(cal))
+    art = selector_report(SelectorScores(diagnose(cases, [st]), cal))
+    assert art.png[:8] == b"\x89PNG\r\n\x1a\n" and art.calibration is cal
     art.save(tmp_path)
     back = SelectorDiagnostics.load(tmp_path)
     pd.testing.assert_frame_equal(back.table, art.table)

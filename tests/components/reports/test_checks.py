@@ -23,7 +23,7 @@ from components.reports.checks import (
     loss_findings,
     png_findings,
 )
-from components.reports.tables import inference_table
+from components.reports.inference_time import inference_table
 
 DEVICE = "AMD EPYC 7B13, 1 torch threads, torch 2.13.0"
 TABLE_IV_METHODS = tuple(r.label for r in table_iv().rows)

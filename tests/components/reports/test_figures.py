@@ -1,14 +1,16 @@
-"""Tests for components/reports/figures.py: a decodable PNG of the requested size, and loud shape errors."""
+"""Tests for components/reports/figures.py: a decodable PNG of the requested size, and loud shape errors;
+the calibration figure has one panel per (source, window) and names a missing column."""
 
 from __future__ import annotations
 
 import io
 
 import numpy as np
+import pandas as pd
 import pytest
 from matplotlib.image import imread
 
-from components.reports.figures import trajectory_figure
+from components.reports.figures import calibration_figure, trajectory_figure
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -74,3 +76,36 @@ def test_bad_shapes_raise(change, match):
     }
     with pytest.raises(ValueError, match=match):
         trajectory_figure(**change(args))
+
+
+def _calibration(sources: tuple[str, ...], windows: tuple[int, ...]) -> pd.DataFrame:
+    levels = (0.1, 0.5, 0.9)
+    rows = [
+        {"method": m, "source": s, "window": w, "level": q, "coverage": q * c}
+        for s in sources
+        for w in windows
+        for m, c in (("VBLL", 1.0), ("DDPM-MC Dropout", 0.5))
+        for q in levels
+    ]
+    return pd.DataFrame(rows)
+
+
+@pytest.mark.parametrize(
+    ("sources", "windows", "panels"),
+    [(("heldout_demonstrations", "evaluation"), (4, 20), 4), (("evaluation",), (4,), 1), ((), (), 1)],
+)
+def test_calibration_figure_has_one_panel_per_source_and_window(sources, windows, panels):
+    cal = _calibration(sources, windows)
+    if not len(cal):
+        cal = pd.DataFrame(columns=["method", "source", "window", "level", "coverage"])
+    before = cal.copy()
+    png = calibration_figure(cal)
+    assert png[:8] == PNG_MAGIC
+    img = imread(io.BytesIO(png), format="png")
+    assert img.shape[:2] == (400, 420 * panels)
+    pd.testing.assert_frame_equal(cal, before)
+
+
+def test_calibration_figure_names_a_missing_column():
+    with pytest.raises(ValueError, match="lacks columns \\['coverage'\\]"):
+        calibration_figure(_calibration(("evaluation",), (4,)).drop(columns="coverage"))

@@ -15,8 +15,11 @@ import pytest
 import torch
 
 from components.evaluation import registry
+from components.evaluation.diagnostics import SelectorScores
 from components.evaluation.rollout import MethodEvaluation
 from components.reports import machine, report
+from components.reports.artifact import SelectorDiagnostics
+from components.reports.figures import calibration_figure
 from components.world.grid import FloorPlan
 from components.world.plan_set import FloorPlanSet
 
@@ -148,3 +151,33 @@ def test_machine_name_names_the_cpu_and_torch():
     assert f"torch {torch.__version__}" in name
     if not torch.cuda.is_available():
         assert name.startswith(cpu) and f"{torch.get_num_threads()} torch threads" in name
+
+
+def test_selector_report_stores_the_scores_with_their_calibration_figure(tmp_path):
+    table = pd.DataFrame(
+        {
+            "method": ["VBLL"],
+            "rule": ["lcb"],
+            "source": ["evaluation"],
+            "window": [4],
+            "states": [12],
+            "distinct": [0.75],
+            "regret": [0.125],
+            "accuracy": [0.5],
+            "rank_corr": [0.25],
+            "rank_corr_pooled": [0.3],
+            "coverage_50": [0.5],
+            "coverage_90": [float("nan")],
+        }
+    )
+    cal = pd.DataFrame(
+        {"method": "VBLL", "source": "evaluation", "window": 4, "level": [0.5, 0.9], "coverage": [0.4, 0.8]}
+    )
+    art = report.selector_report(SelectorScores(table, cal))
+    assert art.table is table and art.calibration is cal and art.png == calibration_figure(cal)
+    assert "| VBLL     | lcb    | evaluation |" in art.to_markdown()
+    art.save(tmp_path)
+    back = SelectorDiagnostics.load(tmp_path)
+    pd.testing.assert_frame_equal(back.table, table)
+    pd.testing.assert_frame_equal(back.calibration, cal)
+    assert back.png == art.png
