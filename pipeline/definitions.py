@@ -5,8 +5,8 @@ is the path of a profile YAML elsewhere (e.g. an edited copy). Every result-chan
 and is hashed into asset code versions; the store location (`MATT_ASSETS_STORE`, default
 `assets_store/<profile>`) only says where files land, and `MATT_EPISODE_ENGINE` (`local` | `dask`, default
 `local`) with `MATT_DASK_ADDRESS` only says where demonstration and evaluation episodes run
-(docs/DISTRIBUTED.md), and `MATT_WORKERS` how many processes load training batches (default 1: none
-beside the trainer) and make up Dask's local cluster (default 2); none of them changes a result.
+(docs/DISTRIBUTED.md), and `MATT_WORKERS` (`WORKERS`) how many processes load training batches and make up
+Dask's local cluster; none of them changes a result.
 """
 
 from __future__ import annotations
@@ -48,10 +48,12 @@ def _profile_file(choice: str) -> Path:
 PROFILE = load_profile(_profile_file(os.environ.get("MATT_PROFILE", "smoke")))
 STORE = Path(os.environ.get("MATT_ASSETS_STORE", PROJECT_ROOT / "assets_store" / PROFILE.name))
 WORKERS = int(os.environ.get("MATT_WORKERS", "1"))
+"""`MATT_WORKERS`, default 1: the DataLoader processes beside the trainer (1 means none: the trainer loads
+its own batches) and the worker processes of Dask's local cluster (`MATT_EPISODE_ENGINE=dask`, no address)."""
 ENGINE = EpisodeEngine(
     engine=os.environ.get("MATT_EPISODE_ENGINE", "local"),
     dask_address=os.environ.get("MATT_DASK_ADDRESS") or None,
-    dask_workers=int(os.environ.get("MATT_WORKERS", "2")),
+    dask_workers=WORKERS,
 )
 
 STAGES = (floorplans, demonstrations, models, selectors, evaluations, diagnostics, tables)

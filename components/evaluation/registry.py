@@ -385,8 +385,7 @@ def figure_1_methods() -> list[MethodSpec]:
 
 def table_layouts(p: EvaluationParams) -> dict[str, TableLayout]:
     """Tables I-IV of the profile by asset name (only Table III's rows depend on it: `p.lambdas`)."""
-    if 0.0 not in p.lambdas:
-        raise ValueError("evaluation.lambdas must contain 0: Table II's Greedy row is the lambda = 0 run")
+    # Table II's Greedy row is Table III's lambda = 0 run: `EvaluationParams` refuses lambdas without 0.
     layouts = (table_i_ours(), table_ii(), table_iii(p.lambdas), table_iv())
     return {t.asset: t for t in layouts}
 

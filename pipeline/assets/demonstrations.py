@@ -1,7 +1,5 @@
 """The `expert_demonstrations` asset: every expert's recorded episodes on the training plans."""
 
-import time
-
 import dagster as dg
 
 from components.data.collect import collect_demonstrations, summarize
@@ -41,7 +39,6 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         floorplans: FloorPlanSet,
     ) -> dg.Output[Demonstrations]:
         """pi1-pi3 demonstrations on training plans: per-step states, actions, beliefs, frames, reward."""
-        start = time.perf_counter()
         with episode_engine.executor() as executor:
             demos = collect_demonstrations(
                 floorplans.plans,
@@ -73,7 +70,6 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
                         reward_histogram_caption(),
                     )
                 ),
-                "wall_s": round(time.perf_counter() - start, 1),
             },
         )
 

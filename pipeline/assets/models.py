@@ -1,7 +1,5 @@
 """Diffusion checkpoints (expert-conditioned and MATT-Diff) and the frozen features the selectors read."""
 
-import time
-
 import dagster as dg
 import torch
 
@@ -52,7 +50,6 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool, workers: i
     def checkpoint(
         context: dg.AssetExecutionContext, params: ParamsView, expert_demonstrations: Demonstrations
     ) -> dg.Output[PolicyCheckpoint]:
-        start = time.perf_counter()
         dev = device()
         result = train_policy(
             PolicySamples(expert_demonstrations),
@@ -83,7 +80,6 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool, workers: i
                         loss_caption(losses, "Eq. (6) denoising loss"),
                     )
                 ),
-                "wall_s": round(time.perf_counter() - start, 1),
             },
         )
 

@@ -1,8 +1,6 @@
 """One asset per trained expert selector, all fitted on the same frozen features of the training episodes
 (the selector table: components/selectors/registry.py `SELECTORS`), and VBLL-CF's heads (ours)."""
 
-import time
-
 import dagster as dg
 
 from components.data.dataset import Demonstrations
@@ -48,14 +46,12 @@ def _selector_asset(profile: Profile, spec: SelectorSpec) -> dg.AssetsDefinition
         demonstration_features: FrozenFeatures,
         expert_demonstrations: Demonstrations,
     ) -> dg.Output[FittedSelector]:
-        start = time.perf_counter()
         f = demonstration_features
         train = training_mask(f, expert_demonstrations, params.selectors.heldout_episodes)
         phi, reward, expert = f.phi[train], f.reward[train], f.expert[train]
         selector = fit_selector(spec.name, phi, reward, expert, params.selectors)
         mean, std = selector.scores(phi)
         meta = {"samples": len(phi), "heldout_samples": int((~train).sum())}
-        meta["wall_s"] = round(time.perf_counter() - start, 2)
         if spec.name != "moe":
             own = mean[range(len(phi)), expert]
             meta["train_rmse_own_expert"] = float(((own - reward) ** 2).mean() ** 0.5)
@@ -87,7 +83,6 @@ def _cf_selector_asset(profile: Profile, spec: SelectorSpec, asset: str) -> dg.A
         demonstration_features: FrozenFeatures,
         expert_demonstrations: Demonstrations,
     ) -> dg.Output[FittedSelector]:
-        start = time.perf_counter()
         p = params.selectors
         long = p.counterfactual_label == "long"
         phi, r, k = counterfactual_training_set(
@@ -100,7 +95,6 @@ def _cf_selector_asset(profile: Profile, spec: SelectorSpec, asset: str) -> dg.A
             "samples": len(phi),
             "train_rmse": float(((mean[range(len(phi)), k] - r) ** 2).mean() ** 0.5),
             "mean_predictive_std": float(std.mean()),
-            "wall_s": round(time.perf_counter() - start, 2),
         }
         context.log.info(f"{asset}: {meta}")
         return output(FittedSelector(selector), meta)

@@ -232,8 +232,8 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         _table(
             profile,
             t1,
-            "Table I `tab:main_results`: all 15 methods, mean +- std over the paired episodes, with the "
-            "selection shares (ours) of every method that selects.",
+            f"Table I `tab:main_results`: all {len(t1)} rows (the paper's methods and ours), mean +- std "
+            "over the paired episodes, with the selection shares (ours) of every method that selects.",
             table_i,
         ),
         _table(
