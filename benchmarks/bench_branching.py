@@ -1,4 +1,4 @@
-"""Cost of counterfactual branching on the paper map (components/evaluation/branching.py).
+"""Cost of counterfactual branching on the paper map (components/branching/branching.py).
 
 The state is the paper profile's first paired evaluation episode after 200 steps of the explore expert.
 Prints
@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from harness import machine_description, report, time_call  # noqa: E402
 
-from components.evaluation.branching import branch  # noqa: E402
+from components.branching.branching import branch  # noqa: E402
 from components.evaluation.rollout import paired_seeds  # noqa: E402
 from components.experts.experts import EXPERT_NAMES, make_expert  # noqa: E402
 from components.world.env import TrackingEnv  # noqa: E402

@@ -6,14 +6,14 @@ from typing import Literal
 
 import dagster as dg
 
-from components.evaluation.executors import DaskExecutor, LocalExecutor
+from components.executors import DaskExecutor, LocalExecutor
 
 
 class EpisodeEngine(dg.ConfigurableResource):
     """Where demonstration and evaluation episodes run; results are identical on either engine.
 
     Invisible to staleness on purpose: every episode draws from its own seed stream, so switching the
-    engine never changes a dataset or a table (tests/components/evaluation/test_executors.py and
+    engine never changes a dataset or a table (tests/components/test_executors.py and
     tests/components/data/test_collect.py prove it).
     """
 

@@ -8,10 +8,10 @@ episode of every expert on a plan runs in world i: it starts from the same state
 target trajectories and measurement noise (the targets do not react to the robot), so the differences
 between the experts' labels are expert effects, not episode luck. Each episode is reproducible on its
 own and independent of where it runs: episodes run on the same episode executor as the evaluation
-(components/evaluation/executors.py: a local loop or one Dask task each).
+(components/executors.py: a local loop or one Dask task each).
 
 Counterfactual labels (ours, `DataParams.counterfactual_every`): at every n-th step that starts a training
-sample, before the demonstrator acts, every expert is branched from the state (components/evaluation/
+sample, before the demonstrator acts, every expert is branched from the state (components/branching/
 branching.py: the demonstrator as it is, the others taking over) and its eq. (8) reward is recorded over
 T_act and over the long window H. Branches leave the episode untouched, so every other column is the same
 with or without them, and the demonstrator's own short-window label equals the row's `reward`.
@@ -26,9 +26,9 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from components.branching.branching import counterfactual_rewards, takeover_experts
 from components.data.dataset import ARRAYS, CF_FLAG, Demonstrations, cf_columns
-from components.evaluation.branching import counterfactual_rewards, takeover_experts
-from components.evaluation.executors import EpisodeExecutor, LocalExecutor
+from components.executors import EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, K, make_expert
 from components.seeding import children
 from components.tracking.metrics import step_metrics

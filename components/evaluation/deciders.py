@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from components.evaluation.branching import OracleDecider
+from components.evaluation.oracle import OracleDecider
 from components.evaluation.registry import MethodSpec
 from components.evaluation.rollout import Decision
 from components.experts.experts import K

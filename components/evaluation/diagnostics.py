@@ -1,7 +1,7 @@
 """Selector diagnostics against counterfactual labels (ours, not the paper's; DESIGN.md section 7).
 
-At a state where every expert's eq. (8) reward r_k is known by branching (`branching.py`), a selector that
-picks k_hat (its mean/std scores and its Table I rule) is scored by
+At a state where every expert's eq. (8) reward r_k is known by branching (`components/branching/`), a
+selector that picks k_hat (its mean/std scores and its Table I rule) is scored by
 
     regret      = mean over states of  max_k r_k - r_{k_hat}                       (nats, >= 0)
     accuracy    = share of states with r_{k_hat} = max_k r_k                       (ties count as correct)
@@ -32,8 +32,8 @@ import pandas as pd
 import torch
 from scipy import stats
 
+from components.branching.branching import counterfactual_rewards
 from components.data.dataset import Demonstrations
-from components.evaluation.branching import counterfactual_rewards
 from components.evaluation.deciders import obs_batch
 from components.evaluation.registry import MethodSpec
 from components.evaluation.rollout import Decision, EpisodeSeeds, episode_plan, run_episode

@@ -27,7 +27,7 @@ from typing import Protocol
 import numpy as np
 import pandas as pd
 
-from components.evaluation.executors import EpisodeError, EpisodeExecutor, LocalExecutor
+from components.executors import EpisodeError, EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, K, make_expert
 from components.seeding import children
 from components.tracking.metrics import episode_metrics
@@ -59,7 +59,7 @@ class Decider(Protocol):
     A decider may also have `decide_batch(obs, rngs) -> list[Decision]`, the decisions of a lockstep batch
     of episodes in one call (`deciders.LearnedDecider`); it must return, for every episode, what `decide`
     would return for that episode alone. Without it, a lockstep batch calls `decide` once per episode.
-    A decider with `reads_simulator = True` (Oracle-rule, `branching.OracleDecider`) is called as
+    A decider with `reads_simulator = True` (Oracle-rule, `oracle.OracleDecider`) is called as
     `decide_in(env, planners, obs, rng)` instead, once per episode: it reads the simulator and the planners
     but changes neither.
     """

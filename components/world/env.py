@@ -40,7 +40,7 @@ be kept by reference; `seen` and `visits` are read-only views updated in place (
 Branching [R] (DESIGN.md section 7): `clone()` is an exact, independent copy of the episode state (robot,
 targets, beliefs, seen mask, visits, observation history, both random streams), sharing the static plan
 arrays (`STATIC`); stepping the clone never touches the original, and the clone's future target motion
-and sensor noise are the original's (`components/evaluation/branching.py`).
+and sensor noise are the original's (`components/branching/branching.py`).
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ from components.data.collect import (
     summarize,
 )
 from components.data.dataset import ARRAYS, STEP_COLUMNS, PolicySamples
-from components.evaluation.executors import DaskExecutor
+from components.executors import DaskExecutor
 from components.tracking.metrics import step_metrics
 from components.tracking.rewards import reward_labels
 from components.world.env import TrackingEnv

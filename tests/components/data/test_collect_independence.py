@@ -9,7 +9,7 @@ import pytest
 import components.experts.planner as planner
 from components.data.collect import collect_demonstrations, episode_specs, record_episode
 from components.data.dataset import ARRAYS
-from components.evaluation.executors import DaskExecutor
+from components.executors import DaskExecutor
 from components.world.floorplan import load_floorplans
 from params import load_profile, profile_path
 

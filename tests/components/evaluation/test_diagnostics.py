@@ -18,8 +18,8 @@ import pandas as pd
 import pytest
 import torch
 
+from components.branching.branching import counterfactual_rewards
 from components.data.dataset import Demonstrations
-from components.evaluation.branching import counterfactual_rewards
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.diagnostics import (
     CounterfactualProbe,

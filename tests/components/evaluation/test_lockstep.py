@@ -11,7 +11,6 @@ import pytest
 import torch
 
 from components.evaluation.deciders import Models, make_decider
-from components.evaluation.executors import EpisodeFailed
 from components.evaluation.registry import by_name, table_i, table_ii
 from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
@@ -20,6 +19,7 @@ from components.evaluation.rollout import (
     evaluate_method,
     lockstep_batches,
 )
+from components.executors import EpisodeFailed
 from components.models.policy import ExpertConditionedPolicy
 from components.selectors.registry import fit_selector
 from components.world.floorplan import load_houseexpo

@@ -20,9 +20,9 @@ import pandas as pd
 import pytest
 
 from components.evaluation.deciders import Models, make_decider
-from components.evaluation.executors import DaskExecutor
 from components.evaluation.registry import by_name, table_i
 from components.evaluation.rollout import STEP_TIMING_COLUMNS, TIMING_COLUMNS, evaluate_method
+from components.executors import DaskExecutor
 from components.world.floorplan import load_floorplans
 from params import load_profile, profile_path
 

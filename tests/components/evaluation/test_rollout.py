@@ -11,7 +11,6 @@ import pytest
 import torch
 
 from components.evaluation.deciders import Models, make_decider
-from components.evaluation.executors import EpisodeError
 from components.evaluation.registry import MethodSpec, by_name, table_i
 from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
@@ -28,6 +27,7 @@ from components.evaluation.rollout import (
     run_lockstep,
     timing_summary,
 )
+from components.executors import EpisodeError
 from components.tracking.metrics import episode_metrics
 from components.world.env import TrackingEnv, stack_snapshots
 from components.world.floorplan import load_houseexpo

@@ -11,14 +11,17 @@ Target motion and sensor noise are drawn from copies of the episode's own stream
 number of variates per step whatever the robot does, so every branch from one state sees the same target
 trajectories and the same measurement noise: rewards of different experts differ only by what the experts
 do. The original simulator and expert are never touched, and a branch of expert k equals continuing the
-original with expert k (tests/components/evaluation/test_branching.py).
+original with expert k (tests/components/branching/test_branching.py).
+
+Its own floor, above the experts and below the data (`components/` imports only downward): it reads the
+world and the experts, and both the demonstrations and the evaluation build on it.
 
 Uses:
-- `OracleDecider`, the Oracle-rule row (ours, not the paper's): at every decision branch every expert's
-  planner for H steps and execute the best for T_act steps. An upper bound on what choosing among the
-  experts can gain under rule-based execution, for that look-ahead.
 - `takeover_experts` + `counterfactual_rewards`: counterfactual labels of demonstration states
   (`components/data/collect.py`), every expert's reward from the same state.
+- `evaluation/oracle.py::OracleDecider`, the Oracle-rule row (ours, not the paper's): at every decision
+  branch every expert's planner for H steps and execute the best for T_act steps.
+- `evaluation/diagnostics.py::CounterfactualProbe`: counterfactual labels of evaluation states.
 """
 
 from __future__ import annotations
@@ -29,18 +32,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from components.evaluation.rollout import Decision
 from components.experts.experts import EXPERT_NAMES, Expert, make_expert
 from components.tracking.metrics import step_nll
 from components.tracking.rewards import reward_labels
 from components.world.env import EnvTrace, TrackingEnv, stack_snapshots
-from components.world.observation import Observation
 from params.experts import ExpertParams
 from params.world import WorldParams
 
 __all__ = [
     "Branch",
-    "OracleDecider",
     "branch",
     "branch_experts",
     "counterfactual_rewards",
@@ -189,45 +189,3 @@ def takeover_experts(
         x.reset(env)
         out.append(x)
     return out
-
-
-class OracleDecider:
-    """Oracle-rule (ours, not the paper's): branch every planner for H steps, execute the best one.
-
-    At each re-planning step, every expert's planner is branched from the current simulator state for
-    `horizon` steps (`branch_experts`), and the expert with the highest eq. (8) reward over those steps is
-    executed for T_act steps. Ties go to the lowest k. The look-ahead runs past the episode's last step
-    when the episode ends within it (the simulator has no end).
-
-    Args:
-        horizon: look-ahead H, steps (`evaluation.oracle_horizon`).
-    """
-
-    reads_simulator = True
-    """The rollout calls `decide_in` with the simulator and its planners instead of `decide`."""
-
-    def __init__(self, horizon: int) -> None:
-        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
-            raise ValueError(f"oracle horizon must be a positive int, got {horizon!r}")
-        self.horizon = int(horizon)
-
-    def decide_in(
-        self, env: TrackingEnv, planners: Sequence[Expert], obs: Observation, rng: np.random.Generator
-    ) -> Decision:
-        """The expert whose H-step branch scores best; its planner then acts (rule-based execution).
-
-        Args:
-            env: the simulator at the re-planning step (not changed).
-            planners: the rollout's K planners, index k (not changed).
-            obs: the observation (unused: the oracle reads the simulator).
-            rng: the method stream (unused: the oracle draws nothing).
-
-        Returns:
-            Decision(k, None).
-        """
-        rewards = [b.reward() for b in branch_experts(env, planners, self.horizon)]
-        return Decision(int(np.argmax(rewards)), None)
-
-    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
-        """Refused: the oracle needs the simulator (`decide_in`)."""
-        raise RuntimeError("OracleDecider reads the simulator: the rollout must call decide_in")

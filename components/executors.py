@@ -1,10 +1,12 @@
-"""Where the paired episodes of one method run: a plain local loop, or one Dask task per job.
+"""Where episodes run: a plain local loop, or one Dask task per job.
 
-A job is a lockstep batch of episodes (`rollout.run_batch`); an error inside one arrives as an
+On the ground floor of `components/` (it imports no other module of it), so that every floor that runs
+episodes can use it. A job is one demonstration episode (`data/collect.py`) or a lockstep batch of one
+method's evaluation episodes (`evaluation/rollout.py`); an error inside a batch arrives as an
 `EpisodeError` naming the episode, and leaves `map` as `EpisodeFailed` with that name.
 
 The engine decides where work runs, never what it computes: every episode draws only from its own
-`SeedSequence` streams (`rollout.paired_seeds`), so a job gives the same result in any process, in any
+`SeedSequence` streams (`seeding.children`), so a job gives the same result in any process, in any
 order. `map(fn, jobs)` therefore returns exactly what `[fn(job) for job in jobs]` returns.
 
 Jobs and `fn` travel to Dask workers by cloudpickle: `fn` must be a module-level function of an

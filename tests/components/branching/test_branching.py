@@ -1,11 +1,11 @@
-"""Counterfactual branching (components/evaluation/branching.py) on a real HouseExpo plan.
+"""Counterfactual branching (components/branching/branching.py) on a real HouseExpo plan.
 
 Cases: a clone shares the static plan arrays and copies the episode state; clones stepped with different
 actions draw the same target motion and sensor noise; branching the same expert twice from one state gives
 identical trajectories and rewards; a branch leaves the simulator and the expert bitwise untouched; the
 branch of expert k equals continuing the original with expert k; the windows of one branch equal shorter
-branches; the oracle picks the expert whose first window is best, cross-checked against fixed-expert
-episodes of the rollout; bad horizons are refused.
+branches; the taken-over experts start fresh on copies of the driver's stream; bad horizons are refused.
+The Oracle-rule decider built on these branches is tested in tests/components/evaluation/test_oracle.py.
 """
 
 from __future__ import annotations
@@ -17,20 +17,17 @@ from collections import deque
 import numpy as np
 import pytest
 
-from components.evaluation.branching import (
-    OracleDecider,
+from components.branching.branching import (
     branch,
     branch_experts,
     counterfactual_rewards,
     horizon_reward,
     takeover_experts,
 )
-from components.evaluation.rollout import Decision, paired_seeds, run_episode
 from components.experts.experts import EXPERT_NAMES, make_expert
 from components.tracking.metrics import step_nll
 from components.world.env import TrackingEnv
 from components.world.floorplan import load_houseexpo
-from params.evaluation import EvaluationParams
 from params.experts import ExpertParams
 from params.horizons import HorizonParams
 from params.world import ObservationParams, WorldParams
@@ -46,7 +43,7 @@ def plan(shared_data):
     return load_houseexpo(shared_data / "houseexpo" / "0d212af746a7d73618f50f9ad5aa9119.json", 100)
 
 
-def _state_at(plan, k: int, steps: int, seed: int = 5):
+def state_at(plan, k: int, steps: int, seed: int = 5):
     """An env driven `steps` steps by expert k (observed every T_act steps, as the rollout does)."""
     env = TrackingEnv(plan, WORLD, HORIZONS, seed)
     expert = make_expert(k, EXPERTS, WORLD, np.random.default_rng(seed + 100))
@@ -98,7 +95,7 @@ def _explorer_state(expert) -> dict:
 
 
 def test_clone_shares_static_arrays_and_copies_state(plan):
-    env, _ = _state_at(plan, 0, 12)
+    env, _ = state_at(plan, 0, 12)
     twin = env.clone()
     for name in TrackingEnv.STATIC:
         assert getattr(twin, name) is getattr(env, name), name
@@ -109,7 +106,7 @@ def test_clone_shares_static_arrays_and_copies_state(plan):
 
 
 def test_clones_draw_the_same_target_motion_and_noise(plan):
-    env, _ = _state_at(plan, 2, 8)
+    env, _ = state_at(plan, 2, 8)
     a, b = env.clone(), env.clone()
     for t in range(15):
         a.step(np.array([10.0, 0.5]))
@@ -122,7 +119,7 @@ def test_clones_draw_the_same_target_motion_and_noise(plan):
 
 @pytest.mark.parametrize("k", range(K))
 def test_branching_the_same_expert_twice_is_identical(plan, k):
-    env, expert = _state_at(plan, k, 30)
+    env, expert = state_at(plan, k, 30)
     one, two = branch(env, expert, 24), branch(env, expert, 24)
     np.testing.assert_array_equal(one.actions, two.actions)
     np.testing.assert_array_equal(one.trace.pose, two.trace.pose)
@@ -135,7 +132,7 @@ def test_branching_the_same_expert_twice_is_identical(plan, k):
 
 @pytest.mark.parametrize("k", range(K))
 def test_a_branch_leaves_simulator_and_expert_untouched(plan, k):
-    env, expert = _state_at(plan, k, 30)
+    env, expert = state_at(plan, k, 30)
     others = [make_expert(j, EXPERTS, WORLD, np.random.default_rng(j)) for j in range(K)]
     for x in others:
         x.reset(env)
@@ -153,7 +150,7 @@ def test_a_branch_leaves_simulator_and_expert_untouched(plan, k):
 
 @pytest.mark.parametrize("k", range(K))
 def test_branch_of_expert_k_equals_continuing_with_expert_k(plan, k):
-    env, expert = _state_at(plan, 0, 30)
+    env, expert = state_at(plan, 0, 30)
     driver = expert if k == 0 else make_expert(k, EXPERTS, WORLD, np.random.default_rng(77))
     if k != 0:
         driver.reset(env)
@@ -173,7 +170,7 @@ def test_branch_of_expert_k_equals_continuing_with_expert_k(plan, k):
 
 
 def test_windows_of_one_branch_equal_shorter_branches(plan):
-    env, expert = _state_at(plan, 1, 20)
+    env, expert = state_at(plan, 1, 20)
     experts = takeover_experts(env, expert, EXPERTS, WORLD)
     both = counterfactual_rewards(env, experts, (HORIZONS.T_act, 20))
     assert both.shape == (K, 2)
@@ -184,7 +181,7 @@ def test_windows_of_one_branch_equal_shorter_branches(plan):
 
 
 def test_takeover_experts_keep_the_driver_and_start_the_others_fresh(plan):
-    env, expert = _state_at(plan, 2, 20)
+    env, expert = state_at(plan, 2, 20)
     experts = takeover_experts(env, expert, EXPERTS, WORLD)
     assert [x.k for x in experts] == list(range(K)) and experts[2] is expert
     for x in (experts[0], experts[1]):
@@ -202,54 +199,13 @@ def test_horizon_reward_is_the_mean_of_the_window():
 
 
 def test_bad_horizons_are_refused(plan):
-    env, expert = _state_at(plan, 0, 2)
+    env, expert = state_at(plan, 0, 2)
     with pytest.raises(ValueError, match="positive int"):
         branch(env, expert, 0)
-    with pytest.raises(ValueError, match="positive int"):
-        OracleDecider(0)
-    with pytest.raises(RuntimeError, match="decide_in"):
-        OracleDecider(4).decide(env.observation(), np.random.default_rng(0))
-
-
-class Fixed:
-    def __init__(self, k: int) -> None:
-        self.k = k
-
-    def decide(self, obs, rng):
-        return Decision(self.k, None)
-
-
-def test_oracle_first_decision_is_the_best_fixed_expert_window(plan):
-    """Cross-check with the rollout itself: in the first T_act steps every planner is fresh, so the
-    oracle with H = T_act picks the fixed-expert episode whose first window has the lowest mean NLL."""
-    T = HORIZONS.T_act
-
-    def run(decider):  # fresh seeds per episode: spawning children advances a SeedSequence
-        seeds = paired_seeds(EvaluationParams(episodes=1, steps=3 * T, seed=3))[0]
-        return run_episode(plan, seeds, decider, "rule", WORLD, HORIZONS, EXPERTS, 3 * T)
-
-    fixed = [run(Fixed(k))[1] for k in range(K)]
-    first = np.array([-f["nll"].to_numpy()[:T].mean() for f in fixed])
-    summary, steps = run(OracleDecider(T))
-    k0 = int(steps["k"].iloc[0])
-    assert k0 == int(np.argmax(first))
-    np.testing.assert_allclose(steps["nll"].to_numpy()[:T], fixed[k0]["nll"].to_numpy()[:T], rtol=0, atol=0)
-    assert summary["decisions"] == 3
-
-
-def test_the_registry_builds_the_oracle_from_its_spec():
-    from components.evaluation.deciders import Models, make_decider
-    from components.evaluation.registry import oracle_rule
-    from params.models import DiffusionParams
-
-    decider = make_decider(
-        oracle_rule().bind(EvaluationParams(oracle_horizon=7)), Models(), DiffusionParams()
-    )
-    assert isinstance(decider, OracleDecider) and decider.horizon == 7 and decider.reads_simulator
 
 
 def test_an_expert_clone_keeps_one_random_stream_and_shares_the_maps(plan):
-    env, expert = _state_at(plan, 1, 12)
+    env, expert = state_at(plan, 1, 12)
     twin_env = env.clone()
     twin = expert.clone(env, twin_env)
     assert twin.rng is not expert.rng and twin.nav.rng is twin.rng and twin.explorer.rng is twin.rng
@@ -277,23 +233,17 @@ def test_branch_nll_uses_the_worlds_metric_params(plan):
 
 
 def test_horizons_of_one_step_are_valid_and_others_are_refused(plan):
-    env, expert = _state_at(plan, 0, 2)
-    assert branch(env, expert, 1).H == 1 and OracleDecider(1).horizon == 1
+    env, expert = state_at(plan, 0, 2)
+    assert branch(env, expert, 1).H == 1
     assert counterfactual_rewards(env, takeover_experts(env, expert, EXPERTS, WORLD), (1,)).shape == (K, 1)
     for bad in (True, 2.0, -1):
         with pytest.raises(ValueError, match="positive int"):
             branch(env, expert, bad)
-        with pytest.raises(ValueError, match="oracle horizon must be a positive int"):
-            OracleDecider(bad)
     for bad in ((), (0, 4)):
         with pytest.raises(ValueError, match="horizons must be positive ints"):
             counterfactual_rewards(env, [expert], bad)
     with pytest.raises(ValueError, match="^branch_experts needs at least one expert$"):
         branch_experts(env, [], 4)
-    with pytest.raises(
-        RuntimeError, match="^OracleDecider reads the simulator: the rollout must call decide_in$"
-    ):
-        OracleDecider(4).decide(env.observation(), np.random.default_rng(0))
 
 
 def test_horizon_reward_refuses_a_non_vector_and_a_bool_window_and_sums_in_float64():
@@ -309,23 +259,10 @@ def test_horizon_reward_refuses_a_non_vector_and_a_bool_window_and_sums_in_float
 def test_takeover_experts_leave_the_drivers_stream_alone(plan):
     """The taken-over experts draw from copies: labelling a state must not advance the demonstrator's
     stream, or the demonstration would depend on whether it is labelled."""
-    env, expert = _state_at(plan, 2, 20)
+    env, expert = state_at(plan, 2, 20)
     before = copy.deepcopy(expert.rng.bit_generator.state)
     experts = takeover_experts(env, expert, EXPERTS, WORLD)
     for x in experts[:2]:
         x.rng.random(8)
         assert x.rng.bit_generator is not expert.rng.bit_generator
     assert expert.rng.bit_generator.state == before
-
-
-def test_the_oracle_executes_the_argmax_of_the_branch_rewards(plan):
-    """decide_in against the branches computed by hand, on states where different experts are best."""
-    chosen = set()
-    for k, steps in ((0, 8), (1, 40), (2, 40), (2, 120), (1, 120)):
-        env, expert = _state_at(plan, k, steps)
-        planners = takeover_experts(env, expert, EXPERTS, WORLD)
-        rewards = [branch(env, x, 8).reward() for x in planners]
-        decision = OracleDecider(8).decide_in(env, planners, env.observation(), np.random.default_rng(0))
-        assert decision.k == int(np.argmax(rewards)) and decision.actions is None
-        chosen.add(decision.k)
-    assert chosen - {0}, "every state chose expert 0: the test cannot tell argmax from a constant"

@@ -13,7 +13,6 @@ import pandas as pd
 import pytest
 
 from components.evaluation.deciders import Models, make_decider
-from components.evaluation.executors import DaskExecutor, EpisodeFailed, LocalExecutor
 from components.evaluation.registry import MethodSpec, by_name, table_i
 from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
@@ -22,6 +21,7 @@ from components.evaluation.rollout import (
     evaluate_method,
     paired_seeds,
 )
+from components.executors import DaskExecutor, EpisodeFailed, LocalExecutor
 from components.models.policy import ExpertConditionedPolicy
 from components.world.env import TrackingEnv
 from components.world.floorplan import load_houseexpo

@@ -1,0 +1,1 @@
+"""Counterfactual branching: every expert's future from one simulator state (the floor above the experts)."""

@@ -1,0 +1,85 @@
+"""Oracle-rule (components/evaluation/oracle.py) on the branches of a real HouseExpo plan.
+
+Cases: the oracle executes the argmax of branch rewards computed by hand on states where different experts
+are best; its first decision is the best fixed expert's first window, cross-checked against fixed-expert
+episodes of the rollout; the registry builds it from its spec; bad horizons are refused.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from components.branching.branching import branch, takeover_experts
+from components.evaluation.oracle import OracleDecider
+from components.evaluation.rollout import Decision, paired_seeds, run_episode
+from components.world.floorplan import load_houseexpo
+from params.evaluation import EvaluationParams
+from tests.components.branching.test_branching import EXPERTS, HORIZONS, WORLD, K, state_at
+
+
+@pytest.fixture(scope="module")
+def plan(shared_data):
+    return load_houseexpo(shared_data / "houseexpo" / "0d212af746a7d73618f50f9ad5aa9119.json", 100)
+
+
+class Fixed:
+    def __init__(self, k: int) -> None:
+        self.k = k
+
+    def decide(self, obs, rng):
+        return Decision(self.k, None)
+
+
+def test_oracle_first_decision_is_the_best_fixed_expert_window(plan):
+    """Cross-check with the rollout itself: in the first T_act steps every planner is fresh, so the
+    oracle with H = T_act picks the fixed-expert episode whose first window has the lowest mean NLL."""
+    T = HORIZONS.T_act
+
+    def run(decider):  # fresh seeds per episode: spawning children advances a SeedSequence
+        seeds = paired_seeds(EvaluationParams(episodes=1, steps=3 * T, seed=3))[0]
+        return run_episode(plan, seeds, decider, "rule", WORLD, HORIZONS, EXPERTS, 3 * T)
+
+    fixed = [run(Fixed(k))[1] for k in range(K)]
+    first = np.array([-f["nll"].to_numpy()[:T].mean() for f in fixed])
+    summary, steps = run(OracleDecider(T))
+    k0 = int(steps["k"].iloc[0])
+    assert k0 == int(np.argmax(first))
+    np.testing.assert_allclose(steps["nll"].to_numpy()[:T], fixed[k0]["nll"].to_numpy()[:T], rtol=0, atol=0)
+    assert summary["decisions"] == 3
+
+
+def test_the_registry_builds_the_oracle_from_its_spec():
+    from components.evaluation.deciders import Models, make_decider
+    from components.evaluation.registry import oracle_rule
+    from params.models import DiffusionParams
+
+    decider = make_decider(
+        oracle_rule().bind(EvaluationParams(oracle_horizon=7)), Models(), DiffusionParams()
+    )
+    assert isinstance(decider, OracleDecider) and decider.horizon == 7 and decider.reads_simulator
+
+
+def test_the_oracle_executes_the_argmax_of_the_branch_rewards(plan):
+    """decide_in against the branches computed by hand, on states where different experts are best."""
+    chosen = set()
+    for k, steps in ((0, 8), (1, 40), (2, 40), (2, 120), (1, 120)):
+        env, expert = state_at(plan, k, steps)
+        planners = takeover_experts(env, expert, EXPERTS, WORLD)
+        rewards = [branch(env, x, 8).reward() for x in planners]
+        decision = OracleDecider(8).decide_in(env, planners, env.observation(), np.random.default_rng(0))
+        assert decision.k == int(np.argmax(rewards)) and decision.actions is None
+        chosen.add(decision.k)
+    assert chosen - {0}, "every state chose expert 0: the test cannot tell argmax from a constant"
+
+
+def test_bad_oracle_horizons_are_refused(plan):
+    env, _ = state_at(plan, 0, 2)
+    assert OracleDecider(1).horizon == 1
+    for bad in (0, True, 2.0, -1):
+        with pytest.raises(ValueError, match="oracle horizon must be a positive int"):
+            OracleDecider(bad)
+    with pytest.raises(
+        RuntimeError, match="^OracleDecider reads the simulator: the rollout must call decide_in$"
+    ):
+        OracleDecider(4).decide(env.observation(), np.random.default_rng(0))
