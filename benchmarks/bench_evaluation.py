@@ -54,7 +54,12 @@ from harness import machine_description, report  # noqa: E402
 
 from components.evaluation.deciders import Models, make_decider  # noqa: E402
 from components.evaluation.registry import by_name, table_i  # noqa: E402
-from components.evaluation.rollout import STEP_TIMING_COLUMNS, TIMING_COLUMNS, evaluate_method  # noqa: E402
+from components.evaluation.rollout import (  # noqa: E402
+    STEP_TIMING_COLUMNS,
+    TIMING_COLUMNS,
+    RolloutSetting,
+    evaluate_method,
+)
 from components.models.policy import ExpertConditionedPolicy  # noqa: E402
 from components.selectors.registry import fit_selector  # noqa: E402
 from components.world.floorplan import load_floorplans  # noqa: E402
@@ -101,9 +106,8 @@ def main(argv: list[str] | None = None) -> None:
             update={"episodes": args.episodes, "steps": args.steps, "lockstep": lockstep}
         )
         t0, c0 = time.perf_counter(), time.process_time()
-        results[mode] = evaluate_method(
-            spec.name, decider, "learned", plans, profile.world, profile.horizons, profile.experts, p
-        )
+        setting = RolloutSetting(profile.world, profile.horizons, profile.experts)
+        results[mode] = evaluate_method(spec.name, decider, "learned", plans, setting, p)
         hours[mode], cpu_hours[mode] = (time.perf_counter() - t0) / 3600, (time.process_time() - c0) / 3600
         report(f"learned episodes per hour, {mode}", args.episodes / hours[mode], "episodes/h")
     report("lockstep speedup", hours["per-episode loop"] / hours["lockstep"], "x")

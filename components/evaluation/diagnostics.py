@@ -36,20 +36,18 @@ from components.branching.branching import counterfactual_rewards
 from components.data.dataset import Demonstrations
 from components.evaluation.deciders import obs_batch
 from components.evaluation.registry import MethodSpec
-from components.evaluation.rollout import Decision, EpisodeSeeds, episode_plan, run_episode
+from components.evaluation.rollout import Decision, EpisodeSeeds, RolloutSetting, episode_plan, run_episode
 from components.models.checkpoint import FrozenFeatures
 from components.models.policy import ExpertConditionedPolicy
 from components.selectors.base import Selector
 from components.selectors.rules import select
 from components.world.grid import FloorPlan
-from params.experts import ExpertParams
-from params.horizons import HorizonParams
-from params.world import WorldParams
 
 __all__ = [
     "CALIBRATION_LEVELS",
     "CounterfactualProbe",
     "CounterfactualStates",
+    "ProbeEpisodes",
     "SelectorCase",
     "SelectorScores",
     "calibration",
@@ -148,36 +146,46 @@ class CounterfactualProbe:
         return Decision(int(rng.integers(len(planners))), None)
 
 
+@dataclass(frozen=True)
+class ProbeEpisodes:
+    """The Random-rule episodes that `evaluation_states` probes: where they run and how often they probe."""
+
+    plans: tuple[FloorPlan, ...]
+    """Evaluation plans (episode i runs on `episode_plan(plans, i)`)."""
+    seeds: tuple[EpisodeSeeds, ...]
+    """The paired episode seeds (`rollout.paired_seeds`)."""
+    setting: RolloutSetting
+    """World, horizons and the expert planners, which Random-rule executes."""
+    steps: int
+    """Steps per episode."""
+    every: int
+    """Decisions between probes."""
+
+    def __post_init__(self) -> None:
+        if self.setting.experts is None:
+            raise ValueError("probe episodes run Random-rule: their setting needs the experts params")
+
+
 def evaluation_states(
-    plans: tuple[FloorPlan, ...],
-    seeds: Sequence[EpisodeSeeds],
-    policy: ExpertConditionedPolicy,
-    world: WorldParams,
-    horizons: HorizonParams,
-    experts: ExpertParams,
-    steps: int,
-    every: int,
-    long_window: int,
+    episodes: ProbeEpisodes, policy: ExpertConditionedPolicy, long_window: int
 ) -> CounterfactualStates:
     """Counterfactually labelled states of Random-rule episodes on the paired evaluation seeds.
 
     Args:
-        plans: evaluation plans (episode i runs on `episode_plan(plans, i)`).
-        seeds: the paired episode seeds (`rollout.paired_seeds`).
+        episodes: the probed episodes.
         policy: conditioned checkpoint (frozen encoder).
-        world, horizons, experts: params slices of the rollout.
-        steps: steps per episode.
-        every: decisions between probes.
         long_window: the long window H, steps.
 
     Returns:
         The probed states, windows (T_act, H).
     """
-    windows = (horizons.T_act, int(long_window))
+    setting = episodes.setting
+    windows = (setting.horizons.T_act, int(long_window))
     phi, rewards, episode = [], [], []
-    for s in seeds:
-        probe = CounterfactualProbe(policy, every, windows)
-        run_episode(episode_plan(plans, s.index), s, probe, "rule", world, horizons, experts, steps)
+    for s in episodes.seeds:
+        probe = CounterfactualProbe(policy, episodes.every, windows)
+        plan = episode_plan(episodes.plans, s.index)
+        run_episode(plan, s, probe, "rule", setting.world, setting.horizons, setting.experts, episodes.steps)
         phi += probe.phi
         rewards += probe.rewards
         episode += [s.index] * len(probe.phi)
@@ -347,31 +355,23 @@ def selector_diagnostics(
     features: FrozenFeatures,
     demos: Demonstrations,
     heldout: int,
-    plans: tuple[FloorPlan, ...],
-    seeds: Sequence[EpisodeSeeds],
     policy: ExpertConditionedPolicy,
-    world: WorldParams,
-    horizons: HorizonParams,
-    experts: ExpertParams,
-    steps: int,
-    every: int,
+    episodes: ProbeEpisodes,
 ) -> SelectorScores:
     """`diagnose` and `calibration` on the held-out demonstration states and the evaluation states.
 
     Args:
         cases: the selectors as Table I uses them (`cases_from_specs`).
         features, demos, heldout: for `heldout_states`.
-        plans, seeds, policy, world, horizons, experts, steps, every: for `evaluation_states`; its long
-            window is the demonstrations' (`meta['counterfactual_horizon']`).
+        policy, episodes: for `evaluation_states`; its long window is the demonstrations'
+            (`meta['counterfactual_horizon']`).
 
     Returns:
         The scores and the calibration curve.
     """
     states = [
         heldout_states(features, demos, heldout),
-        evaluation_states(
-            plans, seeds, policy, world, horizons, experts, steps, every, demos.meta["counterfactual_horizon"]
-        ),
+        evaluation_states(episodes, policy, demos.meta["counterfactual_horizon"]),
     ]
     cal = calibration(cases, states)
     return SelectorScores(diagnose(cases, states), cal)

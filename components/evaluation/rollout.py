@@ -380,6 +380,18 @@ def _naming(label: str) -> Iterator[None]:
         raise EpisodeError(label, err) from err
 
 
+@dataclass(frozen=True)
+class RolloutSetting:
+    """The params slices every closed-loop episode of a method reads besides its plan and seeds."""
+
+    world: WorldParams
+    """World params slice."""
+    horizons: HorizonParams
+    """T_obs, T_pred, T_act."""
+    experts: ExpertParams | None = None
+    """Expert planner params (read by rule-based execution only; None for learned execution)."""
+
+
 def run_episode(
     plan: FloorPlan,
     seeds: EpisodeSeeds,
@@ -427,11 +439,6 @@ class MethodEvaluation:
         return cls(method, episodes.drop(columns="method"), pd.read_parquet(folder / "steps.parquet"))
 
 
-def run_batch(jobs: Sequence[EpisodeJob]) -> list[tuple[dict, pd.DataFrame]]:
-    """`run_lockstep` on one batch (module-level, so workers unpickle it by reference)."""
-    return run_lockstep(jobs)
-
-
 def lockstep_batches(jobs: Sequence[EpisodeJob], size: int) -> list[list[EpisodeJob]]:
     """Consecutive batches of at most `size` jobs (the last may be smaller), in episode order."""
     if size < 1:
@@ -444,10 +451,9 @@ def evaluate_method(
     decider: Decider,
     execution: str,
     plans: tuple[FloorPlan, ...],
-    world: WorldParams,
-    horizons: HorizonParams,
-    experts: ExpertParams | None,
+    setting: RolloutSetting,
     p: EvaluationParams,
+    *,
     log: Callable[[str], None] | None = None,
     executor: EpisodeExecutor | None = None,
     episodes: int | None = None,
@@ -455,7 +461,7 @@ def evaluate_method(
     """Run every paired episode of one method, `p.lockstep` episodes at a time in lockstep.
 
     Args:
-        experts: the expert planners' params; rule-based execution only (None for learned).
+        setting: the world, horizons and (rule-based execution only) expert planners' params.
         episodes: how many of the paired episodes (`p.episodes` when None; the registry's
             `MethodSpec.episodes_field` names the method's own count).
         executor: where the batches run (`LocalExecutor` when None, one task per batch on Dask); the
@@ -463,6 +469,7 @@ def evaluate_method(
     """
     if not plans:
         raise ValueError(f"{name}: no floor plan to evaluate on")
+    world, horizons, experts = setting.world, setting.horizons, setting.experts
     jobs = [
         EpisodeJob(
             episode_plan(plans, seeds.index), seeds, decider, execution, world, horizons, experts, p.steps
@@ -485,7 +492,7 @@ def evaluate_method(
     # Progress is logged per episode as its batch finishes (in completion order on Dask).
     results = [
         r
-        for batch in (executor or LocalExecutor()).map(run_batch, batches, on_result=finished)
+        for batch in (executor or LocalExecutor()).map(run_lockstep, batches, on_result=finished)
         for r in batch
     ]
     return MethodEvaluation(

@@ -3,9 +3,9 @@
 import dagster as dg
 
 from components.data.dataset import Demonstrations
-from components.evaluation.diagnostics import cases_from_specs, selector_diagnostics
+from components.evaluation.diagnostics import ProbeEpisodes, cases_from_specs, selector_diagnostics
 from components.evaluation.registry import selector_methods
-from components.evaluation.rollout import paired_seeds
+from components.evaluation.rollout import RolloutSetting, paired_seeds
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
 from components.reports.artifact import SelectorDiagnostics
 from components.reports.markdown import markdown_image
@@ -63,19 +63,17 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         cases = cases_from_specs(
             [s.bind(e) for s in specs], {name: fitted[name].selector for name in selector_assets}
         )
+        setting = RolloutSetting(params.world, params.horizons, params.experts)
+        episodes = ProbeEpisodes(
+            floorplans.plans, tuple(paired_seeds(e)), setting, e.steps, e.diagnostics_every
+        )
         scores = selector_diagnostics(
             cases,
             demonstration_features,
             expert_demonstrations,
             params.selectors.heldout_episodes,
-            floorplans.plans,
-            paired_seeds(e),
             diffusion_checkpoint.policy,
-            params.world,
-            params.horizons,
-            params.experts,
-            e.steps,
-            e.diagnostics_every,
+            episodes,
         )
         result = selector_report(scores)
         states = result.table.groupby("source")["states"].first().to_dict()

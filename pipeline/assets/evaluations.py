@@ -4,7 +4,7 @@ import dagster as dg
 
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.registry import MethodSpec, all_methods, table_i
-from components.evaluation.rollout import MethodEvaluation, evaluate_method
+from components.evaluation.rollout import MethodEvaluation, RolloutSetting, evaluate_method
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline.assets.common import output, versioned_asset
@@ -98,9 +98,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg
                 decider,
                 spec.execution,
                 plans.heldout if heldout else plans.plans,
-                params.world,
-                params.horizons,
-                None if learned else params.experts,
+                RolloutSetting(params.world, params.horizons, None if learned else params.experts),
                 params.evaluation,
                 log=context.log.info,
                 executor=executor,

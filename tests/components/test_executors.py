@@ -18,6 +18,7 @@ from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
     TIMING_COLUMNS,
     Decision,
+    RolloutSetting,
     evaluate_method,
     paired_seeds,
 )
@@ -34,6 +35,7 @@ from params.world import WorldParams
 WORLD = WorldParams()
 HORIZONS = HorizonParams()
 EXPERTS = ExpertParams()
+SETTING = RolloutSetting(WORLD, HORIZONS, EXPERTS)
 EVAL = EvaluationParams(episodes=3, steps=30, lockstep=2)  # two tasks: a batch of 2 and a batch of 1
 SAMPLING = DiffusionParams()
 
@@ -79,10 +81,8 @@ def _assert_same(a, b):
 def test_random_rule_on_dask_workers_equals_the_local_loop(plan, dask):
     spec = by_name(table_i())["Random-rule"]
     decider = make_decider(spec, Models(), SAMPLING)
-    local = evaluate_method(spec.name, decider, "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
-    remote = evaluate_method(
-        spec.name, decider, "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL, executor=dask
-    )
+    local = evaluate_method(spec.name, decider, "rule", (plan,), SETTING, EVAL)
+    remote = evaluate_method(spec.name, decider, "rule", (plan,), SETTING, EVAL, executor=dask)
     _assert_same(local, remote)
     assert list(remote.episodes["episode"]) == [0, 1, 2]
     assert remote.steps["k"].nunique() == 3
@@ -102,10 +102,8 @@ def test_a_learned_decider_round_trips_through_the_cluster(plan, dask):
     )
     spec = MethodSpec("DDPM-Random", "ddpm_random", "learned", "random")
     decider = make_decider(spec, Models(conditioned=policy), p.diffusion)
-    local = evaluate_method(spec.name, decider, "learned", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
-    remote = evaluate_method(
-        spec.name, decider, "learned", (plan,), WORLD, HORIZONS, EXPERTS, EVAL, executor=dask
-    )
+    local = evaluate_method(spec.name, decider, "learned", (plan,), SETTING, EVAL)
+    remote = evaluate_method(spec.name, decider, "learned", (plan,), SETTING, EVAL, executor=dask)
     _assert_same(local, remote)
     assert remote.steps[["x", "y"]].diff().abs().sum().sum() > 0
 
@@ -126,9 +124,7 @@ def test_an_episode_that_raises_is_named_by_its_index(plan, dask, where):
             FailsInOneEpisode(digests[1]),
             "learned",
             (plan,),
-            WORLD,
-            HORIZONS,
-            EXPERTS,
+            SETTING,
             EVAL,
             executor=executor,
         )

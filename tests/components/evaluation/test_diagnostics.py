@@ -217,3 +217,41 @@ def test_the_scores_make_the_stored_diagnostics_which_round_trip(tmp_path):
     back = SelectorDiagnostics.load(tmp_path)
     pd.testing.assert_frame_equal(back.table, art.table)
     assert back.png == art.png and "| Perfect" in (tmp_path / "diagnostics.md").read_text()
+
+
+def test_evaluation_states_are_the_probes_of_the_paired_episodes(plan):
+    """`evaluation_states` on `ProbeEpisodes` equals probing each paired episode by hand (a plain loop), and
+    the probe episodes refuse a setting without the experts (Random-rule executes them)."""
+    from components.evaluation.diagnostics import ProbeEpisodes, evaluation_states
+    from components.evaluation.rollout import RolloutSetting, episode_plan
+
+    world = WorldParams(
+        observation=ObservationParams(map_px=gm.S), targets=TargetParams(n_min=gm.J, n_max=gm.J)
+    )
+    policy = ExpertConditionedPolicy(
+        gm.TINY,
+        gm.HORIZONS,
+        gm.ROBOT,
+        gm.S,
+        gm.J,
+        TARGET_FEATURES,
+        True,
+        generator=torch.Generator().manual_seed(0),
+    ).eval()
+    steps, every, H = 4 * gm.HORIZONS.T_act, 2, 10
+    p = EvaluationParams(episodes=2, steps=steps, seed=5)
+    setting = RolloutSetting(world, gm.HORIZONS, ExpertParams())
+    got = evaluation_states(ProbeEpisodes((plan,), tuple(paired_seeds(p)), setting, steps, every), policy, H)
+    phi, rewards, episode = [], [], []
+    for s in paired_seeds(p):
+        probe = CounterfactualProbe(policy, every, (gm.HORIZONS.T_act, H))
+        run_episode(
+            episode_plan((plan,), s.index), s, probe, "rule", world, gm.HORIZONS, ExpertParams(), steps
+        )
+        phi, rewards, episode = phi + probe.phi, rewards + probe.rewards, episode + [s.index] * len(probe.phi)
+    assert (got.source, got.windows) == ("evaluation", (gm.HORIZONS.T_act, H))
+    np.testing.assert_array_equal(got.phi, np.stack(phi))
+    np.testing.assert_array_equal(got.rewards, np.stack(rewards))
+    assert got.episode.tolist() == episode and set(episode) == {0, 1}
+    with pytest.raises(ValueError, match="experts"):
+        ProbeEpisodes((plan,), tuple(paired_seeds(p)), RolloutSetting(world, gm.HORIZONS), steps, every)

@@ -16,6 +16,7 @@ from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
     TIMING_COLUMNS,
     Decision,
+    RolloutSetting,
     evaluate_method,
     lockstep_batches,
 )
@@ -34,6 +35,7 @@ from params.world import WorldParams
 WORLD = WorldParams()
 HORIZONS = HorizonParams()
 EXPERTS = ExpertParams()
+SETTING = RolloutSetting(WORLD, HORIZONS, EXPERTS)
 MODELS = ModelParams()  # the paper profile's network sizes
 PER_EPISODE = EvaluationParams(episodes=3, steps=24, seed=11, lockstep=1)
 LOCKSTEP = PER_EPISODE.model_copy(update={"lockstep": 3})
@@ -63,7 +65,7 @@ def models():
 def _evaluate(spec_name, models, p, plan):
     spec = SPECS[spec_name]
     decider = make_decider(spec, models, MODELS.diffusion)
-    return evaluate_method(spec.name, decider, spec.execution, (plan,), WORLD, HORIZONS, EXPERTS, p)
+    return evaluate_method(spec.name, decider, spec.execution, (plan,), SETTING, p)
 
 
 @pytest.mark.slow
@@ -138,9 +140,7 @@ def test_a_failing_batched_decision_names_the_batch_episodes(plan):
             Boom(),
             "learned",
             (plan,),
-            WORLD,
-            HORIZONS,
-            EXPERTS,
+            SETTING,
             EvaluationParams(episodes=2, steps=12),
         )
     assert isinstance(info.value.__cause__, ValueError)

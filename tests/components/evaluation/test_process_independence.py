@@ -21,7 +21,7 @@ import pytest
 
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.registry import by_name, table_i
-from components.evaluation.rollout import STEP_TIMING_COLUMNS, TIMING_COLUMNS, evaluate_method
+from components.evaluation.rollout import STEP_TIMING_COLUMNS, TIMING_COLUMNS, RolloutSetting, evaluate_method
 from components.executors import DaskExecutor
 from components.world.floorplan import load_floorplans
 from params import load_profile, profile_path
@@ -118,7 +118,8 @@ def test_the_dask_engine_gives_the_local_tables_on_the_paper_map(paper_profile):
     with DaskExecutor(None, n_workers=2, threads_per_worker=1) as dask:
         for name in (*RULE_ROWS, "Random-rule"):
             decider = make_decider(specs[name], Models(), prof.models.diffusion)
-            args = (name, decider, "rule", plans, prof.world, prof.horizons, prof.experts, ev)
+            setting = RolloutSetting(prof.world, prof.horizons, prof.experts)
+            args = (name, decider, "rule", plans, setting, ev)
             local = evaluate_method(*args)
             remote = evaluate_method(*args, executor=dask)
             pd.testing.assert_frame_equal(

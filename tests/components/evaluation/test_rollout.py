@@ -19,6 +19,7 @@ from components.evaluation.rollout import (
     EpisodeJob,
     EpisodeRun,
     MethodEvaluation,
+    RolloutSetting,
     episode_plan,
     evaluate_method,
     lockstep_batches,
@@ -40,6 +41,7 @@ from params.world import WorldParams
 WORLD = WorldParams()
 HORIZONS = HorizonParams()
 EXPERTS = ExpertParams()
+SETTING = RolloutSetting(WORLD, HORIZONS, EXPERTS)
 EVAL = EvaluationParams(episodes=2, steps=40, seed=7)
 SAMPLING = DiffusionParams()
 
@@ -152,8 +154,8 @@ def test_paired_seeds_differ_between_episodes_and_repeat_between_calls():
 def test_rule_method_that_always_selects_pi1_reproduces_explore_rule(plan):
     explore = by_name(table_i())["Explore-rule"]
     decider = make_decider(explore, Models(), SAMPLING)
-    ref = evaluate_method("Explore-rule", decider, "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
-    mine = evaluate_method("always-pi1", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
+    ref = evaluate_method("Explore-rule", decider, "rule", (plan,), SETTING, EVAL)
+    mine = evaluate_method("always-pi1", AlwaysExpert(0), "rule", (plan,), SETTING, EVAL)
     np.testing.assert_array_equal(
         ref.steps[["x", "y", "theta", "nll"]].to_numpy(), mine.steps[["x", "y", "theta", "nll"]].to_numpy()
     )
@@ -165,9 +167,7 @@ def test_rule_method_that_always_selects_pi1_reproduces_explore_rule(plan):
 def test_random_rule_switches_experts_and_is_reproducible(plan):
     spec = by_name(table_i())["Random-rule"]
     runs = [
-        evaluate_method(
-            spec.name, make_decider(spec, Models(), SAMPLING), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL
-        )
+        evaluate_method(spec.name, make_decider(spec, Models(), SAMPLING), "rule", (plan,), SETTING, EVAL)
         for _ in range(2)
     ]
     assert runs[0].steps["k"].nunique() == 3
@@ -206,7 +206,7 @@ def test_incompatible_checkpoint_is_refused():
 def test_episode_metrics_are_finite_and_selection_shares_sum_to_one(plan):
     spec = MethodSpec("Random-rule", "random_rule", "rule", "random")
     result = evaluate_method(
-        spec.name, make_decider(spec, Models(), SAMPLING), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL
+        spec.name, make_decider(spec, Models(), SAMPLING), "rule", (plan,), SETTING, EVAL
     )
     ep = result.episodes
     assert np.isfinite(ep[["rmse", "nll", "entropy"]].to_numpy()).all()
@@ -216,9 +216,7 @@ def test_episode_metrics_are_finite_and_selection_shares_sum_to_one(plan):
 
 def test_progress_is_logged_once_per_episode_in_order(plan):
     lines: list[str] = []
-    evaluate_method(
-        "always-pi3", AlwaysExpert(2), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL, log=lines.append
-    )
+    evaluate_method("always-pi3", AlwaysExpert(2), "rule", (plan,), SETTING, EVAL, log=lines.append)
     assert [line.split(":")[1].strip().split(" ")[1] for line in lines] == ["1/2", "2/2"]
 
 
@@ -251,10 +249,10 @@ def test_rule_changed_share_is_recorded_per_episode(plan, rule, lam, share, chos
     spec = MethodSpec("VBLL-rule", "vbll_rule", "rule", "vbll", rule=rule, fixed_lam=lam)
     decider = make_decider(spec, Models(conditioned=ZeroFeatures(), selector=ConstantScores()), SAMPLING)
     one = EvaluationParams(episodes=1, steps=40, seed=7)
-    ep = evaluate_method(spec.name, decider, "rule", (plan,), WORLD, HORIZONS, EXPERTS, one).episodes
+    ep = evaluate_method(spec.name, decider, "rule", (plan,), SETTING, one).episodes
     assert ep["rule_changed_share"].tolist() == [share]
     assert ep[chosen].tolist() == [1.0]
-    fixed = evaluate_method("always-pi1", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, one)
+    fixed = evaluate_method("always-pi1", AlwaysExpert(0), "rule", (plan,), SETTING, one)
     assert np.isnan(fixed.episodes["rule_changed_share"]).all()
 
 
@@ -290,7 +288,7 @@ def test_paired_episode_i_does_not_depend_on_how_many_are_drawn():
 
 
 def test_method_evaluation_round_trips_through_its_parquet_files(plan, tmp_path):
-    result = evaluate_method("always-pi2", AlwaysExpert(1), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
+    result = evaluate_method("always-pi2", AlwaysExpert(1), "rule", (plan,), SETTING, EVAL)
     result.save(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["episodes.parquet", "steps.parquet"]
     stored = pd.read_parquet(tmp_path / "episodes.parquet")
@@ -305,7 +303,7 @@ def test_method_evaluation_round_trips_through_its_parquet_files(plan, tmp_path)
 
     assert pq.read_schema(tmp_path / "episodes.parquet").names == [*result.episodes.columns, "method"]
     assert pq.read_schema(tmp_path / "steps.parquet").names == list(result.steps.columns)
-    one = evaluate_method("one", AlwaysExpert(1), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL, episodes=1)
+    one = evaluate_method("one", AlwaysExpert(1), "rule", (plan,), SETTING, EVAL, episodes=1)
     one.save(tmp_path)
     assert MethodEvaluation.load(tmp_path).method == "one"
 
@@ -425,7 +423,7 @@ def test_the_last_window_is_cut_at_the_episode_end(plan):
 
 def test_evaluation_refuses_no_plans_and_non_finite_metrics(plan, monkeypatch):
     with pytest.raises(ValueError, match=r"^m: no floor plan to evaluate on$"):
-        evaluate_method("m", AlwaysExpert(0), "rule", (), WORLD, HORIZONS, EXPERTS, EVAL)
+        evaluate_method("m", AlwaysExpert(0), "rule", (), SETTING, EVAL)
     import components.evaluation.rollout as rollout
 
     real = rollout.episode_metrics
@@ -435,14 +433,12 @@ def test_evaluation_refuses_no_plans_and_non_finite_metrics(plan, monkeypatch):
 
     monkeypatch.setattr(rollout, "episode_metrics", nan_nll)
     with pytest.raises(RuntimeError, match=r"^m: episode 0 produced non-finite metrics \{"):
-        evaluate_method("m", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
+        evaluate_method("m", AlwaysExpert(0), "rule", (plan,), SETTING, EVAL)
 
 
 def test_progress_lines_name_the_method_episode_plan_and_metrics(plan):
     lines: list[str] = []
-    result = evaluate_method(
-        "m", AlwaysExpert(2), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL, log=lines.append
-    )
+    result = evaluate_method("m", AlwaysExpert(2), "rule", (plan,), SETTING, EVAL, log=lines.append)
     row = result.episodes.iloc[1]
     assert lines[1] == (
         f"m: episode 2/2 on {plan.name}: RMSE {row['rmse']:.1f}, NLL {row['nll']:.2f}, "
@@ -452,10 +448,10 @@ def test_progress_lines_name_the_method_episode_plan_and_metrics(plan):
 
 def test_a_method_runs_its_own_episode_count(plan):
     """`episodes` (a method's own count, e.g. `rule_episodes`) replaces `p.episodes` and keeps the pairing."""
-    three = evaluate_method("m", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL, episodes=3)
+    three = evaluate_method("m", AlwaysExpert(0), "rule", (plan,), SETTING, EVAL, episodes=3)
     assert three.episodes["episode"].tolist() == [0, 1, 2]
     assert three.episodes["seed"].tolist() == [s.env_entropy for s in paired_seeds(EVAL, 3)]
-    two = evaluate_method("m", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, EVAL)
+    two = evaluate_method("m", AlwaysExpert(0), "rule", (plan,), SETTING, EVAL)
     assert len(two.episodes) == EVAL.episodes == 2
     cols = ["seed", "rmse", "nll", "entropy"]
     pd.testing.assert_frame_equal(three.episodes[cols].iloc[:2], two.episodes[cols])
@@ -475,9 +471,7 @@ class LosesAnEpisode:
 def test_a_batch_result_of_the_wrong_length_is_refused(plan):
     p = EVAL.model_copy(update={"lockstep": 2})
     with pytest.raises(ValueError, match="zip"):
-        evaluate_method(
-            "m", AlwaysExpert(0), "rule", (plan,), WORLD, HORIZONS, EXPERTS, p, executor=LosesAnEpisode()
-        )
+        evaluate_method("m", AlwaysExpert(0), "rule", (plan,), SETTING, p, executor=LosesAnEpisode())
 
 
 class FailsBatched:
