@@ -33,17 +33,23 @@ FIXED = {"Explore-rule": 0, "Reacq-rule": 1, "Track-rule": 2}
 def _job(args: tuple[str, str, int | None, int, int]) -> dict:
     """One (method, episode) of the paired protocol; runs in its own process."""
     from components.evaluation.oracle import OracleDecider
-    from components.evaluation.rollout import Decision, episode_plan, paired_seeds, run_episode
+    from components.evaluation.rollout import (
+        Decision,
+        EpisodeDecider,
+        episode_plan,
+        paired_seeds,
+        run_episode,
+    )
     from components.world.floorplan import load_floorplans
     from params import load_profile, profile_path
 
     profile, method, horizon, episode, steps = args
 
-    class Fixed:
+    class Fixed(EpisodeDecider):
         def __init__(self, k: int) -> None:
             self.k = k
 
-        def decide(self, obs, rng):
+        def decide(self, context):
             return Decision(self.k, None)
 
     prof = load_profile(profile_path(profile))

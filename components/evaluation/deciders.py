@@ -1,8 +1,8 @@
 """Deciders: how each registered method chooses k and its actions at a re-planning step (Algorithm 1, s2-s3).
 
-`make_decider(spec, models)` turns a `MethodSpec` and the loaded models it needs into an object with
-`decide_batch(obs, rngs) -> list[Decision]` (one decision per episode of a lockstep batch, each drawing from
-its own stream) and `decide(obs, rng)`, the same code on a batch of one. Lines 4-9 of Algorithm 1 (encode,
+`make_decider(spec, models)` turns a `MethodSpec` and the loaded models it needs into a `rollout.Decider`,
+whose one verb `decide_batch(contexts) -> list[Decision]` decides for every episode of a lockstep batch, each
+drawing from its own stream (a batch of one is the same code). Lines 4-9 of Algorithm 1 (encode,
 score every expert, LCB, argmax) are `SelectorChooser`; lines 10-15 (condition and denoise) are
 `LearnedDecider`. Every chooser returns, per episode, the expert and whether its rule changed Greedy's
 choice (None where no selector scores the experts).
@@ -18,7 +18,7 @@ import torch
 
 from components.evaluation.oracle import OracleDecider
 from components.evaluation.registry import MethodSpec
-from components.evaluation.rollout import Decision
+from components.evaluation.rollout import Decider, Decision, DecisionContext
 from components.experts.experts import K
 from components.models import batch_invariant as bi
 from components.models.policy import ExpertConditionedPolicy
@@ -107,14 +107,15 @@ class SelectorChooser:
 Chooser = FixedChooser | RandomChooser | SelectorChooser
 
 
-class RuleDecider:
+class RuleDecider(Decider):
     """Rule-based execution: choose k, then expert k's planner acts for T_act steps."""
 
     def __init__(self, chooser: Chooser, policy: ExpertConditionedPolicy | None) -> None:
         self.chooser, self.policy = chooser, policy
 
-    def decide_batch(self, obs: Sequence[Observation], rngs: Sequence[np.random.Generator]) -> list[Decision]:
+    def decide_batch(self, contexts: Sequence[DecisionContext]) -> list[Decision]:
         """One decision per episode of a lockstep batch; the encoder (if needed) runs once on the batch."""
+        obs, rngs = [c.obs for c in contexts], [c.rng for c in contexts]
 
         def phi_fn() -> torch.Tensor:
             with torch.inference_mode():
@@ -122,12 +123,8 @@ class RuleDecider:
 
         return [Decision(k, None, changed) for k, changed in self.chooser.choose(phi_fn, rngs)]
 
-    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
-        """`decide_batch` on a batch of one (the same code path, so both give the same decision)."""
-        return self.decide_batch([obs], [rng])[0]
 
-
-class LearnedDecider:
+class LearnedDecider(Decider):
     """Learning-based execution: choose k (or none, for MATT-Diff), then denoise T_pred actions (eq. 7)."""
 
     def __init__(
@@ -135,12 +132,13 @@ class LearnedDecider:
     ) -> None:
         self.chooser, self.policy, self.sampler, self.ddim_steps = chooser, policy, sampler, ddim_steps
 
-    def decide_batch(self, obs: Sequence[Observation], rngs: Sequence[np.random.Generator]) -> list[Decision]:
+    def decide_batch(self, contexts: Sequence[DecisionContext]) -> list[Decision]:
         """Lines 4-15 of Algorithm 1 for a lockstep batch: one encoder pass and one sampler run on all B.
 
         Each episode draws from its own stream in the order of a batch of one: the chooser's draws, then
         the seed of its denoising noise, which `sample_from_features` takes per row.
         """
+        obs, rngs = [c.obs for c in contexts], [c.rng for c in contexts]
         dev = self.policy.device
         with torch.inference_mode():
             phi = self.policy.features(obs_batch(obs, dev))
@@ -160,12 +158,8 @@ class LearnedDecider:
             for b in range(len(obs))
         ]
 
-    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision:
-        """`decide_batch` on a batch of one (the same code path, so both give the same decision)."""
-        return self.decide_batch([obs], [rng])[0]
 
-
-def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams | None):
+def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams | None) -> Decider:
     """The decider of one registered method; raises naming the model the method lacks.
 
     Args:

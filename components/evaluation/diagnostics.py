@@ -32,11 +32,18 @@ import pandas as pd
 import torch
 from scipy import stats
 
-from components.branching.branching import counterfactual_rewards
 from components.data.dataset import Demonstrations
 from components.evaluation.deciders import obs_batch
 from components.evaluation.registry import MethodSpec
-from components.evaluation.rollout import Decision, EpisodeSeeds, RolloutSetting, episode_plan, run_episode
+from components.evaluation.rollout import (
+    Decision,
+    DecisionContext,
+    EpisodeDecider,
+    EpisodeSeeds,
+    RolloutSetting,
+    episode_plan,
+    run_episode,
+)
 from components.models.checkpoint import FrozenFeatures
 from components.models.policy import ExpertConditionedPolicy
 from components.selectors.base import Selector
@@ -113,19 +120,18 @@ def heldout_states(features: FrozenFeatures, demos: Demonstrations, heldout: int
     )
 
 
-class CounterfactualProbe:
+class CounterfactualProbe(EpisodeDecider):
     """Random-rule (uniform k every T_act steps) that records counterfactual labels every `every` decisions.
 
-    Its choices are Random-rule's own draws from the method stream, and branching changes neither the
-    simulator nor the planners, so the episode is exactly the Random-rule episode of the same seeds.
+    Its choices are Random-rule's own draws from the method stream, and branching (`context.simulator`)
+    changes neither the simulator nor the planners, so the episode is exactly the Random-rule episode of the
+    same seeds. It counts its decisions, so one probe drives one episode (`evaluation_states`).
 
     Args:
         policy: the expert-conditioned checkpoint whose frozen encoder gives phi_W(o).
         every: decisions between probes (the first decision is probed).
         windows: reward windows, steps, e.g. (T_act, H).
     """
-
-    reads_simulator = True
 
     def __init__(self, policy: ExpertConditionedPolicy, every: int, windows: Sequence[int]) -> None:
         if every < 1:
@@ -135,15 +141,15 @@ class CounterfactualProbe:
         self.rewards: list[np.ndarray] = []
         self._decisions = 0
 
-    def decide_in(self, env, planners, obs, rng: np.random.Generator) -> Decision:
+    def decide(self, context: DecisionContext) -> Decision:
         """Record (phi, every planner's branch rewards) on probed decisions; choose k uniformly."""
         if self._decisions % self.every == 0:
-            self.rewards.append(counterfactual_rewards(env, planners, self.windows))
+            self.rewards.append(context.simulator.counterfactual_rewards(self.windows))
             with torch.no_grad():
-                phi = self.policy.features(obs_batch([obs], self.policy.device))
+                phi = self.policy.features(obs_batch([context.obs], self.policy.device))
             self.phi.append(phi[0].detach().cpu().numpy().astype(np.float32))
         self._decisions += 1
-        return Decision(int(rng.integers(len(planners))), None)
+        return Decision(int(context.rng.integers(context.simulator.n_planners)), None)
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,11 @@ Paired protocol: episode i of every method uses the same environment seed stream
 spawns and target motion noise); only the method's own draws (denoising noise, random expert choice,
 Thompson samples, the experts' planners) come from a second stream, also the same for every method.
 
+One verb: the rollout drives every method the same way, `decider.decide_batch(contexts)` with one
+`DecisionContext` per live episode (its observation, its method stream, a read-only view of its simulator
+and planners), then `decider.observe(outcomes)` once those decisions have run (`Decider`). It never asks
+what kind of decider it holds.
+
 Lockstep: a method's episodes advance together, `EvaluationParams.lockstep` at a time: every live episode
 observes, one `decide_batch` call decides for all of them (one encoder pass, one selector call, one sampler
 run on the batch), and each executes its own T_act steps. Each episode keeps its own streams and the
@@ -18,26 +23,27 @@ step tables equal the per-episode loop's exactly; only the timing columns change
 from __future__ import annotations
 
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 import pandas as pd
 
+from components.branching.branching import Branch, branch_experts, counterfactual_rewards, horizon_reward
 from components.executors import EpisodeError, EpisodeExecutor, LocalExecutor
-from components.experts.experts import EXPERT_NAMES, K, make_expert
+from components.experts.experts import EXPERT_NAMES, Expert, K, make_expert
 from components.seeding import children
-from components.tracking.metrics import episode_metrics
-from components.world.env import TrackingEnv, stack_snapshots
+from components.tracking.metrics import episode_metrics, step_nll
+from components.world.env import EnvSnapshot, EnvTrace, TrackingEnv, stack_snapshots
 from components.world.grid import FloorPlan
 from components.world.observation import Observation
 from params.evaluation import EvaluationParams
 from params.experts import ExpertParams
 from params.horizons import HorizonParams
-from params.world import WorldParams
+from params.world import MetricParams, WorldParams
 
 
 @dataclass(frozen=True)
@@ -53,18 +59,124 @@ class Decision:
     when no selector scored the experts (fixed, random, MATT-Diff)."""
 
 
-class Decider(Protocol):
-    """A method's decision at each re-planning step (steps s2-s3 of Algorithm 1).
+class SimulatorView:
+    """Read-only access to one episode's simulator and its K planners at a re-planning step.
 
-    A decider may also have `decide_batch(obs, rngs) -> list[Decision]`, the decisions of a lockstep batch
-    of episodes in one call (`deciders.LearnedDecider`); it must return, for every episode, what `decide`
-    would return for that episode alone. Without it, a lockstep batch calls `decide` once per episode.
-    A decider with `reads_simulator = True` (Oracle-rule, `oracle.OracleDecider`) is called as
-    `decide_in(env, planners, obs, rng)` instead, once per episode: it reads the simulator and the planners
-    but changes neither.
+    A decider may branch from them and nothing else: `branches` and `counterfactual_rewards` run copies of
+    both (`components/branching/branching.py`), so the episode goes on exactly as if nobody had looked.
+    Learned execution builds no planners, so its view has none (`n_planners` 0) and cannot branch.
+
+    Args:
+        env: the episode's simulator at the re-planning step.
+        planners: its K expert planners, index k (empty under learned execution).
     """
 
-    def decide(self, obs: Observation, rng: np.random.Generator) -> Decision: ...
+    def __init__(self, env: TrackingEnv, planners: Sequence[Expert]) -> None:
+        self._env, self._planners = env, tuple(planners)
+
+    @property
+    def n_planners(self) -> int:
+        """K under rule-based execution, 0 under learned execution."""
+        return len(self._planners)
+
+    def branches(self, H: int) -> list[Branch]:
+        """Every planner's H-step future from the current state, index k (`branch_experts`)."""
+        return branch_experts(self._env, self._planners, H)
+
+    def counterfactual_rewards(self, windows: Sequence[int]) -> np.ndarray:
+        """(K, W) every planner's eq. (8) reward over each window, nats (`counterfactual_rewards`)."""
+        return counterfactual_rewards(self._env, self._planners, windows)
+
+
+@dataclass(frozen=True)
+class DecisionContext:
+    """What a decider is given for one episode at a re-planning step (the input of steps s2-s3)."""
+
+    episode: int
+    """The paired episode's index (it names errors; a decision must not depend on it)."""
+    obs: Observation
+    """The T_obs history (step s1)."""
+    rng: np.random.Generator
+    """The episode's method stream: choosers, Thompson draws, denoising seeds."""
+    simulator: SimulatorView
+    """Its simulator and planners, to branch from (Oracle-rule, the counterfactual probe)."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What followed one episode's decision: the T_act steps it ran (fewer at the episode's end)."""
+
+    context: DecisionContext
+    """The context the decision was made in."""
+    decision: Decision
+    """The decision that ran."""
+    reached: tuple[EnvSnapshot, ...]
+    """The states those steps reached, t+1 .. t+n, in order."""
+    metrics: MetricParams
+    """The world's metric params, which score the reached states."""
+
+    @property
+    def trace(self) -> EnvTrace:
+        """The reached states stacked on a leading time axis of length n."""
+        return stack_snapshots(list(self.reached))
+
+    @property
+    def nll_t(self) -> np.ndarray:
+        """(n,) eq. (2) NLL of each reached state, nats (the step table's `nll` of those steps)."""
+        return np.array([step_nll(s.mu, s.Sigma, s.x_true, s.exist, p=self.metrics) for s in self.reached])
+
+    @property
+    def reward(self) -> float:
+        """Eq. (8) `eq:reward_target` over the n steps that ran, nats (the label a demonstration records)."""
+        return horizon_reward(self.nll_t, len(self.reached))
+
+
+class Decider(ABC):
+    """A method's decisions at each re-planning step (steps s2-s3 of Algorithm 1), through one verb.
+
+    At every decision window the rollout calls `decide_batch(contexts)` with one context per live episode of
+    a lockstep batch (a batch of one in the per-episode loop); once those decisions have run their T_act
+    steps it calls `observe(outcomes)`, one outcome per context in the same order. It calls nothing else
+    and never asks what kind of decider it holds: what a decider needs comes through its contexts (the
+    observation and method stream of every method; the simulator view of Oracle-rule and the probe).
+
+    For every context, `decide_batch` must return what it would return for that context alone: a batch is a
+    way to share one encoder pass and one sampler run, never a way for episodes to see one another.
+
+    `observe` is where a decider that learns online (a later issue's online selectors) updates itself from
+    the rewards it saw; the default does nothing, since every method here decides from models fitted before
+    the evaluation. Such a decider must keep what it learns per episode (by `context.episode`) if its
+    episodes are to stay independent of the batch and the order they run in.
+    """
+
+    @abstractmethod
+    def decide_batch(self, contexts: Sequence[DecisionContext]) -> list[Decision]:
+        """One decision per context, in order."""
+
+    def observe(self, outcomes: Sequence[Outcome]) -> None:
+        """Learn from the outcomes of the last `decide_batch` call (the default learns nothing)."""
+        return None
+
+
+class EpisodeDecider(Decider):
+    """A decider that decides each episode on its own: subclasses implement `decide(context)`.
+
+    `decide_batch` calls it once per context and names the episode of an error (as `EpisodeError`), where a
+    batched decider's error names every episode of its batch. Oracle-rule and the counterfactual probe,
+    which branch each episode's own simulator, are episode deciders.
+    """
+
+    @abstractmethod
+    def decide(self, context: DecisionContext) -> Decision:
+        """The decision for one episode."""
+
+    def decide_batch(self, contexts: Sequence[DecisionContext]) -> list[Decision]:
+        """`decide` for every context, in order."""
+        out = []
+        for c in contexts:
+            with _naming(f"episode {c.episode}"):
+                out.append(self.decide(c))
+        return out
 
 
 @dataclass(frozen=True)
@@ -159,6 +271,8 @@ class EpisodeRun:
             pl.reset(self.env)
         self.rng = np.random.default_rng(decide_seed)
         """The method's own stream: choosers, Thompson draws, denoising seeds."""
+        self.simulator = SimulatorView(self.env, self.planners)
+        """What a decider may read of this episode's simulator and planners."""
         self.t = 0
         self.observe_s = 0.0
         self._snapshots = []
@@ -179,12 +293,19 @@ class EpisodeRun:
         self.observe_s = time.perf_counter() - t0
         return obs
 
-    def execute(self, decision: Decision, decide_s: float) -> None:
+    def context(self, obs: Observation) -> DecisionContext:
+        """What the decider is given for this episode at the current step."""
+        return DecisionContext(self.job.seeds.index, obs, self.rng, self.simulator)
+
+    def execute(self, decision: Decision, decide_s: float) -> tuple[EnvSnapshot, ...]:
         """Step s4: run the decision for T_act steps (fewer at the episode's end).
 
         Args:
             decision: the method's decision for this episode.
             decide_s: seconds of the decision attributed to this episode (without the observation).
+
+        Returns:
+            The states those steps reached, in order.
         """
         job = self.job
         if job.execution == "learned" and decision.actions is None:
@@ -196,6 +317,7 @@ class EpisodeRun:
         decided_ms = 1e3 * (self.observe_s + decide_s)
         self._decision_ms.append(decided_ms)
         self._infer_ms[self.t] += decided_ms
+        start = len(self._snapshots)
         for j in range(min(job.horizons.T_act, job.steps - self.t)):
             ta = time.perf_counter()
             action = (
@@ -206,6 +328,7 @@ class EpisodeRun:
             self._snapshots.append(self.env.snapshot())
             self._ks[self.t] = -1 if decision.k is None else decision.k
             self.t += 1
+        return tuple(self._snapshots[start:])
 
     def result(self, lockstep_batch: int = 1) -> tuple[dict, pd.DataFrame]:
         """(summary, per_step) of the finished episode.
@@ -299,27 +422,18 @@ def timing_summary(step_ms: np.ndarray, decision_ms: np.ndarray) -> dict[str, fl
     return out
 
 
-def _decide(decider: Decider, runs: Sequence[EpisodeRun], obs: Sequence[Observation]) -> list[Decision]:
-    """Every run's decision: one `decide_batch` call when the decider has it, else `decide` per episode.
+def _decide(decider: Decider, contexts: Sequence[DecisionContext]) -> list[Decision]:
+    """The decider's one call for a decision window: a decision per context, the errors named.
 
-    An error is re-raised as `EpisodeError` naming the episode, or every episode of a batched call.
+    An error is re-raised as `EpisodeError` naming the context's episode, or every episode of the batch.
     """
-    if hasattr(decider, "decide_batch") and len(runs) > 1 and not getattr(decider, "reads_simulator", False):
-        with _naming(_label([r.job.seeds.index for r in runs])):
-            decisions = decider.decide_batch(obs, [r.rng for r in runs])
-            if len(decisions) != len(runs):
-                raise RuntimeError(
-                    f"decide_batch returned {len(decisions)} decisions for {len(runs)} episodes"
-                )
-        return decisions
-    out = []
-    for r, o in zip(runs, obs, strict=True):
-        with _naming(f"episode {r.job.seeds.index}"):
-            if getattr(decider, "reads_simulator", False):  # Oracle-rule: reads the episode's simulator
-                out.append(decider.decide_in(r.env, r.planners, o, r.rng))
-            else:
-                out.append(decider.decide(o, r.rng))
-    return out
+    with _naming(_label([c.episode for c in contexts])):
+        decisions = decider.decide_batch(contexts)
+        if len(decisions) != len(contexts):
+            raise RuntimeError(
+                f"decide_batch returned {len(decisions)} decisions for {len(contexts)} episodes"
+            )
+    return decisions
 
 
 def run_lockstep(jobs: Sequence[EpisodeJob]) -> list[tuple[dict, pd.DataFrame]]:
@@ -331,7 +445,7 @@ def run_lockstep(jobs: Sequence[EpisodeJob]) -> list[tuple[dict, pd.DataFrame]]:
 
     Raises:
         EpisodeError: naming the episode whose simulation or decision raised (or the batch's episodes when
-            a batched decision did), the original error as its `cause`.
+            a batched decision or the decider's `observe` did), the original error as its `cause`.
     """
     if not jobs:
         return []
@@ -350,16 +464,19 @@ def run_lockstep(jobs: Sequence[EpisodeJob]) -> list[tuple[dict, pd.DataFrame]]:
         with _naming(f"episode {job.seeds.index}"):
             runs.append(EpisodeRun(job))
     while live := [r for r in runs if not r.done]:
-        obs = []
+        contexts = []
         for r in live:
             with _naming(f"episode {r.job.seeds.index}"):
-                obs.append(r.observe())
+                contexts.append(r.context(r.observe()))
         t0 = time.perf_counter()
-        decisions = _decide(first.decider, live, obs)
+        decisions = _decide(first.decider, contexts)
         share = (time.perf_counter() - t0) / len(live)
-        for r, d in zip(live, decisions, strict=True):
-            with _naming(f"episode {r.job.seeds.index}"):
-                r.execute(d, share)
+        outcomes = []
+        for r, c, d in zip(live, contexts, decisions, strict=True):
+            with _naming(f"episode {c.episode}"):
+                outcomes.append(Outcome(c, d, r.execute(d, share), r.job.world.metrics))
+        with _naming(_label([c.episode for c in contexts])):
+            first.decider.observe(outcomes)
     return [r.result(len(jobs)) for r in runs]
 
 

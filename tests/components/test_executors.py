@@ -18,6 +18,7 @@ from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
     TIMING_COLUMNS,
     Decision,
+    EpisodeDecider,
     RolloutSetting,
     evaluate_method,
     paired_seeds,
@@ -58,14 +59,14 @@ def _map_digest(obs) -> str:
     return hashlib.sha1(obs.map.tobytes()).hexdigest()
 
 
-class FailsInOneEpisode:
+class FailsInOneEpisode(EpisodeDecider):
     """Drives straight, but raises at the first decision of the episode whose first map frame is `digest`."""
 
     def __init__(self, digest: str) -> None:
         self.digest = digest
 
-    def decide(self, obs, rng):
-        if _map_digest(obs) == self.digest:
+    def decide(self, context):
+        if _map_digest(context.obs) == self.digest:
             raise ValueError("boom in the chosen episode")
         return Decision(None, np.tile([5.0, 0.0], (HORIZONS.T_pred, 1)))
 

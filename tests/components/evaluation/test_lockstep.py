@@ -15,6 +15,7 @@ from components.evaluation.registry import by_name, table_i, table_ii
 from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
     TIMING_COLUMNS,
+    Decider,
     Decision,
     RolloutSetting,
     evaluate_method,
@@ -117,20 +118,17 @@ def test_batches_keep_episode_order():
         lockstep_batches([1], 0)
 
 
-class Boom:
+class Boom(Decider):
     """A batched decider that fails on the batch's second decision."""
 
     def __init__(self) -> None:
         self.calls = 0
 
-    def decide(self, obs, rng):
-        return Decision(None, np.tile([5.0, 0.0], (HORIZONS.T_pred, 1)))
-
-    def decide_batch(self, obs, rngs):
+    def decide_batch(self, contexts):
         self.calls += 1
         if self.calls == 2:
             raise ValueError("boom")
-        return [self.decide(o, r) for o, r in zip(obs, rngs, strict=True)]
+        return [Decision(None, np.tile([5.0, 0.0], (HORIZONS.T_pred, 1))) for _ in contexts]
 
 
 def test_a_failing_batched_decision_names_the_batch_episodes(plan):

@@ -1,18 +1,32 @@
 """Oracle-rule (components/evaluation/oracle.py) on the branches of a real HouseExpo plan.
 
 Cases: the oracle executes the argmax of branch rewards computed by hand on states where different experts
-are best; its first decision is the best fixed expert's first window, cross-checked against fixed-expert
-episodes of the rollout; the registry builds it from its spec; bad horizons are refused.
+are best, one batch of contexts at a time; its first decision is the best fixed expert's first window,
+cross-checked against fixed-expert episodes of the rollout; a lockstep batch gives each episode its
+per-episode run (every context branches its own simulator); the registry builds it from its spec; bad
+horizons are refused.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from components.branching.branching import branch, takeover_experts
 from components.evaluation.oracle import OracleDecider
-from components.evaluation.rollout import Decision, paired_seeds, run_episode
+from components.evaluation.rollout import (
+    STEP_TIMING_COLUMNS,
+    TIMING_COLUMNS,
+    Decision,
+    DecisionContext,
+    EpisodeDecider,
+    EpisodeJob,
+    SimulatorView,
+    paired_seeds,
+    run_episode,
+    run_lockstep,
+)
 from components.world.floorplan import load_houseexpo
 from params.evaluation import EvaluationParams
 from tests.components.branching.test_branching import EXPERTS, HORIZONS, WORLD, K, state_at
@@ -23,11 +37,11 @@ def plan(shared_data):
     return load_houseexpo(shared_data / "houseexpo" / "0d212af746a7d73618f50f9ad5aa9119.json", 100)
 
 
-class Fixed:
+class Fixed(EpisodeDecider):
     def __init__(self, k: int) -> None:
         self.k = k
 
-    def decide(self, obs, rng):
+    def decide(self, context):
         return Decision(self.k, None)
 
 
@@ -57,29 +71,40 @@ def test_the_registry_builds_the_oracle_from_its_spec():
     decider = make_decider(
         oracle_rule().bind(EvaluationParams(oracle_horizon=7)), Models(), DiffusionParams()
     )
-    assert isinstance(decider, OracleDecider) and decider.horizon == 7 and decider.reads_simulator
+    assert isinstance(decider, OracleDecider) and decider.horizon == 7
 
 
 def test_the_oracle_executes_the_argmax_of_the_branch_rewards(plan):
-    """decide_in against the branches computed by hand, on states where different experts are best."""
-    chosen = set()
-    for k, steps in ((0, 8), (1, 40), (2, 40), (2, 120), (1, 120)):
+    """One batch of contexts on states where different experts are best, against branches by hand."""
+    contexts, best = [], []
+    for i, (k, steps) in enumerate(((0, 8), (1, 40), (2, 40), (2, 120), (1, 120))):
         env, expert = state_at(plan, k, steps)
         planners = takeover_experts(env, expert, EXPERTS, WORLD)
-        rewards = [branch(env, x, 8).reward() for x in planners]
-        decision = OracleDecider(8).decide_in(env, planners, env.observation(), np.random.default_rng(0))
-        assert decision.k == int(np.argmax(rewards)) and decision.actions is None
-        chosen.add(decision.k)
-    assert chosen - {0}, "every state chose expert 0: the test cannot tell argmax from a constant"
+        best.append(int(np.argmax([branch(env, x, 8).reward() for x in planners])))
+        view = SimulatorView(env, planners)
+        contexts.append(DecisionContext(i, env.observation(), np.random.default_rng(0), view))
+    decisions = OracleDecider(8).decide_batch(contexts)
+    assert [d.k for d in decisions] == best and all(d.actions is None for d in decisions)
+    assert set(best) - {0}, "every state chose expert 0: the test cannot tell argmax from a constant"
 
 
-def test_bad_oracle_horizons_are_refused(plan):
-    env, _ = state_at(plan, 0, 2)
+def test_a_lockstep_batch_of_oracle_episodes_equals_each_episode_alone(plan):
+    oracle, steps = OracleDecider(6), 2 * HORIZONS.T_act
+    seeds = paired_seeds(EvaluationParams(episodes=2, seed=4))
+    together = run_lockstep(
+        [EpisodeJob(plan, s, oracle, "rule", WORLD, HORIZONS, EXPERTS, steps) for s in seeds]
+    )
+    alone = [run_episode(plan, s, oracle, "rule", WORLD, HORIZONS, EXPERTS, steps) for s in seeds]
+    for (s_lock, per_lock), (s_one, per_one) in zip(together, alone, strict=True):
+        timing = list(TIMING_COLUMNS)
+        pd.testing.assert_series_equal(pd.Series(s_lock).drop(timing), pd.Series(s_one).drop(timing))
+        drop = list(STEP_TIMING_COLUMNS)
+        pd.testing.assert_frame_equal(per_lock.drop(columns=drop), per_one.drop(columns=drop))
+    assert not together[0][1]["x"].equals(together[1][1]["x"])
+
+
+def test_bad_oracle_horizons_are_refused():
     assert OracleDecider(1).horizon == 1
     for bad in (0, True, 2.0, -1):
-        with pytest.raises(ValueError, match="oracle horizon must be a positive int"):
+        with pytest.raises(ValueError, match=f"^oracle horizon must be a positive int, got {bad!r}$"):
             OracleDecider(bad)
-    with pytest.raises(
-        RuntimeError, match="^OracleDecider reads the simulator: the rollout must call decide_in$"
-    ):
-        OracleDecider(4).decide(env.observation(), np.random.default_rng(0))

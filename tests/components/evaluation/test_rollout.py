@@ -3,6 +3,7 @@
 The paired protocol is checked with deciders that draw from their own stream at different rates; the episode
 summary is checked against `episode_metrics` of a replay of the executed actions."""
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -10,12 +11,15 @@ import pandas as pd
 import pytest
 import torch
 
+from components.branching.branching import counterfactual_rewards
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.registry import MethodSpec, by_name, table_i
 from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
     TIMING_COLUMNS,
+    Decider,
     Decision,
+    EpisodeDecider,
     EpisodeJob,
     EpisodeRun,
     MethodEvaluation,
@@ -51,21 +55,21 @@ def plan(shared_data):
     return load_houseexpo(shared_data / "houseexpo" / "0d212af746a7d73618f50f9ad5aa9119.json", 100)
 
 
-class ConstantActions:
+class ConstantActions(EpisodeDecider):
     """A learned-style decider that always drives forward at a fixed speed and turn."""
 
     def __init__(self, v: float, omega: float) -> None:
         self.action = np.array([v, omega])
 
-    def decide(self, obs, rng):
+    def decide(self, context):
         return Decision(None, np.tile(self.action, (HORIZONS.T_pred, 1)))
 
 
-class AlwaysExpert:
+class AlwaysExpert(EpisodeDecider):
     def __init__(self, k: int) -> None:
         self.k = k
 
-    def decide(self, obs, rng):
+    def decide(self, context):
         return Decision(self.k, None)
 
 
@@ -74,7 +78,7 @@ def _targets(per_step):
     return per_step[cols].to_numpy()
 
 
-class RandomActions:
+class RandomActions(EpisodeDecider):
     """A learned-style decider whose actions are drawn from the method stream `rng`, `draws` plans per
     decision (the first is executed, the rest are discarded), so two instances consume that stream at
     different rates; it records every executed plan for a replay."""
@@ -83,7 +87,8 @@ class RandomActions:
         self.draws = draws
         self.plans: list[np.ndarray] = []
 
-    def decide(self, obs, rng):
+    def decide(self, context):
+        rng = context.rng
         lo = np.array([0.0, -WORLD.robot.omega_max])
         hi = np.array([WORLD.robot.v_max, WORLD.robot.omega_max])
         plans = [rng.uniform(lo, hi, (HORIZONS.T_pred, 2)) for _ in range(self.draws)]
@@ -256,13 +261,13 @@ def test_rule_changed_share_is_recorded_per_episode(plan, rule, lam, share, chos
     assert np.isnan(fixed.episodes["rule_changed_share"]).all()
 
 
-class Alternating:
+class Alternating(EpisodeDecider):
     """Every other decision changed by the rule; the share is the mean over decisions."""
 
     def __init__(self) -> None:
         self.n = 0
 
-    def decide(self, obs, rng):
+    def decide(self, context):
         self.n += 1
         return Decision(0, None, self.n % 2 == 0)
 
@@ -344,13 +349,13 @@ def test_timing_summary_by_hand():
     }
 
 
-class Raises:
-    def decide(self, obs, rng):
+class Raises(EpisodeDecider):
+    def decide(self, context):
         raise KeyError("no such head")
 
 
-class NoActions:
-    def decide(self, obs, rng):
+class NoActions(EpisodeDecider):
+    def decide(self, context):
         return Decision(None, None)
 
 
@@ -474,11 +479,8 @@ def test_a_batch_result_of_the_wrong_length_is_refused(plan):
         evaluate_method("m", AlwaysExpert(0), "rule", (plan,), SETTING, p, executor=LosesAnEpisode())
 
 
-class FailsBatched:
-    def decide(self, obs, rng):
-        return Decision(0, None)
-
-    def decide_batch(self, obs, rngs):
+class FailsBatched(Decider):
+    def decide_batch(self, contexts):
         raise ZeroDivisionError("bad batch")
 
 
@@ -490,8 +492,10 @@ def test_a_failing_batched_decision_names_every_episode_of_the_batch(plan, n):
         run_lockstep(jobs)
     names = ", ".join(map(str, range(n)))
     assert str(info.value) == f"episodes {names} (a lockstep decision): ZeroDivisionError: bad batch"
-    # A batch of one decides per episode (no decide_batch call), so it does not fail here.
-    assert len(run_lockstep(jobs[:1])) == 1
+    # A batch of one makes the same call, named by its one episode.
+    with pytest.raises(EpisodeError) as info:
+        run_lockstep(jobs[:1])
+    assert str(info.value) == "episode 0: ZeroDivisionError: bad batch"
 
 
 class FakeClock:
@@ -540,7 +544,7 @@ def test_actions_are_executed_in_float64_whatever_their_dtype(plan):
     seeds = paired_seeds(EVAL)[0]
 
     class Float32Actions(ConstantActions):
-        def decide(self, obs, rng):
+        def decide(self, context):
             return Decision(None, np.tile(self.action, (HORIZONS.T_pred, 1)).astype(np.float32))
 
     low = Float32Actions(10.1, 0.3)
@@ -593,50 +597,59 @@ def test_summary_uses_the_worlds_metric_params_and_names_every_column(plan):
     ]
 
 
-class ReadsSimulator:
-    """An Oracle-style decider: called per episode with that episode's simulator, planners and stream."""
-
-    reads_simulator = True
+class ReadsSimulator(Decider):
+    """An Oracle-style decider: branches every context's simulator view (3 steps) and records them."""
 
     def __init__(self) -> None:
         self.seen = []
 
-    def decide_batch(self, obs, rngs):
-        raise AssertionError("a decider that reads the simulator is never batched")
-
-    def decide_in(self, env, planners, obs, rng):
-        self.seen.append((env, planners, obs, rng))
-        return Decision(1, None)
+    def decide_batch(self, contexts):
+        self.seen.append([(c, c.simulator.counterfactual_rewards((3,))) for c in contexts])
+        return [Decision(1, None) for _ in contexts]
 
 
-def test_a_decider_that_reads_the_simulator_is_called_per_episode_with_its_own_simulator(plan):
+def test_every_context_views_its_own_episodes_simulator_and_branching_changes_nothing(plan):
     from components.world.observation import Observation
 
     decider = ReadsSimulator()
     jobs = [EpisodeJob(plan, s, decider, "rule", WORLD, HORIZONS, EXPERTS, 8) for s in paired_seeds(EVAL, 2)]
     results = run_lockstep(jobs)
-    assert len(decider.seen) == 2 * 2  # 2 episodes x 2 decisions
-    first, second = decider.seen[0], decider.seen[1]
-    assert first[0] is not second[0] and isinstance(first[0], TrackingEnv)
-    assert len(first[1]) == 3 and first[1] is not second[1]
-    assert isinstance(first[2], Observation) and isinstance(first[3], np.random.Generator)
-    assert first[3] is not second[3]
-    assert all((per_step["k"] == 1).all() for _, per_step in results)
+    assert [[c.episode for c, _ in call] for call in decider.seen] == [[0, 1], [0, 1]]
+    (first, r0), (second, r1) = decider.seen[0]
+    assert first.simulator is not second.simulator and first.simulator.n_planners == 3
+    assert isinstance(first.obs, Observation) and isinstance(first.rng, np.random.Generator)
+    assert first.rng is not second.rng
+    for job, rewards in zip(jobs, (r0, r1), strict=True):  # each view is its own episode's, at t = 0
+        run = EpisodeRun(job)
+        run.observe()
+        np.testing.assert_array_equal(rewards, counterfactual_rewards(run.env, run.planners, (3,)))
+    assert not np.array_equal(r0, r1)
+    always = AlwaysExpert(1)
+    plain = run_lockstep([dataclasses.replace(j, decider=always) for j in jobs])
+    for (_, a), (_, b) in zip(results, plain, strict=True):
+        pd.testing.assert_frame_equal(a.drop(columns="infer_ms"), b.drop(columns="infer_ms"))
 
 
-class Batched:
+def test_learned_execution_gives_a_view_without_planners(plan):
+    decider = ReadsSimulator()
+    with pytest.raises(
+        EpisodeError, match="^episode 1: ValueError: branch_experts needs at least one expert$"
+    ):
+        run_lockstep([_job(plan, decider, "learned", experts=None)])
+    view = EpisodeRun(_job(plan, decider, "learned", experts=None)).simulator
+    assert view.n_planners == 0
+
+
+class Batched(Decider):
     """A batched decider that records what it was given."""
 
     def __init__(self, short: bool = False) -> None:
         self.calls = []
         self.short = short
 
-    def decide(self, obs, rng):
-        return Decision(2, None)
-
-    def decide_batch(self, obs, rngs):
-        self.calls.append((list(obs), list(rngs)))
-        decisions = [Decision(2, None) for _ in obs]
+    def decide_batch(self, contexts):
+        self.calls.append(list(contexts))
+        decisions = [Decision(2, None) for _ in contexts]
         return decisions[:-1] if self.short else decisions
 
 
@@ -647,9 +660,9 @@ def test_a_batched_decision_gets_every_live_episodes_observation_and_stream(plan
     jobs = [EpisodeJob(plan, s, decider, "rule", WORLD, HORIZONS, EXPERTS, 8) for s in paired_seeds(EVAL, 2)]
     run_lockstep(jobs)
     assert len(decider.calls) == 2
-    obs, rngs = decider.calls[0]
-    assert len(obs) == len(rngs) == 2 and all(isinstance(o, Observation) for o in obs)
-    assert rngs[0] is not rngs[1]
+    contexts = decider.calls[0]
+    assert [c.episode for c in contexts] == [0, 1] and all(isinstance(c.obs, Observation) for c in contexts)
+    assert contexts[0].rng is not contexts[1].rng
     short = Batched(short=True)
     jobs = [EpisodeJob(plan, s, short, "rule", WORLD, HORIZONS, EXPERTS, 8) for s in paired_seeds(EVAL, 2)]
     with pytest.raises(EpisodeError) as info:
@@ -657,6 +670,49 @@ def test_a_batched_decision_gets_every_live_episodes_observation_and_stream(plan
     assert str(info.value) == (
         "episodes 0, 1 (a lockstep decision): RuntimeError: decide_batch returned 1 decisions for 2 episodes"
     )
+
+
+class Observes(AlwaysExpert):
+    """Records every observe call, and raises in it when told to."""
+
+    def __init__(self, k: int, fail: bool = False) -> None:
+        super().__init__(k)
+        self.fail, self.decided, self.observed = fail, [], []
+
+    def decide_batch(self, contexts):
+        decisions = super().decide_batch(contexts)
+        self.decided.append(list(zip(contexts, decisions, strict=True)))
+        return decisions
+
+    def observe(self, outcomes):
+        if self.fail:
+            raise LookupError("no posterior")
+        self.observed.append(list(outcomes))
+
+
+def test_the_decider_observes_each_decisions_outcome_after_it_ran(plan):
+    """10 steps, T_act 4: three decisions per episode, the last running 2 steps. Each outcome holds the
+    context and decision of its call, in order, and the states its steps reached: their NLL is the step
+    table's, their reward eq. (8) over those steps."""
+    decider = Observes(2)
+    jobs = [EpisodeJob(plan, s, decider, "rule", WORLD, HORIZONS, EXPERTS, 10) for s in paired_seeds(EVAL, 2)]
+    results = run_lockstep(jobs)
+    assert len(decider.observed) == len(decider.decided) == 3
+    for decided, outcomes in zip(decider.decided, decider.observed, strict=True):
+        assert [(o.context, o.decision) for o in outcomes] == decided
+    for e, (_, per_step) in enumerate(results):
+        mine = [call[e] for call in decider.observed]
+        assert [len(o.reached) for o in mine] == [4, 4, 2]
+        assert [o.context.episode for o in mine] == [e] * 3
+        np.testing.assert_array_equal(np.concatenate([o.trace.t for o in mine]), per_step["t"].to_numpy())
+        nll = per_step["nll"].to_numpy()
+        np.testing.assert_array_equal(np.concatenate([o.nll_t for o in mine]), nll)
+        assert [o.reward for o in mine] == pytest.approx([-nll[:4].mean(), -nll[4:8].mean(), -nll[8:].mean()])
+    failing = Observes(2, fail=True)
+    jobs = [EpisodeJob(plan, s, failing, "rule", WORLD, HORIZONS, EXPERTS, 10) for s in paired_seeds(EVAL, 2)]
+    with pytest.raises(EpisodeError) as info:
+        run_lockstep(jobs)
+    assert str(info.value) == "episodes 0, 1 (a lockstep decision): LookupError: no posterior"
 
 
 def test_failures_building_or_observing_an_episode_name_it(plan, monkeypatch):
