@@ -51,23 +51,30 @@ def run_worker_pid(instance, run_id: str) -> tuple[int, float] | None:
     return found[0] if found else None
 
 
-def _same_process(pid: int, recorded_at: float) -> psutil.Process | None:
-    """The live process `pid` if it existed when `recorded_at` was stamped (not a reused pid), else None."""
+_STEP_MARK = "multiprocessing"
+"""Dagster's step processes are `spawn`ed children (`python -c "from multiprocessing.spawn import ..."`)."""
+
+
+def _leftover_step(pid: int, recorded_at: float) -> psutil.Process | None:
+    """The live step process `pid` if it existed when `recorded_at` was stamped (not a reused pid) and is a
+    multiprocessing child as every step process is, else None: nothing else is ever ended."""
     try:
         process = psutil.Process(pid)
         if process.status() == psutil.STATUS_ZOMBIE or process.create_time() > recorded_at + _START_SLACK_S:
             return None
-        return process
-    except psutil.NoSuchProcess:
+        return process if _STEP_MARK in " ".join(process.cmdline()) else None
+    except (psutil.NoSuchProcess, psutil.AccessDenied):
         return None
 
 
 def end_leftover_processes(instance, run_id: str) -> list[int]:
     """SIGKILL every recorded step process of the run that still lives, children first; returns their pids."""
     ended = []
-    for pid, recorded_at in recorded_pids(instance, run_id)[1:]:
-        process = _same_process(pid, recorded_at)
-        if process is None or pid == os.getpid():
+    found = recorded_pids(instance, run_id)
+    worker = found[0][0] if found else None
+    for pid, recorded_at in found[1:]:
+        process = _leftover_step(pid, recorded_at)
+        if process is None or pid in (worker, os.getpid()):
             continue
         try:
             family = [*process.children(recursive=True), process]

@@ -10,6 +10,7 @@ import fails first.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import subprocess
 import sys
@@ -28,6 +29,12 @@ from pipeline.instance import write_instance_yaml
 from pipeline.launcher import run_worker_pid, worker_health
 
 LOG = logging.getLogger("test_launcher")
+NO_SUCH_PID = (
+    int(open("/proc/sys/kernel/pid_max").read()) + 1
+    if os.path.exists("/proc/sys/kernel/pid_max")
+    else 2**31 - 1
+)
+"""A pid no process can have (above the kernel's largest)."""
 
 
 @pytest.fixture()
@@ -45,7 +52,9 @@ def _started_run(instance: dg.DagsterInstance, pid: int | None) -> DagsterRun:
         instance.report_engine_event(
             f"Started process for run (pid: {pid}).", run, EngineEventData.in_process(pid)
         )
-        instance.report_engine_event("a step process", run, EngineEventData.in_process(pid + 1))
+        # A later pid event (a step process) that names no process: the worker is the first one recorded.
+        # Never a real pid: the monitor ends a dead run's live step processes.
+        instance.report_engine_event("a step process", run, EngineEventData.in_process(NO_SUCH_PID))
     return run
 
 
@@ -82,37 +91,46 @@ def test_a_reused_pid_counts_as_gone():
     assert worker_health(os.getpid(), recorded_at=time.time()).status == WorkerStatus.RUNNING
 
 
+def _step_with_a_child() -> None:
+    """A stand-in step process: a multiprocessing child with a child of its own (a data loader)."""
+    subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    time.sleep(120)
+
+
 def test_the_monitor_ends_the_steps_a_dead_worker_left_behind(instance):
-    # A dead worker and a live "step" with a child of its own (a data loader, a Dask worker): the monitor
-    # ends both before it marks the run failed; a process the run never recorded is left alone.
+    # A dead worker and a live spawned "step" with a child of its own: the monitor ends both before it marks
+    # the run failed; a process the run never recorded, and a recorded one that is no step, are left alone.
     worker = subprocess.Popen([sys.executable, "-c", "pass"])
     worker.wait()
-    step = subprocess.Popen(
-        [
-            sys.executable,
-            "-c",
-            "import subprocess, sys, time; subprocess.Popen([sys.executable, '-c', "
-            "'import time; time.sleep(120)']); time.sleep(120)",
-        ]
-    )
+    step = multiprocessing.get_context("spawn").Process(target=_step_with_a_child)
+    step.start()
+    not_a_step = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
     bystander = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
     try:
-        time.sleep(1.0)
+        deadline = time.monotonic() + 30
+        while not psutil.Process(step.pid).children() and time.monotonic() < deadline:
+            time.sleep(0.1)
         grandchild = psutil.Process(step.pid).children()[0]
         run = DagsterRun(job_name="stand_in", run_id=make_new_run_id(), status=DagsterRunStatus.STARTED)
         instance.add_run(run)
         instance.report_engine_event(
             f"worker (pid: {worker.pid})", run, EngineEventData.in_process(worker.pid)
         )
-        instance.report_engine_event("a step process", run, EngineEventData.in_process(step.pid))
+        for pid in (step.pid, not_a_step.pid):
+            instance.report_engine_event("a step process", run, EngineEventData.in_process(pid))
         assert _monitor(instance, run) == DagsterRunStatus.FAILURE
-        step.wait(timeout=5)
+        # Here the step is this test's own child, so the monitor's wait already reaped it.
+        assert not psutil.pid_exists(step.pid)
         psutil.wait_procs([grandchild], timeout=5)
         assert not grandchild.is_running() or grandchild.status() == psutil.STATUS_ZOMBIE
-        assert bystander.poll() is None
+        assert not_a_step.poll() is None and bystander.poll() is None
         messages = [e.message for e in instance.all_logs(run.run_id, of_type=DagsterEventType.RUN_FAILURE)]
-        assert any("ended its leftover processes" in m and str(step.pid) in m for m in messages), messages
+        assert any(
+            "ended its leftover processes" in m and str(step.pid) in m and str(not_a_step.pid) not in m
+            for m in messages
+        ), messages
     finally:
-        for proc in (step, bystander):
+        step.kill()
+        for proc in (not_a_step, bystander):
             proc.kill()
             proc.wait()
