@@ -1,5 +1,7 @@
 """Asset checks; each reports what it observed beside what it expected, as metadata.
 
+Each check is declared by the factory of the asset it checks (pipeline/assets/*.py), from the builders here:
+
 Blocking (a failure stops everything downstream in the run):
 - Tables I-III: the layout's rows, each method's episode count, no NaN metric, selection shares exactly
   on the rows that select;
@@ -22,7 +24,7 @@ from typing import Any
 import dagster as dg
 import pandas as pd
 
-from components.evaluation.registry import TableLayout, all_methods, episode_counts, table_layouts
+from components.evaluation.registry import TableLayout
 from components.evaluation.rollout import MethodEvaluation
 from components.models.checkpoint import PolicyCheckpoint
 from components.reports.artifact import Figure, RenderedTable
@@ -36,15 +38,13 @@ from components.reports.checks import (
 )
 from components.reports.markdown import round_floats
 from components.reports.tables import COLUMNS, SHARE_COLUMNS
-from params import Profile
 from pipeline.assets.common import PRIORITY
 
-CHECKPOINTS = ("diffusion_checkpoint", "mattdiff_checkpoint")
 COMPARED = tuple(c for c in COLUMNS if c.endswith(("_mean", "_std")))
 """Table I columns that make two rows identical."""
 
 
-def _priority(asset: str) -> dict[str, str]:
+def priority(asset: str) -> dict[str, str]:
     """A blocking check runs before its asset's dependents, so it takes its asset's step priority (a
     checkpoint's loss check at priority 0 would let every ready rule-based evaluation go first)."""
     return {"dagster/priority": str(PRIORITY.get(asset, 0))}
@@ -80,13 +80,14 @@ def table_problems(table: RenderedTable, layout: TableLayout, episodes: Mapping[
     return problems
 
 
-def _completeness_check(layout: TableLayout, episodes: Mapping[str, int]) -> dg.AssetChecksDefinition:
+def table_complete(layout: TableLayout, episodes: Mapping[str, int]) -> dg.AssetChecksDefinition:
+    """Tables I-III: `table_problems` (episodes: method name -> count, `episode_counts`)."""
     asset = layout.asset
     counts = sorted({episodes[s.name] for s in layout})
 
     @dg.asset_check(
         asset=asset,
-        op_tags=_priority(asset),
+        op_tags=priority(asset),
         name=f"{asset}_complete",
         blocking=True,
         description=f"{asset} has all {len(layout)} rows, each over its method's episode count "
@@ -120,12 +121,13 @@ def _result(
     return dg.AssetCheckResult(passed=not problems, severity=severity, metadata=round_floats(metadata))
 
 
-def _table_iv_check(layout: TableLayout) -> dg.AssetChecksDefinition:
+def inference_table_complete(layout: TableLayout) -> dg.AssetChecksDefinition:
+    """Table IV: the layout's rows, a positive time each, a named device."""
     rows = tuple(r.label for r in layout.rows)
 
     @dg.asset_check(
         asset=layout.asset,
-        op_tags=_priority(layout.asset),
+        op_tags=priority(layout.asset),
         name=f"{layout.asset}_complete",
         blocking=True,
         description=f"Table IV has rows {', '.join(rows)}, a positive time each, a named device",
@@ -137,10 +139,12 @@ def _table_iv_check(layout: TableLayout) -> dg.AssetChecksDefinition:
     return check
 
 
-def _figure_check() -> dg.AssetChecksDefinition:
+def figure_png() -> dg.AssetChecksDefinition:
+    """Fig. 1: its PNG file in the store decodes."""
+
     @dg.asset_check(
         asset="figure_1",
-        op_tags=_priority("figure_1"),
+        op_tags=priority("figure_1"),
         name="figure_1_png",
         blocking=True,
         description="Fig. 1's PNG file exists in the store, is non-empty and decodes",
@@ -153,10 +157,12 @@ def _figure_check() -> dg.AssetChecksDefinition:
     return check
 
 
-def _loss_check(asset: str) -> dg.AssetChecksDefinition:
+def loss_fell(asset: str) -> dg.AssetChecksDefinition:
+    """A checkpoint: finite losses, the last 5 % mean below the first 5 % mean."""
+
     @dg.asset_check(
         asset=asset,
-        op_tags=_priority(asset),
+        op_tags=priority(asset),
         name=f"{asset}_loss_fell",
         blocking=True,
         description=f"{asset}: every training loss finite, last 5 % mean below the first 5 % mean",
@@ -167,10 +173,12 @@ def _loss_check(asset: str) -> dg.AssetChecksDefinition:
     return check
 
 
-def _evaluation_check(asset: str, episodes: int, steps: int) -> dg.AssetChecksDefinition:
+def evaluation_complete(asset: str, episodes: int, steps: int) -> dg.AssetChecksDefinition:
+    """An evaluation: `episodes` episodes of `steps` steps, no NaN metric."""
+
     @dg.asset_check(
         asset=asset,
-        op_tags=_priority(asset),
+        op_tags=priority(asset),
         name=f"{asset}_complete",
         blocking=True,
         description=f"{asset}: {episodes} episodes of {steps} steps, no NaN RMSE, NLL or entropy",
@@ -182,10 +190,12 @@ def _evaluation_check(asset: str, episodes: int, steps: int) -> dg.AssetChecksDe
     return check
 
 
-def _distinct_rows_check() -> dg.AssetChecksDefinition:
+def distinct_rows() -> dg.AssetChecksDefinition:
+    """Table I (a warning): no two methods with identical rows."""
+
     @dg.asset_check(
         asset="table_i",
-        op_tags=_priority("table_i"),
+        op_tags=priority("table_i"),
         name="table_i_distinct_rows",
         blocking=False,
         description="Warns when two methods of Table I give identical rows (every mean and std equal)",
@@ -198,18 +208,3 @@ def _distinct_rows_check() -> dg.AssetChecksDefinition:
         )
 
     return check
-
-
-def build(profile: Profile) -> list[dg.AssetChecksDefinition]:
-    """Every check of the graph for `profile` (module docstring); table rows come from the table layouts."""
-    p = profile.evaluation
-    layouts = table_layouts(p)
-    counts = episode_counts(all_methods(p), p)
-    return [
-        *(_completeness_check(layouts[a], counts) for a in ("table_i", "table_ii", "table_iii")),
-        _table_iv_check(layouts["table_iv"]),
-        _figure_check(),
-        *(_loss_check(asset) for asset in CHECKPOINTS),
-        *(_evaluation_check(spec.asset_name, counts[spec.name], p.steps) for spec in all_methods(p)),
-        _distinct_rows_check(),
-    ]

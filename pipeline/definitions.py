@@ -27,7 +27,7 @@ import torch  # noqa: E402
 torch.set_num_threads(int(THREADS))
 
 from params import PROJECT_ROOT, load_profile, profile_path  # noqa: E402
-from pipeline import checks, sensors  # noqa: E402
+from pipeline import sensors  # noqa: E402
 from pipeline.assets import (  # noqa: E402
     demonstrations,
     diagnostics,
@@ -63,15 +63,17 @@ def build_definitions(
     profile=PROFILE, store: Path = STORE, engine: EpisodeEngine = ENGINE, workers: int = WORKERS
 ) -> dg.Definitions:
     """Definitions for one profile, store and episode engine; tests call this with their own."""
-    assets = []
+    built = []
     for stage in STAGES:
         if stage is models:
-            assets += stage.build(profile, workers=workers if workers > 1 else 0)
+            built += stage.build(profile, workers=workers if workers > 1 else 0)
         else:
-            assets += stage.build(profile)
+            built += stage.build(profile)
+    # Each stage declares an asset's checks beside it (pipeline/checks.py has the builders).
+    asset_checks = [d for d in built if isinstance(d, dg.AssetChecksDefinition)]
     return dg.Definitions(
-        assets=assets,
-        asset_checks=checks.build(profile),
+        assets=[d for d in built if not isinstance(d, dg.AssetChecksDefinition)],
+        asset_checks=asset_checks,
         sensors=sensors.build(),
         resources={"io_manager": ArtifactIOManager(base_dir=str(store)), "episode_engine": engine},
     )

@@ -23,19 +23,18 @@ from pathlib import Path
 import pandas as pd
 
 from components.artifacts import load_artifact, read_manifest
+from components.reports.records import RECORDS
 from params import PROJECT_ROOT
 
-TABLES = (
-    ("table_i", "Table I: tracking performance"),
-    ("table_ii", "Table II: selection strategy"),
-    ("table_iii", "Table III: sensitivity to lambda"),
-    ("table_iv", "Table IV: per-step inference time"),
-)
-CLAIMS = ("claims", "Claims C1-C6 on the training map")
-HELDOUT = (
-    ("claims_heldout", "Claims on the held-out plans (ours)"),
-    ("table_i_heldout", "Table I on the held-out plans (ours)"),
-)
+
+def _titled(*assets: str) -> tuple[tuple[str, str], ...]:
+    """(asset, section title) of each asset, the title from its record (components/reports/records.py)."""
+    return tuple((a, RECORDS[a].title) for a in assets)
+
+
+TABLES = _titled("table_i", "table_ii", "table_iii", "table_iv")
+(CLAIMS,) = _titled("claims")
+HELDOUT = _titled("claims_heldout", "table_i_heldout")
 DIAGNOSTICS = "selector_diagnostics"
 
 
@@ -150,7 +149,7 @@ def export(
     diag = load_artifact(store / DIAGNOSTICS, expected_kind="selector_diagnostics")
     version = read_manifest(store / DIAGNOSTICS).get("code_version")
     parts += [
-        "## Selector diagnostics (ours)",
+        f"## {RECORDS[DIAGNOSTICS].title}",
         "",
         f"(asset `{DIAGNOSTICS}`, code version `{version}`; regret and rank correlation in nats against the "
         "counterfactual best expert; coverage of central predictive intervals)",
@@ -161,7 +160,7 @@ def export(
     ]
     figure = load_artifact(store / "figure_1", expected_kind="figure")
     parts += [
-        "## Fig. 1",
+        f"## {RECORDS['figure_1'].title}",
         "",
         figure.caption,
         "",

@@ -61,6 +61,9 @@ class MethodSpec:
     """`evaluation.lam` once `bind` filled it in (None in the layouts; never set by hand)."""
     bound_horizon: int | None = None
     """`evaluation.oracle_horizon` once `bind` filled it in (None in the layouts; never set by hand)."""
+    ours: bool = False
+    """The configuration is ours, not the paper's: shown in the tables but never ranked, and in no claim.
+    Its label ends in OURS, so a reader sees it too."""
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"[a-z0-9_]+", self.key):
@@ -83,6 +86,8 @@ class MethodSpec:
             raise ValueError(f"{self.name}: bound_lam is set by bind, for a method that reads_lam")
         if self.bound_horizon is not None and not (self.reads_oracle_horizon and self.bound_horizon >= 1):
             raise ValueError(f"{self.name}: bound_horizon is set by bind: the oracle's horizon >= 1")
+        if self.ours != self.name.endswith(OURS):
+            raise ValueError(f"{self.name}: ours={self.ours}, but a label ends in {OURS!r} exactly when ours")
 
     @property
     def reads_oracle_horizon(self) -> bool:
@@ -165,11 +170,6 @@ class MethodSpec:
         if self.chooser == "oracle":
             return "oracle_episodes"
         return "rule_episodes" if self.execution == "rule" else "episodes"
-
-    @property
-    def ours(self) -> bool:
-        """The configuration is ours, not the paper's (its label ends in OURS)."""
-        return self.name.endswith(OURS)
 
 
 EPISODE_COUNTS = {
@@ -316,7 +316,7 @@ def table_i() -> TableLayout:
 def oracle_rule() -> MethodSpec:
     """Oracle-rule (ours): branch every expert for `evaluation.oracle_horizon` steps at each decision, execute
     the best (`OracleDecider`); what choosing among the experts can gain under rule execution."""
-    return MethodSpec(f"Oracle-rule{OURS}", "oracle_rule", "rule", "oracle")
+    return MethodSpec(f"Oracle-rule{OURS}", "oracle_rule", "rule", "oracle", ours=True)
 
 
 def vbll_cf() -> MethodSpec:
@@ -330,6 +330,7 @@ def vbll_cf() -> MethodSpec:
         rule="lcb",
         reads_lam=True,
         labels="counterfactual",
+        ours=True,
     )
 
 

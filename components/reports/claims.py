@@ -14,19 +14,19 @@ otherwise. Fewer than `MIN_PAIRED_EPISODES` paired episodes is always unresolved
 says: five resamples of five numbers do not decide anything. Each interval is a 95 % interval on its own
 (no correction for the several comparisons of C1, C2 and C5), which the table's note states.
 
-Rows that are ours and not the paper's (e.g. Oracle-rule, VBLL-CF) take part in no claim.
+Rows that are ours and not the paper's (`MethodSpec.ours`: Oracle-rule, VBLL-CF) take part in no claim.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 import pandas as pd
 
-from components.evaluation.registry import TableLayout
+from components.evaluation.registry import MethodSpec, by_key
 from components.reports.render import escape_latex
 from components.reports.stats import MIN_PAIRED_EPISODES, pair_episodes, paired_bootstrap_ci, paired_ratio_ci
 
@@ -37,7 +37,6 @@ __all__ = [
     "claims_markdown",
     "decide_claims",
     "paper_claims",
-    "paper_claims_of_layouts",
 ]
 
 Verdict = Literal["holds", "refuted", "unresolved"]
@@ -69,88 +68,91 @@ class Claim:
     """For time claims: the largest relative overhead of `better` over `worse` that still holds."""
 
 
-def paper_claims(
-    rule_rows: Sequence[str],
-    learned_rows: Sequence[str],
-    lambda_rows: Mapping[float, str],
-    strategy_rows: Mapping[str, str],
-) -> tuple[Claim, ...]:
-    """C1-C6 over the paper's own rows.
+NAMED = ("vbll_rule", "vbll", "ddpm_mlp", "ddpm_moe", "mattdiff")
+"""The method keys of Table I that the claims name."""
 
-    Args:
-        rule_rows: Table I rule-based rows, VBLL-rule among them (ours excluded).
-        learned_rows: Table I learned rows, VBLL, MoE and MLP among them (ours excluded).
-        lambda_rows: lambda -> results key of Table III's sweep (0 among them).
-        strategy_rows: 'greedy', 'ucb', 'ts', 'lcb' -> results key of Table II.
+
+def _by(specs: Iterable[MethodSpec], attribute: str, what: str) -> dict:
+    """Results key by the value of one spec attribute (e.g. rule -> name), which must not repeat."""
+    values = [(getattr(s, attribute), s.name) for s in specs]
+    out = dict(values)
+    if len(out) != len(values):
+        raise ValueError(f"{what} repeat: {[v for v, _ in values]}")
+    return out
+
+
+def paper_claims(
+    table_i: Iterable[MethodSpec], table_ii: Iterable[MethodSpec], table_iii: Iterable[MethodSpec]
+) -> tuple[Claim, ...]:
+    """C1-C6 over the paper's own rows of Tables I-III (the specs of their layouts, e.g. `table_i()`).
+
+    Rows are addressed by method key and attribute, never by label: Table I's rule-based rows are those
+    with rule execution, its learned rows those with learned execution, each without ours
+    (`MethodSpec.ours`); VBLL-rule, VBLL, MLP, MoE and MATT-Diff are the keys `vbll_rule`, `vbll`,
+    `ddpm_mlp`, `ddpm_moe`, `mattdiff`; Table II's strategies are its specs' rules, and Table III's lambdas
+    its specs' fixed lambdas. A comparison names its methods by results key (`MethodSpec.name`).
 
     Returns:
         The six claims, in order.
+
+    Raises:
+        ValueError: if a named method, a strategy or the lambda = 0 run is missing, or two rows of Table II
+            share a rule or of Table III a lambda.
     """
-    if 0.0 not in lambda_rows:
-        raise ValueError("lambda_rows must hold the lambda = 0 run")
-    missing = {"greedy", "ucb", "ts", "lcb"} - set(strategy_rows)
+    paper = [s for s in table_i if not s.ours]
+    named = by_key(paper)
+    missing = sorted(set(NAMED) - set(named))
     if missing:
-        raise ValueError(f"strategy_rows lacks {sorted(missing)}")
-    for name, rows in (("rule_rows", rule_rows), ("learned_rows", learned_rows)):
-        if len(set(rows)) != len(rows):
-            raise ValueError(f"{name} repeats a row: {list(rows)}")
-    s = strategy_rows
+        raise ValueError(f"Table I lacks the methods {missing} that the claims name")
+    strategies = _by(table_ii, "rule", "Table II's rules")
+    lambdas = _by(table_iii, "fixed_lam", "Table III's lambdas")
+    if 0.0 not in lambdas:
+        raise ValueError("Table III must hold the lambda = 0 run")
+    lacking = {"greedy", "ucb", "ts", "lcb"} - set(strategies)
+    if lacking:
+        raise ValueError(f"Table II lacks the strategies {sorted(lacking)}")
+    rule_rows = [s.name for s in paper if s.execution == "rule"]
+    learned_rows = [s.name for s in paper if s.execution == "learned"]
+    n = {key: named[key].name for key in NAMED}
+    st = strategies
     return (
         Claim(
             "C1",
             "VBLL-rule achieves the lowest NLL among rule-based methods",
-            tuple(Comparison("VBLL-rule", r) for r in rule_rows if r != "VBLL-rule"),
+            tuple(Comparison(n["vbll_rule"], r) for r in rule_rows if r != n["vbll_rule"]),
         ),
         Claim(
             "C2",
             "VBLL achieves the lowest NLL among learning-based methods",
-            tuple(Comparison("VBLL", r) for r in learned_rows if r != "VBLL"),
+            tuple(Comparison(n["vbll"], r) for r in learned_rows if r != n["vbll"]),
         ),
         Claim(
             "C3",
             "MLP regression selection beats MoE selection",
-            (Comparison("DDPM-MLP Regression", "DDPM-MoE Selection"),),
+            (Comparison(n["ddpm_mlp"], n["ddpm_moe"]),),
         ),
         Claim(
             "C4",
             "LCB beats Thompson sampling, which beats UCB, which beats greedy selection",
             (
-                Comparison(s["lcb"], s["ts"]),
-                Comparison(s["ts"], s["ucb"]),
-                Comparison(s["ucb"], s["greedy"]),
+                Comparison(st["lcb"], st["ts"]),
+                Comparison(st["ts"], st["ucb"]),
+                Comparison(st["ucb"], st["greedy"]),
             ),
         ),
         Claim(
             "C5",
             "lambda = 0 (greedy) is the worst of the lambda sweep; pessimism (lambda > 0) helps",
-            tuple(Comparison(lambda_rows[lam], lambda_rows[0.0]) for lam in sorted(lambda_rows) if lam > 0),
+            tuple(Comparison(lambdas[lam], lambdas[0.0]) for lam in sorted(lambdas) if lam > 0),
         ),
         Claim(
             "C6",
             "VBLL adds under 10 % per-step inference time over MATT-Diff (paper: +6.8 %)",
-            (Comparison("VBLL", "MATT-Diff"),),
+            (Comparison(n["vbll"], n["mattdiff"]),),
             metric="step_ms_mean",
             max_overhead=0.10,
         ),
     )
-
-
-def _is_ours(name: str) -> bool:
-    return name.endswith("(ours)")
-
-
-def paper_claims_of_layouts(
-    table_i: TableLayout, table_ii: TableLayout, table_iii: TableLayout
-) -> tuple[Claim, ...]:
-    """C1-C6 over the rows the registry's Tables I-III lay out (rows marked '(ours)' left out).
-
-    Table I's first block is the rule-based one, its other blocks the learned ones; Table II's labels end in
-    the strategy ('VBLL-Greedy' ... 'VBLL-LCB'); Table III's specs carry their lambdas.
-    """
-    blocks = [[s.spec.name for s in rows if not _is_ours(s.spec.name)] for _, rows in table_i.blocks]
-    strategies = {r.label.rsplit("-", 1)[-1].lower(): r.spec.name for r in table_ii.rows}
-    lambdas = {float(s.lam): s.name for s in table_iii}
-    return paper_claims(blocks[0], [n for b in blocks[1:] for n in b], lambdas, strategies)
 
 
 def _paired(results: Mapping[str, pd.DataFrame], c: Comparison, metric: str) -> tuple[np.ndarray, ...]:

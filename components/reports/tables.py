@@ -14,8 +14,8 @@ Each metric is the episode value of components/tracking/metrics.py (RMSE px, NLL
 Highlighting follows the paper: within each block and for each column separately, the lowest mean is bold
 and the second lowest is underlined in LaTeX, italic in Markdown (lower is better). Equal means share a
 mark; the second mark goes to the next distinct value. A block of one row gets only the bold mark. Rows
-that are ours, not the paper's (label ending in " (ours)": Oracle-rule, VBLL-CF), are shown but neither
-marked nor counted for the marks, so the paper's methods are ranked among themselves.
+that are ours, not the paper's (`MethodSpec.ours`: Oracle-rule, VBLL-CF), are shown but neither marked nor
+counted for the marks, so the paper's methods are ranked among themselves.
 
 Selection shares (ours, not in the paper's tables): with ``selecting`` given (Table I), the frame, the
 CSV and the Markdown also carry, per row, the percentage of decisions that chose each expert
@@ -24,7 +24,8 @@ CSV and the Markdown also carry, per row, the percentage of decisions that chose
 are blank in the CSV and '-' in the Markdown. The LaTeX keeps the paper's three metric columns.
 
 Which rows a paper table has, under which labels and in which blocks is declared once, as a
-`TableLayout` in components/evaluation/registry.py; `render_table` draws one. Underneath, `build_table`
+`TableLayout` in components/evaluation/registry.py, and its caption, label and headings once, as a
+`TableRecord` in components/reports/records.py; `render_table` draws one. Underneath, `build_table`
 takes plain blocks ``(title, rows)``: a row is a results key (which is also its label) or a pair
 ``(label, results key)``, so that e.g. Table II's "VBLL-LCB" row can show the "VBLL" evaluation. A block
 title of None draws no block header (Tables II and III).
@@ -40,13 +41,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from components.evaluation.registry import OURS, TableLayout
+from components.evaluation.registry import TableLayout
 from components.experts.experts import EXPERT_NAMES
+from components.reports.records import RECORDS
 from components.reports.render import METRIC_HEADS, escape_latex, marks
 from components.reports.stats import METRICS, episode_values
 
 __all__ = [
     "COLUMNS",
+    "PAPER_TABLES",
     "SHARE_COLUMNS",
     "Table",
     "build_table",
@@ -62,25 +65,11 @@ Blocks = Sequence[tuple[str | None, Sequence[Row]]]
 COLUMNS = ("method", "block", "rmse_mean", "rmse_std", "nll_mean", "nll_std", "entropy_mean", "n_episodes")
 MARKDOWN_LEGEND = "Best **bold**, second best *italic*, within each block and column; lower is better."
 """The line under every Markdown Table I-III (the paper's caption says bold and underlined)."""
+PAPER_TABLES = ("table_i", "table_ii", "table_iii")
+"""The assets `render_table` draws: Tables I-III (Table IV is components/reports/inference_time.py)."""
 SHARE_COLUMNS = tuple(f"{name}_pct" for name in EXPERT_NAMES)
 """Selection shares, % of decisions choosing each expert (ours), in expert order."""
 _SHARE_HEAD = tuple(f"{name.capitalize()} %" for name in EXPERT_NAMES)
-
-_STYLE = {
-    "I": ("Method", True, True),
-    "II": ("Selection Strategy", False, False),
-    "III": ("$\\lambda$", False, False),
-}
-"""Per table: the heading of the first column, whether block titles are drawn, whether selection shares are
-shown (Table I)."""
-
-_CAPTIONS = {
-    "I": "Tracking performance over {E} episodes. \\textbf{{Best}} and \\underline{{second-best}} results "
-    "marked within each category.",
-    "II": "Ablation on expert selection strategy.",
-    "III": "Sensitivity to pessimism coefficient $\\lambda$ in LCB selection.",
-}
-_LABELS = {"I": "tab:main_results", "II": "tab:ablation_strategy", "III": "tab:beta_sensitivity"}
 
 
 def layout_blocks(layout: TableLayout) -> Blocks:
@@ -106,6 +95,8 @@ class Table:
     """LaTeX label, e.g. 'tab:main_results'."""
     show_shares: bool = False
     """The frame has SHARE_COLUMNS (NaN for rows that do not select); CSV and Markdown show them."""
+    unranked: frozenset[str] = frozenset()
+    """Labels of the rows that are shown but take no mark (ours, not the paper's)."""
 
     def __post_init__(self) -> None:
         need = COLUMNS + (SHARE_COLUMNS if self.show_shares else ())
@@ -119,7 +110,7 @@ class Table:
 
     def _cells(self, block: pd.DataFrame, style: dict[str, tuple[str, str]]) -> list[list[str]]:
         """Formatted cells per row: label, 'mean +- std' RMSE, NLL, entropy mean, with marks applied."""
-        ranked = ~block["method"].astype(str).str.endswith(OURS).to_numpy()
+        ranked = ~block["method"].isin(self.unranked).to_numpy()
         marked = {m: marks(block[f"{m}_mean"].to_numpy(), ranked) for m in METRICS}
         rows = []
         for i, (_, r) in enumerate(block.iterrows()):
@@ -221,6 +212,7 @@ def build_table(
     caption: str = "",
     label: str = "",
     selecting: Collection[str] | None = None,
+    unranked: Collection[str] = (),
 ) -> Table:
     """Aggregate per-episode results into a table (module docstring: mean, sample std, highlighting).
 
@@ -233,6 +225,7 @@ def build_table(
         selecting: when given, add the selection shares (SHARE_COLUMNS): the results keys listed here are
             methods that select an expert (their results need the ``selected_<expert>`` columns); every
             other row gets NaN shares.
+        unranked: row labels that are shown but take no mark (our rows, not the paper's).
 
     Returns:
         The Table, rows in layout order.
@@ -263,32 +256,46 @@ def build_table(
         raise ValueError(f"table {name}: row labels {dupes} appear more than once")
     cols = list(COLUMNS) + (list(SHARE_COLUMNS) if selecting is not None else [])
     frame = frame.loc[:, cols].reset_index(drop=True)
-    return Table(name, frame, row_header, show_blocks, caption, label, show_shares=selecting is not None)
+    unknown = sorted(set(unranked) - set(frame["method"]))
+    if unknown:
+        raise ValueError(f"table {name}: unranked rows {unknown} are not rows of the table")
+    return Table(
+        name,
+        frame,
+        row_header,
+        show_blocks,
+        caption,
+        label,
+        show_shares=selecting is not None,
+        unranked=frozenset(unranked),
+    )
 
 
 def render_table(layout: TableLayout, results: Mapping[str, pd.DataFrame]) -> Table:
-    """One of Tables I-III from per-episode results keyed by method name, in the layout's rows and blocks;
-    Table I also shows the selection shares of the rows whose method selects (``MethodSpec.selects``).
+    """One of Tables I-III from per-episode results keyed by method name, in the layout's rows and blocks,
+    captioned and labelled as its record says (components/reports/records.py); Table I also shows the
+    selection shares of the rows whose method selects (``MethodSpec.selects``). Rows whose method is ours
+    (``MethodSpec.ours``) take no mark.
 
     Raises:
         ValueError: for a layout other than Tables I-III, or as ``build_table``.
     """
-    if layout.name not in _STYLE:
-        raise ValueError(f"render_table draws Tables {sorted(_STYLE)}, got table {layout.name!r}")
-    row_header, show_blocks, shares = _STYLE[layout.name]
+    if layout.asset not in PAPER_TABLES:
+        raise ValueError(f"render_table draws Tables {PAPER_TABLES}, got table {layout.name!r}")
+    rec = RECORDS[layout.asset]
     counts = sorted({len(results[s.name]) for s in layout if s.name in results})
     E = counts[0] if len(counts) == 1 else "/".join(map(str, counts))
-    caption = _CAPTIONS[layout.name].format(E=E)
-    selecting = frozenset(s.name for s in layout if s.selects) if shares else None
+    selecting = frozenset(s.name for s in layout if s.selects) if rec.show_shares else None
     return build_table(
         results,
         layout_blocks(layout),
         layout.name,
-        row_header,
-        show_blocks,
-        caption,
-        _LABELS[layout.name],
+        rec.row_header,
+        rec.show_blocks,
+        rec.caption.format(E=E),
+        rec.label,
         selecting=selecting,
+        unranked=[r.label for r in layout.rows if r.spec.ours],
     )
 
 

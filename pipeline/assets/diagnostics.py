@@ -9,6 +9,7 @@ from components.evaluation.rollout import RolloutSetting, paired_seeds
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
 from components.reports.artifact import SelectorDiagnostics
 from components.reports.markdown import markdown_image
+from components.reports.records import record
 from components.reports.report import selector_report
 from components.world.plan_set import FloorPlanSet
 from params import Profile
@@ -16,22 +17,11 @@ from pipeline.assets.common import output, versioned_asset
 from pipeline.assets.evaluations import spec_params
 from pipeline.versioning import ParamsView
 
-PARAMS = (
-    "world",
-    "horizons",
-    "experts",
-    "evaluation.episodes",
-    "evaluation.steps",
-    "evaluation.seed",
-    "evaluation.diagnostics_every",
-    "selectors.heldout_episodes",
-)
-"""What the diagnostics read besides the values their selector methods read (`spec_params`)."""
-
 
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
     """Assets of this stage for `profile`."""
     specs = selector_methods()
+    # Its record declares what the diagnostics read besides the values their selector methods read.
     reads = tuple(dict.fromkeys(path for s in specs for path in spec_params(s)))
     selector_assets = sorted({s.selector_asset for s in specs})
     ins = {
@@ -41,13 +31,17 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         "diffusion_checkpoint": dg.AssetIn(),
     } | {name: dg.AssetIn() for name in selector_assets}
 
+    rec = record("selector_diagnostics")
+
     @versioned_asset(
         profile,
-        name="selector_diagnostics",
-        params=PARAMS + reads,
-        prefix="diag1",
-        group="evaluation",
+        name=rec.asset,
+        params=rec.params + reads,
+        prefix=rec.prefix,
+        group=rec.group,
         ins=ins,
+        kinds=set(rec.kinds) or None,
+        description=rec.description,
     )
     def diagnostics(
         params: ParamsView,
@@ -57,8 +51,6 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         diffusion_checkpoint: PolicyCheckpoint,
         **fitted,
     ) -> dg.Output[SelectorDiagnostics]:
-        """Regret, accuracy, rank correlation and interval coverage of every selector, on held-out
-        demonstration episodes and on Random-rule states of the paired evaluation episodes (ours)."""
         e = params.evaluation
         cases = cases_from_specs(
             [s.bind(e) for s in specs], {name: fitted[name].selector for name in selector_assets}

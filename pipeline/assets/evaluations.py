@@ -7,6 +7,7 @@ from components.evaluation.registry import MethodSpec, all_methods, table_i
 from components.evaluation.rollout import MethodEvaluation, RolloutSetting, evaluate_method
 from components.world.plan_set import FloorPlanSet
 from params import Profile
+from pipeline import checks
 from pipeline.assets.common import output, versioned_asset
 from pipeline.resources import EpisodeEngine
 from pipeline.versioning import ParamsView
@@ -124,10 +125,16 @@ def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg
     return evaluation
 
 
-def build(profile: Profile) -> list[dg.AssetsDefinition]:
-    """Every method of the registry for `profile`, and every Table I method again on the held-out plans
-    when the profile names any."""
-    assets = [_eval_asset(profile, spec) for spec in all_methods(profile.evaluation)]
+def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefinition]:
+    """Every method of the registry for `profile`, each with its completeness check, and every Table I
+    method again on the held-out plans when the profile names any."""
+    p = profile.evaluation
+    assets = []
+    for spec in all_methods(p):
+        assets += [
+            _eval_asset(profile, spec),
+            checks.evaluation_complete(spec.asset_name, getattr(p, spec.episodes_field), p.steps),
+        ]
     if has_heldout(profile):
         assets += [_eval_asset(profile, spec, heldout=True) for spec in table_i()]
     return assets

@@ -9,6 +9,7 @@ from components.models.train import extract_features, train_policy
 from components.reports.curves import curve_png, loss_caption, loss_ends
 from components.reports.markdown import markdown_image
 from params import Profile
+from pipeline import checks
 from pipeline.assets.common import output, versioned_asset
 from pipeline.versioning import ParamsView
 
@@ -86,8 +87,9 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool, workers: i
     return checkpoint
 
 
-def build(profile: Profile, workers: int = 0) -> list[dg.AssetsDefinition]:
-    """Assets of this stage for `profile`; `workers` DataLoader processes feed training (0: none)."""
+def build(profile: Profile, workers: int = 0) -> list[dg.AssetsDefinition | dg.AssetChecksDefinition]:
+    """Assets of this stage for `profile`, each checkpoint with its loss check; `workers` DataLoader
+    processes feed training (0: none)."""
 
     @versioned_asset(
         profile,
@@ -124,6 +126,8 @@ def build(profile: Profile, workers: int = 0) -> list[dg.AssetsDefinition]:
 
     return [
         _checkpoint_asset(profile, "diffusion_checkpoint", conditioned=True, workers=workers),
+        checks.loss_fell("diffusion_checkpoint"),
         _checkpoint_asset(profile, "mattdiff_checkpoint", conditioned=False, workers=workers),
+        checks.loss_fell("mattdiff_checkpoint"),
         demonstration_features,
     ]

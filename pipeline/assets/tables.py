@@ -1,19 +1,29 @@
 """Tables I-IV, Fig. 1 and the paired-bootstrap intervals, built from the evaluation assets.
 
-Which evaluations each table shows is its `TableLayout` (components/evaluation/registry.py); the
-rendering is components/reports/report.py.
+Which evaluations each table shows is its `TableLayout` (components/evaluation/registry.py); what it
+declares (params, code-version prefix, description) and how it is titled and captioned is its
+`TableRecord` (components/reports/records.py); the rendering is components/reports/report.py. One factory
+(`_asset`) makes each asset from its record, and each table's checks are declared beside it.
 """
 
 import dagster as dg
 
-from components.evaluation.registry import EPISODE_COUNTS, TableLayout, figure_1_methods, table_layouts
+from components.evaluation.registry import (
+    EPISODE_COUNTS,
+    TableLayout,
+    all_methods,
+    episode_counts,
+    figure_1_methods,
+    table_layouts,
+)
 from components.evaluation.registry import table_i as table_i_layout
 from components.evaluation.registry import table_ii as table_ii_layout
 from components.evaluation.registry import table_iii as table_iii_layout
 from components.reports.artifact import Figure, RenderedTable
-from components.reports.claims import claims_latex, claims_markdown, decide_claims, paper_claims_of_layouts
+from components.reports.claims import claims_latex, claims_markdown, decide_claims, paper_claims
 from components.reports.machine import machine_name
 from components.reports.markdown import markdown_image
+from components.reports.records import TableRecord, record
 from components.reports.report import (
     episodes_by_method,
     figure_1,
@@ -27,38 +37,16 @@ from components.reports.stats import bootstrap_markdown, bootstrap_table, oracle
 from components.reports.tables import layout_blocks, rule_changed_markdown
 from components.world.plan_set import FloorPlanSet
 from params import Profile
+from pipeline import checks
 from pipeline.assets.common import versioned_asset
 from pipeline.assets.evaluations import HELDOUT_SUFFIX, has_heldout
 from pipeline.versioning import ParamsView
 
 SETTINGS = ("evaluation.steps",)
 """What every settings line prints, beside the episode counts of the table's rows (`_settings`)."""
-BOOTSTRAP = ("evaluation.bootstrap_samples", "evaluation.bootstrap_seed")
 BOOTSTRAP_TITLE = "paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)"
 RULE_CHANGED = "share of decisions where the rule changed the greedy choice (ours)"
 ORACLE_GAP = "oracle gap: the best fixed rule row against Oracle-rule (ours)"
-TABLE_PARAMS = {
-    "table_i": ("evaluation.paper_tables_csv", "evaluation.lam", "evaluation.oracle_horizon", *BOOTSTRAP),
-    "table_ii": ("evaluation.paper_tables_csv", "evaluation.lam"),
-    # Table III's rows carry their own lambdas, so its settings line does not print evaluation.lam.
-    "table_iii": ("evaluation.paper_tables_csv", "evaluation.lambdas"),
-    "table_iv": ("evaluation.paper_times_csv",),
-    # The claims address their rows by method, so of lambda they read Table III's sweep only.
-    "claims": ("evaluation.lambdas", *BOOTSTRAP),
-    "table_i_heldout": ("evaluation.lam", *BOOTSTRAP),
-    "claims_heldout": ("evaluation.lambdas", *BOOTSTRAP),
-}
-"""The params each table asset reads besides its settings line's (`_settings_params`)."""
-TABLE_PREFIX = {
-    "table_i": "tab7",
-    "table_ii": "tab5",
-    "table_iii": "tab4",
-    "table_iv": "tab2",
-    "claims": "clm1",
-    "table_i_heldout": "tab2",
-    "claims_heldout": "clm1",
-}
-"""Code-version prefixes, bumped when a table's text changes meaning."""
 
 
 def _settings_params(layout: TableLayout) -> tuple[str, ...]:
@@ -80,27 +68,27 @@ def _output(table: RenderedTable, **metadata) -> dg.Output[RenderedTable]:
     return dg.Output(table, metadata={"table": dg.MetadataValue.md(ui_markdown(table)), **metadata})
 
 
-def _table(
-    profile: Profile, layout: TableLayout, description: str, body, settings: bool = True
-) -> dg.AssetsDefinition:
-    """A table asset; `settings`: it prints a settings line (Table IV prints the device instead)."""
+def _asset(profile: Profile, rec: TableRecord, ins: dict[str, dg.AssetIn], layout: TableLayout | None = None):
+    """Decorator: the asset of `rec`, declaring its params (and its settings line's, from `layout`)."""
+    settings = _settings_params(layout) if rec.settings else ()
+    rows = len(layout) if layout is not None else 0
     return versioned_asset(
         profile,
-        name=layout.asset,
-        params=TABLE_PARAMS[layout.asset] + (_settings_params(layout) if settings else ()),
-        prefix=TABLE_PREFIX[layout.asset],
-        group="tables",
-        ins=_ins(layout),
-        kinds={"markdown"},
-        description=description,
-    )(body)
+        name=rec.asset,
+        params=rec.params + settings,
+        prefix=rec.prefix,
+        group=rec.group,
+        ins=ins,
+        kinds=set(rec.kinds) or None,
+        description=rec.description.format(rows=rows),
+    )
 
 
 def _claims(params: ParamsView, results, setting: str) -> dg.Output[RenderedTable]:
     """The claims whose rows were all evaluated, decided on `results`."""
     e = params.evaluation
     # The paper's claims are about the paper's rows: its own Table I layout, without ours.
-    every = paper_claims_of_layouts(table_i_layout(), table_ii_layout(), table_iii_layout(e.lambdas))
+    every = paper_claims(table_i_layout(), table_ii_layout(), table_iii_layout(e.lambdas))
     # The held-out stage evaluates Table I's rows only, so C4 and C5 (Tables II and III) drop out there.
     claims = [c for c in every if all({x.better, x.worse} <= set(results) for x in c.comparisons)]
     decided, details = decide_claims(claims, results, e.bootstrap_samples, e.bootstrap_seed)
@@ -118,21 +106,8 @@ def _heldout(profile: Profile, t1: TableLayout) -> list[dg.AssetsDefinition]:
     """Table I and the claims on the held-out plans (the same layout, the plans named)."""
     ins = {"floorplans": dg.AssetIn(), **{s.asset_name + HELDOUT_SUFFIX: dg.AssetIn() for s in t1}}
 
-    def asset(name: str, kinds: set[str]):
-        settings = _settings_params(t1) if name == "table_i_heldout" else ()
-        return versioned_asset(
-            profile,
-            name=name,
-            params=TABLE_PARAMS[name] + settings,
-            prefix=TABLE_PREFIX[name],
-            group="heldout",
-            ins=ins,
-            kinds=kinds,
-        )
-
-    @asset("table_i_heldout", {"markdown"})
+    @_asset(profile, record("table_i_heldout"), ins, t1)
     def table_i_heldout(params: ParamsView, floorplans: FloorPlanSet, **inputs) -> dg.Output[RenderedTable]:
-        """Table I's layout on the held-out plans (ours: the paper evaluates on its training map only)."""
         e = params.evaluation
         results = episodes_by_method(inputs.values())
         boot = bootstrap_table(results, "VBLL", "nll", e.bootstrap_samples, e.bootstrap_seed)
@@ -142,20 +117,21 @@ def _heldout(profile: Profile, t1: TableLayout) -> list[dg.AssetsDefinition]:
             render_paper_table(t1, results, None, settings, {BOOTSTRAP_TITLE: bootstrap_markdown(boot)})
         )
 
-    @asset("claims_heldout", {"markdown"})
+    @_asset(profile, record("claims_heldout"), ins)
     def claims_heldout(params: ParamsView, floorplans: FloorPlanSet, **inputs) -> dg.Output[RenderedTable]:
-        """The claims that Table I decides (C1, C2, C3, C6), on the held-out plans."""
         plans = ", ".join(p.name for p in floorplans.heldout)
         return _claims(params, episodes_by_method(inputs.values()), f"held-out plans ({plans})")
 
     return [table_i_heldout, claims_heldout]
 
 
-def build(profile: Profile) -> list[dg.AssetsDefinition]:
-    """Report assets for `profile`."""
+def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefinition]:
+    """Report assets for `profile`, each with the checks declared beside it."""
     layouts = table_layouts(profile.evaluation)
     t1, t2, t3, t4 = (layouts[k] for k in ("table_i", "table_ii", "table_iii", "table_iv"))
+    counts = episode_counts(all_methods(profile.evaluation), profile.evaluation)
 
+    @_asset(profile, record("table_i"), _ins(t1), t1)
     def table_i(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         e = params.evaluation
         results = episodes_by_method(inputs.values())
@@ -173,6 +149,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         }
         return _output(render_paper_table(t1, results, paper, settings, extras), rows=len(t1))
 
+    @_asset(profile, record("table_ii"), _ins(t2), t2)
     def table_ii(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         e = params.evaluation
         paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
@@ -181,6 +158,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         extras = {RULE_CHANGED: rule_changed_markdown(results, layout_blocks(t2)[0][1])}
         return _output(render_paper_table(t2, results, paper, settings, extras), rows=len(t2))
 
+    @_asset(profile, record("table_iii"), _ins(t3), t3)
     def table_iii(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         e = params.evaluation
         layout = table_iii_layout(e.lambdas)  # the row labels are the lambdas
@@ -189,6 +167,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         results = episodes_by_method(inputs.values())
         return _output(render_paper_table(layout, results, paper, settings), rows=len(layout))
 
+    @_asset(profile, record("table_iv"), _ins(t4))
     def table_iv(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         paper = paper_csv(params.evaluation.paper_times_csv, "evaluation.paper_times_csv")
         device = machine_name()
@@ -196,67 +175,31 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
 
     claim_specs = {s.asset_name: s for layout in (t1, t2, t3) for s in layout}
 
-    @versioned_asset(
-        profile,
-        name="claims",
-        params=TABLE_PARAMS["claims"],
-        prefix=TABLE_PREFIX["claims"],
-        group="tables",
-        ins={name: dg.AssetIn() for name in claim_specs},
-        kinds={"markdown"},
-    )
+    @_asset(profile, record("claims"), {name: dg.AssetIn() for name in claim_specs})
     def claims(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
-        """The paper's claims C1-C6 (DESIGN.md section 7) decided from paired bootstrap intervals of the
-        paired evaluation episodes: holds, refuted or unresolved (always unresolved under 10 episodes)."""
         return _claims(params, episodes_by_method(inputs.values()), "training plans")
 
     fig_specs = figure_1_methods()
 
-    @versioned_asset(
-        profile,
-        name="figure_1",
-        params=("evaluation.figure_episode",),
-        prefix="fig1",
-        group="tables",
-        ins={"floorplans": dg.AssetIn(), **_ins(fig_specs)},
-        kinds={"png"},
-    )
+    @_asset(profile, record("figure_1"), {"floorplans": dg.AssetIn(), **_ins(fig_specs)})
     def figure(params: ParamsView, floorplans: FloorPlanSet, **inputs) -> dg.Output[Figure]:
-        """Fig. 1 `fig:trajectory`: MATT-Diff, VBLL-rule and VBLL trajectories of one paired episode."""
         e = params.evaluation.figure_episode
         fig = figure_1(floorplans, [inputs[s.asset_name] for s in fig_specs], e)
         picture = markdown_image(fig.png, f"Fig. 1: trajectories on paired episode {e}", fig.caption)
         return dg.Output(fig, metadata={"figure": dg.MetadataValue.md(picture)})
 
     return [
-        _table(
-            profile,
-            t1,
-            f"Table I `tab:main_results`: all {len(t1)} rows (the paper's methods and ours), mean +- std "
-            "over the paired episodes, with the selection shares (ours) of every method that selects.",
-            table_i,
-        ),
-        _table(
-            profile,
-            t2,
-            "Table II `tab:ablation_strategy`: Greedy (lambda = 0), UCB, TS and LCB on the same VBLL heads.",
-            table_ii,
-        ),
-        _table(
-            profile,
-            t3,
-            "Table III `tab:beta_sensitivity`: VBLL-LCB for every lambda of the sweep.",
-            table_iii,
-        ),
-        _table(
-            profile,
-            t4,
-            "Table IV `tab:inference_time`: mean per-step inference time (the paper's figure) with the "
-            "median and the 95th percentile, measured in the evaluations.",
-            table_iv,
-            settings=False,
-        ),
+        table_i,
+        checks.table_complete(t1, counts),
+        checks.distinct_rows(),
+        table_ii,
+        checks.table_complete(t2, counts),
+        table_iii,
+        checks.table_complete(t3, counts),
+        table_iv,
+        checks.inference_table_complete(t4),
         figure,
+        checks.figure_png(),
         claims,
         # The held-out stage evaluates the paper's Table I rows only (not ours: the oracle costs minutes).
         *(_heldout(profile, table_i_layout()) if has_heldout(profile) else []),

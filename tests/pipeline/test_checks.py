@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import math
+from pathlib import Path
 
 import dagster as dg
 import numpy as np
@@ -24,13 +25,15 @@ from components.reports import tables
 from components.reports.artifact import Figure, RenderedTable
 from components.reports.inference_time import inference_table
 from params import load_profile, profile_path
-from pipeline import checks
+from pipeline.definitions import STAGES, build_definitions
 from pipeline.io_manager import ArtifactIOManager
 
 SMOKE = load_profile(profile_path("smoke"))
 TABLE_I = table_layouts(SMOKE.evaluation)["table_i"]
 """The profile's Table I: the paper's rows and ours."""
-BY_NAME = {key.name: c for c in checks.build(SMOKE) for key in c.check_keys}
+DEFS = build_definitions(SMOKE, Path("/nonexistent-store"))
+BY_NAME = {key.name: c for c in DEFS.asset_checks for key in c.check_keys}
+"""Every check of the smoke graph, as the asset factories declare them beside their assets."""
 
 
 def _meta(result: dg.AssetCheckResult) -> dict:
@@ -41,6 +44,15 @@ def _assert_reports(result: dg.AssetCheckResult) -> None:
     keys = set(result.metadata)
     assert any(k.startswith("observed_") for k in keys) and any(k.startswith("expected_") for k in keys)
     assert "problems" in keys
+
+
+@pytest.mark.parametrize("stage", STAGES, ids=lambda m: m.__name__.rsplit(".", 1)[-1])
+def test_every_check_is_declared_by_the_factory_of_its_asset(stage):
+    """A stage's build returns each check beside the asset it checks (STYLE 18), never another stage's."""
+    built = stage.build(SMOKE)
+    assets = {key for d in built if not isinstance(d, dg.AssetChecksDefinition) for key in d.keys}
+    checked = {c.asset_key for d in built if isinstance(d, dg.AssetChecksDefinition) for c in d.check_keys}
+    assert checked <= assets
 
 
 def test_one_check_per_checkpoint_and_evaluation_and_only_the_rows_warning_is_not_blocking():

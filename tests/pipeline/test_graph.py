@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from components.evaluation.registry import table_layouts
+from components.reports.records import RECORDS
 from params import Profile, ProfileError, load_profile, profile_path
 from pipeline.definitions import build_definitions
 from pipeline.versioning import covers
@@ -65,6 +66,21 @@ def test_every_table_row_has_an_evaluation_asset(smoke_defs):
         "vbll_cf_heads",
         "selector_diagnostics",
     } <= keys
+
+
+def test_report_assets_are_made_from_their_records(smoke_defs):
+    """Each report asset's group, kinds, description, code-version prefix and params come from its record."""
+    graph = smoke_defs.resolve_asset_graph()
+    declared = regenerate_graph.declared_params(smoke_defs)
+    keys = {k.to_user_string() for k in graph.get_all_asset_keys()}
+    made = [rec for rec in RECORDS.values() if rec.asset in keys]
+    assert {"table_i", "table_iv", "claims", "figure_1", "selector_diagnostics"} <= {r.asset for r in made}
+    for rec in made:
+        node = graph.get(dg.AssetKey(rec.asset))
+        assert node.group_name == rec.group and set(node.kinds) == set(rec.kinds), rec.asset
+        assert node.code_version.startswith(f"{rec.prefix}-") and set(rec.params) <= set(declared[rec.asset])
+        rows = len(table_layouts(load_profile(profile_path("smoke")).evaluation).get(rec.asset, ()))
+        assert node.description == rec.description.format(rows=rows)
 
 
 def test_rule_methods_do_not_depend_on_checkpoints(smoke_defs):

@@ -187,6 +187,11 @@ def test_bad_specs_are_refused():
         MethodSpec("x", "x", "rule", "random", bound_horizon=4)
     with pytest.raises(ValueError, match="counterfactual"):
         MethodSpec("x", "x", "learned", "mlp", rule="greedy", labels="counterfactual")
+    # Ours is declared (`ours`), and its label says so too: neither without the other.
+    with pytest.raises(ValueError, match="ours=False"):
+        MethodSpec("x (ours)", "x", "rule", "random")
+    with pytest.raises(ValueError, match="ours=True"):
+        MethodSpec("x", "x", "rule", "random", ours=True)
 
 
 def test_selector_methods_are_the_learned_rows_with_a_selector():

@@ -1,23 +1,22 @@
 """Claims C1-C6 decided by code: verdicts on per-episode results whose answer is known by construction."""
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
 
-from components.reports.claims import (
-    Claim,
-    Comparison,
-    claims_markdown,
-    decide_claims,
-    paper_claims,
-    paper_claims_of_layouts,
-)
+from components.evaluation import registry
+from components.reports.claims import Claim, Comparison, claims_markdown, decide_claims, paper_claims
 from components.reports.stats import MIN_PAIRED_EPISODES
 
-RULE = ("Track-rule", "Reacq-rule", "Explore-rule", "Random-rule", "VBLL-rule")
-LEARNED = ("MATT-Diff", "DDPM-MoE Selection", "DDPM-MLP Regression", "VBLL")
-LAMBDAS = {0.0: "VBLL lambda=0", 1.0: "VBLL", 3.0: "VBLL lambda=3"}
-STRATEGY = {"greedy": "VBLL lambda=0", "ucb": "VBLL-UCB", "ts": "VBLL-TS", "lcb": "VBLL"}
+LAMBDAS = (0.0, 1.0, 3.0)
+
+
+def _claims(t1=None, t2=None, t3=None) -> dict[str, Claim]:
+    """The paper's claims over the registry's layouts (Table III over LAMBDAS), any of them replaced."""
+    layouts = (t1 or registry.table_i(), t2 or registry.table_ii(), t3 or registry.table_iii(LAMBDAS))
+    return {c.id: c for c in paper_claims(*layouts)}
 
 
 def _episodes(nll: np.ndarray, step_ms: np.ndarray | None = None, seeds=None) -> pd.DataFrame:
@@ -103,14 +102,13 @@ def test_the_time_claim_compares_the_relative_overhead_with_ten_percent(overhead
         "VBLL": _episodes(np.zeros(25), base * (1 + overhead) + 0.01 * rng.standard_normal(25)),
         "MATT-Diff": _episodes(np.zeros(25), base),
     }
-    c6 = paper_claims(RULE, LEARNED, LAMBDAS, STRATEGY)[-1]
-    row, details = _decide(c6, results)
+    row, details = _decide(_claims()["C6"], results)
     assert row["verdict"] == verdict
     assert details.iloc[0]["diff"] == pytest.approx(overhead, abs=0.01)
 
 
 def test_paper_claims_compare_the_paper_rows_only():
-    claims = {c.id: c for c in paper_claims(RULE, LEARNED, LAMBDAS, STRATEGY)}
+    claims = _claims(t1=registry.table_i_ours())  # our rows (Oracle-rule, VBLL-CF) take part in no claim
     assert [c.worse for c in claims["C1"].comparisons] == [
         "Track-rule",
         "Reacq-rule",
@@ -118,10 +116,10 @@ def test_paper_claims_compare_the_paper_rows_only():
         "Random-rule",
     ]
     assert {c.better for c in claims["C1"].comparisons} == {"VBLL-rule"}
-    assert [c.worse for c in claims["C2"].comparisons] == [
-        "MATT-Diff",
-        "DDPM-MoE Selection",
-        "DDPM-MLP Regression",
+    worse = [c.worse for c in claims["C2"].comparisons]
+    assert len(worse) == 9 and worse[0] == "MATT-Diff" and "VBLL-CF (ours)" not in worse
+    assert [(c.better, c.worse) for c in claims["C3"].comparisons] == [
+        ("DDPM-MLP Regression", "DDPM-MoE Selection")
     ]
     assert [(c.better, c.worse) for c in claims["C4"].comparisons] == [
         ("VBLL", "VBLL-TS"),
@@ -129,19 +127,49 @@ def test_paper_claims_compare_the_paper_rows_only():
         ("VBLL-UCB", "VBLL lambda=0"),
     ]
     assert [(c.better, c.worse) for c in claims["C5"].comparisons] == [
-        ("VBLL", "VBLL lambda=0"),
+        ("VBLL lambda=1", "VBLL lambda=0"),
         ("VBLL lambda=3", "VBLL lambda=0"),
     ]
+    assert [(c.better, c.worse) for c in claims["C6"].comparisons] == [("VBLL", "MATT-Diff")]
     assert claims["C6"].metric == "step_ms_mean" and claims["C6"].max_overhead == 0.10
+
+
+def _relabelled(layout: registry.TableLayout, labels: dict[str, str]) -> registry.TableLayout:
+    blocks = tuple(
+        (title, tuple(replace(r, label=labels.get(r.label, r.label)) for r in rows[::-1]))
+        for title, rows in layout.blocks
+    )
+    return replace(layout, blocks=blocks)
+
+
+def test_claims_address_rows_by_key_and_attribute_not_by_label():
+    """Table II's labels no longer end in the strategy and its rows are reversed, Table I's blocks are
+    reversed within: the claims are the same, since they read the specs' rules, keys and executions."""
+    t2 = _relabelled(registry.table_ii(), {"VBLL-Greedy": "a", "VBLL-UCB": "b", "VBLL-TS": "c"})
+    t1 = _relabelled(registry.table_i(), {})
+    relabelled, plain = _claims(t1=t1, t2=t2), _claims()
+    assert relabelled["C4"] == plain["C4"] and relabelled["C5"] == plain["C5"]
+    assert {c.worse for c in relabelled["C1"].comparisons} == {c.worse for c in plain["C1"].comparisons}
 
 
 def test_missing_rows_and_bad_inputs_fail_naming_what_is_wrong():
     with pytest.raises(ValueError, match="no evaluation for 'B'"):
         decide_claims([ONE], {"A": _episodes(np.zeros(12))}, 100, 0)
     with pytest.raises(ValueError, match="lambda = 0"):
-        paper_claims(RULE, LEARNED, {1.0: "VBLL"}, STRATEGY)
-    with pytest.raises(ValueError, match=r"lacks \['ts'\]"):
-        paper_claims(RULE, LEARNED, LAMBDAS, {k: v for k, v in STRATEGY.items() if k != "ts"})
+        _claims(t3=registry.table_iii((1.0, 3.0)))
+    t2 = registry.table_ii()
+    no_ts = replace(t2, blocks=((None, tuple(r for r in t2.rows if r.spec.rule != "ts")),))
+    with pytest.raises(ValueError, match=r"lacks the strategies \['ts'\]"):
+        _claims(t2=no_ts)
+    t1 = registry.table_i()
+    no_mlp = replace(
+        t1, blocks=tuple((t, tuple(r for r in rows if r.spec.key != "ddpm_mlp")) for t, rows in t1.blocks)
+    )
+    with pytest.raises(ValueError, match=r"lacks the methods \['ddpm_mlp'\]"):
+        _claims(t1=no_mlp)
+    twice = replace(t2, blocks=((None, (*t2.rows, replace(t2.rows[0], label="again"))),))
+    with pytest.raises(ValueError, match="Table II's rules repeat"):
+        _claims(t2=twice)
     with pytest.raises(ValueError, match="share no episode seed"):
         decide_claims(
             [ONE],
@@ -159,26 +187,8 @@ def test_markdown_states_the_rule_and_every_verdict():
 
 
 def test_the_registry_layouts_give_the_paper_claims():
-    from components.evaluation import registry
-
-    claims = {
-        c.id: c
-        for c in paper_claims_of_layouts(
-            registry.table_i(), registry.table_ii(), registry.table_iii((0.0, 0.1, 1.0, 3.0))
-        )
-    }
-    assert [c.worse for c in claims["C1"].comparisons] == [
-        "Track-rule",
-        "Reacq-rule",
-        "Explore-rule",
-        "Random-rule",
-    ]
+    claims = _claims(t3=registry.table_iii((0.0, 0.1, 1.0, 3.0)))
     assert len(claims["C2"].comparisons) == 9 and "MATT-Diff" in {c.worse for c in claims["C2"].comparisons}
-    assert [(c.better, c.worse) for c in claims["C4"].comparisons] == [
-        ("VBLL", "VBLL-TS"),
-        ("VBLL-TS", "VBLL-UCB"),
-        ("VBLL-UCB", "VBLL lambda=0"),
-    ]
     assert [c.better for c in claims["C5"].comparisons] == [
         "VBLL lambda=0.1",
         "VBLL lambda=1",
@@ -192,7 +202,7 @@ def test_latex_has_one_row_per_claim_and_escapes_percent():
     rng = np.random.default_rng(3)
     base = rng.uniform(10.0, 12.0, 12)
     results = {"VBLL": _episodes(np.zeros(12), base * 1.05), "MATT-Diff": _episodes(np.zeros(12), base)}
-    c6 = paper_claims(RULE, LEARNED, LAMBDAS, STRATEGY)[-1]
+    c6 = _claims()["C6"]
     claims, _ = decide_claims([c6, ONE], {**results, **_pair(-0.3, 12)}, 500, 0)
     tex = claims_latex(claims, "paper map")
     assert tex.count("\\\\\n") == 1 + 2  # header and two claims

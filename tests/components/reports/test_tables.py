@@ -16,7 +16,7 @@ import pytest
 
 from components.evaluation import registry
 from components.experts.experts import EXPERT_NAMES
-from components.reports import tables
+from components.reports import records, tables
 
 PAPER_CSV = """table,block,method,rmse_mean,rmse_std,nll_mean,nll_std,entropy
 I,rule,A,10.0,1.0,5.0,0.5,4.0
@@ -63,13 +63,33 @@ def test_aggregates_and_sample_std(results):
 
 def test_our_rows_are_shown_but_not_ranked(results):
     """An oracle row better than every paper row must not take the paper rows' marks."""
-    blocks = (("First", ("A", "B", ("Oracle (ours)", "D"))),)
+    blocks = (("First", ("A", "B", ("Oracle", "D"))),)
     res = dict(results, D=_episodes([0.5, 0.5], [1.0, 1.0], [0.1, 0.1]))
-    md = tables.build_table(res, blocks, "I").to_markdown()
+    md = tables.build_table(res, blocks, "I", unranked={"Oracle"}).to_markdown()
     lines = {line.split(" | ")[0].strip("| "): line for line in md.splitlines()}
     assert "**2.00 ± 1.41**" in lines["A"] and "*3.00 ± 1.41*" in lines["B"]
-    assert "*" not in lines["Oracle (ours)"]
-    assert "0.50 ± 0.00" in lines["Oracle (ours)"]
+    assert "*" not in lines["Oracle"]
+    assert "0.50 ± 0.00" in lines["Oracle"]
+    ranked = tables.build_table(res, blocks, "I").to_markdown()
+    assert "**0.50 ± 0.00**" in ranked  # ranked, the same row takes the best mark
+    with pytest.raises(ValueError, match=r"unranked rows \['Z'\]"):
+        tables.build_table(res, blocks, "I", unranked={"Z"})
+
+
+def test_render_table_leaves_the_specs_of_ours_unranked_and_takes_its_record(results):
+    """Table I with our rows: Oracle-rule and VBLL-CF (`MethodSpec.ours`) are never marked, and the
+    caption, label and first heading are Table I's record's."""
+    layout = registry.table_i_ours()
+    shares = {f"selected_{name}": 1 / 3 for name in EXPERT_NAMES}
+    res = {s.name: results["A"].assign(**shares) for s in layout}
+    res["Oracle-rule (ours)"] = results["D"].assign(rmse=[0.1, 0.1], **shares)  # far the best
+    t = tables.render_table(layout, res)
+    assert t.unranked == {"Oracle-rule (ours)", "VBLL-CF (ours)"}
+    rec = records.record("table_i")
+    assert t.label == rec.label == "tab:main_results" and t.caption == rec.caption.format(E=2)
+    assert t.row_header == rec.row_header and t.show_blocks and t.show_shares
+    lines = {line.split(" | ")[0].strip("| "): line for line in t.to_markdown().splitlines()}
+    assert "**2.00 ± 1.41**" in lines["Track-rule"] and "*" not in lines["Oracle-rule (ours)"]
 
 
 def test_single_episode_std_is_zero():

@@ -1,0 +1,169 @@
+"""One record per report asset: how each table (and Fig. 1) is declared and presented, said once.
+
+A `TableRecord` holds everything about a table that is not its numbers: the section title of the export
+and the UI, the asset's description, the params it declares and its code-version prefix
+(pipeline/assets/tables.py makes the asset and its checks from it), and the LaTeX caption, label and
+first-column heading the renderers draw (components/reports/tables.py, inference_time.py). Which rows a
+table has is its `TableLayout` (components/evaluation/registry.py); `RECORDS` is keyed by the same asset
+name as the layouts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["BOOTSTRAP", "RECORDS", "TableRecord", "record"]
+
+BOOTSTRAP = ("evaluation.bootstrap_samples", "evaluation.bootstrap_seed")
+"""The params of every paired-bootstrap interval (Table I's side table, the claims)."""
+
+
+@dataclass(frozen=True)
+class TableRecord:
+    """How one report asset is declared and presented (module docstring)."""
+
+    asset: str
+    """The Dagster asset that renders it, e.g. 'table_i' (the `TableLayout.asset` of a paper table)."""
+    title: str
+    """Section title in the export and the UI, e.g. 'Table I: tracking performance'."""
+    description: str
+    """The asset's description in the UI; '{rows}' is replaced by the layout's row count."""
+    params: tuple[str, ...]
+    """The params paths the asset reads, besides its settings line's (`settings`)."""
+    prefix: str
+    """Code-version prefix (pipeline/versioning.py), bumped when the asset's output changes meaning."""
+    group: str = "tables"
+    """Dagster asset group."""
+    kinds: tuple[str, ...] = ("markdown",)
+    """Dagster kind tags."""
+    settings: bool = False
+    """The asset prints a settings line (episode counts, steps), so it also reads those params."""
+    caption: str = ""
+    """LaTeX caption of a paper table; '{E}' is replaced by the episode count(s)."""
+    label: str = ""
+    """LaTeX label, e.g. 'tab:main_results'."""
+    row_header: str = "Method"
+    """Heading of the first column."""
+    show_blocks: bool = False
+    """Draw the layout's block titles as header rows (Table I)."""
+    show_shares: bool = False
+    """Show the selection shares of the rows that select (Table I)."""
+
+
+_RECORDS = (
+    TableRecord(
+        "table_i",
+        "Table I: tracking performance",
+        "Table I `tab:main_results`: all {rows} rows (the paper's methods and ours), mean +- std over the "
+        "paired episodes, with the selection shares (ours) of every method that selects.",
+        ("evaluation.paper_tables_csv", "evaluation.lam", "evaluation.oracle_horizon", *BOOTSTRAP),
+        "tab7",
+        settings=True,
+        caption="Tracking performance over {E} episodes. \\textbf{{Best}} and \\underline{{second-best}} "
+        "results marked within each category.",
+        label="tab:main_results",
+        show_blocks=True,
+        show_shares=True,
+    ),
+    TableRecord(
+        "table_ii",
+        "Table II: selection strategy",
+        "Table II `tab:ablation_strategy`: Greedy (lambda = 0), UCB, TS and LCB on the same VBLL heads.",
+        ("evaluation.paper_tables_csv", "evaluation.lam"),
+        "tab5",
+        settings=True,
+        caption="Ablation on expert selection strategy.",
+        label="tab:ablation_strategy",
+        row_header="Selection Strategy",
+    ),
+    TableRecord(
+        "table_iii",
+        "Table III: sensitivity to lambda",
+        "Table III `tab:beta_sensitivity`: VBLL-LCB for every lambda of the sweep.",
+        # Its rows carry their own lambdas, so its settings line does not print evaluation.lam.
+        ("evaluation.paper_tables_csv", "evaluation.lambdas"),
+        "tab4",
+        settings=True,
+        caption="Sensitivity to pessimism coefficient $\\lambda$ in LCB selection.",
+        label="tab:beta_sensitivity",
+        row_header="$\\lambda$",
+    ),
+    TableRecord(
+        "table_iv",
+        "Table IV: per-step inference time",
+        "Table IV `tab:inference_time`: mean per-step inference time (the paper's figure) with the median "
+        "and the 95th percentile, measured in the evaluations.",
+        ("evaluation.paper_times_csv",),
+        "tab2",
+        label="tab:inference_time",
+    ),
+    TableRecord(
+        "claims",
+        "Claims C1-C6 on the training map",
+        "The paper's claims C1-C6 (DESIGN.md section 7) decided from paired bootstrap intervals of the "
+        "paired evaluation episodes: holds, refuted or unresolved (always unresolved under 10 episodes).",
+        # The claims address their rows by method, so of lambda they read Table III's sweep only.
+        ("evaluation.lambdas", *BOOTSTRAP),
+        "clm1",
+    ),
+    TableRecord(
+        "table_i_heldout",
+        "Table I on the held-out plans (ours)",
+        "Table I's layout on the held-out plans (ours: the paper evaluates on its training map only).",
+        ("evaluation.lam", *BOOTSTRAP),
+        "tab2",
+        group="heldout",
+        settings=True,
+    ),
+    TableRecord(
+        "claims_heldout",
+        "Claims on the held-out plans (ours)",
+        "The claims that Table I decides (C1, C2, C3, C6), on the held-out plans.",
+        ("evaluation.lambdas", *BOOTSTRAP),
+        "clm1",
+        group="heldout",
+    ),
+    TableRecord(
+        "selector_diagnostics",
+        "Selector diagnostics (ours)",
+        "Regret, accuracy, rank correlation and interval coverage of every selector, on held-out "
+        "demonstration episodes and on Random-rule states of the paired evaluation episodes (ours).",
+        # Besides these, the values its selector methods read (pipeline/assets/evaluations.py spec_params).
+        (
+            "world",
+            "horizons",
+            "experts",
+            "evaluation.episodes",
+            "evaluation.steps",
+            "evaluation.seed",
+            "evaluation.diagnostics_every",
+            "selectors.heldout_episodes",
+        ),
+        "diag1",
+        group="evaluation",
+        kinds=(),
+    ),
+    TableRecord(
+        "figure_1",
+        "Fig. 1",
+        "Fig. 1 `fig:trajectory`: MATT-Diff, VBLL-rule and VBLL trajectories of one paired episode.",
+        ("evaluation.figure_episode",),
+        "fig1",
+        kinds=("png",),
+        label="fig:trajectory",
+    ),
+)
+
+RECORDS: dict[str, TableRecord] = {r.asset: r for r in _RECORDS}
+"""Every report asset's record by asset name."""
+
+
+def record(asset: str) -> TableRecord:
+    """The record of `asset`.
+
+    Raises:
+        KeyError: naming the assets that have a record.
+    """
+    if asset not in RECORDS:
+        raise KeyError(f"no table record for {asset!r}; have {sorted(RECORDS)}")
+    return RECORDS[asset]
