@@ -59,6 +59,11 @@ MODULES: dict[str, tuple[str, ...]] = {
     "components/selectors/vbll.py": ("tests/components/selectors/test_vbll.py",),
     "components/branching/branching.py": ("tests/components/branching/test_branching.py",),
     "components/evaluation/oracle.py": ("tests/components/evaluation/test_oracle.py",),
+    "components/reports/stats.py": ("tests/components/reports/test_stats.py",),
+    "components/reports/claims.py": (
+        "tests/components/reports/test_claims.py",
+        "tests/components/reports/test_stats.py",
+    ),
     "components/selectors/base.py": ("tests/components/selectors/test_base.py",),
     "components/selectors/network.py": ("tests/components/selectors/test_network.py",),
     "components/selectors/mlp.py": ("tests/components/selectors/test_baselines.py",),
