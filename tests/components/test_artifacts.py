@@ -189,3 +189,40 @@ def test_an_old_version_that_cannot_be_removed_does_not_fail_the_write(tmp_path)
     (tmp_path / "a" / "v-stray-file").write_text("not a folder")  # rmtree refuses a plain file
     save_artifact(_Vector(np.ones(2)), tmp_path / "a")
     np.testing.assert_array_equal(load_artifact(tmp_path / "a").values, np.ones(2))
+
+
+@dataclass(frozen=True)
+class _Nested(_Vector):
+    """A value stored with a sub-folder (as checkpoints keep their parts)."""
+
+    KIND = "test_vector"
+
+    def save(self, folder: Path) -> None:
+        (folder / "part").mkdir()
+        np.save(folder / "part" / "values.npy", self.values)
+        np.save(folder / "values.npy", self.values)
+
+
+def test_an_emptied_version_keeps_only_its_note_whatever_it_held(tmp_path):
+    old = save_artifact(_Nested(np.zeros(2)), tmp_path / "a", {"code_version": "c0"})
+    manifest = (old / "artifact.json").read_text()
+    save_artifact(_Vector(np.ones(2)), tmp_path / "a")
+    newest = save_artifact(_Vector(np.ones(2)), tmp_path / "a")
+    assert [p.name for p in old.iterdir()] == [GONE]  # the sub-folder went too
+    note = (old / GONE).read_text()
+    assert note.startswith(f"# This version of `a` is gone\n\nReplaced by `{newest.name}`; emptied ")
+    assert re.search(r"emptied \d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\+00:00\. ", note)  # UTC, to the second
+    assert note.endswith(f"(components/artifacts.py). Its manifest was:\n\n```json\n{manifest}\n```\n")
+
+
+def test_an_old_version_that_cannot_be_emptied_leaves_the_others_emptied(tmp_path, monkeypatch):
+    import components.artifacts as artifacts
+
+    first = save_artifact(_Vector(np.zeros(2)), tmp_path / "a")
+    second = save_artifact(_Vector(np.ones(2)), tmp_path / "a")
+    (second / GONE).mkdir()  # its note cannot be written: emptying it fails with an OSError
+    monkeypatch.setattr(artifacts, "KEEP_PREVIOUS", 0)
+    third = save_artifact(_Vector(np.full(2, 2.0)), tmp_path / "a")
+    assert (tmp_path / "a" / "current").resolve() == third
+    assert (second / "values.npy").is_file()  # the one that failed is left as it was
+    assert [p.name for p in first.iterdir()] == [GONE]  # ... and the older one is still emptied
