@@ -9,7 +9,9 @@ Blocking (a failure stops everything downstream in the run):
 - Fig. 1: the PNG file exists, is non-empty and decodes;
 - each checkpoint: every training loss finite, and the last 5 % mean below the first 5 % mean;
 - each evaluation: its method's episode count (learned, rule-based or Oracle-rule), each of the params'
-  step count, no NaN RMSE/NLL/entropy.
+  step count, no NaN RMSE/NLL/entropy;
+- the selector diagnostics: every selector method scored on the same states and windows, finite regret,
+  shares in [0, 1], a calibration PNG that decodes.
 
 Warning only: two methods of Table I with identical rows (the same numbers from different methods usually
 means one silently ran the other).
@@ -18,7 +20,7 @@ The tests live in components/reports/checks.py; this module wraps them as Dagste
 """
 
 import io
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import dagster as dg
@@ -27,17 +29,20 @@ import pandas as pd
 from components.evaluation.registry import TableLayout
 from components.evaluation.rollout import MethodEvaluation
 from components.models.checkpoint import PolicyCheckpoint
-from components.reports.artifact import Figure, RenderedTable
+from components.reports.artifact import Figure, RenderedTable, SelectorDiagnostics
 from components.reports.checks import (
     Findings,
+    diagnostics_findings,
     evaluation_findings,
     identical_rows,
     inference_table_findings,
     loss_findings,
+    png_bytes_findings,
     png_findings,
+    table_findings,
 )
 from components.reports.markdown import round_floats
-from components.reports.tables import COLUMNS, SHARE_COLUMNS
+from components.reports.tables import COLUMNS
 from pipeline.assets.common import PRIORITY
 
 COMPARED = tuple(c for c in COLUMNS if c.endswith(("_mean", "_std")))
@@ -50,40 +55,15 @@ def priority(asset: str) -> dict[str, str]:
     return {"dagster/priority": str(PRIORITY.get(asset, 0))}
 
 
-def table_problems(table: RenderedTable, layout: TableLayout, episodes: Mapping[str, int]) -> list[str]:
-    """What is wrong with a rendered Tables I-III value; empty when it is complete: the layout's rows in
-    order, each over its method's episode count (`episodes`: method name -> count, `episode_counts`), no
-    NaN metric, and selection shares (Table I) on exactly the rows whose method selects (the others are
-    blank by design)."""
-    frame = pd.read_csv(io.StringIO(table.csv))
-    problems = []
-    labels = [r.label for r in layout.rows]
-    if frame["method"].tolist() != labels:
-        problems.append(f"rows {frame['method'].tolist()}, expected {labels}")
-    metrics = frame[[c for c in COLUMNS if c not in ("method", "block")]]
-    if metrics.isna().any().any():
-        problems.append(f"NaN in columns {list(metrics.columns[metrics.isna().any()])}")
-    shares = [c for c in SHARE_COLUMNS if c in frame.columns]
-    if shares:
-        selects = frame["method"].isin({r.label for r in layout.rows if r.spec.selects})
-        present = frame[shares].notna()
-        wrong = frame.loc[(selects & ~present.all(axis=1)) | (~selects & present.any(axis=1)), "method"]
-        if len(wrong):
-            problems.append(f"selection shares missing or unexpected for {wrong.tolist()}")
-    expected = frame["method"].map({r.label: episodes[r.spec.name] for r in layout.rows})
-    bad = frame.loc[frame["n_episodes"] != expected, ["method", "n_episodes"]]
-    if len(bad):
-        problems.append(
-            "methods without their episode count: "
-            + ", ".join(f"{m} ({n}, expected {expected[i]})" for i, (m, n) in bad.iterrows())
-        )
-    return problems
-
-
 def table_complete(layout: TableLayout, episodes: Mapping[str, int]) -> dg.AssetChecksDefinition:
-    """Tables I-III: `table_problems` (episodes: method name -> count, `episode_counts`)."""
+    """Tables I-III: `table_findings` (episodes: method name -> count, `episode_counts`)."""
     asset = layout.asset
     counts = sorted({episodes[s.name] for s in layout})
+    expected = {
+        "rows": [r.label for r in layout.rows],
+        "episodes": {r.label: episodes[r.spec.name] for r in layout.rows},
+        "nan_columns": [],
+    }
 
     @dg.asset_check(
         asset=asset,
@@ -94,15 +74,7 @@ def table_complete(layout: TableLayout, episodes: Mapping[str, int]) -> dg.Asset
         f"({' or '.join(map(str, counts))}), and no NaN metric",
     )
     def check(table: RenderedTable) -> dg.AssetCheckResult:
-        problems = table_problems(table, layout, episodes)
-        return dg.AssetCheckResult(
-            passed=not problems,
-            metadata={
-                "expected_rows": [r.label for r in layout.rows],
-                "expected_episodes": {r.label: episodes[r.spec.name] for r in layout.rows},
-                "problems": "; ".join(problems) or "none",
-            },
-        )
+        return _result(table_findings(table.csv, layout, episodes), expected)
 
     return check
 
@@ -186,6 +158,30 @@ def evaluation_complete(asset: str, episodes: int, steps: int) -> dg.AssetChecks
     def check(evaluation: MethodEvaluation) -> dg.AssetCheckResult:
         findings = evaluation_findings(evaluation.episodes, episodes, steps)
         return _result(findings, {"episodes": episodes, "steps": [steps], "metrics": "finite"})
+
+    return check
+
+
+def diagnostics_complete(methods: Sequence[str]) -> dg.AssetChecksDefinition:
+    """The selector diagnostics: `diagnostics_findings` over `methods`, and a calibration PNG that decodes."""
+
+    @dg.asset_check(
+        asset="selector_diagnostics",
+        op_tags=priority("selector_diagnostics"),
+        name="selector_diagnostics_complete",
+        blocking=True,
+        description=f"selector_diagnostics scores all {len(methods)} selector methods on the same states and "
+        "windows (finite regret >= 0, shares in [0, 1]) and draws a calibration PNG that decodes",
+    )
+    def check(selector_diagnostics: SelectorDiagnostics) -> dg.AssetCheckResult:
+        problems, observed = diagnostics_findings(selector_diagnostics.table, methods)
+        png_problems, png = png_bytes_findings(selector_diagnostics.png, "the calibration PNG")
+        findings = (
+            problems + png_problems,
+            {**observed, **{f"calibration_{k}": v for k, v in png.items()}},
+        )
+        expected = {"methods": list(methods), "calibration": "a PNG, width and height > 0"}
+        return _result(findings, expected)
 
     return check
 

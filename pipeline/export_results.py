@@ -151,8 +151,7 @@ def export(
     parts += [
         f"## {RECORDS[DIAGNOSTICS].title}",
         "",
-        f"(asset `{DIAGNOSTICS}`, code version `{version}`; regret and rank correlation in nats against the "
-        "counterfactual best expert; coverage of central predictive intervals)",
+        f"(asset `{DIAGNOSTICS}`, code version `{version}`; the legend under the table names each column)",
         "",
         diag.to_markdown(),
         picture("calibration", "Calibration: central predictive interval against observed coverage"),

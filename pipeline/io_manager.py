@@ -13,6 +13,7 @@ import dagster as dg
 
 from components.artifacts import CURRENT, artifact_folder, load_artifact, save_artifact
 from pipeline import lifeline
+from pipeline.versioning import PARAMS_RECORD, params_record
 
 TIMING = ("started_at", "wall_s", "cpu_s")
 """Output metadata the manifest keeps (pipeline/assets/common.py measures it)."""
@@ -47,7 +48,7 @@ class ArtifactIOManager(dg.ConfigurableIOManager):
         info = {
             "asset_key": key.to_user_string(),
             "code_version": meta.get("code_version"),
-            "params": _plain(meta.get("params")),
+            "params": params_record(meta) if PARAMS_RECORD in meta else None,
             # The paths the body read (pipeline/assets/common.py); each lies inside a declared one.
             "params_read": _plain(out_meta.get("params_read")),
             "run_id": context.run_id,

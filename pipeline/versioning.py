@@ -41,6 +41,67 @@ def _jsonable(value: Any) -> Any:
     return json.loads(json.dumps(value, default=str))
 
 
+PARAMS_RECORD = "params (JSON)"
+"""Definition-metadata key of the declared params values as one line of JSON (`params_record`), which the
+IO manager writes into each artifact's manifest. The UI's `params` entry is the same values as a table
+(`params_markdown`): Dagster draws a JSON entry of under 1000 characters inline, one value per line, which
+made a checkpoint's or an evaluation's page mostly a 50-100 line dump."""
+
+
+def params_record(metadata: Any) -> dict[str, Any]:
+    """The declared params values (path -> JSON value) from an asset's definition metadata.
+
+    Raises:
+        KeyError: the metadata has no PARAMS_RECORD (an asset not made by `versioned_asset`).
+    """
+    value = metadata[PARAMS_RECORD]
+    return json.loads(getattr(value, "value", value))
+
+
+def _leaves(node: Any, path: str) -> list[tuple[str, Any, str]]:
+    """(dotted path, value, field docstring) of every leaf under `node`, fields in declaration order."""
+    if not isinstance(node, BaseModel):
+        return [(path, node, "")]
+    out = []
+    for name, field in type(node).model_fields.items():
+        child = getattr(node, name)
+        if isinstance(child, BaseModel):
+            out += _leaves(child, f"{path}.{name}")
+        else:
+            out.append((f"{path}.{name}", child, field.description or ""))
+    return out
+
+
+def _doc(profile: BaseModel, path: str) -> str:
+    """The docstring of the field at a dotted path (its one line with the source tag)."""
+    *parents, name = path.split(".")
+    node: Any = profile
+    for part in parents:
+        node = getattr(node, part)
+    return type(node).model_fields[name].description or ""
+
+
+def params_markdown(profile: Profile, paths: Sequence[str]) -> str:
+    """The declared params as a Markdown table: one row per leaf value under each declared path (path,
+    value as JSON, the field's docstring with its source tag), in declaration order.
+
+    Raises:
+        KeyError: for a path that is not a field (`slice_value`).
+    """
+    if not paths:
+        return "No params: the asset reads none."
+    rows = []
+    for path in paths:
+        value = slice_value(profile, path)
+        leaves = (
+            _leaves(value, path) if isinstance(value, BaseModel) else [(path, value, _doc(profile, path))]
+        )
+        for leaf, v, doc in leaves:
+            cell = json.dumps(_jsonable(v)).replace("|", "\\|")
+            rows.append(f"| {leaf} | `{cell}` | {doc.replace('|', '/').replace(chr(10), ' ')} |")
+    return "\n".join(["| Param | Value | Meaning |", "|---|---|---|", *rows]) + "\n"
+
+
 def code_version(
     prefix: str, profile: Profile, paths: Sequence[str], extra: dict[str, Any] | None = None
 ) -> str:

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from components.reports.render import source_name
+
 
 @dataclass(frozen=True)
 class RenderedTable:
@@ -84,11 +86,44 @@ class SelectorDiagnostics:
     png: bytes
     """`figures.calibration_figure` of the calibration."""
 
+    HEADS = {
+        "method": "Method",
+        "rule": "Rule",
+        "window": "Window (steps)",
+        "distinct": "Unique best",
+        "regret": "Regret (nats) ↓",
+        "accuracy": "Accuracy ↑",
+        "rank_corr": "Rank corr. ↑",
+        "rank_corr_pooled": "Rank corr., pooled ↑",
+        "coverage_50": "Coverage 50 % (→ 0.50)",
+        "coverage_90": "Coverage 90 % (→ 0.90)",
+    }
+    """Markdown column headings, with the direction of better (coverage: closest to the nominal level)."""
+    LEGEND = (
+        "Random-rule evaluation states: states of Random-rule episodes on the paired evaluation seeds. "
+        "Regret: mean over states of the best expert's counterfactual eq. (8) reward minus the chosen "
+        "expert's, nats (0 is perfect). Accuracy: share of states where the chosen expert is a best one. "
+        "Rank corr.: mean Spearman correlation of predicted and counterfactual rewards across the experts, "
+        "over the states whose rewards differ (1 is perfect); pooled: over every (state, expert) pair. "
+        "Coverage q: share of counterfactual rewards inside the central q predictive interval (calibrated: "
+        "q). Unique best: share of states whose best expert is unique (on the others every choice is "
+        "correct). '-': not defined (the MoE gate scores probabilities, not rewards)."
+    )
+    """The line under the Markdown table."""
+
     def to_markdown(self) -> str:
-        """The table as Markdown (nats, shares)."""
-        cols = ["method", "rule", "source", "window", "states", "distinct", "regret", "accuracy", "rank_corr"]
-        cols += ["rank_corr_pooled", "coverage_50", "coverage_90"]
-        return self.table[cols].to_markdown(index=False, floatfmt=".3f") + "\n"
+        """The table as Markdown: a block per set of states (its state count in the block title), the numbers
+        to three decimals, '-' where a score is not defined, and a legend saying what each column is."""
+        cols = list(self.HEADS)
+        lines = ["| " + " | ".join(self.HEADS.values()) + " |", "|---|---|" + ":---:|" * (len(cols) - 2)]
+        for source, block in self.table.groupby("source", sort=False):
+            title = f"{source_name(str(source))} ({int(block['states'].iloc[0])})"
+            lines.append(f"| *{title}* |" + " |" * (len(cols) - 1))
+            for _, r in block.iterrows():
+                cells = [str(r["method"]), str(r["rule"]), str(int(r["window"]))]
+                cells += ["-" if pd.isna(r[c]) else f"{r[c]:.3f}" for c in cols[3:]]
+                lines.append("| " + " | ".join(cells) + " |")
+        return "\n".join([*lines, "", self.LEGEND]) + "\n"
 
     def save(self, folder: Path) -> None:
         """`diagnostics.csv`, `diagnostics.md`, `calibration.csv`, `calibration.png`."""

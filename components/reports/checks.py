@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,21 +16,75 @@ import numpy as np
 import pandas as pd
 from PIL import Image, UnidentifiedImageError
 
+from components.evaluation.registry import TableLayout
 from components.reports.curves import loss_ends
 from components.reports.markdown import PNG_SIGNATURE
 from components.reports.stats import METRICS
+from components.reports.tables import COLUMNS, SHARE_COLUMNS
 
 __all__ = [
+    "DIAGNOSTIC_SHARES",
     "Findings",
+    "diagnostics_findings",
     "evaluation_findings",
     "identical_rows",
     "inference_table_findings",
     "loss_findings",
+    "png_bytes_findings",
     "png_findings",
+    "table_findings",
 ]
 
 Findings = tuple[list[str], dict[str, Any]]
 """(problems, observed values); no problems means the check passes."""
+
+
+def table_findings(csv: str, layout: TableLayout, episodes: Mapping[str, int]) -> Findings:
+    """One of Tables I-III as CSV (`Table.to_csv`): the layout's rows in order, each over its method's
+    episode count, no NaN metric, and selection shares (Table I) on exactly the rows whose method selects
+    (the others are blank by design).
+
+    Args:
+        csv: the table's CSV.
+        layout: the table's layout (components/evaluation/registry.py).
+        episodes: method name -> its paired-episode count (`registry.episode_counts`).
+
+    Returns:
+        The problems, and the observed rows, episode count per row, NaN columns and rows with shares.
+    """
+    frame = pd.read_csv(io.StringIO(csv))
+    problems = []
+    labels = [r.label for r in layout.rows]
+    rows = frame["method"].astype(str).tolist()
+    if rows != labels:
+        problems.append(f"rows {rows}, expected {labels}")
+    metrics = frame[[c for c in COLUMNS if c not in ("method", "block")]]
+    nan_columns = [str(c) for c in metrics.columns[metrics.isna().any()]]
+    if nan_columns:
+        problems.append(f"NaN in columns {nan_columns}")
+    shares = [c for c in SHARE_COLUMNS if c in frame.columns]
+    present = frame[shares].notna() if shares else pd.DataFrame(index=frame.index)
+    if shares:
+        selects = frame["method"].isin({r.label for r in layout.rows if r.spec.selects})
+        wrong = frame.loc[(selects & ~present.all(axis=1)) | (~selects & present.any(axis=1)), "method"]
+        if len(wrong):
+            problems.append(f"selection shares missing or unexpected for {wrong.tolist()}")
+    expected = frame["method"].map({r.label: episodes[r.spec.name] for r in layout.rows})
+    bad = frame.loc[frame["n_episodes"] != expected, ["method", "n_episodes"]]
+    if len(bad):
+        problems.append(
+            "methods without their episode count: "
+            + ", ".join(f"{m} ({n}, expected {expected[i]})" for i, (m, n) in bad.iterrows())
+        )
+    observed = {
+        "rows": rows,
+        "episodes": {m: int(n) for m, n in zip(rows, frame["n_episodes"], strict=True)},
+        "nan_columns": nan_columns,
+        "rows_with_shares": [m for m, p in zip(rows, present.any(axis=1), strict=True) if p]
+        if shares
+        else [],
+    }
+    return problems, observed
 
 
 def inference_table_findings(csv: str, methods: Sequence[str]) -> Findings:
@@ -58,25 +112,83 @@ def inference_table_findings(csv: str, methods: Sequence[str]) -> Findings:
     return problems, {"rows": rows, "device": devices[0] if len(devices) == 1 else str(devices)}
 
 
-def png_findings(path: Path) -> Findings:
-    """A PNG file on disk: it exists, is non-empty, starts with the PNG signature and decodes to W x H > 0."""
-    path = Path(path)
-    if not path.is_file():
-        return [f"{path} does not exist"], {"path": str(path), "bytes": 0}
-    data = path.read_bytes()
-    observed: dict[str, Any] = {"path": str(path), "bytes": len(data)}
+def png_bytes_findings(data: bytes, subject: str = "the PNG") -> Findings:
+    """PNG bytes: non-empty, starting with the PNG signature, decoding to W x H > 0; each problem names
+    `subject` (e.g. the file)."""
+    observed: dict[str, Any] = {"bytes": len(data)}
     if not data:
-        return [f"{path} is empty"], observed
+        return [f"{subject} is empty"], observed
     if not data.startswith(PNG_SIGNATURE):
-        return [f"{path} is not a PNG (no PNG signature)"], observed
+        return [f"{subject} is not a PNG (no PNG signature)"], observed
     try:
         with Image.open(io.BytesIO(data)) as img:
             img.load()
             width, height = img.size
     except (OSError, UnidentifiedImageError) as exc:
-        return [f"{path} does not decode as a PNG: {exc}"], observed
+        return [f"{subject} does not decode as a PNG: {exc}"], observed
     observed.update(width=width, height=height)
-    return ([] if width > 0 and height > 0 else [f"{path} is {width} x {height} px"]), observed
+    return ([] if width > 0 and height > 0 else [f"{subject} is {width} x {height} px"]), observed
+
+
+def png_findings(path: Path) -> Findings:
+    """A PNG file on disk: it exists, is non-empty, starts with the PNG signature and decodes to W x H > 0."""
+    path = Path(path)
+    if not path.is_file():
+        return [f"{path} does not exist"], {"path": str(path), "bytes": 0}
+    problems, observed = png_bytes_findings(path.read_bytes(), str(path))
+    return problems, {"path": str(path), **observed}
+
+
+DIAGNOSTIC_SHARES = ("distinct", "accuracy", "coverage_50", "coverage_90")
+"""Selector-diagnostics columns that are shares in [0, 1] (a coverage is NaN for a selector without std)."""
+
+
+def diagnostics_findings(table: pd.DataFrame, methods: Sequence[str]) -> Findings:
+    """The selector diagnostics (`diagnostics.diagnose` output): every method in `methods` and no other,
+    each scored once on the same (source, window) pairs, on a non-empty set of states, with a finite regret
+    >= 0 (nats) and every share in [0, 1] (a coverage may be NaN: the selector has no std).
+
+    Args:
+        table: one row per (method, source, window) with columns method, source, window, states, regret,
+            and DIAGNOSTIC_SHARES.
+        methods: the selector methods that must be scored (`registry.selector_methods`).
+
+    Returns:
+        The problems, and the observed methods, (source, window) pairs and states per source.
+    """
+    need = ("method", "source", "window", "states", "regret", *DIAGNOSTIC_SHARES)
+    missing = [c for c in need if c not in table.columns]
+    if missing:
+        return [f"diagnostics lack columns {missing}"], {"columns": list(table.columns)}
+    problems = []
+    found = list(dict.fromkeys(table["method"].astype(str)))
+    if sorted(found) != sorted(methods):
+        problems.append(f"methods {found}, expected {list(methods)}")
+    keys = table[["method", "source", "window"]].astype(str).apply(tuple, axis=1)
+    if keys.duplicated().any():
+        problems.append(f"scored more than once: {sorted(set(keys[keys.duplicated()]))}")
+    pairs = {
+        m: set(g[["source", "window"]].astype(str).apply(tuple, axis=1)) for m, g in table.groupby("method")
+    }
+    if len({frozenset(p) for p in pairs.values()}) > 1:
+        problems.append("the methods are not scored on the same (source, window) pairs")
+    empty = sorted(set(table.loc[table["states"] <= 0, "source"].astype(str)))
+    if empty:
+        problems.append(f"no states from {empty}")
+    regret = table["regret"].to_numpy(dtype=np.float64)
+    if not (np.isfinite(regret).all() and (regret >= 0).all()):
+        problems.append("a regret is NaN, infinite or negative")
+    for c in DIAGNOSTIC_SHARES:
+        v = table[c].to_numpy(dtype=np.float64)
+        ok = np.isnan(v) | ((v >= 0) & (v <= 1)) if c.startswith("coverage") else (v >= 0) & (v <= 1)
+        if not ok.all():
+            problems.append(f"{c} outside [0, 1]")
+    observed = {
+        "methods": found,
+        "pairs": sorted(f"{s}, window {w}" for s, w in set().union(*pairs.values())) if pairs else [],
+        "states": {str(k): int(v) for k, v in table.groupby("source")["states"].first().items()},
+    }
+    return problems, observed
 
 
 def loss_findings(losses: Sequence[float], fraction: float = 0.05) -> Findings:

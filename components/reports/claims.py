@@ -31,6 +31,7 @@ from components.reports.render import escape_latex
 from components.reports.stats import MIN_PAIRED_EPISODES, pair_episodes, paired_bootstrap_ci, paired_ratio_ci
 
 __all__ = [
+    "WRONG_SIDE",
     "Claim",
     "Comparison",
     "claims_latex",
@@ -259,26 +260,71 @@ def _interval(d: dict) -> str:
     return f"{d['better']} - {d['worse']}: {d['diff']:+.3f} [{d['ci_lo']:+.3f}, {d['ci_hi']:+.3f}]"
 
 
-def claims_markdown(claims: pd.DataFrame, setting: str) -> str:
-    """The claims table as Markdown, with the rule that decides a verdict.
+WRONG_SIDE = "⚠"
+"""Marks an interval that lies wholly on the wrong side of its threshold (it refutes with enough episodes)."""
+
+
+def _side(d: pd.Series) -> str:
+    """Where a comparison's interval lies against its threshold, in words (⚠ on the wrong side)."""
+    limit = f"{100 * d['threshold']:+.0f} %" if d["metric"] == "step_ms_mean" else "0"
+    if d["ci_hi"] < d["threshold"]:
+        return f"below {limit}"
+    if d["ci_lo"] > d["threshold"]:
+        return f"{WRONG_SIDE} wholly above {limit}"
+    return f"contains {limit}"
+
+
+def _difference(d: pd.Series) -> str:
+    if d["metric"] == "step_ms_mean":
+        return f"overhead {100 * d['diff']:+.1f} % [{100 * d['ci_lo']:+.1f}, {100 * d['ci_hi']:+.1f}]"
+    return f"{d['diff']:+.3f} [{d['ci_lo']:+.3f}, {d['ci_hi']:+.3f}]"
+
+
+def _means(d: pd.Series) -> str:
+    unit = "ms" if d["metric"] == "step_ms_mean" else "nats"
+    return f"{d['better_mean']:.3f} vs {d['worse_mean']:.3f} {unit}"
+
+
+def claims_markdown(claims: pd.DataFrame, comparisons: pd.DataFrame, setting: str) -> str:
+    """The claims as Markdown: the rule that decides a verdict, one row per claim, then one row per
+    comparison with its interval and where that lies (⚠ wholly on the wrong side, which `decide_claims`
+    calls refuted only from `MIN_PAIRED_EPISODES` paired episodes on).
 
     Args:
         claims: the first frame of `decide_claims`.
+        comparisons: its second frame, the comparisons of those claims.
         setting: where the episodes ran (e.g. 'paper map' or 'held-out plans: a, b, c').
     """
     if len(claims) == 0:
         raise ValueError("claims table is empty")
+    unknown = sorted(set(comparisons["id"]) - set(claims["id"]))
+    if unknown or not set(claims["id"]) <= set(comparisons["id"]):
+        raise ValueError(f"comparisons {unknown} have no claim, or a claim has no comparison")
+    sides = comparisons.apply(_side, axis=1)
     lines = [
-        f"Claims on the {setting}. Verdict from paired bootstrap 95 % intervals (each on its own); "
-        f"fewer than {MIN_PAIRED_EPISODES} paired episodes is always unresolved.",
+        f"Claims on the {setting}. Each comparison is the paired bootstrap 95 % interval of the better "
+        "method's value minus the worse one's (NLL, nats; C6: the relative per-step time overhead). A claim "
+        "holds when every interval lies below its threshold (0; C6: +10 %), is refuted when one lies wholly "
+        f"above it, and is unresolved otherwise; fewer than {MIN_PAIRED_EPISODES} paired episodes is always "
+        f"unresolved, and {WRONG_SIDE} marks an interval wholly on the wrong side (each interval is a 95 % "
+        "interval on its own).",
         "",
-        "| Claim | Paper's statement | Verdict | Ours | 95 % interval(s) | Paired episodes |",
-        "|---|---|:---:|---|---|:---:|",
+        "| Claim | Paper's statement | Verdict | Paired episodes | Intervals on the wrong side |",
+        "|---|---|:---:|:---:|:---:|",
     ]
     for _, r in claims.iterrows():
+        mine = sides[comparisons["id"] == r["id"]]
+        wrong = int(mine.str.startswith(WRONG_SIDE).sum())
+        against = f"{WRONG_SIDE} {wrong} of {len(mine)}" if wrong else f"none of {len(mine)}"
+        lines.append(f"| {r['id']} | {r['statement']} | **{r['verdict']}** | {r['n_paired']} | {against} |")
+    lines += [
+        "",
+        "| Claim | Better | Worse | Means | Difference [95 % interval] | Interval |",
+        "|---|---|---|---|---|---|",
+    ]
+    for (_, d), side in zip(comparisons.iterrows(), sides, strict=True):
         lines.append(
-            f"| {r['id']} | {r['statement']} | **{r['verdict']}** | {r['ours']} | {r['intervals']} | "
-            f"{r['n_paired']} |"
+            f"| {d['id']} | {d['better']} | {d['worse']} | {_means(d)} | {_difference(d)} | {side} |"
         )
     return "\n".join(lines) + "\n"
 

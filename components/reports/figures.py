@@ -21,6 +21,8 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from components.reports.render import source_name
+
 __all__ = ["METHOD_COLOURS", "calibration_figure", "trajectory_figure"]
 
 METHOD_COLOURS: dict[str, str] = {"MATT-Diff": "tab:blue", "VBLL-rule": "tab:green", "VBLL": "tab:orange"}
@@ -121,10 +123,13 @@ def trajectory_figure(
 
 CALIBRATION_COLUMNS = ("method", "source", "window", "level", "coverage")
 """The columns `calibration_figure` reads (those of components/evaluation/diagnostics.py `calibration`)."""
+CALIBRATION_COLUMNS_PER_ROW = 2
+"""Panels side by side in the calibration figure: two (840 px) fit the Dagster UI's dialog (80 % of the
+window), four in a row (1680 px) did not."""
 
 
 def calibration_figure(cal: pd.DataFrame) -> bytes:
-    """PNG: observed vs nominal coverage, one panel per (source, window), one line per selector.
+    """PNG: observed vs nominal coverage, a panel per (source, window) in rows of two, a line per selector.
 
     Args:
         cal: one row per (method, source, window, level) with the columns CALIBRATION_COLUMNS: level and
@@ -132,7 +137,8 @@ def calibration_figure(cal: pd.DataFrame) -> bytes:
             `calibration`). Empty gives one empty panel.
 
     Returns:
-        The PNG file's bytes, 420 px wide per panel and 400 px high.
+        The PNG file's bytes: the panels in rows of at most CALIBRATION_COLUMNS_PER_ROW (so the picture fits
+        the Dagster UI's dialog), each panel 420 px wide and 400 px high.
 
     Raises:
         ValueError: if `cal` lacks a column.
@@ -141,15 +147,19 @@ def calibration_figure(cal: pd.DataFrame) -> bytes:
     if missing:
         raise ValueError(f"calibration frame lacks columns {missing}; need {CALIBRATION_COLUMNS}")
     panels = list(cal.groupby(["source", "window"]).groups) or [("none", 0)]
-    fig = Figure(figsize=(4.2 * len(panels), 4.0), dpi=100)
+    cols = min(len(panels), CALIBRATION_COLUMNS_PER_ROW)
+    rows = -(-len(panels) // cols)
+    fig = Figure(figsize=(4.2 * cols, 4.0 * rows), dpi=100)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(1, len(panels), squeeze=False)
-    for ax, (source, window) in zip(axes[0], panels, strict=True):
+    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    for ax in axes[len(panels) :]:
+        ax.set_axis_off()  # an odd panel count leaves the last cell empty
+    for ax, (source, window) in zip(axes, panels, strict=False):
         ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="calibrated")
         part = cal[(cal["source"] == source) & (cal["window"] == window)]
         for method, g in part.groupby("method", sort=False):
             ax.plot(g["level"], g["coverage"], marker="o", ms=3, label=method)
-        ax.set_title(f"{source}, window {window} steps", fontsize=9)
+        ax.set_title(f"{source_name(str(source))}, window {window} steps", fontsize=9)
         ax.set_xlabel("nominal central interval")
         ax.set_ylabel("observed coverage")
         ax.set_xlim(0, 1)

@@ -2,7 +2,9 @@
 
 A row reports, over every control step of every episode of one method pooled (`step_time_stats`), the
 mean (the paper's figure: a re-planning step carries its decision, so the mean includes every replanning
-burst) and, ours, the median and the 95th percentile. The machine is named in the caption.
+burst) and, ours, the median and the 95th percentile. The machine is named in the caption. A learned
+method decides once per T_act steps and replays its action chunk in between, so its median step costs
+~0 ms; the Markdown says so under the table (`decision_legend`).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import pandas as pd
 
 from components.reports.render import escape_latex
 
-__all__ = ["TIME_STATS", "InferenceTable", "inference_table", "step_time_stats"]
+__all__ = ["TIME_STATS", "InferenceTable", "decision_legend", "inference_table", "step_time_stats"]
 
 TIME_STATS = ("mean", "median", "p95")
 """Per-control-step statistics of Table IV: the paper's figure (mean) and ours (median, 95th percentile)."""
@@ -49,7 +51,9 @@ class InferenceTable:
     device: str
     """The machine the times were measured on (CPU/GPU model, threads, library versions)."""
     note: str = ""
-    """How the times were taken (e.g. decisions shared by a lockstep batch), shown under the table."""
+    """How the times were taken (e.g. decisions shared by a lockstep batch), in the caption and the CSV."""
+    legend: str = ""
+    """What a reader needs to read the numbers (`decision_legend`), under the Markdown table only."""
 
     def _caption(self) -> str:
         return f"Inference time per control step on {self.device}" + (f"; {self.note}" if self.note else "")
@@ -67,6 +71,8 @@ class InferenceTable:
                 f"| {r['method']} | {r['ms_per_step']:.2f} | {r['ms_per_step_median']:.2f} | "
                 f"{r['ms_per_step_p95']:.2f} |{extra}"
             )
+        if self.legend:
+            lines += ["", self.legend]
         return "\n".join(lines) + "\n"
 
     def to_csv(self) -> str:
@@ -101,6 +107,7 @@ def inference_table(
     device: str,
     paper_csv_path: Path | str | None = None,
     note: str = "",
+    legend: str = "",
 ) -> InferenceTable:
     """Table IV from measured per-control-step times.
 
@@ -111,6 +118,7 @@ def inference_table(
         paper_csv_path: optional path of paper_inference_time.csv (columns method, ms_per_step: the paper's
             mean) to join as ``paper_ms_per_step`` (NaN for methods the paper does not list).
         note: how the times were taken, shown in the caption.
+        legend: shown under the Markdown table (`decision_legend`).
 
     Returns:
         The InferenceTable.
@@ -145,4 +153,31 @@ def inference_table(
             raise ValueError(f"{paper_csv_path} must have columns method, ms_per_step")
         lookup = dict(zip(paper["method"], paper["ms_per_step"].astype(float), strict=True))
         frame["paper_ms_per_step"] = [lookup.get(m, math.nan) for m in frame["method"]]
-    return InferenceTable(frame, device, note)
+    return InferenceTable(frame, device, note, legend)
+
+
+def decision_legend(medians: Mapping[str, float], decide_share: Mapping[str, float]) -> str:
+    """Why a per-step median can print 0.00 ms: the methods whose median does, and how rarely they decide.
+
+    A method decides once per T_act control steps; a learned one then replays its queued action chunk on
+    the other steps, which costs ~0 ms, so more than half its steps (and its median) are ~0 ms while the
+    mean spreads each decision's cost over its steps.
+
+    Args:
+        medians: method -> median ms per control step (`step_time_stats`), in display order.
+        decide_share: method -> share of its control steps on which it decided, in [0, 1].
+
+    Returns:
+        One sentence naming each method whose median prints as 0.00, or '' when none does.
+    """
+    zero = [m for m, v in medians.items() if f"{v:.2f}" == "0.00"]
+    if not zero:
+        return ""
+    shares = ", ".join(f"{m} {100 * decide_share[m]:.1f} %" for m in zero)
+    names = " and ".join(zero)
+    return (
+        f"Median 0.00 ms ({names}): a decision comes on only part of the control steps ({shares}: one per "
+        "T_act steps), and on the others the queued actions are replayed at ~0 ms, so more than half of the "
+        "steps print 0.00. The mean spreads each decision over its steps (the paper's figure); the 95th "
+        "percentile shows the decision steps."
+    )

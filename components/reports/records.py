@@ -26,6 +26,8 @@ class TableRecord:
     """The Dagster asset that renders it, e.g. 'table_i' (the `TableLayout.asset` of a paper table)."""
     title: str
     """Section title in the export and the UI, e.g. 'Table I: tracking performance'."""
+    short: str
+    """Its name in a few words, e.g. 'Table I': the UI titles each side table '<short>: <side table>'."""
     description: str
     """The asset's description in the UI; '{rows}' is replaced by the layout's row count."""
     params: tuple[str, ...]
@@ -43,7 +45,9 @@ class TableRecord:
     label: str = ""
     """LaTeX label, e.g. 'tab:main_results'."""
     row_header: str = "Method"
-    """Heading of the first column."""
+    """Heading of the first column (Markdown: what the UI and the export show)."""
+    latex_row_header: str = ""
+    """Heading of the first column in LaTeX, when it differs (Table III's '$\\lambda$')."""
     show_blocks: bool = False
     """Draw the layout's block titles as header rows (Table I)."""
     show_shares: bool = False
@@ -54,6 +58,7 @@ _RECORDS = (
     TableRecord(
         "table_i",
         "Table I: tracking performance",
+        "Table I",
         "Table I `tab:main_results`: all {rows} rows (the paper's methods and ours), mean +- std over the "
         "paired episodes, with the selection shares (ours) of every method that selects.",
         ("evaluation.paper_tables_csv", "evaluation.lam", "evaluation.oracle_horizon", *BOOTSTRAP),
@@ -68,6 +73,7 @@ _RECORDS = (
     TableRecord(
         "table_ii",
         "Table II: selection strategy",
+        "Table II",
         "Table II `tab:ablation_strategy`: Greedy (lambda = 0), UCB, TS and LCB on the same VBLL heads.",
         ("evaluation.paper_tables_csv", "evaluation.lam"),
         "tab5",
@@ -79,6 +85,7 @@ _RECORDS = (
     TableRecord(
         "table_iii",
         "Table III: sensitivity to lambda",
+        "Table III",
         "Table III `tab:beta_sensitivity`: VBLL-LCB for every lambda of the sweep.",
         # Its rows carry their own lambdas, so its settings line does not print evaluation.lam.
         ("evaluation.paper_tables_csv", "evaluation.lambdas"),
@@ -86,11 +93,13 @@ _RECORDS = (
         settings=True,
         caption="Sensitivity to pessimism coefficient $\\lambda$ in LCB selection.",
         label="tab:beta_sensitivity",
-        row_header="$\\lambda$",
+        row_header="λ",
+        latex_row_header="$\\lambda$",
     ),
     TableRecord(
         "table_iv",
         "Table IV: per-step inference time",
+        "Table IV",
         "Table IV `tab:inference_time`: mean per-step inference time (the paper's figure) with the median "
         "and the 95th percentile, measured in the evaluations.",
         ("evaluation.paper_times_csv",),
@@ -100,6 +109,7 @@ _RECORDS = (
     TableRecord(
         "claims",
         "Claims C1-C6 on the training map",
+        "Claims",
         "The paper's claims C1-C6 (DESIGN.md section 7) decided from paired bootstrap intervals of the "
         "paired evaluation episodes: holds, refuted or unresolved (always unresolved under 10 episodes).",
         # The claims address their rows by method, so of lambda they read Table III's sweep only.
@@ -109,6 +119,7 @@ _RECORDS = (
     TableRecord(
         "table_i_heldout",
         "Table I on the held-out plans (ours)",
+        "Table I held-out",
         "Table I's layout on the held-out plans (ours: the paper evaluates on its training map only).",
         ("evaluation.lam", *BOOTSTRAP),
         "tab2",
@@ -118,6 +129,7 @@ _RECORDS = (
     TableRecord(
         "claims_heldout",
         "Claims on the held-out plans (ours)",
+        "Claims held-out",
         "The claims that Table I decides (C1, C2, C3, C6), on the held-out plans.",
         ("evaluation.lambdas", *BOOTSTRAP),
         "clm1",
@@ -126,6 +138,7 @@ _RECORDS = (
     TableRecord(
         "selector_diagnostics",
         "Selector diagnostics (ours)",
+        "Selector diagnostics",
         "Regret, accuracy, rank correlation and interval coverage of every selector, on held-out "
         "demonstration episodes and on Random-rule states of the paired evaluation episodes (ours).",
         # Besides these, the values its selector methods read (pipeline/assets/evaluations.py spec_params).
@@ -141,10 +154,11 @@ _RECORDS = (
         ),
         "diag1",
         group="evaluation",
-        kinds=(),
+        kinds=("markdown", "png"),
     ),
     TableRecord(
         "figure_1",
+        "Fig. 1: trajectories of one paired episode",
         "Fig. 1",
         "Fig. 1 `fig:trajectory`: MATT-Diff, VBLL-rule and VBLL trajectories of one paired episode.",
         ("evaluation.figure_episode",),

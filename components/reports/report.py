@@ -16,9 +16,10 @@ import pandas as pd
 from components.evaluation.diagnostics import SelectorScores
 from components.evaluation.registry import TableLayout
 from components.evaluation.rollout import MethodEvaluation
+from components.experts.experts import EXPERT_NAMES
 from components.reports.artifact import Figure, RenderedTable, SelectorDiagnostics
 from components.reports.figures import calibration_figure, trajectory_figure
-from components.reports.inference_time import inference_table, step_time_stats
+from components.reports.inference_time import decision_legend, inference_table, step_time_stats
 from components.reports.tables import paper_comparison, render_table
 from components.world.plan_set import FloorPlanSet
 from params import resolve_path
@@ -29,9 +30,10 @@ __all__ = [
     "paper_csv",
     "render_inference_table",
     "render_paper_table",
+    "selection_markdown",
     "selector_report",
     "settings_line",
-    "ui_markdown",
+    "ui_sections",
 ]
 
 _COMPARED = [
@@ -135,13 +137,46 @@ def render_inference_table(
     note = ""
     if batch > 1:
         note = f"decisions of up to {batch} episodes batched in lockstep, each episode's share counted"
-    table = inference_table(times, device, paper, note)
+    for label, ev in rows:
+        if "decisions" not in ev.episodes.columns:
+            raise ValueError(f"the evaluation of {label!r} lacks the episodes column 'decisions'")
+    share = {label: float(ev.episodes["decisions"].sum()) / len(ev.steps) for label, ev in rows}
+    legend = decision_legend({label: t["median"] for label, t in times.items()}, share)
+    table = inference_table(times, device, paper, note, legend)
     return RenderedTable(layout.name, table.to_markdown(), table.to_csv(), table.to_latex(), {})
 
 
-def ui_markdown(table: RenderedTable) -> str:
-    """The Markdown shown in the Dagster UI: the table, then every side table under its title."""
-    return table.markdown + "".join(f"\n\n**{k}**\n\n{v}" for k, v in table.extras.items())
+def ui_sections(table: RenderedTable, title: str, short: str) -> dict[str, str]:
+    """The Markdown the Dagster UI shows, one metadata entry per section, each named by what it holds (the
+    UI titles a section's dialog with its name): the table under `title`, then every side table under
+    '<short>: <side table>', in order.
+
+    Args:
+        table: the rendered table.
+        title: e.g. 'Table I: tracking performance' (`TableRecord.title`).
+        short: e.g. 'Table I' (`TableRecord.short`).
+    """
+    return {title: table.markdown, **{f"{short}: {name}": body for name, body in table.extras.items()}}
+
+
+def selection_markdown(episodes: pd.DataFrame) -> str:
+    """One evaluation's choices as Markdown: per expert, the mean over episodes of the share of decisions
+    that chose it, in % ('-' for a method that never chooses an expert: MATT-Diff).
+
+    Args:
+        episodes: `MethodEvaluation.episodes`, with the `selected_<expert>` columns (shares in [0, 1]).
+    """
+    cols = [f"selected_{name}" for name in EXPERT_NAMES]
+    missing = [c for c in cols if c not in episodes.columns]
+    if missing:
+        raise ValueError(f"episodes lack the selection columns {missing}")
+    shares = episodes[cols].mean()
+    lines = ["| Expert | Decisions (%) |", "|---|:---:|"]
+    lines += [
+        f"| {name} | {'-' if pd.isna(v) else f'{100 * v:.1f}'} |"
+        for name, v in zip(EXPERT_NAMES, shares, strict=True)
+    ]
+    return "\n".join(lines) + "\n"
 
 
 def figure_1(plans: FloorPlanSet, evaluations: Iterable[MethodEvaluation], episode: int) -> Figure:

@@ -12,8 +12,9 @@ Each metric is the episode value of components/tracking/metrics.py (RMSE px, NLL
 * entropy: the mean only, as in the paper.
 
 Highlighting follows the paper: within each block and for each column separately, the lowest mean is bold
-and the second lowest is underlined in LaTeX, italic in Markdown (lower is better). Equal means share a
-mark; the second mark goes to the next distinct value. A block of one row gets only the bold mark. Rows
+and the second lowest is underlined in LaTeX, italic in Markdown (lower is better). Means are ranked as they
+are printed (two decimals, `render.shown`), so means that print the same share a mark; the second mark goes
+to the next distinct value. A block of one row gets only the bold mark. Rows
 that are ours, not the paper's (`MethodSpec.ours`: Oracle-rule, VBLL-CF), are shown but neither marked nor
 counted for the marks, so the paper's methods are ranked among themselves.
 
@@ -44,7 +45,7 @@ import pandas as pd
 from components.evaluation.registry import TableLayout
 from components.experts.experts import EXPERT_NAMES
 from components.reports.records import RECORDS
-from components.reports.render import METRIC_HEADS, escape_latex, marks
+from components.reports.render import METRIC_HEADS, escape_latex, marks, shown
 from components.reports.stats import METRICS, episode_values
 
 __all__ = [
@@ -63,8 +64,15 @@ Row = str | tuple[str, str]
 Blocks = Sequence[tuple[str | None, Sequence[Row]]]
 
 COLUMNS = ("method", "block", "rmse_mean", "rmse_std", "nll_mean", "nll_std", "entropy_mean", "n_episodes")
-MARKDOWN_LEGEND = "Best **bold**, second best *italic*, within each block and column; lower is better."
+MARKDOWN_LEGEND = (
+    "Best **bold**, second best *italic*, within each block and column; lower is better; means that print "
+    "the same share a mark."
+)
 """The line under every Markdown Table I-III (the paper's caption says bold and underlined)."""
+UNRANKED_LEGEND = (
+    "Rows marked (ours) are ours, not the paper's: shown, but neither marked nor counted for the marks."
+)
+"""Added to the legend of a table with unranked rows (Table I: Oracle-rule, VBLL-CF)."""
 PAPER_TABLES = ("table_i", "table_ii", "table_iii")
 """The assets `render_table` draws: Tables I-III (Table IV is components/reports/inference_time.py)."""
 SHARE_COLUMNS = tuple(f"{name}_pct" for name in EXPERT_NAMES)
@@ -86,7 +94,7 @@ class Table:
     frame: pd.DataFrame
     """One row per table row, columns COLUMNS (``method`` is the row label), in layout order."""
     row_header: str = "Method"
-    """Heading of the first column ('Method', 'Selection Strategy', '$\\lambda$')."""
+    """Heading of the first column in Markdown ('Method', 'Selection Strategy', 'λ')."""
     show_blocks: bool = True
     """Draw the block titles as header rows (Table I)."""
     caption: str = ""
@@ -97,6 +105,8 @@ class Table:
     """The frame has SHARE_COLUMNS (NaN for rows that do not select); CSV and Markdown show them."""
     unranked: frozenset[str] = frozenset()
     """Labels of the rows that are shown but take no mark (ours, not the paper's)."""
+    latex_row_header: str = ""
+    """Heading of the first column in LaTeX ('$\\lambda$'); empty: `row_header`."""
 
     def __post_init__(self) -> None:
         need = COLUMNS + (SHARE_COLUMNS if self.show_shares else ())
@@ -111,7 +121,7 @@ class Table:
     def _cells(self, block: pd.DataFrame, style: dict[str, tuple[str, str]]) -> list[list[str]]:
         """Formatted cells per row: label, 'mean +- std' RMSE, NLL, entropy mean, with marks applied."""
         ranked = ~block["method"].isin(self.unranked).to_numpy()
-        marked = {m: marks(block[f"{m}_mean"].to_numpy(), ranked) for m in METRICS}
+        marked = {m: marks(shown(block[f"{m}_mean"].to_numpy()), ranked) for m in METRICS}
         rows = []
         for i, (_, r) in enumerate(block.iterrows()):
             cells = [str(r["method"])]
@@ -148,7 +158,7 @@ class Table:
             if self.show_shares:
                 cells = [c + sh for c, sh in zip(cells, self._share_cells(block), strict=True)]
             lines += ["| " + " | ".join(c) + " |" for c in cells]
-        lines += ["", MARKDOWN_LEGEND]
+        lines += ["", MARKDOWN_LEGEND + (f" {UNRANKED_LEGEND}" if self.unranked else "")]
         return "\n".join(lines) + "\n"
 
     def to_csv(self) -> str:
@@ -165,7 +175,8 @@ class Table:
             "second": ("$\\underline{", "}$"),
         }
         n_col = 1 + len(METRICS)
-        head = " & ".join([self.row_header] + [f"{METRIC_HEADS[m]} $\\downarrow$" for m in METRICS])
+        first = self.latex_row_header or self.row_header
+        head = " & ".join([first] + [f"{METRIC_HEADS[m]} $\\downarrow$" for m in METRICS])
         lines = [
             "\\begin{table}[t]",
             "\\centering",
@@ -213,6 +224,7 @@ def build_table(
     label: str = "",
     selecting: Collection[str] | None = None,
     unranked: Collection[str] = (),
+    latex_row_header: str = "",
 ) -> Table:
     """Aggregate per-episode results into a table (module docstring: mean, sample std, highlighting).
 
@@ -226,6 +238,7 @@ def build_table(
             methods that select an expert (their results need the ``selected_<expert>`` columns); every
             other row gets NaN shares.
         unranked: row labels that are shown but take no mark (our rows, not the paper's).
+        latex_row_header: the first heading in LaTeX when it differs from `row_header`.
 
     Returns:
         The Table, rows in layout order.
@@ -268,6 +281,7 @@ def build_table(
         label,
         show_shares=selecting is not None,
         unranked=frozenset(unranked),
+        latex_row_header=latex_row_header,
     )
 
 
@@ -296,6 +310,7 @@ def render_table(layout: TableLayout, results: Mapping[str, pd.DataFrame]) -> Ta
         rec.label,
         selecting=selecting,
         unranked=[r.label for r in layout.rows if r.spec.ours],
+        latex_row_header=rec.latex_row_header,
     )
 
 

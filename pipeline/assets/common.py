@@ -2,13 +2,16 @@
 
 An asset body never sees the profile: it takes a `params` argument, a `ParamsView` that lets it read only
 the paths it declares (pipeline/versioning.py), and the paths it read go out as `params_read` metadata
-(the IO manager writes them into the artifact's manifest beside the declared values).
+(the IO manager writes them into the artifact's manifest beside the declared values, which it reads from
+the definition metadata's `PARAMS_RECORD`). The UI shows the declared values as the `params` table, one row
+per leaf with its docstring, after the materialization's own numbers.
 """
 
 from __future__ import annotations
 
 import functools
 import inspect
+import json
 import time
 from collections.abc import Callable, Mapping, Sequence
 from datetime import UTC, datetime
@@ -20,7 +23,7 @@ from components.reports.markdown import round_floats
 from params import Profile
 from params.base import Section
 from pipeline import lifeline
-from pipeline.versioning import ParamsView, code_version, slice_values
+from pipeline.versioning import PARAMS_RECORD, ParamsView, code_version, params_markdown, slice_values
 
 PARAMS_ARG = "params"
 """Name of the asset-body argument that receives the asset's ParamsView."""
@@ -80,6 +83,7 @@ def versioned_asset(
     """
     version = code_version(prefix, profile, params, extra_version)
     values = slice_values(profile, params)
+    table = params_markdown(profile, params)
     declared = tuple(params)
 
     def wrap(fn: Callable[..., Any]) -> dg.AssetsDefinition:
@@ -112,10 +116,12 @@ def versioned_asset(
             code_version=version,
             group_name=group,
             description=description or (fn.__doc__ or "").strip() or None,
+            # What a reader looks for first comes first; the params are a table, in a dialog when long.
             metadata={
-                "params": dg.MetadataValue.json(values),
-                "code_version": version,
                 "profile": profile.name,
+                "code_version": version,
+                "params": dg.MetadataValue.md(table),
+                PARAMS_RECORD: dg.MetadataValue.text(json.dumps(values, sort_keys=True)),
             },
             kinds=kinds,
             op_tags={"dagster/priority": str(PRIORITY.get(name, 0) if priority is None else priority)},

@@ -13,13 +13,14 @@ from components.reports.records import record
 from components.reports.report import selector_report
 from components.world.plan_set import FloorPlanSet
 from params import Profile
+from pipeline import checks
 from pipeline.assets.common import output, versioned_asset
 from pipeline.assets.evaluations import spec_params
 from pipeline.versioning import ParamsView
 
 
-def build(profile: Profile) -> list[dg.AssetsDefinition]:
-    """Assets of this stage for `profile`."""
+def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefinition]:
+    """The selector diagnostics for `profile`, with their check."""
     specs = selector_methods()
     # Its record declares what the diagnostics read besides the values their selector methods read.
     reads = tuple(dict.fromkeys(path for s in specs for path in spec_params(s)))
@@ -78,10 +79,10 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         return output(
             result,
             {
-                "diagnostics": dg.MetadataValue.md(result.to_markdown()),
-                "calibration": dg.MetadataValue.md(picture),
-                **{f"states_{k}": int(v) for k, v in states.items()},
+                rec.title: dg.MetadataValue.md(result.to_markdown()),
+                f"{rec.short}: calibration": dg.MetadataValue.md(picture),
+                **{f"states from {k} (count)": int(v) for k, v in states.items()},
             },
         )
 
-    return [diagnostics]
+    return [diagnostics, checks.diagnostics_complete([s.name for s in specs])]

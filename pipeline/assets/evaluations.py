@@ -5,6 +5,7 @@ import dagster as dg
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.registry import MethodSpec, all_methods, table_i
 from components.evaluation.rollout import MethodEvaluation, RolloutSetting, evaluate_method
+from components.reports.report import selection_markdown
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline import checks
@@ -108,18 +109,18 @@ def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg
         ep = result.episodes
         meta = {
             "episodes": len(ep),
-            "rmse_mean": float(ep["rmse"].mean()),
-            "nll_mean": float(ep["nll"].mean()),
-            "entropy_mean": float(ep["entropy"].mean()),
-            "step_ms_mean": float(result.steps["infer_ms"].mean()),
-            "lockstep_batch": int(ep["lockstep_batch"].max()),
-            "selection": dg.MetadataValue.md(
-                ep.filter(like="selected_").mean().to_frame("share").to_markdown(floatfmt=".2f")
-            ),
+            "RMSE, mean over episodes (px)": float(ep["rmse"].mean()),
+            "NLL, mean over episodes (nats)": float(ep["nll"].mean()),
+            "entropy, mean over episodes (nats)": float(ep["entropy"].mean()),
+            "inference time, mean per control step (ms)": float(result.steps["infer_ms"].mean()),
+            "lockstep batch (episodes per decision call)": int(ep["lockstep_batch"].max()),
+            "selected expert (% of decisions)": dg.MetadataValue.md(selection_markdown(ep)),
         }
         if spec.selector_asset:
             # Ours: share of decisions where the rule chose another expert than argmax of the mean.
-            meta["rule_changed_share"] = float(ep["rule_changed_share"].mean())
+            meta["rule changed the greedy choice (% of decisions)"] = 100 * float(
+                ep["rule_changed_share"].mean()
+            )
         return output(result, meta)
 
     return evaluation

@@ -70,11 +70,12 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool, workers: i
             {
                 "device": dev,
                 "precision": result.config["train_precision"],
-                "parameters": sum(p.numel() for p in ckpt.policy.parameters()),
-                "steps": len(losses),
-                "loss_first_5pct": head,
-                "loss_last_5pct": tail,
-                "training_curve": dg.MetadataValue.md(
+                "parameters (count)": sum(p.numel() for p in ckpt.policy.parameters()),
+                "training steps": len(losses),
+                # Eq. (6) is a mean squared error of the predicted noise: dimensionless.
+                "eq. (6) loss, mean of the first 5 % of steps": head,
+                "eq. (6) loss, mean of the last 5 % of steps": tail,
+                "training loss curve, eq. (6)": dg.MetadataValue.md(
                     markdown_image(
                         curve_png({name: losses}, "eq. (6) loss", f"{name} training"),
                         f"Training loss of {name}",

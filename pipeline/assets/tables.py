@@ -31,7 +31,7 @@ from components.reports.report import (
     render_inference_table,
     render_paper_table,
     settings_line,
-    ui_markdown,
+    ui_sections,
 )
 from components.reports.stats import bootstrap_markdown, bootstrap_table, oracle_gap
 from components.reports.tables import layout_blocks, rule_changed_markdown
@@ -64,8 +64,11 @@ def _ins(specs) -> dict[str, dg.AssetIn]:
     return {s.asset_name: dg.AssetIn() for s in specs}
 
 
-def _output(table: RenderedTable, **metadata) -> dg.Output[RenderedTable]:
-    return dg.Output(table, metadata={"table": dg.MetadataValue.md(ui_markdown(table)), **metadata})
+def _output(rec: TableRecord, table: RenderedTable, **facts) -> dg.Output[RenderedTable]:
+    """The table with its short `facts` first (verdicts, row count, device), then one Markdown entry per
+    section, each named by what it holds (`ui_sections`)."""
+    sections = ui_sections(table, rec.title, rec.short)
+    return dg.Output(table, metadata={**facts, **{k: dg.MetadataValue.md(v) for k, v in sections.items()}})
 
 
 def _asset(profile: Profile, rec: TableRecord, ins: dict[str, dg.AssetIn], layout: TableLayout | None = None):
@@ -84,7 +87,7 @@ def _asset(profile: Profile, rec: TableRecord, ins: dict[str, dg.AssetIn], layou
     )
 
 
-def _claims(params: ParamsView, results, setting: str) -> dg.Output[RenderedTable]:
+def _claims(rec: TableRecord, params: ParamsView, results, setting: str) -> dg.Output[RenderedTable]:
     """The claims whose rows were all evaluated, decided on `results`."""
     e = params.evaluation
     # The paper's claims are about the paper's rows: its own Table I layout, without ours.
@@ -94,33 +97,35 @@ def _claims(params: ParamsView, results, setting: str) -> dg.Output[RenderedTabl
     decided, details = decide_claims(claims, results, e.bootstrap_samples, e.bootstrap_seed)
     table = RenderedTable(
         "claims",
-        claims_markdown(decided, setting),
+        claims_markdown(decided, details, setting),
         decided.to_csv(index=False),
         claims_latex(decided, setting),
-        {"comparisons": details.to_markdown(index=False, floatfmt=".3f")},
+        {"raw comparisons": details.to_markdown(index=False, floatfmt=".3f")},
     )
-    return _output(table, **decided.set_index("id")["verdict"].to_dict())
+    verdicts = {f"{r['id']}: {r['statement']}": r["verdict"] for _, r in decided.iterrows()}
+    return _output(rec, table, **verdicts)
 
 
 def _heldout(profile: Profile, t1: TableLayout) -> list[dg.AssetsDefinition]:
     """Table I and the claims on the held-out plans (the same layout, the plans named)."""
     ins = {"floorplans": dg.AssetIn(), **{s.asset_name + HELDOUT_SUFFIX: dg.AssetIn() for s in t1}}
 
-    @_asset(profile, record("table_i_heldout"), ins, t1)
+    rec_t1, rec_claims = record("table_i_heldout"), record("claims_heldout")
+
+    @_asset(profile, rec_t1, ins, t1)
     def table_i_heldout(params: ParamsView, floorplans: FloorPlanSet, **inputs) -> dg.Output[RenderedTable]:
         e = params.evaluation
         results = episodes_by_method(inputs.values())
         boot = bootstrap_table(results, "VBLL", "nll", e.bootstrap_samples, e.bootstrap_seed)
         plans = ", ".join(p.name for p in floorplans.heldout)
         settings = _settings(e, t1, e.lam).removesuffix(".") + f"; held-out plans: {plans}."
-        return _output(
-            render_paper_table(t1, results, None, settings, {BOOTSTRAP_TITLE: bootstrap_markdown(boot)})
-        )
+        extras = {BOOTSTRAP_TITLE: bootstrap_markdown(boot)}
+        return _output(rec_t1, render_paper_table(t1, results, None, settings, extras))
 
-    @_asset(profile, record("claims_heldout"), ins)
+    @_asset(profile, rec_claims, ins)
     def claims_heldout(params: ParamsView, floorplans: FloorPlanSet, **inputs) -> dg.Output[RenderedTable]:
         plans = ", ".join(p.name for p in floorplans.heldout)
-        return _claims(params, episodes_by_method(inputs.values()), f"held-out plans ({plans})")
+        return _claims(rec_claims, params, episodes_by_method(inputs.values()), f"held-out plans ({plans})")
 
     return [table_i_heldout, claims_heldout]
 
@@ -130,8 +135,9 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
     layouts = table_layouts(profile.evaluation)
     t1, t2, t3, t4 = (layouts[k] for k in ("table_i", "table_ii", "table_iii", "table_iv"))
     counts = episode_counts(all_methods(profile.evaluation), profile.evaluation)
+    recs = {a: record(a) for a in ("table_i", "table_ii", "table_iii", "table_iv", "claims", "figure_1")}
 
-    @_asset(profile, record("table_i"), _ins(t1), t1)
+    @_asset(profile, recs["table_i"], _ins(t1), t1)
     def table_i(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         e = params.evaluation
         results = episodes_by_method(inputs.values())
@@ -147,46 +153,52 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
                 results, oracle.name, e.oracle_horizon, e.bootstrap_samples, e.bootstrap_seed
             ),
         }
-        return _output(render_paper_table(t1, results, paper, settings, extras), rows=len(t1))
+        return _output(
+            recs["table_i"], render_paper_table(t1, results, paper, settings, extras), rows=len(t1)
+        )
 
-    @_asset(profile, record("table_ii"), _ins(t2), t2)
+    @_asset(profile, recs["table_ii"], _ins(t2), t2)
     def table_ii(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         e = params.evaluation
         paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
         settings = _settings(e, t2, e.lam)
         results = episodes_by_method(inputs.values())
         extras = {RULE_CHANGED: rule_changed_markdown(results, layout_blocks(t2)[0][1])}
-        return _output(render_paper_table(t2, results, paper, settings, extras), rows=len(t2))
+        return _output(
+            recs["table_ii"], render_paper_table(t2, results, paper, settings, extras), rows=len(t2)
+        )
 
-    @_asset(profile, record("table_iii"), _ins(t3), t3)
+    @_asset(profile, recs["table_iii"], _ins(t3), t3)
     def table_iii(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         e = params.evaluation
         layout = table_iii_layout(e.lambdas)  # the row labels are the lambdas
         paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
         settings = _settings(e, layout)
         results = episodes_by_method(inputs.values())
-        return _output(render_paper_table(layout, results, paper, settings), rows=len(layout))
+        rendered = render_paper_table(layout, results, paper, settings)
+        return _output(recs["table_iii"], rendered, rows=len(layout))
 
-    @_asset(profile, record("table_iv"), _ins(t4))
+    @_asset(profile, recs["table_iv"], _ins(t4))
     def table_iv(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
         paper = paper_csv(params.evaluation.paper_times_csv, "evaluation.paper_times_csv")
         device = machine_name()
-        return _output(render_inference_table(t4, inputs.values(), device, paper), device=device)
+        rendered = render_inference_table(t4, inputs.values(), device, paper)
+        return _output(recs["table_iv"], rendered, device=device)
 
     claim_specs = {s.asset_name: s for layout in (t1, t2, t3) for s in layout}
 
-    @_asset(profile, record("claims"), {name: dg.AssetIn() for name in claim_specs})
+    @_asset(profile, recs["claims"], {name: dg.AssetIn() for name in claim_specs})
     def claims(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
-        return _claims(params, episodes_by_method(inputs.values()), "training plans")
+        return _claims(recs["claims"], params, episodes_by_method(inputs.values()), "training plans")
 
     fig_specs = figure_1_methods()
 
-    @_asset(profile, record("figure_1"), {"floorplans": dg.AssetIn(), **_ins(fig_specs)})
+    @_asset(profile, recs["figure_1"], {"floorplans": dg.AssetIn(), **_ins(fig_specs)})
     def figure(params: ParamsView, floorplans: FloorPlanSet, **inputs) -> dg.Output[Figure]:
         e = params.evaluation.figure_episode
         fig = figure_1(floorplans, [inputs[s.asset_name] for s in fig_specs], e)
         picture = markdown_image(fig.png, f"Fig. 1: trajectories on paired episode {e}", fig.caption)
-        return dg.Output(fig, metadata={"figure": dg.MetadataValue.md(picture)})
+        return dg.Output(fig, metadata={recs["figure_1"].title: dg.MetadataValue.md(picture)})
 
     return [
         table_i,

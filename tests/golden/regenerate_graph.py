@@ -19,14 +19,15 @@ import dagster as dg
 
 from params import load_profile, profile_path
 from pipeline.definitions import build_definitions
+from pipeline.versioning import params_record
 
 GOLDEN = Path(__file__).with_name("graph_smoke.json")
 
 
 def declared_params(defs: dg.Definitions) -> dict[str, list[str]]:
-    """Asset key -> the params paths it declares (the keys of its `params` metadata), sorted."""
+    """Asset key -> the params paths it declares (the keys of its params record), sorted."""
     return {
-        key.to_user_string(): sorted(meta["params"].value)
+        key.to_user_string(): sorted(params_record(meta))
         for assets_def in defs.assets
         for key, meta in assets_def.metadata_by_key.items()
     }

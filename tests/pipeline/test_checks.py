@@ -17,12 +17,18 @@ import pytest
 from PIL import Image
 
 from components.artifacts import save_artifact
-from components.evaluation.registry import all_methods, episode_counts, table_iv, table_layouts
+from components.evaluation.registry import (
+    all_methods,
+    episode_counts,
+    selector_methods,
+    table_iv,
+    table_layouts,
+)
 from components.evaluation.rollout import MethodEvaluation
 from components.experts.experts import EXPERT_NAMES
 from components.models.checkpoint import PolicyCheckpoint
 from components.reports import tables
-from components.reports.artifact import Figure, RenderedTable
+from components.reports.artifact import Figure, RenderedTable, SelectorDiagnostics
 from components.reports.inference_time import inference_table
 from params import load_profile, profile_path
 from pipeline.definitions import STAGES, build_definitions
@@ -60,6 +66,7 @@ def test_one_check_per_checkpoint_and_evaluation_and_only_the_rows_warning_is_no
     assert len(evals) == 23 and evals <= set(BY_NAME)  # with ours: Oracle-rule, VBLL-CF
     assert {"diffusion_checkpoint_loss_fell", "mattdiff_checkpoint_loss_fell"} <= set(BY_NAME)
     assert {"table_iv_complete", "figure_1_png", "table_i_distinct_rows"} <= set(BY_NAME)
+    assert "selector_diagnostics_complete" in BY_NAME
     blocking = {name for name, c in BY_NAME.items() if all(s.blocking for s in c.check_specs)}
     assert set(BY_NAME) - blocking == {"table_i_distinct_rows"}
 
@@ -176,15 +183,20 @@ def test_table_i_completeness_check():
     good = _table_i(duplicate=False)
     frame = pd.read_csv(io.StringIO(good.csv))
     assert frame["explore_pct"].isna().any() and check(good).passed
-    assert _meta(check(good))["expected_rows"] == [r.label for r in TABLE_I.rows]
+    meta = _meta(check(good))
+    assert meta["expected_rows"] == meta["observed_rows"] == [r.label for r in TABLE_I.rows]
+    assert meta["observed_episodes"] == meta["expected_episodes"]
+    assert meta["observed_nan_columns"] == [] and "VBLL" in meta["observed_rows_with_shares"]
+    _assert_reports(check(good))
     missing = check(_with_csv(good, frame.drop(index=3)))
     assert not missing.passed and "expected" in _meta(missing)["problems"]
+    assert "Random-rule" not in _meta(missing)["observed_rows"]
     fixed = frame.assign(explore_pct=frame["explore_pct"].fillna(50.0))
     wrong = check(_with_csv(good, fixed))
     assert not wrong.passed and "Track-rule" in _meta(wrong)["problems"]
     short = check(_with_csv(good, frame.assign(n_episodes=1)))
     problems = _meta(short)["problems"]
-    assert not short.passed
+    assert not short.passed and set(_meta(short)["observed_episodes"].values()) == {1}
     assert "VBLL (1, expected 2)" in problems and "Track-rule (1, expected 3)" in problems
     # A rule-based row over the learned rows' count is as incomplete as one over too few.
     track = frame["method"] == "Track-rule"
@@ -227,3 +239,31 @@ def test_a_rule_evaluation_is_checked_against_rule_episodes():
     wrong = check(_evaluation(p.episodes))
     assert not wrong.passed and _meta(wrong)["expected_episodes"] == p.rule_episodes
     assert BY_NAME["eval_oracle_rule_complete"](_evaluation(p.oracle_episodes)).passed
+
+
+def _diagnostics(methods: list[str]) -> SelectorDiagnostics:
+    rows = [
+        {"method": m, "rule": "lcb", "source": src, "window": w, "states": 12, "regret": 0.5, "distinct": 0.5}
+        | {"accuracy": 0.5, "rank_corr": 0.1, "rank_corr_pooled": 0.2, "coverage_50": 0.5, "coverage_90": 0.9}
+        for m in methods
+        for src in ("heldout_demonstrations", "evaluation")
+        for w in (SMOKE.horizons.T_act, 20)
+    ]
+    cal = pd.DataFrame(columns=["method", "source", "window", "level", "coverage"])
+    return SelectorDiagnostics(pd.DataFrame(rows), cal, _png())
+
+
+def test_diagnostics_check_expects_every_selector_method_and_a_calibration_png():
+    """The selector diagnostics had no check: now every selector method must be scored, and the picture
+    must decode."""
+    check = BY_NAME["selector_diagnostics_complete"]
+    methods = [s.name for s in selector_methods()]
+    good = check(_diagnostics(methods))
+    assert good.passed and _meta(good)["observed_methods"] == methods == _meta(good)["expected_methods"]
+    assert _meta(good)["observed_calibration_width"] == 30
+    _assert_reports(good)
+    short = check(_diagnostics(methods[:-1]))
+    assert not short.passed and "expected" in _meta(short)["problems"]
+    broken = _diagnostics(methods)
+    bad_png = check(SelectorDiagnostics(broken.table, broken.calibration, b"not a png"))
+    assert not bad_png.passed and "the calibration PNG is not a PNG" in _meta(bad_png)["problems"]

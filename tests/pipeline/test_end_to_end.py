@@ -20,8 +20,8 @@ import pytest
 from components.artifacts import load_artifact
 from components.evaluation.registry import all_methods, episode_counts, table_layouts
 from components.experts import K
+from components.reports.checks import table_findings
 from params import PROJECT_ROOT, load_profile, profile_path
-from pipeline.checks import table_problems
 from pipeline.definitions import build_definitions
 from pipeline.versioning import covers
 from tests.pipeline.lambda_contract import LAMBDA_STALE
@@ -79,7 +79,8 @@ def test_every_table_and_the_figure_materialize(workspace):
         # The layout's rows in order, every one over the profile's episodes, no NaN metric, and selection
         # shares exactly on the rows that select (the same test as the blocking check).
         table = load_artifact(root / "store" / name, expected_kind="rendered_table")
-        assert table_problems(table, layouts[name], episode_counts(all_methods(p), p)) == [], name
+        problems, _ = table_findings(table.csv, layouts[name], episode_counts(all_methods(p), p))
+        assert problems == [], name
         assert list(_table(root, name)["method"]) == [r.label for r in layouts[name].rows], name
     assert (root / "store" / "table_iv" / "current" / "table.tex").read_text().count("\\toprule") == 1
     png = (root / "store" / "figure_1" / "current" / "figure.png").read_bytes()

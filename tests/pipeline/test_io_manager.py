@@ -10,9 +10,10 @@ from components.artifacts import ArtifactError, load_artifact, read_manifest
 from components.world.grid import FloorPlan
 from components.world.plan_set import FloorPlanSet
 from pipeline.io_manager import ArtifactIOManager
+from pipeline.versioning import PARAMS_RECORD
 
 
-@dg.asset(code_version="t1", metadata={"params": {"answer": 42}, "code_version": "t1"})
+@dg.asset(code_version="t1", metadata={PARAMS_RECORD: '{"answer": 42}', "code_version": "t1"})
 def tiny_plans() -> FloorPlanSet:
     free = np.zeros((5, 7), bool)
     free[1:4, 1:6] = True

@@ -18,7 +18,14 @@ from params import load_profile, profile_path
 from params.world import RobotParams, WorldParams
 from pipeline.assets.common import versioned_asset
 from pipeline.io_manager import ArtifactIOManager
-from pipeline.versioning import ParamsView, UndeclaredParamsRead, covers
+from pipeline.versioning import (
+    PARAMS_RECORD,
+    ParamsView,
+    UndeclaredParamsRead,
+    covers,
+    params_markdown,
+    params_record,
+)
 
 PROFILE = load_profile(profile_path("smoke"))
 
@@ -163,6 +170,34 @@ def test_a_materialization_records_the_paths_read(tmp_path):
     manifest = read_manifest(tmp_path / "tiny")  # the IO manager keeps both beside the value
     assert manifest["params_read"] == ["world.robot"]
     assert sorted(manifest["params"]) == ["evaluation.lam", "world.robot"]
+    assert manifest["params"]["world.robot"] == PROFILE.world.robot.model_dump(mode="json")
+
+
+def test_the_ui_shows_the_params_as_a_table_after_profile_and_code_version():
+    """Definition metadata: profile and code version first, then the params as a Markdown table (one row
+    per leaf, with its docstring), and the same values as one line of JSON for the manifest: no JSON entry
+    that Dagster would draw inline, one value per line."""
+
+    @versioned_asset(PROFILE, name="tiny", params=("evaluation.lam", "world.robot"), prefix="t1", group="g")
+    def tiny(params: ParamsView) -> dg.Output[FloorPlanSet]:
+        return dg.Output(_plans())
+
+    meta = tiny.metadata_by_key[dg.AssetKey("tiny")]
+    assert list(meta) == ["profile", "code_version", "params", PARAMS_RECORD]
+    assert not any(isinstance(v, dg.JsonMetadataValue) for v in meta.values())
+    table = meta["params"].value
+    assert table.splitlines()[:2] == ["| Param | Value | Meaning |", "|---|---|---|"]
+    assert f"| evaluation.lam | `{PROFILE.evaluation.lam}` | Pessimism coefficient lambda" in table
+    leaves = [line.split(" | ")[0].strip("| ") for line in table.splitlines()[2:]]
+    assert leaves[1:] == [f"world.robot.{f}" for f in type(PROFILE.world.robot).model_fields]
+    assert params_record(meta) == {
+        "evaluation.lam": PROFILE.evaluation.lam,
+        "world.robot": PROFILE.world.robot.model_dump(mode="json"),
+    }
+
+
+def test_params_markdown_of_no_params_says_so():
+    assert params_markdown(PROFILE, ()) == "No params: the asset reads none."
 
 
 def test_a_materialization_with_an_undeclared_read_fails_naming_asset_and_path(tmp_path):

@@ -15,15 +15,20 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from components.evaluation.registry import table_iv
+from components.evaluation.registry import episode_counts, table_ii, table_iv
 from components.reports.checks import (
+    diagnostics_findings,
     evaluation_findings,
     identical_rows,
     inference_table_findings,
     loss_findings,
+    png_bytes_findings,
     png_findings,
+    table_findings,
 )
 from components.reports.inference_time import inference_table
+from components.reports.tables import render_table
+from params.evaluation import EvaluationParams
 
 DEVICE = "AMD EPYC 7B13, 1 torch threads, torch 2.13.0"
 TABLE_IV_METHODS = tuple(r.label for r in table_iv().rows)
@@ -172,3 +177,80 @@ def test_identical_rows_are_grouped_in_table_order():
     assert identical_rows(frame, ["rmse_mean", "nll_mean"]) == [["A", "C"], ["B", "E"]]
     assert identical_rows(frame, ["rmse_mean"]) == [["A", "C", "D"], ["B", "E"]]
     assert identical_rows(frame.iloc[[0, 1, 5]], ["rmse_mean", "nll_mean"]) == []
+
+
+def test_png_bytes_name_their_subject():
+    problems, observed = png_bytes_findings(b"GIF89a", "the calibration PNG")
+    assert problems == ["the calibration PNG is not a PNG (no PNG signature)"] and observed == {"bytes": 6}
+
+
+def _table_ii_csv(n: int = 3) -> str:
+    results = {
+        s.name: pd.DataFrame({"seed": range(n), "rmse": 400.0 + i, "nll": 14.0, "entropy": 13.0})
+        for i, s in enumerate(table_ii())
+    }
+    return render_table(table_ii(), results).to_csv()
+
+
+def test_a_complete_table_reports_what_it_observed():
+    counts = episode_counts(table_ii(), EvaluationParams(episodes=3))
+    problems, observed = table_findings(_table_ii_csv(), table_ii(), counts)
+    assert problems == []
+    assert observed["rows"] == [r.label for r in table_ii().rows]
+    assert observed["episodes"] == dict.fromkeys(observed["rows"], 3)
+    assert observed["nan_columns"] == [] and observed["rows_with_shares"] == []
+
+
+def test_an_incomplete_table_reports_the_rows_and_counts_it_has():
+    counts = episode_counts(table_ii(), EvaluationParams(episodes=3))
+    frame = pd.read_csv(io.StringIO(_table_ii_csv(2)))
+    problems, observed = table_findings(frame.drop(index=1).to_csv(index=False), table_ii(), counts)
+    assert "rows ['VBLL-Greedy', 'VBLL-TS', 'VBLL-LCB']" in problems[0]
+    assert "VBLL-Greedy (2, expected 3)" in problems[1]
+    assert observed["episodes"] == {"VBLL-Greedy": 2, "VBLL-TS": 2, "VBLL-LCB": 2}
+
+
+def _diagnostics(methods=("VBLL", "DDPM-MoE Selection")) -> pd.DataFrame:
+    rows = [
+        {
+            "method": m,
+            "source": src,
+            "window": w,
+            "states": states,
+            "regret": 0.25,
+            "distinct": 0.5,
+            "accuracy": 0.75,
+            "coverage_50": math.nan if m.endswith("MoE Selection") else 0.5,
+            "coverage_90": math.nan if m.endswith("MoE Selection") else 0.9,
+        }
+        for m in methods
+        for src, states in (("heldout_demonstrations", 48), ("evaluation", 12))
+        for w in (4, 20)
+    ]
+    return pd.DataFrame(rows)
+
+
+def test_complete_diagnostics_pass_and_report_methods_pairs_and_states():
+    problems, observed = diagnostics_findings(_diagnostics(), ["DDPM-MoE Selection", "VBLL"])
+    assert problems == []
+    assert observed["methods"] == ["VBLL", "DDPM-MoE Selection"]
+    assert observed["states"] == {"evaluation": 12, "heldout_demonstrations": 48}
+    assert len(observed["pairs"]) == 4
+
+
+@pytest.mark.parametrize(
+    ("broken", "problem"),
+    [
+        (lambda t: t[t["method"] != "VBLL"], "methods ['DDPM-MoE Selection'], expected"),
+        (lambda t: pd.concat([t, t.iloc[:1]]), "scored more than once"),
+        (lambda t: t.drop(index=0), "not scored on the same (source, window) pairs"),
+        (lambda t: t.assign(states=t["states"].where(t["source"] != "evaluation", 0)), "no states from"),
+        (lambda t: t.assign(regret=-0.1), "regret is NaN, infinite or negative"),
+        (lambda t: t.assign(accuracy=1.5), "accuracy outside [0, 1]"),
+        (lambda t: t.assign(distinct=math.nan), "distinct outside [0, 1]"),  # only coverage may be NaN
+        (lambda t: t.drop(columns="regret"), "lack columns ['regret']"),
+    ],
+)
+def test_broken_diagnostics_fail_naming_what_is_wrong(broken, problem):
+    problems, _ = diagnostics_findings(broken(_diagnostics()), ["VBLL", "DDPM-MoE Selection"])
+    assert any(problem in p for p in problems), problems

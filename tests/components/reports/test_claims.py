@@ -7,7 +7,14 @@ import pandas as pd
 import pytest
 
 from components.evaluation import registry
-from components.reports.claims import Claim, Comparison, claims_markdown, decide_claims, paper_claims
+from components.reports.claims import (
+    WRONG_SIDE,
+    Claim,
+    Comparison,
+    claims_markdown,
+    decide_claims,
+    paper_claims,
+)
 from components.reports.stats import MIN_PAIRED_EPISODES
 
 LAMBDAS = (0.0, 1.0, 3.0)
@@ -180,10 +187,37 @@ def test_missing_rows_and_bad_inputs_fail_naming_what_is_wrong():
 
 
 def test_markdown_states_the_rule_and_every_verdict():
-    claims, _ = decide_claims([ONE], _pair(-0.3, 20), 500, 0)
-    md = claims_markdown(claims, "paper map")
-    assert "fewer than 10 paired episodes is always unresolved" in md
-    assert "| X | A beats B | **holds** |" in md
+    claims, details = decide_claims([ONE], _pair(-0.3, 20), 500, 0)
+    md = claims_markdown(claims, details, "paper map")
+    assert "fewer than 10 paired episodes is always" in md
+    assert "| X | A beats B | **holds** | 20 | none of 1 |" in md
+    d = details.iloc[0]
+    row = f"| X | A | B | {d['better_mean']:.3f} vs {d['worse_mean']:.3f} nats | {d['diff']:+.3f} ["
+    assert row in md and md.rstrip().endswith("| below 0 |")
+    assert ";" not in md.split("\n\n", 1)[1]  # one comparison per row, no semicolon-joined prose
+
+
+def test_markdown_flags_an_interval_wholly_on_the_wrong_side_even_when_unresolved():
+    """Five episodes where A is clearly worse: unresolved (too few episodes), but the interval lies wholly
+    above 0, and the Markdown says so in the claim's row and the comparison's."""
+    results = _pair(+0.5, 5)
+    claims, details = decide_claims([ONE], results, 500, 0)
+    assert claims.iloc[0]["verdict"] == "unresolved" and details.iloc[0]["ci_lo"] > 0
+    md = claims_markdown(claims, details, "paper map")
+    assert f"| **unresolved** | 5 | {WRONG_SIDE} 1 of 1 |" in md
+    assert md.rstrip().endswith(f"| {WRONG_SIDE} wholly above 0 |")
+
+
+def test_the_time_claim_reads_against_its_limit():
+    rng = np.random.default_rng(2)
+    base = rng.uniform(10.0, 12.0, 12)
+    results = {"VBLL": _episodes(np.zeros(12), base * 1.3), "MATT-Diff": _episodes(np.zeros(12), base)}
+    claims, details = decide_claims([_claims()["C6"]], results, 500, 0)
+    md = claims_markdown(claims, details, "paper map")
+    assert "| C6 | VBLL | MATT-Diff |" in md and " ms | overhead +30.0 % [" in md
+    assert md.rstrip().endswith(f"| {WRONG_SIDE} wholly above +10 % |")
+    with pytest.raises(ValueError, match="have no claim"):
+        claims_markdown(claims, details.assign(id="C9"), "paper map")
 
 
 def test_the_registry_layouts_give_the_paper_claims():

@@ -1,5 +1,6 @@
 """Tests for components/reports/figures.py: a decodable PNG of the requested size, and loud shape errors;
-the calibration figure has one panel per (source, window) and names a missing column."""
+the calibration figure has one panel per (source, window), at most two side by side, and names a missing
+column."""
 
 from __future__ import annotations
 
@@ -91,10 +92,16 @@ def _calibration(sources: tuple[str, ...], windows: tuple[int, ...]) -> pd.DataF
 
 
 @pytest.mark.parametrize(
-    ("sources", "windows", "panels"),
-    [(("heldout_demonstrations", "evaluation"), (4, 20), 4), (("evaluation",), (4,), 1), ((), (), 1)],
+    ("sources", "windows", "grid"),
+    [
+        (("heldout_demonstrations", "evaluation"), (4, 20), (2, 2)),  # 840 px wide: fits the UI's dialog
+        (("heldout_demonstrations", "evaluation"), (4, 20, 40), (3, 2)),  # six panels, still two across
+        (("evaluation",), (4, 20, 40), (2, 2)),  # three panels, the fourth cell left empty
+        (("evaluation",), (4,), (1, 1)),
+        ((), (), (1, 1)),
+    ],
 )
-def test_calibration_figure_has_one_panel_per_source_and_window(sources, windows, panels):
+def test_calibration_figure_has_one_panel_per_source_and_window(sources, windows, grid):
     cal = _calibration(sources, windows)
     if not len(cal):
         cal = pd.DataFrame(columns=["method", "source", "window", "level", "coverage"])
@@ -102,7 +109,8 @@ def test_calibration_figure_has_one_panel_per_source_and_window(sources, windows
     png = calibration_figure(cal)
     assert png[:8] == PNG_MAGIC
     img = imread(io.BytesIO(png), format="png")
-    assert img.shape[:2] == (400, 420 * panels)
+    rows, cols = grid
+    assert img.shape[:2] == (400 * rows, 420 * cols)
     pd.testing.assert_frame_equal(cal, before)
 
 

@@ -64,3 +64,19 @@ def test_step_time_stats_pool_every_step_with_its_bursts():
         inference_time.step_time_stats(np.array([1.0, -2.0]))
     with pytest.raises(ValueError, match="non-empty"):
         inference_time.step_time_stats(np.array([]))
+
+
+def test_a_median_that_prints_zero_is_explained_under_the_markdown_only():
+    """MATT-Diff and VBLL decide every T_act-th step and replay their action chunk in between: their median
+    step is ~0 ms. The legend names them and their decision share; CSV and LaTeX stay the numbers."""
+    medians = {"Explore-rule": 0.69, "MATT-Diff": 0.001787, "VBLL": 0.004}
+    legend = inference_time.decision_legend(medians, {"Explore-rule": 0.25, "MATT-Diff": 0.25, "VBLL": 0.125})
+    assert legend.startswith("Median 0.00 ms (MATT-Diff and VBLL): a decision comes on only part of the")
+    assert "(MATT-Diff 25.0 %, VBLL 12.5 %: one per T_act steps)" in legend
+    assert "Explore-rule" not in legend
+    assert inference_time.decision_legend({"Explore-rule": 0.69}, {"Explore-rule": 0.25}) == ""
+    times = {m: _stats(10.0, v, 40.0) for m, v in medians.items()}
+    t = inference_time.inference_table(times, "test CPU", legend=legend)
+    assert t.to_markdown().rstrip().endswith(legend)
+    assert legend not in t.to_csv() and "Median 0.00" not in t.to_latex()
+    assert t.to_csv() == inference_time.inference_table(times, "test CPU").to_csv()

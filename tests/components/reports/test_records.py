@@ -22,8 +22,11 @@ def test_every_table_layout_and_report_asset_has_one_record():
         "selector_diagnostics",
     }
     assert all(key == rec.asset for key, rec in records.RECORDS.items())
-    titles = [rec.title for rec in records.RECORDS.values()]
-    assert len(set(titles)) == len(titles)
+    for field in ("title", "short"):
+        names = [getattr(rec, field) for rec in records.RECORDS.values()]
+        assert len(set(names)) == len(names), field
+    assert all(rec.title.startswith(rec.short.split(" held-out")[0]) for rec in records.RECORDS.values())
+    assert all(rec.kinds for rec in records.RECORDS.values())  # every report asset carries a kind tag
 
 
 @pytest.mark.parametrize("rec", records.RECORDS.values(), ids=lambda r: r.asset)
@@ -49,6 +52,11 @@ def test_the_paper_tables_are_captioned_and_labelled_as_in_the_paper():
     t1 = records.record("table_i")
     assert t1.caption.format(E=5).startswith("Tracking performance over 5 episodes.")
     assert t1.description.format(rows=17).startswith("Table I `tab:main_results`: all 17 rows")
+
+
+def test_table_iii_shows_lambda_as_a_letter_in_markdown_and_as_math_in_latex():
+    rec = records.record("table_iii")
+    assert rec.row_header == "λ" and rec.latex_row_header == "$\\lambda$"
 
 
 def test_an_unknown_asset_names_the_records():

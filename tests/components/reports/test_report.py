@@ -17,6 +17,7 @@ import torch
 from components.evaluation import registry
 from components.evaluation.diagnostics import SelectorScores
 from components.evaluation.rollout import MethodEvaluation
+from components.experts.experts import EXPERT_NAMES
 from components.reports import machine, report
 from components.reports.artifact import SelectorDiagnostics
 from components.reports.figures import calibration_figure
@@ -40,6 +41,8 @@ def _evaluation(
             "entropy": [3.0] * E,
             "step_ms_median": list(step_ms),
             "lockstep_batch": 1,
+            "decisions": [T // 2] * E,
+            **{f"selected_{n}": [v] * E for n, v in zip(EXPERT_NAMES, (0.5, 0.25, 0.25), strict=True)},
         }
     )
     rows = []
@@ -105,9 +108,15 @@ def test_paper_table_rows_follow_the_layout_and_side_tables_keep_their_order(tmp
     assert frame["nll_mean"].tolist() == pytest.approx([14.1, 15.1, 16.1, 17.1])
     assert list(rendered.extras) == ["ours vs paper", "settings", "extra"]
     assert rendered.extras["settings"] == "SETTINGS"
-    md = report.ui_markdown(rendered)
-    assert md.startswith(rendered.markdown)
-    assert md.index("**ours vs paper**") < md.index("**settings**") < md.index("**extra**")
+    sections = report.ui_sections(rendered, "Table II: selection strategy", "Table II")
+    assert list(sections) == [
+        "Table II: selection strategy",
+        "Table II: ours vs paper",
+        "Table II: settings",
+        "Table II: extra",
+    ]
+    assert sections["Table II: selection strategy"] == rendered.markdown
+    assert sections["Table II: settings"] == "SETTINGS"
     without = report.render_paper_table(layout, results, None, "SETTINGS")
     assert list(without.extras) == ["settings"]
 
@@ -127,8 +136,40 @@ def test_inference_table_pools_every_control_step_in_layout_order():
     assert frame["ms_per_step_median"].tolist() == pytest.approx([20.0, 2.0, 5.0])
     assert frame["ms_per_step_p95"].tolist() == pytest.approx([30.0, 3.0, 100.0])
     assert (frame["device"] == "test CPU").all()
+    assert "Median 0.00" not in rendered.markdown  # no median prints 0.00 here
     with pytest.raises(ValueError, match="MATT-Diff"):
         report.render_inference_table(layout, evals[:2], "test CPU", None)
+
+
+def test_inference_table_explains_a_zero_median_with_the_decision_share():
+    """Each episode decides on 2 of its 5 steps (`decisions`): the legend says 40.0 % for the row whose
+    median step prints 0.00 ms, and nothing of that reaches the CSV."""
+    layout = registry.table_iv()
+    evals = [
+        _evaluation("Explore-rule", 1.0, (20.0, 10.0, 30.0)),
+        _evaluation("MATT-Diff", 1.0, (0.001, 0.002, 0.003)),
+        _evaluation("VBLL", 1.0, (3.0, 5.0, 100.0)),
+    ]
+    rendered = report.render_inference_table(layout, evals, "test CPU", None)
+    assert (
+        "Median 0.00 ms (MATT-Diff): a decision comes on only part of the control steps (MATT-Diff 40.0 %"
+        in (rendered.markdown)
+    )
+    assert "Median" not in rendered.csv.split("\n", 1)[1]
+    evals[1] = MethodEvaluation("MATT-Diff", evals[1].episodes.drop(columns="decisions"), evals[1].steps)
+    with pytest.raises(ValueError, match="'MATT-Diff' lacks the episodes column 'decisions'"):
+        report.render_inference_table(layout, evals, "test CPU", None)
+
+
+def test_selection_markdown_gives_each_experts_share_in_percent():
+    md = report.selection_markdown(_evaluation("VBLL", 1.0).episodes)
+    assert md.splitlines()[2:] == ["| explore | 50.0 |", "| reacquire | 25.0 |", "| track | 25.0 |"]
+    never = _evaluation("MATT-Diff", 1.0).episodes.assign(
+        **{f"selected_{name}": float("nan") for name in EXPERT_NAMES}
+    )
+    assert report.selection_markdown(never).splitlines()[2] == "| explore | - |"
+    with pytest.raises(ValueError, match="selection columns"):
+        report.selection_markdown(never.drop(columns="selected_track"))
 
 
 def test_figure_1_draws_the_requested_episode():
@@ -175,7 +216,12 @@ def test_selector_report_stores_the_scores_with_their_calibration_figure(tmp_pat
     )
     art = report.selector_report(SelectorScores(table, cal))
     assert art.table is table and art.calibration is cal and art.png == calibration_figure(cal)
-    assert "| VBLL     | lcb    | evaluation |" in art.to_markdown()
+    md = art.to_markdown()
+    assert md.splitlines()[0].startswith("| Method | Rule | Window (steps) | Unique best | Regret (nats) ↓ |")
+    assert "| *Random-rule evaluation states (12)* |" in md
+    assert "| VBLL | lcb | 4 | 0.750 | 0.125 | 0.500 | 0.250 | 0.300 | 0.500 | - |" in md  # NaN: '-'
+    assert "nan" not in md and "_" not in md.split("\n\n")[0]  # no raw pandas dump, no snake_case
+    assert md.rstrip().endswith(SelectorDiagnostics.LEGEND)
     art.save(tmp_path)
     back = SelectorDiagnostics.load(tmp_path)
     pd.testing.assert_frame_equal(back.table, table)

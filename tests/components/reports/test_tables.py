@@ -70,7 +70,9 @@ def test_our_rows_are_shown_but_not_ranked(results):
     assert "**2.00 ± 1.41**" in lines["A"] and "*3.00 ± 1.41*" in lines["B"]
     assert "*" not in lines["Oracle"]
     assert "0.50 ± 0.00" in lines["Oracle"]
+    assert md.rstrip().endswith(f"{tables.MARKDOWN_LEGEND} {tables.UNRANKED_LEGEND}")  # the legend says so
     ranked = tables.build_table(res, blocks, "I").to_markdown()
+    assert tables.UNRANKED_LEGEND not in ranked
     assert "**0.50 ± 0.00**" in ranked  # ranked, the same row takes the best mark
     with pytest.raises(ValueError, match=r"unranked rows \['Z'\]"):
         tables.build_table(res, blocks, "I", unranked={"Z"})
@@ -90,6 +92,22 @@ def test_render_table_leaves_the_specs_of_ours_unranked_and_takes_its_record(res
     assert t.row_header == rec.row_header and t.show_blocks and t.show_shares
     lines = {line.split(" | ")[0].strip("| "): line for line in t.to_markdown().splitlines()}
     assert "**2.00 ± 1.41**" in lines["Track-rule"] and "*" not in lines["Oracle-rule (ours)"]
+
+
+def test_means_that_print_the_same_share_the_mark_in_markdown_and_latex():
+    """Table III of the smoke run: lambda = 0.1 and 1 gave RMSE means 287.6783 and 287.6780, both printed
+    287.68; ranked raw, one was italic and the other bold. As printed, both are best."""
+    res = {
+        "a": _episodes([287.67830391215796] * 2, [1.0, 1.0], [1.0, 1.0]),
+        "b": _episodes([287.67797612302263] * 2, [2.0, 2.0], [1.0, 1.0]),
+        "c": _episodes([298.8, 298.8], [3.0, 3.0], [1.0, 1.0]),
+    }
+    t = tables.build_table(res, ((None, ("a", "b", "c")),), "III", show_blocks=False)
+    rows = {line.split(" | ")[0].strip("| "): line for line in t.to_markdown().splitlines()}
+    assert "**287.68 ± 0.00**" in rows["a"] and "**287.68 ± 0.00**" in rows["b"]
+    assert "*298.80 ± 0.00*" in rows["c"] and "**" not in rows["c"].split(" | ")[1]
+    tex = t.to_latex()
+    assert tex.count("\\mathbf{287.68 \\pm 0.00}") == 2 and "\\underline{298.80 \\pm 0.00}" in tex
 
 
 def test_single_episode_std_is_zero():
@@ -204,6 +222,7 @@ def test_table_iii_and_paper_comparison(tmp_path):
     }
     t = tables.render_table(registry.table_iii((0.0, 0.1, 0.5)), res)
     assert "$\\lambda$ & RMSE" in t.to_latex()
+    assert t.to_markdown().startswith("| λ | RMSE ↓ |")  # no raw LaTeX in the UI
     cmp = tables.paper_comparison(t, path)
     assert list(cmp["method"]) == ["0 (Greedy)", "0.1", "0.5"]
     assert cmp.loc[0, "paper_nll_mean"] == pytest.approx(14.98)
