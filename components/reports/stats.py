@@ -79,8 +79,9 @@ def episode_values(results: Mapping[str, pd.DataFrame], key: str, label: str) ->
 
 
 def _names(names: Sequence[str]) -> str:
+    """Two or more names quoted, e.g. "'A', 'B' and 'C'" (pairing always has two or more methods)."""
     quoted = [repr(n) for n in names]
-    return quoted[0] if len(quoted) == 1 else ", ".join(quoted[:-1]) + " and " + quoted[-1]
+    return ", ".join(quoted[:-1]) + " and " + quoted[-1]
 
 
 def pair_episodes(episodes: Mapping[str, pd.DataFrame], column: str) -> pd.DataFrame:
@@ -123,13 +124,28 @@ def pair_episodes(episodes: Mapping[str, pd.DataFrame], column: str) -> pd.DataF
     )
 
 
+def _checked_pair(a: np.ndarray, b: np.ndarray, n_boot: int) -> tuple[np.ndarray, np.ndarray]:
+    """`a` and `b` as float64 (E,) arrays, E >= 1, finite; `n_boot` a positive int (else ValueError)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.ndim != 1 or a.shape != b.shape or a.size == 0:
+        raise ValueError(f"a and b must have the same shape (E,) with E >= 1, got {a.shape} and {b.shape}")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError("a and b must be finite")
+    if isinstance(n_boot, bool) or not isinstance(n_boot, int | np.integer) or n_boot < 1:
+        raise ValueError(f"n_boot must be a positive int, got {n_boot!r}")
+    return a, b
+
+
 def paired_bootstrap_ci(
     a: np.ndarray, b: np.ndarray, n_boot: int, rng: np.random.Generator
 ) -> tuple[float, float, float]:
     """Paired bootstrap 95 % percentile interval of mean(a - b) over matched episodes.
 
     Episodes are resampled with replacement (the same index for a and b, so the pairing is kept), the mean
-    difference is taken per resample, and the 2.5 / 97.5 percentiles of those means bound the interval.
+    difference is taken per resample, and the 2.5 / 97.5 percentiles of those means (numpy's linear
+    interpolation) bound the interval. The indices are one draw ``rng.integers(0, E, size=(n_boot, E))``,
+    row k the k-th resample, so one seed gives one interval.
 
     Args:
         a: (E,) per-episode metric of one method (episodes in the same order as ``b``).
@@ -143,14 +159,7 @@ def paired_bootstrap_ci(
     Raises:
         ValueError: on mismatched or empty shapes, non-finite values, or n_boot < 1.
     """
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    if a.ndim != 1 or a.shape != b.shape or a.size == 0:
-        raise ValueError(f"a and b must have the same shape (E,) with E >= 1, got {a.shape} and {b.shape}")
-    if not (np.isfinite(a).all() and np.isfinite(b).all()):
-        raise ValueError("a and b must be finite")
-    if isinstance(n_boot, bool) or not isinstance(n_boot, int | np.integer) or n_boot < 1:
-        raise ValueError(f"n_boot must be a positive int, got {n_boot!r}")
+    a, b = _checked_pair(a, b, n_boot)
     d = a - b
     idx = rng.integers(0, d.size, size=(int(n_boot), d.size))
     boot = d[idx].mean(axis=1)
@@ -163,6 +172,9 @@ def paired_ratio_ci(
 ) -> tuple[float, float, float]:
     """Paired bootstrap 95 % percentile interval of mean(a) / mean(b) - 1 (a relative overhead).
 
+    Resampled as in `paired_bootstrap_ci` (the same index draw), with the ratio of the resampled means in
+    place of their difference.
+
     Args:
         a: (E,) per-episode values of one method, e.g. mean step time, ms.
         b: (E,) the reference's, in the same episode order, > 0.
@@ -171,8 +183,14 @@ def paired_ratio_ci(
 
     Returns:
         (overhead, lo, hi) as fractions (0.1 = 10 % more than b).
+
+    Raises:
+        ValueError: on mismatched or empty shapes, non-finite values, a value of b <= 0, or n_boot < 1.
     """
-    idx = rng.integers(0, a.size, size=(n_boot, a.size))
+    a, b = _checked_pair(a, b, n_boot)
+    if not (b > 0).all():
+        raise ValueError("b must be > 0 (the reference of a ratio)")
+    idx = rng.integers(0, a.size, size=(int(n_boot), a.size))
     boot = a[idx].mean(axis=1) / b[idx].mean(axis=1) - 1.0
     lo, hi = np.percentile(boot, [2.5, 97.5])
     return float(a.mean() / b.mean() - 1.0), float(lo), float(hi)
