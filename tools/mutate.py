@@ -53,6 +53,10 @@ MODULES: dict[str, tuple[str, ...]] = {
     "components/models/ddpm.py": ("tests/components/models/test_ddpm.py",),
     "components/tracking/metrics.py": ("tests/components/tracking/test_metrics.py",),
     "pipeline/checks.py": ("tests/pipeline/test_checks.py",),
+    "components/reports/checks.py": (
+        "tests/components/reports/test_checks.py",
+        "tests/pipeline/test_checks.py",
+    ),
     "components/artifacts.py": ("tests/components/test_artifacts.py",),
     "components/evaluation/rollout.py": ("tests/components/evaluation/test_rollout.py",),
     "components/data/collect.py": ("tests/components/data/test_collect.py",),
