@@ -1,4 +1,11 @@
-"""Claims C1-C6 decided by code: verdicts on per-episode results whose answer is known by construction."""
+"""Claims C1-C6 decided by code: verdicts on per-episode results whose answer is known by construction.
+
+The verdict's boundaries: an interval with one end exactly at its threshold (0, or a time limit) is
+unresolved; fewer than 10 paired episodes is unresolved even wholly on the wrong side; one comparison on the
+wrong side refutes a claim whatever the others say. Each comparison's values are the paired statistics of
+components/reports/stats.py on the shared episodes, in float64 whatever the columns' dtype; the CSV's texts,
+the Markdown and the LaTeX are checked as whole strings on hand-made frames with round values.
+"""
 
 from dataclasses import replace
 
@@ -11,11 +18,12 @@ from components.reports.claims import (
     WRONG_SIDE,
     Claim,
     Comparison,
+    claims_latex,
     claims_markdown,
     decide_claims,
     paper_claims,
 )
-from components.reports.stats import MIN_PAIRED_EPISODES
+from components.reports.stats import MIN_PAIRED_EPISODES, pair_episodes, paired_bootstrap_ci, paired_ratio_ci
 
 LAMBDAS = (0.0, 1.0, 3.0)
 
@@ -231,8 +239,6 @@ def test_the_registry_layouts_give_the_paper_claims():
 
 
 def test_latex_has_one_row_per_claim_and_escapes_percent():
-    from components.reports.claims import claims_latex
-
     rng = np.random.default_rng(3)
     base = rng.uniform(10.0, 12.0, 12)
     results = {"VBLL": _episodes(np.zeros(12), base * 1.05), "MATT-Diff": _episodes(np.zeros(12), base)}
@@ -241,3 +247,274 @@ def test_latex_has_one_row_per_claim_and_escapes_percent():
     tex = claims_latex(claims, "paper map")
     assert tex.count("\\\\\n") == 1 + 2  # header and two claims
     assert "overhead +5.0 \\%" in tex and "\\toprule" in tex
+
+
+# --- Verdict boundaries, the frames and their texts, the renderings as whole strings (issue 20 item 9) ---
+
+STATEMENTS = {
+    "C1": "VBLL-rule achieves the lowest NLL among rule-based methods",
+    "C2": "VBLL achieves the lowest NLL among learning-based methods",
+    "C3": "MLP regression selection beats MoE selection",
+    "C4": "LCB beats Thompson sampling, which beats UCB, which beats greedy selection",
+    "C5": "lambda = 0 (greedy) is the worst of the lambda sweep; pessimism (lambda > 0) helps",
+    "C6": "VBLL adds under 10 % per-step inference time over MATT-Diff (paper: +6.8 %)",
+}
+
+
+def test_paper_claims_state_the_papers_claims_and_name_their_better_rows():
+    claims = _claims()
+    assert {i: c.statement for i, c in claims.items()} == STATEMENTS
+    assert {c.better for c in claims["C2"].comparisons} == {"VBLL"}
+    assert all(c.metric == "nll" and c.max_overhead is None for i, c in claims.items() if i != "C6")
+
+
+def test_paper_claims_refuse_a_repeated_lambda_and_a_sweep_without_zero_by_their_messages():
+    t3 = list(registry.table_iii((0.0, 1.0)))
+    with pytest.raises(ValueError) as err:
+        _claims(t3=[*t3, replace(t3[1], name="VBLL lambda=1 again")])
+    assert str(err.value) == "Table III's lambdas repeat: [0.0, 1.0, 1.0]"
+    with pytest.raises(ValueError) as err:
+        _claims(t3=registry.table_iii((1.0, 3.0)))
+    assert str(err.value) == "Table III must hold the lambda = 0 run"
+
+
+def _touching(sign: float, E: int = 40) -> dict[str, pd.DataFrame]:
+    """A equals B on all but its last episode, which is off by `sign`: over a third of the resamples miss
+    that episode, so one end of the interval is exactly 0 (the lower for sign > 0, the upper for < 0)."""
+    b = 10.0 + np.arange(E, dtype=np.float64)
+    a = b.copy()
+    a[-1] += sign
+    return {"A": _episodes(a, step_ms=1.0 + b), "B": _episodes(b, step_ms=1.0 + b)}
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_an_interval_touching_zero_is_unresolved(sign):
+    row, details = _decide(ONE, _touching(sign), n_boot=400)
+    d = details.iloc[0]
+    touching, far = (d["ci_lo"], d["ci_hi"]) if sign > 0 else (d["ci_hi"], d["ci_lo"])
+    assert touching == 0.0 and sign * far > 0 and d["n_paired"] == 40
+    assert d["verdict"] == row["verdict"] == "unresolved"
+    md = claims_markdown(*decide_claims([ONE], _touching(sign), 400, 0), "paper map")
+    assert md.rstrip().endswith("| contains 0 |") and WRONG_SIDE not in md.split("\n\n", 1)[1]
+
+
+def test_a_time_interval_touching_its_threshold_is_unresolved():
+    """The same construction on step times against a 0 % limit: equal resampled means give a ratio of
+    exactly 1, so the lower end is exactly the threshold."""
+    at_zero = Claim("T", "A is no slower than B", (Comparison("A", "B"),), "step_ms_mean", max_overhead=0.0)
+    step_ms = 1.0 + 10.0 + np.arange(40.0)
+    results = {"A": _episodes(np.zeros(40), step_ms + np.eye(40)[-1]), "B": _episodes(np.zeros(40), step_ms)}
+    row, details = _decide(at_zero, results, n_boot=400)
+    d = details.iloc[0]
+    assert d["ci_lo"] == 0.0 < d["ci_hi"] and d["threshold"] == 0.0
+    assert d["verdict"] == row["verdict"] == "unresolved"
+
+
+@pytest.mark.parametrize(
+    ("effect", "E", "verdict"),
+    [
+        (-0.3, 20, "holds"),
+        (+0.3, 20, "refuted"),
+        (0.0, 20, "unresolved"),
+        (+0.3, MIN_PAIRED_EPISODES - 1, "unresolved"),  # wholly above 0, but too few episodes to refute
+    ],
+)
+def test_each_comparison_carries_its_own_verdict(effect, E, verdict):
+    _, details = _decide(ONE, _pair(effect, E))
+    assert list(details["verdict"]) == [verdict]
+
+
+def test_one_comparison_on_the_wrong_side_refutes_a_claim_whose_others_hold_or_are_unresolved():
+    rng = np.random.default_rng(4)
+    world = rng.normal(14.0, 1.0, 20)
+    results = {
+        "A": _episodes(world - 0.5 + 0.02 * rng.standard_normal(20)),
+        "B": _episodes(world + 0.02 * rng.standard_normal(20)),  # A holds against B
+        "C": _episodes(world - 0.5 + 0.02 * rng.standard_normal(20)),  # unresolved
+        "D": _episodes(world - 1.0 + 0.02 * rng.standard_normal(20)),  # refuted: A is worse than D
+    }
+    claim = Claim("X", "A beats B, C and D", tuple(Comparison("A", w) for w in "BCD"))
+    row, details = _decide(claim, results)
+    assert list(details["verdict"]) == ["holds", "unresolved", "refuted"]
+    assert row["verdict"] == "refuted"
+
+
+def test_the_frames_columns_and_the_csv_texts_of_each_comparison():
+    """Constant differences give exact intervals: the 'ours' and 'intervals' texts of the CSV, joined by
+    '; ', the least paired count per claim, and every comparison's values as the paired statistics give."""
+    world = np.linspace(13.45, 14.55, 12)  # mean 14.0
+    results = {
+        "A": _episodes(world - 0.3, step_ms=1.3 * (world - 4.0)),
+        "B": _episodes(world, step_ms=world - 4.0),
+        "C": _episodes(world[:10] + 0.2, seeds=np.arange(10)),
+    }
+    nll = Claim("N", "A beats B and C", (Comparison("A", "B"), Comparison("A", "C")))
+    time = Claim("T", "A adds at most 50 %", (Comparison("A", "B"),), "step_ms_mean", max_overhead=0.5)
+    claims, details = decide_claims([nll, time], results, 300, 5)
+    assert list(claims.columns) == ["id", "statement", "verdict", "n_paired", "ours", "intervals"]
+    assert list(details.columns) == [
+        "id", "better", "worse", "metric", "better_mean", "worse_mean", "diff", "ci_lo", "ci_hi",
+        "threshold", "n_paired", "verdict",
+    ]  # fmt: skip
+    assert claims.to_dict("records") == [
+        {
+            "id": "N",
+            "statement": "A beats B and C",
+            "verdict": "holds",
+            "n_paired": 10,
+            "ours": "A 13.700 vs B 14.000; A 13.600 vs C 14.100",
+            "intervals": "A - B: -0.300 [-0.300, -0.300]; A - C: -0.500 [-0.500, -0.500]",
+        },
+        {
+            "id": "T",
+            "statement": "A adds at most 50 %",
+            "verdict": "holds",
+            "n_paired": 12,
+            "ours": "A 13.000 ms vs B 10.000 ms",
+            "intervals": "overhead +30.0 % [+30.0, +30.0]",
+        },
+    ]
+    for (_, d), (x, y, column) in zip(
+        details.iterrows(), [("A", "B", "nll"), ("A", "C", "nll"), ("A", "B", "step_ms_mean")], strict=True
+    ):
+        paired = pair_episodes({x: results[x], y: results[y]}, column)
+        a, b = paired[x].to_numpy(), paired[y].to_numpy()
+        interval = paired_ratio_ci if column == "step_ms_mean" else paired_bootstrap_ci
+        assert (d["diff"], d["ci_lo"], d["ci_hi"]) == interval(a, b, 300, np.random.default_rng(5))
+        assert (d["better_mean"], d["worse_mean"], d["n_paired"]) == (a.mean(), b.mean(), len(a))
+        assert d["threshold"] == (0.5 if column == "step_ms_mean" else 0.0)
+
+
+def test_comparisons_are_computed_in_float64_whatever_the_columns_dtype():
+    rng = np.random.default_rng(6)
+    nll, step_ms = rng.normal(14.0, 1.0, (2, 12)), rng.uniform(0.4, 0.6, (2, 12))
+    time = Claim("T", "A adds at most 10 %", (Comparison("A", "B"),), "step_ms_mean", max_overhead=0.1)
+
+    def frames(dtype):
+        return {m: _episodes(nll[i].astype(dtype), step_ms[i].astype(dtype)) for i, m in enumerate("AB")}
+
+    want = decide_claims([ONE, time], frames(np.float32), 200, 0)[1]
+    as_float64 = {
+        m: df.astype({"nll": np.float64, "step_ms_mean": np.float64}) for m, df in frames(np.float32).items()
+    }
+    pd.testing.assert_frame_equal(want, decide_claims([ONE, time], as_float64, 200, 0)[1], check_exact=True)
+    assert want["better_mean"].iloc[0] == float(np.mean(nll[0].astype(np.float32).astype(np.float64)))
+
+
+@pytest.mark.parametrize(
+    ("a", "b"),
+    [
+        ([1.0, np.nan], [1.0, 1.0]),
+        ([1.0, 1.0], [np.inf, 1.0]),
+        ([1.0, 1.0], [0.0, 1.0]),
+        ([1.0, 1.0], [-1.0, 1.0]),
+    ],
+)
+def test_the_time_claim_refuses_step_times_naming_the_methods(a, b):
+    time = Claim("T", "", (Comparison("A", "B"),), "step_ms_mean", max_overhead=0.1)
+    results = {"A": _episodes(np.zeros(2), np.array(a)), "B": _episodes(np.zeros(2), np.array(b))}
+    with pytest.raises(ValueError) as err:
+        decide_claims([time], results, 10, 0)
+    assert str(err.value) == "claims: step times of 'A' / 'B' must be finite, > 0"
+
+
+def test_step_times_under_one_millisecond_are_valid():
+    time = Claim("T", "", (Comparison("A", "B"),), "step_ms_mean", max_overhead=0.1)
+    b = np.linspace(0.4, 0.6, 12)
+    _, details = decide_claims(
+        [time], {"A": _episodes(np.zeros(12), 1.05 * b), "B": _episodes(np.zeros(12), b)}, 50, 0
+    )
+    assert details.iloc[0]["diff"] == pytest.approx(0.05) and details.iloc[0]["verdict"] == "holds"
+
+
+def test_a_claim_without_comparisons_is_refused_by_name():
+    with pytest.raises(ValueError) as err:
+        decide_claims([Claim("C9", "nothing", ())], _pair(0.0, 12), 10, 0)
+    assert str(err.value) == "claim C9 has no comparison (too few rows evaluated?)"
+
+
+# Hand-made frames with round values, in the columns `decide_claims` returns: what the renderings show.
+CLAIMS = pd.DataFrame(
+    [
+        ["C1", "A beats B, C and D", "refuted", 12, "(ours)", "A - B: -0.500 [-0.750, -0.250]; x_y"],
+        ["C6", "A adds at most 60 %", "unresolved", 9, "(ours)", "overhead +50.0 % [+25.0, +60.0]"],
+    ],
+    columns=["id", "statement", "verdict", "n_paired", "ours", "intervals"],
+)
+COMPARISONS = pd.DataFrame(
+    [
+        ["C1", "A", "B", "nll", 13.5, 14.0, -0.5, -0.75, -0.25, 0.0, 12, "holds"],
+        ["C1", "A", "C", "nll", 13.5, 13.25, 0.25, 0.125, 0.375, 0.0, 12, "refuted"],
+        ["C1", "A", "D", "nll", 13.5, 13.25, 0.25, 0.0, 0.5, 0.0, 12, "unresolved"],  # lower end at 0
+        ["C6", "A", "B", "step_ms_mean", 1.5, 1.0, 0.5, 0.25, 0.6, 0.6, 9, "unresolved"],  # upper at +60 %
+    ],
+    columns=[
+        "id", "better", "worse", "metric", "better_mean", "worse_mean", "diff", "ci_lo", "ci_hi", "threshold",
+        "n_paired", "verdict",
+    ],
+)  # fmt: skip
+
+
+def test_markdown_is_the_documented_text_and_tables():
+    assert claims_markdown(CLAIMS, COMPARISONS, "paper map") == (
+        "Claims on the paper map. Each comparison is the paired bootstrap 95 % interval of the better "
+        "method's value minus the worse one's (NLL, nats; C6: the relative per-step time overhead). A claim "
+        "holds when every interval lies below its threshold (0; C6: +10 %), is refuted when one lies wholly "
+        "above it, and is unresolved otherwise; fewer than 10 paired episodes is always unresolved, and "
+        f"{WRONG_SIDE} marks an interval wholly on the wrong side (each interval is a 95 % interval on its "
+        "own).\n"
+        "\n"
+        "| Claim | Paper's statement | Verdict | Paired episodes | Intervals on the wrong side |\n"
+        "|---|---|:---:|:---:|:---:|\n"
+        f"| C1 | A beats B, C and D | **refuted** | 12 | {WRONG_SIDE} 1 of 3 |\n"
+        "| C6 | A adds at most 60 % | **unresolved** | 9 | none of 1 |\n"
+        "\n"
+        "| Claim | Better | Worse | Means | Difference [95 % interval] | Interval |\n"
+        "|---|---|---|---|---|---|\n"
+        "| C1 | A | B | 13.500 vs 14.000 nats | -0.500 [-0.750, -0.250] | below 0 |\n"
+        f"| C1 | A | C | 13.500 vs 13.250 nats | +0.250 [+0.125, +0.375] | {WRONG_SIDE} wholly above 0 |\n"
+        "| C1 | A | D | 13.500 vs 13.250 nats | +0.250 [+0.000, +0.500] | contains 0 |\n"
+        "| C6 | A | B | 1.500 vs 1.000 ms | overhead +50.0 % [+25.0, +60.0] | contains +60 % |\n"
+    )
+
+
+@pytest.mark.parametrize(
+    ("claims", "comparisons", "message"),
+    [
+        (CLAIMS.iloc[:0], COMPARISONS, "claims table is empty"),
+        # A comparison of no claim beside complete claims, and a claim without comparisons.
+        (
+            CLAIMS,
+            pd.concat([COMPARISONS, COMPARISONS.iloc[[0]].assign(id="C9")]),
+            "comparisons ['C9'] have no claim, or a claim has no comparison",
+        ),
+        (CLAIMS, COMPARISONS.iloc[:3], "comparisons [] have no claim, or a claim has no comparison"),
+    ],
+)
+def test_markdown_refuses_frames_that_do_not_match(claims, comparisons, message):
+    with pytest.raises(ValueError) as err:
+        claims_markdown(claims, comparisons, "paper map")
+    assert str(err.value) == message
+
+
+def test_latex_is_the_documented_table():
+    assert claims_latex(CLAIMS, "held-out plans: a_1, b & c") == (
+        "\\begin{table}[t]\n"
+        "\\centering\n"
+        "\\caption{The paper's claims on the held-out plans: a\\_1, b \\& c: paired bootstrap 95\\,\\% "
+        "intervals; fewer than 10 paired episodes is unresolved.}\n"
+        "\\begin{tabular}{llcp{0.55\\linewidth}}\n"
+        "\\toprule\n"
+        "Claim & Verdict & Episodes & Interval(s) \\\\\n"
+        "\\midrule\n"
+        "C1 & refuted & 12 & A - B: -0.500 [-0.750, -0.250]; x\\_y \\\\\n"
+        "C6 & unresolved & 9 & overhead +50.0 \\% [+25.0, +60.0] \\\\\n"
+        "\\bottomrule\n"
+        "\\end{tabular}\n"
+        "\\end{table}\n"
+    )
+    one = claims_latex(CLAIMS.iloc[[1]], "paper map")
+    assert one.count(" \\\\\n") == 2 and "C6 & unresolved & 9 &" in one
+    with pytest.raises(ValueError) as err:
+        claims_latex(CLAIMS.iloc[:0], "paper map")
+    assert str(err.value) == "claims table is empty"
