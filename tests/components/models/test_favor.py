@@ -318,3 +318,19 @@ def test_module_is_projection_attention_projection_by_hand(kind: str) -> None:
         y = exact_attention(*heads, mask)
     want = attn.out(torch.cat([y[:, h] for h in range(4)], dim=-1))
     torch.testing.assert_close(attn(x, mask), want, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize(("m", "d_h"), [(5, 4), (8, 4), (3, 7)])
+def test_the_draw_takes_exactly_its_blocks_then_the_norms_from_the_generator(m, d_h):
+    """The features are a fixed function of the seed: ceil(m / d_h) Gaussian (d_h, d_h) blocks, then one
+    (m, d_h) Gaussian draw for the norms, and nothing else (a checkpoint's other layers draw next)."""
+    got = draw_orthogonal_features(m, d_h, torch.Generator().manual_seed(11))
+    g = torch.Generator().manual_seed(11)
+    blocks = [torch.randn(d_h, d_h, generator=g) for _ in range(-(-m // d_h))]
+    norms = torch.randn(m, d_h, generator=g).norm(dim=1)
+    torch.testing.assert_close(got.norm(dim=1), norms, rtol=1e-5, atol=1e-6)
+    for b, G in enumerate(blocks):
+        rows = got[b * d_h : (b + 1) * d_h] / norms[b * d_h : (b + 1) * d_h, None]
+        Q, R = torch.linalg.qr(G)
+        want = (Q * torch.sgn(torch.diagonal(R))[None, :]).T[: rows.shape[0]]
+        torch.testing.assert_close(rows, want, rtol=1e-5, atol=1e-6)
