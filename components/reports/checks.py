@@ -7,7 +7,6 @@ passes) and the observed values the check reports beside the expected ones.
 from __future__ import annotations
 
 import io
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -50,9 +49,13 @@ def table_findings(csv: str, layout: TableLayout, episodes: Mapping[str, int]) -
         episodes: method name -> its paired-episode count (`registry.episode_counts`).
 
     Returns:
-        The problems, and the observed rows, episode count per row, NaN columns and rows with shares.
+        The problems, and the observed rows, episode count per row (as the CSV holds it: NaN for a blank
+        cell), NaN columns and rows with shares.
     """
     frame = pd.read_csv(io.StringIO(csv))
+    missing_cols = [c for c in COLUMNS if c not in frame.columns]
+    if missing_cols:
+        return [f"CSV lacks columns {missing_cols}"], {"columns": list(frame.columns)}
     problems = []
     labels = [r.label for r in layout.rows]
     rows = frame["method"].astype(str).tolist()
@@ -63,7 +66,7 @@ def table_findings(csv: str, layout: TableLayout, episodes: Mapping[str, int]) -
     if nan_columns:
         problems.append(f"NaN in columns {nan_columns}")
     shares = [c for c in SHARE_COLUMNS if c in frame.columns]
-    present = frame[shares].notna() if shares else pd.DataFrame(index=frame.index)
+    present = frame[shares].notna()  # no share columns: no column, so no row has a share
     if shares:
         selects = frame["method"].isin({r.label for r in layout.rows if r.spec.selects})
         wrong = frame.loc[(selects & ~present.all(axis=1)) | (~selects & present.any(axis=1)), "method"]
@@ -78,17 +81,16 @@ def table_findings(csv: str, layout: TableLayout, episodes: Mapping[str, int]) -
         )
     observed = {
         "rows": rows,
-        "episodes": {m: int(n) for m, n in zip(rows, frame["n_episodes"], strict=True)},
+        "episodes": dict(zip(rows, frame["n_episodes"].tolist(), strict=True)),
         "nan_columns": nan_columns,
-        "rows_with_shares": [m for m, p in zip(rows, present.any(axis=1), strict=True) if p]
-        if shares
-        else [],
+        "rows_with_shares": frame.loc[present.any(axis=1), "method"].astype(str).tolist(),
     }
     return problems, observed
 
 
 def inference_table_findings(csv: str, methods: Sequence[str]) -> Findings:
-    """Table IV `tab:inference_time` as CSV: exactly `methods`, each a finite positive time, one device named.
+    """Table IV `tab:inference_time` as CSV: exactly `methods`, each a finite positive time, one device named
+    (a time that is no number counts as missing).
 
     Args:
         csv: the table's CSV (columns method, ms_per_step, device; see `InferenceTable.to_csv`).
@@ -103,8 +105,8 @@ def inference_table_findings(csv: str, methods: Sequence[str]) -> Findings:
     problems = []
     if rows != list(methods):
         problems.append(f"rows {rows}, expected {list(methods)}")
-    ms = frame["ms_per_step"].to_numpy(dtype=np.float64)
-    bad = [m for m, t in zip(rows, ms, strict=True) if not (math.isfinite(t) and t > 0)]
+    ms = pd.to_numeric(frame["ms_per_step"], errors="coerce")
+    bad = frame.loc[~(np.isfinite(ms) & (ms > 0)), "method"].astype(str).tolist()
     if bad:
         problems.append(f"no finite positive time for {bad}")
     if len(devices) != 1 or frame["device"].isna().any():
@@ -112,9 +114,19 @@ def inference_table_findings(csv: str, methods: Sequence[str]) -> Findings:
     return problems, {"rows": rows, "device": devices[0] if len(devices) == 1 else str(devices)}
 
 
+_UNDECODABLE = (OSError, UnidentifiedImageError, SyntaxError, ValueError, Image.DecompressionBombError)
+"""What Pillow raises for bytes that are no image it will decode: truncated or corrupt data (OSError), no
+format recognised (UnidentifiedImageError), a chunk of the image data with a broken type (SyntaxError), a
+truncated IHDR chunk (ValueError), or a size past its decompression-bomb limit."""
+
+
 def png_bytes_findings(data: bytes, subject: str = "the PNG") -> Findings:
     """PNG bytes: non-empty, starting with the PNG signature, decoding to W x H > 0; each problem names
-    `subject` (e.g. the file)."""
+    `subject` (e.g. the file).
+
+    Pillow opens no image with a side of 0 px (`ImageFile.__init__`: "not identified by this driver"), so a
+    PNG that decodes is at least 1 x 1 px.
+    """
     observed: dict[str, Any] = {"bytes": len(data)}
     if not data:
         return [f"{subject} is empty"], observed
@@ -124,10 +136,10 @@ def png_bytes_findings(data: bytes, subject: str = "the PNG") -> Findings:
         with Image.open(io.BytesIO(data)) as img:
             img.load()
             width, height = img.size
-    except (OSError, UnidentifiedImageError) as exc:
+    except _UNDECODABLE as exc:
         return [f"{subject} does not decode as a PNG: {exc}"], observed
     observed.update(width=width, height=height)
-    return ([] if width > 0 and height > 0 else [f"{subject} is {width} x {height} px"]), observed
+    return [], observed
 
 
 def png_findings(path: Path) -> Findings:
@@ -185,19 +197,20 @@ def diagnostics_findings(table: pd.DataFrame, methods: Sequence[str]) -> Finding
             problems.append(f"{c} outside [0, 1]")
     observed = {
         "methods": found,
-        "pairs": sorted(f"{s}, window {w}" for s, w in set().union(*pairs.values())) if pairs else [],
+        "pairs": sorted(f"{s}, window {w}" for s, w in set().union(*pairs.values())),
         "states": {str(k): int(v) for k, v in table.groupby("source")["states"].first().items()},
     }
     return problems, observed
 
 
-def loss_findings(losses: Sequence[float], fraction: float = 0.05) -> Findings:
-    """A training curve: non-empty, every loss finite, and the last 5 % mean below the first 5 % mean."""
+def loss_findings(losses: Sequence[float]) -> Findings:
+    """A training curve: non-empty, every loss finite (a None counts as NaN), and the last 5 % mean below
+    the first 5 % mean (`loss_ends`' default fraction, which the message and the observed keys name)."""
     y = np.asarray(losses, dtype=np.float64)
     if y.size == 0:
         return ["no training loss recorded"], {"steps": 0}
     bad = np.flatnonzero(~np.isfinite(y))
-    first, last = loss_ends(y, fraction)
+    first, last = loss_ends(y)
     observed = {"steps": int(y.size), "loss_first_5pct": first, "loss_last_5pct": last}
     problems = []
     if bad.size:
@@ -226,12 +239,12 @@ def evaluation_findings(episodes: pd.DataFrame, n_episodes: int, steps: int) -> 
     short = sorted(int(e) for e in episodes.loc[episodes["steps"] != steps, "episode"])
     if short:
         problems.append(f"episodes {short} do not have {steps} steps")
-    values = episodes.loc[:, list(METRICS)].to_numpy(dtype=np.float64)
-    nan_cols = [m for m, col in zip(METRICS, values.T, strict=True) if not np.isfinite(col).all()]
+    values = {m: episodes[m].to_numpy(dtype=np.float64) for m in METRICS}
+    nan_cols = [m for m, v in values.items() if not np.isfinite(v).all()]
     if nan_cols:
         problems.append(f"NaN or infinite {nan_cols}")
     observed = {"episodes": len(episodes), "steps": sorted({int(s) for s in episodes["steps"]})}
-    observed.update({f"{m}_mean": float(np.mean(col)) for m, col in zip(METRICS, values.T, strict=True)})
+    observed.update({f"{m}_mean": float(np.mean(v)) for m, v in values.items()})
     return problems, observed
 
 
