@@ -20,6 +20,7 @@ from typing import Any
 import dagster as dg
 
 from components.reports.markdown import round_floats
+from components.reports.records import TableRecord
 from params import Profile
 from params.base import Section
 from pipeline import lifeline
@@ -145,3 +146,25 @@ def _check_body(asset: str, fn: Callable[..., Any]) -> None:
                 f"asset {asset!r}: its body closes over params ({var!r}, a {type(value).__name__}); "
                 f"read them through its {PARAMS_ARG!r} view so that only declared paths can be read"
             )
+
+
+def record_asset(
+    profile: Profile,
+    rec: TableRecord,
+    *,
+    reads: Sequence[str],
+    ins: Mapping[str, dg.AssetIn],
+    description: str | None = None,
+) -> Callable[[Callable[..., Any]], dg.AssetsDefinition]:
+    """Decorator: the report asset `rec` declares (name, prefix, group, kinds, description), declaring its
+    record's params plus `reads` (what else its body reads); `description` overrides the record's."""
+    return versioned_asset(
+        profile,
+        name=rec.asset,
+        params=(*rec.params, *reads),
+        prefix=rec.prefix,
+        group=rec.group,
+        ins=ins,
+        kinds=set(rec.kinds) or None,
+        description=rec.description if description is None else description,
+    )

@@ -14,7 +14,7 @@ from components.reports.report import selector_report
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline import checks
-from pipeline.assets.common import output, versioned_asset
+from pipeline.assets.common import output, record_asset
 from pipeline.assets.evaluations import spec_params
 from pipeline.versioning import ParamsView
 
@@ -34,16 +34,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
 
     rec = record("selector_diagnostics")
 
-    @versioned_asset(
-        profile,
-        name=rec.asset,
-        params=rec.params + reads,
-        prefix=rec.prefix,
-        group=rec.group,
-        ins=ins,
-        kinds=set(rec.kinds) or None,
-        description=rec.description,
-    )
+    @record_asset(profile, rec, reads=reads, ins=ins)
     def diagnostics(
         params: ParamsView,
         floorplans: FloorPlanSet,

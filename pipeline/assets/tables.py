@@ -38,7 +38,7 @@ from components.reports.tables import layout_blocks, rule_changed_markdown
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline import checks
-from pipeline.assets.common import versioned_asset
+from pipeline.assets.common import record_asset
 from pipeline.assets.evaluations import HELDOUT_SUFFIX, has_heldout
 from pipeline.versioning import ParamsView
 
@@ -75,16 +75,7 @@ def _asset(profile: Profile, rec: TableRecord, ins: dict[str, dg.AssetIn], layou
     """Decorator: the asset of `rec`, declaring its params (and its settings line's, from `layout`)."""
     settings = _settings_params(layout) if rec.settings else ()
     rows = len(layout) if layout is not None else 0
-    return versioned_asset(
-        profile,
-        name=rec.asset,
-        params=rec.params + settings,
-        prefix=rec.prefix,
-        group=rec.group,
-        ins=ins,
-        kinds=set(rec.kinds) or None,
-        description=rec.description.format(rows=rows),
-    )
+    return record_asset(profile, rec, reads=settings, ins=ins, description=rec.description.format(rows=rows))
 
 
 def _claims(rec: TableRecord, params: ParamsView, results, setting: str) -> dg.Output[RenderedTable]:

@@ -165,7 +165,8 @@ def plan(shared_data):
     return load_houseexpo(shared_data / "houseexpo" / "0d212af746a7d73618f50f9ad5aa9119.json", 100)
 
 
-def test_the_probe_runs_the_random_rule_episode_and_labels_it_by_branching(plan):
+def _tiny_world_and_policy() -> tuple[WorldParams, ExpertConditionedPolicy]:
+    """The tiny world of the probe tests and an untrained conditioned policy for it."""
     world = WorldParams(
         observation=ObservationParams(map_px=gm.S), targets=TargetParams(n_min=gm.J, n_max=gm.J)
     )
@@ -179,6 +180,11 @@ def test_the_probe_runs_the_random_rule_episode_and_labels_it_by_branching(plan)
         True,
         generator=torch.Generator().manual_seed(0),
     ).eval()
+    return world, policy
+
+
+def test_the_probe_runs_the_random_rule_episode_and_labels_it_by_branching(plan):
+    world, policy = _tiny_world_and_policy()
     experts = ExpertParams()
     steps = 6 * gm.HORIZONS.T_act
 
@@ -225,19 +231,7 @@ def test_evaluation_states_are_the_probes_of_the_paired_episodes(plan):
     from components.evaluation.diagnostics import ProbeEpisodes, evaluation_states
     from components.evaluation.rollout import RolloutSetting, episode_plan
 
-    world = WorldParams(
-        observation=ObservationParams(map_px=gm.S), targets=TargetParams(n_min=gm.J, n_max=gm.J)
-    )
-    policy = ExpertConditionedPolicy(
-        gm.TINY,
-        gm.HORIZONS,
-        gm.ROBOT,
-        gm.S,
-        gm.J,
-        TARGET_FEATURES,
-        True,
-        generator=torch.Generator().manual_seed(0),
-    ).eval()
+    world, policy = _tiny_world_and_policy()
     steps, every, H = 4 * gm.HORIZONS.T_act, 2, 10
     p = EvaluationParams(episodes=2, steps=steps, seed=5)
     setting = RolloutSetting(world, gm.HORIZONS, ExpertParams())
