@@ -18,6 +18,7 @@ from PIL import Image
 
 from components.artifacts import save_artifact
 from components.evaluation.registry import (
+    TableLayout,
     all_methods,
     episode_counts,
     selector_methods,
@@ -31,6 +32,7 @@ from components.reports import tables
 from components.reports.artifact import Figure, RenderedTable, SelectorDiagnostics
 from components.reports.inference_time import inference_table
 from params import load_profile, profile_path
+from pipeline.checks import evaluation_complete, table_complete
 from pipeline.definitions import STAGES, build_definitions
 from pipeline.io_manager import ArtifactIOManager
 
@@ -150,9 +152,9 @@ def test_evaluation_check():
     _assert_reports(nan)
 
 
-def _table_i(duplicate: bool) -> RenderedTable:
+def _rendered(layout: TableLayout, duplicate: bool = False) -> RenderedTable:
+    """One of Tables I-III over each row's episode count, rendered as the pipeline renders it."""
     rng = np.random.default_rng(0)
-    layout = TABLE_I
     results = {}
     counts = episode_counts(layout, SMOKE.evaluation)  # rule rows run more episodes than learned ones
     for spec in layout:
@@ -169,7 +171,7 @@ def _table_i(duplicate: bool) -> RenderedTable:
     if duplicate:
         results["VBLL-rule"] = results["Explore-rule"]
     t = tables.render_table(layout, results)
-    return RenderedTable("I", t.to_markdown(), t.to_csv(), t.to_latex(), {})
+    return RenderedTable(layout.name, t.to_markdown(), t.to_csv(), t.to_latex(), {})
 
 
 def _with_csv(table: RenderedTable, frame: pd.DataFrame) -> RenderedTable:
@@ -180,7 +182,7 @@ def test_table_i_completeness_check():
     """Blank selection shares on the rows that do not select are by design; a missing row, a share on a
     fixed expert or a wrong episode count are not."""
     check = BY_NAME["table_i_complete"]
-    good = _table_i(duplicate=False)
+    good = _rendered(TABLE_I)
     frame = pd.read_csv(io.StringIO(good.csv))
     assert frame["explore_pct"].isna().any() and check(good).passed
     meta = _meta(check(good))
@@ -208,9 +210,9 @@ def test_table_i_completeness_check():
 
 def test_identical_rows_check_warns():
     check = BY_NAME["table_i_distinct_rows"]
-    good = check(_table_i(duplicate=False))
+    good = check(_rendered(TABLE_I))
     assert good.passed and _meta(good)["observed_identical_rows"] == []
-    bad = check(_table_i(duplicate=True))
+    bad = check(_rendered(TABLE_I, duplicate=True))
     assert not bad.passed and bad.severity == dg.AssetCheckSeverity.WARN
     assert _meta(bad)["observed_identical_rows"] == [["Explore-rule", "VBLL-rule"]]
     assert _meta(bad)["problems"] == "Explore-rule = VBLL-rule: identical rows"
@@ -267,3 +269,52 @@ def test_diagnostics_check_expects_every_selector_method_and_a_calibration_png()
     broken = _diagnostics(methods)
     bad_png = check(SelectorDiagnostics(broken.table, broken.calibration, b"not a png"))
     assert not bad_png.passed and "the calibration PNG is not a PNG" in _meta(bad_png)["problems"]
+
+
+def test_every_check_runs_at_the_priority_of_its_asset():
+    """A blocking check takes its asset's `dagster/priority` tag, so it runs before the asset's dependents
+    (Oracle-rule's at 30, a checkpoint's at 20); an asset without a declared priority and its checks run
+    at 0. The definitions are built here, inside the test, so that the tags come from the code under test."""
+    built = [d for stage in STAGES for d in stage.build(SMOKE)]
+    asset_tags = {
+        key: d.node_def.tags["dagster/priority"]
+        for d in built
+        if not isinstance(d, dg.AssetChecksDefinition)
+        for key in d.keys
+    }
+    check_tags = {
+        key.name: (d.node_def.tags["dagster/priority"], asset_tags[key.asset_key])
+        for d in built
+        if isinstance(d, dg.AssetChecksDefinition)
+        for key in d.check_keys
+    }
+    assert {name: check for name, (check, _) in check_tags.items()} == {
+        name: asset for name, (_, asset) in check_tags.items()
+    }
+    assert check_tags["eval_oracle_rule_complete"][0] == "30"
+    assert check_tags["diffusion_checkpoint_loss_fell"][0] == "20"
+    assert check_tags["table_i_complete"][0] == check_tags["eval_track_rule_complete"][0] == "0"
+
+
+@pytest.mark.parametrize("asset", ["table_i", "table_ii", "table_iii"])
+def test_a_table_check_expects_the_layouts_rows_and_counts(asset):
+    """The expected values a Table I-III check reports are its layout's rows, each row's episode count and
+    no NaN column; a passing check says 'none' under problems."""
+    layout = table_layouts(SMOKE.evaluation)[asset]
+    counts = episode_counts(layout, SMOKE.evaluation)
+    result = table_complete(layout, counts)(_rendered(layout))
+    meta = _meta(result)
+    assert result.passed and result.severity == dg.AssetCheckSeverity.ERROR
+    assert meta["expected_rows"] == [r.label for r in layout.rows] == meta["observed_rows"]
+    assert meta["expected_episodes"] == {r.label: counts[r.spec.name] for r in layout.rows}
+    assert meta["expected_nan_columns"] == [] and meta["problems"] == "none"
+
+
+def test_a_failed_check_lists_every_problem_separated_by_semicolons():
+    p = SMOKE.evaluation
+    ev = _evaluation(p.episodes - 1, nll_nan=True)
+    result = evaluation_complete("eval_vbll", p.episodes, p.steps)(ev)
+    assert not result.passed and result.severity == dg.AssetCheckSeverity.ERROR
+    assert _meta(result)["problems"] == (
+        f"episodes {list(range(p.episodes - 1))}, expected 0..{p.episodes - 1}; NaN or infinite ['nll']"
+    )
