@@ -33,7 +33,7 @@ from components.evaluation.rollout import (
     timing_summary,
 )
 from components.executors import EpisodeError
-from components.tracking.metrics import episode_metrics
+from components.tracking.metrics import episode_metrics, step_nll
 from components.world.env import TrackingEnv, stack_snapshots
 from components.world.floorplan import load_houseexpo
 from params.evaluation import EvaluationParams
@@ -308,15 +308,26 @@ def test_method_evaluation_round_trips_through_its_parquet_files(plan, tmp_path)
 
     assert pq.read_schema(tmp_path / "episodes.parquet").names == [*result.episodes.columns, "method"]
     assert pq.read_schema(tmp_path / "steps.parquet").names == list(result.steps.columns)
+    # Tables holding a selection of rows (an index other than 0..n-1) are saved as their columns alone too,
+    # and read back renumbered.
+    picked = MethodEvaluation("picked", result.episodes.iloc[::-1], result.steps.iloc[::3])
+    picked.save(tmp_path)
+    assert pq.read_schema(tmp_path / "episodes.parquet").names == [*result.episodes.columns, "method"]
+    assert pq.read_schema(tmp_path / "steps.parquet").names == list(result.steps.columns)
+    back = MethodEvaluation.load(tmp_path)
+    pd.testing.assert_frame_equal(back.episodes, picked.episodes.reset_index(drop=True))
+    pd.testing.assert_frame_equal(back.steps, picked.steps.reset_index(drop=True))
     one = evaluate_method("one", AlwaysExpert(1), "rule", (plan,), SETTING, EVAL, episodes=1)
     one.save(tmp_path)
     assert MethodEvaluation.load(tmp_path).method == "one"
 
 
-def test_a_finished_run_alone_is_a_batch_of_one(plan):
+def test_a_finished_run_alone_is_a_batch_of_one_and_charges_no_observation_it_did_not_make(plan):
+    """A run executed without `observe()` and given a decision of 0 s records a decision time of exactly 0."""
     run = EpisodeRun(_job(plan, AlwaysExpert(0), "rule", steps=4))
     run.execute(Decision(0, None), 0.0)
-    assert run.done and run.result()[0]["lockstep_batch"] == 1
+    summary = run.result()[0]
+    assert run.done and summary["lockstep_batch"] == 1 and summary["decision_ms_mean"] == 0.0
 
 
 def test_lockstep_batches_are_consecutive_and_refuse_an_empty_size():
@@ -640,6 +651,43 @@ def test_learned_execution_gives_a_view_without_planners(plan):
     assert view.n_planners == 0
 
 
+def _states(snapshots):
+    trace = stack_snapshots(list(snapshots))
+    return {f.name: getattr(trace, f.name) for f in dataclasses.fields(trace)}
+
+
+def test_a_simulator_view_branches_every_planner_on_copies(plan):
+    """`branches(H)` from t = T_act (after expert 0 has acted): branch k is expert k's H-step future, the
+    states the episode itself reaches when it executes expert k from there (a fresh run of the same job),
+    and the live simulator and planners are left as they were: the episode then goes on exactly as one
+    that never branched."""
+    H = 3
+    job = _job(plan, AlwaysExpert(0), "rule", steps=8)
+
+    def started():
+        run = EpisodeRun(job)
+        run.execute(Decision(0, None), 0.0)
+        return run
+
+    run = started()
+    before = _states([run.env.snapshot()])
+    branches = run.simulator.branches(H)
+    assert [b.k for b in branches] == [0, 1, 2] and [b.H for b in branches] == [H] * 3
+    for k, b in enumerate(branches):
+        reached = _states(started().execute(Decision(k, None), 0.0)[:H])
+        assert reached["t"].tolist() == [HORIZONS.T_act + h for h in range(1, H + 1)]
+        for name, value in reached.items():
+            np.testing.assert_array_equal(getattr(b.trace, name), value, err_msg=f"expert {k}: {name}")
+    assert not np.array_equal(branches[0].trace.pose, branches[2].trace.pose)
+    for name, value in _states([run.env.snapshot()]).items():
+        np.testing.assert_array_equal(value, before[name], err_msg=name)
+    plain = started()
+    for r in (run, plain):
+        r.execute(Decision(2, None), 0.0)
+    mine, ref = (r.result()[1].drop(columns=list(STEP_TIMING_COLUMNS)) for r in (run, plain))
+    pd.testing.assert_frame_equal(mine, ref)
+
+
 class Batched(Decider):
     """A batched decider that records what it was given."""
 
@@ -693,9 +741,13 @@ class Observes(AlwaysExpert):
 def test_the_decider_observes_each_decisions_outcome_after_it_ran(plan):
     """10 steps, T_act 4: three decisions per episode, the last running 2 steps. Each outcome holds the
     context and decision of its call, in order, and the states its steps reached: their NLL is the step
-    table's, their reward eq. (8) over those steps."""
+    table's under the world's metric params (a covariance cap below the default, which changes it), their
+    reward eq. (8) over those steps."""
+    from params.world import MetricParams
+
+    world = WORLD.model_copy(update={"metrics": MetricParams(eig_max=20.0**2)})
     decider = Observes(2)
-    jobs = [EpisodeJob(plan, s, decider, "rule", WORLD, HORIZONS, EXPERTS, 10) for s in paired_seeds(EVAL, 2)]
+    jobs = [EpisodeJob(plan, s, decider, "rule", world, HORIZONS, EXPERTS, 10) for s in paired_seeds(EVAL, 2)]
     results = run_lockstep(jobs)
     assert len(decider.observed) == len(decider.decided) == 3
     for decided, outcomes in zip(decider.decided, decider.observed, strict=True):
@@ -707,6 +759,8 @@ def test_the_decider_observes_each_decisions_outcome_after_it_ran(plan):
         np.testing.assert_array_equal(np.concatenate([o.trace.t for o in mine]), per_step["t"].to_numpy())
         nll = per_step["nll"].to_numpy()
         np.testing.assert_array_equal(np.concatenate([o.nll_t for o in mine]), nll)
+        default = [step_nll(s.mu, s.Sigma, s.x_true, s.exist) for o in mine for s in o.reached]
+        assert not np.allclose(default, nll)
         assert [o.reward for o in mine] == pytest.approx([-nll[:4].mean(), -nll[4:8].mean(), -nll[8:].mean()])
     failing = Observes(2, fail=True)
     jobs = [EpisodeJob(plan, s, failing, "rule", WORLD, HORIZONS, EXPERTS, 10) for s in paired_seeds(EVAL, 2)]
