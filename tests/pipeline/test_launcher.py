@@ -91,18 +91,16 @@ def test_a_reused_pid_counts_as_gone():
     assert worker_health(os.getpid(), recorded_at=time.time()).status == WorkerStatus.RUNNING
 
 
-def _step_with_a_child() -> None:
-    """A stand-in step process: a multiprocessing child with a child of its own (a data loader)."""
-    subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
-    time.sleep(120)
-
-
 def test_the_monitor_ends_the_steps_a_dead_worker_left_behind(instance):
     # A dead worker and a live spawned "step" with a child of its own: the monitor ends both before it marks
     # the run failed; a process the run never recorded, and a recorded one that is no step, are left alone.
     worker = subprocess.Popen([sys.executable, "-c", "pass"])
     worker.wait()
-    step = multiprocessing.get_context("spawn").Process(target=_step_with_a_child)
+    # A stand-in step process: a spawned multiprocessing child (as Dagster starts steps) that starts a child
+    # of its own (a data loader) and waits for it. Its target is a stdlib function, so the spawned child
+    # needs nothing of this test module.
+    sleeper = [sys.executable, "-c", "import time; time.sleep(120)"]
+    step = multiprocessing.get_context("spawn").Process(target=subprocess.call, args=(sleeper,))
     step.start()
     not_a_step = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
     bystander = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
