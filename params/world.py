@@ -188,6 +188,86 @@ class ObservationParams(Section):
         return self
 
 
+VARIANT_SWITCHES = (
+    "planning_band",
+    "deadlock_on_failed_plan",
+    "track_never_entered",
+    "reacquire_dropped",
+    "exact_measurements",
+    "rejected_move_keeps_pose",
+    "sensor_v1",
+    "expert_profiles_v1",
+)
+"""The mechanisms by which MATT-Diff's first version (CINAPSLab/MATT-Diff, commit fbff6f7) behaves unlike
+the paper's text, in the order of their measured effect (DESIGN.md section 5b). Each is one switch of
+`WorldVariantParams`; `components/world/mattdiff_v1.py` and `components/experts/mattdiff_v1.py` implement
+them [MD-v1]."""
+
+VARIANT_NEEDS = {"deadlock_on_failed_plan": "planning_band"}
+"""Switch -> the switch it needs: a failed plan is possible only from a start outside the planning band."""
+
+
+class WorldVariantParams(Section):
+    """Which world the simulator and the experts implement: the paper's text or MATT-Diff v1 [MD-v1].
+
+    `preset` 'described' (the default) is the world of the paper's text (DESIGN.md sections 3 and 5);
+    'mattdiff_v1' turns every switch on, the world in which the paper's numbers were measured. A switch left
+    unset takes its value from the preset; setting one explicitly ablates that mechanism alone. After
+    loading, every switch holds its effective value (so the asset hashes see the world that runs).
+    """
+
+    preset: Literal["described", "mattdiff_v1"] = "described"
+    """'described' (every switch off) or 'mattdiff_v1' (every switch on) [R]."""
+    planning_band: bool | None = None
+    """The hybrid experts plan on cells at least 8 px from walls and track paths with v1's pure pursuit
+    (speed floor 5.8 px/s, 22 px look-ahead), which drifts out of that band
+    (`pursuer/mm_planner.py:496-507`, `pursuer/controller/simple.py:7,158`) [MD-v1]."""
+    deadlock_on_failed_plan: bool | None = None
+    """From a start outside the band every RRT* edge fails, the path is rejected and the hybrid experts send
+    a zero action; a recovery's straight line moves the robot one step now and then
+    (`planner/rrt_star.py:69-70,99-100`, `mm_planner.py:733-762,992-1035`, `evals/eval_track.py:79-81`).
+    Needs planning_band [MD-v1]."""
+    track_never_entered: bool | None = None
+    """'Newly tracked' compares the environment's update step with the planner's step count, which is one
+    ahead, so it is always empty: TRACK is never entered and a reacquire does not end on re-detection
+    (`mm_planner.py:839`, `eval_track.py:78-83`) [MD-v1]."""
+    reacquire_dropped: bool | None = None
+    """A reacquire that times out (60 steps) drops its target for good instead of resting it
+    (`mm_planner.py:941-957`, `_dead_ids`) [MD-v1]."""
+    exact_measurements: bool | None = None
+    """Measurements are the true positions (no noise) and the filters use R = 0.25 I
+    (`utilities/KalmanFilter.py:44`, `envs/env_gym.py:397`) [MD-v1]."""
+    rejected_move_keeps_pose: bool | None = None
+    """A colliding move is rejected whole, heading included (`envs/env_gym.py:373-375`) [MD-v1]."""
+    sensor_v1: bool | None = None
+    """50 rays and a 10 px inner cut of the sector (`utilities/utils.py:54-62`) [MD-v1]."""
+    expert_profiles_v1: bool | None = None
+    """The parameters each v1 evaluation script passes (`evals/eval_*.py`): reacquire triggers, the stalest
+    target locked, the track expert's reacquire, track circle, RRT* budgets, nearest-frontier choice, goal
+    hold [MD-v1]."""
+
+    @model_validator(mode="after")
+    def _resolve(self) -> WorldVariantParams:
+        on = self.preset == "mattdiff_v1"
+        for name in VARIANT_SWITCHES:
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, on)
+        for name, needed in VARIANT_NEEDS.items():
+            if getattr(self, name) and not getattr(self, needed):
+                raise ValueError(f"world.variant.{name} needs world.variant.{needed} (set it true)")
+        return self
+
+    @property
+    def switches(self) -> dict[str, bool]:
+        """Every switch's effective value."""
+        return {name: bool(getattr(self, name)) for name in VARIANT_SWITCHES}
+
+    @property
+    def is_described(self) -> bool:
+        """Whether no mechanism of v1 is on (the world of the paper's text)."""
+        return not any(self.switches.values())
+
+
 class WorldParams(Section):
     """Everything the simulator reads."""
 
@@ -197,3 +277,5 @@ class WorldParams(Section):
     beliefs: BeliefParams = BeliefParams()
     metrics: MetricParams = MetricParams()
     observation: ObservationParams = ObservationParams()
+    variant: WorldVariantParams = WorldVariantParams()
+    """The world of the paper's text or MATT-Diff v1's, mechanism by mechanism (DESIGN.md section 5b)."""

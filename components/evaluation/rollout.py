@@ -339,7 +339,8 @@ class EpisodeRun:
         Returns:
             episode metrics, selection shares and timings (mean, median and 95th percentile per control
             step and per decision, ms); one row per step with the robot pose, selected expert, step metrics,
-            the step's inference time and the targets' truth (for figures).
+            the step's inference time, the targets' truth and whether each was detected (figures and
+            `world_fidelity`).
         """
         if not self.done:
             raise RuntimeError(f"episode {self.job.seeds.index} has run {self.t} of {self.job.steps} steps")
@@ -391,6 +392,7 @@ class EpisodeRun:
             per_step[f"target{j}_x"] = x_true[:, j, 0]
             per_step[f"target{j}_y"] = x_true[:, j, 1]
             per_step[f"target{j}_exists"] = exist[:, j]
+            per_step[f"target{j}_detected"] = trace.detected[:, j]
         return summary, per_step
 
 

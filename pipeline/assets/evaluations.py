@@ -70,7 +70,7 @@ def _eval_asset(profile: Profile, spec: MethodSpec, heldout: bool = False) -> dg
         profile,
         name=spec.asset_name + (HELDOUT_SUFFIX if heldout else ""),
         params=method_params(spec),
-        prefix="eval4",
+        prefix="eval5",
         group="heldout" if heldout else "evaluation",
         ins=ins,
         kinds={"parquet"},

@@ -74,7 +74,7 @@ class AlwaysExpert(EpisodeDecider):
 
 
 def _targets(per_step):
-    cols = [c for c in per_step.columns if c.startswith("target") and not c.endswith("_exists")]
+    cols = [c for c in per_step.columns if c.endswith(("_x", "_y")) and c.startswith("target")]
     return per_step[cols].to_numpy()
 
 
@@ -594,6 +594,7 @@ def test_summary_uses_the_worlds_metric_params_and_names_every_column(plan):
         np.testing.assert_array_equal(per_step[f"target{j}_x"].to_numpy(), tr.x_true[:, j, 0])
         np.testing.assert_array_equal(per_step[f"target{j}_y"].to_numpy(), tr.x_true[:, j, 1])
         np.testing.assert_array_equal(per_step[f"target{j}_exists"].to_numpy(), tr.exist[:, j])
+        np.testing.assert_array_equal(per_step[f"target{j}_detected"].to_numpy(), tr.detected[:, j])
     assert list(per_step.columns[:10]) == [
         "episode",
         "t",
