@@ -5,7 +5,7 @@ import pytest
 from params import ProfileError, load_profile, profile_path
 
 
-@pytest.mark.parametrize("name", ["smoke", "paper", "paper_full"])
+@pytest.mark.parametrize("name", ["smoke", "paper", "paper_full", "paper_v1"])
 def test_shipped_profiles_load(name):
     profile = load_profile(profile_path(name))
     assert profile.name == name
@@ -26,6 +26,14 @@ def test_shipped_profiles_load(name):
         ("models:\n  train:\n    precision: fp16\n", "models.train.precision"),
         ("evaluation:\n  lockstep: 0\n", "evaluation.lockstep"),
         ("unknown_section: {}\n", "unknown_section"),
+        ("world:\n  variant:\n    preset: mattdiff_v2\n", "world.variant.preset"),
+        ("world:\n  variant:\n    sensor_v2: true\n", "world.variant.sensor_v2"),
+        ("world:\n  variant:\n    track_never_entered: maybe\n", "world.variant.track_never_entered"),
+        ("world:\n  variant:\n    deadlock_on_failed_plan: true\n", "world.variant.deadlock_on_failed_plan"),
+        (
+            "world:\n  variant:\n    preset: mattdiff_v1\n    planning_band: false\n",
+            "world.variant.deadlock_on_failed_plan needs world.variant.planning_band",
+        ),
     ],
 )
 def test_bad_values_name_file_and_key(tmp_path, body, key):
@@ -71,3 +79,29 @@ def test_the_paper_profile_can_decide_the_claims():
     assert p.evaluation.episodes >= 20
     assert len(p.floorplans.heldout_houseexpo_ids) >= 5
     assert 0 < p.selectors.heldout_episodes < p.data.episodes_per_expert
+
+
+def test_the_v1_profile_is_the_paper_profile_in_the_v1_world():
+    """paper_v1 runs the paper profile's graph and counts; only the world differs, every v1 switch on."""
+    paper, v1 = load_profile(profile_path("paper")), load_profile(profile_path("paper_v1"))
+    assert paper.world.variant.is_described
+    assert all(v1.world.variant.switches.values())
+    assert v1.model_dump(exclude={"name", "world"}) == paper.model_dump(exclude={"name", "world"})
+    assert v1.world.model_dump(exclude={"variant", "sensor"}) == paper.world.model_dump(
+        exclude={"variant", "sensor"}
+    )
+
+
+def test_the_v1_preset_equals_every_switch_on():
+    """The preset is a shorthand: it turns on exactly the switches a user could set one by one, and a switch
+    set beside it overrides it alone."""
+    from params.world import VARIANT_SWITCHES, WorldVariantParams
+
+    preset = WorldVariantParams(preset="mattdiff_v1")
+    by_hand = WorldVariantParams(**{name: True for name in VARIANT_SWITCHES})
+    assert preset.switches == by_hand.switches == dict.fromkeys(VARIANT_SWITCHES, True)
+    assert WorldVariantParams().switches == dict.fromkeys(VARIANT_SWITCHES, False)
+    one_off = WorldVariantParams(preset="mattdiff_v1", sensor_v1=False).switches
+    assert [name for name, on in one_off.items() if not on] == ["sensor_v1"]
+    one_on = WorldVariantParams(track_never_entered=True)
+    assert not one_on.is_described and sum(one_on.switches.values()) == 1

@@ -1,0 +1,52 @@
+# Paper profile in MATT-Diff v1's world: the graph and the counts of params/paper.yaml (demonstrations,
+# both checkpoints, every selector, every evaluation on the map and on the held-out plans), in the world in
+# which the paper's numbers were measured: MATT-Diff's first public version (CINAPSLab/MATT-Diff, commit
+# fbff6f7), every mechanism of DESIGN.md section 5b switched on (world.variant, params/world.py). Set one
+# switch to false beside the preset to ablate that mechanism alone, e.g. `track_never_entered: false`.
+# Results: results/paper_v1_profile.md; the claims in both worlds: results/claims_both_worlds.md.
+floorplans:
+  source: png
+  png_paths: ["../shared/data/mattdiff_maps/0a1a5807d65749c1194ce1840354be39.png"]
+  # Held-out evaluation: five real HouseExpo plans of about the training map's free area (1.2-2.0 M
+  # cells at 100 px/m), never used for demonstrations.
+  houseexpo_dir: ../shared/data/houseexpo
+  heldout_houseexpo_ids:
+    - 0a1b29dba355df2ab02630133187bfab
+    - 717c73fd00a2948be83ee7e054d2e7ba
+    - c6d16f35e1ba1a1086b45df0a94edbe4
+    - 7e80c5f4c9905bc273560854d8abe916
+    - 0aeb502469942cef9a7503c2c5fb4b0d
+world:
+  variant:
+    preset: mattdiff_v1
+  observation:
+    crop_px: 256
+    map_px: 64
+data:
+  # 30 paired worlds per expert, 500 steps each (MATT-Diff's episode length, params/paper_full.yaml).
+  episodes_per_expert: 30
+  steps_per_episode: 500
+  seed: 0
+  counterfactual_every: 25
+  counterfactual_horizon: 20
+models:
+  train:
+    # The longest training that fits the 90 minutes beside everything else: about 16 CPU minutes per
+    # checkpoint, the two checkpoints side by side (about 3 epochs of the 45 000 samples).
+    steps: 2200
+    batch_size: 64
+    # bf16 autocast named explicitly, not 'auto': the same params must train the same way on every
+    # machine (a CPU without AVX512-BF16/AMX emulates it, slower).
+    precision: bf16
+selectors:
+  # Three of the 30 worlds per expert kept out of every selector's training, for selector_diagnostics.
+  heldout_episodes: 3
+evaluation:
+  episodes: 20
+  rule_episodes: 50
+  oracle_episodes: 20
+  steps: 1000
+  seed: 1000
+  lam: 1.0
+  oracle_horizon: 20
+  lambdas: [0.0, 0.1, 1.0, 3.0]
