@@ -2,6 +2,11 @@
 
     MATT_PROFILE=paper python -m pipeline.export_results            # -> results/paper_profile.md
     python -m pipeline.export_results --out somewhere.md --notes my_notes.md
+    python -m pipeline.export_results --both-worlds results/paper_profile.md results/paper_v1_profile.md
+                                                     # -> results/claims_both_worlds.md
+
+`--both-worlds` reads two exports back (the world the paper's text describes, then MATT-Diff v1's) and writes
+the claims of both side by side (`components/reports/worlds.py`); it needs no store.
 
 The file holds what the assets hold: the claims C1-C6 (and on the held-out plans, when the profile has
 them), Tables I-IV (ours, the paper's numbers beside them, the paired-bootstrap intervals, Table IV with its
@@ -218,7 +223,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=None, help="default: results/<profile>_profile.md")
     parser.add_argument("--notes", type=Path, default=None, help="Markdown appended after the tables")
+    parser.add_argument(
+        "--both-worlds",
+        nargs=2,
+        type=Path,
+        metavar=("DESCRIBED_MD", "V1_MD"),
+        help="two exports (as described, MATT-Diff v1): write their claims side by side "
+        "(default --out results/claims_both_worlds.md)",
+    )
     args = parser.parse_args(argv)
+    if args.both_worlds:
+        return _both_worlds(args.both_worlds, args.out or PROJECT_ROOT / "results" / "claims_both_worlds.md")
     from pipeline.assets.evaluations import has_heldout
     from pipeline.definitions import PROFILE, STORE, defs
 
@@ -237,6 +252,28 @@ def main(argv: list[str] | None = None) -> int:
     tmp.write_text(text)
     tmp.replace(out)
     print(f"wrote {out} and {', '.join(files.values())}")
+    return 0
+
+
+def _both_worlds(exports: list[Path], out: Path) -> int:
+    from components.reports.worlds import claims_worlds_markdown, read_exported_claims
+
+    worlds = {}
+    for name, path in zip(("as described", "MATT-Diff v1"), exports, strict=True):
+        if not path.is_file():
+            raise SystemExit(
+                f"{path}: no such export; write it with `MATT_PROFILE=... python -m pipeline.export_results`"
+            )
+        shown = (
+            path.resolve().relative_to(PROJECT_ROOT) if path.resolve().is_relative_to(PROJECT_ROOT) else path
+        )
+        worlds[name] = read_exported_claims(path.read_text(), str(shown))
+    text = claims_worlds_markdown(worlds)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(out)
+    print(f"wrote {out}")
     return 0
 
 
