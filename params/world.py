@@ -101,7 +101,10 @@ class SensorParams(Section):
     n_rays: int = Field(64, ge=50, le=2048)
     """Rays cast for occlusion [MD]."""
     meas_std_px: tuple[float, float] = (0.05, 0.05)
-    """Measurement noise std, R = diag(std^2) px^2 [P]."""
+    """Measurement noise std, px: z = y + N(0, diag(std^2)) [P]."""
+    filter_var_px2: tuple[float, float] | None = None
+    """Measurement variance the Kalman filters assume, R = diag(filter_var_px2) px^2; None: the true noise,
+    R = diag(meas_std_px^2) [P]."""
     ray_step_px: float = Field(1.0, gt=0.0, le=2.0)
     """Sample spacing along each ray, px; at 1 px a ray running >= 1 px inside a wall cell samples it [R]."""
     heading_bins: int = Field(4096, ge=360, le=65536)
@@ -111,6 +114,8 @@ class SensorParams(Section):
     def _positive_noise(self) -> SensorParams:
         if min(self.meas_std_px) < 0:
             raise ValueError(f"sensor.meas_std_px must be non-negative, got {self.meas_std_px}")
+        if self.filter_var_px2 is not None and min(self.filter_var_px2) < 0:
+            raise ValueError(f"sensor.filter_var_px2 must be non-negative, got {self.filter_var_px2}")
         return self
 
 
@@ -240,7 +245,8 @@ class WorldVariantParams(Section):
     rejected_move_keeps_pose: bool | None = None
     """A colliding move is rejected whole, heading included (`envs/env_gym.py:373-375`) [MD-v1]."""
     sensor_v1: bool | None = None
-    """50 rays and a 10 px inner cut of the sector (`utilities/utils.py:54-62`) [MD-v1]."""
+    """50 rays (`envs/env_gym.py:479`), a 10 px inner cut of the sector (`utilities/utils.py:54-62`) and
+    its far side on the chord between the two edge rays' ends (`utilities/utils.py:66-73`) [MD-v1]."""
     expert_profiles_v1: bool | None = None
     """The parameters each v1 evaluation script passes (`evals/eval_*.py`): reacquire triggers, the stalest
     target locked, the track expert's reacquire, track circle, RRT* budgets, nearest-frontier choice, goal
@@ -268,8 +274,23 @@ class WorldVariantParams(Section):
         return not any(self.switches.values())
 
 
+V1_SENSOR = {"n_rays": 50}
+"""Sensor params the v1 sensor implies (`world.variant.sensor_v1`): `SDF_RT(..., 50, ...)` casts 50 rays
+(`envs/env_gym.py:479`) [MD-v1]."""
+
+V1_MEASUREMENTS = {"meas_std_px": (0.0, 0.0), "filter_var_px2": (0.25, 0.25)}
+"""Sensor params of v1's measurements (`world.variant.exact_measurements`): z is the true position
+(`envs/env_gym.py:397`) and the filters assume R = 0.25 I (`utilities/KalmanFilter.py:44`) [MD-v1]."""
+
+
 class WorldParams(Section):
-    """Everything the simulator reads."""
+    """Everything the simulator reads.
+
+    The variant's sensor switches are resolved here into the sensor params they imply (`V1_SENSOR`,
+    `V1_MEASUREMENTS`), so the tables, the observation geometry and the filters read one value and the
+    params dump shows the world that runs. A value the user set explicitly that contradicts a switch is a
+    load-time error naming the key.
+    """
 
     robot: RobotParams = RobotParams()
     sensor: SensorParams = SensorParams()
@@ -279,3 +300,31 @@ class WorldParams(Section):
     observation: ObservationParams = ObservationParams()
     variant: WorldVariantParams = WorldVariantParams()
     """The world of the paper's text or MATT-Diff v1's, mechanism by mechanism (DESIGN.md section 5b)."""
+
+    @model_validator(mode="after")
+    def _variant_sensor(self) -> WorldParams:
+        implied: dict[str, object] = {}
+        if self.variant.sensor_v1:
+            implied |= V1_SENSOR
+            if self.sensor.fov_rad >= math.pi:
+                raise ValueError(
+                    f"world.sensor.fov_rad must be below pi when world.variant.sensor_v1 is on (v1's sector "
+                    f"is cut by chords, utilities/utils.py:54-73), got {self.sensor.fov_rad}"
+                )
+        if self.variant.exact_measurements:
+            implied |= V1_MEASUREMENTS
+        switch = {
+            **dict.fromkeys(V1_SENSOR, "sensor_v1"),
+            **dict.fromkeys(V1_MEASUREMENTS, "exact_measurements"),
+        }
+        for name, value in implied.items():
+            if name in self.sensor.model_fields_set and getattr(self.sensor, name) != value:
+                raise ValueError(
+                    f"world.sensor.{name} = {getattr(self.sensor, name)!r} contradicts "
+                    f"world.variant.{switch[name]} (which sets it to {value!r}); leave it unset or turn the "
+                    "switch off"
+                )
+        if implied:
+            sensor = SensorParams.model_validate({**self.sensor.model_dump(), **implied})
+            object.__setattr__(self, "sensor", sensor)
+        return self

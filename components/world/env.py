@@ -4,6 +4,11 @@ Robot dynamics x_{t+1} = f(x_t, u_t) (`robot.py`), random-walk targets (`targets
 sector sensor of eq. (1) `eq:sensor_model` (`sensor.py`), one Kalman belief per target slot
 (`components/tracking/kalman.py`) and the egocentric observation (`observation.py`).
 
+World rules [MD-v1]: the functions that have a MATT-Diff v1 version (the move's collision rule, the
+detection test, the visible cells behind `seen` and `fov`, the FoV channel's geometry) come from one
+`WorldRules` chosen at construction from `world.variant` (`components/world/rules.py`); the described
+world is `rules.DESCRIBED`.
+
 Order of one `step(action)`:
     1. move the robot (clipped action, exact SE(2) integration, colliding sweep rejected);
     2. move the targets (random walk, steps into obstacles rejected);
@@ -62,13 +67,13 @@ from components.world.grid import FloorPlan
 from components.world.observation import (
     TARGET_FEATURES,
     Observation,
-    crop_geometry,
     crop_pad,
     first_seen_grid,
     render_map,
     target_features,
     visit_scale,
 )
+from components.world.rules import world_rules
 from params.horizons import HorizonParams
 from params.world import WorldParams
 
@@ -209,6 +214,7 @@ class TrackingEnv:
             "_foot_offsets",
             "_Q",
             "_R",
+            "_rules",
             "J",
         )
     )
@@ -225,6 +231,7 @@ class TrackingEnv:
         self.world = world
         self.horizons = horizons
         self._seeds = dict(zip(_STREAMS, children(ss, len(_STREAMS)), strict=True))
+        self._rules = world_rules(world.variant)
 
         free = plan.free
         self._free = free
@@ -233,7 +240,7 @@ class TrackingEnv:
         self._free_pad = sensor_mod.pad_grid(free, self._pad)
         self._free_pad.setflags(write=False)
         self._tables = sensor_mod.build_sensor_tables(world.sensor, self._free_pad.shape[1], self._pad)
-        self._geom = crop_geometry(world.observation, world.sensor)
+        self._geom = self._rules.crop_geometry(world.observation, world.sensor)
         self._clearance, self._footprint_ok = _plan_maps(plan, world.robot.footprint_px)
         self._robot_cells = np.flatnonzero(self._footprint_ok)
         if self._robot_cells.size == 0:
@@ -295,13 +302,13 @@ class TrackingEnv:
             ValueError: if the action is not a finite (2,) array.
         """
         w = self.world
-        self.pose, _ = robot_mod.step_robot(self._footprint_ok, self.pose, action, w.robot)
+        self.pose, _ = self._rules.step_robot(self._footprint_ok, self.pose, action, w.robot)
         self.x_true = targets_mod.random_walk_step(
             self._free, self.x_true, w.targets, self._rng_motion, self.exist
         )
         self.ray_lengths = sensor_mod.cast_rays(self._free_pad, self.pose, w.sensor, self._tables)
         self.t += 1
-        self.detected = self.exist & sensor_mod.in_fov(self.x_true, self.pose, self.ray_lengths, w.sensor)
+        self.detected = self.exist & self._rules.in_fov(self.x_true, self.pose, self.ray_lengths, w.sensor)
         z = sensor_mod.measure(self.x_true, w.sensor, self._rng_sensor)
         mu, Sigma = kalman.predict(self.mu, self.Sigma, self._Q)
         self.mu, self.Sigma = kalman.update(mu, Sigma, z, self._R, self.detected)
@@ -341,7 +348,7 @@ class TrackingEnv:
         seen, first = self._seen_pad.reshape(-1), self._first_seen_pad.reshape(-1)
         free = self._free_pad.reshape(-1)
         for t, pose, lengths in self._pending:
-            cells = sensor_mod.visible_cells(pose, lengths, self.world.sensor, self._tables)
+            cells = self._rules.visible_cells(pose, lengths, self.world.sensor, self._tables)
             new = cells[~seen[cells]]
             seen[new] = True
             first[new[free[new]]] = t
@@ -356,7 +363,7 @@ class TrackingEnv:
     def fov(self) -> np.ndarray:
         """(H, W) bool, cells inside the current field of view (a new read-only array per step)."""
         if self._fov_cache is None or self._fov_cache[0] != self.t:
-            idx = sensor_mod.visible_cells(self.pose, self.ray_lengths, self.world.sensor, self._tables)
+            idx = self._rules.visible_cells(self.pose, self.ray_lengths, self.world.sensor, self._tables)
             r, c = np.divmod(idx, self._free_pad.shape[1])
             r, c = r - self._pad, c - self._pad
             H, W = self._free.shape

@@ -308,14 +308,16 @@ def in_fov(points: np.ndarray, pose: np.ndarray, ray_lengths: np.ndarray, p: Sen
 
 
 def measurement_cov(p: SensorParams) -> np.ndarray:
-    """R = diag(meas_std_px^2) of eq. (1) `eq:sensor_model`.
+    """R of eq. (1) `eq:sensor_model` as the filters assume it: diag(meas_std_px^2), or diag(filter_var_px2).
 
     Args:
-        p: sensor parameters.
+        p: sensor parameters (meas_std_px, filter_var_px2).
 
     Returns:
         (2, 2) float64, px^2.
     """
+    if p.filter_var_px2 is not None:
+        return np.diag(np.asarray(p.filter_var_px2, dtype=np.float64))
     return np.diag(np.square(np.asarray(p.meas_std_px, dtype=np.float64)))
 
 
@@ -323,6 +325,7 @@ def measure(y: np.ndarray, p: SensorParams, rng: np.random.Generator) -> np.ndar
     """z = H y + eta, eta ~ N(0, R), H = I (eq. (1) `eq:sensor_model`), for every row of ``y``.
 
     The same number of normals is drawn whatever is visible, so the noise stream depends only on its seed.
+    With meas_std_px = (0, 0) (MATT-Diff v1's exact measurements) they are still drawn, and z = y exactly.
 
     Args:
         y: (J, 2) px true positions.

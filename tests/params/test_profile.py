@@ -34,6 +34,17 @@ def test_shipped_profiles_load(name):
             "world:\n  variant:\n    preset: mattdiff_v1\n    planning_band: false\n",
             "world.variant.deadlock_on_failed_plan needs world.variant.planning_band",
         ),
+        ("world:\n  variant:\n    sensor_v1: true\n  sensor:\n    n_rays: 64\n", "world.sensor.n_rays"),
+        ("world:\n  variant:\n    sensor_v1: true\n  sensor:\n    fov_rad: 3.5\n", "world.sensor.fov_rad"),
+        (
+            "world:\n  variant:\n    preset: mattdiff_v1\n  sensor:\n    meas_std_px: [0.05, 0.05]\n",
+            "world.sensor.meas_std_px",
+        ),
+        (
+            "world:\n  variant:\n    exact_measurements: true\n  sensor:\n    filter_var_px2: [1, 1]\n",
+            "world.sensor.filter_var_px2",
+        ),
+        ("world:\n  sensor:\n    filter_var_px2: [-1, 1]\n", "world.sensor"),
     ],
 )
 def test_bad_values_name_file_and_key(tmp_path, body, key):
@@ -105,3 +116,20 @@ def test_the_v1_preset_equals_every_switch_on():
     assert [name for name, on in one_off.items() if not on] == ["sensor_v1"]
     one_on = WorldVariantParams(track_never_entered=True)
     assert not one_on.is_described and sum(one_on.switches.values()) == 1
+
+
+def test_the_v1_sensor_switches_set_the_sensor_params_they_imply():
+    """sensor_v1 -> 50 rays, exact_measurements -> z = y and R = 0.25 I, visible in the params dump; a value
+    set explicitly that agrees is accepted, and the described default keeps the paper's sensor."""
+    from params.world import SensorParams, WorldParams, WorldVariantParams
+
+    described = WorldParams().sensor
+    assert (described.n_rays, described.meas_std_px, described.filter_var_px2) == (64, (0.05, 0.05), None)
+    v1 = load_profile(profile_path("paper_v1")).world.model_dump()["sensor"]
+    assert (v1["n_rays"], v1["meas_std_px"], v1["filter_var_px2"]) == (50, (0.0, 0.0), (0.25, 0.25))
+    agreed = WorldParams(
+        variant=WorldVariantParams(sensor_v1=True), sensor=SensorParams(n_rays=50, fov_rad=0.8)
+    )
+    assert (agreed.sensor.n_rays, agreed.sensor.fov_rad, agreed.sensor.meas_std_px) == (50, 0.8, (0.05, 0.05))
+    measurements_only = WorldParams(variant=WorldVariantParams(exact_measurements=True)).sensor
+    assert measurements_only.n_rays == 64 and measurements_only.filter_var_px2 == (0.25, 0.25)
