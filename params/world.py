@@ -328,3 +328,34 @@ class WorldParams(Section):
             sensor = SensorParams.model_validate({**self.sensor.model_dump(), **implied})
             object.__setattr__(self, "sensor", sensor)
         return self
+
+    def with_switches(self, **changes: bool) -> WorldParams:
+        """The same world with some variant switches changed, for ablations (e.g. one mechanism off).
+
+        The sensor values a switch implied (`V1_SENSOR`, `V1_MEASUREMENTS`) return to their defaults when that
+        switch is turned off; everything else is kept. A switch that needs another is turned off with it
+        (`VARIANT_NEEDS`), so 'planning_band off' is the world without the band and without the deadlock.
+
+        Raises:
+            ValueError: for a name that is not a switch of `VARIANT_SWITCHES`.
+        """
+        unknown = sorted(set(changes) - set(VARIANT_SWITCHES))
+        if unknown:
+            raise ValueError(
+                f"world.variant has no switch {unknown}; the switches: {', '.join(VARIANT_SWITCHES)}"
+            )
+        switches = {**self.variant.switches, **{k: bool(v) for k, v in changes.items()}}
+        for name, needed in VARIANT_NEEDS.items():
+            if not switches[needed]:
+                switches[name] = False
+        sensor = self.sensor.model_dump()
+        for implied, switch in ((V1_SENSOR, "sensor_v1"), (V1_MEASUREMENTS, "exact_measurements")):
+            if self.variant.switches[switch] and not switches[switch]:
+                sensor |= {k: SensorParams.model_fields[k].default for k in implied}
+        return WorldParams.model_validate(
+            {
+                **self.model_dump(exclude={"variant", "sensor"}),
+                "sensor": sensor,
+                "variant": {"preset": self.variant.preset, **switches},
+            }
+        )

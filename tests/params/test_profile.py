@@ -133,3 +133,23 @@ def test_the_v1_sensor_switches_set_the_sensor_params_they_imply():
     assert (agreed.sensor.n_rays, agreed.sensor.fov_rad, agreed.sensor.meas_std_px) == (50, 0.8, (0.05, 0.05))
     measurements_only = WorldParams(variant=WorldVariantParams(exact_measurements=True)).sensor
     assert measurements_only.n_rays == 64 and measurements_only.filter_var_px2 == (0.25, 0.25)
+
+
+def test_switching_every_v1_mechanism_off_gives_the_described_world():
+    """`with_switches` is the ablation's world: all off is the paper profile's world (sensor included), one
+    off reverts only what that switch implied, and a switch that needs another goes off with it."""
+    v1 = load_profile(profile_path("paper_v1")).world
+    described = load_profile(profile_path("paper")).world
+    off = v1.with_switches(**dict.fromkeys(v1.variant.switches, False))
+    assert off.model_dump(exclude={"variant"}) == described.model_dump(exclude={"variant"})
+    assert off.variant.is_described
+    no_rays = v1.with_switches(sensor_v1=False)
+    assert no_rays.sensor.n_rays == 64 and no_rays.sensor.filter_var_px2 == (0.25, 0.25)
+    noisy = v1.with_switches(exact_measurements=False)
+    assert noisy.sensor.n_rays == 50 and noisy.sensor.meas_std_px == (0.05, 0.05)
+    assert noisy.sensor.filter_var_px2 is None
+    no_band = v1.with_switches(planning_band=False).variant.switches
+    assert not no_band["planning_band"] and not no_band["deadlock_on_failed_plan"]
+    assert sum(no_band.values()) == len(no_band) - 2
+    with pytest.raises(ValueError, match="no switch"):
+        v1.with_switches(sensor_v2=False)
