@@ -30,6 +30,11 @@ class EvaluationParams(Section):
     """Episodes of a method advanced together in one process, one batched decision call for all of them
     (ours); 1 = the per-episode loop. The episode and step tables are identical for every value; the timing
     columns (and Table IV) are then per episode, the batch's decision time shared equally [R]."""
+    ablation_episodes: int = Field(0, ge=0)
+    """Paired episodes per rule-based row of C1 in each world of the mechanism ablation (ours): a profile
+    whose world turns on MATT-Diff v1 mechanisms (`world.variant`) re-runs Explore-, Reacq-, Track-, Random-
+    and VBLL-rule with each mechanism switched off in turn (`mechanism_ablation`); 0 builds no ablation.
+    Fewer than 10 leaves every verdict unresolved [R]."""
     lam: float = Field(1.0, ge=0.0)
     """Pessimism coefficient lambda of eq. (16) for every uncertainty-aware method [P]."""
     oracle_horizon: int = Field(20, ge=1)

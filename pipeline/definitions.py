@@ -29,6 +29,7 @@ torch.set_num_threads(int(THREADS))
 from params import PROJECT_ROOT, load_profile, profile_path  # noqa: E402
 from pipeline import sensors  # noqa: E402
 from pipeline.assets import (  # noqa: E402
+    ablation,
     demonstrations,
     diagnostics,
     evaluations,
@@ -56,7 +57,7 @@ ENGINE = EpisodeEngine(
     dask_workers=WORKERS,
 )
 
-STAGES = (floorplans, demonstrations, models, selectors, evaluations, diagnostics, tables)
+STAGES = (floorplans, demonstrations, models, selectors, evaluations, ablation, diagnostics, tables)
 
 
 def build_definitions(

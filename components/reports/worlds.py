@@ -7,16 +7,31 @@ This module reads those two tables back from the exported Markdown (the exports 
 profile that travels with the repository: a store is made on one machine and stays there) and lays the
 claims out as one table, claims x {world} x {setting}, each cell the verdict and the comparisons' paired
 bootstrap 95 % intervals. Nothing is recomputed: a verdict is the claims asset's own.
+
+`mechanism_ablation` decides one claim (C1) in each world of an ablation: the v1 world with one mechanism
+switched off at a time (`WorldParams.with_switches`), to show which mechanism a verdict depends on.
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import pandas as pd
 
-__all__ = ["ExportedClaims", "claims_in_worlds", "claims_worlds_markdown", "read_exported_claims"]
+from components.reports.claims import Claim, decide_claims
+
+__all__ = [
+    "FULL_WORLD",
+    "ExportedClaims",
+    "ablation_label",
+    "claims_in_worlds",
+    "claims_worlds_markdown",
+    "mechanism_ablation",
+    "mechanism_ablation_markdown",
+    "read_exported_claims",
+]
 
 SETTINGS = {"map": "training map", "heldout": "held-out plans"}
 """Setting key -> words; the export's claims sections in that order."""
@@ -193,5 +208,68 @@ def claims_worlds_markdown(worlds: dict[str, ExportedClaims]) -> str:
         versions = ", ".join(f"{SETTINGS[s]} `{v}`" for s, v in ex.versions.items())
         lines.append(
             f"- {world}: `{ex.source}`; {ex.machine or 'no machine named'}; claims code versions: {versions}"
+        )
+    return "\n".join(lines) + "\n"
+
+
+FULL_WORLD = "every mechanism on"
+"""Label of the ablation row that changes nothing (the profile's own world)."""
+
+
+def ablation_label(switch: str) -> str:
+    """The ablation row of a world with `switch` turned off."""
+    return f"without {switch}"
+
+
+def mechanism_ablation(
+    worlds: Mapping[str, Mapping[str, pd.DataFrame]], claim: Claim, n_boot: int, seed: int
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """One claim decided in each world of an ablation (e.g. MATT-Diff v1 with one mechanism off).
+
+    Args:
+        worlds: world label -> method -> per-episode frame (seed, nll, ...) of every method the claim names,
+            the episodes paired across worlds and methods (the same evaluation seeds).
+        claim: the claim to decide (C1: `paper_claims(...)[0]`).
+        n_boot: bootstrap resamples; seed: bootstrap seed (`decide_claims`).
+
+    Returns:
+        (table, comparisons): one row per world (world, verdict, n_paired, the mean NLL of every method) and
+        one row per (world, comparison) with its paired interval.
+    """
+    rows, details = [], []
+    for world, results in worlds.items():
+        decided, comps = decide_claims([claim], results, n_boot, seed)
+        row = {
+            "world": world,
+            "verdict": decided["verdict"].iloc[0],
+            "n_paired": int(decided["n_paired"].iloc[0]),
+        }
+        row |= {m: float(f["nll"].mean()) for m, f in results.items()}
+        rows.append(row)
+        details.append(comps.assign(world=world))
+    return pd.DataFrame(rows), pd.concat(details, ignore_index=True)
+
+
+def mechanism_ablation_markdown(table: pd.DataFrame, comparisons: pd.DataFrame, claim: Claim) -> str:
+    """The ablation as Markdown: the verdict and mean NLLs per world, then every interval."""
+    methods = [c for c in table.columns if c not in ("world", "verdict", "n_paired")]
+    lines = [
+        f"{claim.id} ('{claim.statement}') decided in each world of the ablation: the profile's world "
+        "with every mechanism on, then with one mechanism switched off at a time (a switch that needs "
+        "another goes off with it), on the same paired episodes. Mean NLL per row (nats; the lowest of each "
+        "world in bold) and the verdict from paired bootstrap 95 % intervals.",
+        "",
+        "| World | Verdict | Paired episodes | " + " | ".join(methods) + " |",
+        "|---|:---:|:---:|" + "---:|" * len(methods),
+    ]
+    for _, r in table.iterrows():
+        best = min(methods, key=lambda m: r[m])
+        cells = [f"**{r[m]:.3f}**" if m == best else f"{r[m]:.3f}" for m in methods]
+        lines.append(f"| {r['world']} | **{r['verdict']}** | {r['n_paired']} | " + " | ".join(cells) + " |")
+    lines += ["", "| World | Comparison | Difference [95 % interval] | Verdict |", "|---|---|---|:---:|"]
+    for _, d in comparisons.iterrows():
+        lines.append(
+            f"| {d['world']} | {d['better']} - {d['worse']} | {d['diff']:+.3f} [{d['ci_lo']:+.3f}, "
+            f"{d['ci_hi']:+.3f}] | {d['verdict']} |"
         )
     return "\n".join(lines) + "\n"

@@ -137,3 +137,40 @@ def test_the_command_line_writes_the_document(tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
     with pytest.raises(SystemExit, match="no such export"):
         main(["--both-worlds", str(a), str(tmp_path / "missing.md"), "--out", str(out)])
+
+
+def _episodes(nll: np.ndarray) -> pd.DataFrame:
+    return pd.DataFrame({"seed": np.arange(len(nll)), "episode": np.arange(len(nll)), "nll": nll})
+
+
+def test_the_ablation_decides_the_claim_in_every_world_on_the_paired_episodes():
+    """C1 holds where VBLL-rule is lowest on every paired episode, is refuted where a row beats it on every
+    one, and each world's row reports the mean NLL of every method."""
+    from components.evaluation.registry import table_i, table_ii, table_iii
+    from components.reports.claims import paper_claims
+    from components.reports.worlds import (
+        FULL_WORLD,
+        ablation_label,
+        mechanism_ablation,
+        mechanism_ablation_markdown,
+    )
+
+    claim = paper_claims(table_i(), table_ii(), table_iii((0.0, 0.1, 1.0, 3.0)))[0]
+    rows = sorted({n for c in claim.comparisons for n in (c.better, c.worse)})
+    rng = np.random.default_rng(0)
+    base = 14.0 + rng.normal(0.0, 0.3, 12)
+    wins = {m: _episodes(base + (0.0 if m == "VBLL-rule" else 0.5)) for m in rows}
+    loses = {m: _episodes(base + (0.5 if m == "VBLL-rule" else 0.0)) for m in rows}
+    table, comparisons = mechanism_ablation(
+        {FULL_WORLD: wins, ablation_label("planning_band"): loses}, claim, 500, 0
+    )
+    assert table["world"].tolist() == [FULL_WORLD, "without planning_band"]
+    assert table["verdict"].tolist() == ["holds", "refuted"]
+    assert table["n_paired"].tolist() == [12, 12]
+    assert table.loc[0, "VBLL-rule"] == pytest.approx(base.mean())
+    assert table.loc[1, "VBLL-rule"] == pytest.approx(base.mean() + 0.5)
+    assert len(comparisons) == 2 * len(claim.comparisons)
+    doc = mechanism_ablation_markdown(table, comparisons, claim)
+    assert doc.count("**holds**") == 1 and doc.count("**refuted**") == 1
+    short = mechanism_ablation({FULL_WORLD: {m: f.head(9) for m, f in wins.items()}}, claim, 500, 0)[0]
+    assert short["verdict"].tolist() == ["unresolved"]  # fewer than 10 paired episodes
