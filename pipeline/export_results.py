@@ -10,7 +10,8 @@ the claims of both side by side (`components/reports/worlds.py`); it needs no st
 
 The file holds what the assets hold: the claims C1-C6 (and on the held-out plans, when the profile has
 them), Tables I-IV (ours, the paper's numbers beside them, the paired-bootstrap intervals, Table IV with its
-device), Table I on the held-out plans, the selector diagnostics, Fig. 1's caption, and the stage timings
+device), the world fidelity table (how the rule-based rows behave, beside MATT-Diff v1's logs), Table I on
+the held-out plans, the selector diagnostics, Fig. 1's caption, and the stage timings
 that each asset's manifest recorded (`started_at`, `wall_s`, `cpu_s`: pipeline/assets/common.py), with the
 machine named; when `--notes` is given, a reader's commentary after them. Nothing is recomputed: an asset
 that was never materialized is an error naming it.
@@ -37,7 +38,7 @@ def _titled(*assets: str) -> tuple[tuple[str, str], ...]:
     return tuple((a, RECORDS[a].title) for a in assets)
 
 
-TABLES = _titled("table_i", "table_ii", "table_iii", "table_iv")
+TABLES = _titled("table_i", "table_ii", "table_iii", "table_iv", "world_fidelity")
 (CLAIMS,) = _titled("claims")
 HELDOUT = _titled("claims_heldout", "table_i_heldout")
 DIAGNOSTICS = "selector_diagnostics"

@@ -384,6 +384,19 @@ def figure_1_methods() -> list[MethodSpec]:
     return [by["mattdiff"], by["vbll_rule"], by["vbll"]]
 
 
+def world_fidelity() -> TableLayout:
+    """The rows of the `world_fidelity` table (issue 21, ours): every rule-based row of Table I with ours
+    (Oracle-rule), whose behaviour is set beside MATT-Diff v1's logs and the paper's NLL, then the learned
+    VBLL, a row that switches experts, for the switch and standstill statistics."""
+    rule = [r for r in table_i_ours().rows if r.spec.execution == "rule"]
+    vbll = by_key(table_i())["vbll"]
+    return TableLayout(
+        "world fidelity",
+        "world_fidelity",
+        (("Rule-based execution", tuple(rule)), ("Learning-based execution", _rows(vbll))),
+    )
+
+
 def table_layouts(p: EvaluationParams) -> dict[str, TableLayout]:
     """Tables I-IV of the profile by asset name (only Table III's rows depend on it: `p.lambdas`)."""
     # Table II's Greedy row is Table III's lambda = 0 run: `EvaluationParams` refuses lambdas without 0.

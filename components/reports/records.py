@@ -136,6 +136,22 @@ _RECORDS = (
         group="heldout",
     ),
     TableRecord(
+        "world_fidelity",
+        "World fidelity: how the rule-based rows behave (ours)",
+        "World fidelity",
+        "Per rule-based row (issue 21): path length, moved and standstill shares, update share, targets ever "
+        "detected, first-detection step and NLL with bootstrap 95 % intervals, beside MATT-Diff v1's own "
+        "logged episodes and the paper's NLL (ours - paper with its interval); for the rows that switch "
+        "experts, how often a switch ended a standstill. On the training map, and on the held-out plans when "
+        "the profile has them.",
+        ("evaluation.paper_tables_csv", "horizons.T_act", "world.variant", *BOOTSTRAP),
+        "wfid1",
+        settings=True,
+        caption="World fidelity: behaviour of the rule-based rows.",
+        label="tab:world_fidelity",
+        row_header="Row",
+    ),
+    TableRecord(
         "selector_diagnostics",
         "Selector diagnostics (ours)",
         "Selector diagnostics",

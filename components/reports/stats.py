@@ -22,6 +22,7 @@ The per-episode results every table and comparison reads are checked once, by `e
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -34,6 +35,8 @@ __all__ = [
     "METRICS",
     "MIN_PAIRED_EPISODES",
     "bootstrap_markdown",
+    "bootstrap_mean_ci",
+    "bootstrap_ratio_ci",
     "bootstrap_table",
     "episode_values",
     "oracle_gap",
@@ -194,6 +197,62 @@ def paired_ratio_ci(
     boot = a[idx].mean(axis=1) / b[idx].mean(axis=1) - 1.0
     lo, hi = np.percentile(boot, [2.5, 97.5])
     return float(a.mean() / b.mean() - 1.0), float(lo), float(hi)
+
+
+def bootstrap_mean_ci(x: np.ndarray, n_boot: int, rng: np.random.Generator) -> tuple[float, float, float]:
+    """One-sample bootstrap 95 % percentile interval of mean(x) over episodes.
+
+    The paired bootstrap against a reference of zeros (`paired_bootstrap_ci`), so the draw, the percentiles
+    and therefore the interval for one seed are the ones every paired comparison uses; mean(x) - c for a
+    constant c (e.g. the paper's one mean per row) has the interval shifted by c.
+
+    Args:
+        x: (E,) per-episode values, E >= 1, finite.
+        n_boot: number of resamples, >= 1.
+        rng: random generator (seeded by the caller).
+
+    Returns:
+        (mean, lo, hi) in the unit of x.
+
+    Raises:
+        ValueError: as `paired_bootstrap_ci`.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    return paired_bootstrap_ci(x, np.zeros_like(x), n_boot, rng)
+
+
+def bootstrap_ratio_ci(
+    num: np.ndarray, den: np.ndarray, n_boot: int, rng: np.random.Generator
+) -> tuple[float, float, float]:
+    """Bootstrap 95 % percentile interval of sum(num) / sum(den), pooled over episodes.
+
+    A share of events pooled over episodes (e.g. of all switches, those that ended a standstill): the
+    episodes are resampled as in `paired_bootstrap_ci` (one draw ``rng.integers(0, E, size=(n_boot, E))``)
+    and the ratio of the resampled sums is taken. Resamples whose denominator sums to 0 (no event drawn)
+    have no ratio and are left out of the percentiles.
+
+    Args:
+        num: (E,) per-episode counts of the events counted, >= 0.
+        den: (E,) per-episode counts of the events they are a share of, >= num.
+        n_boot: number of resamples, >= 1.
+        rng: random generator (seeded by the caller).
+
+    Returns:
+        (ratio, lo, hi); all NaN when no episode has an event (sum(den) = 0).
+
+    Raises:
+        ValueError: as `paired_bootstrap_ci`, or for a negative count or num > den.
+    """
+    num, den = _checked_pair(num, den, n_boot)
+    if (num < 0).any() or (num > den).any():
+        raise ValueError("bootstrap_ratio_ci needs 0 <= num <= den per episode")
+    if den.sum() == 0:
+        return math.nan, math.nan, math.nan
+    idx = rng.integers(0, den.size, size=(int(n_boot), den.size))
+    n, d = num[idx].sum(axis=1), den[idx].sum(axis=1)
+    ratios = n[d > 0] / d[d > 0]
+    lo, hi = np.percentile(ratios, [2.5, 97.5])
+    return float(num.sum() / den.sum()), float(lo), float(hi)
 
 
 def bootstrap_table(

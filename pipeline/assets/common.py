@@ -155,9 +155,11 @@ def record_asset(
     reads: Sequence[str],
     ins: Mapping[str, dg.AssetIn],
     description: str | None = None,
+    extra_version: dict[str, Any] | None = None,
 ) -> Callable[[Callable[..., Any]], dg.AssetsDefinition]:
     """Decorator: the report asset `rec` declares (name, prefix, group, kinds, description), declaring its
-    record's params plus `reads` (what else its body reads); `description` overrides the record's."""
+    record's params plus `reads` (what else its body reads); `description` overrides the record's;
+    `extra_version` is hashed into the code version beside the params (a committed file the body reads)."""
     return versioned_asset(
         profile,
         name=rec.asset,
@@ -167,4 +169,5 @@ def record_asset(
         ins=ins,
         kinds=set(rec.kinds) or None,
         description=rec.description if description is None else description,
+        extra_version=extra_version,
     )

@@ -6,6 +6,8 @@ declares (params, code-version prefix, description) and how it is titled and cap
 (`_asset`) makes each asset from its record, and each table's checks are declared beside it.
 """
 
+import hashlib
+
 import dagster as dg
 
 from components.evaluation.registry import (
@@ -19,8 +21,16 @@ from components.evaluation.registry import (
 from components.evaluation.registry import table_i as table_i_layout
 from components.evaluation.registry import table_ii as table_ii_layout
 from components.evaluation.registry import table_iii as table_iii_layout
+from components.evaluation.registry import world_fidelity as world_fidelity_layout
 from components.reports.artifact import Figure, RenderedTable
 from components.reports.claims import claims_latex, claims_markdown, decide_claims, paper_claims
+from components.reports.fidelity import (
+    REFERENCE_CSV,
+    paper_nll,
+    read_reference,
+    render_world_fidelity,
+    world_line,
+)
 from components.reports.machine import machine_name
 from components.reports.markdown import markdown_image
 from components.reports.records import TableRecord, record
@@ -47,6 +57,8 @@ SETTINGS = ("evaluation.steps",)
 BOOTSTRAP_TITLE = "paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)"
 RULE_CHANGED = "share of decisions where the rule changed the greedy choice (ours)"
 ORACLE_GAP = "oracle gap: the best fixed rule row against Oracle-rule (ours)"
+FIDELITY_MAP, FIDELITY_HELDOUT = "training map", "held-out plans"
+"""The settings of `world_fidelity`, in its order."""
 
 
 def _settings_params(layout: TableLayout) -> tuple[str, ...]:
@@ -71,11 +83,20 @@ def _output(rec: TableRecord, table: RenderedTable, **facts) -> dg.Output[Render
     return dg.Output(table, metadata={**facts, **{k: dg.MetadataValue.md(v) for k, v in sections.items()}})
 
 
-def _asset(profile: Profile, rec: TableRecord, ins: dict[str, dg.AssetIn], layout: TableLayout | None = None):
+def _asset(
+    profile: Profile,
+    rec: TableRecord,
+    ins: dict[str, dg.AssetIn],
+    layout: TableLayout | None = None,
+    extra_version: dict[str, str] | None = None,
+):
     """Decorator: the asset of `rec`, declaring its params (and its settings line's, from `layout`)."""
     settings = _settings_params(layout) if rec.settings else ()
     rows = len(layout) if layout is not None else 0
-    return record_asset(profile, rec, reads=settings, ins=ins, description=rec.description.format(rows=rows))
+    description = rec.description.format(rows=rows)
+    return record_asset(
+        profile, rec, reads=settings, ins=ins, description=description, extra_version=extra_version
+    )
 
 
 def _claims(rec: TableRecord, params: ParamsView, results, setting: str) -> dg.Output[RenderedTable]:
@@ -119,6 +140,40 @@ def _heldout(profile: Profile, t1: TableLayout) -> list[dg.AssetsDefinition]:
         return _claims(rec_claims, params, episodes_by_method(inputs.values()), f"held-out plans ({plans})")
 
     return [table_i_heldout, claims_heldout]
+
+
+def _world_fidelity(profile: Profile) -> dg.AssetsDefinition:
+    """`world_fidelity`: its rows' evaluations on the training map and, when the profile has held-out plans,
+    their held-out twins (the rows of Table I: Oracle-rule runs on the training map only)."""
+    layout, rec = world_fidelity_layout(), record("world_fidelity")
+    twins = [s for s in layout if s in set(table_i_layout())] if has_heldout(profile) else []
+    ins = {**_ins(layout), **{s.asset_name + HELDOUT_SUFFIX: dg.AssetIn() for s in twins}}
+    # The v1 logs' figures are a committed file: its content is part of the asset's code.
+    reference = {"mattdiff_v1_logs": hashlib.sha256(REFERENCE_CSV.read_bytes()).hexdigest()[:12]}
+
+    @_asset(profile, rec, ins, layout, extra_version=reference)
+    def world_fidelity(params: ParamsView, **inputs) -> dg.Output[RenderedTable]:
+        e = params.evaluation
+        settings = {FIDELITY_MAP: {}, FIDELITY_HELDOUT: {}}
+        for name, evaluation in inputs.items():
+            settings[FIDELITY_HELDOUT if name.endswith(HELDOUT_SUFFIX) else FIDELITY_MAP][
+                evaluation.method
+            ] = evaluation
+        paper = paper_nll(paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv"))
+        line = f"{_settings(e, layout)} {world_line(params.world.variant)}"
+        table = render_world_fidelity(
+            {k: v for k, v in settings.items() if v},
+            layout,
+            read_reference(),
+            paper,
+            params.horizons.T_act,
+            e.bootstrap_samples,
+            e.bootstrap_seed,
+            line,
+        )
+        return _output(rec, table, rows=len(layout))
+
+    return world_fidelity
 
 
 def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefinition]:
@@ -204,6 +259,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
         figure,
         checks.figure_png(),
         claims,
+        _world_fidelity(profile),
         # The held-out stage evaluates the paper's Table I rows only (not ours: the oracle costs minutes).
         *(_heldout(profile, table_i_layout()) if has_heldout(profile) else []),
     ]

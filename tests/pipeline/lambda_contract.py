@@ -14,6 +14,6 @@ LAMBDA_READERS = frozenset(
 LAMBDA_CODE_VERSION_CHANGED = LAMBDA_READERS | {"table_i", "table_ii", "selector_diagnostics"}
 """Assets whose code version changes: Tables I and II also print lambda in their settings line; the selector
 diagnostics apply each selector's LCB rule. No layout carries lambda, so nothing else reads it."""
-LAMBDA_STALE = LAMBDA_CODE_VERSION_CHANGED | {"table_iv", "figure_1", "claims"}
-"""Everything stale after the edit: Table IV, Fig. 1 and the claims read the lambda readers' evaluations;
-Table III has fixed lambdas."""
+LAMBDA_STALE = LAMBDA_CODE_VERSION_CHANGED | {"table_iv", "figure_1", "claims", "world_fidelity"}
+"""Everything stale after the edit: Table IV, Fig. 1, the claims and the world fidelity table read the lambda
+readers' evaluations; Table III has fixed lambdas."""

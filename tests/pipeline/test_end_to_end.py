@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 
 from components.artifacts import load_artifact
-from components.evaluation.registry import all_methods, episode_counts, table_layouts
+from components.evaluation.registry import all_methods, episode_counts, table_layouts, world_fidelity
 from components.experts import K
 from components.reports.checks import table_findings
 from params import PROJECT_ROOT, load_profile, profile_path
@@ -83,6 +83,10 @@ def test_every_table_and_the_figure_materialize(workspace):
         assert problems == [], name
         assert list(_table(root, name)["method"]) == [r.label for r in layouts[name].rows], name
     assert (root / "store" / "table_iv" / "current" / "table.tex").read_text().count("\\toprule") == 1
+    fidelity = _table(root, "world_fidelity")  # every rule-based row on the training map, in layout order
+    ours = fidelity[(fidelity["table"] == "behaviour") & (fidelity["source"] == "ours")]
+    assert list(dict.fromkeys(ours["row"])) == [s.name for s in world_fidelity() if s.execution == "rule"]
+    assert (ours.loc[ours["statistic"] == "nll", "n_episodes"] > 0).all()
     png = (root / "store" / "figure_1" / "current" / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     claims = _table(root, "claims")

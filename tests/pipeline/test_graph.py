@@ -10,11 +10,12 @@ import dagster as dg
 import pytest
 import yaml
 
-from components.evaluation.registry import table_layouts
+from components.evaluation.registry import table_layouts, world_fidelity
 from components.reports.records import RECORDS
 from params import Profile, ProfileError, load_profile, profile_path
 from pipeline.definitions import build_definitions
 from pipeline.versioning import covers
+from tests.components.reports.test_fidelity import _evaluation as fidelity_evaluation
 from tests.pipeline.lambda_contract import LAMBDA_CODE_VERSION_CHANGED
 
 GOLDEN_DIR = Path(__file__).resolve().parents[1] / "golden"
@@ -81,6 +82,32 @@ def test_report_assets_are_made_from_their_records(smoke_defs):
         assert node.code_version.startswith(f"{rec.prefix}-") and set(rec.params) <= set(declared[rec.asset])
         rows = len(table_layouts(load_profile(profile_path("smoke")).evaluation).get(rec.asset, ()))
         assert node.description == rec.description.format(rows=rows)
+
+
+def test_world_fidelity_reads_its_rows_evaluations_and_renders(smoke_defs):
+    """Its deps are the evaluations of `registry.world_fidelity` (the smoke profile has no held-out plans);
+    called on hand-made evaluations it renders both tables and reads exactly what it declares."""
+    graph = smoke_defs.resolve_asset_graph()
+    node = graph.get(dg.AssetKey("world_fidelity"))
+    layout = world_fidelity()
+    assert {k.to_user_string() for k in node.parent_keys} == {s.asset_name for s in layout}
+    inputs = {
+        s.asset_name: fidelity_evaluation(s.name, switch_every=4 if s.selects else 0, stop=20) for s in layout
+    }
+    out = smoke_defs.get_assets_def(dg.AssetKey("world_fidelity"))(**inputs)
+    rule = [s.name for s in layout if s.execution == "rule"]
+    rows = [
+        line.split(" | ")[0].lstrip("| ")
+        for line in out.value.markdown.splitlines()[2:]
+        if " | ours | " in line
+    ]
+    assert rows == rule
+    assert "World: as the paper describes it" in out.value.extras["settings"]
+    assert (
+        sorted(out.metadata["params_read"].value)
+        == regenerate_graph.declared_params(smoke_defs)["world_fidelity"]
+    )
+    assert "World fidelity: switches and standstills on the training map" in out.metadata
 
 
 def test_rule_methods_do_not_depend_on_checkpoints(smoke_defs):

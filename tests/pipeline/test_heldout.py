@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from components.artifacts import load_artifact
-from components.evaluation.registry import table_i
+from components.evaluation.registry import table_i, world_fidelity
 from params import load_profile, profile_path
 from pipeline.definitions import build_definitions
 from pipeline.io_manager import ArtifactIOManager
@@ -47,6 +47,13 @@ def test_heldout_plans_add_every_table_i_method_and_their_tables(tmp_path):
     for name in ("table_i_heldout", "claims_heldout"):
         deps = {k.to_user_string() for k in graph.get(dg.AssetKey(name)).parent_keys}
         assert deps == expected | {"floorplans"}
+    # world_fidelity adds the held-out twins of its rows (Oracle-rule runs on the training map only).
+    fidelity = {k.to_user_string() for k in graph.get(dg.AssetKey("world_fidelity")).parent_keys}
+    rows = world_fidelity()
+    assert fidelity == {s.asset_name for s in rows} | {
+        f"{s.asset_name}_heldout" for s in rows if s in set(layout)
+    }
+    assert "eval_oracle_rule" in fidelity and "eval_oracle_rule_heldout" not in keys
     # A held-out evaluation reads the same models as its training-plan twin.
     for s in layout:
         twin = {k.to_user_string() for k in graph.get(dg.AssetKey(s.asset_name)).parent_keys}

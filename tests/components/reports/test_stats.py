@@ -535,3 +535,29 @@ def test_oracle_gap_is_the_paired_interval_of_the_best_fixed_row_minus_the_oracl
     assert str(err.value) == (
         "results lack method 'Reacq-rule' (row 'Reacq-rule'); have ['Explore-rule', 'Oracle', 'Track-rule']"
     )
+
+
+def test_one_sample_interval_is_the_paired_one_against_zeros():
+    x = np.array([13.1, 14.2, 12.9, 15.0, 14.4])
+    got = stats.bootstrap_mean_ci(x, 300, np.random.default_rng(5))
+    assert got == stats.paired_bootstrap_ci(x, np.zeros(5), 300, np.random.default_rng(5))
+    assert got[0] == pytest.approx(x.mean())
+
+
+@pytest.mark.parametrize("n_boot", [1, 7, 500])
+def test_ratio_of_sums_interval_matches_a_plain_loop(n_boot):
+    num = np.array([0.0, 2.0, 1.0, 0.0, 3.0])
+    den = np.array([0.0, 4.0, 1.0, 2.0, 3.0])
+    ratio, lo, hi = stats.bootstrap_ratio_ci(num, den, n_boot, np.random.default_rng(11))
+    idx = np.random.default_rng(11).integers(0, 5, size=(n_boot, 5))
+    loop = [num[row].sum() / den[row].sum() for row in idx if den[row].sum() > 0]
+    assert ratio == pytest.approx(6.0 / 10.0)
+    assert (lo, hi) == pytest.approx(tuple(np.percentile(loop, [2.5, 97.5])))
+
+
+def test_ratio_of_sums_without_events_is_nan_and_refuses_bad_counts():
+    assert all(
+        math.isnan(v) for v in stats.bootstrap_ratio_ci(np.zeros(3), np.zeros(3), 10, np.random.default_rng())
+    )
+    with pytest.raises(ValueError, match="0 <= num <= den"):
+        stats.bootstrap_ratio_ci(np.array([2.0]), np.array([1.0]), 10, np.random.default_rng())
