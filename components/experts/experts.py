@@ -193,8 +193,8 @@ class Expert(ABC):
         self.p = p
         self.world = world
         self.rng = rng
-        self.nav = Navigator(p.planner, world.robot, rng)
-        self.explorer = FrontierExplorer(p.frontier, p.planner, world.sensor.radius_px, rng)
+        self.nav = self._make_navigator()
+        self.explorer = self._make_explorer()
         self._env_id: int | None = None
         self._last_t = -2
         self._mode = "explore"
@@ -269,6 +269,14 @@ class Expert(ABC):
     @abstractmethod
     def _act(self, env) -> np.ndarray:
         """One (v, omega) action of this expert's behaviour, before clipping to the robot's limits."""
+
+    def _make_navigator(self) -> Navigator:
+        """The goal driver (path planning and tracking); a world variant swaps it (`mattdiff_v1.py`)."""
+        return Navigator(self.p.planner, self.world.robot, self.rng)
+
+    def _make_explorer(self) -> FrontierExplorer:
+        """The frontier goal selector; a world variant swaps it (`mattdiff_v1.py`)."""
+        return FrontierExplorer(self.p.frontier, self.p.planner, self.world.sensor.radius_px, self.rng)
 
     def _reset_mode(self) -> None:  # noqa: B027 - optional hook, empty by default
         """Clear the mode state of a subclass (a new episode)."""
@@ -385,24 +393,41 @@ class UncertaintyHybridExpert(Expert):
         )
 
     def _act(self, env) -> np.ndarray:
+        action = self._reacquire(env)
+        return self._explore(env) if action is None else action
+
+    def _reacquire(self, env) -> np.ndarray | None:
+        """One chase action, or None when no target is chased at this step."""
         q = self.p.uncertainty
         cand = self.candidates(env)
         if self.target is not None:
-            if not cand[self.target]:
+            if not self._still_chased(env, cand):
                 self.target = None
             elif env.t - self._chase_t0 >= q.give_up_steps:
-                self._rest_until[self.target] = env.t + q.give_up_steps
+                self._give_up(env, self.target)
                 self.target = None
                 cand = self.candidates(env)
         if self.target is None and cand.any():
-            lam = np.linalg.eigvalsh(env.Sigma)[:, -1]
-            self.target = int(np.argmax(np.where(cand, lam, -np.inf)))
+            self.target = self._lock(env, cand)
             self._chase_t0 = env.t
             self._goal = None
         if self.target is None:
-            return self._explore(env)
+            return None
         self._mode = "reacquire"
         return self._chase(env, self.target)
+
+    def _still_chased(self, env, cand: np.ndarray) -> bool:
+        """Whether the chase of `self.target` goes on: the target still qualifies (it was not re-detected)."""
+        return bool(cand[self.target])
+
+    def _lock(self, env, cand: np.ndarray) -> int:
+        """The target to chase among the (J,) bool candidates: the most uncertain (largest eigenvalue)."""
+        lam = np.linalg.eigvalsh(env.Sigma)[:, -1]
+        return int(np.argmax(np.where(cand, lam, -np.inf)))
+
+    def _give_up(self, env, j: int) -> None:
+        """A chase of target j timed out: the target rests for give_up_steps."""
+        self._rest_until[j] = env.t + self.p.uncertainty.give_up_steps
 
     def _chase(self, env, j: int) -> np.ndarray:
         maps = self._maps
@@ -477,7 +502,7 @@ class TimeHybridExpert(Expert):
         if self.target is not None and (env.t >= self._until or not env.exist[self.target]):
             self.target = None
         if self.target is None:
-            new = det & ~prev
+            new = self._new_detections(det, prev)
             if new.any():
                 d = np.hypot(*(env.mu - env.pose[:2]).T)
                 self.target = int(np.argmin(np.where(new, d, np.inf)))
@@ -487,11 +512,19 @@ class TimeHybridExpert(Expert):
         self._mode = "track"
         return self._track(env, self.target)
 
+    def _new_detections(self, det: np.ndarray, prev: np.ndarray) -> np.ndarray:
+        """(J,) bool, targets detected now (det) and not at the previous step (prev)."""
+        return det & ~prev
+
+    def _track_radius_px(self, env, j: int) -> float:
+        """Radius of the tracking circle around target j's belief mean, px."""
+        return self.p.time.track_radius_px
+
     def _track(self, env, j: int) -> np.ndarray:
         maps = self._maps
         assert maps is not None
         mu = np.asarray(env.mu[j], dtype=np.float64)
-        rad = self.p.time.track_radius_px
+        rad = self._track_radius_px(env, j)
         robot = self.world.robot
         pose = env.pose
         d = float(np.hypot(*(mu - pose[:2])))
@@ -531,4 +564,12 @@ def make_expert(k: int, p: ExpertParams, world: WorldParams, rng: np.random.Gene
     """
     if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 0 <= int(k) < len(_EXPERTS):
         raise ValueError(f"expert index k must be one of 0, 1, 2 ({', '.join(EXPERT_NAMES)}), got {k!r}")
+    if not world.variant.is_described:
+        # MATT-Diff v1's experts live in their own module (imported only for that world, which subclasses
+        # these classes); it returns None when none of the switches it owns is on.
+        from components.experts import mattdiff_v1
+
+        v1 = mattdiff_v1.make_v1_expert(int(k), p, world, rng)
+        if v1 is not None:
+            return v1
     return _EXPERTS[int(k)](p, world, rng)
