@@ -102,6 +102,8 @@ def test_detection_statistics_count_existing_targets_only():
         ([True] * 2 + [False] * 10, [0] * 4 + [1] * 4 + [0] * 4, (2, 0, 1, 0)),
         # Two spells: the first ended by a switch, the second ended by the robot itself (no switch).
         ([False] * 4 + [True] * 3 + [False] * 5 + [True], [0] * 4 + [2] * 9, (1, 1, 2, 1)),
+        # Two spells, the robot ends the first itself and a switch the second: only the second counts.
+        ([False] * 4 + [True] * 2 + [False] * 4 + [True] * 3, [0] * 10 + [1] * 3, (1, 1, 2, 1)),
         # k = -1 (MATT-Diff: no expert) never switches.
         ([False] * 4 + [True] * 4, [-1] * 8, (0, 0, 1, 0)),
     ],
