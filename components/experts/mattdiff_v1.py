@@ -244,6 +244,8 @@ def v1_expert_params(k: int, p: ExpertParams) -> ExpertParams:
         expert's own reacquire triggers are `_time_chaser_params`.
     """
     if k == 0:
+        # DEVIATION [MD-v1] explore_only.py:997-999: v1 doubles the budget to 1400 after 4 failed steps;
+        # ours keeps its one retry at 4x the budget
         planner = p.planner.model_copy(
             update={"rrt_iterations": FRONTIER_RRT_ITERATIONS, "rrt_range_px": FRONTIER_RRT_STEP_PX}
         )
