@@ -8,7 +8,8 @@ to that commit.
 
 - `rejected_move_keeps_pose` -> `step_robot_v1` (described: `robot.step_robot`). v1 integrates the move
   and keeps it only if the end pose is collision-free, so a rejected move keeps the old pose, heading
-  included (`envs/env_gym.py:373-375`); ours keeps the heading change of a rejected move.
+  included (`envs/env_gym.py:373-375`), and the way between the two poses is never tested
+  (`envs/env_gym.py:502-520`); ours tests the whole sweep and keeps the heading change of a rejected move.
 - `sensor_v1` -> `in_fov_v1`, `visible_cells_v1`, `crop_geometry_v1` (described: `sensor.in_fov`,
   `sensor.visible_cells`, `observation.crop_geometry`), and 50 rays (`WorldParams` sets
   `world.sensor.n_rays`, `envs/env_gym.py:479`). v1's visible region is the polygon of `SDF_RT`
@@ -54,10 +55,15 @@ INNER_CUT_PX = 10.0
 def step_robot_v1(
     footprint_ok: np.ndarray, pose: np.ndarray, action: np.ndarray, p: RobotParams
 ) -> tuple[np.ndarray, bool]:
-    """One control period with v1's collision rule: a rejected move keeps the whole pose [MD-v1].
+    """One control period with v1's collision rule: only the end pose is tested, and a rejected move keeps
+    the whole pose [MD-v1].
 
-    `envs/env_gym.py:373-375`: the new pose replaces the old one only if it is collision-free, so the
-    heading does not turn either. The motion and the collision test are `robot.step_robot`'s.
+    v1 integrates the move (`SE2_kinematics`) and keeps the new pose only if its footprint's four corners lie
+    on free cells (`check_collision`, `envs/env_gym.py:373-375,502-520`): the path between the two poses is
+    never tested, so a move may cut a corner or cross a wall thinner than one step (up to 10.4 px), and a
+    rejected move does not turn either. Ours tests every swept position and keeps the heading change. The end
+    pose is tested here with the footprint grid (the 5 x 5 px square around the end cell free), v1's four
+    corners of the same 5 x 5 px square up to rotation.
 
     Args:
         footprint_ok: (H, W) bool, `robot.footprint_free_cells(free, p.footprint_px)` of the plan.
@@ -72,8 +78,10 @@ def step_robot_v1(
     Raises:
         ValueError: on a malformed pose or action.
     """
-    new, moved = robot_mod.step_robot(footprint_ok, pose, action, p)
-    if moved:
+    new = robot_mod.integrate(pose, robot_mod.clip_action(action, p), p.tau)
+    H, W = footprint_ok.shape
+    c, r = math.floor(new[0]), math.floor(new[1])
+    if 0 <= c < W and 0 <= r < H and footprint_ok[r, c]:
         return new, True
     return np.array(pose, dtype=np.float64), False
 
