@@ -57,15 +57,15 @@ def test_rejected_move_keeps_the_old_heading_in_v1_and_turns_in_ours(variant, tu
 def test_v1_tests_only_the_end_pose_so_a_move_crosses_a_thin_wall(variant, crosses):
     """envs/env_gym.py:502-520 tests the end pose's corners only: a 10.4 px step over a 2 px wall whose end
     pose is free is accepted in v1; ours sweeps the move and rejects it."""
-    free = np.ones((60, 120), dtype=bool)
+    free = np.ones((240, 400), dtype=bool)
     free[:, :3] = free[:, -3:] = free[:3, :] = free[-3:, :] = False
-    free[:, 60:62] = False
+    free[:, 200:202] = False
     plan = FloorPlan("thin-wall", free, 100.0, "procedural")
     world = WorldParams(observation=OBS, variant=variant)
     env = TrackingEnv(plan, world, HorizonParams(), seed=0)
-    env.pose = np.array([54.5, 30.5, 0.0])  # footprint 52..56; 10.4 px on ends at 64.9, footprint 62..66
+    env.pose = np.array([194.5, 120.5, 0.0])  # footprint 192..196; 10.4 px on: 204.9, footprint 202..206
     env.step(np.array([13.0, 0.0]))
-    assert env.pose[0] == (pytest.approx(54.5 + 13.0 * world.robot.tau) if crosses else 54.5)
+    assert env.pose[0] == (pytest.approx(194.5 + 13.0 * world.robot.tau) if crosses else 194.5)
 
 
 def test_v1_move_is_the_described_move_when_accepted():
