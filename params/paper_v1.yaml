@@ -44,6 +44,9 @@ selectors:
 evaluation:
   episodes: 20
   rule_episodes: 50
+  # C1 in the v1 world with each mechanism switched off in turn (mechanism_ablation): 8 worlds x 5 rule
+  # rows x 12 paired episodes, just above the 10 a verdict needs, to fit the 90 minutes.
+  ablation_episodes: 12
   oracle_episodes: 20
   steps: 1000
   seed: 1000

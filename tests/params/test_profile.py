@@ -97,7 +97,12 @@ def test_the_v1_profile_is_the_paper_profile_in_the_v1_world():
     paper, v1 = load_profile(profile_path("paper")), load_profile(profile_path("paper_v1"))
     assert paper.world.variant.is_described
     assert all(v1.world.variant.switches.values())
-    assert v1.model_dump(exclude={"name", "world"}) == paper.model_dump(exclude={"name", "world"})
+    same = {"name", "world", "evaluation"}
+    assert v1.model_dump(exclude=same) == paper.model_dump(exclude=same)
+    assert v1.evaluation.model_dump(exclude={"ablation_episodes"}) == paper.evaluation.model_dump(
+        exclude={"ablation_episodes"}
+    )
+    assert paper.evaluation.ablation_episodes == 0 < v1.evaluation.ablation_episodes
     assert v1.world.model_dump(exclude={"variant", "sensor"}) == paper.world.model_dump(
         exclude={"variant", "sensor"}
     )
