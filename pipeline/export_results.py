@@ -42,6 +42,8 @@ TABLES = _titled("table_i", "table_ii", "table_iii", "table_iv", "world_fidelity
 (CLAIMS,) = _titled("claims")
 HELDOUT = _titled("claims_heldout", "table_i_heldout")
 DIAGNOSTICS = "selector_diagnostics"
+ABLATION = ("mechanism_ablation", "C1 with each MATT-Diff v1 mechanism switched off (ours)")
+"""The mechanism ablation's section, in a profile that builds it (`pipeline/assets/ablation.py`)."""
 
 
 def _rendered(store: Path, key: str, title: str) -> list[str]:
@@ -125,11 +127,13 @@ def export(
     heldout: bool = False,
     stages: Mapping[str, str] | None = None,
     picture_files: Mapping[str, str] | None = None,
+    ablation: bool = False,
 ) -> str:
     """The Markdown document for the assets under `store`.
 
     Args:
         heldout: the profile evaluates held-out plans: include their claims and Table I.
+        ablation: the profile builds `mechanism_ablation`: include it after the tables.
         stages: asset key -> stage label for the stage timings (none when None).
         picture_files: picture name (`PICTURES`) -> file name beside the document to show it from; None
             names the files in the store instead.
@@ -150,6 +154,8 @@ def export(
         parts += _rendered(store, *HELDOUT[0])
     for key, title in TABLES:
         parts += _rendered(store, key, title)
+    if ablation:
+        parts += _rendered(store, *ABLATION)
     if heldout:
         parts += _rendered(store, *HELDOUT[1])
     diag = load_artifact(store / DIAGNOSTICS, expected_kind="selector_diagnostics")
@@ -235,6 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.both_worlds:
         return _both_worlds(args.both_worlds, args.out or PROJECT_ROOT / "results" / "claims_both_worlds.md")
+    from pipeline.assets import ablation
     from pipeline.assets.evaluations import has_heldout
     from pipeline.definitions import PROFILE, STORE, defs
 
@@ -242,7 +249,15 @@ def main(argv: list[str] | None = None) -> int:
     notes = args.notes.read_text() if args.notes else None
     files = {name: f"{out.stem}_{name}.png" for name in PICTURES}
     stages = stage_labels(defs, PROFILE)
-    text = export(STORE, PROFILE.name, notes, has_heldout(PROFILE), stages, picture_files=files)
+    text = export(
+        STORE,
+        PROFILE.name,
+        notes,
+        has_heldout(PROFILE),
+        stages,
+        picture_files=files,
+        ablation=bool(ablation.build(PROFILE)),
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     # Every file is written to a temporary name first and renamed, the document last.
     for name, data in pictures(STORE).items():

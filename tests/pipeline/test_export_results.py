@@ -7,10 +7,10 @@ from components.artifacts import ArtifactError, save_artifact
 from components.reports.artifact import Figure, RenderedTable, SelectorDiagnostics
 from params import load_profile, profile_path
 from pipeline.definitions import build_definitions
-from pipeline.export_results import CLAIMS, HELDOUT, TABLES, export, stage_labels, stage_timings
+from pipeline.export_results import ABLATION, CLAIMS, HELDOUT, TABLES, export, stage_labels, stage_timings
 from pipeline.resources import EpisodeEngine
 
-EVERY_TABLE = (*TABLES, CLAIMS, *HELDOUT)
+EVERY_TABLE = (*TABLES, CLAIMS, *HELDOUT, ABLATION)
 
 
 def _store(tmp_path, timing=None):
@@ -38,7 +38,7 @@ def test_export_holds_every_table_its_extras_and_the_notes(tmp_path):
     text = export(tmp_path, "paper", notes="## What holds\n\nVBLL beats MATT-Diff.")
     assert "Machine: Some CPU" in text
     assert text.index("## Claims C1-C6") < text.index("## Table I:")
-    assert not any(f"## {title}" in text for _, title in HELDOUT)
+    assert not any(f"## {title}" in text for _, title in (*HELDOUT, ABLATION))
     for key, title in (*TABLES, CLAIMS):
         assert f"## {title}" in text and f"| {key} |" in text and f"cmp {key}" in text and f"v-{key}" in text
     assert "## Selector diagnostics (ours)" in text and "| VBLL " in text and "0.250" in text
@@ -65,8 +65,8 @@ def test_export_adds_the_heldout_stage_and_the_stage_timings(tmp_path):
     assert frame.loc["tables", "body CPU, min"] == 5.0 and frame.loc["tables", "assets"] == 2
     assert frame.loc["whole graph", "span, min"] == 11.0
     assert frame.loc["whole graph", "last finish (UTC)"] == "05:11:00"
-    text = export(tmp_path, "paper", heldout=True, stages=stages)
-    for key, title in HELDOUT:
+    text = export(tmp_path, "paper", heldout=True, stages=stages, ablation=True)
+    for key, title in (*HELDOUT, ABLATION):
         assert f"## {title}" in text and f"| {key} |" in text
     assert "## Stage timings" in text and "| whole graph" in text
     with pytest.raises(ValueError, match="table_iii.*records no timing"):
