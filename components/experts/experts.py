@@ -40,6 +40,7 @@ from components.experts.planner import (
     snap_to_safe,
 )
 from components.experts.pursuit import guard_action, pure_pursuit, steer_to, turn_towards
+from components.plan_cache import GridCache
 from components.world import robot as robot_mod
 from params.experts import ExpertParams, PlannerParams
 from params.world import RobotParams, WorldParams
@@ -70,9 +71,8 @@ class PlanMaps:
     """Parameters the maps were built with."""
 
 
-_MAPS: list[PlanMaps] = []
-"""Maps of the last few plans; matched by the identity of the (read-only) free array and the key."""
-_MAPS_SIZE = 8
+_MAPS: GridCache[PlanMaps] = GridCache()
+"""Maps of recent plans, by the identity of the (read-only) free array and the key."""
 
 
 def plan_maps(free: np.ndarray, p: ExpertParams, world: WorldParams) -> PlanMaps:
@@ -93,21 +93,18 @@ def plan_maps(free: np.ndarray, p: ExpertParams, world: WorldParams) -> PlanMaps
         p.frontier.geodesic_block_px,
         world.robot.footprint_px,
     )
-    for m in _MAPS:
-        if m.free is free and m.key == key:
-            return m
-    pmap = planning_map(free, p.planner)
-    m = PlanMaps(
-        free=free,
-        pmap=pmap,
-        fmap=FrontierMap.build(free, pmap, p.frontier),
-        footprint_ok=robot_mod.footprint_free_cells(free, world.robot.footprint_px),
-        key=key,
-    )
-    if not free.flags.writeable:
-        _MAPS.insert(0, m)
-        del _MAPS[_MAPS_SIZE:]
-    return m
+
+    def build() -> PlanMaps:
+        pmap = planning_map(free, p.planner)
+        return PlanMaps(
+            free=free,
+            pmap=pmap,
+            fmap=FrontierMap.build(free, pmap, p.frontier),
+            footprint_ok=robot_mod.footprint_free_cells(free, world.robot.footprint_px),
+            key=key,
+        )
+
+    return _MAPS.get(free, key, build)
 
 
 class Navigator:

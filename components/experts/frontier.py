@@ -74,6 +74,70 @@ def block_sum(a: np.ndarray, block: int) -> np.ndarray:
     return a.reshape(Hb, block, Wb, block).sum(axis=(1, 3), dtype=np.float64)
 
 
+def nonzero_window(a: np.ndarray, grow: int = 0, align: int = 1) -> tuple[int, int, int, int] | None:
+    """Bounding box of a grid's nonzero cells, grown by `grow` cells and aligned outward to `align`.
+
+    Frontier work reads only the seen part of a plan (and the visits only where the robot went), often a
+    small part of it early in an episode; a computation restricted to this box equals the full-grid one.
+
+    Args:
+        a: (H, W) array.
+        grow: cells added on every side (clipped to the grid).
+        align: the box's top-left corner is a multiple of it (so block grids of the box and of the whole
+            grid coincide), >= 1.
+
+    Returns:
+        (r0, r1, c0, c1), rows r0:r1 and columns c0:c1; None if `a` has no nonzero cell.
+    """
+    rows = np.flatnonzero(a.any(axis=1))
+    if len(rows) == 0:
+        return None
+    cols = np.flatnonzero(a.any(axis=0))
+    H, W = a.shape
+    r0, c0 = max(int(rows[0]) - grow, 0), max(int(cols[0]) - grow, 0)
+    r0, c0 = r0 - r0 % align, c0 - c0 % align
+    return r0, min(int(rows[-1]) + 1 + grow, H), c0, min(int(cols[-1]) + 1 + grow, W)
+
+
+def block_sum_sparse(a: np.ndarray, block: int) -> np.ndarray:
+    """`block_sum` computed on the box of a's nonzero cells only (the same values, exactly).
+
+    Args:
+        a: (H, W) array, mostly zero.
+        block: tile side, cells.
+
+    Returns:
+        (ceil(H / block), ceil(W / block)) float64 sums.
+    """
+    H, W = a.shape
+    out = np.zeros((-(-H // block), -(-W // block)), dtype=np.float64)
+    win = nonzero_window(a, align=block)
+    if win is not None:
+        r0, r1, c0, c1 = win
+        part = block_sum(a[r0:r1, c0:c1], block)
+        out[r0 // block : r0 // block + part.shape[0], c0 // block : c0 // block + part.shape[1]] = part
+    return out
+
+
+def frontier_window(seen: np.ndarray, free: np.ndarray, align: int = 1) -> tuple[np.ndarray, int, int]:
+    """The frontier mask on the box of the seen cells grown by one cell (every frontier cell's neighbours).
+
+    Args:
+        seen: (H, W) bool, cells ever inside the field of view.
+        free: (H, W) bool, walkable cells.
+        align: the box's top-left corner is a multiple of it.
+
+    Returns:
+        (mask, r0, c0): the (h, w) bool frontier mask of the box (`frontier_mask` restricted to it) and its
+        top-left cell; an empty mask at (0, 0) when nothing was seen.
+    """
+    win = nonzero_window(seen, grow=1, align=align)
+    if win is None:
+        return np.zeros((0, 0), dtype=bool), 0, 0
+    r0, r1, c0, c1 = win
+    return frontier_mask(seen[r0:r1, c0:c1], free[r0:r1, c0:c1]), r0, c0
+
+
 @dataclass(frozen=True)
 class Frontier:
     """One frontier component."""
@@ -85,20 +149,29 @@ class Frontier:
 
 
 def frontier_components(
-    mask: np.ndarray, pmap: PlanningMap, p: FrontierParams, max_snap_px: float
+    mask: np.ndarray,
+    pmap: PlanningMap,
+    p: FrontierParams,
+    max_snap_px: float,
+    origin: tuple[int, int] = (0, 0),
 ) -> list[Frontier]:
     """Group frontier cells into components on the block grid and pick one representative each.
 
     Args:
-        mask: (H, W) bool frontier cells (`frontier_mask`).
+        mask: (h, w) bool frontier cells (`frontier_mask`), the whole plan or a box of it holding every
+            frontier cell (`frontier_window`).
         pmap: planning map of the plan (representatives move onto its safe grid).
         p: frontier parameters (block_px, min_component_cells).
         max_snap_px: representatives farther than this from the safe grid are dropped, px.
+        origin: (row, col) of mask's top-left cell in the plan, multiples of block_px.
 
     Returns:
         Frontier components at least min_component_cells long, in label order.
     """
     b = p.block_px
+    r0, c0 = origin
+    if r0 % b or c0 % b:
+        raise ValueError(f"origin {origin} must be multiples of block_px {b}")
     blocks = block_sum(mask, b) > 0
     labels, n = ndimage.label(blocks, structure=_EIGHT)
     if n == 0:
@@ -116,7 +189,7 @@ def frontier_components(
         members = np.flatnonzero(lab == k)
         mx, my = cx[k] / cnt[k], cy[k] / cnt[k]
         i = members[np.argmin((xs[members] - mx) ** 2 + (ys[members] - my) ** 2)]
-        goal, moved = snap_to_safe(pmap, np.array([xs[i] + 0.5, ys[i] + 0.5]))
+        goal, moved = snap_to_safe(pmap, np.array([xs[i] + c0 + 0.5, ys[i] + r0 + 0.5]))
         if moved <= max_snap_px:
             out.append(Frontier(goal=goal, cells=int(sizes[k] * b)))
     return out
@@ -392,16 +465,17 @@ class FrontierExplorer:
     def _best_goal(self, xy, seen, visits, free, pmap, fmap) -> tuple[np.ndarray, str]:
         p = self.p
         start, _ = snap_to_safe(pmap, xy)
+        mask, r0, c0 = frontier_window(seen, free, align=p.block_px)
         cands = [
             f
-            for f in frontier_components(frontier_mask(seen, free), pmap, p, 0.5 * self.sensor_radius_px)
+            for f in frontier_components(mask, pmap, p, 0.5 * self.sensor_radius_px, origin=(r0, c0))
             if reachable(pmap, start, f.goal) and not self._excluded(f.goal)
         ]
         dist = fmap.geo.distances_from(start)
         if cands:
-            unseen = fmap.free_blocks - block_sum(seen & free, p.block_px)
+            unseen = fmap.free_blocks - block_sum_sparse(seen & free, p.block_px)
             score = score_frontiers(
-                cands, dist, fmap.geo, unseen, block_sum(visits, p.block_px), p, self.sensor_radius_px
+                cands, dist, fmap.geo, unseen, block_sum_sparse(visits, p.block_px), p, self.sensor_radius_px
             )
             k = int(np.argmax(score))
             if np.isfinite(score[k]):
@@ -412,7 +486,7 @@ class FrontierExplorer:
         """Centre of the least visited reachable geodesic block (ties: nearest), not a reached goal."""
         geo = fmap.geo
         b = geo.block
-        vb = block_sum(visits, b)
+        vb = block_sum_sparse(visits, b)
         vb = ndimage.uniform_filter(vb, size=5, mode="nearest")
         Hb, Wb = dist.shape
         ok = np.isfinite(dist)

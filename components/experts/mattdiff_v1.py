@@ -49,7 +49,7 @@ from components.experts.experts import (
     TimeHybridExpert,
     UncertaintyHybridExpert,
 )
-from components.experts.frontier import FrontierExplorer, frontier_mask
+from components.experts.frontier import FrontierExplorer, frontier_window
 from components.experts.planner import (
     PlanningMap,
     _clearance,
@@ -59,6 +59,7 @@ from components.experts.planner import (
     reachable,
     snap_to_safe,
 )
+from components.plan_cache import GridCache
 from params.experts import ExpertParams, PlannerParams
 from params.world import RobotParams, WorldParams
 
@@ -303,9 +304,8 @@ class BandMaps:
     """(H, W) float64 clearance v1's pure pursuit slows by, px."""
 
 
-_BANDS: list[BandMaps] = []
-"""Band maps of the last few plans; matched by the identity of the (read-only) free array and band_px."""
-_BANDS_SIZE = 8
+_BANDS: GridCache[BandMaps] = GridCache()
+"""Band maps of recent plans, by the identity of the (read-only) free array, band_px and the offset."""
 
 
 def band_maps(free: np.ndarray, band_px: float, clearance_offset_px: float) -> BandMaps:
@@ -323,22 +323,18 @@ def band_maps(free: np.ndarray, band_px: float, clearance_offset_px: float) -> B
     Returns:
         The cached or newly built BandMaps.
     """
-    for m in _BANDS:
-        if m.free is free and m.band_px == band_px:
-            return m
-    margin = 2.0
-    # safe = clearance > inflate + margin, i.e. >= band_px on the sqrt-of-integer clearance values
-    pmap = build_planning_map(free, band_px - margin - 1e-6, margin)
-    m = BandMaps(
-        free=free,
-        band_px=float(band_px),
-        pmap=pmap,
-        clearance=_clearance(free) - clearance_offset_px,
-    )
-    if not free.flags.writeable:
-        _BANDS.insert(0, m)
-        del _BANDS[_BANDS_SIZE:]
-    return m
+
+    def build() -> BandMaps:
+        margin = 2.0
+        # safe = clearance > inflate + margin, i.e. >= band_px on the sqrt-of-integer clearance values
+        return BandMaps(
+            free=free,
+            band_px=float(band_px),
+            pmap=build_planning_map(free, band_px - margin - 1e-6, margin),
+            clearance=_clearance(free) - clearance_offset_px,
+        )
+
+    return _BANDS.get(free, (float(band_px), float(clearance_offset_px)), build)
 
 
 ENTRY_WINDOW_PX = 24
@@ -694,11 +690,12 @@ class V1NearestFrontierExplorer(FrontierExplorer):
 
     def _best_goal(self, xy, seen, visits, free, pmap, fmap) -> tuple[np.ndarray, str]:
         pr = self.profile
-        mask = frontier_mask(seen, free)
+        mask, r0, c0 = frontier_window(seen, free)
         labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
         if n > 0:
             ys, xs = np.nonzero(labels)
             lab = labels[ys, xs]
+            ys, xs = ys + r0, xs + c0
             d = np.hypot(xs - xy[0], ys - xy[1])
             area = np.bincount(lab, minlength=n + 1)
             order = np.lexsort((d, lab))

@@ -28,6 +28,7 @@ from ompl import geometric as og
 from ompl import util as ou
 from scipy import ndimage
 
+from components.plan_cache import GridCache
 from params.experts import PlannerParams
 
 SAMPLE_STEP_PX = 0.5
@@ -182,16 +183,12 @@ def build_planning_map(free: np.ndarray, inflate_px: float, check_margin_px: flo
     )
 
 
-_MAP_CACHE: list[PlanningMap] = []
-"""Recently built planning maps; an entry is reused only for the identical (read-only) source array."""
-_MAP_CACHE_SIZE = 8
+_MAP_CACHE: GridCache[PlanningMap] = GridCache()
+"""Planning maps of recent plans, by the identity of the (read-only) source array and the inflation."""
 
 
 def planning_map(free: np.ndarray, p: PlannerParams) -> PlanningMap:
-    """The PlanningMap of a floor plan, built once per plan and reused afterwards.
-
-    The cache matches on the identity of `free` (a FloorPlan's grid is read-only, so identity implies
-    equal content) and on the inflation parameters; it keeps the last few maps.
+    """The PlanningMap of a floor plan, built once per plan and reused afterwards (`GridCache`).
 
     Args:
         free: (H, W) bool floor-plan free space (e.g. `env.plan.free`).
@@ -200,15 +197,11 @@ def planning_map(free: np.ndarray, p: PlannerParams) -> PlanningMap:
     Returns:
         The cached or newly built PlanningMap.
     """
-    for m in _MAP_CACHE:
-        if m.source is free and m.inflate_px == p.inflate_px and m.check_margin_px == p.check_margin_px:
-            return m
-    m = build_planning_map(free, p.inflate_px, p.check_margin_px)
-    if free.flags.writeable:
-        return m
-    _MAP_CACHE.insert(0, m)
-    del _MAP_CACHE[_MAP_CACHE_SIZE:]
-    return m
+    return _MAP_CACHE.get(
+        free,
+        (p.inflate_px, p.check_margin_px),
+        lambda: build_planning_map(free, p.inflate_px, p.check_margin_px),
+    )
 
 
 def segments_free(

@@ -2,16 +2,27 @@
 
 Cases: the frontier mask and block sums against plain loops; small components are dropped; with
 everything seen the explorer falls back to the least visited region and terminates; a stalled robot gets a
-recovery goal; a reached goal is not chosen again.
+recovery goal; a reached goal is not chosen again; the work windowed to the seen box (and to the visited
+box) equals the full-grid work exactly.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from components.experts.experts import plan_maps
-from components.experts.frontier import FrontierExplorer, block_sum, frontier_components, frontier_mask
+from components.experts.frontier import (
+    FrontierExplorer,
+    block_sum,
+    block_sum_sparse,
+    frontier_components,
+    frontier_mask,
+    frontier_window,
+    nonzero_window,
+)
 from components.experts.planner import reachable, snap_to_safe
 from params.experts import ExpertParams, FrontierParams
 from params.world import WorldParams
@@ -114,3 +125,59 @@ def test_stall_gives_a_recovery_goal() -> None:
         kinds.append(ex.kind)
     assert kinds[0] == "frontier"
     assert "recovery" in kinds
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    shape=st.tuples(st.integers(1, 40), st.integers(1, 40)),
+    box=st.tuples(st.floats(0, 1), st.floats(0, 1), st.floats(0, 1), st.floats(0, 1)),
+    align=st.sampled_from([1, 3, 4, 8]),
+)
+def test_windowed_frontier_work_equals_the_full_grid(seed, shape, box, align) -> None:
+    rng = np.random.default_rng(seed)
+    H, W = shape
+    free = rng.random(shape) > 0.3
+    seen = np.zeros(shape, dtype=bool)
+    r0, r1 = sorted((int(box[0] * H), int(box[1] * H)))
+    c0, c1 = sorted((int(box[2] * W), int(box[3] * W)))
+    seen[r0 : r1 + 1, c0 : c1 + 1] = rng.random((min(r1 + 1, H) - r0, min(c1 + 1, W) - c0)) > 0.4
+    full = frontier_mask(seen, free)
+    mask, y0, x0 = frontier_window(seen, free, align=align)
+    assert y0 % align == 0 and x0 % align == 0
+    placed = np.zeros(shape, dtype=bool)
+    placed[y0 : y0 + mask.shape[0], x0 : x0 + mask.shape[1]] = mask
+    np.testing.assert_array_equal(placed, full)
+    visits = np.where(seen, rng.integers(0, 5, shape), 0).astype(np.float32)
+    for block in (1, 3, align):
+        np.testing.assert_array_equal(block_sum_sparse(visits, block), block_sum(visits, block))
+        np.testing.assert_array_equal(block_sum_sparse(seen & free, block), block_sum(seen & free, block))
+
+
+def test_nonzero_window_grows_aligns_and_sees_nothing_in_an_empty_grid() -> None:
+    a = np.zeros((20, 30), dtype=bool)
+    assert nonzero_window(a) is None
+    a[5:7, 9] = True
+    assert nonzero_window(a) == (5, 7, 9, 10)
+    assert nonzero_window(a, grow=1) == (4, 8, 8, 11)
+    assert nonzero_window(a, grow=1, align=4) == (4, 8, 8, 11)
+    assert nonzero_window(a, grow=2, align=4) == (0, 9, 4, 12)
+    a[19, 29] = True
+    assert nonzero_window(a, grow=3) == (2, 20, 6, 30)
+
+
+def test_frontier_components_of_a_window_equal_the_full_grid() -> None:
+    free = _rooms()
+    maps = plan_maps(free, ExpertParams(), WorldParams())
+    p = FrontierParams(min_component_cells=20)
+    seen = np.zeros_like(free)
+    seen[30:80, 20:90] = True
+    full = frontier_components(frontier_mask(seen, free), maps.pmap, p, 100.0)
+    mask, r0, c0 = frontier_window(seen, free, align=p.block_px)
+    part = frontier_components(mask, maps.pmap, p, 100.0, origin=(r0, c0))
+    assert len(full) == len(part) > 0
+    for f, g in zip(full, part, strict=True):
+        np.testing.assert_array_equal(f.goal, g.goal)
+        assert f.cells == g.cells
+    with pytest.raises(ValueError, match="multiples of block_px"):
+        frontier_components(mask, maps.pmap, p, 100.0, origin=(r0 + 1, c0))
