@@ -1,5 +1,6 @@
-"""`mechanism_ablation` is in the graph exactly when the world turns on v1 mechanisms and episodes are asked
-for; it reads the C1 rows' evaluations, the heads and checkpoint VBLL-rule needs, and the plans."""
+"""The ablation is in the graph exactly when the world turns on v1 mechanisms and episodes are asked for: one
+world asset per switch that is on (reading the plans and the checkpoint and heads VBLL-rule needs) and
+`mechanism_ablation` over them and the C1 rows' own evaluations; each world has its own code version."""
 
 import dagster as dg
 
@@ -17,9 +18,28 @@ def _profile(**evaluation):
 def test_the_ablation_exists_only_in_a_v1_world_with_episodes():
     assert ablation.build(load_profile(profile_path("smoke"))) == []
     assert ablation.build(_profile(ablation_episodes=0)) == []
-    (asset,) = ablation.build(_profile(ablation_episodes=10))
-    assert isinstance(asset, dg.AssetsDefinition)
-    deps = {k.to_user_string() for k in asset.dependency_keys}
+    profile = _profile(ablation_episodes=10)
+    *worlds, decision = ablation.build(profile)
+    on = [k for k, v in profile.world.variant.switches.items() if v]
+    assert len(on) >= 2
+    names = [w.key.to_user_string() for w in worlds]
+    assert names == [ablation.world_asset_name(s) for s in on]
     rows = {s.asset_name for s in ablation.c1_rows()}
     assert {"eval_explore_rule", "eval_vbll_rule"} <= rows
-    assert deps == rows | {"floorplans", "diffusion_checkpoint", "vbll_heads"}
+    for w in worlds:
+        assert isinstance(w, dg.AssetsDefinition)
+        # a world re-runs its rows itself: it reads the models, never the profile's own evaluations
+        assert {k.to_user_string() for k in w.dependency_keys} == {
+            "floorplans",
+            "diffusion_checkpoint",
+            "vbll_heads",
+        }
+    assert {k.to_user_string() for k in decision.dependency_keys} == rows | set(names)
+
+
+def test_each_world_has_its_own_version():
+    worlds = ablation.build(_profile(ablation_episodes=10))[:-1]
+    versions = {w.code_versions_by_key[w.key] for w in worlds}
+    assert len(versions) == len(worlds)
+    fewer = ablation.build(_profile(ablation_episodes=11))[:-1]
+    assert {w.code_versions_by_key[w.key] for w in fewer}.isdisjoint(versions)
