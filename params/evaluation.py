@@ -43,6 +43,10 @@ class EvaluationParams(Section):
     diagnostics_every: int = Field(5, ge=1)
     """Decisions between counterfactual probes in selector_diagnostics' evaluation states (Random-rule
     episodes on the paired seeds; ours) [R]."""
+    policy_diagnostics_every: int = Field(10, ge=1)
+    """Sample rows between the held-out demonstration states policy_diagnostics probes (ours) [R]."""
+    policy_diagnostics_samples: int = Field(4, ge=1)
+    """Action sequences policy_diagnostics draws per (state, condition) (ours) [R]."""
     lambdas: tuple[float, ...] = (0.0, 0.1, 1.0, 3.0)
     """Table III sweep of lambda [P]."""
     bootstrap_samples: int = Field(2000, ge=100)

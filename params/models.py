@@ -106,6 +106,19 @@ class TrainParams(Section):
     """Forward-pass precision: fp32, or bf16 autocast with fp32 weights, gradients and optimizer state;
     'auto' = bf16 on a CUDA GPU that supports it or a CPU with bf16 instructions (AMX-BF16 or AVX512-BF16,
     read from /proc/cpuinfo), else fp32 (ours; the checkpoint records what ran) [R]."""
+    snapshot_steps: tuple[int, ...] = ()
+    """Optimizer steps after which the EMA weights are also kept beside the final ones, strictly increasing,
+    each below `steps`: policy_diagnostics scores every snapshot, a learning curve of conditioning
+    fidelity (ours) [R]."""
+
+    @model_validator(mode="after")
+    def _snapshots_inside_training(self) -> TrainParams:
+        steps = list(self.snapshot_steps)
+        if steps != sorted(set(steps)) or any(s < 1 or s >= self.steps for s in steps):
+            raise ValueError(
+                f"snapshot_steps {steps} must be strictly increasing steps in [1, steps = {self.steps})"
+            )
+        return self
 
 
 class ModelParams(Section):

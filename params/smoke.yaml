@@ -36,6 +36,8 @@ models:
     steps: 300
     batch_size: 32
     lr: 0.0003
+    # EMA weights kept along training: policy_diagnostics draws its learning curve from them.
+    snapshot_steps: [100, 200]
 selectors:
   vbll:
     epochs: 100

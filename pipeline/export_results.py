@@ -38,7 +38,7 @@ def _titled(*assets: str) -> tuple[tuple[str, str], ...]:
     return tuple((a, RECORDS[a].title) for a in assets)
 
 
-TABLES = _titled("table_i", "table_ii", "table_iii", "table_iv", "world_fidelity")
+TABLES = _titled("table_i", "table_ii", "table_iii", "table_iv", "world_fidelity", "policy_diagnostics")
 (CLAIMS,) = _titled("claims")
 HELDOUT = _titled("claims_heldout", "table_i_heldout")
 DIAGNOSTICS = "selector_diagnostics"
@@ -205,13 +205,15 @@ def stage_labels(defs, profile) -> dict[str, str]:
     specs |= {s.asset_name + HELDOUT_SUFFIX: s for s in table_i()}
     graph = defs.resolve_asset_graph()
     names = {"world": "floor plans", "data": "demonstrations", "selectors": "selector heads"}
-    names |= {"evaluation": "selector diagnostics", "heldout": "held-out tables", "tables": "tables"}
+    names |= {"heldout": "held-out tables", "tables": "tables"}
     labels = {}
     for key in graph.toposorted_asset_keys:
         name = key.to_user_string()
         group = graph.get(key).group_name
         if group == "models":
             group = "training" if name.endswith("_checkpoint") else "encoder features"
+        elif name.endswith("_diagnostics"):
+            group = name.replace("_", " ")  # selector diagnostics, policy diagnostics
         else:
             group = names.get(group, group)
         spec = specs.get(name)

@@ -77,6 +77,8 @@ MODULES: dict[str, tuple[str, ...]] = {
     "components/selectors/registry.py": ("tests/components/selectors/test_baselines.py",),
     "components/selectors/training.py": ("tests/components/selectors/test_training.py",),
     "components/selectors/artifact.py": ("tests/components/selectors/test_artifact.py",),
+    "components/plan_cache.py": ("tests/components/test_plan_cache.py",),
+    "components/evaluation/policy_fidelity.py": ("tests/components/evaluation/test_policy_fidelity.py",),
 }
 """Module -> its fast test files, smallest modules first (the order of a bare `./dev mutate`)."""
 

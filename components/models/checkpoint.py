@@ -9,7 +9,15 @@ from pathlib import Path
 import numpy as np
 
 from components.models.policy import ExpertConditionedPolicy
-from components.models.train import LOSS_FILE, TrainResult, load_policy, policy_from_config, save_checkpoint
+from components.models.train import (
+    LOSS_FILE,
+    TrainResult,
+    load_policy,
+    load_snapshot,
+    policy_from_config,
+    save_checkpoint,
+    snapshot_steps,
+)
 
 
 @dataclass(frozen=True)
@@ -24,6 +32,31 @@ class PolicyCheckpoint:
     """Eq. (6) loss of every optimizer step."""
     result: TrainResult | None = None
     """The training outcome, present only before the first save."""
+    folder: Path | None = None
+    """The folder it was loaded from (its snapshots are read from there, on demand)."""
+
+    @property
+    def snapshot_steps(self) -> list[int]:
+        """Steps of the EMA snapshots along training (`train.snapshot_steps`), ascending."""
+        if self.result is not None:
+            return sorted(self.result.snapshots)
+        return snapshot_steps(self.folder) if self.folder is not None else []
+
+    def snapshot(self, step: int) -> ExpertConditionedPolicy:
+        """The policy with the EMA weights after `step` optimizer steps (eval mode, CPU).
+
+        Raises:
+            KeyError / CheckpointError: naming the step when there is no such snapshot.
+        """
+        if self.result is not None:
+            if step not in self.result.snapshots:
+                raise KeyError(f"no snapshot at step {step}; the checkpoint holds {self.snapshot_steps}")
+            policy = policy_from_config(self.result.config)
+            policy.load_state_dict(self.result.snapshots[step], strict=True)
+            return policy.eval()
+        if self.folder is None:
+            raise KeyError(f"no snapshot at step {step}: the checkpoint has neither a result nor a folder")
+        return load_snapshot(self.folder, step)
 
     @classmethod
     def from_training(cls, result: TrainResult) -> PolicyCheckpoint:
@@ -33,7 +66,7 @@ class PolicyCheckpoint:
         return cls(policy.eval(), tuple(result.losses), result)
 
     def save(self, folder: Path) -> None:
-        """model.pt, config.json, loss_curve.json (see components/models/train.py)."""
+        """model.pt, config.json, loss_curve.json and the snapshots (see components/models/train.py)."""
         if self.result is None:
             raise ValueError(
                 "PolicyCheckpoint.save needs the training result; a loaded checkpoint is saved already"
@@ -45,7 +78,8 @@ class PolicyCheckpoint:
         """Rebuild from the folder alone (torch.load weights_only=True)."""
         policy = load_policy(folder, "cpu", ema=True)
         losses = tuple(json.loads((folder / LOSS_FILE).read_text()))
-        return cls(policy, losses)
+        # the version folder itself, not a `current` link a later materialization may swap
+        return cls(policy, losses, folder=Path(folder).resolve())
 
 
 @dataclass(frozen=True)

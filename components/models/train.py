@@ -22,7 +22,7 @@ import json
 import math
 import os
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +55,8 @@ __all__ = [
 WEIGHTS_FILE = "model.pt"
 CONFIG_FILE = "config.json"
 LOSS_FILE = "loss_curve.json"
+SNAPSHOT_DIR = "snapshots"
+"""Subfolder of the EMA snapshots along training (`train.snapshot_steps`)."""
 FORMAT_VERSION = 1
 """Bumped when the config layout or the state-dict keys change meaning."""
 TRAINED_DIFFUSION_FIELDS = ("I_diff", "schedule", "clip_sample")
@@ -80,6 +82,8 @@ class TrainResult:
     train_precision (the forward precision that ran)."""
     losses: list[float]
     """Training loss of every optimizer step."""
+    snapshots: dict[int, dict[str, torch.Tensor]] = field(default_factory=dict)
+    """EMA weights after each of `train.snapshot_steps` optimizer steps (CPU tensors), by step."""
 
 
 def cpu_has_bf16(cpuinfo: str | None = None) -> bool:
@@ -265,6 +269,8 @@ def train_policy(
     batches = _batches(dataset, tp.batch_size, order_gen, loader_workers, pin=device.type == "cuda")
     log_every = max(1, tp.steps // 20)
     losses: list[float] = []
+    snapshot_at = set(tp.snapshot_steps)
+    snapshots: dict[int, dict[str, torch.Tensor]] = {}
     model.train()
     for step in range(tp.steps):
         if tp.favor_redraw_every and step > 0 and step % tp.favor_redraw_every == 0:
@@ -284,9 +290,13 @@ def train_policy(
         # EMA warm-up (1 + n) / (10 + n) so early weights are not frozen in by a large decay [R].
         _ema_update(ema, model, min(tp.ema_decay, (1 + step) / (10 + step)))
         losses.append(value)
+        if step + 1 in snapshot_at:
+            snapshots[step + 1] = _cpu_state(ema)
         if log is not None and (step % log_every == 0 or step == tp.steps - 1):
             log(step, value)
-    return TrainResult(ema_state=_cpu_state(ema), state=_cpu_state(model), config=config, losses=losses)
+    return TrainResult(
+        ema_state=_cpu_state(ema), state=_cpu_state(model), config=config, losses=losses, snapshots=snapshots
+    )
 
 
 def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
@@ -299,14 +309,24 @@ def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
             tmp.unlink()
 
 
+def snapshot_file(folder: str | os.PathLike[str], step: int) -> Path:
+    """Where `save_checkpoint` writes the EMA weights after `step` optimizer steps."""
+    return Path(folder) / SNAPSHOT_DIR / f"ema_step_{step:07d}.pt"
+
+
 def save_checkpoint(result: TrainResult, folder: str | os.PathLike[str]) -> Path:
-    """Write model.pt ({"ema", "raw"} state dicts), config.json and loss_curve.json atomically into `folder`.
+    """Write model.pt ({"ema", "raw"} state dicts), config.json, loss_curve.json and each snapshot's EMA
+    state dict (`snapshot_file`) atomically into `folder`.
 
     Returns:
         The folder as a Path.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    for step, state in sorted(result.snapshots.items()):
+        path = snapshot_file(folder, step)
+        path.parent.mkdir(exist_ok=True)
+        _atomic_write(path, lambda f, state=state: torch.save(state, f))
     weights = {"ema": result.ema_state, "raw": result.state}
     _atomic_write(folder / WEIGHTS_FILE, lambda f: torch.save(weights, f))
     _atomic_write(
@@ -341,6 +361,34 @@ def load_policy(
     except (OSError, KeyError, TypeError, ValueError, RuntimeError, json.JSONDecodeError) as err:
         raise CheckpointError(f"checkpoint in {folder} cannot be loaded: {err}") from err
     return policy.to(device).eval()
+
+
+def load_snapshot(folder: str | os.PathLike[str], step: int) -> ExpertConditionedPolicy:
+    """The policy with the EMA weights after `step` optimizer steps, in eval mode on the CPU.
+
+    Raises:
+        CheckpointError: naming the folder and the steps it holds when there is no such snapshot.
+    """
+    folder = Path(folder)
+    path = snapshot_file(folder, step)
+    if not path.is_file():
+        raise CheckpointError(
+            f"checkpoint {folder} has no snapshot at step {step}; it holds {snapshot_steps(folder)}"
+        )
+    config = json.loads((folder / CONFIG_FILE).read_text())
+    policy = policy_from_config(config)
+    policy.load_state_dict(torch.load(path, map_location="cpu", weights_only=True), strict=True)
+    return policy.eval()
+
+
+def snapshot_steps(folder: str | os.PathLike[str]) -> list[int]:
+    """The snapshot steps saved in a checkpoint folder, ascending."""
+    root = Path(folder) / SNAPSHOT_DIR
+    return (
+        sorted(int(p.stem.removeprefix("ema_step_")) for p in root.glob("ema_step_*.pt"))
+        if root.is_dir()
+        else []
+    )
 
 
 @torch.no_grad()

@@ -169,3 +169,52 @@ def calibration_figure(cal: pd.DataFrame) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()
+
+
+LEARNING_CURVE_COLUMNS = ("step", "separation", "separation_lo", "separation_hi", "hit_share", "diag_error")
+"""Columns `learning_curve_figure` reads (components/reports/policy_report.py `learning_curve`)."""
+
+
+def learning_curve_figure(curve: pd.DataFrame) -> bytes:
+    """PNG: conditioning fidelity against optimizer steps, two panels side by side.
+
+    Left: the separation score with its 95 % interval (shaded) and the zero line (the condition ignored).
+    Right: the hit share (the closest condition is the recording expert) with the chance level 1/K dashed,
+    and the mean diagonal action error (the policy told the recording expert) on a second axis.
+
+    Args:
+        curve: one row per checkpoint, LEARNING_CURVE_COLUMNS, plus `chance`.
+
+    Raises:
+        ValueError: if `curve` lacks a column or is empty.
+    """
+    missing = [c for c in (*LEARNING_CURVE_COLUMNS, "chance") if c not in curve.columns]
+    if missing or curve.empty:
+        raise ValueError(
+            f"learning curve needs rows with columns {LEARNING_CURVE_COLUMNS} + chance; lacks {missing}"
+        )
+    c = curve.sort_values("step")
+    fig = Figure(figsize=(8.4, 3.6), dpi=100)
+    FigureCanvasAgg(fig)
+    left, right = fig.subplots(1, 2)
+    left.fill_between(c["step"], c["separation_lo"], c["separation_hi"], alpha=0.25, color="C0")
+    left.plot(c["step"], c["separation"], marker="o", ms=4, color="C0", label="separation")
+    left.axhline(0.0, color="0.5", lw=1, ls="--", label="condition ignored")
+    left.set_xlabel("optimizer steps")
+    left.set_ylabel("off-diagonal - diagonal action error")
+    left.legend(fontsize=7, loc="best")
+    right.plot(c["step"], c["hit_share"], marker="o", ms=4, color="C1", label="hit share")
+    right.axhline(float(c["chance"].iloc[0]), color="C1", lw=1, ls="--", label="chance")
+    right.set_ylim(0, 1)
+    right.set_xlabel("optimizer steps")
+    right.set_ylabel("hit share")
+    twin = right.twinx()
+    twin.plot(c["step"], c["diag_error"], marker="s", ms=3, color="C2", label="diagonal error")
+    twin.set_ylabel("diagonal action error")
+    lines = right.get_legend_handles_labels()
+    more = twin.get_legend_handles_labels()
+    right.legend(lines[0] + more[0], lines[1] + more[1], fontsize=7, loc="best")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()

@@ -173,6 +173,29 @@ _RECORDS = (
         kinds=("markdown", "png"),
     ),
     TableRecord(
+        "policy_diagnostics",
+        "Policy diagnostics: does the policy act like the expert it is told to imitate? (ours)",
+        "Policy diagnostics",
+        "Conditioning fidelity of the diffusion policy (issue 22, ours): on held-out demonstration states, "
+        "the action error of the policy told to imitate each expert against each recording expert, the "
+        "separation score and hit share with episode-bootstrap intervals, MATT-Diff's unconditioned error "
+        "beside it; per expert the closed-loop imitation gap NLL(DDPM-k) - NLL(k-rule) with its paired "
+        "interval and both rows' behaviour, on the training map and the held-out plans.",
+        (
+            "selectors.heldout_episodes",
+            "evaluation.policy_diagnostics_every",
+            "evaluation.policy_diagnostics_samples",
+            "evaluation.seed",
+            "models.diffusion.sampler",
+            "models.diffusion.ddim_steps",
+            "models.train.steps",
+            "horizons.T_act",
+            *BOOTSTRAP,
+        ),
+        "pdiag1",
+        group="evaluation",
+    ),
+    TableRecord(
         "figure_1",
         "Fig. 1: trajectories of one paired episode",
         "Fig. 1",

@@ -1,21 +1,25 @@
-"""The `selector_diagnostics` asset: every selector against counterfactual labels (ours, not the paper's)."""
+"""Diagnostics assets (ours, not the paper's): `selector_diagnostics`, every selector against counterfactual
+labels, and `policy_diagnostics`, whether the diffusion policy acts like the expert it is conditioned on."""
 
 import dagster as dg
+import pandas as pd
 
 from components.data.dataset import Demonstrations
 from components.evaluation.diagnostics import ProbeEpisodes, cases_from_specs, selector_diagnostics
-from components.evaluation.registry import selector_methods
+from components.evaluation.policy_fidelity import action_errors, probe_rows, separation
+from components.evaluation.registry import by_name, selector_methods, table_i
 from components.evaluation.rollout import RolloutSetting, paired_seeds
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
-from components.reports.artifact import SelectorDiagnostics
+from components.reports.artifact import RenderedTable, SelectorDiagnostics
 from components.reports.markdown import markdown_image
+from components.reports.policy_report import curve_row, imitation_gaps, render_policy_diagnostics
 from components.reports.records import record
 from components.reports.report import selector_report
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline import checks
 from pipeline.assets.common import output, record_asset
-from pipeline.assets.evaluations import spec_params
+from pipeline.assets.evaluations import HELDOUT_SUFFIX, has_heldout, spec_params
 from pipeline.versioning import ParamsView
 
 
@@ -76,4 +80,85 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
             },
         )
 
-    return [diagnostics, checks.diagnostics_complete([s.name for s in specs])]
+    return [diagnostics, checks.diagnostics_complete([s.name for s in specs]), _policy_diagnostics(profile)]
+
+
+LEARNED_RULE_PAIRS = (("explore", "DDPM-Explore", "Explore-rule"), ("reacquire", "DDPM-Reacq", "Reacq-rule"))
+LEARNED_RULE_PAIRS += (("track", "DDPM-Track", "Track-rule"),)
+"""(expert, the row that executes the policy told to imitate it, the row that executes the expert itself)."""
+
+
+def _policy_diagnostics(profile: Profile) -> dg.AssetsDefinition:
+    """`policy_diagnostics`: both checkpoints on the held-out demonstration states, and the imitation gaps of
+    the DDPM-k rows against their k-rule rows on the training map and (when the profile has them) the
+    held-out plans."""
+    rows = by_name(table_i())
+    specs = [rows[name] for _, learned, rule in LEARNED_RULE_PAIRS for name in (learned, rule)]
+    suffixes = ("", HELDOUT_SUFFIX) if has_heldout(profile) else ("",)
+    ins = {
+        "expert_demonstrations": dg.AssetIn(),
+        "diffusion_checkpoint": dg.AssetIn(),
+        "mattdiff_checkpoint": dg.AssetIn(),
+    } | {s.asset_name + suffix: dg.AssetIn() for s in specs for suffix in suffixes}
+    rec = record("policy_diagnostics")
+    # The settings line names the episode counts the paired rows ran.
+    reads = ("evaluation.episodes", "evaluation.rule_episodes")
+
+    @record_asset(profile, rec, reads=reads, ins=ins)
+    def policy_diagnostics(
+        params: ParamsView,
+        expert_demonstrations: Demonstrations,
+        diffusion_checkpoint: PolicyCheckpoint,
+        mattdiff_checkpoint: PolicyCheckpoint,
+        **evaluations,
+    ) -> dg.Output[RenderedTable]:
+        e, d = params.evaluation, params.models.diffusion
+        demos = expert_demonstrations
+        probed = probe_rows(demos, params.selectors.heldout_episodes, e.policy_diagnostics_every)
+        n, seed = e.policy_diagnostics_samples, e.seed
+        conditioned = action_errors(
+            diffusion_checkpoint.policy, demos, probed, n, seed, d.sampler, d.ddim_steps
+        )
+        plain = action_errors(mattdiff_checkpoint.policy, demos, probed, n, seed, d.sampler, d.ddim_steps)
+        experts = tuple(demos.meta["experts"])
+        K, boot = len(experts), (e.bootstrap_samples, e.bootstrap_seed)
+        scores = separation(conditioned, K, *boot)
+        ckpt = diffusion_checkpoint
+        curve = [curve_row(params.models.train.steps, conditioned, scores, K)]
+        for step in ckpt.snapshot_steps:
+            errs = action_errors(ckpt.snapshot(step), demos, probed, n, seed, d.sampler, d.ddim_steps)
+            curve.append(curve_row(step, errs, separation(errs, K, *boot), K))
+        gaps = {}
+        for suffix, title in (("", "training map"), (HELDOUT_SUFFIX, "held-out plans")):
+            if suffix not in suffixes:
+                continue
+            pairs = {
+                expert: (
+                    evaluations[rows[learned].asset_name + suffix],
+                    evaluations[rows[rule].asset_name + suffix],
+                )
+                for expert, learned, rule in LEARNED_RULE_PAIRS
+            }
+            gaps[title] = imitation_gaps(pairs, params.horizons.T_act, e.bootstrap_samples, e.bootstrap_seed)
+        settings = (
+            f"Settings: every {e.policy_diagnostics_every}th sample row of the last "
+            f"{params.selectors.heldout_episodes} demonstration episode(s) of every (plan, expert); "
+            f"{n} action samples per state and condition ({d.sampler}, {d.ddim_steps} steps); paired rows: "
+            f"{e.episodes} learned and {e.rule_episodes} rule-based episodes (their shared seeds pair). "
+            "The policy trained on these episodes too (only the selectors hold them out)."
+        )
+        curve_frame = pd.DataFrame(curve).sort_values("step", ignore_index=True)
+        table = render_policy_diagnostics(conditioned, plain, scores, gaps, experts, settings, curve_frame)
+        facts = {
+            "separation (action error, off-diagonal - diagonal)": scores["separation"],
+            "separation, 95 % interval low": scores["separation_lo"],
+            "separation, 95 % interval high": scores["separation_hi"],
+            "hit share (closest condition = recording expert)": scores["hit_share"],
+            "states (count)": scores["states"],
+        }
+        for title, g in gaps.items():
+            for _, r in g.iterrows():
+                facts[f"imitation gap {r['expert']}, {title} (nats)"] = float(r["gap"])
+        return output(table, {**facts, rec.title: dg.MetadataValue.md(table.markdown)})
+
+    return policy_diagnostics

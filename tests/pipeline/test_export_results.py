@@ -86,6 +86,7 @@ def test_stage_labels_cover_the_graph_and_split_the_evaluations(tmp_path):
     assert labels["diffusion_checkpoint"] == labels["mattdiff_checkpoint"] == "training"
     assert labels["demonstration_features"] == "encoder features"
     assert labels["selector_diagnostics"] == "selector diagnostics"
+    assert labels["policy_diagnostics"] == "policy diagnostics"
 
 
 def test_pictures_are_read_from_the_store_and_linked_beside_the_document(tmp_path):

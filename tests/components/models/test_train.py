@@ -241,3 +241,39 @@ def test_training_on_cuda_learns_and_returns_cpu_weights(precision: str) -> None
         "fp32" if precision == "fp32" else resolve_precision("auto", "cuda")
     )
     assert all(v.device.type == "cpu" for v in result.ema_state.values())
+
+
+def test_snapshots_are_the_ema_weights_after_their_steps_and_round_trip(tmp_path: Path) -> None:
+    from components.models.checkpoint import PolicyCheckpoint
+
+    data = gm.SyntheticDemos(40)
+    p = _params(6).model_copy(
+        update={"train": _params(6).train.model_copy(update={"snapshot_steps": (2, 5)})}
+    )
+    result = train_policy(data, p, gm.HORIZONS, gm.ROBOT, conditioned=True)
+    assert sorted(result.snapshots) == [2, 5]
+    # keeping snapshots changes nothing else: the final weights equal a run without them
+    plain = train_policy(data, _params(6), gm.HORIZONS, gm.ROBOT, conditioned=True)
+    assert all(torch.equal(result.ema_state[k], plain.ema_state[k]) for k in result.ema_state)
+    assert not all(torch.equal(result.snapshots[2][k], result.ema_state[k]) for k in result.ema_state)
+    ckpt = PolicyCheckpoint.from_training(result)
+    ckpt.save(tmp_path)
+    back = PolicyCheckpoint.load(tmp_path)
+    assert back.snapshot_steps == ckpt.snapshot_steps == [2, 5]
+    for step in (2, 5):
+        fresh, loaded = ckpt.snapshot(step).state_dict(), back.snapshot(step).state_dict()
+        for key, value in result.snapshots[step].items():
+            torch.testing.assert_close(fresh[key], value, rtol=0, atol=0)
+            torch.testing.assert_close(loaded[key], value, rtol=0, atol=0)
+    with pytest.raises(CheckpointError, match="no snapshot at step 3.*\\[2, 5\\]"):
+        back.snapshot(3)
+    with pytest.raises(KeyError, match="no snapshot at step 4"):
+        ckpt.snapshot(4)
+
+
+@pytest.mark.parametrize("steps", [(0,), (6,), (3, 2), (2, 2)])
+def test_snapshot_steps_outside_training_fail_at_load(steps) -> None:
+    with pytest.raises(ValueError, match="snapshot_steps"):
+        gm.TINY.train.model_copy(update={"steps": 6}).model_validate(
+            {**gm.TINY.train.model_dump(), "steps": 6, "snapshot_steps": steps}
+        )

@@ -1,0 +1,166 @@
+"""Conditioning fidelity of the diffusion policy (components/evaluation/policy_fidelity.py).
+
+Cases: the probed rows are every n-th sample row of the held-out episodes only; err(s, j) against hand
+computation with a policy whose actions per condition are known (the first T_act actions, the [-1, 1]
+scaling, one column per condition, one for the unconditioned policy); the separation of a policy that
+follows its condition is positive with an interval above 0 and a hit share of 1; one that ignores it scores
+exactly 0; the row scores by hand; the bootstrap is reproducible; bad inputs are refused.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from components.data.dataset import Demonstrations
+from components.evaluation.policy_fidelity import (
+    ActionErrors,
+    action_errors,
+    diagonal_rows,
+    probe_rows,
+    separation,
+)
+from components.models.policy import normalize_actions
+from params.world import RobotParams
+
+ROBOT = RobotParams()
+T_ACT, T_PRED = 2, 4
+
+
+def _demos(episodes_per_expert: int = 3, T: int = 10) -> Demonstrations:
+    """Expert i's episodes record v = 10 (i + 1) px/s, omega = 0.1 i, on one plan; episode e of every
+    expert is world e."""
+    rows = []
+    e = 0
+    for i in range(3):
+        for w in range(episodes_per_expert):
+            for t in range(T):
+                rows.append(
+                    {"episode": e, "plan": "p", "expert": i, "world": w, "t": t, "x": 0.0, "y": 0.0}
+                    | {"theta": 0.0, "v": 10.0 * (i + 1) + t, "omega": 0.1 * i, "mode": "explore"}
+                    | {"n_targets": 1, "nll": 1.0, "rmse": 1.0, "entropy": 1.0, "reward": -1.0}
+                )
+            e += 1
+    steps = pd.DataFrame(rows)
+    N = len(steps)
+    arrays = {
+        "frames": np.zeros((N, 4, 2, 2), np.uint8),
+        "targets": np.zeros((N, 1, 1), np.float32),
+        "target_mask": np.zeros((N, 1), bool),
+        "x_true": np.zeros((N, 1, 2)),
+        "mu": np.zeros((N, 1, 2)),
+        "Sigma": np.zeros((N, 1, 2, 2)),
+        "exist": np.zeros((N, 1), bool),
+        "detected": np.zeros((N, 1), bool),
+    }
+    meta = {"experts": ["explore", "reacquire", "track"], "T_act": T_ACT, "T_pred": T_PRED, "T_obs": 1}
+    return Demonstrations(steps, arrays, meta)
+
+
+class ConstantPolicy:
+    """Acts v = speeds[k], omega = 0 at every step, whatever it observes (noise ignored)."""
+
+    robot = ROBOT
+    device = torch.device("cpu")
+
+    def __init__(self, speeds: list[float], conditioned: bool = True) -> None:
+        self.speeds, self.conditioned = speeds, conditioned
+        self.calls: list[object] = []
+
+    def features(self, obs):
+        return torch.zeros(obs["map"].shape[0], 3)
+
+    def sample_from_features(self, phi, k, generator, sampler, ddim_steps):
+        self.calls.append(None if k is None else int(k[0]))
+        v = self.speeds[0 if k is None else int(k[0])]
+        a = torch.zeros(phi.shape[0], T_PRED, 2)
+        a[:, :, 0] = v
+        return a
+
+
+def test_probe_rows_are_every_nth_sample_row_of_the_heldout_episodes():
+    demos = _demos()  # 3 episodes per expert, 10 steps; sample rows t <= 10 - max(T_pred, T_act + 1) = 6
+    rows = probe_rows(demos, heldout=1, every=3)
+    s = demos.steps.iloc[rows]
+    assert sorted(set(s["episode"])) == [2, 5, 8]  # the last episode of each expert
+    assert s.groupby("episode")["t"].apply(list).tolist() == [[0, 3, 6]] * 3
+    assert len(probe_rows(demos, heldout=2, every=1)) == 2 * 3 * 7
+    with pytest.raises(ValueError, match="every >= 1"):
+        probe_rows(demos, heldout=1, every=0)
+    with pytest.raises(ValueError, match="heldout >= 1"):
+        probe_rows(demos, heldout=0, every=1)
+
+
+def test_errors_match_a_hand_computation():
+    demos = _demos()
+    rows = probe_rows(demos, heldout=1, every=3)
+    policy = ConstantPolicy([10.0, 20.0, 30.0])
+    got = action_errors(policy, demos, rows, samples=2, seed=0, sampler="ddim", ddim_steps=3, batch_size=4)
+    assert got.conditioned and got.errors.shape == (len(rows), 3)
+    s = demos.steps
+    for n, r in enumerate(rows):
+        recorded = torch.tensor(s[["v", "omega"]].to_numpy(np.float32)[r : r + T_ACT])
+        for j, v in enumerate(policy.speeds):
+            acted = torch.tensor([[v, 0.0]] * T_ACT)
+            want = ((normalize_actions(acted, ROBOT) - normalize_actions(recorded, ROBOT)) ** 2).mean()
+            assert got.errors[n, j] == pytest.approx(float(want), rel=1e-6)
+    assert got.expert.tolist() == s["expert"].to_numpy()[rows].tolist()
+    assert got.episode.tolist() == s["episode"].to_numpy()[rows].tolist()
+    M = got.matrix(3)
+    assert np.argmin(M, axis=1).tolist() == [0, 1, 2]  # each expert's own speed is the nearest
+    plain = action_errors(ConstantPolicy([20.0], conditioned=False), demos, rows, 1, 0, "ddim", 3)
+    assert plain.errors.shape == (len(rows), 1) and not plain.conditioned
+    np.testing.assert_allclose(plain.errors[:, 0], got.errors[:, 1], rtol=1e-6)
+
+
+def _errors(diag: float, off: float, per_episode: int = 5, episodes: int = 4, seed: int = 0) -> ActionErrors:
+    rng = np.random.default_rng(seed)
+    K = 3
+    expert = np.repeat(np.arange(K), episodes * per_episode)
+    episode = np.repeat(np.arange(K * episodes), per_episode)
+    e = rng.uniform(0.0, 0.1, size=(len(expert), K)) + off
+    e[np.arange(len(expert)), expert] = rng.uniform(0.0, 0.1, size=len(expert)) + diag
+    return ActionErrors(e, expert, episode, True)
+
+
+def test_a_policy_that_follows_its_condition_separates():
+    out = separation(_errors(diag=0.1, off=0.6), 3, 300, 0)
+    assert out["separation"] > 0.4 and out["separation_lo"] > 0.3
+    assert out["hit_share"] == 1.0 and out["chance"] == pytest.approx(1 / 3)
+    assert out["states"] == 60 and out["episodes"] == 12
+    assert separation(_errors(diag=0.1, off=0.6), 3, 300, 0) == out  # reproducible
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), level=st.floats(0.0, 3.0))
+def test_a_policy_that_ignores_its_condition_scores_zero(seed, level):
+    base = _errors(diag=level, off=level, seed=seed)
+    same = np.repeat(base.errors[:, :1], 3, axis=1)
+    out = separation(ActionErrors(same, base.expert, base.episode, True), 3, 50, seed)
+    assert out["separation"] == pytest.approx(0.0, abs=1e-12)
+    assert out["separation_lo"] == pytest.approx(0.0, abs=1e-12)
+    assert out["separation_hi"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_row_scores_by_hand():
+    M = np.array([[1.0, 3.0, 5.0], [2.0, 2.0, 2.0], [0.0, 1.0, 4.0]])
+    np.testing.assert_allclose(diagonal_rows(M), [3.0, 0.0, -3.5])
+    with pytest.raises(ValueError, match="square"):
+        diagonal_rows(np.ones((3, 2)))
+
+
+def test_bad_inputs_are_refused():
+    e = _errors(0.1, 0.5)
+    with pytest.raises(ValueError, match="expert-conditioned"):
+        separation(ActionErrors(e.errors[:, :1], e.expert, e.episode, False), 3, 10, 0)
+    with pytest.raises(ValueError, match="every expert"):
+        keep = e.expert < 2
+        separation(ActionErrors(e.errors[keep], e.expert[keep], e.episode[keep], True), 3, 10, 0)
+    with pytest.raises(ValueError, match="finite"):
+        ActionErrors(np.full((2, 3), np.nan), np.zeros(2, np.int64), np.zeros(2, np.int64), True)
+    with pytest.raises(ValueError, match="samples"):
+        action_errors(ConstantPolicy([1.0, 2.0, 3.0]), _demos(), np.array([0]), 0, 0, "ddim", 3)
