@@ -198,11 +198,11 @@ def stage_labels(defs, profile) -> dict[str, str]:
     """Asset key -> stage label of `profile`'s graph `defs`: the asset's group in words, the models group
     split into training and encoder features, evaluations split by plans (training map or held-out) and
     execution (rule-based, learned, Oracle-rule)."""
-    from components.evaluation.registry import all_methods, table_i
+    from components.evaluation.registry import all_methods, table_i_heldout
     from pipeline.assets.evaluations import HELDOUT_SUFFIX
 
     specs = {s.asset_name: s for s in all_methods(profile.evaluation)}
-    specs |= {s.asset_name + HELDOUT_SUFFIX: s for s in table_i()}
+    specs |= {s.asset_name + HELDOUT_SUFFIX: s for s in table_i_heldout()}
     graph = defs.resolve_asset_graph()
     names = {"world": "floor plans", "data": "demonstrations", "selectors": "selector heads"}
     names |= {"heldout": "held-out tables", "tables": "tables"}

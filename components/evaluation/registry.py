@@ -334,16 +334,39 @@ def vbll_cf() -> MethodSpec:
     )
 
 
-def table_i_ours() -> TableLayout:
-    """Table I with our rows (not the paper's) at the end of their blocks: Oracle-rule after the rule
-    rows, VBLL-CF after VBLL. The table assets, checks and reports show this layout; the paper's own
-    15 rows are `table_i()`."""
-    paper = table_i()
-    extra = ((oracle_rule(),), (), (vbll_cf(),))
+def vbll_cf_rule() -> MethodSpec:
+    """VBLL-CF-rule (ours): the VBLL-CF heads with LCB choosing among the expert planners (rule execution),
+    beside the paper's VBLL-rule."""
+    return MethodSpec(
+        f"VBLL-CF-rule{OURS}",
+        "vbll_cf_rule",
+        "rule",
+        "vbll",
+        rule="lcb",
+        reads_lam=True,
+        labels="counterfactual",
+        ours=True,
+    )
+
+
+def _with_ours(paper: TableLayout, extra: tuple[tuple[MethodSpec, ...], ...]) -> TableLayout:
     blocks = tuple(
         (title, rows + _rows(*more)) for (title, rows), more in zip(paper.blocks, extra, strict=True)
     )
     return TableLayout(paper.name, paper.asset, blocks)
+
+
+def table_i_ours() -> TableLayout:
+    """Table I with our rows (not the paper's) at the end of their blocks: Oracle-rule and VBLL-CF-rule after
+    the rule rows, VBLL-CF after VBLL. The table assets, checks and reports show this layout; the paper's
+    own 15 rows are `table_i()`."""
+    return _with_ours(table_i(), ((oracle_rule(), vbll_cf_rule()), (), (vbll_cf(),)))
+
+
+def table_i_heldout() -> TableLayout:
+    """Table I on the held-out plans: the paper's rows and VBLL-CF-rule (ours). Oracle-rule (branching every
+    expert at every decision, the longest evaluation) and VBLL-CF run on the training map only."""
+    return _with_ours(table_i(), ((vbll_cf_rule(),), (), ()))
 
 
 def selector_methods() -> list[MethodSpec]:

@@ -14,7 +14,10 @@ otherwise. Fewer than `MIN_PAIRED_EPISODES` paired episodes is always unresolved
 says: five resamples of five numbers do not decide anything. Each interval is a 95 % interval on its own
 (no correction for the several comparisons of C1, C2 and C5), which the table's note states.
 
-Rows that are ours and not the paper's (`MethodSpec.ours`: Oracle-rule, VBLL-CF) take part in no claim.
+Rows that are ours and not the paper's (`MethodSpec.ours`: Oracle-rule, VBLL-CF) take part in no claim of
+the paper's. Our own claim C7, "a learned selector beats the best fixed expert under rule execution"
+(`selection_claims`), is decided by the same code, one claim per selecting rule row, with the share of the
+oracle gap each row captures beside it (`oracle_gap_shares`).
 """
 
 from __future__ import annotations
@@ -28,7 +31,14 @@ import pandas as pd
 
 from components.evaluation.registry import MethodSpec, by_key
 from components.reports.render import escape_latex
-from components.reports.stats import MIN_PAIRED_EPISODES, pair_episodes, paired_bootstrap_ci, paired_ratio_ci
+from components.reports.stats import (
+    FIXED_RULE_ROWS,
+    MIN_PAIRED_EPISODES,
+    gap_share_ci,
+    pair_episodes,
+    paired_bootstrap_ci,
+    paired_ratio_ci,
+)
 
 __all__ = [
     "WRONG_SIDE",
@@ -37,7 +47,10 @@ __all__ = [
     "claims_latex",
     "claims_markdown",
     "decide_claims",
+    "oracle_gap_markdown",
+    "oracle_gap_shares",
     "paper_claims",
+    "selection_claims",
 ]
 
 Verdict = Literal["holds", "refuted", "unresolved"]
@@ -154,6 +167,92 @@ def paper_claims(
             max_overhead=0.10,
         ),
     )
+
+
+def best_fixed(results: Mapping[str, pd.DataFrame], row: str, fixed: Sequence[str] = FIXED_RULE_ROWS) -> str:
+    """The fixed-expert rule row with the lowest mean NLL on the episodes it shares with `row` and the other
+    fixed rows (chosen on the same episodes C7 then compares on, so the choice favours the fixed row)."""
+    nll = pair_episodes({m: results[m] for m in (*fixed, row)}, "nll")
+    return min(fixed, key=lambda m: float(nll[m].mean()))
+
+
+def selection_claims(
+    results: Mapping[str, pd.DataFrame], selecting: Sequence[str], fixed: Sequence[str] = FIXED_RULE_ROWS
+) -> tuple[Claim, ...]:
+    """C7 (ours), one claim per selecting rule row r present in `results`: r has a lower NLL than the best
+    fixed-expert rule row (`best_fixed`), "a learned selector beats the best fixed expert under rule
+    execution". Labelled C7a, C7b, ... in the order of `selecting`.
+
+    Raises:
+        ValueError: if a fixed row is missing from `results`.
+    """
+    missing = [m for m in fixed if m not in results]
+    if missing:
+        raise ValueError(f"C7 needs the fixed rule rows {missing}")
+    rows = [r for r in selecting if r in results]
+    out = []
+    for letter, row in zip("abcdefgh", rows, strict=False):
+        best = best_fixed(results, row, fixed)
+        out.append(
+            Claim(
+                f"C7{letter} (ours)",
+                f"{row} beats the best fixed expert ({best}) under rule execution",
+                (Comparison(row, best),),
+            )
+        )
+    return tuple(out)
+
+
+def oracle_gap_shares(
+    results: Mapping[str, pd.DataFrame],
+    claims: Sequence[Claim],
+    oracle: str,
+    n_boot: int,
+    seed: int,
+) -> pd.DataFrame:
+    """For each C7 claim: the share of the oracle gap its row captures on the episodes the row, its best fixed
+    row and `oracle` share (`gap_share_ci`), one row per claim (id, row, best, oracle, n_paired, share,
+    ci_lo, ci_hi, left_out); empty when `oracle` was not evaluated."""
+    rows = []
+    if oracle not in results:
+        return pd.DataFrame(rows)
+    for claim in claims:
+        (c,) = claim.comparisons
+        nll = pair_episodes({m: results[m] for m in (c.better, c.worse, oracle)}, "nll")
+        share, lo, hi, out = gap_share_ci(
+            nll[c.worse].to_numpy(),
+            nll[c.better].to_numpy(),
+            nll[oracle].to_numpy(),
+            n_boot,
+            np.random.default_rng(seed),
+        )
+        rows.append(
+            {"id": claim.id, "row": c.better, "best": c.worse, "oracle": oracle, "n_paired": len(nll)}
+            | {"share": share, "ci_lo": lo, "ci_hi": hi, "left_out": out}
+        )
+    return pd.DataFrame(rows)
+
+
+def oracle_gap_markdown(shares: pd.DataFrame) -> str:
+    """The shares as Markdown, one line per C7 row."""
+    lines = [
+        "Share of the oracle gap each C7 row captures: mean(NLL(best fixed) - NLL(row)) / "
+        "mean(NLL(best fixed) - NLL(Oracle-rule)) on the episodes all three share, with its bootstrap 95 % "
+        "interval (1: as good as the oracle; 0: as the best fixed row; negative: worse).",
+        "",
+        "| Claim | Row | Best fixed | Paired with the oracle | Share of the oracle gap [95 %] |",
+        "|---|---|---|:---:|---:|",
+    ]
+    for _, r in shares.iterrows():
+        if np.isnan(r["share"]):
+            cell = "- (the oracle does not beat the best fixed row on these episodes: no gap to share)"
+        else:
+            left = (
+                f" ({int(r['left_out'])} resamples without a positive gap left out)" if r["left_out"] else ""
+            )
+            cell = f"{r['share']:+.2f} [{r['ci_lo']:+.2f}, {r['ci_hi']:+.2f}]{left}"
+        lines.append(f"| {r['id']} | {r['row']} | {r['best']} | {int(r['n_paired'])} | {cell} |")
+    return "\n".join(lines)
 
 
 def _paired(results: Mapping[str, pd.DataFrame], c: Comparison, metric: str) -> tuple[np.ndarray, ...]:

@@ -108,13 +108,15 @@ _RECORDS = (
     ),
     TableRecord(
         "claims",
-        "Claims C1-C6 on the training map",
+        "Claims C1-C6 and C7 (ours) on the training map",
         "Claims",
-        "The paper's claims C1-C6 (DESIGN.md section 7) decided from paired bootstrap intervals of the "
-        "paired evaluation episodes: holds, refuted or unresolved (always unresolved under 10 episodes).",
+        "The paper's claims C1-C6 (DESIGN.md section 7) and ours, C7 (a learned selector beats the best "
+        "fixed expert under rule execution, per selecting rule row, with the share of the oracle gap it "
+        "captures), decided from paired bootstrap intervals of the paired evaluation episodes: holds, "
+        "refuted or unresolved (always unresolved under 10 episodes).",
         # The claims address their rows by method, so of lambda they read Table III's sweep only.
         ("evaluation.lambdas", *BOOTSTRAP),
-        "clm1",
+        "clm2",
     ),
     TableRecord(
         "table_i_heldout",
@@ -130,9 +132,9 @@ _RECORDS = (
         "claims_heldout",
         "Claims on the held-out plans (ours)",
         "Claims held-out",
-        "The claims that Table I decides (C1, C2, C3, C6), on the held-out plans.",
+        "The claims that Table I decides (C1, C2, C3, C6, and C7 of ours), on the held-out plans.",
         ("evaluation.lambdas", *BOOTSTRAP),
-        "clm1",
+        "clm2",
         group="heldout",
     ),
     TableRecord(

@@ -370,3 +370,34 @@ def oracle_gap(
         f"interval [{lo:+.3f}, {hi:+.3f}] over {len(nll)} episodes: the most choosing among the experts "
         f"gained at this look-ahead (positive: the oracle is better)."
     )
+
+
+def gap_share_ci(
+    best: np.ndarray, row: np.ndarray, oracle: np.ndarray, n_boot: int, rng: np.random.Generator
+) -> tuple[float, float, float, int]:
+    """Share of the oracle gap a row captures, mean(best - row) / mean(best - oracle), with a 95 % interval.
+
+    1 is the oracle's NLL, 0 the best fixed row's, negative worse than the best fixed row. The episodes are
+    resampled as in `paired_bootstrap_ci` (one draw, the same index for the three arrays); a resample whose
+    oracle gap is not positive has no share and is left out of the percentiles (their count is returned).
+
+    Args:
+        best, row, oracle: (E,) per-episode NLL of the best fixed row, the row, and Oracle-rule, paired.
+        n_boot: resamples, >= 1; rng: random generator (seeded by the caller).
+
+    Returns:
+        (share, lo, hi, resamples left out); share NaN when the observed oracle gap is not positive.
+
+    Raises:
+        ValueError: as `paired_bootstrap_ci`.
+    """
+    best, row = _checked_pair(best, row, n_boot)
+    _, oracle = _checked_pair(best, oracle, n_boot)
+    gained, possible = best - row, best - oracle
+    idx = rng.integers(0, best.size, size=(int(n_boot), best.size))
+    g, p = gained[idx].mean(axis=1), possible[idx].mean(axis=1)
+    ok = p > 0
+    if possible.mean() <= 0 or not ok.any():
+        return math.nan, math.nan, math.nan, int((~ok).sum())
+    lo, hi = np.percentile(g[ok] / p[ok], [2.5, 97.5])
+    return float(gained.mean() / possible.mean()), float(lo), float(hi), int((~ok).sum())

@@ -3,7 +3,7 @@
 import dagster as dg
 
 from components.evaluation.deciders import Models, make_decider
-from components.evaluation.registry import MethodSpec, all_methods, table_i
+from components.evaluation.registry import MethodSpec, all_methods, table_i_heldout
 from components.evaluation.rollout import MethodEvaluation, RolloutSetting, evaluate_method
 from components.reports.report import selection_markdown
 from components.world.plan_set import FloorPlanSet
@@ -137,5 +137,5 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
             checks.evaluation_complete(spec.asset_name, getattr(p, spec.episodes_field), p.steps),
         ]
     if has_heldout(profile):
-        assets += [_eval_asset(profile, spec, heldout=True) for spec in table_i()]
+        assets += [_eval_asset(profile, spec, heldout=True) for spec in table_i_heldout()]
     return assets

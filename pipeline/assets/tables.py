@@ -16,14 +16,25 @@ from components.evaluation.registry import (
     all_methods,
     episode_counts,
     figure_1_methods,
+    oracle_rule,
     table_layouts,
 )
 from components.evaluation.registry import table_i as table_i_layout
+from components.evaluation.registry import table_i_heldout as table_i_heldout_layout
+from components.evaluation.registry import table_i_ours as table_i_ours_layout
 from components.evaluation.registry import table_ii as table_ii_layout
 from components.evaluation.registry import table_iii as table_iii_layout
 from components.evaluation.registry import world_fidelity as world_fidelity_layout
 from components.reports.artifact import Figure, RenderedTable
-from components.reports.claims import claims_latex, claims_markdown, decide_claims, paper_claims
+from components.reports.claims import (
+    claims_latex,
+    claims_markdown,
+    decide_claims,
+    oracle_gap_markdown,
+    oracle_gap_shares,
+    paper_claims,
+    selection_claims,
+)
 from components.reports.fidelity import (
     REFERENCE_CSV,
     paper_nll,
@@ -43,7 +54,7 @@ from components.reports.report import (
     settings_line,
     ui_sections,
 )
-from components.reports.stats import bootstrap_markdown, bootstrap_table, oracle_gap
+from components.reports.stats import FIXED_RULE_ROWS, bootstrap_markdown, bootstrap_table, oracle_gap
 from components.reports.tables import layout_blocks, rule_changed_markdown
 from components.world.plan_set import FloorPlanSet
 from params import Profile
@@ -57,6 +68,7 @@ SETTINGS = ("evaluation.steps",)
 BOOTSTRAP_TITLE = "paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)"
 RULE_CHANGED = "share of decisions where the rule changed the greedy choice (ours)"
 ORACLE_GAP = "oracle gap: the best fixed rule row against Oracle-rule (ours)"
+ORACLE_SHARE = "C7 (ours): share of the oracle gap each selecting rule row captures"
 FIDELITY_MAP, FIDELITY_HELDOUT = "training map", "held-out plans"
 """The settings of `world_fidelity`, in its order."""
 
@@ -106,13 +118,21 @@ def _claims(rec: TableRecord, params: ParamsView, results, setting: str) -> dg.O
     every = paper_claims(table_i_layout(), table_ii_layout(), table_iii_layout(e.lambdas))
     # The held-out stage evaluates Table I's rows only, so C4 and C5 (Tables II and III) drop out there.
     claims = [c for c in every if all({x.better, x.worse} <= set(results) for x in c.comparisons)]
-    decided, details = decide_claims(claims, results, e.bootstrap_samples, e.bootstrap_seed)
+    # C7 (ours): each rule row that selects with a learned selector against the best fixed expert.
+    selecting = [s.name for s in table_i_ours_layout() if s.execution == "rule" and s.selector_asset]
+    ours = selection_claims(results, selecting) if set(FIXED_RULE_ROWS) <= set(results) else ()
+    boot = (e.bootstrap_samples, e.bootstrap_seed)
+    decided, details = decide_claims([*claims, *ours], results, *boot)
+    extras = {"raw comparisons": details.to_markdown(index=False, floatfmt=".3f")}
+    shares = oracle_gap_shares(results, ours, oracle_rule().name, *boot)
+    if len(shares):
+        extras[ORACLE_SHARE] = oracle_gap_markdown(shares)
     table = RenderedTable(
         "claims",
         claims_markdown(decided, details, setting),
         decided.to_csv(index=False),
         claims_latex(decided, setting),
-        {"raw comparisons": details.to_markdown(index=False, floatfmt=".3f")},
+        extras,
     )
     verdicts = {f"{r['id']}: {r['statement']}": r["verdict"] for _, r in decided.iterrows()}
     return _output(rec, table, **verdicts)
@@ -146,7 +166,7 @@ def _world_fidelity(profile: Profile) -> dg.AssetsDefinition:
     """`world_fidelity`: its rows' evaluations on the training map and, when the profile has held-out plans,
     their held-out twins (the rows of Table I: Oracle-rule runs on the training map only)."""
     layout, rec = world_fidelity_layout(), record("world_fidelity")
-    twins = [s for s in layout if s in set(table_i_layout())] if has_heldout(profile) else []
+    twins = [s for s in layout if s in set(table_i_heldout_layout())] if has_heldout(profile) else []
     ins = {**_ins(layout), **{s.asset_name + HELDOUT_SUFFIX: dg.AssetIn() for s in twins}}
     # The v1 logs' figures are a committed file: its content is part of the asset's code.
     reference = {"mattdiff_v1_logs": hashlib.sha256(REFERENCE_CSV.read_bytes()).hexdigest()[:12]}
@@ -260,6 +280,6 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
         checks.figure_png(),
         claims,
         _world_fidelity(profile),
-        # The held-out stage evaluates the paper's Table I rows only (not ours: the oracle costs minutes).
-        *(_heldout(profile, table_i_layout()) if has_heldout(profile) else []),
+        # The held-out stage evaluates the paper's Table I rows and VBLL-CF-rule (not the oracle: minutes).
+        *(_heldout(profile, table_i_heldout_layout()) if has_heldout(profile) else []),
     ]

@@ -8,9 +8,11 @@ LAMBDA_READERS = frozenset(
         "eval_ddpm_mc_dropout",
         "eval_ddpm_neuralbandit",
         "eval_vbll_cf",
+        "eval_vbll_cf_rule",
     }
 )
-"""Evaluations whose params slice holds evaluation.lam (every LCB/UCB method of Tables I-II, VBLL-CF)."""
+"""Evaluations whose params slice holds evaluation.lam (every LCB/UCB method of Tables I-II, VBLL-CF and
+VBLL-CF-rule)."""
 LAMBDA_CODE_VERSION_CHANGED = LAMBDA_READERS | {"table_i", "table_ii", "selector_diagnostics"}
 """Assets whose code version changes: Tables I and II also print lambda in their settings line; the selector
 diagnostics apply each selector's LCB rule. No layout carries lambda, so nothing else reads it."""

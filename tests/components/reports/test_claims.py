@@ -518,3 +518,68 @@ def test_latex_is_the_documented_table():
     with pytest.raises(ValueError) as err:
         claims_latex(CLAIMS.iloc[:0], "paper map")
     assert str(err.value) == "claims table is empty"
+
+
+def _c7_results(vbll_cf_shift: float, E: int = 20) -> dict[str, pd.DataFrame]:
+    """Track-rule is the best fixed row; VBLL-CF-rule sits `vbll_cf_shift` nats from it; the oracle 1 nat
+    below it on the first 12 seeds only."""
+    rng = np.random.default_rng(5)
+    base = 14.0 + rng.normal(0.0, 0.3, E)
+    noise = lambda: rng.normal(0.0, 0.05, E)  # noqa: E731
+    out = {
+        "Track-rule": _episodes(base),
+        "Reacq-rule": _episodes(base + 0.5 + noise()),
+        "Explore-rule": _episodes(base + 0.8 + noise()),
+        "VBLL-rule": _episodes(base + 0.6 + noise()),
+        "VBLL-CF-rule (ours)": _episodes(base + vbll_cf_shift + noise()),
+    }
+    out["Oracle-rule (ours)"] = _episodes(base[:12] - 1.0 + rng.normal(0.0, 0.05, 12))
+    return out
+
+
+def test_c7_compares_each_selecting_row_with_the_best_fixed_row():
+    from components.reports.claims import selection_claims
+
+    results = _c7_results(-0.5)
+    c7 = selection_claims(results, ["VBLL-rule", "VBLL-CF-rule (ours)", "Absent-rule"])
+    assert [c.id for c in c7] == ["C7a (ours)", "C7b (ours)"]
+    assert [c.comparisons for c in c7] == [
+        (Comparison("VBLL-rule", "Track-rule"),),
+        (Comparison("VBLL-CF-rule (ours)", "Track-rule"),),
+    ]
+    decided, _ = decide_claims(list(c7), results, 500, 0)
+    assert decided["verdict"].tolist() == ["refuted", "holds"]
+    with pytest.raises(ValueError, match="fixed rule rows"):
+        selection_claims({k: v for k, v in results.items() if k != "Reacq-rule"}, ["VBLL-rule"])
+
+
+def test_the_oracle_gap_share_is_zero_at_the_best_fixed_row_and_one_at_the_oracle():
+    from components.reports.claims import oracle_gap_markdown, oracle_gap_shares, selection_claims
+    from components.reports.stats import gap_share_ci
+
+    results = _c7_results(-0.5)
+    c7 = selection_claims(results, ["VBLL-rule", "VBLL-CF-rule (ours)"])
+    shares = oracle_gap_shares(results, c7, "Oracle-rule (ours)", 500, 0).set_index("id")
+    assert (shares["n_paired"] == 12).all()
+    assert shares.loc["C7b (ours)", "share"] == pytest.approx(0.5, abs=0.05)
+    assert shares.loc["C7a (ours)", "share"] == pytest.approx(-0.6, abs=0.05)
+    b = shares.loc["C7b (ours)"]
+    assert b["ci_lo"] <= b["share"] <= b["ci_hi"] and b["ci_hi"] - b["ci_lo"] < 0.2
+    assert "| C7b (ours) | VBLL-CF-rule (ours) | Track-rule | 12 |" in oracle_gap_markdown(
+        shares.reset_index()
+    )
+    best, oracle = np.array([14.0, 15.0, 13.0]), np.array([13.0, 14.5, 12.0])
+    rng = lambda: np.random.default_rng(0)  # noqa: E731
+    assert gap_share_ci(best, best, oracle, 100, rng())[0] == 0.0
+    assert gap_share_ci(best, oracle, oracle, 100, rng())[:3] == (1.0, 1.0, 1.0)
+    assert np.isnan(gap_share_ci(best, oracle, best + 1.0, 100, rng())[0])  # no gap to capture
+    none = shares.reset_index().assign(share=np.nan)
+    assert "no gap to share" in oracle_gap_markdown(none)
+    assert (
+        len(
+            oracle_gap_shares(
+                {k: v for k, v in results.items() if "Oracle" not in k}, c7, "Oracle-rule (ours)", 10, 0
+            )
+        )
+        == 0
+    )

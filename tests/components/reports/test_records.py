@@ -20,6 +20,7 @@ def test_every_table_layout_and_report_asset_has_one_record():
         "claims_heldout",
         "figure_1",
         "selector_diagnostics",
+        "policy_diagnostics",
         "world_fidelity",
     }
     assert all(key == rec.asset for key, rec in records.RECORDS.items())
