@@ -23,6 +23,7 @@ COMPONENTS = ROOT / "components"
 FLOORS: dict[str, int] = {
     "seeding": 0,
     "executors": 0,
+    "plan_cache": 0,
     "tracking": 1,
     "world": 2,
     "experts": 3,

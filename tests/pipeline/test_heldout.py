@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from components.artifacts import load_artifact
-from components.evaluation.registry import table_i, world_fidelity
+from components.evaluation.registry import table_i_heldout, world_fidelity
 from params import load_profile, profile_path
 from pipeline.definitions import build_definitions
 from pipeline.io_manager import ArtifactIOManager
@@ -41,7 +41,7 @@ def test_the_smoke_graph_has_no_heldout_stage(tmp_path):
 def test_heldout_plans_add_every_table_i_method_and_their_tables(tmp_path):
     graph = _graph(_with_heldout(), tmp_path)
     keys = {k.to_user_string() for k in graph.get_all_asset_keys()}
-    layout = table_i()
+    layout = table_i_heldout()  # the paper's rows and VBLL-CF-rule (ours)
     expected = {f"{s.asset_name}_heldout" for s in layout}
     assert expected <= keys and len(expected) == len(layout)
     for name in ("table_i_heldout", "claims_heldout"):
@@ -94,7 +94,9 @@ def test_the_whole_graph_with_a_heldout_plan_materializes_in_process(tmp_path):
         update={
             "evaluation": p.evaluation.model_copy(update={"steps": 16, "episodes": 1, "oracle_horizon": 4}),
             "data": p.data.model_copy(update={"episodes_per_expert": 2, "steps_per_episode": 40}),
-            "models": p.models.model_copy(update={"train": p.models.train.model_copy(update={"steps": 10})}),
+            "models": p.models.model_copy(
+                update={"train": p.models.train.model_copy(update={"steps": 10, "snapshot_steps": (5,)})}
+            ),
         }
     )
     defs = build_definitions(p, tmp_path, EpisodeEngine())
@@ -108,10 +110,11 @@ def test_the_whole_graph_with_a_heldout_plan_materializes_in_process(tmp_path):
     assert result.success
     table = load_artifact(tmp_path / "table_i_heldout", expected_kind="rendered_table")
     frame = pd.read_csv(io.StringIO(table.csv))
-    assert list(frame["method"]) == [r.label for r in table_i().rows]
+    assert list(frame["method"]) == [r.label for r in table_i_heldout().rows]
     assert "held-out plans: procedural-2" in table.extras["settings"]
     claims = pd.read_csv(
         io.StringIO(load_artifact(tmp_path / "claims_heldout", expected_kind="rendered_table").csv)
     )
-    # Table I decides C1-C3 and C6; one paired episode decides nothing.
-    assert list(claims["id"]) == ["C1", "C2", "C3", "C6"] and set(claims["verdict"]) == {"unresolved"}
+    # Table I decides C1-C3 and C6, and our C7 for VBLL-rule and VBLL-CF-rule; one episode decides nothing.
+    ids = ["C1", "C2", "C3", "C6", "C7a (ours)", "C7b (ours)"]
+    assert list(claims["id"]) == ids and set(claims["verdict"]) == {"unresolved"}
