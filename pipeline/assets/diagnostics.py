@@ -141,7 +141,7 @@ def _policy_diagnostics(profile: Profile) -> dg.AssetsDefinition:
             }
             gaps[title] = imitation_gaps(pairs, params.horizons.T_act, e.bootstrap_samples, e.bootstrap_seed)
         settings = (
-            f"Settings: every {e.policy_diagnostics_every}th sample row of the last "
+            f"Settings: one in every {e.policy_diagnostics_every} sample rows of the last "
             f"{params.selectors.heldout_episodes} demonstration episode(s) of every (plan, expert); "
             f"{n} action samples per state and condition ({d.sampler}, {d.ddim_steps} steps); paired rows: "
             f"{e.episodes} learned and {e.rule_episodes} rule-based episodes (their shared seeds pair). "
