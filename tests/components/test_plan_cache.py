@@ -67,6 +67,14 @@ def test_an_entry_keeps_its_grid_alive() -> None:
     assert cache.get(_grid(), 0, lambda: 2) == 2
 
 
+def test_a_cache_of_one_keeps_the_latest() -> None:
+    cache: GridCache[object] = GridCache(1)
+    a, b = _grid(), _grid()
+    cache.get(a, 0, object)
+    vb = cache.get(b, 0, object)
+    assert len(cache) == 1 and cache.get(b, 0, object) is vb and cache.builds == 2
+
+
 @pytest.mark.parametrize("size", [0, -1])
 def test_bad_size_is_refused(size: int) -> None:
     with pytest.raises(ValueError, match="cache size"):

@@ -93,6 +93,10 @@ def test_probe_rows_are_every_nth_sample_row_of_the_heldout_episodes():
         probe_rows(demos, heldout=1, every=0)
     with pytest.raises(ValueError, match="heldout >= 1"):
         probe_rows(demos, heldout=0, every=1)
+    # episodes shorter than T_pred steps hold no complete sample; of T_pred steps, one each
+    with pytest.raises(ValueError, match="the held-out demonstration episodes have no complete sample row"):
+        probe_rows(_demos(T=T_PRED - 1), heldout=1, every=1)
+    assert len(probe_rows(_demos(T=T_PRED), heldout=1, every=1)) == 3
 
 
 def test_errors_match_a_hand_computation():
@@ -164,3 +168,60 @@ def test_bad_inputs_are_refused():
         ActionErrors(np.full((2, 3), np.nan), np.zeros(2, np.int64), np.zeros(2, np.int64), True)
     with pytest.raises(ValueError, match="samples"):
         action_errors(ConstantPolicy([1.0, 2.0, 3.0]), _demos(), np.array([0]), 0, 0, "ddim", 3)
+
+
+def _plain_bootstrap(e: ActionErrors, K: int, n_boot: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A second implementation of the episode bootstrap: redraw each expert's episodes (sorted by index)
+    with the same generator calls, pool the drawn episodes' states, take means (no weights)."""
+    rng = np.random.default_rng(seed)
+    episodes = [np.unique(e.episode[e.expert == i]) for i in range(K)]
+    seps, hits = [], []
+    for _ in range(n_boot):
+        M = np.empty((K, K))
+        hit_sum = hit_n = 0.0
+        for i, eps in enumerate(episodes):
+            drawn = eps[rng.integers(0, len(eps), len(eps))]
+            rows = np.concatenate([np.flatnonzero(e.episode == ep) for ep in drawn])
+            M[i] = e.errors[rows].mean(axis=0)
+            hit_sum += float((e.errors[rows].argmin(axis=1) == i).sum())
+            hit_n += len(rows)
+        seps.append(float(np.mean([(M[i].sum() - M[i, i]) / (K - 1) - M[i, i] for i in range(K)])))
+        hits.append(hit_sum / hit_n)
+    return np.percentile(seps, [2.5, 97.5]), np.percentile(hits, [2.5, 97.5])
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_the_bootstrap_matches_a_plain_reimplementation(seed):
+    rng = np.random.default_rng(seed)
+    K = 3
+    # uneven episodes per expert and per episode, rows shuffled: the grouping must not lean on order
+    expert = np.concatenate([np.full(n, i) for i, n in enumerate((9, 14, 11))])
+    episode = np.concatenate([10 * i + rng.integers(0, 3 + i, n) for i, n in enumerate((9, 14, 11))])
+    errors = rng.uniform(0.0, 1.0, size=(len(expert), K))
+    errors[np.arange(len(expert)), expert] -= rng.uniform(0.0, 0.4, len(expert))
+    order = rng.permutation(len(expert))
+    e = ActionErrors(errors[order] + 1.0, expert[order], episode[order], True)
+    out = separation(e, K, 200, seed)
+    sep_ci, hit_ci = _plain_bootstrap(e, K, 200, seed)
+    assert out["separation"] == pytest.approx(float(diagonal_rows(e.matrix(K)).mean()), rel=1e-12)
+    assert out["hit_share"] == pytest.approx(float((e.errors.argmin(axis=1) == e.expert).mean()), rel=1e-12)
+    assert (out["separation_lo"], out["separation_hi"]) == pytest.approx(tuple(sep_ci), rel=1e-9)
+    assert (out["hit_share_lo"], out["hit_share_hi"]) == pytest.approx(tuple(hit_ci), rel=1e-9)
+    assert out["episodes"] == len(set(zip(e.expert.tolist(), e.episode.tolist(), strict=True)))
+
+
+def test_shapes_columns_and_one_resample():
+    e = _errors(0.1, 0.5)
+    with pytest.raises(ValueError, match="one column per expert"):
+        separation(ActionErrors(e.errors[:, :2], e.expert, e.episode, True), 3, 10, 0)
+    with pytest.raises(ValueError, match="n_boot"):
+        separation(e, 3, 0, 0)
+    assert np.isfinite(separation(e, 3, 1, 0)["separation_lo"])  # one resample is allowed
+    for expert, episode in ((e.expert[:-1], e.episode), (e.expert, e.episode[:-1])):
+        with pytest.raises(ValueError, match="need errors"):
+            ActionErrors(e.errors, expert, episode, True)
+    with pytest.raises(ValueError, match="need errors"):
+        ActionErrors(e.errors[:, 0], e.expert, e.episode, True)
+    M = e.matrix(4)  # a fourth expert without states: a NaN row
+    assert M.dtype == np.float64 and np.isnan(M[3]).all() and np.isfinite(M[:3]).all()
