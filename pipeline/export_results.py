@@ -128,6 +128,7 @@ def export(
     stages: Mapping[str, str] | None = None,
     picture_files: Mapping[str, str] | None = None,
     ablation: bool = False,
+    apart: tuple[str, ...] = (),
 ) -> str:
     """The Markdown document for the assets under `store`.
 
@@ -137,6 +138,8 @@ def export(
         stages: asset key -> stage label for the stage timings (none when None).
         picture_files: picture name (`PICTURES`) -> file name beside the document to show it from; None
             names the files in the store instead.
+        apart: stage labels materialized in a run of their own (e.g. 'ablation'): timed in a table of their
+            own after the graph's, so the graph's span is not stretched to the other run.
     """
 
     def picture(name: str, alt: str) -> str:
@@ -179,6 +182,10 @@ def export(
         "",
     ]
     if stages:
+        missing = sorted(set(apart) - set(stages.values()))
+        if missing:
+            raise ValueError(f"--apart names stages the graph does not have: {missing}")
+        graph = {k: v for k, v in stages.items() if v not in apart}
         parts += [
             "## Stage timings",
             "",
@@ -186,9 +193,17 @@ def export(
             "two assets run at a time). The span runs from a stage's first start to its last finish; stages "
             "overlap, so the spans do not add up to the whole graph's.",
             "",
-            stage_timings(store, stages).to_markdown(),
+            stage_timings(store, graph).to_markdown(),
             "",
         ]
+        for label in apart:
+            own = {k: v for k, v in stages.items() if v == label}
+            parts += [
+                f"## Stage timings: {label}, materialized in a run of its own",
+                "",
+                stage_timings(store, own).to_markdown(),
+                "",
+            ]
     if notes:
         parts += [notes.strip(), ""]
     return "\n".join(parts)
@@ -233,6 +248,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="default: results/<profile>_profile.md")
     parser.add_argument("--notes", type=Path, default=None, help="Markdown appended after the tables")
     parser.add_argument(
+        "--apart",
+        action="append",
+        default=[],
+        metavar="STAGE",
+        help="a stage materialized in a run of its own (e.g. ablation): timed in its own table",
+    )
+    parser.add_argument(
         "--both-worlds",
         nargs=2,
         type=Path,
@@ -259,6 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         stages,
         picture_files=files,
         ablation=bool(ablation.build(PROFILE)),
+        apart=tuple(args.apart),
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     # Every file is written to a temporary name first and renamed, the document last.

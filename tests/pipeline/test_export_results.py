@@ -71,6 +71,13 @@ def test_export_adds_the_heldout_stage_and_the_stage_timings(tmp_path):
     assert "## Stage timings" in text and "| whole graph" in text
     with pytest.raises(ValueError, match="table_iii.*records no timing"):
         stage_timings(tmp_path, {"table_iii": "tables"})
+    # a stage of another run gets its own table; the graph's whole span then ends with table_ii
+    apart = export(tmp_path, "paper", stages=stages, apart=("claims",))
+    graph, own = apart.split("## Stage timings: claims, materialized in a run of its own")
+    assert "| whole graph" in graph and "05:05:00" in graph and "05:11:00" not in graph.split("## Stage")[-1]
+    assert "| claims" in own and "05:11:00" in own
+    with pytest.raises(ValueError, match="does not have.*'nope'"):
+        export(tmp_path, "paper", stages=stages, apart=("nope",))
 
 
 def test_stage_labels_cover_the_graph_and_split_the_evaluations(tmp_path):
