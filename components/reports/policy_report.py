@@ -56,7 +56,7 @@ def imitation_gaps(
     rows = []
     for expert, (learned, rule) in pairs.items():
         ours = {name: evaluation_episodes(ev, T_act) for name, ev in (("learned", learned), ("rule", rule))}
-        nll = pair_episodes({k: v for k, v in ours.items()}, "nll")
+        nll = pair_episodes(ours, "nll")
         gap, lo, hi = paired_bootstrap_ci(
             nll["learned"].to_numpy(), nll["rule"].to_numpy(), n_boot, np.random.default_rng(seed)
         )
@@ -82,12 +82,9 @@ def imitation_gaps(
 def curve_row(step: int, errors: ActionErrors, scores: Mapping[str, float], K: int) -> dict[str, float]:
     """One point of the learning curve: the scores of the checkpoint after `step` optimizer steps and its
     mean diagonal error (the policy told the recording expert, averaged over the K rows)."""
-    M = errors.matrix(K)
-    return {"step": int(step), **{k: scores[k] for k in ("separation", "separation_lo", "separation_hi")}} | {
-        "hit_share": scores["hit_share"],
-        "chance": scores["chance"],
-        "diag_error": float(np.nanmean(np.diag(M))),
-    }
+    keys = ("separation", "separation_lo", "separation_hi", "hit_share", "chance")
+    diag = float(np.nanmean(np.diag(errors.matrix(K))))
+    return {"step": int(step), **{k: scores[k] for k in keys}, "diag_error": diag}
 
 
 def _curve_markdown(curve: pd.DataFrame) -> str:

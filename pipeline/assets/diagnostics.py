@@ -83,8 +83,11 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
     return [diagnostics, checks.diagnostics_complete([s.name for s in specs]), _policy_diagnostics(profile)]
 
 
-LEARNED_RULE_PAIRS = (("explore", "DDPM-Explore", "Explore-rule"), ("reacquire", "DDPM-Reacq", "Reacq-rule"))
-LEARNED_RULE_PAIRS += (("track", "DDPM-Track", "Track-rule"),)
+LEARNED_RULE_PAIRS = (
+    ("explore", "DDPM-Explore", "Explore-rule"),
+    ("reacquire", "DDPM-Reacq", "Reacq-rule"),
+    ("track", "DDPM-Track", "Track-rule"),
+)
 """(expert, the row that executes the policy told to imitate it, the row that executes the expert itself)."""
 
 
