@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from components.data.dataset import Demonstrations
+from components.evaluation.online import OnlineRun
 from components.evaluation.rollout import MethodEvaluation
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
 from components.reports.artifact import Figure, RenderedTable, SelectorDiagnostics
@@ -67,6 +68,7 @@ ARTIFACT_KINDS: dict[str, type] = _kinds(
     FrozenFeatures,
     FittedSelector,
     MethodEvaluation,
+    OnlineRun,
     SelectorDiagnostics,
     RenderedTable,
     Figure,

@@ -39,6 +39,12 @@ models:
 selectors:
   # Three of the 30 worlds per expert kept out of every selector's training, for selector_diagnostics.
   heldout_episodes: 3
+  # Online VBLL (ours): three rounds of ten deployment episodes (on their own seeds), the curve on the first
+  # ten paired evaluation episodes; about 12 CPU minutes with its two evaluation rows.
+  online:
+    rounds: 3
+    episodes_per_round: 10
+    curve_episodes: 10
 evaluation:
   episodes: 20
   rule_episodes: 50

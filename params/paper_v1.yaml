@@ -41,6 +41,11 @@ models:
 selectors:
   # Three of the 30 worlds per expert kept out of every selector's training, for selector_diagnostics.
   heldout_episodes: 3
+  # Online VBLL (ours), as in params/paper.yaml.
+  online:
+    rounds: 3
+    episodes_per_round: 10
+    curve_episodes: 10
 evaluation:
   episodes: 20
   rule_episodes: 50

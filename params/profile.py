@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import yaml
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, model_validator
 
 from params.base import Section
 from params.data import DataParams
@@ -34,6 +34,22 @@ class Profile(Section):
     selectors: SelectorParams = SelectorParams()
     evaluation: EvaluationParams = EvaluationParams()
 
+    @model_validator(mode="after")
+    def _online_seeds_apart(self) -> Profile:
+        # Online VBLL learns from its deployment episodes, so they must never be the worlds it is scored on
+        # (evaluation.seed) nor the demonstration worlds (data.seed).
+        online = self.selectors.online
+        taken = {"data.seed": self.data.seed, "evaluation.seed": self.evaluation.seed}
+        for key, value in taken.items():
+            if online.seed == value:
+                raise ValueError(f"selectors.online.seed ({online.seed}) must differ from {key} ({value})")
+        if online.curve_episodes > self.evaluation.rule_episodes:
+            raise ValueError(
+                f"selectors.online.curve_episodes ({online.curve_episodes}) must be <= "
+                f"evaluation.rule_episodes ({self.evaluation.rule_episodes})"
+            )
+        return self
+
 
 class ProfileError(ValueError):
     """A params file that cannot be read or fails validation; the message names the file and key."""
@@ -42,8 +58,9 @@ class ProfileError(ValueError):
 def _format_errors(path: Path, err: ValidationError) -> str:
     lines = [f"{path}: {err.error_count()} invalid parameter(s)"]
     for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"]) or "<root>"
-        lines.append(f"  {key}: {e['msg']} (got {e.get('input')!r})")
+        key = ".".join(str(p) for p in e["loc"])
+        # A whole-profile check names its keys in its message; its input would be the entire profile.
+        lines.append(f"  {key}: {e['msg']} (got {e.get('input')!r})" if key else f"  {e['msg']}")
     return "\n".join(lines)
 
 

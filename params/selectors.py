@@ -76,6 +76,33 @@ class StandardizationParams(Section):
     """Z-score each feature dimension with the mean and std of all training samples [R]."""
 
 
+OnlineRule = Literal["lcb", "ucb", "ts"]
+"""Exploration rule of the online VBLL deployment rounds (``OnlineVBLLParams.rule``)."""
+
+
+class OnlineVBLLParams(Section):
+    """Online VBLL (ours, the paper's future work; issue 23): the offline VBLL heads deployed under rule
+    execution for rounds of episodes on their own seeds, each head's posterior updated in closed form from the
+    eq. (8) rewards of the decisions it made (bandit feedback: no branching) [R]."""
+
+    rounds: int = Field(3, ge=1)
+    """Deployment rounds; round r deploys the heads after round r - 1 (round 1: the offline heads) [R]."""
+    episodes_per_round: int = Field(5, ge=1)
+    """Deployment episodes per round, on seeds disjoint from every evaluation seed (``seed``) [R]."""
+    rule: OnlineRule = "ucb"
+    """Rule choosing the expert during deployment: 'ucb' (optimism, the textbook online choice), 'lcb' (the
+    paper's pessimism) or 'ts' (Thompson sampling). The evaluation of the updated heads always uses the
+    paper's LCB with ``evaluation.lam`` [R]."""
+    weight: float = Field(1.0, ge=0.0)
+    """lambda of the deployment rule for 'ucb' / 'lcb' (not ``evaluation.lam``, so editing that re-runs only
+    the evaluations of the learned heads, never the deployment); ignored by 'ts' [R]."""
+    seed: int = Field(2000, ge=0)
+    """Root of the deployment episodes' seeds; must differ from ``data.seed`` and ``evaluation.seed`` [R]."""
+    curve_episodes: int = Field(5, ge=1)
+    """Paired evaluation episodes per round of the learning curve (``online_vbll_curve``; the first ones of
+    the paired seeds, at most ``evaluation.rule_episodes``) [R]."""
+
+
 class SelectorParams(Section):
     """Every trained selector."""
 
@@ -92,6 +119,8 @@ class SelectorParams(Section):
     """Reward standardization of VBLL-CF (ours), in place of standardization.rewards: with counterfactual
     labels every head sees the same states, so a per-head mean is the expert's effect on those states, not
     the luck of its own demonstration worlds [R]."""
+    online: OnlineVBLLParams = OnlineVBLLParams()
+    """Online VBLL under rule execution (ours) [R]."""
     counterfactual_label: Literal["short", "long"] = "long"
     """Window of the counterfactual labels VBLL-CF (ours) is fitted on: T_act steps (the paper's eq. (8)
     window) or data.counterfactual_horizon steps [R]."""

@@ -44,6 +44,11 @@ selectors:
   mlp:
     hidden: 64
     epochs: 60
+  # Online VBLL (ours): two short deployment rounds, so the learning state and its curve run end to end.
+  online:
+    rounds: 2
+    episodes_per_round: 2
+    curve_episodes: 2
 evaluation:
   episodes: 2
   # More rule-based episodes than learned ones, as in the paper profile, so the graph's mixed counts

@@ -35,6 +35,7 @@ from pipeline.assets import (  # noqa: E402
     evaluations,
     floorplans,
     models,
+    online,
     selectors,
     tables,
 )
@@ -57,7 +58,7 @@ ENGINE = EpisodeEngine(
     dask_workers=WORKERS,
 )
 
-STAGES = (floorplans, demonstrations, models, selectors, evaluations, ablation, diagnostics, tables)
+STAGES = (floorplans, demonstrations, models, selectors, online, evaluations, ablation, diagnostics, tables)
 
 
 def build_definitions(

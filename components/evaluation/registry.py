@@ -29,6 +29,9 @@ SELECTOR_ASSETS: dict[str, str] = {name: s.asset for name, s in SELECTORS.items(
 """The trained selector asset each selector chooser reads (from the selector table)."""
 CF_SELECTOR_ASSETS: dict[str, str] = {"vbll": "vbll_cf_heads"}
 """Selectors fitted on counterfactual labels, every expert's reward at the same state (ours)."""
+ONLINE_SELECTOR_ASSETS: dict[str, str] = {"vbll": "online_vbll"}
+"""Selectors that went on learning from deployment rounds under rule execution (ours): the asset holding the
+heads of every round, whose `selector` is the last round's (components/evaluation/online.py)."""
 
 OURS = " (ours)"
 """Suffix of the row label of every configuration that is ours, not the paper's."""
@@ -57,6 +60,9 @@ class MethodSpec:
     labels: Literal["demonstration", "counterfactual"] = "demonstration"
     """Reward labels the selector was fitted on: the paper's eq. (8) labels of the demonstrating expert, or
     every expert's counterfactual eq. (8) label at the same state (ours)."""
+    learning: Literal["offline", "online"] = "offline"
+    """'offline': the selector as fitted on the demonstrations (the paper's); 'online': its heads after the
+    deployment rounds of `selectors.online` (ours, rule execution only)."""
     bound_lam: float | None = None
     """`evaluation.lam` once `bind` filled it in (None in the layouts; never set by hand)."""
     bound_horizon: int | None = None
@@ -81,6 +87,15 @@ class MethodSpec:
         if self.labels == "counterfactual" and self.chooser not in CF_SELECTOR_ASSETS:
             raise ValueError(
                 f"{self.name}: counterfactual labels exist for {sorted(CF_SELECTOR_ASSETS)} only"
+            )
+        if self.learning == "online" and (
+            self.chooser not in ONLINE_SELECTOR_ASSETS
+            or self.execution != "rule"
+            or self.labels != "demonstration"
+        ):
+            raise ValueError(
+                f"{self.name}: online learning exists for {sorted(ONLINE_SELECTOR_ASSETS)} under rule "
+                "execution, from the demonstration-label heads"
             )
         if self.bound_lam is not None and not self.reads_lam:
             raise ValueError(f"{self.name}: bound_lam is set by bind, for a method that reads_lam")
@@ -162,6 +177,8 @@ class MethodSpec:
         """The trained selector asset this method reads, if any."""
         if self.labels == "counterfactual":
             return CF_SELECTOR_ASSETS[self.chooser]
+        if self.learning == "online":
+            return ONLINE_SELECTOR_ASSETS[self.chooser]
         return SELECTOR_ASSETS.get(self.chooser)
 
     @property
@@ -349,6 +366,22 @@ def vbll_cf_rule() -> MethodSpec:
     )
 
 
+def online_vbll_rule() -> MethodSpec:
+    """Online-VBLL-rule (ours): VBLL-rule's heads after the deployment rounds of `selectors.online` (each
+    head's posterior updated in closed form from the rewards of its own decisions), choosing with the
+    paper's LCB (`evaluation.lam`) among the expert planners."""
+    return MethodSpec(
+        f"Online-VBLL-rule{OURS}",
+        "online_vbll_rule",
+        "rule",
+        "vbll",
+        rule="lcb",
+        reads_lam=True,
+        learning="online",
+        ours=True,
+    )
+
+
 def _with_ours(paper: TableLayout, extra: tuple[tuple[MethodSpec, ...], ...]) -> TableLayout:
     blocks = tuple(
         (title, rows + _rows(*more)) for (title, rows), more in zip(paper.blocks, extra, strict=True)
@@ -357,16 +390,17 @@ def _with_ours(paper: TableLayout, extra: tuple[tuple[MethodSpec, ...], ...]) ->
 
 
 def table_i_ours() -> TableLayout:
-    """Table I with our rows (not the paper's) at the end of their blocks: Oracle-rule and VBLL-CF-rule after
-    the rule rows, VBLL-CF after VBLL. The table assets, checks and reports show this layout; the paper's
-    own 15 rows are `table_i()`."""
-    return _with_ours(table_i(), ((oracle_rule(), vbll_cf_rule()), (), (vbll_cf(),)))
+    """Table I with our rows (not the paper's) at the end of their blocks: Oracle-rule, VBLL-CF-rule and
+    Online-VBLL-rule after the rule rows, VBLL-CF after VBLL. The table assets, checks and reports show this
+    layout; the paper's own 15 rows are `table_i()`."""
+    return _with_ours(table_i(), ((oracle_rule(), vbll_cf_rule(), online_vbll_rule()), (), (vbll_cf(),)))
 
 
 def table_i_heldout() -> TableLayout:
-    """Table I on the held-out plans: the paper's rows and VBLL-CF-rule (ours). Oracle-rule (branching every
-    expert at every decision, the longest evaluation) and VBLL-CF run on the training map only."""
-    return _with_ours(table_i(), ((vbll_cf_rule(),), (), ()))
+    """Table I on the held-out plans: the paper's rows, VBLL-CF-rule and Online-VBLL-rule (ours; deployed on
+    the training plans only). Oracle-rule (branching every expert at every decision, the longest evaluation)
+    and VBLL-CF run on the training map only."""
+    return _with_ours(table_i(), ((vbll_cf_rule(), online_vbll_rule()), (), ()))
 
 
 def selector_methods() -> list[MethodSpec]:

@@ -218,3 +218,46 @@ def learning_curve_figure(curve: pd.DataFrame) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()
+
+
+ONLINE_CURVE_COLUMNS = ("round", "nll", "nll_lo", "nll_hi", "deployment_nll")
+"""Columns `online_curve_figure` reads (`online_report.online_curve`)."""
+
+
+def online_curve_figure(curve: pd.DataFrame) -> bytes:
+    """PNG: online VBLL's NLL against deployment rounds.
+
+    The evaluation NLL of each round's heads on the paired evaluation episodes, with the 95 % interval of its
+    paired difference from round 0 drawn around it (shaded), and the mean NLL of the round's own deployment
+    episodes (the episodes it learned from; round 0 has none).
+
+    Raises:
+        ValueError: if `curve` lacks a column or is empty.
+    """
+    missing = [c for c in ONLINE_CURVE_COLUMNS if c not in curve.columns]
+    if missing or curve.empty:
+        raise ValueError(f"online curve needs rows with columns {ONLINE_CURVE_COLUMNS}; lacks {missing}")
+    c = curve.sort_values("round")
+    fig = Figure(figsize=(5.6, 3.6), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    ax.fill_between(c["round"], c["nll_lo"], c["nll_hi"], alpha=0.25, color="C0")
+    ax.plot(c["round"], c["nll"], marker="o", ms=4, color="C0", label="evaluation (paired seeds), LCB")
+    deployed = c[c["round"] > 0]
+    ax.plot(
+        deployed["round"],
+        deployed["deployment_nll"],
+        marker="s",
+        ms=3,
+        ls=":",
+        color="C1",
+        label="deployment episodes of the round",
+    )
+    ax.set_xlabel("deployment rounds")
+    ax.set_ylabel("NLL (nats), lower is better")
+    ax.set_xticks(list(c["round"]))
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()

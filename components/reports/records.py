@@ -198,6 +198,29 @@ _RECORDS = (
         group="evaluation",
     ),
     TableRecord(
+        "online_vbll_curve",
+        "Online VBLL under rule execution: NLL against deployment rounds (ours)",
+        "Online VBLL",
+        "Online VBLL's learning curve (issue 23, ours): the heads after each deployment round of "
+        "`selectors.online`, evaluated with LCB on the same first paired evaluation episodes, their NLL and "
+        "paired difference from round 0 (the offline heads) with a bootstrap interval, beside the NLL of "
+        "each round's deployment episodes.",
+        (
+            "selectors.online.curve_episodes",
+            "evaluation.lam",
+            "world",
+            "horizons",
+            "experts",
+            "evaluation.steps",
+            "evaluation.seed",
+            "evaluation.lockstep",
+            *BOOTSTRAP,
+        ),
+        "onl1",
+        group="selectors",
+        kinds=("markdown", "png"),
+    ),
+    TableRecord(
         "figure_1",
         "Fig. 1: trajectories of one paired episode",
         "Fig. 1",

@@ -162,12 +162,52 @@ def cholesky_factor(L_offdiag: torch.Tensor, L_logdiag: torch.Tensor) -> torch.T
     return torch.tril(L_offdiag, diagonal=-1) + torch.diag_embed(torch.exp(L_logdiag))
 
 
+def gaussian_posterior(
+    prior_mean: np.ndarray, prior_precision: np.ndarray, phi: np.ndarray, r: np.ndarray, sigma_eta2: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form Gaussian posterior of eq. (9)'s weights beta under a Gaussian prior N(m0, P0^-1).
+
+    P = P0 + Phi^T Phi / sigma_eta2,  Sigma = P^-1,  mu = Sigma (P0 m0 + Phi^T r / sigma_eta2).
+
+    The last layer is conjugate, so this is the whole Bayesian update: from the prior of eq. (9) it is the
+    maximizer of eq. (11) (``conjugate_posterior``); from fitted heads it is online VBLL's round update.
+
+    Args:
+        prior_mean: (D,) m0.
+        prior_precision: (D, D) P0, symmetric positive definite.
+        phi: (N, D) features of one head's samples (N may be 0).
+        r: (N,) rewards of those samples.
+        sigma_eta2: noise variance.
+
+    Returns:
+        ``mu (D,)``, ``Sigma (D, D)``, float64.
+    """
+    phi = np.asarray(phi, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    m0 = np.asarray(prior_mean, dtype=np.float64)
+    P0 = np.asarray(prior_precision, dtype=np.float64)
+    D = m0.shape[0]
+    if phi.ndim != 2 or phi.shape[1] != D or r.shape != (phi.shape[0],) or P0.shape != (D, D):
+        raise ValueError(
+            f"need prior mean (D,), precision (D, D), phi (N, D), r (N,); got {m0.shape}, {P0.shape}, "
+            f"{phi.shape}, {r.shape}"
+        )
+    if not sigma_eta2 > 0:
+        raise ValueError(f"sigma_eta2 must be > 0, got {sigma_eta2}")
+    precision = P0 + phi.T @ phi / sigma_eta2
+    Sigma = np.linalg.inv(precision)
+    Sigma = 0.5 * (Sigma + Sigma.T)
+    mu = np.linalg.solve(precision, P0 @ m0 + phi.T @ r / sigma_eta2)
+    return mu, Sigma
+
+
 def conjugate_posterior(
     phi: np.ndarray, r: np.ndarray, sigma_beta2: float, sigma_eta2: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closed-form Gaussian posterior of eq. (9): the maximizer of eq. (11) for fixed sigma_eta^2.
 
-    Sigma = (Phi^T Phi / sigma_eta2 + I / sigma_beta2)^-1,  mu = Sigma Phi^T r / sigma_eta2.
+    Sigma = (Phi^T Phi / sigma_eta2 + I / sigma_beta2)^-1,  mu = Sigma Phi^T r / sigma_eta2
+    (``gaussian_posterior`` from the prior N(0, sigma_beta2 I)).
 
     Args:
         phi: (N, D) features of one head's samples.
@@ -179,15 +219,40 @@ def conjugate_posterior(
         ``mu (D,)``, ``Sigma (D, D)``, float64.
     """
     phi = np.asarray(phi, dtype=np.float64)
-    r = np.asarray(r, dtype=np.float64)
-    if phi.ndim != 2 or r.shape != (phi.shape[0],):
-        raise ValueError(f"need phi (N, D) and r (N,), got {phi.shape} and {r.shape}")
+    if phi.ndim != 2 or np.shape(r) != (phi.shape[0],):
+        raise ValueError(f"need phi (N, D) and r (N,), got {phi.shape} and {np.shape(r)}")
     D = phi.shape[1]
-    precision = phi.T @ phi / sigma_eta2 + np.eye(D) / sigma_beta2
-    Sigma = np.linalg.inv(precision)
-    Sigma = 0.5 * (Sigma + Sigma.T)
-    mu = np.linalg.solve(precision, phi.T @ r / sigma_eta2)
-    return mu, Sigma
+    return gaussian_posterior(np.zeros(D), np.eye(D) / sigma_beta2, phi, r, sigma_eta2)
+
+
+def rank_one_update(
+    mu: np.ndarray, Sigma: np.ndarray, phi: np.ndarray, r: float, sigma_eta2: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``gaussian_posterior`` for one sample, in covariance form (Sherman-Morrison): O(D^2), no inverse.
+
+    s = phi^T Sigma phi + sigma_eta2,  g = Sigma phi / s,
+    mu' = mu + g (r - phi^T mu),  Sigma' = Sigma - s g g^T.
+
+    Args:
+        mu: (D,) prior mean.
+        Sigma: (D, D) prior covariance.
+        phi: (D,) the sample's features.
+        r: its reward.
+        sigma_eta2: noise variance.
+
+    Returns:
+        ``mu' (D,)``, ``Sigma' (D, D)``, float64.
+    """
+    mu = np.asarray(mu, dtype=np.float64)
+    Sigma = np.asarray(Sigma, dtype=np.float64)
+    phi = np.asarray(phi, dtype=np.float64)
+    if phi.shape != mu.shape or Sigma.shape != (*mu.shape, *mu.shape):
+        raise ValueError(f"need mu (D,), Sigma (D, D), phi (D,); got {mu.shape}, {Sigma.shape}, {phi.shape}")
+    Sigma_phi = Sigma @ phi
+    s = float(phi @ Sigma_phi) + sigma_eta2
+    g = Sigma_phi / s
+    Sigma_new = Sigma - s * np.outer(g, g)
+    return mu + g * (r - float(phi @ mu)), 0.5 * (Sigma_new + Sigma_new.T)
 
 
 @dataclass(frozen=True)
@@ -240,6 +305,38 @@ class VBLLHeads:
     def scores(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (14)-(15) for contexts ``phi (B, D)``: ``predict(self, phi)``."""
         return predict(self, phi)
+
+    def updated(self, phi: np.ndarray, r: np.ndarray, k: np.ndarray) -> VBLLHeads:
+        """The heads after observing rewards ``r (N,)`` nats of experts ``k (N,)`` at features ``phi (N, D)``:
+        each head's posterior is the prior for its own new samples (``gaussian_posterior``), in the units the
+        heads were fitted in (the standardizer and sigma_eta,k^2 stay as fitted), in float64. N may be 0."""
+        phi = check_features(phi, self.d)
+        r = np.asarray(r, dtype=np.float64)
+        k = np.asarray(k, dtype=np.int64)
+        if (
+            r.shape != (len(phi),)
+            or k.shape != (len(phi),)
+            or (len(k) and (k.min() < 0 or k.max() >= self.n_experts))
+        ):
+            raise ValueError(f"need r (N,), k (N,) in 0..{self.n_experts - 1} for phi (N, D) = {phi.shape}")
+        if not (np.isfinite(phi).all() and np.isfinite(r).all()):
+            raise ValueError("phi and r must be finite")
+        phi_s = self.standardizer.features(phi)
+        r_s = self.standardizer.rewards(r, k)
+        mu, Sigma = self.mu.astype(np.float64).copy(), self.Sigma.astype(np.float64).copy()
+        for j in np.unique(k):
+            mine = k == j
+            prior_precision = np.linalg.inv(Sigma[j])
+            mu[j], Sigma[j] = gaussian_posterior(
+                mu[j],
+                0.5 * (prior_precision + prior_precision.T),
+                phi_s[mine],
+                r_s[mine],
+                float(self.sigma_eta2[j]),
+            )
+        return VBLLHeads(
+            mu.astype(self.mu.dtype), Sigma.astype(self.Sigma.dtype), self.sigma_eta2, self.standardizer
+        )
 
     def config(self) -> dict[str, Any]:
         """Shapes only: everything else is in the state dict."""

@@ -131,7 +131,7 @@ def test_an_unknown_kind_names_the_folder_and_the_known_ones(tmp_path):
 
 
 def test_every_kind_is_listed_under_its_own_kind():
-    assert len(ARTIFACT_KINDS) == 9
+    assert len(ARTIFACT_KINDS) == 10
     for kind, cls in ARTIFACT_KINDS.items():
         assert cls.KIND == kind and callable(cls.save) and callable(cls.load)
 

@@ -45,6 +45,17 @@ def test_shipped_profiles_load(name):
             "world.sensor.filter_var_px2",
         ),
         ("world:\n  sensor:\n    filter_var_px2: [-1, 1]\n", "world.sensor"),
+        ("selectors:\n  online:\n    rule: greedy\n", "selectors.online.rule"),
+        ("selectors:\n  online:\n    rounds: 0\n", "selectors.online.rounds"),
+        (
+            "selectors:\n  online:\n    seed: 1000\n",
+            "selectors.online.seed (1000) must differ from evaluation.seed",
+        ),
+        ("selectors:\n  online:\n    seed: 0\n", "selectors.online.seed (0) must differ from data.seed"),
+        (
+            "selectors:\n  online:\n    curve_episodes: 6\n",
+            "selectors.online.curve_episodes (6) must be <= evaluation.rule_episodes (5)",
+        ),
     ],
 )
 def test_bad_values_name_file_and_key(tmp_path, body, key):
@@ -158,3 +169,11 @@ def test_switching_every_v1_mechanism_off_gives_the_described_world():
     assert sum(no_band.values()) == len(no_band) - 2
     with pytest.raises(ValueError, match="no switch"):
         v1.with_switches(sensor_v2=False)
+
+
+def test_a_whole_profile_check_names_its_keys_without_printing_the_profile(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("selectors:\n  online:\n    seed: 1000\n")
+    with pytest.raises(ProfileError) as err:
+        load_profile(path)
+    assert "got {" not in str(err.value)

@@ -9,13 +9,20 @@ LAMBDA_READERS = frozenset(
         "eval_ddpm_neuralbandit",
         "eval_vbll_cf",
         "eval_vbll_cf_rule",
+        "eval_online_vbll_rule",
     }
 )
 """Evaluations whose params slice holds evaluation.lam (every LCB/UCB method of Tables I-II, VBLL-CF and
-VBLL-CF-rule)."""
-LAMBDA_CODE_VERSION_CHANGED = LAMBDA_READERS | {"table_i", "table_ii", "selector_diagnostics"}
+VBLL-CF-rule, Online-VBLL-rule; not `online_vbll`, whose deployment rule has its own weight)."""
+LAMBDA_CODE_VERSION_CHANGED = LAMBDA_READERS | {
+    "table_i",
+    "table_ii",
+    "selector_diagnostics",
+    "online_vbll_curve",
+}
 """Assets whose code version changes: Tables I and II also print lambda in their settings line; the selector
-diagnostics apply each selector's LCB rule. No layout carries lambda, so nothing else reads it."""
+diagnostics apply each selector's LCB rule, and online VBLL's curve evaluates every round's heads with LCB.
+No layout carries lambda, so nothing else reads it."""
 LAMBDA_STALE = LAMBDA_CODE_VERSION_CHANGED | {"table_iv", "figure_1", "claims", "world_fidelity"}
 """Everything stale after the edit: Table IV, Fig. 1, the claims and the world fidelity table read the lambda
 readers' evaluations; Table III has fixed lambdas."""

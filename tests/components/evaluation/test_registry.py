@@ -52,7 +52,7 @@ def test_table_i_has_the_papers_rows_in_order():
 def test_every_method_once_with_table_ii_and_iii():
     specs = all_methods(EvaluationParams(lambdas=(0.0, 0.1, 1.0, 3.0)))
     keys = [s.key for s in specs]
-    assert len(keys) == len(set(keys)) == 15 + 3 + 2 + 4  # Table I, ours, Table II's two, Table III's four
+    assert len(keys) == len(set(keys)) == 15 + 4 + 2 + 4  # Table I, ours, Table II's two, Table III's four
     assert {"eval_vbll_ucb", "eval_vbll_ts", "eval_vbll_lam_0", "eval_vbll_lam_0p1", "eval_vbll_lam_3"} <= {
         s.asset_name for s in specs
     }
@@ -68,6 +68,7 @@ def test_only_uncertainty_aware_rows_read_evaluation_lam():
         "VBLL-UCB",
         "VBLL-CF (ours)",
         "VBLL-CF-rule (ours)",
+        "Online-VBLL-rule (ours)",
     }
 
 
@@ -75,10 +76,21 @@ def test_our_rows_are_marked_and_wired():
     p = EvaluationParams(lam=0.5, oracle_horizon=37)
     by_row = by_key(s.bind(p) for s in table_i_ours())
     oracle, cf, cf_rule = by_row["oracle_rule"], by_row["vbll_cf"], by_row["vbll_cf_rule"]
+    online = by_row["online_vbll_rule"]
     assert [s.key for s in table_i_ours()] == [s.key for s in table_i()][:5] + [
         "oracle_rule",
         "vbll_cf_rule",
+        "online_vbll_rule",
     ] + [s.key for s in table_i()][5:] + ["vbll_cf"]
+    assert online.ours and online.name == "Online-VBLL-rule (ours)" and online.learning == "online"
+    assert (online.execution, online.chooser, online.rule, online.lam, online.selector_asset) == (
+        "rule",
+        "vbll",
+        "lcb",
+        0.5,
+        "online_vbll",
+    )
+    assert by_row["vbll_rule"].learning == "offline" and by_row["vbll_rule"].selector_asset == "vbll_heads"
     assert cf_rule.ours and cf_rule.name == "VBLL-CF-rule (ours)"
     assert (cf_rule.execution, cf_rule.chooser, cf_rule.rule, cf_rule.lam, cf_rule.selector_asset) == (
         "rule",
@@ -87,9 +99,14 @@ def test_our_rows_are_marked_and_wired():
         0.5,
         "vbll_cf_heads",
     )
-    # held out: the paper's rows and VBLL-CF-rule, not the oracle nor VBLL-CF
+    # held out: the paper's rows, VBLL-CF-rule and Online-VBLL-rule, not the oracle nor VBLL-CF
     held = [s.key for s in registry.table_i_heldout()]
-    assert held == [s.key for s in table_i()][:5] + ["vbll_cf_rule"] + [s.key for s in table_i()][5:]
+    assert (
+        held
+        == [s.key for s in table_i()][:5]
+        + ["vbll_cf_rule", "online_vbll_rule"]
+        + [s.key for s in table_i()][5:]
+    )
     assert oracle.ours and cf.ours and not by_row["vbll"].ours
     assert oracle.name == "Oracle-rule (ours)" and cf.name == "VBLL-CF (ours)"
     assert (oracle.execution, oracle.chooser, oracle.horizon, oracle.selector_asset) == (

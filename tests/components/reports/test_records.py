@@ -22,6 +22,7 @@ def test_every_table_layout_and_report_asset_has_one_record():
         "selector_diagnostics",
         "policy_diagnostics",
         "world_fidelity",
+        "online_vbll_curve",
     }
     assert all(key == rec.asset for key, rec in records.RECORDS.items())
     for field in ("title", "short"):

@@ -79,14 +79,19 @@ def test_our_rows_are_shown_but_not_ranked(results):
 
 
 def test_render_table_leaves_the_specs_of_ours_unranked_and_takes_its_record(results):
-    """Table I with our rows: Oracle-rule, VBLL-CF-rule and VBLL-CF (`MethodSpec.ours`) are never marked, and
-    the caption, label and first heading are Table I's record's."""
+    """Table I with our rows: Oracle-rule, VBLL-CF-rule, Online-VBLL-rule and VBLL-CF (`MethodSpec.ours`) are
+    never marked, and the caption, label and first heading are Table I's record's."""
     layout = registry.table_i_ours()
     shares = {f"selected_{name}": 1 / 3 for name in EXPERT_NAMES}
     res = {s.name: results["A"].assign(**shares) for s in layout}
     res["Oracle-rule (ours)"] = results["D"].assign(rmse=[0.1, 0.1], **shares)  # far the best
     t = tables.render_table(layout, res)
-    assert t.unranked == {"Oracle-rule (ours)", "VBLL-CF-rule (ours)", "VBLL-CF (ours)"}
+    assert t.unranked == {
+        "Oracle-rule (ours)",
+        "VBLL-CF-rule (ours)",
+        "Online-VBLL-rule (ours)",
+        "VBLL-CF (ours)",
+    }
     rec = records.record("table_i")
     assert t.label == rec.label == "tab:main_results" and t.caption == rec.caption.format(E=2)
     assert t.row_header == rec.row_header and t.show_blocks and t.show_shares
@@ -202,7 +207,8 @@ def test_layouts_render_in_the_papers_blocks_and_labels():
     [(_, rows_iii)] = tables.layout_blocks(registry.table_iii((0.0, 0.1, 1.0, 3.0)))
     ours = [[label for label, _ in rows] for _, rows in tables.layout_blocks(registry.table_i_ours())]
     assert [n[: len(p)] for n, p in zip(ours, names, strict=True)] == names
-    assert ours[0][-2:] == ["Oracle-rule (ours)", "VBLL-CF-rule (ours)"] and ours[2][-1] == "VBLL-CF (ours)"
+    assert ours[0][-3:] == ["Oracle-rule (ours)", "VBLL-CF-rule (ours)", "Online-VBLL-rule (ours)"]
+    assert ours[2][-1] == "VBLL-CF (ours)"
     assert len(ours[1]) == 7
     assert [r[0] for r in rows_iii] == ["0 (Greedy)", "0.1", "1", "3"]
     assert rows_iii[1][1] == "VBLL lambda=0.1"
@@ -243,7 +249,7 @@ def test_paper_comparison_on_real_csv(results, shared_data):
     res = {spec.name: results["A"].assign(**shares) for spec in ours}
     cmp = tables.paper_comparison(tables.render_table(ours, res), path)
     paper_rows = ~cmp["method"].str.endswith(" (ours)")
-    assert len(cmp) == 18 and paper_rows.sum() == 15
+    assert len(cmp) == 19 and paper_rows.sum() == 15
     assert cmp.loc[~paper_rows, "paper_rmse_mean"].isna().all()
     assert cmp.set_index("method").loc["VBLL", "paper_nll_mean"] == pytest.approx(14.06)
 

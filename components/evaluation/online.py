@@ -1,0 +1,336 @@
+"""Online VBLL under rule execution (ours; the paper's future work, issue 23).
+
+Deployment, round r = 1..R: `episodes_per_round` rule-execution episodes on seeds of their own
+(`deployment_seeds`, disjoint from the evaluation and demonstration seeds: the profile refuses equal roots),
+choosing the expert every T_act steps with the heads after round r - 1 and the deployment rule
+(`selectors.online.rule`, `weight`). After each decision the chosen expert's eq. (8) reward over the T_act
+steps that ran (`Outcome.reward`: bandit feedback, nothing is branched, as a robot would have it) updates the
+episode's own copy of that head in closed form (`rank_one_update`), and the episode's later decisions use it.
+At the end of the round every episode's observations update the round's heads at once
+(`VBLLHeads.updated`, the same conjugate posterior from the same prior), in (episode, decision) order: the
+round's heads depend on neither the lockstep batches, the executor nor the order episodes ran in.
+
+The last layer is conjugate, so no gradient step is taken: the posterior after round r is the offline
+posterior times the likelihood of every reward observed so far (the noise variances and the standardization
+stay as fitted offline). Each round's heads are plain VBLL heads: the pipeline evaluates them like VBLL-rule
+(LCB with `evaluation.lam`) on the paired evaluation seeds.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from components.evaluation.deciders import obs_batch
+from components.evaluation.rollout import (
+    Decider,
+    Decision,
+    DecisionContext,
+    EpisodeJob,
+    EpisodeSeeds,
+    Outcome,
+    RolloutSetting,
+    episode_plan,
+    lockstep_batches,
+    run_lockstep,
+)
+from components.executors import EpisodeExecutor, LocalExecutor
+from components.models.policy import ExpertConditionedPolicy
+from components.seeding import children
+from components.selectors import rules
+from components.selectors.registry import load_selector, save_selector
+from components.selectors.vbll import VBLLHeads, rank_one_update
+from components.world.grid import FloorPlan
+
+
+def deployment_seeds(seed: int, round_: int, n: int) -> list[EpisodeSeeds]:
+    """The n episodes of deployment round `round_` (1-based): (environment, method) streams under
+    `SeedSequence(seed, spawn_key=(round_,))`, so the rounds never share a world and episode i of a round does
+    not depend on how many episodes the round runs (as `rollout.paired_seeds`)."""
+    if round_ < 1 or n < 1:
+        raise ValueError(f"need round >= 1 and n >= 1, got round {round_}, n {n}")
+    root = np.random.SeedSequence(seed, spawn_key=(round_,))
+    out = []
+    for i, ss in enumerate(children(root, n)):
+        env, method = children(ss, 2)
+        out.append(EpisodeSeeds(i, env, method))
+    return out
+
+
+@dataclass(frozen=True)
+class Observations:
+    """Bandit feedback: one row per deployment decision (the chosen expert and its eq. (8) reward)."""
+
+    episode: np.ndarray
+    """(N,) deployment episode index within its round."""
+    decision: np.ndarray
+    """(N,) decision index within the episode (0, 1, ...)."""
+    k: np.ndarray
+    """(N,) chosen expert."""
+    reward: np.ndarray
+    """(N,) eq. (8) reward of the T_act steps that ran, nats."""
+    phi: np.ndarray
+    """(N, D) frozen encoder features at the decision."""
+
+    @classmethod
+    def empty(cls, d: int) -> Observations:
+        """No observation, features of dimension d."""
+        ints = np.zeros(0, dtype=np.int64)
+        return cls(ints, ints, ints, np.zeros(0), np.zeros((0, d), dtype=np.float32))
+
+    @classmethod
+    def concat(cls, parts: Sequence[Observations]) -> Observations:
+        """All rows, sorted by (episode, decision): the canonical order of a round's update."""
+        if not parts:
+            raise ValueError("concat needs at least one Observations")
+        cat = {f: np.concatenate([getattr(p, f) for p in parts]) for f in cls.__dataclass_fields__}
+        order = np.lexsort((cat["decision"], cat["episode"]))
+        return cls(**{f: v[order] for f, v in cat.items()})
+
+    def __len__(self) -> int:
+        return len(self.k)
+
+
+class _EpisodeHeads:
+    """One deployment episode's own posterior: the round's heads, updated after each of its decisions."""
+
+    def __init__(self, heads: VBLLHeads) -> None:
+        self.std = heads.standardizer
+        self.mu = heads.mu.astype(np.float64).copy()
+        self.Sigma = heads.Sigma.astype(np.float64).copy()
+        self.sigma_eta2 = heads.sigma_eta2.astype(np.float64)
+        self.rows: list[tuple[int, int, float, np.ndarray]] = []
+        self.pending: tuple[np.ndarray, int] | None = None
+
+    def scores(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. (14)-(15) for one context ``phi (D,)``: ``mean, std (1, K)`` nats, in float64 row by row (so an
+        episode's scores do not depend on the batch it ran in)."""
+        phi_s = self.std.features(phi[None, :])[0].astype(np.float64)
+        mean_s = self.mu @ phi_s
+        var_s = np.einsum("d,kde,e->k", phi_s, self.Sigma, phi_s) + self.sigma_eta2
+        mean, std = self.std.to_reward_units(mean_s[None, :], np.sqrt(var_s)[None, :])
+        return mean, std
+
+    def learn(self, reward: float) -> None:
+        """The pending decision's reward: update the chosen head (`rank_one_update`) and record the row."""
+        if self.pending is None:
+            raise RuntimeError("an outcome arrived for an episode with no pending decision")
+        phi, k = self.pending
+        phi_s = self.std.features(phi[None, :])[0].astype(np.float64)
+        r_s = float(self.std.rewards(np.array([reward]), np.array([k]))[0])
+        self.mu[k], self.Sigma[k] = rank_one_update(self.mu[k], self.Sigma[k], phi_s, r_s, self.sigma_eta2[k])
+        self.rows.append((len(self.rows), k, reward, phi))
+        self.pending = None
+
+
+class OnlineVBLLDecider(Decider):
+    """Deployment decider: LCB / UCB / Thompson on each episode's own posterior, updated from its outcomes.
+
+    What it learns is kept per episode (`DecisionContext.episode`), as `rollout.Decider` requires, so a
+    lockstep batch decides as its episodes would alone; `take_observations` hands a finished episode's rows
+    back (and forgets them), which is how they leave a Dask worker (`deploy_batch`).
+
+    Args:
+        heads: the heads at the start of the round (the prior of every episode).
+        policy: the conditioned checkpoint, for its frozen encoder features phi_W(o).
+        rule: 'lcb', 'ucb' or 'ts'.
+        weight: lambda of 'lcb' / 'ucb'.
+    """
+
+    def __init__(self, heads: VBLLHeads, policy: ExpertConditionedPolicy, rule: str, weight: float) -> None:
+        if rule not in ("lcb", "ucb", "ts"):
+            raise ValueError(f"online rule must be 'lcb', 'ucb' or 'ts', got {rule!r}")
+        self.heads, self.policy, self.rule, self.weight = heads, policy, rule, weight
+        self._episodes: dict[int, _EpisodeHeads] = {}
+
+    def decide_batch(self, contexts: Sequence[DecisionContext]) -> list[Decision]:
+        """Encode the batch once; each episode scores and chooses with its own posterior and stream."""
+        with torch.inference_mode():
+            phi = self.policy.features(obs_batch([c.obs for c in contexts], self.policy.device))
+        phi = phi.detach().cpu().numpy().astype(np.float32)
+        out = []
+        for b, c in enumerate(contexts):
+            state = self._episodes.setdefault(c.episode, _EpisodeHeads(self.heads))
+            mean, std = state.scores(phi[b])
+            k = int(rules.select(self.rule, mean, std, self.weight, c.rng)[0])
+            state.pending = (phi[b].copy(), k)
+            out.append(Decision(k, None, bool(rules.greedy_changed(mean, np.array([k]))[0])))
+        return out
+
+    def observe(self, outcomes: Sequence[Outcome]) -> None:
+        """Each outcome's eq. (8) reward updates its own episode's chosen head."""
+        for o in outcomes:
+            self._episodes[o.context.episode].learn(o.reward)
+
+    def take_observations(self, episodes: Sequence[int]) -> Observations:
+        """The rows of `episodes` (their decisions in order), removed from the decider."""
+        parts = []
+        for e in episodes:
+            state = self._episodes.pop(e, None)
+            if state is None or not state.rows:
+                continue
+            decision, k, reward, phi = zip(*state.rows, strict=True)
+            parts.append(
+                Observations(
+                    np.full(len(k), e, dtype=np.int64),
+                    np.array(decision, dtype=np.int64),
+                    np.array(k, dtype=np.int64),
+                    np.array(reward, dtype=np.float64),
+                    np.stack(phi).astype(np.float32),
+                )
+            )
+        return Observations.concat(parts) if parts else Observations.empty(self.heads.d)
+
+
+def deploy_batch(jobs: list[EpisodeJob]) -> tuple[list[tuple[dict, pd.DataFrame]], Observations]:
+    """One lockstep batch of deployment episodes and the observations its decider gathered (module level, so
+    an executor can ship it to a Dask worker by reference)."""
+    results = run_lockstep(jobs)
+    decider = jobs[0].decider
+    if not isinstance(decider, OnlineVBLLDecider):
+        raise TypeError(f"deploy_batch needs an OnlineVBLLDecider, got {type(decider).__name__}")
+    return results, decider.take_observations([j.seeds.index for j in jobs])
+
+
+@dataclass(frozen=True)
+class OnlineRun:
+    """The learning state of online VBLL: the heads after every round and what each round observed."""
+
+    KIND = "online_vbll"
+
+    heads: tuple[VBLLHeads, ...]
+    """Round 0 (the offline heads) to round R."""
+    observations: pd.DataFrame
+    """One row per deployment decision: round, episode, decision, k, reward (features in `features`)."""
+    features: np.ndarray
+    """(N, D) the features of `observations`' rows, in its order."""
+    deployments: pd.DataFrame
+    """One row per deployment episode: round, episode, plan, nll, rmse, entropy, selected shares."""
+
+    def __post_init__(self) -> None:
+        if not self.heads:
+            raise ValueError("an online run holds at least the offline heads (round 0)")
+        if len(self.features) != len(self.observations):
+            raise ValueError(f"{len(self.features)} feature rows for {len(self.observations)} observations")
+
+    @property
+    def rounds(self) -> int:
+        """R: the deployment rounds run."""
+        return len(self.heads) - 1
+
+    @property
+    def selector(self) -> VBLLHeads:
+        """The heads after the last round (what Online-VBLL-rule evaluates)."""
+        return self.heads[-1]
+
+    def save(self, folder: Path) -> None:
+        """`round_<r>/` selector folders, `observations.parquet`, `features.npy`, `deployments.parquet`."""
+        for r, h in enumerate(self.heads):
+            save_selector(h, folder / f"round_{r}")
+        self.observations.to_parquet(folder / "observations.parquet", index=False)
+        np.save(folder / "features.npy", self.features)
+        self.deployments.to_parquet(folder / "deployments.parquet", index=False)
+        (folder / "online.json").write_text(json.dumps({"rounds": self.rounds}))
+
+    @classmethod
+    def load(cls, folder: Path) -> OnlineRun:
+        """Rebuild from the folder alone."""
+        rounds = json.loads((folder / "online.json").read_text())["rounds"]
+        heads = tuple(load_selector(folder / f"round_{r}") for r in range(rounds + 1))
+        if not all(isinstance(h, VBLLHeads) for h in heads):
+            raise ValueError(f"{folder}: every round must hold VBLL heads")
+        return cls(
+            heads,
+            pd.read_parquet(folder / "observations.parquet"),
+            np.load(folder / "features.npy"),
+            pd.read_parquet(folder / "deployments.parquet"),
+        )
+
+
+DEPLOYMENT_COLUMNS = ("episode", "plan", "nll", "rmse", "entropy", "rule_changed_share")
+
+
+def run_online(
+    heads: VBLLHeads,
+    policy: ExpertConditionedPolicy,
+    plans: tuple[FloorPlan, ...],
+    setting: RolloutSetting,
+    *,
+    rounds: int,
+    episodes_per_round: int,
+    rule: str,
+    weight: float,
+    seed: int,
+    steps: int,
+    lockstep: int,
+    executor: EpisodeExecutor | None = None,
+    log: Callable[[str], None] | None = None,
+) -> OnlineRun:
+    """Deploy and update for `rounds` rounds (module docstring).
+
+    Args:
+        heads: the offline VBLL heads (round 0).
+        policy: the conditioned checkpoint (its encoder gives phi_W(o)).
+        plans: the plans deployment episodes cycle through (the training plans).
+        setting: world, horizons and the expert planners' params (rule execution).
+        rounds, episodes_per_round, rule, weight, seed: `selectors.online`.
+        steps: simulator steps per deployment episode (`evaluation.steps`).
+        lockstep: episodes advanced together (`evaluation.lockstep`; the heads do not depend on it).
+    """
+    if setting.experts is None:
+        raise ValueError("online VBLL deploys under rule execution: the setting needs the experts params")
+    if not plans:
+        raise ValueError("online VBLL needs at least one plan to deploy on")
+    out_heads = [heads]
+    obs_frames, feature_parts, deployment_rows = [], [], []
+    for r in range(1, rounds + 1):
+        decider = OnlineVBLLDecider(out_heads[-1], policy, rule, weight)
+        jobs = [
+            EpisodeJob(
+                episode_plan(plans, s.index),
+                s,
+                decider,
+                "rule",
+                setting.world,
+                setting.horizons,
+                setting.experts,
+                steps,
+            )
+            for s in deployment_seeds(seed, r, episodes_per_round)
+        ]
+        batches = lockstep_batches(jobs, lockstep)
+        done = (executor or LocalExecutor()).map(deploy_batch, batches)
+        seen = Observations.concat([o for _, o in done])
+        out_heads.append(out_heads[-1].updated(seen.phi, seen.reward, seen.k))
+        obs_frames.append(
+            pd.DataFrame(
+                {
+                    "round": r,
+                    "episode": seen.episode,
+                    "decision": seen.decision,
+                    "k": seen.k,
+                    "reward": seen.reward,
+                }
+            )
+        )
+        feature_parts.append(seen.phi)
+        for results, _ in done:
+            for summary, _ in results:
+                row = {"round": r, **{c: summary[c] for c in DEPLOYMENT_COLUMNS}}
+                row.update({c: v for c, v in summary.items() if c.startswith("selected_")})
+                deployment_rows.append(row)
+        if log is not None:
+            nll = np.mean([row["nll"] for row in deployment_rows if row["round"] == r])
+            log(f"online VBLL round {r}/{rounds}: {len(seen)} decisions, deployment NLL {nll:.2f}")
+    return OnlineRun(
+        tuple(out_heads),
+        pd.concat(obs_frames, ignore_index=True),
+        np.concatenate(feature_parts).astype(np.float32),
+        pd.DataFrame(deployment_rows),
+    )

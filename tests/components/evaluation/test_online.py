@@ -1,0 +1,180 @@
+"""Tests of components/evaluation/online.py: deployment seeds of their own, bandit feedback that is the eq. (8)
+reward of the decision that ran, per-episode learning that is independent of the lockstep batch, and round
+updates equal to the closed-form posterior computed independently from the recorded observations.
+
+The policy has the paper profile's sizes (seeded random weights), whose encoder is batch-invariant
+(components/models/batch_invariant.py); episodes are short."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from components.branching.branching import horizon_reward
+from components.evaluation.online import (
+    Observations,
+    OnlineRun,
+    OnlineVBLLDecider,
+    _EpisodeHeads,
+    deploy_batch,
+    deployment_seeds,
+    run_online,
+)
+from components.evaluation.rollout import EpisodeJob, RolloutSetting, paired_seeds
+from components.models.policy import ExpertConditionedPolicy
+from components.selectors.registry import fit_selector
+from components.world.floorplan import load_houseexpo
+from components.world.observation import TARGET_FEATURES
+from params.evaluation import EvaluationParams
+from params.experts import ExpertParams
+from params.horizons import HorizonParams
+from params.models import ModelParams
+from params.selectors import SelectorParams
+from params.world import WorldParams
+
+WORLD, HORIZONS, EXPERTS, MODELS = WorldParams(), HorizonParams(), ExpertParams(), ModelParams()
+SETTING = RolloutSetting(WORLD, HORIZONS, EXPERTS)
+STEPS = 24
+
+
+@pytest.fixture(scope="module")
+def plan(shared_data):
+    return load_houseexpo(shared_data / "houseexpo" / "0d212af746a7d73618f50f9ad5aa9119.json", 100)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    S, J = WORLD.observation.map_px, WORLD.targets.n_max
+    args = (MODELS, HORIZONS, WORLD.robot, S, J, TARGET_FEATURES)
+    return ExpertConditionedPolicy(*args, conditioned=True, generator=torch.Generator().manual_seed(2)).eval()
+
+
+@pytest.fixture(scope="module")
+def heads():
+    rng = np.random.default_rng(0)
+    N, d = 240, MODELS.encoder.d
+    p = SelectorParams()
+    p = p.model_copy(update={"vbll": p.vbll.model_copy(update={"epochs": 3})})
+    phi = rng.standard_normal((N, d)).astype(np.float32)
+    return fit_selector("vbll", phi, rng.normal(-12.0, 2.0, N), np.arange(N) % 3, p)
+
+
+def _first_draws(seeds):
+    return {float(np.random.default_rng(s.env).random()) for s in seeds}
+
+
+def test_deployment_seeds_are_their_own_and_stable():
+    online = deployment_seeds(2000, 1, 6)
+    assert [s.index for s in online] == list(range(6))
+    evaluation = paired_seeds(EvaluationParams(seed=1000, episodes=50))
+    demonstration_like = paired_seeds(EvaluationParams(seed=0, episodes=50))
+    assert not _first_draws(online) & (_first_draws(evaluation) | _first_draws(demonstration_like))
+    assert not _first_draws(online) & _first_draws(deployment_seeds(2000, 2, 6))  # rounds differ
+    assert _first_draws(deployment_seeds(2000, 1, 3)) <= _first_draws(online)  # a prefix stays the same
+    with pytest.raises(ValueError, match="round >= 1"):
+        deployment_seeds(2000, 0, 3)
+
+
+def test_an_episode_learns_only_from_its_own_decisions(heads):
+    """The chosen head moves towards the reward at that context and narrows there; the others stay."""
+    state = _EpisodeHeads(heads)
+    phi = np.random.default_rng(1).standard_normal(heads.d).astype(np.float32)
+    mean0, std0 = state.scores(phi)
+    state.pending = (phi, 1)
+    target = float(mean0[0, 1]) + 3.0
+    state.learn(target)
+    mean1, std1 = state.scores(phi)
+    assert abs(target - mean1[0, 1]) < abs(target - mean0[0, 1])
+    assert std1[0, 1] < std0[0, 1]
+    np.testing.assert_array_equal(mean1[0, [0, 2]], mean0[0, [0, 2]])
+    assert state.rows[0][:3] == (0, 1, target)
+    with pytest.raises(RuntimeError, match="no pending decision"):
+        state.learn(0.0)
+
+
+def test_feedback_is_the_eq_8_reward_of_the_decision_that_ran(heads, policy, plan):
+    decider = OnlineVBLLDecider(heads, policy, "ucb", 1.0)
+    jobs = [
+        EpisodeJob(plan, s, decider, "rule", WORLD, HORIZONS, EXPERTS, STEPS)
+        for s in deployment_seeds(7, 1, 2)
+    ]
+    results, seen = deploy_batch(jobs)
+    T = HORIZONS.T_act
+    assert len(seen) == 2 * (STEPS // T) and not decider._episodes  # taken, then forgotten
+    for (_, steps), e in zip(results, (0, 1), strict=True):
+        mine = seen.episode == e
+        assert list(seen.decision[mine]) == list(range(STEPS // T))
+        for d, k, r in zip(seen.decision[mine], seen.k[mine], seen.reward[mine], strict=True):
+            window = steps.iloc[d * T : (d + 1) * T]
+            assert (window["k"] == k).all()
+            assert r == horizon_reward(window["nll"].to_numpy(), T)
+
+
+@pytest.mark.slow
+def test_round_heads_are_the_closed_form_posterior_whatever_the_batching(heads, policy, plan):
+    kw = dict(rounds=2, episodes_per_round=3, rule="ts", weight=1.0, seed=5, steps=STEPS)
+    alone = run_online(heads, policy, (plan,), SETTING, lockstep=1, **kw)
+    together = run_online(heads, policy, (plan,), SETTING, lockstep=3, **kw)
+    for a, b in zip(alone.heads, together.heads, strict=True):
+        np.testing.assert_array_equal(a.mu, b.mu)
+        np.testing.assert_array_equal(a.Sigma, b.Sigma)
+    pd.testing.assert_frame_equal(alone.observations, together.observations)
+    np.testing.assert_array_equal(alone.features, together.features)
+    assert alone.rounds == 2 and len(alone.deployments) == 6
+    assert alone.heads[0] is heads and alone.selector is alone.heads[-1]
+    # round r's heads: the offline posterior conditioned on every reward of rounds 1..r, by Woodbury
+    std = heads.standardizer
+    obs = alone.observations
+    for r in (1, 2):
+        seen = (obs["round"] <= r).to_numpy()
+        for j in range(heads.n_experts):
+            mine = seen & (obs["k"] == j).to_numpy()
+            phi_s = std.features(alone.features[mine]).astype(np.float64)
+            r_s = std.rewards(obs["reward"].to_numpy()[mine], obs["k"].to_numpy()[mine])
+            S0, m0 = heads.Sigma[j].astype(np.float64), heads.mu[j].astype(np.float64)
+            G = phi_s @ S0 @ phi_s.T + float(heads.sigma_eta2[j]) * np.eye(mine.sum())
+            gain = np.linalg.solve(G, phi_s @ S0).T
+            np.testing.assert_allclose(alone.heads[r].mu[j], m0 + gain @ (r_s - phi_s @ m0), atol=1e-5)
+            np.testing.assert_allclose(alone.heads[r].Sigma[j], S0 - gain @ phi_s @ S0, atol=1e-6)
+
+
+def test_online_run_round_trips_through_its_folder(heads, tmp_path):
+    rng = np.random.default_rng(2)
+    phi = rng.standard_normal((4, heads.d)).astype(np.float32)
+    obs = pd.DataFrame({"round": 1, "episode": [0, 0, 1, 1], "decision": [0, 1, 0, 1], "k": [0, 2, 2, 1]})
+    obs["reward"] = rng.normal(-12, 1, 4)
+    updated = heads.updated(phi, obs["reward"].to_numpy(), obs["k"].to_numpy())
+    deployments = pd.DataFrame({"round": [1, 1], "episode": [0, 1], "nll": [12.0, 13.0]})
+    run = OnlineRun((heads, updated), obs, phi, deployments)
+    run.save(tmp_path)
+    back = OnlineRun.load(tmp_path)
+    assert back.rounds == 1
+    np.testing.assert_array_equal(back.selector.mu, updated.mu)
+    np.testing.assert_array_equal(back.features, phi)
+    pd.testing.assert_frame_equal(back.observations, obs)
+    with pytest.raises(ValueError, match="feature rows"):
+        OnlineRun((heads,), obs, phi[:2], deployments)
+
+
+def test_observations_concat_in_episode_then_decision_order():
+    def part(e, d):
+        n = len(d)
+        return Observations(
+            np.full(n, e),
+            np.array(d),
+            np.zeros(n, int),
+            np.arange(n, dtype=float),
+            np.zeros((n, 2), np.float32),
+        )
+
+    cat = Observations.concat([part(2, [0, 1]), part(0, [0, 1, 2])])
+    assert list(zip(cat.episode, cat.decision)) == [(0, 0), (0, 1), (0, 2), (2, 0), (2, 1)]
+    with pytest.raises(ValueError):
+        Observations.concat([])
+
+
+def test_the_decider_refuses_an_unknown_rule(heads, policy):
+    with pytest.raises(ValueError, match="online rule"):
+        OnlineVBLLDecider(heads, policy, "greedy", 1.0)
