@@ -43,6 +43,12 @@ class EvaluationParams(Section):
     diagnostics_every: int = Field(5, ge=1)
     """Decisions between counterfactual probes in selector_diagnostics' evaluation states (Random-rule
     episodes on the paired seeds; ours) [R]."""
+    rule_diagnostics_episodes: int = Field(5, ge=1)
+    """Paired episodes (the first ones of the paired seeds) each selecting rule row drives, probed, for
+    rule_selector_diagnostics (ours) [R]."""
+    rule_diagnostics_every: int = Field(10, ge=1)
+    """Decisions between the probes of rule_selector_diagnostics: each probe branches every expert for the
+    long window, about (K x H) / (every x T_act) times the episode's own steps (ours) [R]."""
     policy_diagnostics_every: int = Field(10, ge=1)
     """Sample rows between the held-out demonstration states policy_diagnostics probes (ours) [R]."""
     policy_diagnostics_samples: int = Field(4, ge=1)

@@ -48,6 +48,8 @@ selectors:
 evaluation:
   episodes: 20
   rule_episodes: 50
+  # Visited-state diagnostics (ours): each selecting rule row's first 10 paired episodes, probed.
+  rule_diagnostics_episodes: 10
   oracle_episodes: 20
   steps: 1000
   seed: 1000

@@ -49,6 +49,8 @@ selectors:
 evaluation:
   episodes: 20
   rule_episodes: 50
+  # Visited-state diagnostics (ours): each selecting rule row's first 10 paired episodes, probed.
+  rule_diagnostics_episodes: 10
   # C1 in the v1 world with each mechanism switched off in turn (mechanism_ablation): 8 worlds x 5 rule
   # rows x 12 paired episodes, just above the 10 a verdict needs, to fit the 90 minutes.
   ablation_episodes: 12

@@ -43,11 +43,6 @@ class Profile(Section):
         for key, value in taken.items():
             if online.seed == value:
                 raise ValueError(f"selectors.online.seed ({online.seed}) must differ from {key} ({value})")
-        if online.curve_episodes > self.evaluation.rule_episodes:
-            raise ValueError(
-                f"selectors.online.curve_episodes ({online.curve_episodes}) must be <= "
-                f"evaluation.rule_episodes ({self.evaluation.rule_episodes})"
-            )
         return self
 
 

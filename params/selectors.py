@@ -100,7 +100,7 @@ class OnlineVBLLParams(Section):
     """Root of the deployment episodes' seeds; must differ from ``data.seed`` and ``evaluation.seed`` [R]."""
     curve_episodes: int = Field(5, ge=1)
     """Paired evaluation episodes per round of the learning curve (``online_vbll_curve``; the first ones of
-    the paired seeds, at most ``evaluation.rule_episodes``) [R]."""
+    the paired seeds) [R]."""
 
 
 class SelectorParams(Section):

@@ -54,6 +54,7 @@ evaluation:
   # More rule-based episodes than learned ones, as in the paper profile, so the graph's mixed counts
   # (tables, checks, claims pairing the common episodes) run end to end.
   rule_episodes: 3
+  rule_diagnostics_episodes: 2
   oracle_episodes: 2
   steps: 120
   seed: 1000

@@ -198,6 +198,28 @@ _RECORDS = (
         group="evaluation",
     ),
     TableRecord(
+        "rule_selector_diagnostics",
+        "Rule-execution selectors on the states they visit (ours)",
+        "Rule-execution selectors",
+        "Why rule-execution selectors fail (issue 23, ours): every selecting rule row drives its own paired "
+        "evaluation episodes and every few decisions each expert planner is branched from the reached state; "
+        "regret and accuracy per row, by third of the episode, the (best, chosen) confusion, and how far the "
+        "visited states lie from the demonstrations each head was fitted on.",
+        (
+            "evaluation.rule_diagnostics_episodes",
+            "evaluation.rule_diagnostics_every",
+            "evaluation.lam",
+            "evaluation.seed",
+            "evaluation.steps",
+            "world",
+            "horizons",
+            "experts",
+            "selectors.heldout_episodes",
+        ),
+        "rdiag1",
+        group="evaluation",
+    ),
+    TableRecord(
         "online_vbll_curve",
         "Online VBLL under rule execution: NLL against deployment rounds (ours)",
         "Online VBLL",

@@ -1,20 +1,29 @@
 """Diagnostics assets (ours, not the paper's): `selector_diagnostics`, every selector against counterfactual
-labels, and `policy_diagnostics`, whether the diffusion policy acts like the expert it is conditioned on."""
+labels; `rule_selector_diagnostics`, the selecting rule rows on the states they visit themselves; and
+`policy_diagnostics`, whether the diffusion policy acts like the expert it is conditioned on."""
 
 import dagster as dg
 import pandas as pd
 
 from components.data.dataset import Demonstrations
-from components.evaluation.diagnostics import ProbeEpisodes, cases_from_specs, selector_diagnostics
+from components.evaluation.diagnostics import (
+    ProbeEpisodes,
+    cases_from_specs,
+    heldout_states,
+    selector_diagnostics,
+)
 from components.evaluation.policy_fidelity import action_errors, probe_rows, separation
-from components.evaluation.registry import by_name, selector_methods, table_i
+from components.evaluation.registry import by_name, selector_methods, table_i, table_i_ours
 from components.evaluation.rollout import RolloutSetting, paired_seeds
+from components.evaluation.visited import confusion, feature_shift, regret_table, visited_states
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
 from components.reports.artifact import RenderedTable, SelectorDiagnostics
 from components.reports.markdown import markdown_image
 from components.reports.policy_report import curve_row, imitation_gaps, render_policy_diagnostics
 from components.reports.records import record
 from components.reports.report import selector_report
+from components.reports.visited_report import render_visited
+from components.selectors.training import training_mask
 from components.world.plan_set import FloorPlanSet
 from params import Profile
 from pipeline import checks
@@ -80,7 +89,78 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
             },
         )
 
-    return [diagnostics, checks.diagnostics_complete([s.name for s in specs]), _policy_diagnostics(profile)]
+    return [
+        diagnostics,
+        checks.diagnostics_complete([s.name for s in specs]),
+        _rule_selector_diagnostics(profile),
+        _policy_diagnostics(profile),
+    ]
+
+
+def selecting_rule_rows() -> list:
+    """The rows of Table I (with ours) that choose with a trained selector under rule execution."""
+    return [s for s in table_i_ours() if s.execution == "rule" and s.selector_asset]
+
+
+def _rule_selector_diagnostics(profile: Profile) -> dg.AssetsDefinition:
+    """`rule_selector_diagnostics`: every selecting rule row on the states its own episodes visit."""
+    specs = selecting_rule_rows()
+    selector_assets = sorted({s.selector_asset for s in specs})
+    ins = {
+        "floorplans": dg.AssetIn(),
+        "expert_demonstrations": dg.AssetIn(),
+        "demonstration_features": dg.AssetIn(),
+        "diffusion_checkpoint": dg.AssetIn(),
+    } | {name: dg.AssetIn() for name in selector_assets}
+    rec = record("rule_selector_diagnostics")
+
+    @record_asset(profile, rec, reads=(), ins=ins)
+    def rule_selector_diagnostics(
+        params: ParamsView,
+        floorplans: FloorPlanSet,
+        expert_demonstrations: Demonstrations,
+        demonstration_features: FrozenFeatures,
+        diffusion_checkpoint: PolicyCheckpoint,
+        **fitted,
+    ) -> dg.Output[RenderedTable]:
+        e = params.evaluation
+        demos, features = expert_demonstrations, demonstration_features
+        selectors = {name: fitted[name].selector for name in selector_assets}
+        setting = RolloutSetting(params.world, params.horizons, params.experts)
+        seeds = tuple(paired_seeds(e, e.rule_diagnostics_episodes))
+        episodes = ProbeEpisodes(floorplans.plans, seeds, setting, e.steps, e.rule_diagnostics_every)
+        long_window = int(demos.meta["counterfactual_horizon"])
+        bound = [s.bind(e) for s in specs]
+        visited = visited_states(bound, selectors, diffusion_checkpoint.policy, episodes, long_window)
+        experts = tuple(demos.meta["experts"])
+        K = len(experts)
+        heldout = params.selectors.heldout_episodes
+        train = training_mask(features, demos, heldout)
+        shift = feature_shift(
+            visited,
+            {s.name: selectors[s.selector_asset] for s in specs},
+            features.phi[train],
+            features.expert[train],
+            heldout_states(features, demos, heldout).phi,
+            experts,
+        )
+        regrets = regret_table(visited, K, experts)
+        settings = (
+            f"Settings: the first {e.rule_diagnostics_episodes} paired episodes of {e.steps} steps of each "
+            f"row on the training plans, every {e.rule_diagnostics_every}-th decision probed (LCB, lambda "
+            f"{e.lam:g}); held-out demonstrations: the last {heldout} episode(s) of every (plan, expert)."
+        )
+        table = render_visited(
+            regrets, confusion(visited, K, long_window), shift, experts, long_window, settings
+        )
+        long = regrets[regrets["window"] == long_window]
+        facts = {
+            f"regret {r['method']}, window {long_window} (nats)": float(r["regret"])
+            for _, r in long.iterrows()
+        }
+        return output(table, {**facts, rec.title: dg.MetadataValue.md(table.markdown)})
+
+    return rule_selector_diagnostics
 
 
 LEARNED_RULE_PAIRS = (

@@ -52,10 +52,6 @@ def test_shipped_profiles_load(name):
             "selectors.online.seed (1000) must differ from evaluation.seed",
         ),
         ("selectors:\n  online:\n    seed: 0\n", "selectors.online.seed (0) must differ from data.seed"),
-        (
-            "selectors:\n  online:\n    curve_episodes: 6\n",
-            "selectors.online.curve_episodes (6) must be <= evaluation.rule_episodes (5)",
-        ),
     ],
 )
 def test_bad_values_name_file_and_key(tmp_path, body, key):

@@ -1,0 +1,258 @@
+"""Why rule-execution selectors fail: their choices scored on the states they visit (ours, issue 23).
+
+`selector_diagnostics` scores the selectors on held-out demonstration states and Random-rule states. Here
+every selecting rule row (VBLL-rule, VBLL-CF-rule, Online-VBLL-rule) drives its own paired evaluation
+episodes, and every `every`-th decision is probed: each expert planner is branched from the state the row
+reached (`SimulatorView.counterfactual_rewards`, copies only), which gives every expert's eq. (8) reward over
+T_act and the long window H. Branching changes neither the simulator, the planners nor the method stream, so
+the probed episode is exactly the row's own evaluation episode (tests/components/evaluation/test_visited.py).
+
+Per probed decision: the chosen expert, the counterfactual best, the regret max_k r_k - r_chosen, the
+selector's mean and std, the step and the frozen features. `visited_report` summarizes them: regret and
+accuracy per row, regret by third of the episode (early exploration, the middle, late tracking), the
+(best, chosen) confusion, and the shift of the visited states from the demonstrations each head was fitted on:
+the distance of a visited state's standardized features to the nearest training state of expert k, over the
+same distance for held-out demonstration states (1: as close as unseen demonstrations; more: farther out), and
+the head's epistemic std there against at held-out demonstration states.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import torch
+
+from components.evaluation.deciders import Models, RuleDecider, make_decider, obs_batch
+from components.evaluation.diagnostics import ProbeEpisodes
+from components.evaluation.registry import MethodSpec
+from components.evaluation.rollout import Decision, DecisionContext, EpisodeDecider, episode_plan, run_episode
+from components.models import batch_invariant as bi
+from components.models.policy import ExpertConditionedPolicy
+from components.selectors.base import Selector
+from components.selectors.vbll import VBLLHeads
+
+
+class VisitedStateProbe(EpisodeDecider):
+    """A selecting rule row's own decider that records counterfactual labels every `every` decisions.
+
+    The decision is the row's `RuleDecider` on the context, after the probe has branched the planners (which
+    draws nothing from the method stream), so the episode is the row's evaluation episode. One probe drives
+    one episode (it counts its decisions).
+    """
+
+    def __init__(
+        self,
+        decider: RuleDecider,
+        policy: ExpertConditionedPolicy,
+        selector: Selector,
+        every: int,
+        windows: Sequence[int],
+        T_act: int,
+    ) -> None:
+        if every < 1:
+            raise ValueError(f"probe interval must be >= 1 decision, got {every}")
+        self.decider, self.policy, self.selector = decider, policy, selector
+        self.every, self.windows, self.T_act = int(every), tuple(int(w) for w in windows), int(T_act)
+        self.rows: list[dict] = []
+        self.phi: list[np.ndarray] = []
+        self._decisions = 0
+
+    def decide(self, context: DecisionContext) -> Decision:
+        """The row's decision; on probed decisions also every expert's branch rewards and the scores."""
+        probed = self._decisions % self.every == 0
+        rewards = context.simulator.counterfactual_rewards(self.windows) if probed else None
+        (decision,) = self.decider.decide_batch([context])
+        if probed:
+            with torch.inference_mode():
+                phi = self.policy.features(obs_batch([context.obs], self.policy.device))
+            phi = phi.detach().cpu().numpy().astype(np.float32)
+            mean, std = self.selector.scores(bi.pad_rows(phi))
+            row = {"episode": context.episode, "t": self._decisions * self.T_act, "k": decision.k}
+            for w, window in enumerate(self.windows):
+                for j in range(rewards.shape[0]):
+                    row[f"r{j}_w{window}"] = float(rewards[j, w])
+            for j in range(rewards.shape[0]):
+                row[f"mean{j}"] = float(mean[0, j])
+                row[f"std{j}"] = float(std[0, j]) if std is not None else float("nan")
+            self.rows.append(row)
+            self.phi.append(phi[0])
+        self._decisions += 1
+        return decision
+
+
+@dataclass(frozen=True)
+class VisitedStates:
+    """Every probed decision of every selecting rule row."""
+
+    decisions: pd.DataFrame
+    """One row per probed decision: method, episode, t, k, r<j>_w<window>, mean<j>, std<j>."""
+    phi: np.ndarray
+    """(N, D) frozen features of those decisions, in the same order."""
+    windows: tuple[int, ...]
+    """The reward windows, steps (T_act, H)."""
+    steps: int
+    """Steps per episode (for the thirds)."""
+
+
+def visited_states(
+    specs: Sequence[MethodSpec],
+    selectors: Mapping[str, Selector],
+    policy: ExpertConditionedPolicy,
+    episodes: ProbeEpisodes,
+    long_window: int,
+) -> VisitedStates:
+    """Run every selecting rule row's probed episodes.
+
+    Args:
+        specs: the rows, bound to the profile (`MethodSpec.bind`); each must select under rule execution.
+        selectors: selector asset name -> the fitted selector (for `OnlineRun`, its last round's heads).
+        policy: the conditioned checkpoint (frozen encoder).
+        episodes: where and how often to probe (its seeds: the first paired evaluation seeds).
+        long_window: the long window H, steps.
+    """
+    setting = episodes.setting
+    windows = (setting.horizons.T_act, int(long_window))
+    frames, phis = [], []
+    for spec in specs:
+        if spec.execution != "rule" or spec.selector_asset is None:
+            raise ValueError(f"{spec.name}: visited-state diagnostics need a selecting rule row")
+        selector = selectors[spec.selector_asset]
+        decider = make_decider(spec, Models(conditioned=policy, selector=selector), None)
+        for s in episodes.seeds:
+            probe = VisitedStateProbe(
+                decider, policy, selector, episodes.every, windows, setting.horizons.T_act
+            )
+            plan = episode_plan(episodes.plans, s.index)
+            run_episode(
+                plan, s, probe, "rule", setting.world, setting.horizons, setting.experts, episodes.steps
+            )
+            frames.append(pd.DataFrame(probe.rows).assign(method=spec.name))
+            phis += probe.phi
+    return VisitedStates(pd.concat(frames, ignore_index=True), np.stack(phis), windows, episodes.steps)
+
+
+def _rewards(frame: pd.DataFrame, window: int, K: int) -> np.ndarray:
+    return frame[[f"r{j}_w{window}" for j in range(K)]].to_numpy()
+
+
+def regret_table(visited: VisitedStates, K: int, experts: Sequence[str]) -> pd.DataFrame:
+    """Per (row, window): probed decisions, regret, accuracy, and per expert the share of decisions that chose
+    it and the share of states where it was the best (ties to the lowest k), plus the regret by third of the
+    episode."""
+    rows = []
+    d = visited.decisions
+    third = np.minimum((d["t"].to_numpy() * 3) // visited.steps, 2)
+    for method, block in d.groupby("method", sort=False):
+        idx = block.index.to_numpy()
+        for window in visited.windows:
+            r = _rewards(block, window, K)
+            chosen = r[np.arange(len(r)), block["k"].to_numpy()]
+            regret = r.max(1) - chosen
+            row = {
+                "method": method,
+                "window": window,
+                "decisions": len(r),
+                "regret": float(regret.mean()),
+                "accuracy": float((regret <= 0).mean()),
+            }
+            best = r.argmax(1)
+            for j, name in enumerate(experts):
+                row[f"chose_{name}"] = float((block["k"].to_numpy() == j).mean())
+                row[f"best_{name}"] = float((best == j).mean())
+            for p, label in enumerate(("early", "middle", "late")):
+                mine = third[idx] == p
+                row[f"regret_{label}"] = float(regret[mine].mean()) if mine.any() else float("nan")
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def confusion(visited: VisitedStates, K: int, window: int) -> pd.DataFrame:
+    """Per row, the (best, chosen) counts over probed decisions and the regret each cell carries (nats)."""
+    rows = []
+    for method, block in visited.decisions.groupby("method", sort=False):
+        r = _rewards(block, window, K)
+        k = block["k"].to_numpy()
+        regret = r.max(1) - r[np.arange(len(r)), k]
+        best = r.argmax(1)
+        for b in range(K):
+            for c in range(K):
+                mine = (best == b) & (k == c)
+                rows.append(
+                    {
+                        "method": method,
+                        "best": b,
+                        "chosen": c,
+                        "count": int(mine.sum()),
+                        "regret_sum": float(regret[mine].sum()),
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def nearest_distance(x: np.ndarray, ref: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """(N,) Euclidean distance of each row of x (N, D) to its nearest row of ref (M, D), in float64."""
+    if len(ref) == 0:
+        raise ValueError("nearest_distance needs at least one reference row")
+    ref = np.asarray(ref, dtype=np.float64)
+    ref_sq = (ref**2).sum(1)
+    out = np.empty(len(x))
+    for i in range(0, len(x), chunk):
+        xb = np.asarray(x[i : i + chunk], dtype=np.float64)
+        d2 = (xb**2).sum(1)[:, None] - 2.0 * xb @ ref.T + ref_sq[None, :]
+        out[i : i + chunk] = np.sqrt(np.maximum(d2.min(1), 0.0))
+    return out
+
+
+REFERENCE_ROWS = 4000
+"""At most this many training states per expert serve as the nearest-neighbour reference (every n-th, in
+order: no draw), the same reference for the visited and the held-out states."""
+
+
+def _epistemic(x: np.ndarray, Sigma: np.ndarray) -> np.ndarray:
+    """(N,) sqrt(x_n^T Sigma x_n), the epistemic part of eq. (15)'s predictive std (standardized units)."""
+    return np.sqrt(np.maximum(np.einsum("nd,de,ne->n", x, Sigma, x), 0.0))
+
+
+def feature_shift(
+    visited: VisitedStates,
+    heads: Mapping[str, VBLLHeads],
+    train_phi: np.ndarray,
+    train_k: np.ndarray,
+    heldout_phi: np.ndarray,
+    experts: Sequence[str],
+) -> pd.DataFrame:
+    """Per (row, expert k): how far the row's visited states lie from expert k's demonstration states.
+
+    In the standardized feature units of the row's own heads (`heads[method]`): `distance_ratio` is the median
+    distance of the visited states to their nearest training state of expert k over that of the held-out
+    demonstration states (the in-distribution baseline; 1: as close as unseen demonstrations), and
+    `std_ratio` head k's median epistemic std sqrt(phi^T Sigma_k phi) at the visited states over at the
+    held-out states (in units of the reward standardization).
+    """
+    rows = []
+    for method, block in visited.decisions.groupby("method", sort=False):
+        h = heads[method]
+        std, Sigma = h.standardizer, h.Sigma.astype(np.float64)
+        vis_s = std.features(visited.phi[block.index.to_numpy()]).astype(np.float64)
+        held_s = std.features(heldout_phi).astype(np.float64)
+        for k, name in enumerate(experts):
+            ref = train_phi[train_k == k]
+            ref = std.features(ref[:: max(1, -(-len(ref) // REFERENCE_ROWS))])
+            dist, base = nearest_distance(vis_s, ref), nearest_distance(held_s, ref)
+
+            rows.append(
+                {
+                    "method": method,
+                    "expert": name,
+                    "visited_distance": float(np.median(dist)),
+                    "heldout_distance": float(np.median(base)),
+                    "distance_ratio": float(np.median(dist) / np.median(base)),
+                    "std_ratio": float(
+                        np.median(_epistemic(vis_s, Sigma[k])) / np.median(_epistemic(held_s, Sigma[k]))
+                    ),
+                }
+            )
+    return pd.DataFrame(rows)
