@@ -38,7 +38,16 @@ def _titled(*assets: str) -> tuple[tuple[str, str], ...]:
     return tuple((a, RECORDS[a].title) for a in assets)
 
 
-TABLES = _titled("table_i", "table_ii", "table_iii", "table_iv", "world_fidelity", "policy_diagnostics")
+TABLES = _titled(
+    "table_i",
+    "table_ii",
+    "table_iii",
+    "table_iv",
+    "world_fidelity",
+    "policy_diagnostics",
+    "rule_selector_diagnostics",
+    "online_vbll_curve",
+)
 (CLAIMS,) = _titled("claims")
 HELDOUT = _titled("claims_heldout", "table_i_heldout")
 DIAGNOSTICS = "selector_diagnostics"
@@ -228,7 +237,9 @@ def stage_labels(defs, profile) -> dict[str, str]:
         if group == "models":
             group = "training" if name.endswith("_checkpoint") else "encoder features"
         elif name.endswith("_diagnostics"):
-            group = name.replace("_", " ")  # selector diagnostics, policy diagnostics
+            group = name.replace("_", " ")  # selector, rule selector and policy diagnostics
+        elif name.startswith("online_vbll"):
+            group = "online VBLL"  # its deployment rounds and learning curve
         else:
             group = names.get(group, group)
         spec = specs.get(name)

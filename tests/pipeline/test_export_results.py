@@ -94,6 +94,9 @@ def test_stage_labels_cover_the_graph_and_split_the_evaluations(tmp_path):
     assert labels["demonstration_features"] == "encoder features"
     assert labels["selector_diagnostics"] == "selector diagnostics"
     assert labels["policy_diagnostics"] == "policy diagnostics"
+    assert labels["rule_selector_diagnostics"] == "rule selector diagnostics"
+    assert labels["online_vbll"] == labels["online_vbll_curve"] == "online VBLL"
+    assert labels["eval_online_vbll_rule"] == "training-map evaluation, rule-based"
 
 
 def test_pictures_are_read_from_the_store_and_linked_beside_the_document(tmp_path):
