@@ -60,7 +60,10 @@ MODULES: dict[str, tuple[str, ...]] = {
     "components/artifacts.py": ("tests/components/test_artifacts.py",),
     "components/evaluation/rollout.py": ("tests/components/evaluation/test_rollout.py",),
     "components/data/collect.py": ("tests/components/data/test_collect.py",),
-    "components/selectors/vbll.py": ("tests/components/selectors/test_vbll.py",),
+    "components/selectors/vbll.py": (
+        "tests/components/selectors/test_vbll.py",
+        "tests/components/selectors/test_vbll_online.py",
+    ),
     "components/branching/branching.py": ("tests/components/branching/test_branching.py",),
     "components/evaluation/oracle.py": ("tests/components/evaluation/test_oracle.py",),
     "components/reports/stats.py": ("tests/components/reports/test_stats.py",),
@@ -79,6 +82,8 @@ MODULES: dict[str, tuple[str, ...]] = {
     "components/selectors/artifact.py": ("tests/components/selectors/test_artifact.py",),
     "components/plan_cache.py": ("tests/components/test_plan_cache.py",),
     "components/evaluation/policy_fidelity.py": ("tests/components/evaluation/test_policy_fidelity.py",),
+    "components/evaluation/online.py": ("tests/components/evaluation/test_online.py",),
+    "components/evaluation/visited.py": ("tests/components/evaluation/test_visited.py",),
 }
 """Module -> its fast test files, smallest modules first (the order of a bare `./dev mutate`)."""
 
