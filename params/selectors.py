@@ -90,9 +90,10 @@ class OnlineVBLLParams(Section):
     episodes_per_round: int = Field(5, ge=1)
     """Deployment episodes per round, on seeds disjoint from every evaluation seed (``seed``) [R]."""
     rule: OnlineRule = "ucb"
-    """Rule choosing the expert during deployment: 'ucb' (optimism, the textbook online choice), 'lcb' (the
-    paper's pessimism) or 'ts' (Thompson sampling). The evaluation of the updated heads always uses the
-    paper's LCB with ``evaluation.lam`` [R]."""
+    """Rule choosing the expert during deployment: 'ucb' (optimism, the textbook online choice: LinUCB),
+    'lcb' (the paper's pessimism) or 'ts' (Thompson sampling), each on the heads' epistemic width
+    sqrt(phi^T Sigma_k phi) (the noise variance never shrinks: components/evaluation/online.py). The
+    evaluation of the updated heads always uses the paper's LCB, eq. (16), with ``evaluation.lam`` [R]."""
     weight: float = Field(1.0, ge=0.0)
     """lambda of the deployment rule for 'ucb' / 'lcb' (not ``evaluation.lam``, so editing that re-runs only
     the evaluations of the learned heads, never the deployment); ignored by 'ts' [R]."""

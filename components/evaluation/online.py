@@ -109,13 +109,18 @@ class _EpisodeHeads:
         self.pending: tuple[np.ndarray, int] | None = None
 
     def scores(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Eq. (14)-(15) for one context ``phi (D,)``: ``mean, std (1, K)`` nats, in float64 row by row (so an
-        episode's scores do not depend on the batch it ran in)."""
+        """For one context ``phi (D,)``: eq. (14)'s mean and the epistemic std sqrt(phi_s^T Sigma_k phi_s),
+        ``(1, K)`` nats each, in float64 row by row (so an episode's scores do not depend on its batch).
+
+        The deployment rules use the epistemic width, not eq. (15)'s predictive std: the noise variance
+        sigma_eta,k^2 is fitted per head and never shrinks with data, so an optimistic rule on the predictive
+        std would prefer the noisiest head for good, and a draw from the predictive is not a posterior draw.
+        With it, 'ucb' is LinUCB and 'ts' draws phi^T beta_k from the posterior (Thompson sampling) [R].
+        """
         phi_s = self.std.features(phi[None, :])[0].astype(np.float64)
         mean_s = self.mu @ phi_s
-        var_s = np.einsum("d,kde,e->k", phi_s, self.Sigma, phi_s) + self.sigma_eta2
-        mean, std = self.std.to_reward_units(mean_s[None, :], np.sqrt(var_s)[None, :])
-        return mean, std
+        var_s = np.einsum("d,kde,e->k", phi_s, self.Sigma, phi_s)
+        return self.std.to_reward_units(mean_s[None, :], np.sqrt(np.maximum(var_s, 0.0))[None, :])
 
     def learn(self, reward: float) -> None:
         """The pending decision's reward: update the chosen head (`rank_one_update`) and record the row."""
@@ -130,7 +135,8 @@ class _EpisodeHeads:
 
 
 class OnlineVBLLDecider(Decider):
-    """Deployment decider: LCB / UCB / Thompson on each episode's own posterior, updated from its outcomes.
+    """Deployment decider: LCB / UCB / Thompson on each episode's own posterior (its epistemic width,
+    `_EpisodeHeads.scores`), updated from its outcomes.
 
     What it learns is kept per episode (`DecisionContext.episode`), as `rollout.Decider` requires, so a
     lockstep batch decides as its episodes would alone; `take_observations` hands a finished episode's rows

@@ -22,9 +22,9 @@ LAMBDA_CODE_VERSION_CHANGED = LAMBDA_READERS | {
     "rule_selector_diagnostics",
 }
 """Assets whose code version changes: Tables I and II also print lambda in their settings line; the selector
-diagnostics apply each selector's LCB rule, online VBLL's curve evaluates every round's heads with LCB, and the
-visited-state diagnostics drive the selecting rule rows.
-No layout carries lambda, so nothing else reads it."""
+diagnostics apply each selector's LCB rule, online VBLL's curve evaluates every round's heads with LCB, and
+the visited-state diagnostics drive the selecting rule rows. No layout carries lambda, so nothing else reads
+it."""
 LAMBDA_STALE = LAMBDA_CODE_VERSION_CHANGED | {"table_iv", "figure_1", "claims", "world_fidelity"}
 """Everything stale after the edit: Table IV, Fig. 1, the claims and the world fidelity table read the lambda
 readers' evaluations; Table III has fixed lambdas."""

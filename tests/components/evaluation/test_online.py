@@ -1,6 +1,6 @@
-"""Tests of components/evaluation/online.py: deployment seeds of their own, bandit feedback that is the eq. (8)
-reward of the decision that ran, per-episode learning that is independent of the lockstep batch, and round
-updates equal to the closed-form posterior computed independently from the recorded observations.
+"""Tests of components/evaluation/online.py: deployment seeds of their own, bandit feedback that is the
+eq. (8) reward of the decision that ran, per-episode learning that is independent of the lockstep batch, and
+round updates equal to the closed-form posterior computed independently from the recorded observations.
 
 The policy has the paper profile's sizes (seeded random weights), whose encoder is batch-invariant
 (components/models/batch_invariant.py); episodes are short."""
@@ -94,6 +94,17 @@ def test_an_episode_learns_only_from_its_own_decisions(heads):
         state.learn(0.0)
 
 
+def test_deployment_scores_are_eq_14_and_the_epistemic_part_of_eq_15(heads):
+    """The mean is VBLL's eq. (14); the width leaves out the noise variance (it never shrinks with data)."""
+    phi = np.random.default_rng(3).standard_normal((1, heads.d)).astype(np.float32)
+    mean, std = _EpisodeHeads(heads).scores(phi[0])
+    pred_mean, pred_std = heads.scores(phi)
+    np.testing.assert_allclose(mean, pred_mean, rtol=1e-5, atol=1e-4)
+    noise = heads.standardizer.r_scale**2 * heads.sigma_eta2
+    np.testing.assert_allclose(std**2, pred_std**2 - noise, rtol=1e-4, atol=1e-4)
+    assert (std < pred_std).all()
+
+
 def test_feedback_is_the_eq_8_reward_of_the_decision_that_ran(heads, policy, plan):
     decider = OnlineVBLLDecider(heads, policy, "ucb", 1.0)
     jobs = [
@@ -170,7 +181,7 @@ def test_observations_concat_in_episode_then_decision_order():
         )
 
     cat = Observations.concat([part(2, [0, 1]), part(0, [0, 1, 2])])
-    assert list(zip(cat.episode, cat.decision)) == [(0, 0), (0, 1), (0, 2), (2, 0), (2, 1)]
+    assert list(zip(cat.episode, cat.decision, strict=True)) == [(0, 0), (0, 1), (0, 2), (2, 0), (2, 1)]
     with pytest.raises(ValueError):
         Observations.concat([])
 
