@@ -114,6 +114,21 @@ def stage_timings(store: Path, stages: Mapping[str, str]) -> pd.DataFrame:
     return pd.concat([out, pd.DataFrame([total], index=["whole graph"])]).rename_axis("stage")
 
 
+def runs_of(store: Path, stages: Mapping[str, str]) -> list[dict[str, str]]:
+    """`stages` split by the Dagster run that made each asset's current version (its manifest's `run_id`):
+    the run with the most assets first, then the others by their first start."""
+    by_run: dict[str, dict[str, str]] = {}
+    first: dict[str, str] = {}
+    for key, stage in stages.items():
+        m = read_manifest(store / key)
+        run = str(m.get("run_id", "?"))
+        by_run.setdefault(run, {})[key] = stage
+        first[run] = min(first.get(run, m.get("started_at", "")), m.get("started_at", ""))
+    main = min(by_run, key=lambda r: (-len(by_run[r]), first[r]))  # ties: the earlier run
+    rest = sorted((r for r in by_run if r != main), key=lambda r: first[r])
+    return [by_run[main], *(by_run[r] for r in rest)]
+
+
 PICTURES = {"fig1": ("figure_1", "figure.png"), "calibration": (DIAGNOSTICS, "calibration.png")}
 """Picture name -> (asset, file in its current version) that the document shows."""
 
@@ -138,6 +153,7 @@ def export(
     picture_files: Mapping[str, str] | None = None,
     ablation: bool = False,
     apart: tuple[str, ...] = (),
+    by_run: bool = False,
 ) -> str:
     """The Markdown document for the assets under `store`.
 
@@ -149,6 +165,8 @@ def export(
             names the files in the store instead.
         apart: stage labels materialized in a run of their own (e.g. 'ablation'): timed in a table of their
             own after the graph's, so the graph's span is not stretched to the other run.
+        by_run: time the assets of each Dagster run (the manifests' `run_id`) in a table of their own, the
+            run that made the most assets first (the graph's), then the others in the order they started.
     """
 
     def picture(name: str, alt: str) -> str:
@@ -195,6 +213,7 @@ def export(
         if missing:
             raise ValueError(f"--apart names stages the graph does not have: {missing}")
         graph = {k: v for k, v in stages.items() if v not in apart}
+        runs = runs_of(store, graph) if by_run else [graph]
         parts += [
             "## Stage timings",
             "",
@@ -202,9 +221,17 @@ def export(
             "two assets run at a time). The span runs from a stage's first start to its last finish; stages "
             "overlap, so the spans do not add up to the whole graph's.",
             "",
-            stage_timings(store, graph).to_markdown(),
+            stage_timings(store, runs[0]).to_markdown(),
             "",
         ]
+        for own in runs[1:]:
+            run = read_manifest(store / next(iter(own))).get("run_id", "?")
+            parts += [
+                f"## Stage timings: a later run ({len(own)} assets, Dagster run {run[:8]})",
+                "",
+                stage_timings(store, own).to_markdown(),
+                "",
+            ]
         for label in apart:
             own = {k: v for k, v in stages.items() if v == label}
             parts += [
@@ -266,6 +293,11 @@ def main(argv: list[str] | None = None) -> int:
         help="a stage materialized in a run of its own (e.g. ablation): timed in its own table",
     )
     parser.add_argument(
+        "--by-run",
+        action="store_true",
+        help="time the assets of each Dagster run in a table of their own (the graph's run first)",
+    )
+    parser.add_argument(
         "--both-worlds",
         nargs=2,
         type=Path,
@@ -293,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
         picture_files=files,
         ablation=bool(ablation.build(PROFILE)),
         apart=tuple(args.apart),
+        by_run=args.by_run,
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     # Every file is written to a temporary name first and renamed, the document last.

@@ -80,6 +80,39 @@ def test_export_adds_the_heldout_stage_and_the_stage_timings(tmp_path):
         export(tmp_path, "paper", stages=stages, apart=("nope",))
 
 
+def test_by_run_times_each_dagster_run_apart_the_graphs_run_first(tmp_path):
+    timing = {
+        "table_i": {
+            "started_at": "2026-12-15T05:00:00+00:00",
+            "wall_s": 120.0,
+            "cpu_s": 100.0,
+            "run_id": "aaaa1111x",
+        },
+        "table_ii": {
+            "started_at": "2026-12-15T05:01:00+00:00",
+            "wall_s": 240.0,
+            "cpu_s": 200.0,
+            "run_id": "aaaa1111x",
+        },
+        "claims": {
+            "started_at": "2026-12-15T04:10:00+00:00",
+            "wall_s": 60.0,
+            "cpu_s": 30.0,
+            "run_id": "bbbb2222y",
+        },
+    }
+    _store(tmp_path, timing)
+    stages = {"table_i": "tables", "table_ii": "tables", "claims": "claims"}
+    text = export(tmp_path, "paper", stages=stages, by_run=True)
+    graph, later = text.split("## Stage timings: a later run (1 assets, Dagster run bbbb2222)")
+    # the run with the most assets is the graph's, though the other started earlier
+    assert (
+        "| whole graph" in graph.split("## Stage timings")[-1]
+        and "04:10:00" not in graph.split("## Stage")[-1]
+    )
+    assert "| claims" in later and "04:10:00" in later
+
+
 def test_stage_labels_cover_the_graph_and_split_the_evaluations(tmp_path):
     smoke = load_profile(profile_path("smoke"))
     defs = build_definitions(smoke, tmp_path, EpisodeEngine())
