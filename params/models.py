@@ -50,6 +50,11 @@ class PolicyParams(Section):
     """1-D convolution kernel [MD]."""
     diffusion_step_embed: int = Field(64, ge=4)
     """Sinusoidal embedding size of the diffusion step i; MATT-Diff uses 256 [MD], ours is smaller [R]."""
+    condition_dropout: float = Field(0.0, ge=0.0, lt=1.0)
+    """Classifier-free guidance (ours, issue 22; Ho & Salimans 2022): the share of training samples whose
+    expert is replaced by a learned null token (a K+1-th embedding row), so the same network also learns
+    the unconditioned policy and sampling can weigh the two (`guidance`). 0, the paper's policy, has no null
+    token and trains exactly as before [R]."""
 
 
 class DiffusionParams(Section):

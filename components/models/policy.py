@@ -3,8 +3,11 @@
     phi_W(o) = [z_map, z_target] in R^d                                     (3) eq:feature_concat
     c_n = [phi_W(o_n)^T, phi_E(k_n)^T]^T in R^(d + d_e)                      (4) eq:c_n
 
-phi_E is a learned embedding table (K x d_e). The noise predictor eps_theta(a^(i), i, c) is the 1-D U-Net of
-`components/models/unet.py`; training and sampling use eq. (5)-(7) from `components/models/ddpm.py`. With
+phi_E is a learned embedding table (K x d_e; with classifier-free guidance, ours, a K+1-th row is the null
+condition: `PolicyParams.condition_dropout` of the training samples see it, and `guidance` w at sampling
+uses eps_null + w (eps_k - eps_null), w = 1 being the plain conditioned policy). The noise predictor
+eps_theta(a^(i), i, c) is the 1-D U-Net of `components/models/unet.py`; training and sampling use eq. (5)-(7)
+from `components/models/ddpm.py`. With
 `conditioned=False` there is no phi_E and c = phi_W(o): the MATT-Diff baseline [P], trained as its own
 checkpoint.
 
@@ -149,7 +152,11 @@ class ExpertConditionedPolicy(nn.Module):
         self.conditioned, self.K = conditioned, K
         self.T_pred = horizons.T_pred
         self.encoder = ObservationEncoder(p.encoder, horizons.T_obs, S, J, F, generator)
-        self.expert_embedding = nn.Embedding(K, p.policy.d_e) if conditioned else None
+        self.condition_dropout = p.policy.condition_dropout if conditioned else 0.0
+        self.has_null = self.condition_dropout > 0
+        """Row K of phi_E is the null condition of classifier-free guidance (ours)."""
+        rows = K + (1 if self.has_null else 0)
+        self.expert_embedding = nn.Embedding(rows, p.policy.d_e) if conditioned else None
         d_c = p.encoder.d + (p.policy.d_e if conditioned else 0)
         self.unet = ConditionalUnet1D(
             ACTION_DIM, d_c, p.policy.unet_channels, p.policy.kernel_size, p.policy.diffusion_step_embed,
@@ -199,6 +206,25 @@ class ExpertConditionedPolicy(nn.Module):
             return phi
         return torch.cat([phi, self.expert_embedding(k)], dim=-1)
 
+    def null_condition(self, phi: torch.Tensor) -> torch.Tensor:
+        """[phi_W(o), phi_E(null)] (B, d + d_e): classifier-free guidance's unconditioned input (ours)."""
+        if not self.has_null:
+            raise ValueError(
+                "this policy has no null condition: train it with models.policy.condition_dropout > 0"
+            )
+        null = torch.full((phi.shape[0],), self.K, dtype=torch.int64, device=phi.device)
+        return torch.cat([phi, self.expert_embedding(null)], dim=-1)
+
+    def training_experts(self, k: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+        """The experts a training batch is conditioned on: `k` (B,), each replaced by the null index K with
+        probability `condition_dropout` (one uniform draw per sample from `generator`; none without dropout,
+        so the paper's policy draws exactly what it drew before)."""
+        k = self._experts(k, k.shape[0])
+        if not self.has_null:
+            return k
+        drop = torch.rand(k.shape, generator=generator, device=k.device) < self.condition_dropout
+        return torch.where(drop, torch.full_like(k, self.K), k)
+
     def compute_loss(
         self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
     ) -> torch.Tensor:
@@ -221,7 +247,11 @@ class ExpertConditionedPolicy(nn.Module):
                 f"actions must be (B, T_pred, 2) = {(phi.shape[0], self.T_pred, 2)}, "
                 f"got {tuple(actions.shape)}"
             )
-        c = self.condition(phi, batch["expert"] if self.conditioned else None)
+        if self.conditioned:
+            k = self.training_experts(torch.as_tensor(batch["expert"], device=self.device), generator)
+            c = torch.cat([phi, self.expert_embedding(k)], dim=-1)
+        else:
+            c = self.condition(phi, None)
         a0 = normalize_actions(actions.float(), self.robot)
         return diffusion_loss(lambda a, t: self.unet(a, t, c), a0, self.schedule, generator)
 
@@ -233,6 +263,7 @@ class ExpertConditionedPolicy(nn.Module):
         generator: Generators = None,
         sampler: Literal["ddpm", "ddim"] | None = None,
         ddim_steps: int | None = None,
+        guidance: float = 1.0,
     ) -> torch.Tensor:
         """Raw actions from precomputed features phi (B, d), so a selector and the policy share one encode.
 
@@ -243,15 +274,29 @@ class ExpertConditionedPolicy(nn.Module):
                 generator[b] alone, as in a batch of one: lockstep evaluation).
             sampler: 'ddpm' (eq. (7), I_diff steps) or 'ddim' (eta = 0); default DiffusionParams.sampler.
             ddim_steps: DDIM steps; default DiffusionParams.ddim_steps.
+            guidance: classifier-free guidance weight w (ours): eps_null + w (eps_k - eps_null) in every step;
+                1 (the default) is the conditioned policy itself and calls the U-Net once per step, any other
+                value twice and needs a policy trained with a null condition.
 
         Returns:
             (B, T_pred, 2) raw actions: v px/s in [0, v_max], omega rad/s in [-omega_max, omega_max].
         """
         sampler = sampler or self.p.diffusion.sampler
-        c = self.condition(phi.to(self.device), k)
+        phi = phi.to(self.device)
+        c = self.condition(phi, k)
         shape = (phi.shape[0], self.T_pred, ACTION_DIM)
 
         eps = self.unet.bind(c)  # eps_theta(., ., c): the U-Net's inference fast path, c fixed for all steps
+        if guidance != 1.0:
+            if k is None:
+                raise ValueError("guidance needs an expert condition; the unconditioned policy has none")
+            eps_k, eps_null = eps, self.unet.bind(self.null_condition(phi))
+            w = float(guidance)
+
+            def eps(a: torch.Tensor, i: torch.Tensor) -> torch.Tensor:
+                e_null = eps_null(a, i)
+                return e_null + w * (eps_k(a, i) - e_null)
+
         # DEVIATION [P] alg:inference: Algorithm 1 runs the DDPM loop ('ddpm'); the profiles deploy 'ddim'
         # with ddim_steps U-Net calls instead of I_diff, for cost (see params.models.DiffusionParams).
         if sampler == "ddpm":
@@ -273,9 +318,10 @@ class ExpertConditionedPolicy(nn.Module):
         generator: Generators = None,
         sampler: Literal["ddpm", "ddim"] | None = None,
         ddim_steps: int | None = None,
+        guidance: float = 1.0,
     ) -> torch.Tensor:
         """Encode (eq. (3)), condition (eq. (4)), denoise (eq. (7) or DDIM) -> (B, T_pred, 2) raw actions.
 
         Args and return as in `sample_from_features`, with obs holding map, targets, target_mask.
         """
-        return self.sample_from_features(self.features(obs), k, generator, sampler, ddim_steps)
+        return self.sample_from_features(self.features(obs), k, generator, sampler, ddim_steps, guidance)
