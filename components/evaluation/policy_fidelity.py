@@ -111,6 +111,7 @@ def action_errors(
     sampler: str,
     ddim_steps: int,
     batch_size: int = 64,
+    guidance: float = 1.0,
 ) -> ActionErrors:
     """err(s, j) at every row (module docstring), every condition j (or none for MATT-Diff).
 
@@ -125,6 +126,7 @@ def action_errors(
         seed: noise seed.
         sampler: 'ddpm' or 'ddim'; ddim_steps: DDIM steps (the deployment sampler).
         batch_size: states per encoder pass.
+        guidance: classifier-free guidance weight of the conditioned samples (ours; 1 = none).
     """
     if samples < 1:
         raise ValueError(f"samples per state must be >= 1, got {samples}")
@@ -143,7 +145,8 @@ def action_errors(
         errs = []
         for k in conditions:
             ks = None if k is None else torch.full((B * samples,), k, dtype=torch.int64)
-            a = policy.sample_from_features(rep, ks, generator, sampler, ddim_steps)[:, :T_act]
+            w = guidance if k is not None else 1.0
+            a = policy.sample_from_features(rep, ks, generator, sampler, ddim_steps, guidance=w)[:, :T_act]
             a = normalize_actions(a.float(), policy.robot).reshape(B, samples, T_act, 2)
             errs.append(((a - recorded[:, None]) ** 2).mean(dim=(1, 2, 3)))
         out.append(torch.stack(errs, dim=1).double().numpy())

@@ -1,0 +1,66 @@
+"""tools/conditioning_experiment.py: a variant changes profile values by dotted path and is validated as a
+profile; it may not change what the stored demonstrations depend on; it trains and scores a policy on a
+store's demonstrations and logs one row per guidance weight."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from params import load_profile, profile_path
+
+_TOOL = Path(__file__).resolve().parents[2] / "tools" / "conditioning_experiment.py"
+_spec = importlib.util.spec_from_file_location("conditioning_experiment", _TOOL)
+ce = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(ce)
+
+
+def test_changes_apply_by_path_and_validate():
+    p = load_profile(profile_path("smoke"))
+    q = ce.changed_profile(p, ["models.train.lr=3e-4", "models.policy.condition_dropout=0.1"])
+    assert (q.models.train.lr, q.models.policy.condition_dropout) == (3e-4, 0.1)
+    assert q.model_dump(exclude={"models"}) == p.model_dump(exclude={"models"})
+    for bad, message in (
+        ("data.seed=3", "stored demonstrations depend on 'data'"),
+        ("models.nope=1", "no parameter 'nope'"),
+        ("models.train", "PATH=VALUE"),
+    ):
+        with pytest.raises(SystemExit, match=message):
+            ce.changed_profile(p, [bad])
+    with pytest.raises(ValueError, match="models.train.lr"):
+        ce.changed_profile(p, ["models.train.lr=-1"])
+
+
+@pytest.mark.slow
+def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
+    """The smoke profile's demonstrations, 20 training steps with condition dropout, two guidance weights."""
+    from components.artifacts import save_artifact
+    from components.data.collect import collect_demonstrations
+    from components.world.plan_set import load_plan_set
+
+    p = load_profile(profile_path("smoke"))
+    demos = collect_demonstrations(load_plan_set(p.floorplans).plans, p.world, p.horizons, p.experts, p.data)
+    stored = {s: p.model_dump(mode="json")[s] for s in ("data", "experts", "horizons", "world")}
+    save_artifact(demos, tmp_path / "expert_demonstrations", {"params": stored})
+    log = tmp_path / "log.csv"
+    args = ["--profile", "smoke", "--store", str(tmp_path), "--name", "tiny", "--log", str(log)]
+    args += [
+        "--set",
+        "models.train.steps=20",
+        "--set",
+        "models.policy.condition_dropout=0.2",
+        "--guidance",
+        "1",
+        "2",
+    ]
+    assert ce.main(args) == 0
+    rows = list(csv.DictReader(log.open()))
+    assert [r["guidance"] for r in rows] == ["1.0", "2.0"] and {r["name"] for r in rows} == {"tiny"}
+    assert "separation_tiny_w2:" in capsys.readouterr().out
+    stored["data"]["seed"] += 1  # demonstrations of other worlds are refused
+    save_artifact(demos, tmp_path / "expert_demonstrations", {"params": stored})
+    with pytest.raises(SystemExit, match="other \\['data'\\] params"):
+        ce.main(args)

@@ -1,0 +1,146 @@
+"""One conditioning-fidelity experiment (issue 22): train the expert-conditioned policy of a profile with some
+params changed, on the demonstrations already in that profile's store, and score it as `policy_diagnostics`
+does (action-error separation and hit share on the held-out demonstration states, episode bootstrap).
+
+    python tools/conditioning_experiment.py --profile paper --name lr3e-4 --set models.train.lr=3e-4
+    python tools/conditioning_experiment.py --profile paper --name cfg \
+        --set models.policy.condition_dropout=0.1 --guidance 1 2 3
+
+Every `--set PATH=VALUE` (VALUE read as YAML) changes one profile value; the changed profile is validated like
+a profile file. Prints `name: value unit` lines (separation with its interval, hit share, the training's CPU
+minutes, the CPU) and appends one row per guidance weight to `--log` (default
+docs/experiments/conditioning.csv), which docs/CONDITIONING.md reads. The demonstrations must be the ones
+the changed profile would collect (`data`, `world`, `horizons`, `experts` unchanged), else it refuses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from components.artifacts import load_artifact, read_manifest  # noqa: E402
+from components.data.dataset import PolicySamples  # noqa: E402
+from components.evaluation.policy_fidelity import action_errors, probe_rows, separation  # noqa: E402
+from components.models.checkpoint import PolicyCheckpoint  # noqa: E402
+from components.models.train import train_policy  # noqa: E402
+from components.reports.machine import cpu_model  # noqa: E402
+from params import Profile, load_profile, profile_path  # noqa: E402
+
+DEMONSTRATION_SECTIONS = ("data", "world", "horizons", "experts", "floorplans")
+"""What the stored demonstrations depend on: an experiment may change none of these."""
+LOG_COLUMNS = (
+    "date", "name", "changes", "guidance", "steps", "train_cpu_min", "separation", "separation_lo",
+    "separation_hi", "hit_share", "hit_share_lo", "hit_share_hi", "diag_error", "states", "cpu",
+)  # fmt: skip
+
+
+def changed_profile(profile: Profile, changes: list[str]) -> Profile:
+    """`profile` with every `PATH=VALUE` applied (VALUE as YAML), validated as a whole."""
+    raw = profile.model_dump(mode="json")
+    for change in changes:
+        path, sep, value = change.partition("=")
+        if not sep or not path:
+            raise SystemExit(f"--set needs PATH=VALUE, got {change!r}")
+        keys = path.split(".")
+        if keys[0] in DEMONSTRATION_SECTIONS:
+            raise SystemExit(
+                f"--set {path}: the stored demonstrations depend on {keys[0]!r}; change another path"
+            )
+        node = raw
+        for key in keys[:-1]:
+            if not isinstance(node, dict) or key not in node:
+                raise SystemExit(f"--set {path}: no params section {key!r}")
+            node = node[key]
+        if keys[-1] not in node:
+            raise SystemExit(f"--set {path}: no parameter {keys[-1]!r}")
+        node[keys[-1]] = yaml.safe_load(value)
+    return Profile.model_validate(raw)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--profile", default="paper")
+    parser.add_argument("--store", type=Path, default=None, help="default: assets_store/<profile>")
+    parser.add_argument("--name", required=True, help="the variant's name in the log")
+    parser.add_argument("--set", dest="changes", action="append", default=[], metavar="PATH=VALUE")
+    parser.add_argument("--guidance", type=float, nargs="+", default=[1.0])
+    parser.add_argument("--log", type=Path, default=ROOT / "docs" / "experiments" / "conditioning.csv")
+    args = parser.parse_args(argv)
+
+    base = load_profile(profile_path(args.profile))
+    p = changed_profile(base, args.changes)
+    store = args.store or ROOT / "assets_store" / base.name
+    folder = store / "expert_demonstrations"
+    demos = load_artifact(folder, expected_kind="demonstrations")
+    stored = read_manifest(folder).get("params", {})
+    dumped = p.model_dump(mode="json")
+    differ = sorted(section for section, values in stored.items() if dumped.get(section) != values)
+    if differ:
+        raise SystemExit(f"{folder}: stored with other {differ} params than profile {base.name!r}")
+
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    result = train_policy(PolicySamples(demos), p.models, p.horizons, p.world.robot, conditioned=True)
+    train_cpu = (time.process_time() - cpu0) / 60
+    policy = PolicyCheckpoint.from_training(result).policy
+    e, d = p.evaluation, p.models.diffusion
+    rows = probe_rows(demos, p.selectors.heldout_episodes, e.policy_diagnostics_every)
+    K = len(demos.meta["experts"])
+    cpu = cpu_model()
+    args.log.parent.mkdir(parents=True, exist_ok=True)
+    new = not args.log.exists()
+    with args.log.open("a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=LOG_COLUMNS)
+        if new:
+            writer.writeheader()
+        for w in args.guidance:
+            errs = action_errors(policy, demos, rows, e.policy_diagnostics_samples, e.seed, d.sampler,
+                                 d.ddim_steps, guidance=w)  # fmt: skip
+            s = separation(errs, K, e.bootstrap_samples, e.bootstrap_seed)
+            diag = float(errs.errors[range(len(errs.errors)), errs.expert].mean())
+            tag = f"{args.name}_w{w:g}"
+            print(
+                f"separation_{tag}: {s['separation']:+.4f} "
+                f"[{s['separation_lo']:+.4f}, {s['separation_hi']:+.4f}]"
+            )
+            print(f"hit_share_{tag}: {s['hit_share']:.3f} (chance {s['chance']:.3f})")
+            writer.writerow(
+                {
+                    "date": datetime.now(UTC).date().isoformat(),
+                    "name": args.name,
+                    "changes": " ".join(args.changes),
+                    "guidance": w,
+                    "steps": p.models.train.steps,
+                    "train_cpu_min": round(train_cpu, 1),
+                    **{
+                        k: round(float(s[k]), 4)
+                        for k in (
+                            "separation",
+                            "separation_lo",
+                            "separation_hi",
+                            "hit_share",
+                            "hit_share_lo",
+                            "hit_share_hi",
+                        )
+                    },
+                    "diag_error": round(diag, 4),
+                    "states": int(s["states"]),
+                    "cpu": cpu,
+                }
+            )
+    print(f"train_cpu_{args.name}: {train_cpu:.1f} min")
+    print(f"train_wall_{args.name}: {(time.perf_counter() - wall0) / 60:.1f} min")
+    print(f"machine: {cpu}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
