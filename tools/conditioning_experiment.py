@@ -9,8 +9,10 @@ does (action-error separation and hit share on the held-out demonstration states
 Every `--set PATH=VALUE` (VALUE read as YAML) changes one profile value; the changed profile is validated like
 a profile file. Prints `name: value unit` lines (separation with its interval, hit share, the training's CPU
 minutes, the CPU) and appends one row per guidance weight to `--log` (default
-docs/experiments/conditioning.csv), which docs/CONDITIONING.md reads. The demonstrations must be the ones
-the changed profile would collect (`data`, `world`, `horizons`, `experts` unchanged), else it refuses.
+docs/experiments/conditioning.csv), which docs/CONDITIONING.md reads. The stored demonstrations must be the
+ones the changed profile would collect; a variant that changes what they depend on (`data`, `world`,
+`horizons`, `experts`, `floorplans`: e.g. more or shorter worlds) needs `--collect`, which records them anew
+with the changed params (their CPU minutes are logged too).
 """
 
 from __future__ import annotations
@@ -43,8 +45,9 @@ LOG_COLUMNS = (
 )  # fmt: skip
 
 
-def changed_profile(profile: Profile, changes: list[str]) -> Profile:
-    """`profile` with every `PATH=VALUE` applied (VALUE as YAML), validated as a whole."""
+def changed_profile(profile: Profile, changes: list[str], collect: bool = False) -> Profile:
+    """`profile` with every `PATH=VALUE` applied (VALUE as YAML), validated as a whole; a path the stored
+    demonstrations depend on is refused unless they are collected anew (`collect`)."""
     raw = profile.model_dump(mode="json")
     for change in changes:
         path, sep, value = change.partition("=")

@@ -24,7 +24,7 @@ def test_changes_apply_by_path_and_validate():
     assert (q.models.train.lr, q.models.policy.condition_dropout) == (3e-4, 0.1)
     assert q.model_dump(exclude={"models"}) == p.model_dump(exclude={"models"})
     for bad, message in (
-        ("data.seed=3", "stored demonstrations depend on 'data'"),
+        ("data.seed=3", "stored demonstrations depend on 'data'; pass --collect"),
         ("models.nope=1", "no parameter 'nope'"),
         ("models.train", "PATH=VALUE"),
     ):
@@ -32,6 +32,7 @@ def test_changes_apply_by_path_and_validate():
             ce.changed_profile(p, [bad])
     with pytest.raises(ValueError, match="models.train.lr"):
         ce.changed_profile(p, ["models.train.lr=-1"])
+    assert ce.changed_profile(p, ["data.steps_per_episode=100"], collect=True).data.steps_per_episode == 100
 
 
 @pytest.mark.slow
