@@ -30,18 +30,21 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from components.artifacts import load_artifact, read_manifest  # noqa: E402
+from components.data.collect import collect_demonstrations  # noqa: E402
 from components.data.dataset import PolicySamples  # noqa: E402
 from components.evaluation.policy_fidelity import action_errors, probe_rows, separation  # noqa: E402
 from components.models.checkpoint import PolicyCheckpoint  # noqa: E402
 from components.models.train import train_policy  # noqa: E402
 from components.reports.machine import cpu_model  # noqa: E402
+from components.world.plan_set import load_plan_set  # noqa: E402
 from params import Profile, load_profile, profile_path  # noqa: E402
 
 DEMONSTRATION_SECTIONS = ("data", "world", "horizons", "experts", "floorplans")
-"""What the stored demonstrations depend on: an experiment may change none of these."""
+"""What the stored demonstrations depend on: a variant changes them only with --collect."""
 LOG_COLUMNS = (
-    "date", "name", "changes", "guidance", "steps", "train_cpu_min", "separation", "separation_lo",
-    "separation_hi", "hit_share", "hit_share_lo", "hit_share_hi", "diag_error", "states", "cpu",
+    "date", "name", "changes", "guidance", "steps", "collect_cpu_min", "train_cpu_min", "separation",
+    "separation_lo", "separation_hi", "hit_share", "hit_share_lo", "hit_share_hi", "diag_error", "states",
+    "cpu",
 )  # fmt: skip
 
 
@@ -54,9 +57,10 @@ def changed_profile(profile: Profile, changes: list[str], collect: bool = False)
         if not sep or not path:
             raise SystemExit(f"--set needs PATH=VALUE, got {change!r}")
         keys = path.split(".")
-        if keys[0] in DEMONSTRATION_SECTIONS:
+        if keys[0] in DEMONSTRATION_SECTIONS and not collect:
             raise SystemExit(
-                f"--set {path}: the stored demonstrations depend on {keys[0]!r}; change another path"
+                f"--set {path}: the stored demonstrations depend on {keys[0]!r}; pass --collect to record "
+                "them anew with the changed params"
             )
         node = raw
         for key in keys[:-1]:
@@ -77,18 +81,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", dest="changes", action="append", default=[], metavar="PATH=VALUE")
     parser.add_argument("--guidance", type=float, nargs="+", default=[1.0])
     parser.add_argument("--log", type=Path, default=ROOT / "docs" / "experiments" / "conditioning.csv")
+    parser.add_argument("--collect", action="store_true", help="record the demonstrations anew (slow)")
     args = parser.parse_args(argv)
 
     base = load_profile(profile_path(args.profile))
-    p = changed_profile(base, args.changes)
-    store = args.store or ROOT / "assets_store" / base.name
-    folder = store / "expert_demonstrations"
-    demos = load_artifact(folder, expected_kind="demonstrations")
-    stored = read_manifest(folder).get("params", {})
-    dumped = p.model_dump(mode="json")
-    differ = sorted(section for section, values in stored.items() if dumped.get(section) != values)
-    if differ:
-        raise SystemExit(f"{folder}: stored with other {differ} params than profile {base.name!r}")
+    p = changed_profile(base, args.changes, args.collect)
+    collect_cpu = 0.0
+    if args.collect:
+        cpu0 = time.process_time()
+        plans = load_plan_set(p.floorplans).plans
+        demos = collect_demonstrations(plans, p.world, p.horizons, p.experts, p.data)
+        collect_cpu = (time.process_time() - cpu0) / 60
+    else:
+        store = args.store or ROOT / "assets_store" / base.name
+        folder = store / "expert_demonstrations"
+        demos = load_artifact(folder, expected_kind="demonstrations")
+        stored = read_manifest(folder).get("params", {})
+        dumped = p.model_dump(mode="json")
+        differ = sorted(section for section, values in stored.items() if dumped.get(section) != values)
+        if differ:
+            raise SystemExit(f"{folder}: stored with other {differ} params than profile {base.name!r}")
 
     cpu0, wall0 = time.process_time(), time.perf_counter()
     result = train_policy(PolicySamples(demos), p.models, p.horizons, p.world.robot, conditioned=True)
@@ -122,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
                     "changes": " ".join(args.changes),
                     "guidance": w,
                     "steps": p.models.train.steps,
+                    "collect_cpu_min": round(collect_cpu, 1),
                     "train_cpu_min": round(train_cpu, 1),
                     **{
                         k: round(float(s[k]), 4)
