@@ -41,9 +41,16 @@ models:
 selectors:
   # Three of the 30 worlds per expert kept out of every selector's training, for selector_diagnostics.
   heldout_episodes: 3
+  # Online VBLL (ours), as in params/paper.yaml.
+  online:
+    rounds: 3
+    episodes_per_round: 10
+    curve_episodes: 10
 evaluation:
   episodes: 20
   rule_episodes: 50
+  # Visited-state diagnostics (ours): each selecting rule row's first 10 paired episodes, probed.
+  rule_diagnostics_episodes: 10
   # C1 in the v1 world with each mechanism switched off in turn (mechanism_ablation): 8 worlds x 5 rule
   # rows x 12 paired episodes, just above the 10 a verdict needs, to fit the 90 minutes.
   ablation_episodes: 12
