@@ -52,6 +52,8 @@ def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
         "--set",
         "models.train.steps=20",
         "--set",
+        "models.train.snapshot_steps=[]",
+        "--set",
         "models.policy.condition_dropout=0.2",
         "--guidance",
         "1",
