@@ -145,8 +145,10 @@ def action_errors(
         errs = []
         for k in conditions:
             ks = None if k is None else torch.full((B * samples,), k, dtype=torch.int64)
+            # The guidance weight is passed only when it guides (w = 1 is the plain conditioned policy).
             w = guidance if k is not None else 1.0
-            a = policy.sample_from_features(rep, ks, generator, sampler, ddim_steps, guidance=w)[:, :T_act]
+            extra = {} if w == 1.0 else {"guidance": w}
+            a = policy.sample_from_features(rep, ks, generator, sampler, ddim_steps, **extra)[:, :T_act]
             a = normalize_actions(a.float(), policy.robot).reshape(B, samples, T_act, 2)
             errs.append(((a - recorded[:, None]) ** 2).mean(dim=(1, 2, 3)))
         out.append(torch.stack(errs, dim=1).double().numpy())
