@@ -29,7 +29,8 @@ def online_curve(
 
     Columns: round, episodes, nll (mean over the paired episodes), diff / diff_lo / diff_hi (NLL(r) - NLL(0)
     with its paired bootstrap 95 % interval; 0 for round 0), nll_lo / nll_hi (round 0's mean plus that
-    interval, for the figure), learned_from (deployment decisions observed before round r's heads),
+    interval, for the figure), learned_from (deployment decisions round r's heads have learned from: rounds
+    1..r),
     deployment_nll (mean NLL of round r's deployment episodes; NaN for round 0), and the evaluation's
     selection share per expert.
 
@@ -58,7 +59,7 @@ def online_curve(
             "diff_hi": hi,
             "nll_lo": mean0 + lo,
             "nll_hi": mean0 + hi,
-            "learned_from": int((run.observations["round"] < r).sum()),
+            "learned_from": int((run.observations["round"] <= r).sum()),
             "deployment_nll": float(deployed["nll"].mean()) if len(deployed) else float("nan"),
         }
         for name in EXPERT_NAMES:
