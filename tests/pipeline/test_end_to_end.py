@@ -90,14 +90,15 @@ def test_every_table_and_the_figure_materialize(workspace):
     png = (root / "store" / "figure_1" / "current" / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     claims = _table(root, "claims")
-    assert list(claims["id"]) == ["C1", "C2", "C3", "C4", "C5", "C6", "C7a (ours)", "C7b (ours)"]
+    c7 = ["C7a (ours)", "C7b (ours)", "C7c (ours)"]
+    assert list(claims["id"]) == ["C1", "C2", "C3", "C4", "C5", "C6", *c7]
     # Two paired episodes decide nothing, whatever the intervals say.
     # C1 compares rule-based rows only, so it pairs their rule_episodes; every other claim a learned row's.
     assert set(claims["verdict"]) == {"unresolved"}
     assert claims.set_index("id")["n_paired"].to_dict() == {
         "C1": p.rule_episodes,
         **{c: p.episodes for c in ("C2", "C3", "C4", "C5", "C6")},
-        **{c: p.rule_episodes for c in ("C7a (ours)", "C7b (ours)")},
+        **{c: p.rule_episodes for c in c7},
     }
     assert _stale(env) == set()
 
