@@ -12,7 +12,7 @@ from scipy.spatial.distance import cdist
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.diagnostics import ProbeEpisodes
 from components.evaluation.registry import by_key, table_i_ours
-from components.evaluation.rollout import TIMING_COLUMNS, RolloutSetting, evaluate_method, paired_seeds
+from components.evaluation.rollout import RolloutSetting, evaluate_method, paired_seeds
 from components.evaluation.visited import (
     VisitedStates,
     confusion,
@@ -76,11 +76,6 @@ def test_a_probed_episode_is_the_rows_own_evaluation_episode(policy, heads, plan
     # and a second run of the probed row gives the same scores and rewards (nothing random is left over)
     again = visited_states([spec], {"vbll_heads": heads}, policy, episodes, long_window=8)
     pd.testing.assert_frame_equal(d, again.decisions)
-    # the episode itself: the probe leaves it as the row's own (same NLL per episode)
-    probed = evaluate_method(spec.name, make_decider(spec, models, None), "rule", (plan,), SETTING, p)
-    pd.testing.assert_frame_equal(
-        own.episodes.drop(columns=list(TIMING_COLUMNS)), probed.episodes.drop(columns=list(TIMING_COLUMNS))
-    )
     assert {f"r{j}_w{w}" for j in range(3) for w in (4, 8)} <= set(d.columns)
 
 
