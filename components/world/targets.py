@@ -76,14 +76,17 @@ def spawn_targets(
     robot_xy = np.asarray(robot_xy, dtype=np.float64)
     if robot_xy.shape != (2,):
         raise ValueError(f"robot_xy must have shape (2,) px, got {robot_xy.shape}")
-    rows, cols = np.nonzero(clearance >= p.clearance_px)
-    if rows.size == 0:
+    cells = np.flatnonzero(clearance >= p.clearance_px)  # row-major, as np.nonzero orders them
+    if cells.size == 0:
         raise ValueError(f"no cell has clearance >= {p.clearance_px} px from obstacles")
-    cand = np.stack([cols + 0.5, rows + 0.5], axis=1)  # (C, 2) px
+    # Candidates are gathered per draw, not stacked up front: (C, 2) floats of a plan's C ~ 10^6 cells
+    # cost up to 0.16 s per episode; the same rng calls pick the same cells.
+    W = clearance.shape[1]
     placed = np.empty((0, 2))
     for j in range(n):
         for _ in range(_MAX_ROUNDS):
-            c = cand[rng.integers(0, cand.shape[0], size=_BATCH)]  # (B, 2)
+            rows, cols = np.divmod(cells[rng.integers(0, cells.size, size=_BATCH)], W)
+            c = np.stack([cols + 0.5, rows + 0.5], axis=1)  # (B, 2) px
             ok = np.hypot(*(c - robot_xy).T) >= p.robot_px
             if placed.shape[0]:
                 gap = np.hypot(c[:, None, 0] - placed[None, :, 0], c[:, None, 1] - placed[None, :, 1])
