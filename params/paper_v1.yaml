@@ -52,8 +52,8 @@ evaluation:
   # Visited-state diagnostics (ours): each selecting rule row's first 10 paired episodes, probed.
   rule_diagnostics_episodes: 10
   # C1 in the v1 world with each mechanism switched off in turn (mechanism_ablation): 8 worlds x 5 rule
-  # rows x 12 paired episodes, just above the 10 a verdict needs, to fit the 90 minutes.
-  ablation_episodes: 12
+  # rows x 10 paired episodes, the fewest a verdict takes, to fit the 90 minutes.
+  ablation_episodes: 10
   oracle_episodes: 20
   steps: 1000
   seed: 1000

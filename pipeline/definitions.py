@@ -58,6 +58,13 @@ ENGINE = EpisodeEngine(
     dask_workers=WORKERS,
 )
 
+EXECUTOR = dg.multiprocess_executor.configured(
+    {"start_method": {"forkserver": {"preload_modules": ["pipeline.definitions"]}}}, name="multiprocess"
+)
+"""Each step in its own process, forked from a server that has imported this code location once: a `spawn`ed
+step re-imported torch, Dagster and every stage (about 7 s of CPU per step, ~100 steps per graph); a forked
+one starts at once. Steps stay separate processes (one torch thread each, two at a time on two cores)."""
+
 STAGES = (floorplans, demonstrations, models, selectors, online, evaluations, ablation, diagnostics, tables)
 
 
@@ -77,6 +84,7 @@ def build_definitions(
         assets=[d for d in built if not isinstance(d, dg.AssetChecksDefinition)],
         asset_checks=asset_checks,
         sensors=sensors.build(),
+        executor=EXECUTOR,
         resources={"io_manager": ArtifactIOManager(base_dir=str(store)), "episode_engine": engine},
     )
 

@@ -2,8 +2,9 @@
 
 Cases:
 
-* a `spawn`ed child that binds itself (as every step process does) dies within a second or two of its
-  parent's `kill -9`, while an unbound sibling, the control, outlives it: the test can tell;
+* a child started by `spawn` or by `forkserver` (as pipeline/definitions.py starts steps) that binds itself
+  (as every step process does) dies within a second or two of its parent's `kill -9`, while an unbound
+  sibling, the control, outlives it: the test can tell;
 * a process started otherwise (in-process execution: the step is the run) binds nothing;
 * `ensure_run_alive` refuses once the run's process is gone or the run is marked failed or canceled.
 """
@@ -34,7 +35,7 @@ _PARENT = textwrap.dedent(
         time.sleep(120)
 
     if __name__ == "__main__":
-        ctx = multiprocessing.get_context("spawn")
+        ctx = multiprocessing.get_context(sys.argv[1])
         kids = [ctx.Process(target=child, args=(bind,)) for bind in (True, False)]
         for kid in kids:
             kid.start()
@@ -57,16 +58,18 @@ def _wait_gone(pid: int, timeout: float) -> bool:
     return False
 
 
-def test_a_bound_step_dies_with_its_run_and_an_unbound_one_does_not(tmp_path):
+@pytest.mark.parametrize("start_method", ["spawn", "forkserver"])
+def test_a_bound_step_dies_with_its_run_and_an_unbound_one_does_not(tmp_path, start_method):
     script = tmp_path / "parent.py"
     script.write_text(_PARENT)
     env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
     parent = subprocess.Popen(
-        [sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=env, start_new_session=True
-    )
+        [sys.executable, str(script), start_method],
+        stdout=subprocess.PIPE, text=True, env=env, start_new_session=True,
+    )  # fmt: skip
     try:
         bound, unbound = (int(p) for p in parent.stdout.readline().split())
-        assert psutil.pid_exists(bound) and psutil.pid_exists(unbound)
+        assert not _wait_gone(bound, 0.5) and not _wait_gone(unbound, 0.1), "a child died before its parent"
         os.kill(parent.pid, signal.SIGKILL)
         parent.wait()
         assert _wait_gone(bound, 5.0), "the bound child outlived its parent"
@@ -90,9 +93,19 @@ def test_in_process_execution_binds_nothing():
 
 
 def test_ensure_run_alive_refuses_a_dead_or_failed_run(monkeypatch):
-    monkeypatch.setattr(lifeline, "_run_pid", os.getppid() + 100_000)  # not our parent: the run is gone
+    monkeypatch.setattr(lifeline, "_parent_pid", os.getppid() + 100_000)  # not our parent: the run is gone
+    monkeypatch.setattr(lifeline, "_run_pid", os.getppid() + 100_000)
     with pytest.raises(lifeline.RunGoneError, match=r"diffusion_checkpoint: the run's process \d+ is gone"):
         lifeline.ensure_run_alive("diffusion_checkpoint")
+    # Started by a fork server: the parent is the server, the run another process, which is gone.
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    monkeypatch.setattr(lifeline, "_parent_pid", os.getppid())
+    monkeypatch.setattr(lifeline, "_run_pid", dead.pid)
+    with pytest.raises(lifeline.RunGoneError, match="is gone"):
+        lifeline.ensure_run_alive("table_i")
+    monkeypatch.setattr(lifeline, "_run_pid", os.getpid())  # a live run beside the server: alive
+    lifeline.ensure_run_alive("table_i")
     monkeypatch.setattr(lifeline, "_run_pid", os.getppid())
     lifeline.ensure_run_alive("diffusion_checkpoint", "STARTED")
     for status in ("FAILURE", "CANCELED", "CANCELING"):
