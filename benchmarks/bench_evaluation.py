@@ -13,7 +13,7 @@ Definitions.
 
 The networks have the paper profile's sizes (params/paper.yaml: models, map_px, J = world.targets.n_max)
 with seeded random weights, as in bench_inference.py: the cost of a forward pass does not depend on the
-weights. The VBLL heads are fitted for a few epochs on random features of dimension d, only for their
+weights. The VBLL heads are fitted briefly (``BRIEF_FIT``) on random features of dimension d, only for their
 shape. Episodes run on the profile's first floor plan with the paper's seeds, shortened to `--steps`.
 One torch thread and one BLAS thread (`--threads`).
 
@@ -50,7 +50,7 @@ import torch  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from harness import machine_description, report  # noqa: E402
+from harness import BRIEF_FIT, machine_description, report  # noqa: E402
 
 from components.evaluation.deciders import Models, make_decider  # noqa: E402
 from components.evaluation.registry import by_name, table_i  # noqa: E402
@@ -76,7 +76,7 @@ def _models(profile) -> Models:
     )  # fmt: skip
     rng = np.random.default_rng(0)
     N, d = 300, profile.models.encoder.d
-    p = profile.selectors.model_copy(update={"vbll": profile.selectors.vbll.model_copy(update={"epochs": 2})})
+    p = profile.selectors.model_copy(update={"vbll": profile.selectors.vbll.model_copy(update=BRIEF_FIT)})
     phi = rng.standard_normal((N, d)).astype(np.float32)
     heads = fit_selector("vbll", phi, rng.normal(-12.0, 2.0, N), np.arange(N) % 3, p)
     return Models(conditioned=policy.eval(), selector=heads)

@@ -14,9 +14,9 @@ Definitions.
 The networks have the sizes of the chosen profile (params/<profile>.yaml: the models section, map_px from
 world.observation, J = world.targets.n_max, F = TARGET_FEATURES, T_obs / T_pred / T_act from horizons) and
 seeded random weights: the cost of a forward pass does not depend on the weight values, so no training is
-needed. The VBLL heads are fitted for a few epochs on random features of dimension d, only to get heads of
-the right shape. The observation is a real one: the profile's first floor plan, a seeded random walk of
-the robot, then `env.observation()`.
+needed. The VBLL heads are fitted briefly (``BRIEF_FIT``) on random features of dimension d, only to get
+heads of the right shape. The observation is a real one: the profile's first floor plan, a seeded random
+walk of the robot, then `env.observation()`.
 
 The two methods' timing loops are interleaved (a MATT-Diff and a VBLL decision back to back, in alternating
 order), so machine load hits both alike; the ratio is the median of the per-pair ratios. Every call runs
@@ -62,7 +62,7 @@ import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from harness import machine_description, report, time_call  # noqa: E402
+from harness import BRIEF_FIT, machine_description, report, time_call  # noqa: E402
 
 from components.models.policy import ExpertConditionedPolicy  # noqa: E402
 from components.selectors.base import Selector  # noqa: E402
@@ -99,13 +99,13 @@ def _policies(profile: Profile, S: int, J: int) -> tuple[ExpertConditionedPolicy
 
 
 def _vbll(profile: Profile, d: int):
-    """VBLL heads of feature dimension d, fitted for 2 epochs on random features (shapes only)."""
+    """VBLL heads of feature dimension d, fitted briefly on random features (shapes only)."""
     rng = np.random.default_rng(0)
     N = 300
     phi = rng.standard_normal((N, d)).astype(np.float32)
     r = rng.normal(-12.0, 2.0, N)
     k = np.arange(N) % 3
-    p = profile.selectors.model_copy(update={"vbll": profile.selectors.vbll.model_copy(update={"epochs": 2})})
+    p = profile.selectors.model_copy(update={"vbll": profile.selectors.vbll.model_copy(update=BRIEF_FIT)})
     return fit_selector("vbll", phi, r, k, p)
 
 

@@ -15,7 +15,11 @@ import numpy as np
 
 from components.reports.machine import cpu_model
 
-__all__ = ["machine_description", "report", "time_call"]
+__all__ = ["BRIEF_FIT", "machine_description", "report", "time_call"]
+
+BRIEF_FIT = {"epochs": 2, "closed_form_iterations": 1}
+"""``selectors.vbll`` overrides for VBLL heads fitted only for their shape (either solver): scoring costs the
+same whatever the fitted values, and with N_k < d the closed form would otherwise run to its cap."""
 
 
 def machine_description() -> str:

@@ -8,6 +8,8 @@ from pydantic import Field
 
 from params.base import Section
 
+VBLLSolver = Literal["closed_form", "adam"]
+"""How the VBLL heads maximize eq. (12) (``VBLLParams.solver``)."""
 RewardStandardization = Literal["shared", "per_head", "none"]
 """How reward heads are standardized (``StandardizationParams.rewards``)."""
 NeuraLCBGradient = Literal["network", "last_layer"]
@@ -24,15 +26,23 @@ class VBLLParams(Section):
     [R]."""
     learn_noise: bool = True
     """Learn sigma_eta,k^2 as part of Theta_k, eq. (11) [P]; False keeps it at sigma_eta2_init [R]."""
+    solver: VBLLSolver = "closed_form"
+    """'closed_form': maximize eq. (12) exactly, per head, by coordinate ascent between the conjugate
+    posterior q and sigma_eta,k^2 (one conjugate step when the noise is not learned); 'adam': the mini-batch
+    gradient fit of the same objective, kept to check the closed form and as the paper-like training [R]."""
+    closed_form_iterations: int = Field(200, ge=1)
+    """Most coordinate-ascent iterations per head of solver 'closed_form' [R]."""
+    closed_form_tol: float = Field(1e-10, gt=0.0)
+    """Solver 'closed_form' stops when an iteration changes sigma_eta,k^2 by less than this, relative [R]."""
     epochs: int = Field(200, ge=1)
-    """Passes over the features [R]."""
+    """Passes over the features, solver 'adam' [R]."""
     batch_size: int = Field(256, ge=1)
-    """Mini-batch size B of eq. (12) [R]."""
+    """Mini-batch size B of eq. (12), solver 'adam' [R]."""
     lr: float = Field(1e-2, gt=0.0)
-    """Adam learning rate, cosine-annealed to zero over training [R]."""
+    """Adam learning rate, cosine-annealed to zero over training, solver 'adam' [R]."""
     adam_beta2: float = Field(0.99, gt=0.0, lt=1.0)
-    """Adam second-moment decay; below the usual 0.999 so the log-diagonal of L keeps moving as its
-    gradient decays geometrically towards the optimum [R]."""
+    """Adam second-moment decay, solver 'adam'; below the usual 0.999 so the log-diagonal of L keeps moving
+    as its gradient decays geometrically towards the optimum [R]."""
 
 
 class MLPSelectorParams(Section):

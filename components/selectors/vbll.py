@@ -22,6 +22,11 @@ mini-batch B_k of head k,
 an unbiased estimate of (eq. (11) with the log term counted per sample) / N_k, so it has the same
 maximizer: for fixed sigma_eta,k^2 the conjugate Gaussian posterior (``conjugate_posterior``).
 
+Solvers (``VBLLParams.solver``). The default, 'closed_form' (``closed_form_head``), maximizes each head's
+full-data bound exactly: coordinate ascent between that conjugate posterior and the stationary
+sigma_eta,k^2, in float64. It is the same objective as the mini-batch Adam fit ('adam', the paper-like
+training, kept to check it), reached exactly and in seconds instead of minutes [R].
+
 Units. # DEVIATION [P] eq:vbll_model: eq. (9) has no intercept and a zero-mean prior, so raw rewards
 around -10..-20 nats would be shrunk towards 0 away from the data. The heads are fitted in the units of
 the one ``Standardizer`` every reward selector shares (``base.py``, whose docstring gives the reasons):
@@ -389,6 +394,57 @@ def predict(heads: VBLLHeads, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return heads.standardizer.to_reward_units(mean_s, std_s)
 
 
+def closed_form_head(
+    phi: np.ndarray, r: np.ndarray, p: VBLLParams
+) -> tuple[np.ndarray, np.ndarray, float, int]:
+    """Eq. (11) `eq:elbo_explicit` maximized exactly for one head, by coordinate ascent in (q, sigma_eta^2).
+
+    Each iteration takes two steps, neither of which can lower the bound (as in EM):
+
+    1. q = N(mu, Sigma) = ``conjugate_posterior(phi, r, sigma_beta2, s2)``, the maximizer in q for fixed s2;
+    2. s2 = mean_n [(r_n - phi_n^T mu)^2 + phi_n^T Sigma phi_n], the maximizer in s2 for fixed q (the KL
+       term does not depend on s2).
+
+    It stops when step 2 changes s2 by less than ``p.closed_form_tol`` (relative) or after
+    ``p.closed_form_iterations`` iterations, and returns the conjugate posterior at the last s2, so the
+    result after j iterations is (q*(s2_j), s2_j). With ``p.learn_noise`` False there are no iterations:
+    the conjugate posterior at ``p.sigma_eta2_init``. When the features can interpolate the rewards
+    (N <= D) the bound may grow as s2 -> 0; the iterations then stop at the cap with s2 small.
+
+    Args:
+        phi: (N, D) standardized features of head k's samples.
+        r: (N,) their standardized rewards.
+        p: VBLL parameters (sigma_beta2, sigma_eta2_init, learn_noise and the closed-form fields).
+
+    Returns:
+        ``mu (D,)``, ``Sigma (D, D)`` float64, ``sigma_eta2``, and the iterations run.
+
+    Raises:
+        ValueError: if sigma_eta^2 becomes zero or non-finite.
+    """
+    phi = np.asarray(phi, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    if phi.ndim != 2 or r.shape != (phi.shape[0],) or len(r) == 0:
+        raise ValueError(f"need phi (N, D) and r (N,) with N >= 1, got {phi.shape} and {r.shape}")
+    N = len(r)
+    sigma_eta2 = p.sigma_eta2_init
+    iterations = 0
+    if p.learn_noise:
+        # sum_n phi_n^T Sigma phi_n = <Phi^T Phi, Sigma>: one Gram matrix, not an (N, D) product per step.
+        gram = phi.T @ phi
+        for iterations in range(1, p.closed_form_iterations + 1):
+            mu, Sigma = conjugate_posterior(phi, r, p.sigma_beta2, sigma_eta2)
+            new = (((r - phi @ mu) ** 2).sum() + (gram * Sigma).sum()) / N
+            if not (np.isfinite(new) and new > 0):
+                raise ValueError(f"closed-form sigma_eta^2 became {new} after {iterations} iterations")
+            converged = abs(new - sigma_eta2) <= p.closed_form_tol * sigma_eta2
+            sigma_eta2 = float(new)
+            if converged:
+                break
+    mu, Sigma = conjugate_posterior(phi, r, p.sigma_beta2, sigma_eta2)
+    return mu, Sigma, sigma_eta2, iterations
+
+
 def fit_vbll_heads(
     phi: np.ndarray,
     r: np.ndarray,
@@ -400,35 +456,69 @@ def fit_vbll_heads(
     n_experts: int = K,
     device: str | torch.device = "cpu",
 ) -> VBLLHeads:
-    """Fit the K heads by Adam on eq. (12) `eq:vbll_loss`, with eq. (11) per head.
+    """Fit the K heads on eq. (12) `eq:vbll_loss`, with eq. (11) per head, by ``p.solver``.
 
-    Initialization is deterministic (mu = 0, Sigma isotropic, sigma_eta^2 = p.sigma_eta2_init);
-    ``seed`` drives the mini-batch order. The learning rate is cosine-annealed to zero so the iterate
-    settles at the optimum instead of oscillating around it [R].
+    'closed_form' maximizes each head's bound exactly (``closed_form_head``) in float64; 'adam' runs
+    mini-batch Adam in float32 (``_fit_adam``). Either way head k sees only expert k's samples, in the
+    units of the one ``Standardizer``, and the heads come back as float32.
 
     Args:
         phi: (N, D) frozen features.
         r: (N,) rewards of eq. (8), nats.
         k: (N,) experts in ``{0, ..., n_experts - 1}``.
         p: VBLL parameters.
-        seed: mini-batch order seed.
+        seed: mini-batch order seed (solver 'adam'; the closed form has no randomness).
         standardization: the reward and feature standardization shared by every selector.
         n_experts: K.
-        device: torch device for training.
+        device: torch device for training (solver 'adam'; the closed form runs in numpy).
 
     Returns:
         The fitted heads (CPU numpy arrays).
 
     Raises:
-        ValueError: on bad inputs or a non-finite loss.
+        ValueError: on bad inputs, a non-finite loss (Adam) or a non-finite noise variance (closed form).
     """
     phi, r, k = check_training_data(phi, r, k, n_experts)
     std = Standardizer.from_params(phi, r, k, n_experts, standardization)
-    N, D = phi.shape
-    K = n_experts
     phi_s = std.features(phi)
+    r_s = std.rewards(r, k)
+    if p.solver == "adam":
+        mu, Sigma, sigma_eta2 = _fit_adam(phi_s, r_s, k, p, seed, n_experts, device)
+    else:
+        fits = []
+        for j in range(n_experts):
+            try:
+                fits.append(closed_form_head(phi_s[k == j], r_s[k == j], p))
+            except ValueError as exc:
+                raise ValueError(f"VBLL head {j}: {exc}") from exc
+        mu = np.stack([f[0] for f in fits]).astype(np.float32)
+        Sigma = np.stack([f[1] for f in fits]).astype(np.float32)
+        sigma_eta2 = np.array([f[2] for f in fits], dtype=np.float32)
+    return VBLLHeads(mu, Sigma, sigma_eta2, std)
+
+
+def _fit_adam(
+    phi_s: np.ndarray,
+    r_s: np.ndarray,
+    k: np.ndarray,
+    p: VBLLParams,
+    seed: int,
+    n_experts: int,
+    device: str | torch.device,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Adam on eq. (12) over mini-batches of the standardized ``phi_s (N, D)`` float32 and ``r_s (N,)``.
+
+    Initialization is deterministic (mu = 0, Sigma isotropic, sigma_eta^2 = p.sigma_eta2_init);
+    ``seed`` drives the mini-batch order. The learning rate is cosine-annealed to zero so the iterate
+    settles at the optimum instead of oscillating around it [R].
+
+    Returns:
+        ``mu (K, D)``, ``Sigma (K, D, D)``, ``sigma_eta2 (K,)``, float32.
+    """
+    N, D = phi_s.shape
+    K = n_experts
     phi_t = torch.as_tensor(phi_s, device=device)
-    r_t = torch.as_tensor(std.rewards(r, k), dtype=torch.float32, device=device)
+    r_t = torch.as_tensor(r_s, dtype=torch.float32, device=device)
     k_t = torch.as_tensor(k, device=device)
     n_per_head = np.bincount(k, minlength=K)
 
@@ -462,10 +552,8 @@ def fit_vbll_heads(
             sched.step()
     with torch.no_grad():
         L = cholesky_factor(L_offdiag, L_logdiag)
-        Sigma = (L @ L.transpose(-1, -2)).cpu().numpy()
-        return VBLLHeads(
+        return (
             mu.detach().cpu().numpy().copy(),
-            Sigma,
+            (L @ L.transpose(-1, -2)).cpu().numpy(),
             torch.exp(log_sigma_eta2).detach().cpu().numpy().astype(np.float32),
-            std,
         )

@@ -26,7 +26,8 @@ from params.selectors import StandardizationParams, VBLLParams
 
 GOLDEN_PATH = Path(__file__).with_name("vbll_golden.json")
 N, D, K = 64, 8, 3
-FIT_PARAMS = VBLLParams(epochs=2, batch_size=16, lr=1e-2)
+FIT_PARAMS = VBLLParams(solver="adam", epochs=2, batch_size=16, lr=1e-2)
+"""The Adam solver: a few seeded steps (the closed form has its own tests against the conjugate posterior)."""
 FIT_STANDARDIZATION = StandardizationParams()
 """The default: one reward mean and std shared by every head."""
 

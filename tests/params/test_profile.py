@@ -46,6 +46,9 @@ def test_shipped_profiles_load(name):
         ),
         ("world:\n  sensor:\n    filter_var_px2: [-1, 1]\n", "world.sensor"),
         ("selectors:\n  online:\n    rule: greedy\n", "selectors.online.rule"),
+        ("selectors:\n  vbll:\n    solver: lbfgs\n", "selectors.vbll.solver"),
+        ("selectors:\n  vbll:\n    closed_form_iterations: 0\n", "selectors.vbll.closed_form_iterations"),
+        ("selectors:\n  vbll:\n    closed_form_tol: 0\n", "selectors.vbll.closed_form_tol"),
         ("selectors:\n  online:\n    rounds: 0\n", "selectors.online.rounds"),
         (
             "selectors:\n  online:\n    seed: 1000\n",

@@ -314,15 +314,21 @@ def test_registry_fit_save_load_round_trip_is_exact(name: str, tmp_path) -> None
         assert torch.equal(tensor, back.state_dict()[key])
 
 
-@pytest.mark.parametrize("name", sorted(SELECTORS))
-def test_fits_are_seed_deterministic(name: str) -> None:
+@pytest.mark.parametrize(
+    ("name", "vbll_solver", "seeded"),
+    [(name, "adam", True) for name in sorted(SELECTORS)] + [("vbll", "closed_form", False)],
+)
+def test_fits_are_seed_deterministic(name: str, vbll_solver: str, seeded: bool) -> None:
+    """Every fit repeats bit for bit; another seed changes every gradient fit, and not the closed-form VBLL
+    solver, which has no randomness (``vbll_solver`` is read by VBLL only)."""
     phi, r, k, _ = _linear_rewards(6, N=150, D=4)
     copies = (phi.copy(), r.copy(), k.copy())
-    a = fit_selector(name, phi, r, k, TINY).scores(phi[:5])[0]
-    b = fit_selector(name, phi, r, k, TINY).scores(phi[:5])[0]
-    c = fit_selector(name, phi, r, k, TINY.model_copy(update={"seed": 4})).scores(phi[:5])[0]
+    p = TINY.model_copy(update={"vbll": TINY.vbll.model_copy(update={"solver": vbll_solver})})
+    a = fit_selector(name, phi, r, k, p).scores(phi[:5])[0]
+    b = fit_selector(name, phi, r, k, p).scores(phi[:5])[0]
+    c = fit_selector(name, phi, r, k, p.model_copy(update={"seed": 4})).scores(phi[:5])[0]
     np.testing.assert_array_equal(a, b)
-    assert not np.array_equal(a, c)
+    assert np.array_equal(a, c) != seeded
     for original, copy in zip((phi, r, k), copies, strict=True):
         np.testing.assert_array_equal(original, copy)
 

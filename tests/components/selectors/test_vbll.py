@@ -1,5 +1,8 @@
 """Tests of components/selectors/vbll.py: eq. (11) against closed forms, eq. (12) training against the
-conjugate posterior and the `vbll` package, eq. (13)-(15) behaviour, round trips and the golden file."""
+conjugate posterior and the `vbll` package, eq. (13)-(15) behaviour, round trips and the golden file.
+
+The training tests are about the Adam solver and name ``solver="adam"``; tests of properties every solver
+must have are parametrized over both. test_vbll_closed_form.py tests the closed-form solver."""
 
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ from components.selectors.vbll import (
 from params.selectors import StandardizationParams, VBLLParams
 
 GOLDEN_DIR = Path(__file__).resolve().parents[2] / "golden"
+SOLVERS = ("closed_form", "adam")
 SHARED = StandardizationParams()
 RAW = StandardizationParams(rewards="none", features=False)
 """Raw nats and features: eq. (9) exactly as printed, for comparisons with closed forms."""
@@ -164,7 +168,9 @@ def test_gradient_at_conjugate_posterior_vanishes() -> None:
 
 
 def _fixed_noise_params(**kw) -> VBLLParams:
+    """Adam, full batch, long enough to reach the optimum (pass ``solver`` to override)."""
     base = dict(
+        solver="adam",
         sigma_beta2=1.0,
         sigma_eta2_init=0.09,
         learn_noise=False,
@@ -193,17 +199,19 @@ def test_gradient_training_reaches_conjugate_posterior(fixed_noise_fit, head: in
     np.testing.assert_allclose(heads.sigma_eta2, 0.09, rtol=1e-6)
 
 
-def test_learned_noise_recovers_noise_variance() -> None:
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_learned_noise_recovers_noise_variance(solver: str) -> None:
     phi, r, k, _ = _linear_data(3, N=1500, D=4, noise=0.5)
-    p = _fixed_noise_params(learn_noise=True, sigma_eta2_init=1.0, epochs=600, batch_size=1500)
+    p = _fixed_noise_params(learn_noise=True, sigma_eta2_init=1.0, epochs=600, batch_size=1500, solver=solver)
     heads = fit_vbll_heads(phi, r, k, p, seed=0, standardization=RAW)
     np.testing.assert_allclose(heads.sigma_eta2, 0.25, rtol=0.15)
 
 
+@pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("rewards", ["per_head", "none"])
-def test_each_head_sees_only_its_own_expert(rewards: str) -> None:
+def test_each_head_sees_only_its_own_expert(rewards: str, solver: str) -> None:
     phi, r, k, _ = _linear_data(4, N=300, D=4)
-    p = _fixed_noise_params(epochs=30, batch_size=64)
+    p = _fixed_noise_params(epochs=30, batch_size=64, solver=solver)
     standardization = StandardizationParams(rewards=rewards, features=False)
     r_other = r.copy()
     r_other[k == 2] = r_other[k == 2] * 3.0 - 7.0
@@ -218,11 +226,12 @@ def test_each_head_sees_only_its_own_expert(rewards: str) -> None:
     assert np.abs(mean_a[:, 2] - mean_b[:, 2]).max() > 1.0
 
 
-def test_shared_heads_see_other_experts_only_through_the_shared_mean_and_scale() -> None:
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_shared_heads_see_other_experts_only_through_the_shared_mean_and_scale(solver: str) -> None:
     """Permuting expert 2's rewards among its own samples keeps the shared mean and std: heads 0 and 1
     are unchanged (up to float summation order), head 2 is not."""
     phi, r, k, _ = _linear_data(4, N=300, D=4)
-    p = _fixed_noise_params(epochs=30, batch_size=64)
+    p = _fixed_noise_params(epochs=30, batch_size=64, solver=solver)
     r_other = r.copy()
     r_other[k == 2] = np.random.default_rng(0).permutation(r[k == 2])
     a = fit_vbll_heads(phi, r, k, p, seed=5, standardization=SHARED)
@@ -234,10 +243,11 @@ def test_shared_heads_see_other_experts_only_through_the_shared_mean_and_scale()
     assert np.abs(a.mu[2] - b.mu[2]).max() > 0.1
 
 
+@pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize("rewards", ["per_head", "shared"])
-def test_predictions_are_in_original_reward_units(rewards: str) -> None:
+def test_predictions_are_in_original_reward_units(rewards: str, solver: str) -> None:
     phi, r, k, W = _linear_data(5, N=900, D=4, noise=0.2, offset=-15.0)
-    p = VBLLParams(epochs=150, batch_size=128, lr=1e-2)
+    p = VBLLParams(solver=solver, epochs=150, batch_size=128, lr=1e-2)
     heads = fit_vbll_heads(phi, r, k, p, seed=0, standardization=StandardizationParams(rewards=rewards))
     probe = phi[:50]
     mean, std = predict(heads, probe)
@@ -404,10 +414,10 @@ def test_state_dict_round_trip_is_exact(fixed_noise_fit) -> None:
     np.testing.assert_array_equal(predict(back, phi[:7])[1], predict(heads, phi[:7])[1])
 
 
-def test_fit_is_seed_deterministic_and_does_not_mutate_inputs() -> None:
+def test_adam_fit_is_seed_deterministic_and_does_not_mutate_inputs() -> None:
     phi, r, k, _ = _linear_data(9, N=200, D=4)
     copies = (phi.copy(), r.copy(), k.copy())
-    p = VBLLParams(epochs=5, batch_size=32)
+    p = VBLLParams(solver="adam", epochs=5, batch_size=32)
     a = fit_vbll_heads(phi, r, k, p, seed=11, standardization=SHARED)
     b = fit_vbll_heads(phi, r, k, p, seed=11, standardization=SHARED)
     c = fit_vbll_heads(phi, r, k, p, seed=12, standardization=SHARED)
@@ -417,6 +427,7 @@ def test_fit_is_seed_deterministic_and_does_not_mutate_inputs() -> None:
         np.testing.assert_array_equal(original, copy)
 
 
+@pytest.mark.parametrize("solver", SOLVERS)
 @pytest.mark.parametrize(
     "mutate, error",
     [
@@ -428,10 +439,12 @@ def test_fit_is_seed_deterministic_and_does_not_mutate_inputs() -> None:
         (lambda phi, r, k: (phi, r, k.astype(float)), TypeError),
     ],
 )
-def test_fit_rejects_bad_inputs(mutate, error) -> None:
+def test_fit_rejects_bad_inputs(mutate, error, solver: str) -> None:
     phi, r, k, _ = _linear_data(10, N=60, D=3)
     with pytest.raises(error):
-        fit_vbll_heads(*mutate(phi, r, k), VBLLParams(epochs=1), seed=0, standardization=SHARED)
+        fit_vbll_heads(
+            *mutate(phi, r, k), VBLLParams(solver=solver, epochs=1), seed=0, standardization=SHARED
+        )
 
 
 def test_predict_rejects_wrong_feature_dimension(fixed_noise_fit) -> None:
@@ -483,7 +496,8 @@ def test_training_evaluates_eq_12_in_float32(monkeypatch) -> None:
 
     monkeypatch.setattr(module, "vbll_loss", spy)
     phi, r, k, _ = _linear_data(4, N=60, D=3)
-    fit_vbll_heads(phi, r, k, VBLLParams(epochs=1, batch_size=30), seed=0, standardization=SHARED)
+    p = VBLLParams(solver="adam", epochs=1, batch_size=30)
+    fit_vbll_heads(phi, r, k, p, seed=0, standardization=SHARED)
     assert seen and set(seen) == {(torch.float32,) * 5}
 
 
@@ -506,7 +520,9 @@ def test_a_vanishing_step_returns_the_isotropic_conjugate_start(sigma_beta2: flo
     phi = (rng.normal(size=(N, D)) * [1.0, 2.0, 0.5] + 3.0).astype(np.float32)
     k = rng.choice(3, size=N, p=[0.5, 0.3, 0.2])
     r = rng.normal(size=N) - 10.0
-    p = VBLLParams(lr=1e-12, epochs=1, batch_size=64, sigma_beta2=sigma_beta2, sigma_eta2_init=0.3)
+    p = VBLLParams(
+        solver="adam", lr=1e-12, epochs=1, batch_size=64, sigma_beta2=sigma_beta2, sigma_eta2_init=0.3
+    )
     heads = fit_vbll_heads(phi, r, k, p, seed=0, standardization=SHARED)
     phi_s = Standardizer.from_params(phi, r, k, 3, SHARED).features(phi).astype(np.float64)
     for j in range(3):
@@ -576,13 +592,26 @@ def test_heads_refuse_shapes_that_do_not_match() -> None:
             VBLLHeads(mu, Sigma, s2, wrong)
 
 
-def test_a_diverging_fit_is_refused_and_fitted_heads_are_float32() -> None:
+def test_a_diverging_adam_fit_is_refused() -> None:
     rng = np.random.default_rng(1)
     phi = rng.normal(size=(90, 3)).astype(np.float32)
     r, k = rng.normal(size=90), np.arange(90) % 3
     with pytest.raises(ValueError, match=r"^non-finite VBLL loss (nan|inf|-inf)$"):
         fit_vbll_heads(
-            phi, r, k, VBLLParams(lr=1e12, epochs=20, batch_size=30), seed=0, standardization=SHARED
+            phi,
+            r,
+            k,
+            VBLLParams(solver="adam", lr=1e12, epochs=20, batch_size=30),
+            seed=0,
+            standardization=SHARED,
         )
-    heads = fit_vbll_heads(phi, r, k, VBLLParams(epochs=2, batch_size=30), seed=0, standardization=SHARED)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_fitted_heads_are_float32(solver: str) -> None:
+    rng = np.random.default_rng(1)
+    phi = rng.normal(size=(90, 3)).astype(np.float32)
+    r, k = rng.normal(size=90), np.arange(90) % 3
+    p = VBLLParams(solver=solver, epochs=2, batch_size=30)
+    heads = fit_vbll_heads(phi, r, k, p, seed=0, standardization=SHARED)
     assert heads.mu.dtype == heads.Sigma.dtype == heads.sigma_eta2.dtype == np.float32
