@@ -394,6 +394,10 @@ def predict(heads: VBLLHeads, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return heads.standardizer.to_reward_units(mean_s, std_s)
 
 
+NOISE_FLOOR = 1e-6
+"""Least sigma_eta^2 of the closed form, relative to the head's mean squared (standardized) reward [R]."""
+
+
 def closed_form_head(
     phi: np.ndarray, r: np.ndarray, p: VBLLParams
 ) -> tuple[np.ndarray, np.ndarray, float, int]:
@@ -409,7 +413,7 @@ def closed_form_head(
     ``p.closed_form_iterations`` iterations, and returns the conjugate posterior at the last s2, so the
     result after j iterations is (q*(s2_j), s2_j). With ``p.learn_noise`` False there are no iterations:
     the conjugate posterior at ``p.sigma_eta2_init``. When the features can interpolate the rewards
-    (N <= D) the bound may grow as s2 -> 0; the iterations then stop at the cap with s2 small.
+    (N <= D) the bound may grow as s2 -> 0; s2 then stops at ``NOISE_FLOOR`` times the mean squared reward.
 
     Args:
         phi: (N, D) standardized features of head k's samples.
@@ -432,11 +436,18 @@ def closed_form_head(
     if p.learn_noise:
         # sum_n phi_n^T Sigma phi_n = <Phi^T Phi, Sigma>: one Gram matrix, not an (N, D) product per step.
         gram = phi.T @ phi
+        # With N <= D the features can interpolate the rewards and the bound grows as s2 -> 0 (the update then
+        # shrinks s2 towards 0, and rounding can take it below). s2 is held at a floor of 1e-6 of the mean
+        # squared reward, where Adam would still be walking down [R]; all-zero rewards have no floor.
+        floor = NOISE_FLOOR * float(np.mean(r**2))
         for iterations in range(1, p.closed_form_iterations + 1):
             mu, Sigma = conjugate_posterior(phi, r, p.sigma_beta2, sigma_eta2)
             new = (((r - phi @ mu) ** 2).sum() + (gram * Sigma).sum()) / N
-            if not (np.isfinite(new) and new > 0):
+            if not np.isfinite(new) or (new <= floor and floor <= 0.0):
                 raise ValueError(f"closed-form sigma_eta^2 became {new} after {iterations} iterations")
+            if new <= floor:  # interpolating: stop where the rewards are fitted to 1e-6 of their power
+                sigma_eta2 = floor
+                break
             converged = abs(new - sigma_eta2) <= p.closed_form_tol * sigma_eta2
             sigma_eta2 = float(new)
             if converged:

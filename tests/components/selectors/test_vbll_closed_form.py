@@ -27,6 +27,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from components.selectors import vbll
 from components.selectors.base import Standardizer
 from components.selectors.vbll import (
     closed_form_head,
@@ -234,3 +235,19 @@ def test_a_head_whose_noise_variance_collapses_is_refused_by_name() -> None:
 def test_bad_solver_params_are_refused_naming_the_field(field: str, value) -> None:
     with pytest.raises(pydantic.ValidationError, match=field):
         VBLLParams(**{field: value})
+
+
+def test_the_noise_variance_stops_at_its_floor(monkeypatch) -> None:
+    """Where the update would take sigma_eta^2 below NOISE_FLOOR x mean r_s^2 (heads that interpolate their
+    samples: the smoke graph's VBLL-CF heads once went below 0 by rounding) it stops at the floor. Here the
+    floor is raised above the optimum (about 0.09-0.15 for these heads), so every head must end on it."""
+    phi, r, k = _data(5, N=30, D=40)
+    monkeypatch.setattr(vbll, "NOISE_FLOOR", 0.5)
+    heads = fit_vbll_heads(phi, r, k, VBLLParams(), seed=0, standardization=SHARED)
+    _, r_s = _standardized(phi, r, k)
+    floors = [0.5 * float(np.mean(r_s[k == j] ** 2)) for j in range(3)]
+    np.testing.assert_allclose(heads.sigma_eta2, floors, rtol=1e-6)
+    assert np.all(np.linalg.eigvalsh(heads.Sigma.astype(np.float64)) > 0)
+    monkeypatch.setattr(vbll, "NOISE_FLOOR", 1e-6)
+    free = fit_vbll_heads(phi, r, k, VBLLParams(), seed=0, standardization=SHARED)
+    assert np.all(free.sigma_eta2 < 0.3 * np.array(floors))  # the optimum itself lies well below that floor
