@@ -53,8 +53,8 @@ def run_worker_pid(instance, run_id: str) -> tuple[int, float] | None:
 
 _STEP_MARK = "multiprocessing"
 """Dagster's step processes are multiprocessing children: forked by the fork server (`python -c "from
-multiprocessing.forkserver import main; ..."`, pipeline/definitions.py) or `spawn`ed (`... multiprocessing.spawn
-...`); either command line names the package."""
+multiprocessing.forkserver import main; ..."`, pipeline/definitions.py) or `spawn`ed
+(`... multiprocessing.spawn ...`); either command line names the package."""
 
 
 def _leftover_step(pid: int, recorded_at: float) -> psutil.Process | None:
