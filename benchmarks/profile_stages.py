@@ -6,9 +6,9 @@ Definitions.
   steps, networks of the profile's sizes with seeded random weights (as bench_evaluation.py: the cost of a
   forward pass does not depend on the weights). Parts, by cProfile's cumulative time of the function that
   does each: the sampler (`ddim_sample`: the U-Net's denoising steps), the encoder (`policy.features`, eq.
-  (3)), the selector (VBLL scores and LCB), the observation (`env.observation`), the world's step
-  (`env.step`: motion, sensor, filter) and the episode's start (`EpisodeRun.__init__`: plan maps, target
-  spawn); the rest is the loop's Python.
+  (3)), the selector (`VBLLHeads.scores`; the LCB itself is counted in the rest), the observation
+  (`env.observation`), the world's step (`env.step`: motion, sensor, filter) and the episode's start
+  (`EpisodeRun.__init__`: plan maps, target spawn); the rest is the loop's Python.
 - rule: Random-rule (it runs all three experts) over the same episodes; parts: the experts' `act`
   (planning, frontier choice, pursuit), the world's step, the observation, the episode's start.
 - train: `--train-steps` optimizer steps of `train_policy` at the profile's precision on demonstrations of
@@ -62,7 +62,7 @@ from params.profile import load_profile, profile_path  # noqa: E402
 LEARNED_PARTS = {
     "sampler (U-Net)": ddim_sample,
     "encoder": ExpertConditionedPolicy.features,
-    "selector": VBLLHeads.scores,
+    "selector (VBLL scores)": VBLLHeads.scores,
     "observation": TrackingEnv.observation,
     "world step": TrackingEnv.step,
     "episode start": EpisodeRun.__init__,

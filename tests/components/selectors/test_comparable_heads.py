@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from components.selectors import rules
 from components.selectors.registry import SELECTORS, fit_selector
@@ -31,13 +30,7 @@ FAST = SelectorParams(
 )
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Thousands of tiny steps: one intra-op thread is faster on shared cores. Restored afterwards."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/components/selectors/conftest.py
 
 
 def _with(rewards: str) -> SelectorParams:

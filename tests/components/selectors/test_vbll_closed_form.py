@@ -42,13 +42,7 @@ SHARED = StandardizationParams()
 RAW = StandardizationParams(rewards="none", features=False)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """The Adam reference is thousands of tiny steps: one intra-op thread is faster on shared cores."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/components/selectors/conftest.py
 
 
 def _data(seed: int, N: int = 900, D: int = 4, noise: float = 0.5, offset: float = -12.0):
