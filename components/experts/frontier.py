@@ -20,7 +20,7 @@ selection always terminates.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
@@ -31,6 +31,8 @@ from components.experts.planner import PlanningMap, cell_of, reachable, snap_to_
 from params.experts import FrontierParams, PlannerParams
 
 _EIGHT = np.ones((3, 3), dtype=bool)
+DISTANCE_CACHE_SIZE = 128
+"""Sources whose geodesic distances a GeodesicGrid keeps (~23 MB on a 1.45 M-cell plan at 8 px blocks)."""
 
 
 def frontier_mask(seen: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -205,6 +207,8 @@ class GeodesicGrid:
     """(Hb, Wb) int64 node of each block, -1 for blocks without a safe cell."""
     graph: csr_matrix
     """Symmetric adjacency, edge weights in px."""
+    _distances: dict[int, np.ndarray] = field(default_factory=dict, repr=False)
+    """Distances from a source node, read-only, at most DISTANCE_CACHE_SIZE sources (see distances_from)."""
 
     @staticmethod
     def build(pmap: PlanningMap, block: int) -> GeodesicGrid:
@@ -244,7 +248,7 @@ class GeodesicGrid:
             xy: (2,) px position (x, y); snapped to the nearest block with a safe cell.
 
         Returns:
-            (Hb, Wb) float64 distances, px.
+            (Hb, Wb) float64 distances, px; read-only (shared between calls from the same block).
         """
         Hb, Wb = self.index.shape
         r = min(int(xy[1]) // self.block, Hb - 1)
@@ -254,10 +258,20 @@ class GeodesicGrid:
             ys, xs = np.nonzero(self.index >= 0)
             k = np.argmin((ys - r) ** 2 + (xs - c) ** 2)
             src = self.index[ys[k], xs[k]]
-        d = dijkstra(self.graph, indices=int(src))
-        out = np.full((Hb, Wb), np.inf)
-        valid = self.index >= 0
-        out[valid] = d[self.index[valid]]
+        src = int(src)
+        out = self._distances.get(src)
+        if out is None:
+            d = dijkstra(self.graph, indices=src)
+            out = np.full((Hb, Wb), np.inf)
+            valid = self.index >= 0
+            out[valid] = d[self.index[valid]]
+            out.flags.writeable = False
+            # The graph never changes, so a source's distances are computed once per process: a robot
+            # standing still or revisiting a block (the v1 world's deadlocks, every fallback) asks again.
+            # First in, first out beyond the bound keeps memory fixed (~Hb * Wb * 8 bytes a source).
+            if len(self._distances) >= DISTANCE_CACHE_SIZE:
+                del self._distances[next(iter(self._distances))]
+            self._distances[src] = out
         return out
 
     def lookup(self, dist: np.ndarray, xy: np.ndarray) -> float:
@@ -462,10 +476,11 @@ class FrontierExplorer:
         tol = 2.0 * self.planner.goal_tolerance_px
         return any(float(np.hypot(*(g - h))) < tol for h in self._done + self._rejected)
 
-    def _best_goal(self, xy, seen, visits, free, pmap, fmap) -> tuple[np.ndarray, str]:
+    def _best_goal(self, xy, seen, visits, free, pmap, fmap, window=None) -> tuple[np.ndarray, str]:
+        """The scored goal; `window` is `frontier_window(seen, free, align=block_px)` if the caller has it."""
         p = self.p
         start, _ = snap_to_safe(pmap, xy)
-        mask, r0, c0 = frontier_window(seen, free, align=p.block_px)
+        mask, r0, c0 = window if window is not None else frontier_window(seen, free, align=p.block_px)
         cands = [
             f
             for f in frontier_components(mask, pmap, p, 0.5 * self.sensor_radius_px, origin=(r0, c0))

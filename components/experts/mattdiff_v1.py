@@ -690,10 +690,13 @@ class V1NearestFrontierExplorer(FrontierExplorer):
 
     def _best_goal(self, xy, seen, visits, free, pmap, fmap) -> tuple[np.ndarray, str]:
         pr = self.profile
-        mask, r0, c0 = frontier_window(seen, free)
+        # The window aligned as the fallback wants it: its extra rows and columns above and to the left hold
+        # no frontier cell, so the labels (numbered in raster order) and every choice below are unchanged.
+        window = frontier_window(seen, free, align=self.p.block_px)
+        mask, r0, c0 = window
         labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
         if n > 0:
-            ys, xs = np.nonzero(labels)
+            ys, xs = np.nonzero(mask)
             lab = labels[ys, xs]
             ys, xs = ys + r0, xs + c0
             d = np.hypot(xs - xy[0], ys - xy[1])
@@ -724,7 +727,7 @@ class V1NearestFrontierExplorer(FrontierExplorer):
                     ):
                         self.recent.append(g.copy())
                         return g, "frontier"
-        return super()._best_goal(xy, seen, visits, free, pmap, fmap)
+        return super()._best_goal(xy, seen, visits, free, pmap, fmap, window)
 
     def _local_visits(self, visits: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """Mean visit count in a disc of max(8, gain_radius // 6) px around each point."""

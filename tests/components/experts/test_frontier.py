@@ -12,10 +12,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import ndimage
+from scipy.sparse.csgraph import dijkstra
 
 from components.experts.experts import plan_maps
 from components.experts.frontier import (
+    DISTANCE_CACHE_SIZE,
     FrontierExplorer,
+    GeodesicGrid,
     block_sum,
     block_sum_sparse,
     frontier_components,
@@ -148,6 +152,19 @@ def test_windowed_frontier_work_equals_the_full_grid(seed, shape, box, align) ->
     placed = np.zeros(shape, dtype=bool)
     placed[y0 : y0 + mask.shape[0], x0 : x0 + mask.shape[1]] = mask
     np.testing.assert_array_equal(placed, full)
+    # The v1 explorer labels the aligned window and hands it to the fallback: labels are numbered in raster
+    # order, and the rows and columns alignment adds above and to the left hold no frontier cell, so every
+    # frontier cell gets the label it gets in the unaligned window (mattdiff_v1.V1NearestFrontierExplorer).
+    plain, p0, q0 = frontier_window(seen, free)
+    eight = np.ones((3, 3), dtype=bool)
+    la, na = ndimage.label(mask, structure=eight)
+    lp, npl = ndimage.label(plain, structure=eight)
+    assert na == npl
+    placed_a = np.zeros(shape, dtype=np.int64)
+    placed_a[y0 : y0 + la.shape[0], x0 : x0 + la.shape[1]] = la
+    placed_p = np.zeros(shape, dtype=np.int64)
+    placed_p[p0 : p0 + lp.shape[0], q0 : q0 + lp.shape[1]] = lp
+    np.testing.assert_array_equal(placed_a, placed_p)
     visits = np.where(seen, rng.integers(0, 5, shape), 0).astype(np.float32)
     for block in (1, 3, align):
         np.testing.assert_array_equal(block_sum_sparse(visits, block), block_sum(visits, block))
@@ -181,3 +198,23 @@ def test_frontier_components_of_a_window_equal_the_full_grid() -> None:
         assert f.cells == g.cells
     with pytest.raises(ValueError, match="multiples of block_px"):
         frontier_components(mask, maps.pmap, p, 100.0, origin=(r0 + 1, c0))
+
+
+def test_geodesic_distances_are_computed_once_per_source_and_stay_exact() -> None:
+    maps = plan_maps(_rooms(), ExpertParams(), WorldParams())
+    geo = GeodesicGrid.build(maps.pmap, 4)
+    fresh = GeodesicGrid(block=geo.block, index=geo.index, graph=geo.graph)
+    a = geo.distances_from(np.array([30.5, 60.5]))
+    same_block = geo.distances_from(np.array([29.5, 61.5]))
+    assert same_block is a  # the second call in the block is the cached array
+    assert not a.flags.writeable  # callers cannot spoil later calls
+    np.testing.assert_array_equal(a, fresh.distances_from(np.array([30.5, 60.5])))
+    src = geo.index[60 // 4, 30 // 4]
+    d = dijkstra(geo.graph, indices=int(src))
+    np.testing.assert_array_equal(a[geo.index >= 0], d[geo.index[geo.index >= 0]])
+    other = geo.distances_from(np.array([150.5, 60.5]))
+    assert not np.array_equal(other, a)
+    rows, cols = np.nonzero(geo.index >= 0)
+    for r, c in zip(rows[: DISTANCE_CACHE_SIZE + 10], cols[: DISTANCE_CACHE_SIZE + 10], strict=True):
+        geo.distances_from(np.array([(c + 0.5) * 4, (r + 0.5) * 4]))
+    assert len(geo._distances) == DISTANCE_CACHE_SIZE  # bounded: the oldest sources are dropped
