@@ -32,7 +32,8 @@ from params.experts import FrontierParams, PlannerParams
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 DISTANCE_CACHE_SIZE = 128
-"""Sources whose geodesic distances a GeodesicGrid keeps (~23 MB on a 1.45 M-cell plan at 8 px blocks)."""
+"""Sources whose geodesic distances a GeodesicGrid keeps (~23 MB on a 1.45 M-cell plan at 8 px blocks); 0
+keeps none (benchmarks/bench_geodesic_cache.py's baseline)."""
 
 
 def frontier_mask(seen: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -269,9 +270,10 @@ class GeodesicGrid:
             # The graph never changes, so a source's distances are computed once per process: a robot
             # standing still or revisiting a block (the v1 world's deadlocks, every fallback) asks again.
             # First in, first out beyond the bound keeps memory fixed (~Hb * Wb * 8 bytes a source).
-            if len(self._distances) >= DISTANCE_CACHE_SIZE:
-                del self._distances[next(iter(self._distances))]
-            self._distances[src] = out
+            if DISTANCE_CACHE_SIZE > 0:
+                if len(self._distances) >= DISTANCE_CACHE_SIZE:
+                    del self._distances[next(iter(self._distances))]
+                self._distances[src] = out
         return out
 
     def lookup(self, dist: np.ndarray, xy: np.ndarray) -> float:
