@@ -289,7 +289,9 @@ class Expert(ABC):
         pose = env.pose
         self.explorer.observe(pose)
         for _ in range(4):
-            goal = self.explorer.select(pose, env.seen, env.visits, maps.free, maps.pmap, maps.fmap)
+            goal = self.explorer.select(
+                pose, env.seen, env.visits, maps.free, maps.pmap, maps.fmap, env.seen_box, env.visits_box
+            )
             action, status = self.nav.drive(pose, goal, maps)
             if status == "moving":
                 return action

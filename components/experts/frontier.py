@@ -77,44 +77,59 @@ def block_sum(a: np.ndarray, block: int) -> np.ndarray:
     return a.reshape(Hb, block, Wb, block).sum(axis=(1, 3), dtype=np.float64)
 
 
-def nonzero_window(a: np.ndarray, grow: int = 0, align: int = 1) -> tuple[int, int, int, int] | None:
+Box = tuple[int, int, int, int]
+"""(r0, r1, c0, c1): rows r0:r1 and columns c0:c1 of a grid."""
+
+
+def nonzero_window(a: np.ndarray, grow: int = 0, align: int = 1, box: Box | None = None) -> Box | None:
     """Bounding box of a grid's nonzero cells, grown by `grow` cells and aligned outward to `align`.
 
     Frontier work reads only the seen part of a plan (and the visits only where the robot went), often a
-    small part of it early in an episode; a computation restricted to this box equals the full-grid one.
+    small part of it early in an episode; a computation restricted to this box equals the full-grid one,
+    and so does one restricted to any larger box.
 
     Args:
         a: (H, W) array.
         grow: cells added on every side (clipped to the grid).
         align: the box's top-left corner is a multiple of it (so block grids of the box and of the whole
             grid coincide), >= 1.
+        box: a box known to hold every nonzero cell of `a` (the environment keeps one as cells are seen
+            or visited: `TrackingEnv.seen_box`), used instead of scanning the whole grid; an empty box
+            (r1 <= r0 or c1 <= c0) means `a` has no nonzero cell. None scans.
 
     Returns:
         (r0, r1, c0, c1), rows r0:r1 and columns c0:c1; None if `a` has no nonzero cell.
     """
-    rows = np.flatnonzero(a.any(axis=1))
-    if len(rows) == 0:
-        return None
-    cols = np.flatnonzero(a.any(axis=0))
     H, W = a.shape
-    r0, c0 = max(int(rows[0]) - grow, 0), max(int(cols[0]) - grow, 0)
+    if box is None:
+        rows = np.flatnonzero(a.any(axis=1))
+        if len(rows) == 0:
+            return None
+        cols = np.flatnonzero(a.any(axis=0))
+        top, bottom, left, right = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    else:
+        top, bottom, left, right = max(box[0], 0), min(box[1], H), max(box[2], 0), min(box[3], W)
+        if bottom <= top or right <= left:
+            return None
+    r0, c0 = max(top - grow, 0), max(left - grow, 0)
     r0, c0 = r0 - r0 % align, c0 - c0 % align
-    return r0, min(int(rows[-1]) + 1 + grow, H), c0, min(int(cols[-1]) + 1 + grow, W)
+    return r0, min(bottom + grow, H), c0, min(right + grow, W)
 
 
-def block_sum_sparse(a: np.ndarray, block: int) -> np.ndarray:
+def block_sum_sparse(a: np.ndarray, block: int, box: Box | None = None) -> np.ndarray:
     """`block_sum` computed on the box of a's nonzero cells only (the same values, exactly).
 
     Args:
         a: (H, W) array, mostly zero.
         block: tile side, cells.
+        box: a box holding every nonzero cell (`nonzero_window`), or None to find it.
 
     Returns:
         (ceil(H / block), ceil(W / block)) float64 sums.
     """
     H, W = a.shape
     out = np.zeros((-(-H // block), -(-W // block)), dtype=np.float64)
-    win = nonzero_window(a, align=block)
+    win = nonzero_window(a, align=block, box=box)
     if win is not None:
         r0, r1, c0, c1 = win
         part = block_sum(a[r0:r1, c0:c1], block)
@@ -122,19 +137,22 @@ def block_sum_sparse(a: np.ndarray, block: int) -> np.ndarray:
     return out
 
 
-def frontier_window(seen: np.ndarray, free: np.ndarray, align: int = 1) -> tuple[np.ndarray, int, int]:
+def frontier_window(
+    seen: np.ndarray, free: np.ndarray, align: int = 1, box: Box | None = None
+) -> tuple[np.ndarray, int, int]:
     """The frontier mask on the box of the seen cells grown by one cell (every frontier cell's neighbours).
 
     Args:
         seen: (H, W) bool, cells ever inside the field of view.
         free: (H, W) bool, walkable cells.
         align: the box's top-left corner is a multiple of it.
+        box: a box holding every seen cell (`nonzero_window`), or None to find it.
 
     Returns:
         (mask, r0, c0): the (h, w) bool frontier mask of the box (`frontier_mask` restricted to it) and its
         top-left cell; an empty mask at (0, 0) when nothing was seen.
     """
-    win = nonzero_window(seen, grow=1, align=align)
+    win = nonzero_window(seen, grow=1, align=align, box=box)
     if win is None:
         return np.zeros((0, 0), dtype=bool), 0, 0
     r0, r1, c0, c1 = win
@@ -441,6 +459,8 @@ class FrontierExplorer:
         free: np.ndarray,
         pmap: PlanningMap,
         fmap: FrontierMap,
+        seen_box: Box | None = None,
+        visits_box: Box | None = None,
     ) -> np.ndarray:
         """The exploration goal for this step: the held one, or a newly scored one.
 
@@ -451,6 +471,9 @@ class FrontierExplorer:
             free: (H, W) bool floor-plan free space.
             pmap: planning map of the plan.
             fmap: explorer data of the plan.
+            seen_box, visits_box: boxes holding every seen cell and every visited cell
+                (`TrackingEnv.seen_box`, `visits_box`), which spare scanning the whole grid for them; None
+                scans. The goal is the same either way.
 
         Returns:
             (2,) px goal (x, y) on the safe grid, reachable from the robot's component.
@@ -470,7 +493,7 @@ class FrontierExplorer:
             self._positions = []
             self.goal, self.kind = self._random_goal(xy, pmap, fmap), "recovery"
         else:
-            self.goal, self.kind = self._best_goal(xy, seen, visits, free, pmap, fmap)
+            self.goal, self.kind = self._best_goal(xy, seen, visits, free, pmap, fmap, (seen_box, visits_box))
         self._hold = self.p.goal_hold_steps - 1
         return self.goal
 
@@ -478,11 +501,15 @@ class FrontierExplorer:
         tol = 2.0 * self.planner.goal_tolerance_px
         return any(float(np.hypot(*(g - h))) < tol for h in self._done + self._rejected)
 
-    def _best_goal(self, xy, seen, visits, free, pmap, fmap, window=None) -> tuple[np.ndarray, str]:
-        """The scored goal; `window` is `frontier_window(seen, free, align=block_px)` if the caller has it."""
+    def _best_goal(self, xy, seen, visits, free, pmap, fmap, boxes, window=None) -> tuple[np.ndarray, str]:
+        """The scored goal; `boxes` = (seen_box, visits_box) of `select`; `window` is
+        `frontier_window(seen, free, align=block_px)` if the caller has it."""
         p = self.p
+        seen_box, visits_box = boxes
         start, _ = snap_to_safe(pmap, xy)
-        mask, r0, c0 = window if window is not None else frontier_window(seen, free, align=p.block_px)
+        if window is None:
+            window = frontier_window(seen, free, align=p.block_px, box=seen_box)
+        mask, r0, c0 = window
         cands = [
             f
             for f in frontier_components(mask, pmap, p, 0.5 * self.sensor_radius_px, origin=(r0, c0))
@@ -490,20 +517,19 @@ class FrontierExplorer:
         ]
         dist = fmap.geo.distances_from(start)
         if cands:
-            unseen = fmap.free_blocks - block_sum_sparse(seen & free, p.block_px)
-            score = score_frontiers(
-                cands, dist, fmap.geo, unseen, block_sum_sparse(visits, p.block_px), p, self.sensor_radius_px
-            )
+            unseen = fmap.free_blocks - block_sum_sparse(seen & free, p.block_px, seen_box)
+            visit_blocks = block_sum_sparse(visits, p.block_px, visits_box)
+            score = score_frontiers(cands, dist, fmap.geo, unseen, visit_blocks, p, self.sensor_radius_px)
             k = int(np.argmax(score))
             if np.isfinite(score[k]):
                 return cands[k].goal, "frontier"
-        return self._least_visited_goal(start, visits, dist, pmap, fmap), "least_visited"
+        return self._least_visited_goal(start, visits, dist, pmap, fmap, visits_box), "least_visited"
 
-    def _least_visited_goal(self, start, visits, dist, pmap, fmap) -> np.ndarray:
+    def _least_visited_goal(self, start, visits, dist, pmap, fmap, visits_box=None) -> np.ndarray:
         """Centre of the least visited reachable geodesic block (ties: nearest), not a reached goal."""
         geo = fmap.geo
         b = geo.block
-        vb = block_sum_sparse(visits, b)
+        vb = block_sum_sparse(visits, b, visits_box)
         vb = ndimage.uniform_filter(vb, size=5, mode="nearest")
         Hb, Wb = dist.shape
         ok = np.isfinite(dist)

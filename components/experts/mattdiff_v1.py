@@ -560,7 +560,7 @@ class V1Recovery:
 
     DEVIATION [MD-v1] mm_planner.py:688-696,1011-1017: v1 also adds visit penalties around the recent track
     and failed goals, and a recovery changes its goal hold; our visit counts are the environment's, so
-    neither is modelled. Newly seen cells are counted on `env.seen`.
+    neither is modelled. Newly seen cells are counted on `env.seen` (`env.seen_count`).
     """
 
     def __init__(self) -> None:
@@ -590,7 +590,7 @@ class V1Recovery:
         self.stall_steps = self.stall_steps + 1 if moved < STALL_EPS_PX else 0
         self._prev_xy = xy.copy()
         self._track.append(xy.copy())
-        count = int(np.count_nonzero(env.seen))
+        count = env.seen_count
         self._new_cells.append(0 if self._seen_count is None else max(0, count - self._seen_count))
         self._seen_count = count
         stalled = sum(self._new_cells) < NEW_CELLS_MIN or self.stall_steps >= STALL_STEPS
@@ -688,11 +688,11 @@ class V1NearestFrontierExplorer(FrontierExplorer):
         tol = 2.0 * self.planner.goal_tolerance_px
         return any(float(np.hypot(*(g - h))) < tol for h in self._rejected)
 
-    def _best_goal(self, xy, seen, visits, free, pmap, fmap) -> tuple[np.ndarray, str]:
+    def _best_goal(self, xy, seen, visits, free, pmap, fmap, boxes) -> tuple[np.ndarray, str]:
         pr = self.profile
         # The window aligned as the fallback wants it: its extra rows and columns above and to the left hold
         # no frontier cell, so the labels (numbered in raster order) and every choice below are unchanged.
-        window = frontier_window(seen, free, align=self.p.block_px)
+        window = frontier_window(seen, free, align=self.p.block_px, box=boxes[0])
         mask, r0, c0 = window
         labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
         if n > 0:
@@ -727,7 +727,7 @@ class V1NearestFrontierExplorer(FrontierExplorer):
                     ):
                         self.recent.append(g.copy())
                         return g, "frontier"
-        return super()._best_goal(xy, seen, visits, free, pmap, fmap, window)
+        return super()._best_goal(xy, seen, visits, free, pmap, fmap, boxes, window)
 
     def _local_visits(self, visits: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """Mean visit count in a disc of max(8, gain_radius // 6) px around each point."""

@@ -285,6 +285,11 @@ class TrackingEnv:
         # channels read it, so a past frame shows its own step's seen mask)
         self._seen_pad = np.zeros(self._free_pad.shape, dtype=bool)
         self._first_seen_pad = first_seen_grid(self._free_pad)
+        # Kept as cells are marked, so the experts need not scan the whole plan each step: the interior
+        # cells of `seen`, and padded-grid boxes (r0, r1, c0, c1) holding every seen / ever-visited cell.
+        self._seen_count = 0
+        self._seen_box_pad = (0, 0, 0, 0)
+        self._visits_box_pad = (0, 0, 0, 0)
         self._pending: list[tuple[int, np.ndarray, np.ndarray]] = []
         self._fov_cache: tuple[int, np.ndarray] | None = None
         self._history: deque[_Step] = deque(maxlen=self.horizons.T_obs)
@@ -334,6 +339,8 @@ class TrackingEnv:
         np.subtract.at(self._hist, counts, 1)
         np.add.at(self._hist, counts + sign, 1)
         flat[foot] += np.float32(sign)
+        if sign > 0 and len(foot):
+            self._visits_box_pad = self._grown_box(self._visits_box_pad, foot)
 
     @property
     def seen(self) -> np.ndarray:
@@ -352,7 +359,44 @@ class TrackingEnv:
             new = cells[~seen[cells]]
             seen[new] = True
             first[new[free[new]]] = t
+            if len(new):
+                r, c = np.divmod(new, self._seen_pad.shape[1])
+                H, W = self._free.shape
+                lo, hi = self._pad, self._pad
+                self._seen_count += int(np.count_nonzero((r >= lo) & (r < lo + H) & (c >= hi) & (c < hi + W)))
+                self._seen_box_pad = self._grown_box(self._seen_box_pad, new)
         self._pending = []
+
+    def _grown_box(self, box: tuple[int, int, int, int], cells: np.ndarray) -> tuple[int, int, int, int]:
+        """The padded-grid box holding `box` and the flat padded cells `cells` (non-empty)."""
+        r, c = np.divmod(cells, self._seen_pad.shape[1])
+        lo_r, hi_r, lo_c, hi_c = int(r.min()), int(r.max()) + 1, int(c.min()), int(c.max()) + 1
+        if box[1] <= box[0]:
+            return lo_r, hi_r, lo_c, hi_c
+        return min(box[0], lo_r), max(box[1], hi_r), min(box[2], lo_c), max(box[3], hi_c)
+
+    def _interior_box(self, box: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+        p = self._pad
+        return box[0] - p, box[1] - p, box[2] - p, box[3] - p
+
+    @property
+    def seen_count(self) -> int:
+        """Number of cells of `seen` (the plan's cells ever inside the field of view)."""
+        self._mark_seen()
+        return self._seen_count
+
+    @property
+    def seen_box(self) -> tuple[int, int, int, int]:
+        """(r0, r1, c0, c1) in plan cells, a box holding every cell of `seen` (possibly reaching past the
+        plan's edge, and empty before anything was seen): `frontier.nonzero_window`'s `box`."""
+        self._mark_seen()
+        return self._interior_box(self._seen_box_pad)
+
+    @property
+    def visits_box(self) -> tuple[int, int, int, int]:
+        """(r0, r1, c0, c1) in plan cells, a box holding every cell `visits` ever counted (the counts a
+        rendering removes for a moment come back), as `seen_box`."""
+        return self._interior_box(self._visits_box_pad)
 
     @property
     def visits(self) -> np.ndarray:

@@ -166,9 +166,24 @@ def test_windowed_frontier_work_equals_the_full_grid(seed, shape, box, align) ->
     placed_p[p0 : p0 + lp.shape[0], q0 : q0 + lp.shape[1]] = lp
     np.testing.assert_array_equal(placed_a, placed_p)
     visits = np.where(seen, rng.integers(0, 5, shape), 0).astype(np.float32)
+    # Any box that holds every nonzero cell (the environment's seen_box / visits_box, which may be larger
+    # and reach past the grid) gives the same frontier cells, labels and block sums as the scan.
+    tight = nonzero_window(seen)
+    big = None if tight is None else (tight[0] - 2, tight[1] + 3, tight[2] - 1, tight[3] + 5)
+    boxed, b0, d0 = frontier_window(seen, free, align=align, box=big if big else (0, 0, 0, 0))
+    placed_b = np.zeros(shape, dtype=bool)
+    placed_b[b0 : b0 + boxed.shape[0], d0 : d0 + boxed.shape[1]] = boxed
+    np.testing.assert_array_equal(placed_b, full)
+    lb, nb = ndimage.label(boxed, structure=eight)
+    assert nb == na
+    placed_l = np.zeros(shape, dtype=np.int64)
+    placed_l[b0 : b0 + lb.shape[0], d0 : d0 + lb.shape[1]] = lb
+    np.testing.assert_array_equal(placed_l, placed_p)
     for block in (1, 3, align):
         np.testing.assert_array_equal(block_sum_sparse(visits, block), block_sum(visits, block))
         np.testing.assert_array_equal(block_sum_sparse(seen & free, block), block_sum(seen & free, block))
+        if big is not None:
+            np.testing.assert_array_equal(block_sum_sparse(visits, block, big), block_sum(visits, block))
 
 
 def test_nonzero_window_grows_aligns_and_sees_nothing_in_an_empty_grid() -> None:
@@ -181,6 +196,9 @@ def test_nonzero_window_grows_aligns_and_sees_nothing_in_an_empty_grid() -> None
     assert nonzero_window(a, grow=2, align=4) == (0, 9, 4, 12)
     a[19, 29] = True
     assert nonzero_window(a, grow=3) == (2, 20, 6, 30)
+    # a given box replaces the scan, clipped to the grid; an empty one means nothing is nonzero
+    assert nonzero_window(a, grow=1, box=(-3, 40, 2, 12)) == (0, 20, 1, 13)
+    assert nonzero_window(a, box=(5, 5, 0, 30)) is None
 
 
 def test_frontier_components_of_a_window_equal_the_full_grid() -> None:

@@ -182,6 +182,32 @@ def test_seen_accumulates_every_view():
         seen[0, 0] = True
 
 
+def _inside(box, mask) -> bool:
+    r, c = np.nonzero(mask)
+    return bool(((r >= box[0]) & (r < box[1]) & (c >= box[2]) & (c < box[3])).all())
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_seen_count_and_boxes_follow_the_grids(seed):
+    """The counts and boxes the experts read instead of scanning the plan (frontier.nonzero_window)."""
+    env = TrackingEnv(_plan(), WORLD, HorizonParams(), seed=seed)
+    assert env.visits_box[1] > env.visits_box[0]  # the start footprint is counted
+    for k, a in enumerate(_actions(80, seed + 7)):
+        env.step(a)
+        if k % 9 == 0:
+            env.observation()  # renders past frames: removes footprints for a moment, then restores them
+        if k % 4 == 0:
+            seen, visits = env.seen, env.visits
+            assert env.seen_count == int(np.count_nonzero(seen))
+            assert _inside(env.seen_box, seen) and _inside(env.visits_box, visits > 0)
+    clone = env.clone()
+    clone.step(np.array([10.0, 0.3]))
+    assert env.seen_count == int(np.count_nonzero(env.seen))  # the clone's views are its own
+    assert clone.seen_count == int(np.count_nonzero(clone.seen)) >= env.seen_count
+    before = TrackingEnv(_plan(), WORLD, HorizonParams(), seed=seed)
+    assert before.seen_count == int(np.count_nonzero(before.seen)) > 0
+
+
 @pytest.mark.parametrize("bad", [np.array([1.0]), np.array([np.inf, 0.0]), np.zeros((1, 2))])
 def test_malformed_action_rejected(bad):
     env = TrackingEnv(_plan(), WORLD, HorizonParams(), seed=0)
