@@ -33,7 +33,7 @@ from params.experts import FrontierParams, PlannerParams
 _EIGHT = np.ones((3, 3), dtype=bool)
 DISTANCE_CACHE_SIZE = 128
 """Sources whose geodesic distances a GeodesicGrid keeps (~23 MB on a 1.45 M-cell plan at 8 px blocks); 0
-keeps none (benchmarks/bench_geodesic_cache.py's baseline)."""
+keeps none (the baseline of benchmarks/bench_explorer_scans.py)."""
 
 
 def frontier_mask(seen: np.ndarray, free: np.ndarray) -> np.ndarray:
