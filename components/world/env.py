@@ -184,6 +184,14 @@ def _plan_maps(plan: FloorPlan, footprint_px: int) -> tuple[np.ndarray, np.ndarr
     return clearance, footprint_ok
 
 
+def _grown_box(box: tuple[int, int, int, int], r: np.ndarray, c: np.ndarray) -> tuple[int, int, int, int]:
+    """The padded-grid box (r0, r1, c0, c1) holding `box` and the cells at rows r, columns c (non-empty)."""
+    lo_r, hi_r, lo_c, hi_c = int(r.min()), int(r.max()) + 1, int(c.min()), int(c.max()) + 1
+    if box[1] <= box[0]:
+        return lo_r, hi_r, lo_c, hi_c
+    return min(box[0], lo_r), max(box[1], hi_r), min(box[2], lo_c), max(box[3], hi_c)
+
+
 class TrackingEnv:
     """One episode of active multi-target tracking on a floor plan (state persists across steps).
 
@@ -340,7 +348,8 @@ class TrackingEnv:
         np.add.at(self._hist, counts + sign, 1)
         flat[foot] += np.float32(sign)
         if sign > 0 and len(foot):
-            self._visits_box_pad = self._grown_box(self._visits_box_pad, foot)
+            rows, cols = np.divmod(foot, self._visits_pad.shape[1])
+            self._visits_box_pad = _grown_box(self._visits_box_pad, rows, cols)
 
     @property
     def seen(self) -> np.ndarray:
@@ -362,18 +371,10 @@ class TrackingEnv:
             if len(new):
                 r, c = np.divmod(new, self._seen_pad.shape[1])
                 H, W = self._free.shape
-                lo, hi = self._pad, self._pad
-                self._seen_count += int(np.count_nonzero((r >= lo) & (r < lo + H) & (c >= hi) & (c < hi + W)))
-                self._seen_box_pad = self._grown_box(self._seen_box_pad, new)
+                p = self._pad
+                self._seen_count += int(np.count_nonzero((r >= p) & (r < p + H) & (c >= p) & (c < p + W)))
+                self._seen_box_pad = _grown_box(self._seen_box_pad, r, c)
         self._pending = []
-
-    def _grown_box(self, box: tuple[int, int, int, int], cells: np.ndarray) -> tuple[int, int, int, int]:
-        """The padded-grid box holding `box` and the flat padded cells `cells` (non-empty)."""
-        r, c = np.divmod(cells, self._seen_pad.shape[1])
-        lo_r, hi_r, lo_c, hi_c = int(r.min()), int(r.max()) + 1, int(c.min()), int(c.max()) + 1
-        if box[1] <= box[0]:
-            return lo_r, hi_r, lo_c, hi_c
-        return min(box[0], lo_r), max(box[1], hi_r), min(box[2], lo_c), max(box[3], hi_c)
 
     def _interior_box(self, box: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
         p = self._pad
