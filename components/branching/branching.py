@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from components.experts.experts import EXPERT_NAMES, Expert, make_expert
-from components.tracking.metrics import step_nll
+from components.tracking.metrics import step_nlls
 from components.tracking.rewards import reward_labels
 from components.world.env import EnvTrace, TrackingEnv, stack_snapshots
 from params.experts import ExpertParams
@@ -111,14 +111,16 @@ def branch(env: TrackingEnv, expert: Expert, H: int) -> Branch:
     sim = env.clone()
     driver = expert.clone(env, sim)
     metrics = env.world.metrics
-    actions, snapshots, nll = [], [], []
+    actions, snapshots = [], []
     for _ in range(int(H)):
         action = np.asarray(driver.act(sim), dtype=np.float64)
         sim.step(action)
         actions.append(action)
         snapshots.append(sim.snapshot())
-        nll.append(step_nll(sim.mu, sim.Sigma, sim.x_true, sim.exist, p=metrics))
-    return Branch(int(expert.k), np.stack(actions), stack_snapshots(snapshots), np.asarray(nll))
+    trace = stack_snapshots(snapshots)
+    # The H states scored in one pass (equal to scoring each step as it is reached, and cheaper).
+    nll = step_nlls(trace.mu, trace.Sigma, trace.x_true, trace.exist, p=metrics)
+    return Branch(int(expert.k), np.stack(actions), trace, nll)
 
 
 def branch_experts(env: TrackingEnv, experts: Sequence[Expert], H: int) -> list[Branch]:

@@ -36,7 +36,7 @@ from components.branching.branching import Branch, branch_experts, counterfactua
 from components.executors import EpisodeError, EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, Expert, K, make_expert
 from components.seeding import children
-from components.tracking.metrics import episode_metrics, step_nll
+from components.tracking.metrics import episode_metrics, step_nlls
 from components.world.env import EnvSnapshot, EnvTrace, TrackingEnv, stack_snapshots
 from components.world.grid import FloorPlan
 from components.world.observation import Observation
@@ -123,7 +123,8 @@ class Outcome:
     @property
     def nll_t(self) -> np.ndarray:
         """(n,) eq. (2) NLL of each reached state, nats (the step table's `nll` of those steps)."""
-        return np.array([step_nll(s.mu, s.Sigma, s.x_true, s.exist, p=self.metrics) for s in self.reached])
+        t = self.trace
+        return step_nlls(t.mu, t.Sigma, t.x_true, t.exist, p=self.metrics)
 
     @property
     def reward(self) -> float:

@@ -46,6 +46,7 @@ __all__ = [
     "gaussian_nll",
     "step_metrics",
     "step_nll",
+    "step_nlls",
 ]
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -241,6 +242,35 @@ def step_nll(
         ValueError: on wrong shapes, no existing target, or non-finite values on an existing target.
     """
     return step_metrics(mu, Sigma, x_true, exist, p=p)["nll"]
+
+
+def step_nlls(
+    mu: np.ndarray, Sigma: np.ndarray, x_true: np.ndarray, exist: np.ndarray, p: MetricParams | None = None
+) -> np.ndarray:
+    """Eq. (2) `eq:nll_aggregate` of T steps at once: `step_nll` of each step, in one vectorized pass.
+
+    The same operations as `step_nll` on every step (eigen-decomposition per matrix, sums over a step's
+    targets), so each value equals `step_nll` of that step bit for bit; a branch or a decision's reached
+    states score their H steps with one call instead of H.
+
+    Args:
+        mu: (T, J, 2) px belief means.
+        Sigma: (T, J, 2, 2) px^2 belief covariances.
+        x_true: (T, J, 2) px true positions (rows of non-existing slots are ignored and may be NaN).
+        exist: (T, J) bool, True where the slot holds a target.
+        p: covariance clipping; ``MetricParams()`` defaults when None.
+
+    Returns:
+        (T,) NLL_t in nats.
+
+    Raises:
+        ValueError: on wrong shapes, a step without existing targets, or non-finite values on an existing
+            target.
+    """
+    p = MetricParams() if p is None else p
+    mu, Sigma, x_true, exist = _prepare(mu, Sigma, x_true, exist, lead="T, ")
+    sq, nll, ent = _per_target(mu, Sigma, x_true, p)
+    return _masked_step_means(sq, nll, ent, exist)[1]
 
 
 def step_metrics(

@@ -106,8 +106,10 @@ def build(profile: Profile, workers: int = 0) -> list[dg.AssetsDefinition | dg.A
     ) -> dg.Output[FrozenFeatures]:
         """phi_W(o) of every training sample from the frozen EMA encoder of the conditioned checkpoint."""
         samples = PolicySamples(expert_demonstrations)
-        # On the training device (a GPU when present): the same features up to float rounding.
-        phi = extract_features(diffusion_checkpoint.policy.to(device()), samples, batch_size=128)
+        # On the training device (a GPU when present): the same features up to float rounding. 32 rows a
+        # pass: on one CPU thread about 10 % cheaper per row than 128 (the activations stay in cache), and
+        # the encoder is batch invariant (components/models/batch_invariant.py): the same features.
+        phi = extract_features(diffusion_checkpoint.policy.to(device()), samples, batch_size=32)
         steps = expert_demonstrations.steps.iloc[samples.rows]
         feats = FrozenFeatures(
             phi,

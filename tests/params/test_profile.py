@@ -103,12 +103,16 @@ def test_the_paper_profile_can_decide_the_claims():
 
 
 def test_the_v1_profile_is_the_paper_profile_in_the_v1_world():
-    """paper_v1 runs the paper profile's graph and counts; only the world differs, every v1 switch on."""
+    """paper_v1 runs the paper profile's graph and counts; only the world differs, every v1 switch on, and
+    the training budget: fewer optimizer steps, to fit 90 minutes on the slower CPU (params/paper_v1.yaml)."""
     paper, v1 = load_profile(profile_path("paper")), load_profile(profile_path("paper_v1"))
     assert paper.world.variant.is_described
     assert all(v1.world.variant.switches.values())
-    same = {"name", "world", "evaluation"}
+    same = {"name", "world", "evaluation", "models"}
     assert v1.model_dump(exclude=same) == paper.model_dump(exclude=same)
+    budget = {"train": {"steps"}}
+    assert v1.models.model_dump(exclude=budget) == paper.models.model_dump(exclude=budget)
+    assert v1.models.train.steps < paper.models.train.steps
     assert v1.evaluation.model_dump(exclude={"ablation_episodes"}) == paper.evaluation.model_dump(
         exclude={"ablation_episodes"}
     )

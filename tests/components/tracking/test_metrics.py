@@ -284,6 +284,34 @@ def test_exist_mask_excludes_rows():
     assert metrics.step_nll(mu[0], Sigma[0], x[0], exist[0]) == pytest.approx(base["nll_t"][0], rel=1e-12)
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    T=st.integers(1, 25),
+    J=st.integers(1, 6),
+    clip=st.sampled_from([None, MetricParams(eig_min=1e-4, eig_max=30.0**2, jitter=1e-6)]),
+)
+def test_step_nlls_equal_step_nll_of_every_step_bit_for_bit(seed, T, J, clip):
+    """The vectorized series is the per-step function on every step exactly (branches score with it), and
+    non-existing slots, even NaN, do not matter."""
+    rng = np.random.default_rng(seed)
+    mu, Sigma, x, exist, _ = _episode(rng, T, J)
+    x = np.where(exist[..., None], x, np.nan)
+    series = metrics.step_nlls(mu, Sigma, x, exist, p=clip)
+    assert series.shape == (T,)
+    one_by_one = [metrics.step_nll(mu[t], Sigma[t], x[t], exist[t], p=clip) for t in range(T)]
+    np.testing.assert_array_equal(series, np.array(one_by_one))
+    np.testing.assert_array_equal(series, metrics.episode_metrics(mu, Sigma, x, exist, p=clip)["nll_t"])
+
+
+def test_step_nlls_refuses_a_step_without_targets():
+    rng = np.random.default_rng(4)
+    mu, Sigma, x, exist, _ = _episode(rng, 5, 3)
+    exist[3] = False
+    with pytest.raises(ValueError, match=r"step\(s\) \[3\]"):
+        metrics.step_nlls(mu, Sigma, x, exist)
+
+
 def test_metric_params_are_used():
     Sigma = np.tile(np.diag([1e8, 1.0]), (3, 2, 1, 1))
     mu = np.zeros((3, 2, 2))
