@@ -8,6 +8,9 @@ Prints
     expert_clone_ms_<name>              `Expert.clone` of each expert after it drove 200 steps
     branch_ms_<H>                       one `branch` of the explore expert for H steps (copies included)
     steps_ms_<H>                        the same H steps without any copy (on a clone made beforehand)
+    scoring_ms_<H>_per_step / _batched  eq. (2) NLL of the branch's H states: `step_nll` on each state (the
+                                        scoring before 2026-12-22) against one `step_nlls` pass (now);
+                                        `scoring_speedup_<H>` is their ratio, and the values are equal
     machine                             CPU, cores, load, numpy/torch versions
 
 Run: `PYTHONPATH=. python benchmarks/bench_branching.py` from the repository root.
@@ -29,6 +32,7 @@ from harness import machine_description, report, time_call  # noqa: E402
 from components.branching.branching import branch  # noqa: E402
 from components.evaluation.rollout import paired_seeds  # noqa: E402
 from components.experts.experts import EXPERT_NAMES, make_expert  # noqa: E402
+from components.tracking.metrics import step_nll, step_nlls  # noqa: E402
 from components.world.env import TrackingEnv  # noqa: E402
 from components.world.floorplan import load_floorplans  # noqa: E402
 from params import load_profile, profile_path  # noqa: E402
@@ -86,6 +90,7 @@ def main() -> None:
     for x in experts:
         stats = time_call(lambda x=x: x.clone(env, env), repeats=20)
         report(f"expert_clone_ms_{x.name}", stats["median_ms"], "ms")
+    metrics = prof.world.metrics
     for H in (4, 20, 100):
         stats = time_call(lambda H=H: branch(env, experts[0], H), repeats=5)
         report(f"branch_ms_{H}", stats["median_ms"], "ms")
@@ -99,6 +104,23 @@ def main() -> None:
         stats_steps = time_call(steps, repeats=5)
         clone = time_call(lambda: experts[0].clone(env, env.clone()), repeats=5)
         report(f"steps_ms_{H}", stats_steps["median_ms"] - clone["median_ms"], "ms")
+
+        t = branch(env, experts[0], H).trace
+
+        def per_step(t=t) -> np.ndarray:
+            return np.array(
+                [step_nll(t.mu[i], t.Sigma[i], t.x_true[i], t.exist[i], p=metrics) for i in range(len(t.t))]
+            )
+
+        def batched(t=t) -> np.ndarray:
+            return step_nlls(t.mu, t.Sigma, t.x_true, t.exist, p=metrics)
+
+        if not np.array_equal(per_step(), batched()):
+            raise SystemExit(f"H = {H}: the batched NLLs differ from the per-step ones")
+        one, both = time_call(per_step, repeats=20)["median_ms"], time_call(batched, repeats=20)["median_ms"]
+        report(f"scoring_ms_{H}_per_step", one, "ms")
+        report(f"scoring_ms_{H}_batched", both, "ms")
+        report(f"scoring_speedup_{H}", one / both, "x")
     print(f"machine: {machine_description()}", flush=True)
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import fcntl
 import sys
 import time
 from datetime import UTC, datetime
@@ -73,6 +74,25 @@ def changed_profile(profile: Profile, changes: list[str], collect: bool = False)
     return Profile.model_validate(raw)
 
 
+def append_rows(log: Path, rows: list[dict]) -> None:
+    """Append rows to the CSV log under an exclusive lock, with the header if the file is empty.
+
+    The rows are computed before the file is opened and the emptiness test is made under the lock, so two
+    experiments that finish at once append whole rows after one header (a log shared by concurrent runs).
+    """
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with log.open("a", newline="") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            writer = csv.DictWriter(fh, fieldnames=LOG_COLUMNS)
+            if fh.seek(0, 2) == 0:
+                writer.writeheader()
+            writer.writerows(rows)
+            fh.flush()
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--profile", default="paper")
@@ -110,48 +130,43 @@ def main(argv: list[str] | None = None) -> int:
     rows = probe_rows(demos, p.selectors.heldout_episodes, e.policy_diagnostics_every)
     K = len(demos.meta["experts"])
     cpu = cpu_model()
-    args.log.parent.mkdir(parents=True, exist_ok=True)
-    new = not args.log.exists()
-    with args.log.open("a", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=LOG_COLUMNS)
-        if new:
-            writer.writeheader()
-        for w in args.guidance:
-            errs = action_errors(policy, demos, rows, e.policy_diagnostics_samples, e.seed, d.sampler,
-                                 d.ddim_steps, guidance=w)  # fmt: skip
-            s = separation(errs, K, e.bootstrap_samples, e.bootstrap_seed)
-            diag = float(errs.errors[range(len(errs.errors)), errs.expert].mean())
-            tag = f"{args.name}_w{w:g}"
-            print(
-                f"separation_{tag}: {s['separation']:+.4f} "
-                f"[{s['separation_lo']:+.4f}, {s['separation_hi']:+.4f}]"
-            )
-            print(f"hit_share_{tag}: {s['hit_share']:.3f} (chance {s['chance']:.3f})")
-            writer.writerow(
-                {
-                    "date": datetime.now(UTC).date().isoformat(),
-                    "name": args.name,
-                    "changes": " ".join(args.changes),
-                    "guidance": w,
-                    "steps": p.models.train.steps,
-                    "collect_cpu_min": round(collect_cpu, 1),
-                    "train_cpu_min": round(train_cpu, 1),
-                    **{
-                        k: round(float(s[k]), 4)
-                        for k in (
-                            "separation",
-                            "separation_lo",
-                            "separation_hi",
-                            "hit_share",
-                            "hit_share_lo",
-                            "hit_share_hi",
-                        )
-                    },
-                    "diag_error": round(diag, 4),
-                    "states": int(s["states"]),
-                    "cpu": cpu,
-                }
-            )
+    rows_out = []
+    for w in args.guidance:
+        errs = action_errors(policy, demos, rows, e.policy_diagnostics_samples, e.seed, d.sampler,
+                             d.ddim_steps, guidance=w)  # fmt: skip
+        s = separation(errs, K, e.bootstrap_samples, e.bootstrap_seed)
+        diag = float(errs.errors[range(len(errs.errors)), errs.expert].mean())
+        tag = f"{args.name}_w{w:g}"
+        print(
+            f"separation_{tag}: {s['separation']:+.4f} [{s['separation_lo']:+.4f}, {s['separation_hi']:+.4f}]"
+        )
+        print(f"hit_share_{tag}: {s['hit_share']:.3f} (chance {s['chance']:.3f})")
+        rows_out.append(
+            {
+                "date": datetime.now(UTC).date().isoformat(),
+                "name": args.name,
+                "changes": " ".join(args.changes),
+                "guidance": w,
+                "steps": p.models.train.steps,
+                "collect_cpu_min": round(collect_cpu, 1),
+                "train_cpu_min": round(train_cpu, 1),
+                **{
+                    k: round(float(s[k]), 4)
+                    for k in (
+                        "separation",
+                        "separation_lo",
+                        "separation_hi",
+                        "hit_share",
+                        "hit_share_lo",
+                        "hit_share_hi",
+                    )
+                },
+                "diag_error": round(diag, 4),
+                "states": int(s["states"]),
+                "cpu": cpu,
+            }
+        )
+    append_rows(args.log, rows_out)
     print(f"train_cpu_{args.name}: {train_cpu:.1f} min")
     print(f"train_wall_{args.name}: {(time.perf_counter() - wall0) / 60:.1f} min")
     print(f"machine: {cpu}")

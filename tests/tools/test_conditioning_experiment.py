@@ -35,6 +35,35 @@ def test_changes_apply_by_path_and_validate():
     assert ce.changed_profile(p, ["data.steps_per_episode=100"], collect=True).data.steps_per_episode == 100
 
 
+def _append_many(log: str, name: str, n: int) -> None:
+    row = dict.fromkeys(ce.LOG_COLUMNS, 0) | {"name": name}
+    for i in range(n):
+        ce.append_rows(Path(log), [row | {"guidance": i}, row | {"guidance": i + 0.5}])
+
+
+def test_concurrent_experiments_append_whole_rows_after_one_header(tmp_path):
+    """Two experiments finishing at once (the same log, separate processes): one header, on top, and every
+    row whole; an existing empty log also gets its header."""
+    import multiprocessing
+
+    log = tmp_path / "log.csv"
+    log.touch()
+    ctx = multiprocessing.get_context("spawn")
+    procs = [ctx.Process(target=_append_many, args=(str(log), name, 25)) for name in ("a", "b")]
+    for proc in procs:
+        proc.start()
+    for proc in procs:
+        proc.join(60)
+        assert proc.exitcode == 0
+    lines = log.read_text().splitlines()
+    assert lines[0].split(",") == list(ce.LOG_COLUMNS)
+    assert sum(line.startswith("date,") for line in lines) == 1
+    rows = list(csv.DictReader(log.open()))
+    assert len(rows) == 100
+    assert sorted({r["name"] for r in rows}) == ["a", "b"]
+    assert all(len(r) == len(ce.LOG_COLUMNS) and None not in r for r in rows)
+
+
 @pytest.mark.slow
 def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
     """The smoke profile's demonstrations, 20 training steps with condition dropout, two guidance weights."""
