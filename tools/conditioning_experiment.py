@@ -25,6 +25,7 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+import torch
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -102,7 +103,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--guidance", type=float, nargs="+", default=[1.0])
     parser.add_argument("--log", type=Path, default=ROOT / "docs" / "experiments" / "conditioning.csv")
     parser.add_argument("--collect", action="store_true", help="record the demonstrations anew (slow)")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads (default 1, as a pipeline step)"
+    )
     args = parser.parse_args(argv)
+    if args.threads < 1:
+        raise SystemExit(f"--threads must be >= 1, got {args.threads}")
+    # One thread by default, like a materialized step: torch would take every core, and two experiments side
+    # by side would then oversubscribe them and time each other's minutes.
+    torch.set_num_threads(args.threads)
 
     base = load_profile(profile_path(args.profile))
     p = changed_profile(base, args.changes, args.collect)
