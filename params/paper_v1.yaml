@@ -32,8 +32,9 @@ data:
 models:
   train:
     # The longest training that fits the 90 minutes beside everything else on the slower of our two CPUs:
-    # about 16 CPU minutes per checkpoint on the AMD EPYC (AVX512-BF16, no AMX; about 11 on the Xeon with
-    # AMX), the two checkpoints side by side (about 2 epochs of the 45 000 samples). params/paper.yaml
+    # 14-16 CPU minutes per checkpoint on the AMD EPYC (AVX512-BF16, no AMX; 14.0 measured 2026-12-22),
+    # about 11 on the Xeon with AMX (scaled from its 16 at 2200 steps, not measured), the two checkpoints
+    # side by side (about 2 epochs of the 45 000 samples). params/paper.yaml
     # trains 2200 steps (its results were measured on the Xeon): at 2200 this profile took 97.2 minutes on
     # the EPYC, of which 47.3 CPU minutes were training (BENCHMARKS.md, "paper_v1 end to end, fresh").
     steps: 1500
