@@ -111,6 +111,11 @@ class TrainParams(Section):
     """Forward-pass precision: fp32, or bf16 autocast with fp32 weights, gradients and optimizer state;
     'auto' = bf16 on a CUDA GPU that supports it or a CPU with bf16 instructions (AMX-BF16 or AVX512-BF16,
     read from /proc/cpuinfo), else fp32 (ours; the checkpoint records what ran) [R]."""
+    counterfactual_repeats: int = Field(0, ge=0, le=100)
+    """Counterfactual samples of the expert-conditioned policy (ours): at every branched demonstration row of
+    the selectors' training episodes, every other expert's branch adds a sample (its condition, its first
+    T_pred actions at that state), this many times per epoch; 0 = none, the paper's training. The
+    unconditioned MATT-Diff policy never takes them (components/data/dataset.py `PolicySamples`) [R]."""
     snapshot_steps: tuple[int, ...] = ()
     """Optimizer steps after which the EMA weights are also kept beside the final ones, strictly increasing,
     each below `steps`: policy_diagnostics scores every snapshot, a learning curve of conditioning

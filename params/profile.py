@@ -45,6 +45,16 @@ class Profile(Section):
                 raise ValueError(f"selectors.online.seed ({online.seed}) must differ from {key} ({value})")
         return self
 
+    @model_validator(mode="after")
+    def _counterfactual_samples_collected(self) -> Profile:
+        # Counterfactual training samples are the branches of the counterfactual labels: none without them.
+        if self.models.train.counterfactual_repeats and not self.data.counterfactual_every:
+            raise ValueError(
+                f"models.train.counterfactual_repeats ({self.models.train.counterfactual_repeats}) needs "
+                "counterfactual labels: data.counterfactual_every must be > 0"
+            )
+        return self
+
 
 class ProfileError(ValueError):
     """A params file that cannot be read or fails validation; the message names the file and key."""

@@ -33,8 +33,15 @@ sys.path.insert(0, str(ROOT))
 
 from components.artifacts import load_artifact, read_manifest  # noqa: E402
 from components.data.collect import collect_demonstrations  # noqa: E402
-from components.data.dataset import PolicySamples  # noqa: E402
-from components.evaluation.policy_fidelity import action_errors, probe_rows, separation  # noqa: E402
+from components.data.dataset import CF_ACTIONS, training_samples  # noqa: E402
+from components.evaluation.policy_fidelity import (  # noqa: E402
+    action_errors,
+    counterfactual_errors,
+    counterfactual_probe_rows,
+    counterfactual_separation,
+    probe_rows,
+    separation,
+)
 from components.models.checkpoint import PolicyCheckpoint  # noqa: E402
 from components.models.train import train_policy  # noqa: E402
 from components.reports.machine import cpu_model  # noqa: E402
@@ -46,7 +53,8 @@ DEMONSTRATION_SECTIONS = ("data", "world", "horizons", "experts", "floorplans")
 LOG_COLUMNS = (
     "date", "name", "changes", "guidance", "steps", "collect_cpu_min", "train_cpu_min", "separation",
     "separation_lo", "separation_hi", "hit_share", "hit_share_lo", "hit_share_hi", "diag_error", "states",
-    "cpu",
+    "cpu", "cf_separation", "cf_separation_lo", "cf_separation_hi", "cf_hit_share", "cf_hit_share_lo",
+    "cf_hit_share_hi", "cf_states",
 )  # fmt: skip
 
 
@@ -82,12 +90,18 @@ def append_rows(log: Path, rows: list[dict]) -> None:
     experiments that finish at once append whole rows after one header (a log shared by concurrent runs).
     """
     log.parent.mkdir(parents=True, exist_ok=True)
-    with log.open("a", newline="") as fh:
+    with log.open("a+", newline="") as fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
         try:
             writer = csv.DictWriter(fh, fieldnames=LOG_COLUMNS)
             if fh.seek(0, 2) == 0:
                 writer.writeheader()
+            else:
+                fh.seek(0)
+                header = next(csv.reader(fh), [])
+                fh.seek(0, 2)
+                if tuple(header) != LOG_COLUMNS:
+                    raise SystemExit(f"{log}: its header is not this tool's columns {list(LOG_COLUMNS)}")
             writer.writerows(rows)
             fh.flush()
         finally:
@@ -132,11 +146,20 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"{folder}: stored with other {differ} params than profile {base.name!r}")
 
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    result = train_policy(PolicySamples(demos), p.models, p.horizons, p.world.robot, conditioned=True)
+    samples = training_samples(
+        demos, True, p.models.train.counterfactual_repeats, p.selectors.heldout_episodes
+    )
+    print(f"training_samples_{args.name}: {samples.n_demonstration} demonstration + "
+          f"{len(samples) - samples.n_demonstration} counterfactual")  # fmt: skip
+    result = train_policy(samples, p.models, p.horizons, p.world.robot, conditioned=True)
     train_cpu = (time.process_time() - cpu0) / 60
     policy = PolicyCheckpoint.from_training(result).policy
     e, d = p.evaluation, p.models.diffusion
     rows = probe_rows(demos, p.selectors.heldout_episodes, e.policy_diagnostics_every)
+    # the counterfactual scores need demonstrations collected with counterfactual actions
+    cf_rows = (
+        counterfactual_probe_rows(demos, p.selectors.heldout_episodes) if CF_ACTIONS in demos.arrays else None
+    )
     K = len(demos.meta["experts"])
     cpu = cpu_model()
     rows_out = []
@@ -150,6 +173,29 @@ def main(argv: list[str] | None = None) -> int:
             f"separation_{tag}: {s['separation']:+.4f} [{s['separation_lo']:+.4f}, {s['separation_hi']:+.4f}]"
         )
         print(f"hit_share_{tag}: {s['hit_share']:.3f} (chance {s['chance']:.3f})")
+        cf = dict.fromkeys(LOG_COLUMNS[-7:], "")
+        if cf_rows is not None:
+            cf_errs = counterfactual_errors(policy, demos, cf_rows, e.policy_diagnostics_samples, e.seed,
+                                            d.sampler, d.ddim_steps, guidance=w)  # fmt: skip
+            episode = demos.steps["episode"].to_numpy()[cf_rows]
+            c = counterfactual_separation(cf_errs, episode, e.bootstrap_samples, e.bootstrap_seed)
+            print(
+                f"cf_separation_{tag}: {c['separation']:+.4f} [{c['separation_lo']:+.4f}, "
+                f"{c['separation_hi']:+.4f}] over {c['states']} branched states"
+            )
+            print(f"cf_hit_share_{tag}: {c['hit_share']:.3f} (chance {c['chance']:.3f})")
+            cf = {
+                f"cf_{k}": round(float(c[k]), 4)
+                for k in (
+                    "separation",
+                    "separation_lo",
+                    "separation_hi",
+                    "hit_share",
+                    "hit_share_lo",
+                    "hit_share_hi",
+                )
+            }
+            cf["cf_states"] = int(c["states"])  # fmt: skip
         rows_out.append(
             {
                 "date": datetime.now(UTC).date().isoformat(),
@@ -173,6 +219,7 @@ def main(argv: list[str] | None = None) -> int:
                 "diag_error": round(diag, 4),
                 "states": int(s["states"]),
                 "cpu": cpu,
+                **cf,
             }
         )
     append_rows(args.log, rows_out)

@@ -43,6 +43,7 @@ __all__ = [
     "Branch",
     "branch",
     "branch_experts",
+    "counterfactual_labels",
     "counterfactual_rewards",
     "horizon_reward",
     "takeover_experts",
@@ -155,11 +156,37 @@ def counterfactual_rewards(
     Returns:
         (K, len(horizons)) rewards, nats.
     """
+    return counterfactual_labels(env, experts, horizons, 0)[0]
+
+
+def counterfactual_labels(
+    env: TrackingEnv, experts: Sequence[Expert], horizons: Sequence[int], n_actions: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """`counterfactual_rewards` and, from the same branches, each expert's first `n_actions` actions.
+
+    Each expert is branched once for max(horizons + [n_actions]) steps: the rewards are those of
+    `counterfactual_rewards` (a window averages the first h steps of a deterministic branch, however long).
+
+    Args:
+        env: the simulator at step t.
+        experts: one expert per k.
+        horizons: windows h >= 1, e.g. (T_act, H).
+        n_actions: actions kept per expert, >= 0 (e.g. T_pred: a training sample's action sequence).
+
+    Returns:
+        rewards (K, len(horizons)) nats, and actions (K, n_actions, 2) (v px/s, omega rad/s) float64.
+    """
     horizons = [int(h) for h in horizons]
     if not horizons or min(horizons) < 1:
         raise ValueError(f"horizons must be positive ints, got {horizons}")
-    branches = branch_experts(env, experts, max(horizons))
-    return np.array([[b.reward(h) for h in horizons] for b in branches])
+    if isinstance(n_actions, bool) or not isinstance(n_actions, int | np.integer) or n_actions < 0:
+        raise ValueError(f"n_actions must be an int >= 0, got {n_actions!r}")
+    branches = branch_experts(env, experts, max([*horizons, int(n_actions)]))
+    rewards = np.array([[b.reward(h) for h in horizons] for b in branches])
+    actions = np.stack([b.actions[: int(n_actions)] for b in branches]).reshape(
+        len(branches), int(n_actions), 2
+    )
+    return rewards, actions
 
 
 def takeover_experts(

@@ -13,8 +13,10 @@ own and independent of where it runs: episodes run on the same episode executor 
 Counterfactual labels (ours, `DataParams.counterfactual_every`): at every n-th step that starts a training
 sample, before the demonstrator acts, every expert is branched from the state (components/branching/
 branching.py: the demonstrator as it is, the others taking over) and its eq. (8) reward is recorded over
-T_act and over the long window H. Branches leave the episode untouched, so every other column is the same
-with or without them, and the demonstrator's own short-window label equals the row's `reward`.
+T_act and over the long window H, with the first T_pred actions each expert took (`cf_actions`: what every
+expert would do from this very state, the counterfactual training samples of `PolicySamples`). Branches
+leave the episode untouched, so every other column is the same with or without them, and the
+demonstrator's own short-window label equals the row's `reward` (its actions, the recorded ones).
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from components.branching.branching import counterfactual_rewards, takeover_experts
-from components.data.dataset import ARRAYS, CF_FLAG, Demonstrations, cf_columns
+from components.branching.branching import counterfactual_labels, takeover_experts
+from components.data.dataset import ARRAYS, CF_ACTIONS, CF_FLAG, Demonstrations, cf_columns
 from components.executors import EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, K, make_expert
 from components.seeding import children
@@ -103,7 +105,8 @@ def record_episode(
 
     Returns:
         (table, arrays): `steps` rows with the dataset's scalar columns (and the counterfactual columns
-        when cf_every > 0), and per-step arrays keyed by ARRAYS.
+        when cf_every > 0), and per-step arrays keyed by ARRAYS (plus CF_ACTIONS, one entry per branched
+        row, when cf_every > 0).
     """
     if cf_every and cf_horizon is None:
         raise ValueError(f"record_episode: cf_every = {cf_every} needs cf_horizon (the long window H, steps)")
@@ -111,7 +114,7 @@ def record_episode(
     expert = make_expert(spec.expert, experts, world, np.random.default_rng(spec.expert_seed))
     expert.reset(env)
     rows: list[dict] = []
-    frames, targets, target_mask, snapshots = [], [], [], []
+    frames, targets, target_mask, snapshots, cf_actions = [], [], [], [], []
     cf_at = counterfactual_steps(steps, cf_every, horizons)
     short, long = cf_columns(EXPERT_NAMES, False), cf_columns(EXPERT_NAMES, True)
     for _ in range(steps):
@@ -122,8 +125,9 @@ def record_episode(
             cf = {CF_FLAG: env.t in cf_at} | dict.fromkeys(short + long, np.nan)
         if env.t in cf_at:
             branched = takeover_experts(env, expert, experts, world)
-            r = counterfactual_rewards(env, branched, (horizons.T_act, cf_horizon))
+            r, a = counterfactual_labels(env, branched, (horizons.T_act, cf_horizon), horizons.T_pred)
             cf |= dict(zip(short, r[:, 0], strict=True)) | dict(zip(long, r[:, 1], strict=True))
+            cf_actions.append(a.astype(np.float32))
         action = np.asarray(expert.act(env), dtype=np.float64)
         rows.append(
             {
@@ -164,6 +168,11 @@ def record_episode(
         "detected": trace.detected,
     }
     assert set(arrays) == set(ARRAYS)
+    if cf_every:
+        K = len(EXPERT_NAMES)
+        arrays[CF_ACTIONS] = (
+            np.stack(cf_actions) if cf_actions else np.zeros((0, K, horizons.T_pred, 2), np.float32)
+        )
     return table, arrays
 
 
@@ -207,6 +216,9 @@ def collect_demonstrations(
         bar.close()
     steps = pd.concat([r[0] for r in results], ignore_index=True)
     arrays = {name: np.concatenate([r[1][name] for r in results]) for name in ARRAYS}
+    if p.counterfactual_every:
+        # in row order, as the episodes' tables are concatenated: row i of it is counterfactual_rows()[i]
+        arrays[CF_ACTIONS] = np.concatenate([r[1][CF_ACTIONS] for r in results])
     S = arrays["frames"].shape[-1]
     J, F = arrays["targets"].shape[1:]
     meta = {

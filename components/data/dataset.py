@@ -16,7 +16,10 @@ reading the dataset:
 
 Counterfactual labels (ours, DESIGN.md section 7), in `steps.parquet` when collected: `cf` (bool, the row was
 branched) and, per expert name, `cf_reward_<name>` (eq. (8) over T_act steps of that expert from this
-row's state) and `cf_reward_h_<name>` (over the long window H); NaN on rows that were not branched.
+row's state) and `cf_reward_h_<name>` (over the long window H); NaN on rows that were not branched; and
+`cf_actions.npy`, (N_cf, K, T_pred, 2) float32: the first T_pred actions (v px/s, omega rad/s) of every
+expert's branch, entry i for the i-th branched row (`counterfactual_rows()[i]`); the demonstrator's entry is
+its recorded actions.
 
 Column `world` is the paired world on the plan (`collect.py`): the episodes of every expert with the same
 plan and world start in the same world and see the same target motion and measurement noise.
@@ -45,6 +48,8 @@ import torch
 from torch.utils.data import Dataset
 
 ARRAYS = ("frames", "targets", "target_mask", "x_true", "mu", "Sigma", "exist", "detected")
+CF_ACTIONS = "cf_actions"
+"""Optional array: every expert's counterfactual actions at the branched rows (module docstring)."""
 STEP_COLUMNS = (
     "episode",
     "plan",
@@ -81,7 +86,7 @@ class Demonstrations:
     steps: pd.DataFrame
     """One row per step, columns STEP_COLUMNS."""
     arrays: dict[str, np.ndarray]
-    """Per-step arrays keyed by ARRAYS; memory-mapped after `load`."""
+    """Per-step arrays keyed by ARRAYS, and CF_ACTIONS where collected; memory-mapped after `load`."""
     meta: dict[str, Any] = field(default_factory=dict)
     """Horizons (T_obs, T_pred, T_act), S, J, F, robot limits (v_max, omega_max), expert names."""
 
@@ -97,6 +102,14 @@ class Demonstrations:
                 raise ValueError(
                     f"Demonstrations.arrays[{name!r}] has {len(self.arrays[name])} rows, steps has {n}"
                 )
+        if CF_ACTIONS in self.arrays:
+            n_cf = int(self.steps[CF_FLAG].sum()) if CF_FLAG in self.steps.columns else 0
+            shape = tuple(self.arrays[CF_ACTIONS].shape)
+            if len(shape) != 4 or shape[0] != n_cf or shape[-1] != 2:
+                raise ValueError(
+                    f"Demonstrations.arrays[{CF_ACTIONS!r}] must be (branched rows = {n_cf}, K, T_pred, 2), "
+                    f"got {shape}"
+                )
 
     def __len__(self) -> int:
         return len(self.steps)
@@ -104,8 +117,9 @@ class Demonstrations:
     def save(self, folder: Path) -> None:
         """Write the layout of the module docstring into an empty folder."""
         self.steps.to_parquet(folder / "steps.parquet", index=False)
-        for name in ARRAYS:
-            np.save(folder / f"{name}.npy", np.ascontiguousarray(self.arrays[name]), allow_pickle=False)
+        for name in (*ARRAYS, CF_ACTIONS):
+            if name in self.arrays:
+                np.save(folder / f"{name}.npy", np.ascontiguousarray(self.arrays[name]), allow_pickle=False)
         (folder / "meta.json").write_text(json.dumps(self.meta, indent=2, sort_keys=True))
 
     @classmethod
@@ -113,6 +127,8 @@ class Demonstrations:
         """Open a saved dataset; arrays are memory-mapped, not read."""
         steps = pd.read_parquet(folder / "steps.parquet")
         arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r", allow_pickle=False) for name in ARRAYS}
+        if (folder / f"{CF_ACTIONS}.npy").exists():
+            arrays[CF_ACTIONS] = np.load(folder / f"{CF_ACTIONS}.npy", mmap_mode="r", allow_pickle=False)
         meta = json.loads((folder / "meta.json").read_text())
         return cls(steps, arrays, meta)
 
@@ -148,6 +164,27 @@ class Demonstrations:
         if not np.isfinite(out).all():
             raise ValueError("counterfactual_rewards: some rows carry no counterfactual labels")
         return out
+
+    def counterfactual_actions(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), K, T_pred, 2) every expert's counterfactual actions at each row (raw units).
+
+        Args:
+            rows: rows among `counterfactual_rows()`.
+
+        Raises:
+            ValueError: if the dataset holds no counterfactual actions, or a row was not branched.
+        """
+        if CF_ACTIONS not in self.arrays:
+            raise ValueError(
+                "these demonstrations hold no counterfactual actions (collected with "
+                "data.counterfactual_every = 0, or by an earlier version)"
+            )
+        branched = self.counterfactual_rows()
+        rows = np.asarray(rows, dtype=np.int64)
+        index = np.searchsorted(branched, rows)
+        if len(rows) and (index.max() >= len(branched) or not (branched[index] == rows).all()):
+            raise ValueError("counterfactual_actions: some rows were not branched")
+        return np.asarray(self.arrays[CF_ACTIONS][index], dtype=np.float32)
 
     def heldout_episodes(self, n: int) -> np.ndarray:
         """The last n episodes (by index) of every (plan, expert): kept out of selector training.
@@ -191,32 +228,102 @@ class PolicySamples(Dataset):
     Item keys -> shapes: map (T_obs, 4, S, S) float32 in [0, 1], targets (T_obs, J, F) float32,
     target_mask (T_obs, J) bool, actions (T_pred, 2) raw (v px/s, omega rad/s), expert () int64,
     reward () float32.
+
+    Counterfactual samples (ours, `models.train.counterfactual_repeats`): each demonstration state is
+    recorded under one expert only, so the state itself tells the network whose actions to expect and the
+    expert condition can be ignored at no loss. At the branched rows given as `counterfactual`, every other
+    expert's branch (`cf_actions`) adds a sample with the same observation, that expert's condition, its
+    first T_pred actions and its short-window counterfactual reward: at those states only the condition
+    tells the experts apart. They follow the demonstration items, each `repeats` times (more weight in the
+    shuffled epochs).
     """
 
-    def __init__(self, demos: Demonstrations, rows: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        demos: Demonstrations,
+        rows: np.ndarray | None = None,
+        counterfactual: np.ndarray | None = None,
+        repeats: int = 1,
+    ) -> None:
         self.demos = demos
         self.rows = demos.sample_rows() if rows is None else np.asarray(rows)
         if len(self.rows) == 0:
             raise ValueError("PolicySamples: the dataset has no complete training sample")
-        self.hist = demos.history_rows(self.rows)
         T_pred = demos.meta["T_pred"]
-        self.act_rows = self.rows[:, None] + np.arange(T_pred)[None, :]
         self.actions = demos.steps[["v", "omega"]].to_numpy(np.float32)
         self.experts = demos.steps["expert"].to_numpy(np.int64)
         self.rewards = demos.steps["reward"].to_numpy(np.float32)
+        base_rows, base_experts = self.rows, self.experts[self.rows]
+        base_actions = self.actions[self.rows[:, None] + np.arange(T_pred)[None, :]]
+        base_rewards = self.rewards[self.rows]
+        cf_rows, cf_experts, cf_actions, cf_rewards = self._counterfactual(demos, counterfactual, repeats)
+        self.n_demonstration = len(base_rows)
+        self.item_rows = np.concatenate([base_rows, cf_rows])
+        self.item_experts = np.concatenate([base_experts, cf_experts])
+        self.item_actions = np.concatenate([base_actions, cf_actions])
+        self.item_rewards = np.concatenate([base_rewards, cf_rewards])
+        self.hist = demos.history_rows(self.item_rows)
+
+    @staticmethod
+    def _counterfactual(
+        demos: Demonstrations, rows: np.ndarray | None, repeats: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(rows, experts, actions (n, T_pred, 2), rewards) of the counterfactual items, repeats included."""
+        T_pred = demos.meta["T_pred"]
+        empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, T_pred, 2), np.float32),
+                 np.zeros(0, np.float32))  # fmt: skip
+        if rows is None or len(rows) == 0:
+            return empty
+        if isinstance(repeats, bool) or not isinstance(repeats, int | np.integer) or repeats < 1:
+            raise ValueError(f"PolicySamples: counterfactual repeats must be an int >= 1, got {repeats!r}")
+        rows = np.asarray(rows, dtype=np.int64)
+        incomplete = np.setdiff1d(rows, demos.sample_rows())
+        if len(incomplete):
+            raise ValueError(
+                f"PolicySamples: counterfactual rows {incomplete[:5].tolist()} start no full sample"
+            )
+        actions = demos.counterfactual_actions(rows)  # (n, K, T_pred, 2)
+        rewards = demos.counterfactual_rewards(rows, long=False).astype(np.float32)  # (n, K)
+        K = actions.shape[1]
+        demonstrator = demos.steps["expert"].to_numpy(np.int64)[rows]
+        # every expert but the demonstrator, whose branch repeats its recorded sample
+        pick = np.arange(K)[None, :] != demonstrator[:, None]  # (n, K)
+        r_idx, k_idx = np.nonzero(pick)
+        out = (rows[r_idx], k_idx.astype(np.int64), actions[r_idx, k_idx], rewards[r_idx, k_idx])
+        return tuple(np.tile(x, (repeats,) + (1,) * (x.ndim - 1)) for x in out)  # type: ignore[return-value]
 
     def __len__(self) -> int:
-        return len(self.rows)
+        return len(self.item_rows)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         h = self.hist[i]
         a = self.demos.arrays
-        row = self.rows[i]
         return {
             "map": torch.from_numpy(np.asarray(a["frames"][h], dtype=np.float32) / 255.0),
             "targets": torch.from_numpy(np.asarray(a["targets"][h], dtype=np.float32)),
             "target_mask": torch.from_numpy(np.asarray(a["target_mask"][h], dtype=bool)),
-            "actions": torch.from_numpy(self.actions[self.act_rows[i]]),
-            "expert": torch.tensor(self.experts[row]),
-            "reward": torch.tensor(self.rewards[row]),
+            "actions": torch.from_numpy(self.item_actions[i]),
+            "expert": torch.tensor(self.item_experts[i]),
+            "reward": torch.tensor(self.item_rewards[i]),
         }
+
+
+def training_samples(
+    demos: Demonstrations, conditioned: bool, counterfactual_repeats: int, heldout_episodes: int
+) -> PolicySamples:
+    """The samples a checkpoint trains on: every demonstration sample, and for the expert-conditioned policy
+    with `counterfactual_repeats` > 0 the counterfactual samples of the branched rows outside the held-out
+    episodes (`heldout_episodes` per (plan, expert), `selectors.heldout_episodes`), so the held-out states
+    stay a test of what the condition does there.
+
+    Raises:
+        ValueError: if counterfactual samples are asked of demonstrations without counterfactual actions.
+    """
+    if not conditioned or counterfactual_repeats == 0:
+        return PolicySamples(demos)
+    rows = demos.counterfactual_rows()
+    episode = demos.steps["episode"].to_numpy()[rows]
+    rows = rows[~np.isin(episode, demos.heldout_episodes(heldout_episodes))]
+    return PolicySamples(
+        demos, counterfactual=np.intersect1d(rows, demos.sample_rows()), repeats=counterfactual_repeats
+    )

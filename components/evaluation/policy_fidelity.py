@@ -22,9 +22,21 @@ closest condition, argmin_j err(s, j), is the state's own expert (chance: 1/K).
 The unconditioned MATT-Diff policy has one column (no condition): its row i says how close it comes to
 expert i's actions on expert i's states.
 
-Note: the diffusion policy trains on every demonstration episode; only the selectors keep the held-out
-episodes out. These states measure how well the trained network separates the experts on demonstration
-states, not generalization to unseen worlds.
+Counterfactual fidelity (ours; demonstrations with `cf_actions`): at a branched demonstration state every
+expert's own first actions from that very state are known (components/data/collect.py), so the question can
+be asked exactly: told j, does the policy act like j, here? At the branched rows of the held-out episodes
+
+    cf_err(s, j, i) = mean over samples and the T_act actions of mean over (v, omega) of (a_j - a_i^cf(s))^2
+
+and the counterfactual separation is mean over s and i of (mean_{j != i} cf_err(s, j, i) - cf_err(s, i, i)),
+with the hit share of (s, i) pairs whose closest condition is i; both with an episode bootstrap over the
+held-out episodes (every state carries all K references). Unlike the recorded-action scores above, the state
+cannot tell the policy whose actions to expect: a policy that ignores its condition scores 0 here.
+
+Note: the diffusion policy trains on every demonstration episode; only the selectors (and the counterfactual
+training samples, `dataset.training_samples`) keep the held-out episodes out. The recorded-action scores
+measure how well the trained network separates the experts on demonstration states, not generalization to
+unseen worlds; the counterfactual ones score states whose counterfactual actions it never trained on.
 """
 
 from __future__ import annotations
@@ -40,7 +52,16 @@ from components.data.dataset import Demonstrations, PolicySamples
 from components.evaluation.deciders import torch_generator
 from components.models.policy import ExpertConditionedPolicy, normalize_actions
 
-__all__ = ["ActionErrors", "action_errors", "diagonal_rows", "probe_rows", "separation"]
+__all__ = [
+    "ActionErrors",
+    "action_errors",
+    "counterfactual_errors",
+    "counterfactual_probe_rows",
+    "counterfactual_separation",
+    "diagonal_rows",
+    "probe_rows",
+    "separation",
+]
 
 
 @dataclass(frozen=True)
@@ -231,4 +252,113 @@ def separation(errors: ActionErrors, K: int, n_boot: int, seed: int) -> dict[str
         "chance": 1.0 / K,
         "states": int(len(errors.errors)),
         "episodes": int(len(per)),
+    }
+
+
+def counterfactual_probe_rows(demos: Demonstrations, heldout: int) -> np.ndarray:
+    """The branched rows of the held-out demonstration episodes that start a full sample, in row order.
+
+    Raises:
+        ValueError: for heldout < 1, demonstrations without counterfactual actions, or no such row.
+    """
+    if heldout < 1:
+        raise ValueError(f"need heldout >= 1, got {heldout}")
+    demos.counterfactual_actions(np.zeros(0, dtype=np.int64))  # refuses demonstrations without them
+    rows = np.intersect1d(demos.counterfactual_rows(), demos.sample_rows())
+    rows = rows[np.isin(demos.steps["episode"].to_numpy()[rows], demos.heldout_episodes(heldout))]
+    if len(rows) == 0:
+        raise ValueError("the held-out demonstration episodes have no branched row that starts a full sample")
+    return rows
+
+
+@torch.no_grad()
+def counterfactual_errors(
+    policy: ExpertConditionedPolicy,
+    demos: Demonstrations,
+    rows: np.ndarray,
+    samples: int,
+    seed: int,
+    sampler: str,
+    ddim_steps: int,
+    batch_size: int = 64,
+    guidance: float = 1.0,
+) -> np.ndarray:
+    """(N, K, K) cf_err(s, j, i) (module docstring): condition j, reference expert i, at each branched row.
+
+    Noise as in `action_errors`: one torch generator seeded with `seed`, batch by batch in row order.
+    """
+    if not policy.conditioned:
+        raise ValueError("counterfactual errors need the expert-conditioned policy")
+    if samples < 1:
+        raise ValueError(f"samples per state must be >= 1, got {samples}")
+    rows = np.asarray(rows, dtype=np.int64)
+    T_act = int(demos.meta["T_act"])
+    K = len(demos.meta["experts"])
+    reference = torch.from_numpy(demos.counterfactual_actions(rows)[:, :, :T_act])  # (N, K, T_act, 2)
+    reference = normalize_actions(reference.float(), policy.robot)
+    generator = torch_generator(np.random.default_rng(seed), policy.device)
+    loader = DataLoader(PolicySamples(demos, rows), batch_size=batch_size, shuffle=False)
+    out, start = [], 0
+    for batch in loader:
+        phi = policy.features({k: batch[k] for k in ("map", "targets", "target_mask")})
+        B = phi.shape[0]
+        ref = reference[start : start + B]  # (B, K, T_act, 2)
+        start += B
+        rep = phi.repeat_interleave(samples, dim=0)
+        extra = {} if guidance == 1.0 else {"guidance": guidance}
+        per_condition = []
+        for j in range(K):
+            ks = torch.full((B * samples,), j, dtype=torch.int64)
+            a = policy.sample_from_features(rep, ks, generator, sampler, ddim_steps, **extra)[:, :T_act]
+            a = normalize_actions(a.float(), policy.robot).reshape(B, samples, 1, T_act, 2)
+            per_condition.append(((a - ref[:, None]) ** 2).mean(dim=(1, 3, 4)))  # (B, K refs)
+        out.append(torch.stack(per_condition, dim=1).double().numpy())  # (B, K conditions, K refs)
+    errors = np.concatenate(out)
+    if not np.isfinite(errors).all():
+        raise ValueError("counterfactual errors must be finite")
+    return errors
+
+
+def counterfactual_separation(
+    errors: np.ndarray, episode: np.ndarray, n_boot: int, seed: int
+) -> dict[str, float]:
+    """Counterfactual separation and hit share (module docstring) with episode-bootstrap 95 % intervals.
+
+    Args:
+        errors: (N, K, K) cf_err(s, j, i) of `counterfactual_errors`.
+        episode: (N,) demonstration episode of each state.
+        n_boot: bootstrap resamples, >= 1; seed: bootstrap seed.
+
+    Returns:
+        separation, separation_lo, separation_hi, hit_share, hit_share_lo, hit_share_hi, chance, states,
+        episodes.
+    """
+    errors, episode = np.asarray(errors, dtype=np.float64), np.asarray(episode)
+    if errors.ndim != 3 or errors.shape[1] != errors.shape[2] or len(episode) != len(errors):
+        raise ValueError(f"need errors (N, K, K) and episode (N,), got {errors.shape}, {episode.shape}")
+    if n_boot < 1:
+        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
+    K = errors.shape[1]
+    diag = np.einsum("nii->ni", errors)  # (N, K refs): told i, against i
+    off = (errors.sum(axis=1) - diag) / (K - 1)  # (N, K refs): told another, against i
+    gap = (off - diag).mean(axis=1)  # per state
+    hit = (errors.argmin(axis=1) == np.arange(K)[None, :]).mean(axis=1)  # per state: share of references
+    episodes, inverse = np.unique(episode, return_inverse=True)
+    n = np.bincount(inverse).astype(np.float64)
+    gap_sum, hit_sum = np.bincount(inverse, gap), np.bincount(inverse, hit)
+    rng = np.random.default_rng(seed)
+    w = np.stack([np.bincount(rng.integers(0, len(episodes), len(episodes)), minlength=len(episodes))
+                  for _ in range(n_boot)]).astype(np.float64)  # fmt: skip
+    boot_gap = (w @ gap_sum) / (w @ n)
+    boot_hit = (w @ hit_sum) / (w @ n)
+    return {
+        "separation": float(gap.mean()),
+        "separation_lo": float(np.percentile(boot_gap, 2.5)),
+        "separation_hi": float(np.percentile(boot_gap, 97.5)),
+        "hit_share": float(hit.mean()),
+        "hit_share_lo": float(np.percentile(boot_hit, 2.5)),
+        "hit_share_hi": float(np.percentile(boot_hit, 97.5)),
+        "chance": 1.0 / K,
+        "states": int(len(errors)),
+        "episodes": int(len(episodes)),
     }

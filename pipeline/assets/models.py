@@ -3,7 +3,7 @@
 import dagster as dg
 import torch
 
-from components.data.dataset import Demonstrations, PolicySamples
+from components.data.dataset import Demonstrations, PolicySamples, training_samples
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
 from components.models.train import extract_features, train_policy
 from components.reports.curves import curve_png, loss_caption, loss_ends
@@ -21,6 +21,7 @@ CHECKPOINT_PARAMS = (
     "models.diffusion.schedule",
     "models.diffusion.clip_sample",
     "models.train",
+    "selectors.heldout_episodes",
     "horizons",
     "world.robot",
 )
@@ -52,8 +53,14 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool, workers: i
         context: dg.AssetExecutionContext, params: ParamsView, expert_demonstrations: Demonstrations
     ) -> dg.Output[PolicyCheckpoint]:
         dev = device()
+        samples = training_samples(
+            expert_demonstrations,
+            conditioned,
+            params.models.train.counterfactual_repeats,
+            params.selectors.heldout_episodes,
+        )
         result = train_policy(
-            PolicySamples(expert_demonstrations),
+            samples,
             params.models,
             params.horizons,
             params.world.robot,
@@ -72,6 +79,9 @@ def _checkpoint_asset(profile: Profile, name: str, conditioned: bool, workers: i
                 "precision": result.config["train_precision"],
                 "parameters (count)": sum(p.numel() for p in ckpt.policy.parameters()),
                 "training steps": len(losses),
+                "training samples (demonstration)": samples.n_demonstration,
+                # ours: the other experts' branches at branched rows, repeats included (0 in the paper's)
+                "training samples (counterfactual)": len(samples) - samples.n_demonstration,
                 # Eq. (6) is a mean squared error of the predicted noise: dimensionless.
                 "eq. (6) loss, mean of the first 5 % of steps": head,
                 "eq. (6) loss, mean of the last 5 % of steps": tail,
