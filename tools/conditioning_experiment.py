@@ -13,6 +13,12 @@ docs/experiments/conditioning.csv), which docs/CONDITIONING.md reads. The stored
 ones the changed profile would collect; a variant that changes what they depend on (`data`, `world`,
 `horizons`, `experts`, `floorplans`: e.g. more or shorter worlds) needs `--collect`, which records them anew
 with the changed params (their CPU minutes are logged too).
+
+`--closed-loop N` also runs the variant's DDPM-Explore / DDPM-Reacq / DDPM-Track rows and the matching
+k-rule rows on the first N paired evaluation episodes of the training plans, exactly as the pipeline's
+evaluation assets do (same seeds, sampler and steps), and appends each expert's imitation gap
+NLL(DDPM-k) - NLL(k-rule), with its paired bootstrap interval, to `--closed-loop-log`
+(default docs/experiments/conditioning_closed_loop.csv).
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+import pandas as pd
 import torch
 import yaml
 
@@ -34,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 from components.artifacts import load_artifact, read_manifest  # noqa: E402
 from components.data.collect import collect_demonstrations  # noqa: E402
 from components.data.dataset import CF_ACTIONS, training_samples  # noqa: E402
+from components.evaluation.deciders import Models, make_decider  # noqa: E402
 from components.evaluation.policy_fidelity import (  # noqa: E402
     action_errors,
     counterfactual_errors,
@@ -42,9 +50,12 @@ from components.evaluation.policy_fidelity import (  # noqa: E402
     probe_rows,
     separation,
 )
+from components.evaluation.registry import by_name, table_i  # noqa: E402
+from components.evaluation.rollout import RolloutSetting, evaluate_method  # noqa: E402
 from components.models.checkpoint import PolicyCheckpoint  # noqa: E402
 from components.models.train import train_policy  # noqa: E402
 from components.reports.machine import cpu_model  # noqa: E402
+from components.reports.policy_report import imitation_gaps  # noqa: E402
 from components.world.plan_set import load_plan_set  # noqa: E402
 from params import Profile, load_profile, profile_path  # noqa: E402
 
@@ -56,6 +67,39 @@ LOG_COLUMNS = (
     "cpu", "cf_separation", "cf_separation_lo", "cf_separation_hi", "cf_hit_share", "cf_hit_share_lo",
     "cf_hit_share_hi", "cf_states",
 )  # fmt: skip
+
+
+CLOSED_LOOP_COLUMNS = (
+    "date", "name", "changes", "steps", "expert", "episodes", "nll_learned", "nll_rule", "gap", "gap_lo",
+    "gap_hi", "eval_cpu_min", "cpu",
+)  # fmt: skip
+IMITATION_ROWS = {"explore": ("DDPM-Explore", "Explore-rule"), "reacquire": ("DDPM-Reacq", "Reacq-rule"),
+                  "track": ("DDPM-Track", "Track-rule")}  # fmt: skip
+"""Expert -> (its expert-conditioned learned row, its rule row) of Table I."""
+
+
+def closed_loop_gaps(policy, p: Profile, episodes: int) -> pd.DataFrame:
+    """Each expert's imitation gap on the first `episodes` paired episodes of the training plans: the
+    registry's DDPM-k and k-rule rows run as the evaluation assets run them (`evaluate_method`)."""
+    plans = load_plan_set(p.floorplans).plans
+    specs = by_name(table_i())
+    pairs = {}
+    for expert, names in IMITATION_ROWS.items():
+        runs = []
+        for name in names:
+            spec = specs[name].bind(p.evaluation)
+            learned = spec.execution == "learned"
+            decider = make_decider(spec, Models(conditioned=policy), p.models.diffusion if learned else None)
+            setting = RolloutSetting(p.world, p.horizons, None if learned else p.experts)
+            runs.append(
+                evaluate_method(
+                    name, decider, spec.execution, plans, setting, p.evaluation, episodes=episodes
+                )
+            )
+        pairs[expert] = (runs[0], runs[1])
+    return imitation_gaps(
+        pairs, p.horizons.T_act, p.evaluation.bootstrap_samples, p.evaluation.bootstrap_seed
+    )
 
 
 def changed_profile(profile: Profile, changes: list[str], collect: bool = False) -> Profile:
@@ -83,7 +127,7 @@ def changed_profile(profile: Profile, changes: list[str], collect: bool = False)
     return Profile.model_validate(raw)
 
 
-def append_rows(log: Path, rows: list[dict]) -> None:
+def append_rows(log: Path, rows: list[dict], columns: tuple[str, ...] = LOG_COLUMNS) -> None:
     """Append rows to the CSV log under an exclusive lock, with the header if the file is empty.
 
     The rows are computed before the file is opened and the emptiness test is made under the lock, so two
@@ -93,15 +137,15 @@ def append_rows(log: Path, rows: list[dict]) -> None:
     with log.open("a+", newline="") as fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
         try:
-            writer = csv.DictWriter(fh, fieldnames=LOG_COLUMNS)
+            writer = csv.DictWriter(fh, fieldnames=columns)
             if fh.seek(0, 2) == 0:
                 writer.writeheader()
             else:
                 fh.seek(0)
                 header = next(csv.reader(fh), [])
                 fh.seek(0, 2)
-                if tuple(header) != LOG_COLUMNS:
-                    raise SystemExit(f"{log}: its header is not this tool's columns {list(LOG_COLUMNS)}")
+                if tuple(header) != columns:
+                    raise SystemExit(f"{log}: its header is not this tool's columns {list(columns)}")
             writer.writerows(rows)
             fh.flush()
         finally:
@@ -120,9 +164,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--threads", type=int, default=1, help="torch threads (default 1, as a pipeline step)"
     )
+    parser.add_argument("--closed-loop", type=int, default=0, metavar="N",
+                        help="also run DDPM-k and k-rule on N paired episodes (0: not)")  # fmt: skip
+    parser.add_argument(
+        "--closed-loop-log", type=Path, default=ROOT / "docs" / "experiments" / "conditioning_closed_loop.csv"
+    )
     args = parser.parse_args(argv)
     if args.threads < 1:
         raise SystemExit(f"--threads must be >= 1, got {args.threads}")
+    if args.closed_loop < 0 or args.closed_loop == 1:
+        raise SystemExit(f"--closed-loop needs 0 or >= 2 paired episodes, got {args.closed_loop}")
     # One thread by default, like a materialized step: torch would take every core, and two experiments side
     # by side would then oversubscribe them and time each other's minutes.
     torch.set_num_threads(args.threads)
@@ -223,6 +274,32 @@ def main(argv: list[str] | None = None) -> int:
             }
         )
     append_rows(args.log, rows_out)
+    if args.closed_loop:
+        cpu0 = time.process_time()
+        gaps = closed_loop_gaps(policy, p, args.closed_loop)
+        eval_cpu = (time.process_time() - cpu0) / 60
+        loop_rows = []
+        for _, g in gaps.iterrows():
+            interval = f"{g['gap']:+.3f} [{g['gap_lo']:+.3f}, {g['gap_hi']:+.3f}] nats"
+            rows_nll = f"{g['learned']} {g['nll_learned']:.3f}, {g['rule']} {g['nll_rule']:.3f}"
+            print(f"imitation_gap_{args.name}_{g['expert']}: {interval} ({rows_nll}, {g['n_paired']} paired)")
+            loop_rows.append(
+                {
+                    "date": datetime.now(UTC).date().isoformat(),
+                    "name": args.name,
+                    "changes": " ".join(args.changes),
+                    "steps": p.models.train.steps,
+                    "expert": g["expert"],
+                    "episodes": int(g["n_paired"]),
+                    **{
+                        k: round(float(g[k]), 4)
+                        for k in ("nll_learned", "nll_rule", "gap", "gap_lo", "gap_hi")
+                    },
+                    "eval_cpu_min": round(eval_cpu, 1),
+                    "cpu": cpu,
+                }  # fmt: skip
+            )
+        append_rows(args.closed_loop_log, loop_rows, CLOSED_LOOP_COLUMNS)
     print(f"train_cpu_{args.name}: {train_cpu:.1f} min")
     print(f"train_wall_{args.name}: {(time.perf_counter() - wall0) / 60:.1f} min")
     print(f"machine: {cpu}")

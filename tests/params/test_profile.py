@@ -55,6 +55,11 @@ def test_shipped_profiles_load(name):
             "selectors.online.seed (1000) must differ from evaluation.seed",
         ),
         ("selectors:\n  online:\n    seed: 0\n", "selectors.online.seed (0) must differ from data.seed"),
+        ("models:\n  train:\n    counterfactual_repeats: -1\n", "models.train.counterfactual_repeats"),
+        (
+            "data:\n  counterfactual_every: 0\nmodels:\n  train:\n    counterfactual_repeats: 2\n",
+            "models.train.counterfactual_repeats (2) needs counterfactual labels",
+        ),
     ],
 )
 def test_bad_values_name_file_and_key(tmp_path, body, key):

@@ -84,15 +84,38 @@ def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
         "models.train.snapshot_steps=[]",
         "--set",
         "models.policy.condition_dropout=0.2",
+        "--set",
+        "models.train.counterfactual_repeats=2",
         "--guidance",
         "1",
         "2",
     ]
-    assert ce.main(args) == 0
+    loop_log = tmp_path / "loop.csv"
+    assert ce.main([*args, "--closed-loop", "2", "--closed-loop-log", str(loop_log)]) == 0
     rows = list(csv.DictReader(log.open()))
     assert [r["guidance"] for r in rows] == ["1.0", "2.0"] and {r["name"] for r in rows} == {"tiny"}
-    assert "separation_tiny_w2:" in capsys.readouterr().out
+    assert all(-4 <= float(r["cf_separation"]) <= 4 and int(r["cf_states"]) > 0 for r in rows)
+    out = capsys.readouterr().out
+    assert "separation_tiny_w2:" in out and "cf_separation_tiny_w2:" in out
+    assert "counterfactual" in out and " 0 counterfactual" not in out  # the variant trained on them
+    loop = list(csv.DictReader(loop_log.open()))
+    assert [r["expert"] for r in loop] == ["explore", "reacquire", "track"]
+    assert all(
+        int(r["episodes"]) == 2 and float(r["gap_lo"]) <= float(r["gap"]) <= float(r["gap_hi"]) for r in loop
+    )
+    # the gap is the difference of the two rows' means over the paired episodes
+    assert all(abs(float(r["nll_learned"]) - float(r["nll_rule"]) - float(r["gap"])) < 1e-3 for r in loop)
     stored["data"]["seed"] += 1  # demonstrations of other worlds are refused
     save_artifact(demos, tmp_path / "expert_demonstrations", {"params": stored})
     with pytest.raises(SystemExit, match="other \\['data'\\] params"):
         ce.main(args)
+
+
+def test_a_log_with_other_columns_is_refused(tmp_path):
+    log = tmp_path / "old.csv"
+    log.write_text("date,name\n2026-12-22,x\n")
+    with pytest.raises(SystemExit, match="header is not this tool's columns"):
+        ce.append_rows(log, [dict.fromkeys(ce.LOG_COLUMNS, 0)])
+    assert log.read_text() == "date,name\n2026-12-22,x\n"  # nothing appended
+    with pytest.raises(SystemExit, match="--closed-loop needs 0 or >= 2"):
+        ce.main(["--name", "x", "--closed-loop", "1"])

@@ -15,7 +15,7 @@ from components.data.collect import (
     record_episode,
     summarize,
 )
-from components.data.dataset import ARRAYS, STEP_COLUMNS, PolicySamples
+from components.data.dataset import ARRAYS, STEP_COLUMNS, Demonstrations, PolicySamples
 from components.executors import DaskExecutor
 from components.tracking.metrics import step_metrics
 from components.tracking.rewards import reward_labels
@@ -353,3 +353,27 @@ def test_labels_without_a_long_window_are_refused(plan):
     message = r"^record_episode: cf_every = 8 needs cf_horizon \(the long window H, steps\)$"
     with pytest.raises(ValueError, match=message):
         record_episode(spec, WORLD, HORIZONS, ExpertParams(), 12, cf_every=8)
+
+
+def test_counterfactual_actions_are_each_experts_branch_and_the_demonstrators_own_actions(cf_demos, tmp_path):
+    rows = cf_demos.counterfactual_rows()
+    cf = cf_demos.counterfactual_actions(rows)
+    assert cf.shape == (len(rows), 3, HORIZONS.T_pred, 2) and cf.dtype == np.float32
+    assert np.isfinite(cf).all()
+    steps = cf_demos.steps
+    own = steps["expert"].to_numpy()[rows]
+    recorded = steps[["v", "omega"]].to_numpy(np.float32)
+    for n, r in enumerate(rows):
+        # the demonstrator's branch continues the demonstration: its T_pred actions are the recorded ones
+        np.testing.assert_array_equal(cf[n, own[n]], recorded[r : r + HORIZONS.T_pred])
+    others = cf[np.arange(3)[None, :] != own[:, None]].reshape(len(rows), 2, -1)
+    mine = cf[np.arange(len(rows)), own].reshape(len(rows), 1, -1)
+    assert (np.abs(others - mine).max(axis=2) > 0).mean() > 0.5  # taking over changes what the robot does
+    cf_demos.save(tmp_path)
+    np.testing.assert_array_equal(np.asarray(Demonstrations.load(tmp_path).counterfactual_actions(rows)), cf)
+
+
+def test_demonstrations_without_counterfactual_labels_hold_no_counterfactual_actions(demos):
+    assert "cf_actions" not in demos.arrays
+    with pytest.raises(ValueError, match="no counterfactual actions"):
+        demos.counterfactual_actions(np.zeros(0, dtype=np.int64))

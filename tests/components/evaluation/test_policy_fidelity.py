@@ -20,6 +20,9 @@ from components.data.dataset import Demonstrations
 from components.evaluation.policy_fidelity import (
     ActionErrors,
     action_errors,
+    counterfactual_errors,
+    counterfactual_probe_rows,
+    counterfactual_separation,
     diagonal_rows,
     probe_rows,
     separation,
@@ -225,3 +228,77 @@ def test_shapes_columns_and_one_resample():
         ActionErrors(e.errors[:, 0], e.expert, e.episode, True)
     M = e.matrix(4)  # a fourth expert without states: a NaN row
     assert M.dtype == np.float64 and np.isnan(M[3]).all() and np.isfinite(M[:3]).all()
+
+
+def _cf_demos(T: int = 10, every: int = 2) -> Demonstrations:
+    """_demos with every `every`-th step branched: expert k's counterfactual actions are v = 10 (k + 1)
+    px/s, omega = 0, whoever demonstrated (the recorded ones are kept for the demonstrator)."""
+    d = _demos(T=T)
+    steps = d.steps.copy()
+    steps["cf"] = steps["t"].to_numpy() % every == 0
+    rows = np.flatnonzero(steps["cf"].to_numpy())
+    for name in ("explore", "reacquire", "track"):
+        steps[f"cf_reward_{name}"] = np.where(steps["cf"], -1.0, np.nan)
+        steps[f"cf_reward_h_{name}"] = np.where(steps["cf"], -1.0, np.nan)
+    cf = np.zeros((len(rows), 3, T_PRED, 2), np.float32)
+    for k in range(3):
+        cf[:, k, :, 0] = 10.0 * (k + 1)
+    return Demonstrations(steps, dict(d.arrays, cf_actions=cf), d.meta)
+
+
+def test_counterfactual_probe_rows_are_the_branched_sample_rows_of_the_heldout_episodes():
+    d = _cf_demos()
+    rows = counterfactual_probe_rows(d, heldout=1)
+    s = d.steps.iloc[rows]
+    assert sorted(set(s["episode"])) == [2, 5, 8]
+    assert s.groupby("episode")["t"].apply(list).tolist() == [[0, 2, 4, 6]] * 3  # sample rows t <= 6
+    with pytest.raises(ValueError, match="no counterfactual actions"):
+        counterfactual_probe_rows(_demos(), heldout=1)
+    with pytest.raises(ValueError, match="heldout >= 1"):
+        counterfactual_probe_rows(d, heldout=0)
+
+
+def test_counterfactual_errors_match_a_hand_computation_and_a_follower_separates():
+    d = _cf_demos()
+    rows = counterfactual_probe_rows(d, heldout=1)
+    speeds = [10.0, 20.0, 35.0]
+    got = counterfactual_errors(ConstantPolicy(speeds), d, rows, 2, 0, "ddim", 3, batch_size=5)
+    assert got.shape == (len(rows), 3, 3)
+    for j, v in enumerate(speeds):
+        for i in range(3):
+            acted = normalize_actions(torch.tensor([[v, 0.0]]), ROBOT)
+            ref = normalize_actions(torch.tensor([[10.0 * (i + 1), 0.0]]), ROBOT)
+            assert got[:, j, i] == pytest.approx(float(((acted - ref) ** 2).mean()), rel=1e-6)
+    episode = d.steps["episode"].to_numpy()[rows]
+    out = counterfactual_separation(got, episode, 200, 0)
+    assert out["hit_share"] == 1.0 and out["separation"] > 0 and out["separation_lo"] > 0
+    assert out["states"] == len(rows) and out["episodes"] == 3
+    assert counterfactual_separation(got, episode, 200, 0) == out  # reproducible
+    with pytest.raises(ValueError, match="expert-conditioned"):
+        counterfactual_errors(ConstantPolicy([10.0], conditioned=False), d, rows, 1, 0, "ddim", 3)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 5))
+def test_counterfactual_separation_of_a_policy_that_ignores_its_condition_is_zero(seed, K):
+    """Errors equal across conditions j (a policy whose actions do not depend on j): separation exactly 0,
+    in every bootstrap resample too; adding c to the told-right errors lowers the separation by c."""
+    rng = np.random.default_rng(seed)
+    N = 12
+    per_ref = rng.uniform(0, 1, size=(N, 1, K))
+    errors = np.repeat(per_ref, K, axis=1)  # (N, K conditions, K refs), the same for every condition
+    episode = rng.integers(0, 4, N)
+    out = counterfactual_separation(errors, episode, 50, seed)
+    assert out["separation"] == pytest.approx(0.0, abs=1e-12)
+    assert out["separation_lo"] == pytest.approx(0.0, abs=1e-12)
+    assert out["separation_hi"] == pytest.approx(0.0, abs=1e-12)
+    shifted = errors.copy()
+    shifted[:, np.arange(K), np.arange(K)] += 0.25
+    assert counterfactual_separation(shifted, episode, 5, 0)["separation"] == pytest.approx(-0.25)
+
+
+def test_counterfactual_separation_refuses_bad_shapes():
+    with pytest.raises(ValueError, match=r"\(N, K, K\)"):
+        counterfactual_separation(np.zeros((4, 3, 2)), np.zeros(4), 10, 0)
+    with pytest.raises(ValueError, match="n_boot"):
+        counterfactual_separation(np.zeros((4, 3, 3)), np.zeros(4), 0, 0)
