@@ -56,6 +56,7 @@ __all__ = [
     "ActionErrors",
     "action_errors",
     "counterfactual_errors",
+    "counterfactual_matrix",
     "counterfactual_probe_rows",
     "counterfactual_separation",
     "diagonal_rows",
@@ -362,3 +363,12 @@ def counterfactual_separation(
         "states": int(len(errors)),
         "episodes": int(len(episodes)),
     }
+
+
+def counterfactual_matrix(errors: np.ndarray) -> np.ndarray:
+    """(K, K) M_cf[i, j] = mean over states of cf_err(s, j, i): rows the reference expert i whose own
+    actions at the state are compared, columns the condition j (the diagonal should be its row's lowest)."""
+    errors = np.asarray(errors, dtype=np.float64)
+    if errors.ndim != 3 or errors.shape[1] != errors.shape[2]:
+        raise ValueError(f"need errors (N, K, K), got {errors.shape}")
+    return errors.mean(axis=0).T

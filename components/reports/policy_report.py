@@ -162,6 +162,28 @@ def _spread(gaps: pd.DataFrame) -> str:
     )
 
 
+def _counterfactual_markdown(M: np.ndarray, c: Mapping[str, float], experts: tuple[str, ...]) -> str:
+    heads = ["Actions of"] + [f"told {e}" for e in experts]
+    lines = ["| " + " | ".join(heads) + " |", "|---|" + "---:|" * len(experts)]
+    for i, e in enumerate(experts):
+        cells = [f"**{M[i, j]:.4f}**" if j == i else f"{M[i, j]:.4f}" for j in range(len(experts))]
+        lines.append(f"| {e} | " + " | ".join(cells) + " |")
+    return "\n\n".join(
+        [
+            "Counterfactual fidelity (ours): at the branched states of the held-out demonstration episodes "
+            "every expert's own first actions from that state are known (its branch), so the policy told j "
+            "is compared with each expert i's actions at the same state: rows i, columns j, mean squared "
+            "difference of the first T_act actions in the [-1, 1] scaling. The state cannot tell the policy "
+            "whose actions to expect: a policy that ignores its condition scores 0.",
+            "\n".join(lines),
+            f"Counterfactual separation: **{c['separation']:+.4f}** [{c['separation_lo']:+.4f}, "
+            f"{c['separation_hi']:+.4f}] (episode bootstrap 95 %). Hit share (told i comes closest to i's "
+            f"actions): **{c['hit_share']:.3f}** [{c['hit_share_lo']:.3f}, {c['hit_share_hi']:.3f}], chance "
+            f"{c['chance']:.3f}. {c['states']} states of {c['episodes']} episodes.",
+        ]
+    )
+
+
 def render_policy_diagnostics(
     conditioned: ActionErrors,
     unconditioned: ActionErrors | None,
@@ -170,6 +192,7 @@ def render_policy_diagnostics(
     experts: tuple[str, ...],
     settings: str,
     curve: pd.DataFrame | None = None,
+    counterfactual: tuple[np.ndarray, Mapping[str, float]] | None = None,
 ) -> RenderedTable:
     """The table of the module docstring.
 
@@ -181,6 +204,8 @@ def render_policy_diagnostics(
         experts: expert names in index order.
         settings: the settings line (states, samples, sampler, episodes).
         curve: `curve_row` of every snapshot and the final checkpoint; drawn when it has two or more rows.
+        counterfactual: (`counterfactual_matrix`, `counterfactual_separation`) of the conditioned checkpoint
+            at the branched held-out states, when the demonstrations hold counterfactual actions.
     """
     matrix, frame = _matrix_markdown(conditioned, unconditioned, experts)
     s = scores
@@ -201,6 +226,8 @@ def render_policy_diagnostics(
         settings,
     ]
     extras = {}
+    if counterfactual is not None:
+        extras["counterfactual fidelity"] = _counterfactual_markdown(*counterfactual, experts)
     for title, table in gaps.items():
         extras[f"imitation gap, {title}"] = "\n\n".join(
             [

@@ -194,7 +194,7 @@ _RECORDS = (
             "horizons.T_act",
             *BOOTSTRAP,
         ),
-        "pdiag1",
+        "pdiag2",
         group="evaluation",
     ),
     TableRecord(

@@ -27,7 +27,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition]:
         profile,
         name="expert_demonstrations",
         params=PARAMS,
-        prefix="demo3",
+        prefix="demo4",
         group="data",
         ins={"floorplans": dg.AssetIn()},
         kinds={"parquet"},

@@ -5,14 +5,22 @@ labels; `rule_selector_diagnostics`, the selecting rule rows on the states they 
 import dagster as dg
 import pandas as pd
 
-from components.data.dataset import Demonstrations
+from components.data.dataset import CF_ACTIONS, Demonstrations
 from components.evaluation.diagnostics import (
     ProbeEpisodes,
     cases_from_specs,
     heldout_states,
     selector_diagnostics,
 )
-from components.evaluation.policy_fidelity import action_errors, probe_rows, separation
+from components.evaluation.policy_fidelity import (
+    action_errors,
+    counterfactual_errors,
+    counterfactual_matrix,
+    counterfactual_probe_rows,
+    counterfactual_separation,
+    probe_rows,
+    separation,
+)
 from components.evaluation.registry import by_name, selector_methods, table_i, table_i_ours
 from components.evaluation.rollout import RolloutSetting, paired_seeds
 from components.evaluation.visited import confusion, feature_shift, regret_table, visited_states
@@ -230,8 +238,16 @@ def _policy_diagnostics(profile: Profile) -> dg.AssetsDefinition:
             f"{e.episodes} learned and {e.rule_episodes} rule-based episodes (their shared seeds pair). "
             "The policy trained on these episodes too (only the selectors hold them out)."
         )
+        cf = None
+        if CF_ACTIONS in demos.arrays:  # demonstrations collected with counterfactual labels
+            cf_rows = counterfactual_probe_rows(demos, params.selectors.heldout_episodes)
+            cf_errs = counterfactual_errors(ckpt.policy, demos, cf_rows, n, seed, d.sampler, d.ddim_steps)
+            episode = demos.steps["episode"].to_numpy()[cf_rows]
+            cf = (counterfactual_matrix(cf_errs), counterfactual_separation(cf_errs, episode, *boot))
         curve_frame = pd.DataFrame(curve).sort_values("step", ignore_index=True)
-        table = render_policy_diagnostics(conditioned, plain, scores, gaps, experts, settings, curve_frame)
+        table = render_policy_diagnostics(
+            conditioned, plain, scores, gaps, experts, settings, curve_frame, counterfactual=cf
+        )
         facts = {
             "separation (action error, off-diagonal - diagonal)": scores["separation"],
             "separation, 95 % interval low": scores["separation_lo"],
@@ -239,6 +255,11 @@ def _policy_diagnostics(profile: Profile) -> dg.AssetsDefinition:
             "hit share (closest condition = recording expert)": scores["hit_share"],
             "states (count)": scores["states"],
         }
+        if cf is not None:
+            facts["counterfactual separation"] = cf[1]["separation"]
+            facts["counterfactual separation, 95 % interval low"] = cf[1]["separation_lo"]
+            facts["counterfactual separation, 95 % interval high"] = cf[1]["separation_hi"]
+            facts["counterfactual hit share"] = cf[1]["hit_share"]
         for title, g in gaps.items():
             for _, r in g.iterrows():
                 facts[f"imitation gap {r['expert']}, {title} (nats)"] = float(r["gap"])

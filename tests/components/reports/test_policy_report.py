@@ -105,3 +105,22 @@ def test_the_learning_curve_is_drawn_from_two_or_more_checkpoints():
     assert "learning curve" not in render_policy_diagnostics(*args, curve.head(1)).extras
     with pytest.raises(ValueError, match="lacks"):
         learning_curve_figure(curve.drop(columns="hit_share"))
+
+
+def test_the_counterfactual_section_shows_the_matrix_and_its_scores():
+    from components.evaluation.policy_fidelity import counterfactual_matrix, counterfactual_separation
+
+    rng = np.random.default_rng(2)
+    errors = rng.uniform(0.5, 0.6, size=(12, 3, 3))  # (state, condition j, reference i)
+    errors[:, [0, 1, 2], [0, 1, 2]] = 0.05  # told i comes closest to i's own actions
+    episode = np.repeat(np.arange(4), 3)
+    M, c = counterfactual_matrix(errors), counterfactual_separation(errors, episode, 100, 0)
+    assert np.allclose(np.diag(M), 0.05) and M[0, 1] == pytest.approx(errors[:, 1, 0].mean())
+    conditioned = ActionErrors(
+        rng.uniform(size=(24, 3)), np.repeat(np.arange(3), 8), np.repeat(np.arange(6), 4), True
+    )
+    args = (conditioned, None, separation(conditioned, 3, 100, 0), {}, ("a", "b", "c"), "Settings.")
+    assert "counterfactual fidelity" not in render_policy_diagnostics(*args).extras
+    section = render_policy_diagnostics(*args, counterfactual=(M, c)).extras["counterfactual fidelity"]
+    assert "| a | **0.0500** |" in section and f"{c['separation']:+.4f}" in section
+    assert c["hit_share"] == 1.0 and "12 states of 4 episodes" in section
