@@ -302,3 +302,40 @@ def test_counterfactual_separation_refuses_bad_shapes():
         counterfactual_separation(np.zeros((4, 3, 2)), np.zeros(4), 10, 0)
     with pytest.raises(ValueError, match="n_boot"):
         counterfactual_separation(np.zeros((4, 3, 3)), np.zeros(4), 0, 0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 4), st.integers(2, 6))
+def test_counterfactual_separation_matches_a_plain_episode_bootstrap(seed, K, n_episodes):
+    """Cross-check: the observed scores by the module docstring's formula state by state, and the interval
+    from resampling whole episodes (every state of a drawn episode, as often as it is drawn), written as a
+    plain loop over the same draws; episodes of uneven size, shuffled rows."""
+    rng = np.random.default_rng(seed)
+    N = int(rng.integers(n_episodes, 4 * n_episodes + 1))
+    errors = rng.uniform(0, 1, size=(N, K, K))
+    episode = rng.permutation(np.r_[np.arange(n_episodes), rng.integers(0, n_episodes, N - n_episodes)])
+    out = counterfactual_separation(errors, episode, 40, seed)
+
+    def gap_and_hit(i: int) -> tuple[float, float]:
+        gaps, hits = [], []
+        for ref in range(K):
+            told_right = errors[i, ref, ref]
+            told_other = np.mean([errors[i, j, ref] for j in range(K) if j != ref])
+            gaps.append(told_other - told_right)
+            hits.append(float(np.argmin(errors[i, :, ref]) == ref))
+        return float(np.mean(gaps)), float(np.mean(hits))
+
+    per_state = np.array([gap_and_hit(i) for i in range(N)])
+    assert out["separation"] == pytest.approx(per_state[:, 0].mean(), abs=1e-12)
+    assert out["hit_share"] == pytest.approx(per_state[:, 1].mean(), abs=1e-12)
+    labels = np.unique(episode)
+    draws = np.random.default_rng(seed)
+    boot = []
+    for _ in range(40):
+        picked = labels[draws.integers(0, len(labels), len(labels))]
+        rows = np.concatenate([np.flatnonzero(episode == e) for e in picked])
+        boot.append(per_state[rows].mean(axis=0))
+    lo, hi = np.percentile(np.array(boot), [2.5, 97.5], axis=0)
+    assert (out["separation_lo"], out["separation_hi"]) == pytest.approx((lo[0], hi[0]), abs=1e-12)
+    assert (out["hit_share_lo"], out["hit_share_hi"]) == pytest.approx((lo[1], hi[1]), abs=1e-12)
+    assert out["episodes"] == len(labels) and out["states"] == N
