@@ -38,7 +38,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from components.artifacts import load_artifact, read_manifest  # noqa: E402
+from components.artifacts import load_artifact, read_manifest, save_artifact  # noqa: E402
 from components.data.collect import collect_demonstrations  # noqa: E402
 from components.data.dataset import CF_ACTIONS, training_samples  # noqa: E402
 from components.evaluation.deciders import Models, make_decider  # noqa: E402
@@ -164,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--threads", type=int, default=1, help="torch threads (default 1, as a pipeline step)"
     )
+    parser.add_argument("--save", type=Path, default=None, help="keep the trained checkpoint in this folder")
     parser.add_argument("--closed-loop", type=int, default=0, metavar="N",
                         help="also run DDPM-k and k-rule on N paired episodes (0: not)")  # fmt: skip
     parser.add_argument(
@@ -204,7 +205,10 @@ def main(argv: list[str] | None = None) -> int:
           f"{len(samples) - samples.n_demonstration} counterfactual")  # fmt: skip
     result = train_policy(samples, p.models, p.horizons, p.world.robot, conditioned=True)
     train_cpu = (time.process_time() - cpu0) / 60
-    policy = PolicyCheckpoint.from_training(result).policy
+    checkpoint = PolicyCheckpoint.from_training(result)
+    if args.save is not None:  # the variant's checkpoint, in the store layout (load_artifact reads it)
+        save_artifact(checkpoint, args.save, {"params": {"changes": args.changes}})
+    policy = checkpoint.policy
     e, d = p.evaluation, p.models.diffusion
     rows = probe_rows(demos, p.selectors.heldout_episodes, e.policy_diagnostics_every)
     # the counterfactual scores need demonstrations collected with counterfactual actions
