@@ -164,6 +164,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--threads", type=int, default=1, help="torch threads (default 1, as a pipeline step)"
     )
+    parser.add_argument(
+        "--checkpoint", type=Path, default=None, help="score this stored checkpoint instead of training one"
+    )
     parser.add_argument("--save", type=Path, default=None, help="keep the trained checkpoint in this folder")
     parser.add_argument("--closed-loop", type=int, default=0, metavar="N",
                         help="also run DDPM-k and k-rule on N paired episodes (0: not)")  # fmt: skip
@@ -198,14 +201,18 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"{folder}: stored with other {differ} params than profile {base.name!r}")
 
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    samples = training_samples(
-        demos, True, p.models.train.counterfactual_repeats, p.selectors.heldout_episodes
-    )
-    print(f"training_samples_{args.name}: {samples.n_demonstration} demonstration + "
-          f"{len(samples) - samples.n_demonstration} counterfactual")  # fmt: skip
-    result = train_policy(samples, p.models, p.horizons, p.world.robot, conditioned=True)
-    train_cpu = (time.process_time() - cpu0) / 60
-    checkpoint = PolicyCheckpoint.from_training(result)
+    if args.checkpoint is not None:  # score a checkpoint trained elsewhere (the pipeline's, say)
+        checkpoint = load_artifact(args.checkpoint, expected_kind=PolicyCheckpoint.KIND)
+        train_cpu = 0.0
+    else:
+        samples = training_samples(
+            demos, True, p.models.train.counterfactual_repeats, p.selectors.heldout_episodes
+        )
+        print(f"training_samples_{args.name}: {samples.n_demonstration} demonstration + "
+              f"{len(samples) - samples.n_demonstration} counterfactual")  # fmt: skip
+        result = train_policy(samples, p.models, p.horizons, p.world.robot, conditioned=True)
+        train_cpu = (time.process_time() - cpu0) / 60
+        checkpoint = PolicyCheckpoint.from_training(result)
     if args.save is not None:  # the variant's checkpoint, in the store layout (load_artifact reads it)
         save_artifact(checkpoint, args.save, {"params": {"changes": args.changes}})
     policy = checkpoint.policy

@@ -91,7 +91,10 @@ def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
         "2",
     ]
     loop_log = tmp_path / "loop.csv"
-    assert ce.main([*args, "--closed-loop", "2", "--closed-loop-log", str(loop_log)]) == 0
+    saved = tmp_path / "ckpt"
+    assert (
+        ce.main([*args, "--closed-loop", "2", "--closed-loop-log", str(loop_log), "--save", str(saved)]) == 0
+    )
     rows = list(csv.DictReader(log.open()))
     assert [r["guidance"] for r in rows] == ["1.0", "2.0"] and {r["name"] for r in rows} == {"tiny"}
     assert all(-4 <= float(r["cf_separation"]) <= 4 and int(r["cf_states"]) > 0 for r in rows)
@@ -105,6 +108,12 @@ def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
     )
     # the gap is the difference of the two rows' means over the paired episodes
     assert all(abs(float(r["nll_learned"]) - float(r["nll_rule"]) - float(r["gap"])) < 1e-3 for r in loop)
+    # the saved checkpoint scored again without training: the same scores, no training minutes
+    assert ce.main([*args, "--checkpoint", str(saved)]) == 0
+    again = list(csv.DictReader(log.open()))[2:]
+    assert [r["separation"] for r in again] == [r["separation"] for r in rows]
+    assert [r["cf_separation"] for r in again] == [r["cf_separation"] for r in rows]
+    assert {r["train_cpu_min"] for r in again} == {"0.0"}
     stored["data"]["seed"] += 1  # demonstrations of other worlds are refused
     save_artifact(demos, tmp_path / "expert_demonstrations", {"params": stored})
     with pytest.raises(SystemExit, match="other \\['data'\\] params"):
