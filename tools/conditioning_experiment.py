@@ -47,6 +47,7 @@ from components.evaluation.policy_fidelity import (  # noqa: E402
     counterfactual_errors,
     counterfactual_probe_rows,
     counterfactual_separation,
+    exact_imitator_errors,
     probe_rows,
     separation,
 )
@@ -65,7 +66,7 @@ LOG_COLUMNS = (
     "date", "name", "changes", "guidance", "steps", "collect_cpu_min", "train_cpu_min", "separation",
     "separation_lo", "separation_hi", "hit_share", "hit_share_lo", "hit_share_hi", "diag_error", "states",
     "cpu", "cf_separation", "cf_separation_lo", "cf_separation_hi", "cf_hit_share", "cf_hit_share_lo",
-    "cf_hit_share_hi", "cf_states",
+    "cf_hit_share_hi", "cf_states", "cf_exact_separation",
 )  # fmt: skip
 
 
@@ -235,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             f"separation_{tag}: {s['separation']:+.4f} [{s['separation_lo']:+.4f}, {s['separation_hi']:+.4f}]"
         )
         print(f"hit_share_{tag}: {s['hit_share']:.3f} (chance {s['chance']:.3f})")
-        cf = dict.fromkeys(LOG_COLUMNS[-7:], "")
+        cf = dict.fromkeys(LOG_COLUMNS[-8:], "")
         if cf_rows is not None:
             cf_errs = counterfactual_errors(policy, demos, cf_rows, e.policy_diagnostics_samples, e.seed,
                                             d.sampler, d.ddim_steps, guidance=w)  # fmt: skip
@@ -258,6 +259,11 @@ def main(argv: list[str] | None = None) -> int:
                 )
             }
             cf["cf_states"] = int(c["states"])  # fmt: skip
+            exact = counterfactual_separation(
+                exact_imitator_errors(demos, cf_rows, p.world.robot), episode, 1, 0
+            )
+            cf["cf_exact_separation"] = round(float(exact["separation"]), 4)
+            print(f"cf_separation_of_an_exact_imitator: {exact['separation']:+.4f}")
         rows_out.append(
             {
                 "date": datetime.now(UTC).date().isoformat(),

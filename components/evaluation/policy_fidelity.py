@@ -59,6 +59,7 @@ __all__ = [
     "counterfactual_matrix",
     "counterfactual_probe_rows",
     "counterfactual_separation",
+    "exact_imitator_errors",
     "diagonal_rows",
     "probe_rows",
     "separation",
@@ -372,3 +373,18 @@ def counterfactual_matrix(errors: np.ndarray) -> np.ndarray:
     if errors.ndim != 3 or errors.shape[1] != errors.shape[2]:
         raise ValueError(f"need errors (N, K, K), got {errors.shape}")
     return errors.mean(axis=0).T
+
+
+def exact_imitator_errors(demos: Demonstrations, rows: np.ndarray, robot) -> np.ndarray:
+    """(N, K, K) cf_err(s, j, i) of an exact imitator: told j it takes expert j's own actions, so
+    cf_err(s, j, i) = mean over the T_act actions of mean over (v, omega) of (a_j^cf - a_i^cf)^2. Its
+    counterfactual separation is the most a policy can reach on these states (experts that act alike at a
+    state leave nothing to separate there), the scale to read a policy's against.
+
+    Args:
+        demos: demonstrations with counterfactual actions; rows: branched rows; robot: the action limits.
+    """
+    T_act = int(demos.meta["T_act"])
+    a = torch.from_numpy(demos.counterfactual_actions(np.asarray(rows, dtype=np.int64))[:, :, :T_act])
+    a = normalize_actions(a.float(), robot).double().numpy()  # (N, K, T_act, 2)
+    return ((a[:, :, None] - a[:, None, :]) ** 2).mean(axis=(3, 4))

@@ -162,7 +162,9 @@ def _spread(gaps: pd.DataFrame) -> str:
     )
 
 
-def _counterfactual_markdown(M: np.ndarray, c: Mapping[str, float], experts: tuple[str, ...]) -> str:
+def _counterfactual_markdown(
+    M: np.ndarray, c: Mapping[str, float], exact: Mapping[str, float], experts: tuple[str, ...]
+) -> str:
     heads = ["Actions of"] + [f"told {e}" for e in experts]
     lines = ["| " + " | ".join(heads) + " |", "|---|" + "---:|" * len(experts)]
     for i, e in enumerate(experts):
@@ -179,7 +181,10 @@ def _counterfactual_markdown(M: np.ndarray, c: Mapping[str, float], experts: tup
             f"Counterfactual separation: **{c['separation']:+.4f}** [{c['separation_lo']:+.4f}, "
             f"{c['separation_hi']:+.4f}] (episode bootstrap 95 %). Hit share (told i comes closest to i's "
             f"actions): **{c['hit_share']:.3f}** [{c['hit_share_lo']:.3f}, {c['hit_share_hi']:.3f}], chance "
-            f"{c['chance']:.3f}. {c['states']} states of {c['episodes']} episodes.",
+            f"{c['chance']:.3f}. {c['states']} states of {c['episodes']} episodes. An exact imitator "
+            f"(told j, it takes j's own actions) would score {exact['separation']:+.4f} "
+            f"[{exact['separation_lo']:+.4f}, {exact['separation_hi']:+.4f}], hit share "
+            f"{exact['hit_share']:.3f} (experts that act alike at a state leave nothing to separate there).",
         ]
     )
 
@@ -192,7 +197,7 @@ def render_policy_diagnostics(
     experts: tuple[str, ...],
     settings: str,
     curve: pd.DataFrame | None = None,
-    counterfactual: tuple[np.ndarray, Mapping[str, float]] | None = None,
+    counterfactual: tuple[np.ndarray, Mapping[str, float], Mapping[str, float]] | None = None,
 ) -> RenderedTable:
     """The table of the module docstring.
 
@@ -205,7 +210,8 @@ def render_policy_diagnostics(
         settings: the settings line (states, samples, sampler, episodes).
         curve: `curve_row` of every snapshot and the final checkpoint; drawn when it has two or more rows.
         counterfactual: (`counterfactual_matrix`, `counterfactual_separation`) of the conditioned checkpoint
-            at the branched held-out states, when the demonstrations hold counterfactual actions.
+            at the branched held-out states, and the separation of an exact imitator there
+            (`exact_imitator_errors`), when the demonstrations hold counterfactual actions.
     """
     matrix, frame = _matrix_markdown(conditioned, unconditioned, experts)
     s = scores

@@ -194,7 +194,7 @@ _RECORDS = (
             "horizons.T_act",
             *BOOTSTRAP,
         ),
-        "pdiag2",
+        "pdiag3",
         group="evaluation",
     ),
     TableRecord(

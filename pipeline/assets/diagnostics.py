@@ -18,6 +18,7 @@ from components.evaluation.policy_fidelity import (
     counterfactual_matrix,
     counterfactual_probe_rows,
     counterfactual_separation,
+    exact_imitator_errors,
     probe_rows,
     separation,
 )
@@ -243,7 +244,12 @@ def _policy_diagnostics(profile: Profile) -> dg.AssetsDefinition:
             cf_rows = counterfactual_probe_rows(demos, params.selectors.heldout_episodes)
             cf_errs = counterfactual_errors(ckpt.policy, demos, cf_rows, n, seed, d.sampler, d.ddim_steps)
             episode = demos.steps["episode"].to_numpy()[cf_rows]
-            cf = (counterfactual_matrix(cf_errs), counterfactual_separation(cf_errs, episode, *boot))
+            exact = exact_imitator_errors(demos, cf_rows, params.world.robot)
+            cf = (
+                counterfactual_matrix(cf_errs),
+                counterfactual_separation(cf_errs, episode, *boot),
+                counterfactual_separation(exact, episode, *boot),
+            )
         curve_frame = pd.DataFrame(curve).sort_values("step", ignore_index=True)
         table = render_policy_diagnostics(
             conditioned, plain, scores, gaps, experts, settings, curve_frame, counterfactual=cf

@@ -24,6 +24,7 @@ from components.evaluation.policy_fidelity import (
     counterfactual_probe_rows,
     counterfactual_separation,
     diagonal_rows,
+    exact_imitator_errors,
     probe_rows,
     separation,
 )
@@ -339,3 +340,14 @@ def test_counterfactual_separation_matches_a_plain_episode_bootstrap(seed, K, n_
     assert (out["separation_lo"], out["separation_hi"]) == pytest.approx((lo[0], hi[0]), abs=1e-12)
     assert (out["hit_share_lo"], out["hit_share_hi"]) == pytest.approx((lo[1], hi[1]), abs=1e-12)
     assert out["episodes"] == len(labels) and out["states"] == N
+
+
+def test_the_exact_imitator_is_a_constant_policy_that_acts_each_experts_own_actions():
+    """With every expert's counterfactual actions constant (v = 10 (k + 1)), the exact imitator's errors are
+    those of ConstantPolicy([10, 20, 30]) (told j it acts like j), symmetric with a zero diagonal."""
+    d = _cf_demos()
+    rows = counterfactual_probe_rows(d, heldout=1)
+    exact = exact_imitator_errors(d, rows, ROBOT)
+    follower = counterfactual_errors(ConstantPolicy([10.0, 20.0, 30.0]), d, rows, 1, 0, "ddim", 3)
+    np.testing.assert_allclose(exact, follower, rtol=1e-6, atol=1e-12)
+    assert np.allclose(exact, exact.transpose(0, 2, 1)) and np.allclose(np.einsum("nii->ni", exact), 0)

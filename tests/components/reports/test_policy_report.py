@@ -121,6 +121,8 @@ def test_the_counterfactual_section_shows_the_matrix_and_its_scores():
     )
     args = (conditioned, None, separation(conditioned, 3, 100, 0), {}, ("a", "b", "c"), "Settings.")
     assert "counterfactual fidelity" not in render_policy_diagnostics(*args).extras
-    section = render_policy_diagnostics(*args, counterfactual=(M, c)).extras["counterfactual fidelity"]
+    exact = dict(c, separation=0.5, separation_lo=0.4, separation_hi=0.6)
+    section = render_policy_diagnostics(*args, counterfactual=(M, c, exact)).extras["counterfactual fidelity"]
+    assert "would score +0.5000 [+0.4000, +0.6000]" in section
     assert "| a | **0.0500** |" in section and f"{c['separation']:+.4f}" in section
     assert c["hit_share"] == 1.0 and "12 states of 4 episodes" in section
