@@ -166,7 +166,10 @@ def main(argv: list[str] | None = None) -> int:
         "--threads", type=int, default=1, help="torch threads (default 1, as a pipeline step)"
     )
     parser.add_argument(
-        "--checkpoint", type=Path, default=None, help="score this stored checkpoint instead of training one"
+        "--checkpoint",
+        type=Path,
+        default=None,
+        help="score the checkpoint in this asset folder (<store>/diffusion_checkpoint) instead of training",
     )
     parser.add_argument("--save", type=Path, default=None, help="keep the trained checkpoint in this folder")
     parser.add_argument("--closed-loop", type=int, default=0, metavar="N",
