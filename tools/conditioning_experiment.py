@@ -31,6 +31,7 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import torch
 import yaml
@@ -103,6 +104,13 @@ def closed_loop_gaps(policy, p: Profile, episodes: int) -> pd.DataFrame:
     )
 
 
+def training_branched_rows(demos, heldout: int, n: int) -> np.ndarray:
+    """About n evenly spaced branched rows of the selectors' training episodes that start a full sample."""
+    rows = np.intersect1d(demos.counterfactual_rows(), demos.sample_rows())
+    rows = rows[~np.isin(demos.steps["episode"].to_numpy()[rows], demos.heldout_episodes(heldout))]
+    return rows[:: max(1, len(rows) // n)]
+
+
 def changed_profile(profile: Profile, changes: list[str], collect: bool = False) -> Profile:
     """`profile` with every `PATH=VALUE` applied (VALUE as YAML), validated as a whole; a path the stored
     demonstrations depend on is refused unless they are collected anew (`collect`)."""
@@ -171,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="score the checkpoint in this asset folder (<store>/diffusion_checkpoint) instead of training",
     )
+    parser.add_argument("--training-states", type=int, default=0, metavar="N",
+                        help="also score the counterfactual separation on ~N trained-on states")  # fmt: skip
     parser.add_argument("--save", type=Path, default=None, help="keep the trained checkpoint in this folder")
     parser.add_argument("--closed-loop", type=int, default=0, metavar="N",
                         help="also run DDPM-k and k-rule on N paired episodes (0: not)")  # fmt: skip
@@ -267,6 +277,22 @@ def main(argv: list[str] | None = None) -> int:
             )
             cf["cf_exact_separation"] = round(float(exact["separation"]), 4)
             print(f"cf_separation_of_an_exact_imitator: {exact['separation']:+.4f}")
+            if args.training_states:
+                # the same score on branched states the policy trained on (their counterfactual samples too,
+                # when the variant has them): does it fit what it was shown?
+                seen = training_branched_rows(demos, p.selectors.heldout_episodes, args.training_states)
+                seen_errs = counterfactual_errors(policy, demos, seen, e.policy_diagnostics_samples, e.seed,
+                                                  d.sampler, d.ddim_steps, guidance=w)  # fmt: skip
+                seen_episode = demos.steps["episode"].to_numpy()[seen]
+                t = counterfactual_separation(seen_errs, seen_episode, e.bootstrap_samples, e.bootstrap_seed)
+                x = counterfactual_separation(
+                    exact_imitator_errors(demos, seen, p.world.robot), seen_episode, 1, 0
+                )
+                interval = f"{t['separation']:+.4f} [{t['separation_lo']:+.4f}, {t['separation_hi']:+.4f}]"
+                print(
+                    f"cf_separation_training_states_{tag}: {interval} over {t['states']} states "
+                    f"(exact imitator {x['separation']:+.4f})"
+                )
         rows_out.append(
             {
                 "date": datetime.now(UTC).date().isoformat(),

@@ -109,7 +109,8 @@ def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
     # the gap is the difference of the two rows' means over the paired episodes
     assert all(abs(float(r["nll_learned"]) - float(r["nll_rule"]) - float(r["gap"])) < 1e-3 for r in loop)
     # the saved checkpoint scored again without training: the same scores, no training minutes
-    assert ce.main([*args, "--checkpoint", str(saved)]) == 0
+    assert ce.main([*args, "--checkpoint", str(saved), "--training-states", "5"]) == 0
+    assert "cf_separation_training_states_tiny_w1:" in capsys.readouterr().out
     again = list(csv.DictReader(log.open()))[2:]
     assert [r["separation"] for r in again] == [r["separation"] for r in rows]
     assert [r["cf_separation"] for r in again] == [r["cf_separation"] for r in rows]
