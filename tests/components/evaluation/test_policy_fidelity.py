@@ -21,6 +21,7 @@ from components.evaluation.policy_fidelity import (
     ActionErrors,
     action_errors,
     counterfactual_errors,
+    counterfactual_matrix,
     counterfactual_probe_rows,
     counterfactual_separation,
     diagonal_rows,
@@ -351,3 +352,52 @@ def test_the_exact_imitator_is_a_constant_policy_that_acts_each_experts_own_acti
     follower = counterfactual_errors(ConstantPolicy([10.0, 20.0, 30.0]), d, rows, 1, 0, "ddim", 3)
     np.testing.assert_allclose(exact, follower, rtol=1e-6, atol=1e-12)
     assert np.allclose(exact, exact.transpose(0, 2, 1)) and np.allclose(np.einsum("nii->ni", exact), 0)
+
+
+def test_exact_imitator_errors_compare_the_first_t_act_actions_by_hand():
+    """Time-varying counterfactual actions (v = 10 (k + 1) + 7 k s at step s): the errors are over the first
+    T_act steps only, in the [-1, 1] scaling, mean over steps and (v, omega)."""
+    d = _cf_demos()
+    cf = np.array(d.arrays["cf_actions"])
+    for k in range(3):
+        cf[:, k, :, 0] = 10.0 * (k + 1) + 7.0 * k * np.arange(T_PRED)[None, :]
+        cf[:, k, :, 1] = 0.05 * k
+    d = Demonstrations(d.steps, dict(d.arrays, cf_actions=cf), d.meta)
+    rows = counterfactual_probe_rows(d, heldout=1)
+    got = exact_imitator_errors(d, rows, ROBOT)
+    a = normalize_actions(torch.from_numpy(cf[0, :, :T_ACT]), ROBOT).double().numpy()  # (K, T_act, 2)
+    for j in range(3):
+        for i in range(3):
+            assert got[0, j, i] == pytest.approx(float(((a[j] - a[i]) ** 2).mean()), rel=1e-9)
+    assert got.shape == (len(rows), 3, 3)
+
+
+def test_counterfactual_matrix_is_the_state_mean_with_references_as_rows():
+    errors = np.arange(2 * 3 * 3, dtype=np.float64).reshape(2, 3, 3)  # (state, condition j, reference i)
+    M = counterfactual_matrix(errors)
+    assert M.shape == (3, 3)
+    for i in range(3):
+        for j in range(3):
+            assert M[i, j] == pytest.approx(errors[:, j, i].mean())
+    with pytest.raises(ValueError, match=r"\(N, K, K\)"):
+        counterfactual_matrix(np.zeros((2, 3, 2)))
+
+
+def test_counterfactual_scores_name_chance_and_take_one_resample():
+    errors = np.random.default_rng(0).uniform(size=(6, 4, 4))
+    out = counterfactual_separation(errors, np.array([0, 0, 1, 1, 2, 2]), 1, 0)
+    assert out["chance"] == pytest.approx(0.25)
+    assert np.isfinite([out["separation_lo"], out["separation_hi"]]).all()
+
+
+def test_heldout_episodes_without_a_branched_full_sample_are_refused():
+    d = _cf_demos(every=7)  # branched at t = 0 and 7; T = 10 leaves full samples at t <= 6
+    steps = d.steps.copy()
+    held = d.heldout_episodes(1)
+    keep = ~(steps["episode"].isin(held) & (steps["t"] == 0))
+    steps.loc[~keep, "cf"] = False  # the held-out episodes keep only t = 7, which starts no full sample
+    branched = np.flatnonzero(d.steps["cf"].to_numpy())
+    cf = np.asarray(d.arrays["cf_actions"])[np.isin(branched, np.flatnonzero(steps["cf"].to_numpy()))]
+    d = Demonstrations(steps, dict(d.arrays, cf_actions=cf), d.meta)
+    with pytest.raises(ValueError, match="no branched row that starts a full sample"):
+        counterfactual_probe_rows(d, heldout=1)
