@@ -244,7 +244,8 @@ def _policy_diagnostics(profile: Profile) -> dg.AssetsDefinition:
             cf_rows = counterfactual_probe_rows(demos, params.selectors.heldout_episodes)
             cf_errs = counterfactual_errors(ckpt.policy, demos, cf_rows, n, seed, d.sampler, d.ddim_steps)
             episode = demos.steps["episode"].to_numpy()[cf_rows]
-            exact = exact_imitator_errors(demos, cf_rows, params.world.robot)
+            # the action scaling of the policy scored (its training limits), as counterfactual_errors uses
+            exact = exact_imitator_errors(demos, cf_rows, ckpt.policy.robot)
             cf = (
                 counterfactual_matrix(cf_errs),
                 counterfactual_separation(cf_errs, episode, *boot),
