@@ -53,11 +53,13 @@ from components.evaluation.policy_fidelity import (  # noqa: E402
     separation,
 )
 from components.evaluation.registry import by_name, table_i  # noqa: E402
-from components.evaluation.rollout import RolloutSetting, evaluate_method  # noqa: E402
+from components.evaluation.rollout import MethodEvaluation, RolloutSetting, evaluate_method  # noqa: E402
 from components.models.checkpoint import PolicyCheckpoint  # noqa: E402
 from components.models.train import train_policy  # noqa: E402
+from components.reports.fidelity import evaluation_episodes  # noqa: E402
 from components.reports.machine import cpu_model  # noqa: E402
 from components.reports.policy_report import imitation_gaps  # noqa: E402
+from components.reports.stats import pair_episodes, paired_bootstrap_ci  # noqa: E402
 from components.world.plan_set import load_plan_set  # noqa: E402
 from params import Profile, load_profile, profile_path  # noqa: E402
 
@@ -73,16 +75,17 @@ LOG_COLUMNS = (
 
 CLOSED_LOOP_COLUMNS = (
     "date", "name", "changes", "steps", "expert", "episodes", "nll_learned", "nll_rule", "gap", "gap_lo",
-    "gap_hi", "eval_cpu_min", "cpu",
+    "gap_hi", "eval_cpu_min", "cpu", "against", "nll_against", "vs_against", "vs_against_lo", "vs_against_hi",
 )  # fmt: skip
 IMITATION_ROWS = {"explore": ("DDPM-Explore", "Explore-rule"), "reacquire": ("DDPM-Reacq", "Reacq-rule"),
                   "track": ("DDPM-Track", "Track-rule")}  # fmt: skip
 """Expert -> (its expert-conditioned learned row, its rule row) of Table I."""
 
 
-def closed_loop_gaps(policy, p: Profile, episodes: int) -> pd.DataFrame:
+def closed_loop_gaps(policy, p: Profile, episodes: int) -> tuple[pd.DataFrame, dict]:
     """Each expert's imitation gap on the first `episodes` paired episodes of the training plans: the
-    registry's DDPM-k and k-rule rows run as the evaluation assets run them (`evaluate_method`)."""
+    registry's DDPM-k and k-rule rows run as the evaluation assets run them (`evaluate_method`). Returns the
+    gaps and, per expert, the variant's DDPM-k evaluation."""
     plans = load_plan_set(p.floorplans).plans
     specs = by_name(table_i())
     pairs = {}
@@ -99,9 +102,11 @@ def closed_loop_gaps(policy, p: Profile, episodes: int) -> pd.DataFrame:
                 )
             )
         pairs[expert] = (runs[0], runs[1])
-    return imitation_gaps(
+    learned = {expert: runs[0] for expert, runs in pairs.items()}
+    gaps = imitation_gaps(
         pairs, p.horizons.T_act, p.evaluation.bootstrap_samples, p.evaluation.bootstrap_seed
     )
+    return gaps, learned
 
 
 def training_branched_rows(demos, heldout: int, n: int) -> np.ndarray:
@@ -181,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--training-states", type=int, default=0, metavar="N",
                         help="also score the counterfactual separation on ~N trained-on states")  # fmt: skip
+    parser.add_argument("--against", type=Path, default=None,
+                        help="with --closed-loop: pair each DDPM-k row with this store's")  # fmt: skip
     parser.add_argument("--save", type=Path, default=None, help="keep the trained checkpoint in this folder")
     parser.add_argument("--closed-loop", type=int, default=0, metavar="N",
                         help="also run DDPM-k and k-rule on N paired episodes (0: not)")  # fmt: skip
@@ -322,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
     append_rows(args.log, rows_out)
     if args.closed_loop:
         cpu0 = time.process_time()
-        gaps = closed_loop_gaps(policy, p, args.closed_loop)
+        gaps, learned_runs = closed_loop_gaps(policy, p, args.closed_loop)
         eval_cpu = (time.process_time() - cpu0) / 60
         loop_rows = []
         for _, g in gaps.iterrows():
@@ -345,6 +352,26 @@ def main(argv: list[str] | None = None) -> int:
                     "cpu": cpu,
                 }  # fmt: skip
             )
+            if args.against is not None:
+                # the same DDPM-k row of another store (the pipeline's checkpoint), paired by episode seed
+                asset = by_name(table_i())[IMITATION_ROWS[g["expert"]][0]].asset_name
+                other = load_artifact(args.against / asset, expected_kind=MethodEvaluation.KIND)
+                nll = pair_episodes(
+                    {"variant": evaluation_episodes(learned_runs[g["expert"]], p.horizons.T_act),
+                     "against": evaluation_episodes(other, p.horizons.T_act)}, "nll")  # fmt: skip
+                diff, lo, hi = paired_bootstrap_ci(
+                    nll["variant"].to_numpy(), nll["against"].to_numpy(), p.evaluation.bootstrap_samples,
+                    np.random.default_rng(p.evaluation.bootstrap_seed),
+                )  # fmt: skip
+                print(f"vs_against_{args.name}_{g['expert']}: {diff:+.3f} [{lo:+.3f}, {hi:+.3f}] nats "
+                      f"({len(nll)} paired, {asset} of {args.against})")  # fmt: skip
+                loop_rows[-1] |= {
+                    "against": str(args.against / asset),
+                    "nll_against": round(float(nll["against"].mean()), 4),
+                    "vs_against": round(diff, 4),
+                    "vs_against_lo": round(lo, 4),
+                    "vs_against_hi": round(hi, 4),
+                }
         append_rows(args.closed_loop_log, loop_rows, CLOSED_LOOP_COLUMNS)
     print(f"train_cpu_{args.name}: {train_cpu:.1f} min")
     print(f"train_wall_{args.name}: {(time.perf_counter() - wall0) / 60:.1f} min")

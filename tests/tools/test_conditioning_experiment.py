@@ -115,6 +115,19 @@ def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
     assert [r["separation"] for r in again] == [r["separation"] for r in rows]
     assert [r["cf_separation"] for r in again] == [r["cf_separation"] for r in rows]
     assert {r["train_cpu_min"] for r in again} == {"0.0"}
+    # the variant against a store holding its own DDPM-k rows: every paired difference exactly 0
+    from components.evaluation.registry import by_name, table_i
+
+    variant = ce.load_artifact(saved, expected_kind="policy_checkpoint")
+    changes = [a for flag, a in zip(args, args[1:], strict=False) if flag == "--set"]
+    _, learned_runs = ce.closed_loop_gaps(variant.policy, ce.changed_profile(p, changes), 2)
+    for expert, run in learned_runs.items():
+        save_artifact(run, tmp_path / "against" / by_name(table_i())[ce.IMITATION_ROWS[expert][0]].asset_name)
+    assert ce.main([*args, "--checkpoint", str(saved), "--closed-loop", "2", "--closed-loop-log",
+                    str(loop_log), "--against", str(tmp_path / "against")]) == 0  # fmt: skip
+    against = list(csv.DictReader(loop_log.open()))[3:]
+    assert [float(r["vs_against"]) for r in against] == [0.0] * 3
+    assert [r["nll_against"] for r in against] == [r["nll_learned"] for r in against]
     stored["data"]["seed"] += 1  # demonstrations of other worlds are refused
     save_artifact(demos, tmp_path / "expert_demonstrations", {"params": stored})
     with pytest.raises(SystemExit, match="other \\['data'\\] params"):
