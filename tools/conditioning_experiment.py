@@ -73,6 +73,8 @@ LOG_COLUMNS = (
 )  # fmt: skip
 
 
+SCORE_KEYS = ("separation", "separation_lo", "separation_hi", "hit_share", "hit_share_lo", "hit_share_hi")
+"""The scores of `separation` and `counterfactual_separation` the log keeps."""
 CLOSED_LOOP_COLUMNS = (
     "date", "name", "changes", "steps", "expert", "episodes", "nll_learned", "nll_rule", "gap", "gap_lo",
     "gap_hi", "eval_cpu_min", "cpu", "against", "nll_against", "vs_against", "vs_against_lo", "vs_against_hi",
@@ -267,17 +269,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{c['separation_hi']:+.4f}] over {c['states']} branched states"
             )
             print(f"cf_hit_share_{tag}: {c['hit_share']:.3f} (chance {c['chance']:.3f})")
-            cf = {
-                f"cf_{k}": round(float(c[k]), 4)
-                for k in (
-                    "separation",
-                    "separation_lo",
-                    "separation_hi",
-                    "hit_share",
-                    "hit_share_lo",
-                    "hit_share_hi",
-                )
-            }
+            cf = {f"cf_{k}": round(float(c[k]), 4) for k in SCORE_KEYS}
             cf["cf_states"] = int(c["states"])  # fmt: skip
             exact = counterfactual_separation(
                 exact_imitator_errors(demos, cf_rows, p.world.robot), episode, 1, 0
@@ -309,17 +301,7 @@ def main(argv: list[str] | None = None) -> int:
                 "steps": p.models.train.steps,
                 "collect_cpu_min": round(collect_cpu, 1),
                 "train_cpu_min": round(train_cpu, 1),
-                **{
-                    k: round(float(s[k]), 4)
-                    for k in (
-                        "separation",
-                        "separation_lo",
-                        "separation_hi",
-                        "hit_share",
-                        "hit_share_lo",
-                        "hit_share_hi",
-                    )
-                },
+                **{k: round(float(s[k]), 4) for k in SCORE_KEYS},
                 "diag_error": round(diag, 4),
                 "states": int(s["states"]),
                 "cpu": cpu,
