@@ -230,12 +230,12 @@ class PolicySamples(Dataset):
     reward () float32.
 
     Counterfactual samples (ours, `models.train.counterfactual_repeats`): each demonstration state is
-    recorded under one expert only, so the state itself tells the network whose actions to expect and the
-    expert condition can be ignored at no loss. At the branched rows given as `counterfactual`, every other
-    expert's branch (`cf_actions`) adds a sample with the same observation, that expert's condition, its
-    first T_pred actions and its short-window counterfactual reward: at those states only the condition
-    tells the experts apart. They follow the demonstration items, each `repeats` times (more weight in the
-    shuffled epochs).
+    recorded under one expert only, so the state itself can tell the network whose actions to expect and
+    the expert condition could be ignored at no loss (docs/CONDITIONING.md tests this). At the branched
+    rows given as `counterfactual`, every other expert's branch (`cf_actions`) adds a sample with the same
+    observation, that expert's condition, its first T_pred actions and its short-window counterfactual
+    reward: at those states only the condition tells the experts apart. They follow the demonstration
+    items, each `repeats` times (more weight in the shuffled epochs).
     """
 
     def __init__(
