@@ -65,11 +65,15 @@ from params import Profile, load_profile, profile_path  # noqa: E402
 
 DEMONSTRATION_SECTIONS = ("data", "world", "horizons", "experts", "floorplans")
 """What the stored demonstrations depend on: a variant changes them only with --collect."""
+CF_LOG_COLUMNS = (
+    "cf_separation", "cf_separation_lo", "cf_separation_hi", "cf_hit_share", "cf_hit_share_lo",
+    "cf_hit_share_hi", "cf_states", "cf_exact_separation",
+)  # fmt: skip
+"""The counterfactual scores' columns, empty for demonstrations without counterfactual actions."""
 LOG_COLUMNS = (
     "date", "name", "changes", "guidance", "steps", "collect_cpu_min", "train_cpu_min", "separation",
     "separation_lo", "separation_hi", "hit_share", "hit_share_lo", "hit_share_hi", "diag_error", "states",
-    "cpu", "cf_separation", "cf_separation_lo", "cf_separation_hi", "cf_hit_share", "cf_hit_share_lo",
-    "cf_hit_share_hi", "cf_states", "cf_exact_separation",
+    "cpu", *CF_LOG_COLUMNS,
 )  # fmt: skip
 
 
@@ -113,8 +117,7 @@ def closed_loop_gaps(policy, p: Profile, episodes: int) -> tuple[pd.DataFrame, d
 
 def training_branched_rows(demos, heldout: int, n: int) -> np.ndarray:
     """About n evenly spaced branched rows of the selectors' training episodes that start a full sample."""
-    rows = np.intersect1d(demos.counterfactual_rows(), demos.sample_rows())
-    rows = rows[~np.isin(demos.steps["episode"].to_numpy()[rows], demos.heldout_episodes(heldout))]
+    rows = demos.branched_sample_rows(heldout, held_out=False)
     return rows[:: max(1, len(rows) // n)]
 
 
@@ -258,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
             f"separation_{tag}: {s['separation']:+.4f} [{s['separation_lo']:+.4f}, {s['separation_hi']:+.4f}]"
         )
         print(f"hit_share_{tag}: {s['hit_share']:.3f} (chance {s['chance']:.3f})")
-        cf = dict.fromkeys(LOG_COLUMNS[-8:], "")
+        cf = dict.fromkeys(CF_LOG_COLUMNS, "")
         if cf_rows is not None:
             cf_errs = counterfactual_errors(policy, demos, cf_rows, e.policy_diagnostics_samples, e.seed,
                                             d.sampler, d.ddim_steps, guidance=w)  # fmt: skip

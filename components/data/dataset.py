@@ -186,6 +186,13 @@ class Demonstrations:
             raise ValueError("counterfactual_actions: some rows were not branched")
         return np.asarray(self.arrays[CF_ACTIONS][index], dtype=np.float32)
 
+    def branched_sample_rows(self, heldout: int, held_out: bool) -> np.ndarray:
+        """Branched rows that start a full training sample, in row order: those of the held-out episodes
+        (`held_out`, `heldout` per (plan, expert), as `heldout_episodes`) or of every other episode."""
+        rows = np.intersect1d(self.counterfactual_rows(), self.sample_rows())
+        inside = np.isin(self.steps["episode"].to_numpy()[rows], self.heldout_episodes(heldout))
+        return rows[inside] if held_out else rows[~inside]
+
     def heldout_episodes(self, n: int) -> np.ndarray:
         """The last n episodes (by index) of every (plan, expert): kept out of selector training.
 
@@ -250,12 +257,11 @@ class PolicySamples(Dataset):
         if len(self.rows) == 0:
             raise ValueError("PolicySamples: the dataset has no complete training sample")
         T_pred = demos.meta["T_pred"]
-        self.actions = demos.steps[["v", "omega"]].to_numpy(np.float32)
-        self.experts = demos.steps["expert"].to_numpy(np.int64)
-        self.rewards = demos.steps["reward"].to_numpy(np.float32)
-        base_rows, base_experts = self.rows, self.experts[self.rows]
-        base_actions = self.actions[self.rows[:, None] + np.arange(T_pred)[None, :]]
-        base_rewards = self.rewards[self.rows]
+        steps = demos.steps
+        base_rows, base_experts = self.rows, steps["expert"].to_numpy(np.int64)[self.rows]
+        actions = steps[["v", "omega"]].to_numpy(np.float32)
+        base_actions = actions[self.rows[:, None] + np.arange(T_pred)[None, :]]
+        base_rewards = steps["reward"].to_numpy(np.float32)[self.rows]
         cf_rows, cf_experts, cf_actions, cf_rewards = self._counterfactual(demos, counterfactual, repeats)
         self.n_demonstration = len(base_rows)
         self.item_rows = np.concatenate([base_rows, cf_rows])
@@ -321,9 +327,5 @@ def training_samples(
     """
     if not conditioned or counterfactual_repeats == 0:
         return PolicySamples(demos)
-    rows = demos.counterfactual_rows()
-    episode = demos.steps["episode"].to_numpy()[rows]
-    rows = rows[~np.isin(episode, demos.heldout_episodes(heldout_episodes))]
-    return PolicySamples(
-        demos, counterfactual=np.intersect1d(rows, demos.sample_rows()), repeats=counterfactual_repeats
-    )
+    rows = demos.branched_sample_rows(heldout_episodes, held_out=False)
+    return PolicySamples(demos, counterfactual=rows, repeats=counterfactual_repeats)

@@ -41,6 +41,7 @@ unseen worlds; the counterfactual ones score states whose counterfactual actions
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,6 +125,39 @@ def probe_rows(demos: Demonstrations, heldout: int, every: int) -> np.ndarray:
     return rows[(np.arange(len(rows)) - start) % every == 0]
 
 
+def _sampled_actions(
+    policy: ExpertConditionedPolicy,
+    demos: Demonstrations,
+    rows: np.ndarray,
+    conditions: list[int | None],
+    samples: int,
+    seed: int,
+    sampler: str,
+    ddim_steps: int,
+    batch_size: int,
+    guidance: float,
+) -> Iterator[tuple[dict[str, torch.Tensor], list[torch.Tensor]]]:
+    """Per batch of rows (in row order): the batch and, per condition in order, the policy's `samples` action
+    sequences at each state, first T_act actions in the [-1, 1] scaling, (B, samples, T_act, 2). One torch
+    generator seeded with `seed` draws all the noise, batch by batch, condition by condition."""
+    T_act = int(demos.meta["T_act"])
+    generator = torch_generator(np.random.default_rng(seed), policy.device)
+    loader = DataLoader(PolicySamples(demos, rows), batch_size=batch_size, shuffle=False)
+    for batch in loader:
+        phi = policy.features({k: batch[k] for k in ("map", "targets", "target_mask")})
+        B = phi.shape[0]
+        rep = phi.repeat_interleave(samples, dim=0)
+        acted = []
+        for k in conditions:
+            ks = None if k is None else torch.full((B * samples,), k, dtype=torch.int64)
+            # The guidance weight is passed only when it guides (w = 1 is the plain conditioned policy).
+            w = guidance if k is not None else 1.0
+            extra = {} if w == 1.0 else {"guidance": w}
+            a = policy.sample_from_features(rep, ks, generator, sampler, ddim_steps, **extra)[:, :T_act]
+            acted.append(normalize_actions(a.float(), policy.robot).reshape(B, samples, T_act, 2))
+        yield batch, acted
+
+
 @torch.no_grad()
 def action_errors(
     policy: ExpertConditionedPolicy,
@@ -157,23 +191,12 @@ def action_errors(
     T_act = int(demos.meta["T_act"])
     K = len(demos.meta["experts"])
     conditions: list[int | None] = list(range(K)) if policy.conditioned else [None]
-    generator = torch_generator(np.random.default_rng(seed), policy.device)
-    loader = DataLoader(PolicySamples(demos, rows), batch_size=batch_size, shuffle=False)
+    draws = _sampled_actions(policy, demos, rows, conditions, samples, seed, sampler, ddim_steps, batch_size,
+                             guidance)  # fmt: skip
     out = []
-    for batch in loader:
-        phi = policy.features({k: batch[k] for k in ("map", "targets", "target_mask")})
+    for batch, acted in draws:
         recorded = normalize_actions(batch["actions"][:, :T_act].float(), policy.robot)  # (B, T_act, 2)
-        B = phi.shape[0]
-        rep = phi.repeat_interleave(samples, dim=0)
-        errs = []
-        for k in conditions:
-            ks = None if k is None else torch.full((B * samples,), k, dtype=torch.int64)
-            # The guidance weight is passed only when it guides (w = 1 is the plain conditioned policy).
-            w = guidance if k is not None else 1.0
-            extra = {} if w == 1.0 else {"guidance": w}
-            a = policy.sample_from_features(rep, ks, generator, sampler, ddim_steps, **extra)[:, :T_act]
-            a = normalize_actions(a.float(), policy.robot).reshape(B, samples, T_act, 2)
-            errs.append(((a - recorded[:, None]) ** 2).mean(dim=(1, 2, 3)))
+        errs = [((a - recorded[:, None]) ** 2).mean(dim=(1, 2, 3)) for a in acted]
         out.append(torch.stack(errs, dim=1).double().numpy())
     steps = demos.steps
     return ActionErrors(
@@ -266,8 +289,7 @@ def counterfactual_probe_rows(demos: Demonstrations, heldout: int) -> np.ndarray
     if heldout < 1:
         raise ValueError(f"need heldout >= 1, got {heldout}")
     demos.counterfactual_actions(np.zeros(0, dtype=np.int64))  # refuses demonstrations without them
-    rows = np.intersect1d(demos.counterfactual_rows(), demos.sample_rows())
-    rows = rows[np.isin(demos.steps["episode"].to_numpy()[rows], demos.heldout_episodes(heldout))]
+    rows = demos.branched_sample_rows(heldout, held_out=True)
     if len(rows) == 0:
         raise ValueError("the held-out demonstration episodes have no branched row that starts a full sample")
     return rows
@@ -298,22 +320,15 @@ def counterfactual_errors(
     K = len(demos.meta["experts"])
     reference = torch.from_numpy(demos.counterfactual_actions(rows)[:, :, :T_act])  # (N, K, T_act, 2)
     reference = normalize_actions(reference.float(), policy.robot)
-    generator = torch_generator(np.random.default_rng(seed), policy.device)
-    loader = DataLoader(PolicySamples(demos, rows), batch_size=batch_size, shuffle=False)
+    draws = _sampled_actions(policy, demos, rows, list(range(K)), samples, seed, sampler, ddim_steps,
+                             batch_size, guidance)  # fmt: skip
     out, start = [], 0
-    for batch in loader:
-        phi = policy.features({k: batch[k] for k in ("map", "targets", "target_mask")})
-        B = phi.shape[0]
-        ref = reference[start : start + B]  # (B, K, T_act, 2)
+    for batch, acted in draws:
+        B = len(batch["actions"])
+        ref = reference[start : start + B, None]  # (B, 1, K refs, T_act, 2)
         start += B
-        rep = phi.repeat_interleave(samples, dim=0)
-        extra = {} if guidance == 1.0 else {"guidance": guidance}
-        per_condition = []
-        for j in range(K):
-            ks = torch.full((B * samples,), j, dtype=torch.int64)
-            a = policy.sample_from_features(rep, ks, generator, sampler, ddim_steps, **extra)[:, :T_act]
-            a = normalize_actions(a.float(), policy.robot).reshape(B, samples, 1, T_act, 2)
-            per_condition.append(((a - ref[:, None]) ** 2).mean(dim=(1, 3, 4)))  # (B, K refs)
+        # each condition j against every reference i: (B, K refs)
+        per_condition = [((a[:, :, None] - ref) ** 2).mean(dim=(1, 3, 4)) for a in acted]
         out.append(torch.stack(per_condition, dim=1).double().numpy())  # (B, K conditions, K refs)
     errors = np.concatenate(out)
     if not np.isfinite(errors).all():

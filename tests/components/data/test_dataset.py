@@ -197,3 +197,12 @@ def test_round_trip_keeps_the_counterfactual_actions(tmp_path):
     d.save(tmp_path)
     back = Demonstrations.load(tmp_path)
     np.testing.assert_array_equal(np.asarray(back.arrays["cf_actions"]), d.arrays["cf_actions"])
+
+
+def test_branched_sample_rows_split_the_full_branched_rows_by_heldout_episode():
+    d = _cf_demos()
+    full = np.intersect1d(d.counterfactual_rows(), d.sample_rows())
+    held, rest = d.branched_sample_rows(1, held_out=True), d.branched_sample_rows(1, held_out=False)
+    assert sorted([*held, *rest]) == full.tolist() and not set(held) & set(rest)
+    episodes = d.steps["episode"].to_numpy()
+    assert np.isin(episodes[held], d.heldout_episodes(1)).all() and len(held) and len(rest)
