@@ -86,33 +86,42 @@ CLOSED_LOOP_COLUMNS = (
 IMITATION_ROWS = {"explore": ("DDPM-Explore", "Explore-rule"), "reacquire": ("DDPM-Reacq", "Reacq-rule"),
                   "track": ("DDPM-Track", "Track-rule")}  # fmt: skip
 """Expert -> (its expert-conditioned learned row, its rule row) of Table I."""
+RULE_ROWS = tuple(rule for _, rule in IMITATION_ROWS.values())
 
 
-def closed_loop_gaps(policy, p: Profile, episodes: int) -> tuple[pd.DataFrame, dict]:
-    """Each expert's imitation gap on the first `episodes` paired episodes of the training plans: the
-    registry's DDPM-k and k-rule rows run as the evaluation assets run them (`evaluate_method`). Returns the
-    gaps and, per expert, the variant's DDPM-k evaluation."""
+def closed_loop_runs(
+    policy, p: Profile, episodes: int, names: tuple[str, ...]
+) -> dict[str, MethodEvaluation]:
+    """The registry's rows `names` on the first `episodes` paired episodes of the training plans, run as the
+    evaluation assets run them (`evaluate_method`); the learned rows execute `policy`."""
     plans = load_plan_set(p.floorplans).plans
     specs = by_name(table_i())
-    pairs = {}
-    for expert, names in IMITATION_ROWS.items():
-        runs = []
-        for name in names:
-            spec = specs[name].bind(p.evaluation)
-            learned = spec.execution == "learned"
-            decider = make_decider(spec, Models(conditioned=policy), p.models.diffusion if learned else None)
-            setting = RolloutSetting(p.world, p.horizons, None if learned else p.experts)
-            runs.append(
-                evaluate_method(
-                    name, decider, spec.execution, plans, setting, p.evaluation, episodes=episodes
-                )
-            )
-        pairs[expert] = (runs[0], runs[1])
-    learned = {expert: runs[0] for expert, runs in pairs.items()}
+    runs = {}
+    for name in names:
+        spec = specs[name].bind(p.evaluation)
+        learned = spec.execution == "learned"
+        decider = make_decider(spec, Models(conditioned=policy), p.models.diffusion if learned else None)
+        setting = RolloutSetting(p.world, p.horizons, None if learned else p.experts)
+        runs[name] = evaluate_method(
+            name, decider, spec.execution, plans, setting, p.evaluation, episodes=episodes
+        )
+    return runs
+
+
+def closed_loop_gaps(
+    policy, p: Profile, episodes: int, rule_runs: dict[str, MethodEvaluation] | None = None
+) -> tuple[pd.DataFrame, dict]:
+    """Each expert's imitation gap on the first `episodes` paired episodes of the training plans: the
+    registry's DDPM-k and k-rule rows (`closed_loop_runs`; the k-rule rows are taken from `rule_runs` when
+    given, so a learning curve runs them once). Returns the gaps and, per expert, the DDPM-k evaluation."""
+    if rule_runs is None:
+        rule_runs = closed_loop_runs(policy, p, episodes, RULE_ROWS)
+    learned_runs = closed_loop_runs(policy, p, episodes, tuple(ddpm for ddpm, _ in IMITATION_ROWS.values()))
+    pairs = {expert: (learned_runs[ddpm], rule_runs[rule]) for expert, (ddpm, rule) in IMITATION_ROWS.items()}
     gaps = imitation_gaps(
         pairs, p.horizons.T_act, p.evaluation.bootstrap_samples, p.evaluation.bootstrap_seed
     )
-    return gaps, learned
+    return gaps, {expert: pairs[expert][0] for expert in IMITATION_ROWS}
 
 
 def training_branched_rows(demos, heldout: int, n: int) -> np.ndarray:
@@ -241,7 +250,6 @@ def main(argv: list[str] | None = None) -> int:
         checkpoint = PolicyCheckpoint.from_training(result)
     if args.save is not None:  # the variant's checkpoint, in the store layout (load_artifact reads it)
         save_artifact(checkpoint, args.save, {"params": {"changes": args.changes}})
-    policy = checkpoint.policy
     e, d = p.evaluation, p.models.diffusion
     rows = probe_rows(demos, p.selectors.heldout_episodes, e.policy_diagnostics_every)
     # the counterfactual scores need demonstrations collected with counterfactual actions
@@ -250,114 +258,131 @@ def main(argv: list[str] | None = None) -> int:
     )
     K = len(demos.meta["experts"])
     cpu = cpu_model()
-    rows_out = []
-    for w in args.guidance:
-        errs = action_errors(policy, demos, rows, e.policy_diagnostics_samples, e.seed, d.sampler,
-                             d.ddim_steps, guidance=w)  # fmt: skip
-        s = separation(errs, K, e.bootstrap_samples, e.bootstrap_seed)
-        diag = float(errs.errors[range(len(errs.errors)), errs.expert].mean())
-        tag = f"{args.name}_w{w:g}"
-        print(
-            f"separation_{tag}: {s['separation']:+.4f} [{s['separation_lo']:+.4f}, {s['separation_hi']:+.4f}]"
-        )
-        print(f"hit_share_{tag}: {s['hit_share']:.3f} (chance {s['chance']:.3f})")
-        cf = dict.fromkeys(CF_LOG_COLUMNS, "")
-        if cf_rows is not None:
-            cf_errs = counterfactual_errors(policy, demos, cf_rows, e.policy_diagnostics_samples, e.seed,
-                                            d.sampler, d.ddim_steps, guidance=w)  # fmt: skip
-            episode = demos.steps["episode"].to_numpy()[cf_rows]
-            c = counterfactual_separation(cf_errs, episode, e.bootstrap_samples, e.bootstrap_seed)
+    final = p.models.train.steps
+    # every EMA snapshot kept along training (`models.train.snapshot_steps`), then the final weights: a
+    # learning curve, each point scored (and, with --closed-loop, run) as the final checkpoint is
+    points = [*checkpoint.snapshot_steps, final]
+    rule_runs = None
+    for steps in points:
+        policy = checkpoint.policy if steps == final else checkpoint.snapshot(steps)
+        label = args.name if steps == final else f"{args.name}_step{steps}"
+        rows_out = []
+        for w in args.guidance:
+            errs = action_errors(policy, demos, rows, e.policy_diagnostics_samples, e.seed, d.sampler,
+                                 d.ddim_steps, guidance=w)  # fmt: skip
+            s = separation(errs, K, e.bootstrap_samples, e.bootstrap_seed)
+            diag = float(errs.errors[range(len(errs.errors)), errs.expert].mean())
+            tag = f"{label}_w{w:g}"
             print(
-                f"cf_separation_{tag}: {c['separation']:+.4f} [{c['separation_lo']:+.4f}, "
-                f"{c['separation_hi']:+.4f}] over {c['states']} branched states"
+                f"separation_{tag}: {s['separation']:+.4f} "
+                f"[{s['separation_lo']:+.4f}, {s['separation_hi']:+.4f}]"
             )
-            print(f"cf_hit_share_{tag}: {c['hit_share']:.3f} (chance {c['chance']:.3f})")
-            cf = {f"cf_{k}": round(float(c[k]), 4) for k in SCORE_KEYS}
-            cf["cf_states"] = int(c["states"])  # fmt: skip
-            exact = counterfactual_separation(
-                exact_imitator_errors(demos, cf_rows, p.world.robot), episode, 1, 0
-            )
-            cf["cf_exact_separation"] = round(float(exact["separation"]), 4)
-            print(f"cf_separation_of_an_exact_imitator: {exact['separation']:+.4f}")
-            if args.training_states:
-                # the same score on branched states the policy trained on (their counterfactual samples too,
-                # when the variant has them): does it fit what it was shown?
-                seen = training_branched_rows(demos, p.selectors.heldout_episodes, args.training_states)
-                seen_errs = counterfactual_errors(policy, demos, seen, e.policy_diagnostics_samples, e.seed,
-                                                  d.sampler, d.ddim_steps, guidance=w)  # fmt: skip
-                seen_episode = demos.steps["episode"].to_numpy()[seen]
-                t = counterfactual_separation(seen_errs, seen_episode, e.bootstrap_samples, e.bootstrap_seed)
-                x = counterfactual_separation(
-                    exact_imitator_errors(demos, seen, p.world.robot), seen_episode, 1, 0
-                )
-                interval = f"{t['separation']:+.4f} [{t['separation_lo']:+.4f}, {t['separation_hi']:+.4f}]"
+            print(f"hit_share_{tag}: {s['hit_share']:.3f} (chance {s['chance']:.3f})")
+            cf = dict.fromkeys(CF_LOG_COLUMNS, "")
+            if cf_rows is not None:
+                cf_errs = counterfactual_errors(policy, demos, cf_rows, e.policy_diagnostics_samples, e.seed,
+                                                d.sampler, d.ddim_steps, guidance=w)  # fmt: skip
+                episode = demos.steps["episode"].to_numpy()[cf_rows]
+                c = counterfactual_separation(cf_errs, episode, e.bootstrap_samples, e.bootstrap_seed)
                 print(
-                    f"cf_separation_training_states_{tag}: {interval} over {t['states']} states "
-                    f"(exact imitator {x['separation']:+.4f})"
+                    f"cf_separation_{tag}: {c['separation']:+.4f} [{c['separation_lo']:+.4f}, "
+                    f"{c['separation_hi']:+.4f}] over {c['states']} branched states"
                 )
-        rows_out.append(
-            {
-                "date": datetime.now(UTC).date().isoformat(),
-                "name": args.name,
-                "changes": " ".join(args.changes),
-                "guidance": w,
-                "steps": p.models.train.steps,
-                "collect_cpu_min": round(collect_cpu, 1),
-                "train_cpu_min": round(train_cpu, 1),
-                **{k: round(float(s[k]), 4) for k in SCORE_KEYS},
-                "diag_error": round(diag, 4),
-                "states": int(s["states"]),
-                "cpu": cpu,
-                **cf,
-            }
-        )
-    append_rows(args.log, rows_out)
-    if args.closed_loop:
-        cpu0 = time.process_time()
-        gaps, learned_runs = closed_loop_gaps(policy, p, args.closed_loop)
-        eval_cpu = (time.process_time() - cpu0) / 60
-        loop_rows = []
-        for _, g in gaps.iterrows():
-            interval = f"{g['gap']:+.3f} [{g['gap_lo']:+.3f}, {g['gap_hi']:+.3f}] nats"
-            rows_nll = f"{g['learned']} {g['nll_learned']:.3f}, {g['rule']} {g['nll_rule']:.3f}"
-            print(f"imitation_gap_{args.name}_{g['expert']}: {interval} ({rows_nll}, {g['n_paired']} paired)")
-            loop_rows.append(
+                print(f"cf_hit_share_{tag}: {c['hit_share']:.3f} (chance {c['chance']:.3f})")
+                cf = {f"cf_{k}": round(float(c[k]), 4) for k in SCORE_KEYS}
+                cf["cf_states"] = int(c["states"])  # fmt: skip
+                exact = counterfactual_separation(
+                    exact_imitator_errors(demos, cf_rows, p.world.robot), episode, 1, 0
+                )
+                cf["cf_exact_separation"] = round(float(exact["separation"]), 4)
+                print(f"cf_separation_of_an_exact_imitator: {exact['separation']:+.4f}")
+                if args.training_states:
+                    # the same score on branched states the policy trained on (their counterfactual samples
+                    # too, when the variant has them): does it fit what it was shown?
+                    seen = training_branched_rows(demos, p.selectors.heldout_episodes, args.training_states)
+                    seen_errs = counterfactual_errors(
+                        policy, demos, seen, e.policy_diagnostics_samples, e.seed, d.sampler, d.ddim_steps,
+                        guidance=w,
+                    )  # fmt: skip
+                    seen_episode = demos.steps["episode"].to_numpy()[seen]
+                    t = counterfactual_separation(
+                        seen_errs, seen_episode, e.bootstrap_samples, e.bootstrap_seed
+                    )
+                    x = counterfactual_separation(
+                        exact_imitator_errors(demos, seen, p.world.robot), seen_episode, 1, 0
+                    )
+                    interval = (
+                        f"{t['separation']:+.4f} [{t['separation_lo']:+.4f}, {t['separation_hi']:+.4f}]"
+                    )
+                    print(
+                        f"cf_separation_training_states_{tag}: {interval} over {t['states']} states "
+                        f"(exact imitator {x['separation']:+.4f})"
+                    )
+            rows_out.append(
                 {
                     "date": datetime.now(UTC).date().isoformat(),
                     "name": args.name,
                     "changes": " ".join(args.changes),
-                    "steps": p.models.train.steps,
-                    "expert": g["expert"],
-                    "episodes": int(g["n_paired"]),
-                    **{
-                        k: round(float(g[k]), 4)
-                        for k in ("nll_learned", "nll_rule", "gap", "gap_lo", "gap_hi")
-                    },
-                    "eval_cpu_min": round(eval_cpu, 1),
+                    "guidance": w,
+                    "steps": steps,
+                    "collect_cpu_min": round(collect_cpu, 1),
+                    "train_cpu_min": round(train_cpu, 1),
+                    **{k: round(float(s[k]), 4) for k in SCORE_KEYS},
+                    "diag_error": round(diag, 4),
+                    "states": int(s["states"]),
                     "cpu": cpu,
-                }  # fmt: skip
-            )
-            if args.against is not None:
-                # the same DDPM-k row of another store (the pipeline's checkpoint), paired by episode seed
-                asset = by_name(table_i())[IMITATION_ROWS[g["expert"]][0]].asset_name
-                other = load_artifact(args.against / asset, expected_kind=MethodEvaluation.KIND)
-                nll = pair_episodes(
-                    {"variant": evaluation_episodes(learned_runs[g["expert"]], p.horizons.T_act),
-                     "against": evaluation_episodes(other, p.horizons.T_act)}, "nll")  # fmt: skip
-                diff, lo, hi = paired_bootstrap_ci(
-                    nll["variant"].to_numpy(), nll["against"].to_numpy(), p.evaluation.bootstrap_samples,
-                    np.random.default_rng(p.evaluation.bootstrap_seed),
-                )  # fmt: skip
-                print(f"vs_against_{args.name}_{g['expert']}: {diff:+.3f} [{lo:+.3f}, {hi:+.3f}] nats "
-                      f"({len(nll)} paired, {asset} of {args.against})")  # fmt: skip
-                loop_rows[-1] |= {
-                    "against": str(args.against / asset),
-                    "nll_against": round(float(nll["against"].mean()), 4),
-                    "vs_against": round(diff, 4),
-                    "vs_against_lo": round(lo, 4),
-                    "vs_against_hi": round(hi, 4),
+                    **cf,
                 }
-        append_rows(args.closed_loop_log, loop_rows, CLOSED_LOOP_COLUMNS)
+            )
+        append_rows(args.log, rows_out)
+        if args.closed_loop:
+            if rule_runs is None:  # the k-rule rows do not depend on the policy: run once for the whole curve
+                rule_runs = closed_loop_runs(policy, p, args.closed_loop, RULE_ROWS)
+            cpu0 = time.process_time()  # eval_cpu_min: the DDPM-k rows of this point
+            gaps, learned_runs = closed_loop_gaps(policy, p, args.closed_loop, rule_runs)
+            eval_cpu = (time.process_time() - cpu0) / 60
+            loop_rows = []
+            for _, g in gaps.iterrows():
+                interval = f"{g['gap']:+.3f} [{g['gap_lo']:+.3f}, {g['gap_hi']:+.3f}] nats"
+                rows_nll = f"{g['learned']} {g['nll_learned']:.3f}, {g['rule']} {g['nll_rule']:.3f}"
+                print(f"imitation_gap_{label}_{g['expert']}: {interval} ({rows_nll}, {g['n_paired']} paired)")
+                loop_rows.append(
+                    {
+                        "date": datetime.now(UTC).date().isoformat(),
+                        "name": args.name,
+                        "changes": " ".join(args.changes),
+                        "steps": steps,
+                        "expert": g["expert"],
+                        "episodes": int(g["n_paired"]),
+                        **{
+                            k: round(float(g[k]), 4)
+                            for k in ("nll_learned", "nll_rule", "gap", "gap_lo", "gap_hi")
+                        },
+                        "eval_cpu_min": round(eval_cpu, 1),
+                        "cpu": cpu,
+                    }  # fmt: skip
+                )
+                if args.against is not None:
+                    # the same DDPM-k row of another store (the pipeline's checkpoint), paired by episode seed
+                    asset = by_name(table_i())[IMITATION_ROWS[g["expert"]][0]].asset_name
+                    other = load_artifact(args.against / asset, expected_kind=MethodEvaluation.KIND)
+                    nll = pair_episodes(
+                        {"variant": evaluation_episodes(learned_runs[g["expert"]], p.horizons.T_act),
+                         "against": evaluation_episodes(other, p.horizons.T_act)}, "nll")  # fmt: skip
+                    diff, lo, hi = paired_bootstrap_ci(
+                        nll["variant"].to_numpy(), nll["against"].to_numpy(), p.evaluation.bootstrap_samples,
+                        np.random.default_rng(p.evaluation.bootstrap_seed),
+                    )  # fmt: skip
+                    print(f"vs_against_{label}_{g['expert']}: {diff:+.3f} [{lo:+.3f}, {hi:+.3f}] nats "
+                          f"({len(nll)} paired, {asset} of {args.against})")  # fmt: skip
+                    loop_rows[-1] |= {
+                        "against": str(args.against / asset),
+                        "nll_against": round(float(nll["against"].mean()), 4),
+                        "vs_against": round(diff, 4),
+                        "vs_against_lo": round(lo, 4),
+                        "vs_against_hi": round(hi, 4),
+                    }
+            append_rows(args.closed_loop_log, loop_rows, CLOSED_LOOP_COLUMNS)
     print(f"train_cpu_{args.name}: {train_cpu:.1f} min")
     print(f"train_wall_{args.name}: {(time.perf_counter() - wall0) / 60:.1f} min")
     print(f"machine: {cpu}")

@@ -66,7 +66,8 @@ def test_concurrent_experiments_append_whole_rows_after_one_header(tmp_path):
 
 @pytest.mark.slow
 def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
-    """The smoke profile's demonstrations, 20 training steps with condition dropout, two guidance weights."""
+    """The smoke profile's demonstrations, 20 training steps with condition dropout and a snapshot at step 10
+    (a learning curve of two points), two guidance weights."""
     from components.artifacts import save_artifact
     from components.data.collect import collect_demonstrations
     from components.world.plan_set import load_plan_set
@@ -81,7 +82,7 @@ def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
         "--set",
         "models.train.steps=20",
         "--set",
-        "models.train.snapshot_steps=[]",
+        "models.train.snapshot_steps=[10]",
         "--set",
         "models.policy.condition_dropout=0.2",
         "--set",
@@ -96,13 +97,29 @@ def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
         ce.main([*args, "--closed-loop", "2", "--closed-loop-log", str(loop_log), "--save", str(saved)]) == 0
     )
     rows = list(csv.DictReader(log.open()))
-    assert [r["guidance"] for r in rows] == ["1.0", "2.0"] and {r["name"] for r in rows} == {"tiny"}
+    # the snapshot's point first, then the final weights', one row per guidance weight each
+    assert [(r["steps"], r["guidance"]) for r in rows] == [
+        ("10", "1.0"),
+        ("10", "2.0"),
+        ("20", "1.0"),
+        ("20", "2.0"),
+    ]
+    assert {r["name"] for r in rows} == {"tiny"}
+    assert rows[0]["separation"] != rows[2]["separation"]  # the two points are different weights
     assert all(-4 <= float(r["cf_separation"]) <= 4 and int(r["cf_states"]) > 0 for r in rows)
     out = capsys.readouterr().out
-    assert "separation_tiny_w2:" in out and "cf_separation_tiny_w2:" in out
+    assert (
+        "separation_tiny_w2:" in out
+        and "cf_separation_tiny_w2:" in out
+        and "separation_tiny_step10_w1:" in out
+    )
     assert "counterfactual" in out and " 0 counterfactual" not in out  # the variant trained on them
     loop = list(csv.DictReader(loop_log.open()))
-    assert [r["expert"] for r in loop] == ["explore", "reacquire", "track"]
+    assert [(r["steps"], r["expert"]) for r in loop] == [
+        (steps, expert) for steps in ("10", "20") for expert in ("explore", "reacquire", "track")
+    ]
+    # the k-rule rows ran once for both points: the same NLL; the DDPM-k rows are each point's own
+    assert [r["nll_rule"] for r in loop[:3]] == [r["nll_rule"] for r in loop[3:]]
     assert all(
         int(r["episodes"]) == 2 and float(r["gap_lo"]) <= float(r["gap"]) <= float(r["gap_hi"]) for r in loop
     )
@@ -111,7 +128,7 @@ def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
     # the saved checkpoint scored again without training: the same scores, no training minutes
     assert ce.main([*args, "--checkpoint", str(saved), "--training-states", "5"]) == 0
     assert "cf_separation_training_states_tiny_w1:" in capsys.readouterr().out
-    again = list(csv.DictReader(log.open()))[2:]
+    again = list(csv.DictReader(log.open()))[4:]
     assert [r["separation"] for r in again] == [r["separation"] for r in rows]
     assert [r["cf_separation"] for r in again] == [r["cf_separation"] for r in rows]
     assert {r["train_cpu_min"] for r in again} == {"0.0"}
@@ -125,9 +142,10 @@ def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
         save_artifact(run, tmp_path / "against" / by_name(table_i())[ce.IMITATION_ROWS[expert][0]].asset_name)
     assert ce.main([*args, "--checkpoint", str(saved), "--closed-loop", "2", "--closed-loop-log",
                     str(loop_log), "--against", str(tmp_path / "against")]) == 0  # fmt: skip
-    against = list(csv.DictReader(loop_log.open()))[3:]
-    assert [float(r["vs_against"]) for r in against] == [0.0] * 3
-    assert [r["nll_against"] for r in against] == [r["nll_learned"] for r in against]
+    against = list(csv.DictReader(loop_log.open()))[6:]
+    assert [float(r["vs_against"]) for r in against[3:]] == [0.0] * 3  # the final point: its own rows
+    assert [r["nll_against"] for r in against[3:]] == [r["nll_learned"] for r in against[3:]]
+    assert [r["nll_against"] for r in against[:3]] == [r["nll_against"] for r in against[3:]]
     stored["data"]["seed"] += 1  # demonstrations of other worlds are refused
     save_artifact(demos, tmp_path / "expert_demonstrations", {"params": stored})
     with pytest.raises(SystemExit, match="other \\['data'\\] params"):
