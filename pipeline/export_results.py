@@ -47,6 +47,7 @@ TABLES = _titled(
     "policy_diagnostics",
     "rule_selector_diagnostics",
     "online_vbll_curve",
+    "online_vbll_cf_curve",
 )
 (CLAIMS,) = _titled("claims")
 HELDOUT = _titled("claims_heldout", "table_i_heldout")

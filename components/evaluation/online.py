@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from components.branching.branching import horizon_reward
 from components.evaluation.deciders import obs_batch
 from components.evaluation.rollout import (
     Decider,
@@ -98,15 +99,25 @@ class Observations:
 
 
 class _EpisodeHeads:
-    """One deployment episode's own posterior: the round's heads, updated after each of its decisions."""
+    """One deployment episode's own posterior: the round's heads, updated after each of its decisions.
 
-    def __init__(self, heads: VBLLHeads) -> None:
+    `window` None: a decision's reward is eq. (8) over the T_act steps it ran (fewer at the episode's end),
+    learned as soon as they have run. `window` h: eq. (8) over the h steps that followed it, whichever experts
+    the later decisions chose (what heads fitted on h-step labels predict), learned once h steps have run; a
+    decision the episode's end cuts short is never learned.
+    """
+
+    def __init__(self, heads: VBLLHeads, window: int | None = None) -> None:
         self.std = heads.standardizer
         self.mu = heads.mu.astype(np.float64).copy()
         self.Sigma = heads.Sigma.astype(np.float64).copy()
         self.sigma_eta2 = heads.sigma_eta2.astype(np.float64)
+        self.window = window
         self.rows: list[tuple[int, int, float, np.ndarray]] = []
         self.pending: tuple[np.ndarray, int] | None = None
+        self.decisions = 0
+        self.waiting: list[tuple[int, np.ndarray, int, list[np.ndarray]]] = []
+        """Decisions whose window has not run out yet: (decision index, phi, k, the NLLs since), in order."""
 
     def scores(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For one context ``phi (D,)``: eq. (14)'s mean and the epistemic std sqrt(phi_s^T Sigma_k phi_s),
@@ -122,16 +133,29 @@ class _EpisodeHeads:
         var_s = np.einsum("d,kde,e->k", phi_s, self.Sigma, phi_s)
         return self.std.to_reward_units(mean_s[None, :], np.sqrt(np.maximum(var_s, 0.0))[None, :])
 
-    def learn(self, reward: float) -> None:
-        """The pending decision's reward: update the chosen head (`rank_one_update`) and record the row."""
+    def learn(self, nll_t: np.ndarray) -> None:
+        """The pending decision's outcome, eq. (2) NLL of each step it ran: every decision whose reward is
+        now known updates its head (`_update`), in decision order (class docstring)."""
         if self.pending is None:
             raise RuntimeError("an outcome arrived for an episode with no pending decision")
-        phi, k = self.pending
+        (phi, k), index = self.pending, self.decisions
+        self.pending, self.decisions = None, self.decisions + 1
+        if self.window is None:
+            self._update(index, phi, k, horizon_reward(nll_t, len(nll_t)))
+            return
+        self.waiting.append((index, phi, k, []))
+        for _, _, _, seen in self.waiting:
+            seen.append(nll_t)
+        while self.waiting and sum(len(x) for x in self.waiting[0][3]) >= self.window:
+            index, phi, k, seen = self.waiting.pop(0)
+            self._update(index, phi, k, horizon_reward(np.concatenate(seen), self.window))
+
+    def _update(self, index: int, phi: np.ndarray, k: int, reward: float) -> None:
+        """One decision's reward: update the chosen head in closed form (`rank_one_update`); keep the row."""
         phi_s = self.std.features(phi[None, :])[0].astype(np.float64)
         r_s = float(self.std.rewards(np.array([reward]), np.array([k]))[0])
         self.mu[k], self.Sigma[k] = rank_one_update(self.mu[k], self.Sigma[k], phi_s, r_s, self.sigma_eta2[k])
-        self.rows.append((len(self.rows), k, reward, phi))
-        self.pending = None
+        self.rows.append((index, k, reward, phi))
 
 
 class OnlineVBLLDecider(Decider):
@@ -147,12 +171,23 @@ class OnlineVBLLDecider(Decider):
         policy: the conditioned checkpoint, for its frozen encoder features phi_W(o).
         rule: 'lcb', 'ucb' or 'ts'.
         weight: lambda of 'lcb' / 'ucb'.
+        window: the steps a decision's reward averages over (`_EpisodeHeads`): None = the T_act steps it ran.
     """
 
-    def __init__(self, heads: VBLLHeads, policy: ExpertConditionedPolicy, rule: str, weight: float) -> None:
+    def __init__(
+        self,
+        heads: VBLLHeads,
+        policy: ExpertConditionedPolicy,
+        rule: str,
+        weight: float,
+        window: int | None = None,
+    ) -> None:
         if rule not in ("lcb", "ucb", "ts"):
             raise ValueError(f"online rule must be 'lcb', 'ucb' or 'ts', got {rule!r}")
+        if window is not None and (isinstance(window, bool) or not isinstance(window, int) or window < 1):
+            raise ValueError(f"online feedback window must be None or an int >= 1, got {window!r}")
         self.heads, self.policy, self.rule, self.weight = heads, policy, rule, weight
+        self.window = window
         self._episodes: dict[int, _EpisodeHeads] = {}
 
     def decide_batch(self, contexts: Sequence[DecisionContext]) -> list[Decision]:
@@ -162,7 +197,7 @@ class OnlineVBLLDecider(Decider):
         phi = phi.detach().cpu().numpy().astype(np.float32)
         out = []
         for b, c in enumerate(contexts):
-            state = self._episodes.setdefault(c.episode, _EpisodeHeads(self.heads))
+            state = self._episodes.setdefault(c.episode, _EpisodeHeads(self.heads, self.window))
             mean, std = state.scores(phi[b])
             k = int(rules.select(self.rule, mean, std, self.weight, c.rng)[0])
             state.pending = (phi[b].copy(), k)
@@ -170,9 +205,9 @@ class OnlineVBLLDecider(Decider):
         return out
 
     def observe(self, outcomes: Sequence[Outcome]) -> None:
-        """Each outcome's eq. (8) reward updates its own episode's chosen head."""
+        """Each outcome's steps go to its own episode's posterior (`_EpisodeHeads.learn`)."""
         for o in outcomes:
-            self._episodes[o.context.episode].learn(o.reward)
+            self._episodes[o.context.episode].learn(o.nll_t)
 
     def take_observations(self, episodes: Sequence[int]) -> Observations:
         """The rows of `episodes` (their decisions in order), removed from the decider."""
@@ -275,6 +310,7 @@ def run_online(
     seed: int,
     steps: int,
     lockstep: int,
+    window: int | None = None,
     executor: EpisodeExecutor | None = None,
     log: Callable[[str], None] | None = None,
 ) -> OnlineRun:
@@ -288,6 +324,8 @@ def run_online(
         rounds, episodes_per_round, rule, weight, seed: `selectors.online`.
         steps: simulator steps per deployment episode (`evaluation.steps`).
         lockstep: episodes advanced together (`evaluation.lockstep`; the heads do not depend on it).
+        window: the steps each decision's reward averages (`_EpisodeHeads`; None: its own T_act steps, the
+            window of the paper's demonstration labels; h: the window of heads fitted on h-step labels).
     """
     if setting.experts is None:
         raise ValueError("online VBLL deploys under rule execution: the setting needs the experts params")
@@ -296,7 +334,7 @@ def run_online(
     out_heads = [heads]
     obs_frames, feature_parts, deployment_rows = [], [], []
     for r in range(1, rounds + 1):
-        decider = OnlineVBLLDecider(out_heads[-1], policy, rule, weight)
+        decider = OnlineVBLLDecider(out_heads[-1], policy, rule, weight, window)
         jobs = [
             EpisodeJob(
                 episode_plan(plans, s.index),

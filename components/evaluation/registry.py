@@ -29,9 +29,13 @@ SELECTOR_ASSETS: dict[str, str] = {name: s.asset for name, s in SELECTORS.items(
 """The trained selector asset each selector chooser reads (from the selector table)."""
 CF_SELECTOR_ASSETS: dict[str, str] = {"vbll": "vbll_cf_heads"}
 """Selectors fitted on counterfactual labels, every expert's reward at the same state (ours)."""
-ONLINE_SELECTOR_ASSETS: dict[str, str] = {"vbll": "online_vbll"}
-"""Selectors that went on learning from deployment rounds under rule execution (ours): the asset holding the
-heads of every round, whose `selector` is the last round's (components/evaluation/online.py)."""
+ONLINE_SELECTOR_ASSETS: dict[str, dict[str, str]] = {
+    "demonstration": {"vbll": "online_vbll"},
+    "counterfactual": {"vbll": "online_vbll_cf"},
+}
+"""Selectors that went on learning from deployment rounds under rule execution (ours), by the labels their
+offline heads were fitted on: the asset holding the heads of every round, whose `selector` is the last round's
+(components/evaluation/online.py)."""
 
 OURS = " (ours)"
 """Suffix of the row label of every configuration that is ours, not the paper's."""
@@ -89,13 +93,11 @@ class MethodSpec:
                 f"{self.name}: counterfactual labels exist for {sorted(CF_SELECTOR_ASSETS)} only"
             )
         if self.learning == "online" and (
-            self.chooser not in ONLINE_SELECTOR_ASSETS
-            or self.execution != "rule"
-            or self.labels != "demonstration"
+            self.chooser not in ONLINE_SELECTOR_ASSETS[self.labels] or self.execution != "rule"
         ):
             raise ValueError(
-                f"{self.name}: online learning exists for {sorted(ONLINE_SELECTOR_ASSETS)} under rule "
-                "execution, from the demonstration-label heads"
+                f"{self.name}: online learning exists for {sorted(ONLINE_SELECTOR_ASSETS[self.labels])} "
+                f"({self.labels} labels) under rule execution"
             )
         if self.bound_lam is not None and not self.reads_lam:
             raise ValueError(f"{self.name}: bound_lam is set by bind, for a method that reads_lam")
@@ -175,10 +177,10 @@ class MethodSpec:
     @property
     def selector_asset(self) -> str | None:
         """The trained selector asset this method reads, if any."""
+        if self.learning == "online":
+            return ONLINE_SELECTOR_ASSETS[self.labels][self.chooser]
         if self.labels == "counterfactual":
             return CF_SELECTOR_ASSETS[self.chooser]
-        if self.learning == "online":
-            return ONLINE_SELECTOR_ASSETS[self.chooser]
         return SELECTOR_ASSETS.get(self.chooser)
 
     @property
@@ -382,6 +384,23 @@ def online_vbll_rule() -> MethodSpec:
     )
 
 
+def online_vbll_cf_rule() -> MethodSpec:
+    """Online-VBLL-CF-rule (ours): VBLL-CF-rule's heads after the deployment rounds of `selectors.online`,
+    each decision's feedback the eq. (8) reward of the window the heads were fitted on
+    (`selectors.counterfactual_label`), choosing with LCB (`evaluation.lam`) among the expert planners."""
+    return MethodSpec(
+        f"Online-VBLL-CF-rule{OURS}",
+        "online_vbll_cf_rule",
+        "rule",
+        "vbll",
+        rule="lcb",
+        reads_lam=True,
+        labels="counterfactual",
+        learning="online",
+        ours=True,
+    )
+
+
 def _with_ours(paper: TableLayout, extra: tuple[tuple[MethodSpec, ...], ...]) -> TableLayout:
     blocks = tuple(
         (title, rows + _rows(*more)) for (title, rows), more in zip(paper.blocks, extra, strict=True)
@@ -390,17 +409,18 @@ def _with_ours(paper: TableLayout, extra: tuple[tuple[MethodSpec, ...], ...]) ->
 
 
 def table_i_ours() -> TableLayout:
-    """Table I with our rows (not the paper's) at the end of their blocks: Oracle-rule, VBLL-CF-rule and
-    Online-VBLL-rule after the rule rows, VBLL-CF after VBLL. The table assets, checks and reports show this
-    layout; the paper's own 15 rows are `table_i()`."""
-    return _with_ours(table_i(), ((oracle_rule(), vbll_cf_rule(), online_vbll_rule()), (), (vbll_cf(),)))
+    """Table I with our rows (not the paper's) at the end of their blocks: Oracle-rule, VBLL-CF-rule,
+    Online-VBLL-rule and Online-VBLL-CF-rule after the rule rows, VBLL-CF after VBLL. The table assets, checks
+    and reports show this layout; the paper's own 15 rows are `table_i()`."""
+    rule_rows = (oracle_rule(), vbll_cf_rule(), online_vbll_rule(), online_vbll_cf_rule())
+    return _with_ours(table_i(), (rule_rows, (), (vbll_cf(),)))
 
 
 def table_i_heldout() -> TableLayout:
-    """Table I on the held-out plans: the paper's rows, VBLL-CF-rule and Online-VBLL-rule (ours; deployed on
+    """Table I on the held-out plans: the paper's rows, VBLL-CF-rule and both online rows (ours; deployed on
     the training plans only). Oracle-rule (branching every expert at every decision, the longest evaluation)
     and VBLL-CF run on the training map only."""
-    return _with_ours(table_i(), ((vbll_cf_rule(), online_vbll_rule()), (), ()))
+    return _with_ours(table_i(), ((vbll_cf_rule(), online_vbll_rule(), online_vbll_cf_rule()), (), ()))
 
 
 def selector_methods() -> list[MethodSpec]:

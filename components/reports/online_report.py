@@ -85,15 +85,27 @@ def _curve_markdown(curve: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def render_online_curve(curve: pd.DataFrame, settings: str) -> RenderedTable:
-    """The curve as Markdown (with its figure), CSV and LaTeX."""
+def render_online_curve(
+    curve: pd.DataFrame,
+    settings: str,
+    asset: str = "online_vbll_curve",
+    start: str = "VBLL-rule",
+) -> RenderedTable:
+    """The curve as Markdown (with its figure), CSV and LaTeX.
+
+    Args:
+        curve: `online_curve`'s rows.
+        settings: the settings line.
+        asset: the curve asset's name (the rendered table's).
+        start: the row whose offline heads are round 0.
+    """
     png = online_curve_figure(curve)
     last = curve.iloc[-1]
     lines = [
-        "Online VBLL under rule execution (ours): the offline VBLL heads deployed for rounds of episodes on "
-        "seeds of their own, each head's posterior updated in closed form from the eq. (8) reward of every "
-        "decision it made (bandit feedback, nothing branched); each round's heads are then evaluated with "
-        "LCB on the same paired evaluation episodes. Round 0 is VBLL-rule's heads.",
+        f"Online learning under rule execution (ours): {start}'s offline heads deployed for rounds of "
+        "episodes on seeds of their own, each head's posterior updated in closed form from the eq. (8) "
+        "reward of every decision it made (bandit feedback, nothing branched); each round's heads are then "
+        f"evaluated with LCB on the same paired evaluation episodes. Round 0 is {start}'s heads.",
         "",
         _curve_markdown(curve),
         "",
@@ -111,7 +123,7 @@ def render_online_curve(curve: pd.DataFrame, settings: str) -> RenderedTable:
         ),
     ]
     return RenderedTable(
-        "online_vbll_curve",
+        asset,
         "\n".join(lines),
         curve.to_csv(index=False),
         curve.to_latex(index=False, float_format="%.3f"),

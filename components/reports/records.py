@@ -238,7 +238,31 @@ _RECORDS = (
             "evaluation.lockstep",
             *BOOTSTRAP,
         ),
-        "onl1",
+        "onl2",
+        group="selectors",
+        kinds=("markdown", "png"),
+    ),
+    TableRecord(
+        "online_vbll_cf_curve",
+        "Online VBLL-CF under rule execution: NLL against deployment rounds (ours)",
+        "Online VBLL-CF",
+        "Online VBLL-CF's learning curve (issue 23, ours): online VBLL started from VBLL-CF's heads "
+        "(counterfactual labels), each decision's feedback over the window those heads were fitted on; "
+        "the heads after each deployment round evaluated with LCB on the same first paired evaluation "
+        "episodes, their NLL and paired difference from round 0 (VBLL-CF-rule's heads) with a bootstrap "
+        "interval.",
+        (
+            "selectors.online.curve_episodes",
+            "evaluation.lam",
+            "world",
+            "horizons",
+            "experts",
+            "evaluation.steps",
+            "evaluation.seed",
+            "evaluation.lockstep",
+            *BOOTSTRAP,
+        ),
+        "onlcf1",
         group="selectors",
         kinds=("markdown", "png"),
     ),

@@ -1,6 +1,7 @@
 """Online VBLL under rule execution (ours, issue 23): `online_vbll`, the learning state (the heads of every
 deployment round and what each round observed, one asset), and `online_vbll_curve`, every round's heads
-evaluated on the paired seeds.
+evaluated on the paired seeds; `online_vbll_cf` and `online_vbll_cf_curve` the same from VBLL-CF's heads
+(`OnlineStart`).
 
 The learning state reads `selectors.online` (its own deployment rule and weight), never `evaluation.lam`: a
 lambda edit re-runs the evaluations of the learned heads (`eval_online_vbll_rule`, its held-out twin and the
@@ -8,11 +9,20 @@ curve), not the deployment. The row itself is the registry's `online_vbll_rule` 
 `online_vbll` (its `selector` is the last round's heads).
 """
 
+from dataclasses import dataclass
+
 import dagster as dg
 
 from components.evaluation.deciders import Models, make_decider
 from components.evaluation.online import OnlineRun, run_online
-from components.evaluation.registry import online_vbll_rule
+from components.evaluation.registry import (
+    MethodSpec,
+    by_key,
+    online_vbll_cf_rule,
+    online_vbll_rule,
+    table_i,
+    vbll_cf_rule,
+)
 from components.evaluation.rollout import RolloutSetting, evaluate_method
 from components.models.checkpoint import PolicyCheckpoint
 from components.reports.artifact import RenderedTable
@@ -39,20 +49,81 @@ ONLINE_PARAMS = (
 )
 
 
-def _online_vbll(profile: Profile) -> dg.AssetsDefinition:
-    @versioned_asset(
-        profile,
-        name="online_vbll",
-        params=ONLINE_PARAMS,
-        prefix="onl1",
-        group="selectors",
-        ins={"floorplans": dg.AssetIn(), "diffusion_checkpoint": dg.AssetIn(), "vbll_heads": dg.AssetIn()},
-        kinds={"pytorch", "parquet"},
-        priority=SELECTOR_PRIORITY,
-        description="Online VBLL (ours): the offline VBLL heads deployed under rule execution for "
+@dataclass(frozen=True)
+class OnlineStart:
+    """One online VBLL run: which offline heads it starts from, and the row that evaluates its last round."""
+
+    asset: str
+    """The learning state's asset (the row's `selector_asset`); its curve is `<asset>_curve`."""
+    heads: str
+    """The offline heads it starts from (round 0)."""
+    spec: MethodSpec
+    """The Table I row of its last round's heads."""
+    offline_row: str
+    """The Table I row of its round-0 heads."""
+    reads: tuple[str, ...]
+    """What its feedback window depends on, beside `ONLINE_PARAMS`."""
+    prefix: str
+    """Code-version prefix of the learning state."""
+    description: str
+
+    @property
+    def curve(self) -> str:
+        return f"{self.asset}_curve"
+
+    def window(self, params: ParamsView) -> int | None:
+        """The steps a decision's reward averages (`run_online`): the window the heads were fitted on."""
+        if self.spec.labels == "demonstration":
+            return None  # the paper's labels: eq. (8) over the T_act steps the demonstrating expert ran
+        if params.selectors.counterfactual_label == "long":
+            return params.data.counterfactual_horizon
+        return None  # VBLL-CF on short labels: the T_act window too
+
+
+ONLINE_STARTS = (
+    OnlineStart(
+        "online_vbll",
+        "vbll_heads",
+        online_vbll_rule(),
+        by_key(table_i())["vbll_rule"].name,
+        (),
+        "onl1",
+        "Online VBLL (ours): the offline VBLL heads deployed under rule execution for "
         "`selectors.online.rounds` rounds on seeds of their own, each head's posterior updated in closed "
         "form from the eq. (8) rewards of its own decisions; the heads after every round and every "
         "observation.",
+    ),
+    OnlineStart(
+        "online_vbll_cf",
+        "vbll_cf_heads",
+        online_vbll_cf_rule(),
+        vbll_cf_rule().name,
+        ("selectors.counterfactual_label", "data.counterfactual_horizon"),
+        "onlcf1",
+        "Online VBLL-CF (ours): the VBLL-CF heads (counterfactual labels) deployed as online VBLL is, each "
+        "decision's feedback eq. (8) over the window the heads were fitted on (the H = "
+        "`data.counterfactual_horizon` steps that followed it with long labels, whichever experts ran them); "
+        "the heads after every round and every observation.",
+    ),
+)
+"""The online runs: from VBLL's heads (the paper's labels) and from VBLL-CF's (counterfactual labels)."""
+
+
+def _online_vbll(profile: Profile, start: OnlineStart) -> dg.AssetsDefinition:
+    @versioned_asset(
+        profile,
+        name=start.asset,
+        params=ONLINE_PARAMS + start.reads,
+        prefix=start.prefix,
+        group="selectors",
+        ins={
+            "floorplans": dg.AssetIn(),
+            "diffusion_checkpoint": dg.AssetIn(),
+            "heads": dg.AssetIn(start.heads),
+        },
+        kinds={"pytorch", "parquet"},
+        priority=SELECTOR_PRIORITY,
+        description=start.description,
     )
     def online_vbll(
         context: dg.AssetExecutionContext,
@@ -60,12 +131,13 @@ def _online_vbll(profile: Profile) -> dg.AssetsDefinition:
         episode_engine: EpisodeEngine,
         floorplans: FloorPlanSet,
         diffusion_checkpoint: PolicyCheckpoint,
-        vbll_heads: FittedSelector,
+        heads: FittedSelector,
     ) -> dg.Output[OnlineRun]:
         o, e = params.selectors.online, params.evaluation
+        window = start.window(params)
         with episode_engine.executor() as executor:
             run = run_online(
-                vbll_heads.selector,
+                heads.selector,
                 diffusion_checkpoint.policy,
                 floorplans.plans,
                 RolloutSetting(params.world, params.horizons, params.experts),
@@ -76,6 +148,7 @@ def _online_vbll(profile: Profile) -> dg.AssetsDefinition:
                 seed=o.seed,
                 steps=e.steps,
                 lockstep=e.lockstep,
+                window=window,
                 executor=executor,
                 log=context.log.info,
             )
@@ -83,6 +156,7 @@ def _online_vbll(profile: Profile) -> dg.AssetsDefinition:
         meta = {
             "rounds": run.rounds,
             "deployment decisions observed": len(run.observations),
+            "feedback window (steps)": window or params.horizons.T_act,
             **{f"deployment NLL, round {r} (nats)": float(v) for r, v in dep.items()},
         }
         return output(run, meta)
@@ -90,11 +164,12 @@ def _online_vbll(profile: Profile) -> dg.AssetsDefinition:
     return online_vbll
 
 
-def _online_curve(profile: Profile) -> dg.AssetsDefinition:
-    spec = online_vbll_rule()
-    rec = record("online_vbll_curve")
-    ins = {"floorplans": dg.AssetIn(), "diffusion_checkpoint": dg.AssetIn(), "online_vbll": dg.AssetIn()}
-    reads = ("selectors.online.rounds", "selectors.online.rule", "selectors.online.weight")
+def _online_curve(profile: Profile, start: OnlineStart) -> dg.AssetsDefinition:
+    spec = start.spec
+    rec = record(start.curve)
+    ins = {"floorplans": dg.AssetIn(), "diffusion_checkpoint": dg.AssetIn(), "run": dg.AssetIn(start.asset)}
+    # the settings line names the deployment and the feedback window
+    reads = ("selectors.online.rounds", "selectors.online.rule", "selectors.online.weight", *start.reads)
 
     @record_asset(profile, rec, reads=reads, ins=ins)
     def online_vbll_curve(
@@ -103,13 +178,13 @@ def _online_curve(profile: Profile) -> dg.AssetsDefinition:
         episode_engine: EpisodeEngine,
         floorplans: FloorPlanSet,
         diffusion_checkpoint: PolicyCheckpoint,
-        online_vbll: OnlineRun,
+        run: OnlineRun,
     ) -> dg.Output[RenderedTable]:
         e, o = params.evaluation, params.selectors.online
         setting = RolloutSetting(params.world, params.horizons, params.experts)
         evaluations = []
         with episode_engine.executor() as executor:
-            for r, heads in enumerate(online_vbll.heads):
+            for r, heads in enumerate(run.heads):
                 decider = make_decider(
                     spec.bind(e), Models(conditioned=diffusion_checkpoint.policy, selector=heads), None
                 )
@@ -126,14 +201,16 @@ def _online_curve(profile: Profile) -> dg.AssetsDefinition:
                     )
                 )
                 context.log.info(f"round {r}: NLL {evaluations[-1].episodes['nll'].mean():.3f}")
-        curve = online_curve(online_vbll, evaluations, e.bootstrap_samples, e.bootstrap_seed)
+        curve = online_curve(run, evaluations, e.bootstrap_samples, e.bootstrap_seed)
+        window = start.window(params) or params.horizons.T_act
         settings = (
-            f"Settings: {o.rounds} round(s) of {online_vbll.deployments.groupby('round').size().iloc[0]} "
+            f"Settings: {o.rounds} round(s) of {run.deployments.groupby('round').size().iloc[0]} "
             f"deployment episodes, deployment rule {o.rule}"
-            f"{f' (weight {o.weight:g})' if o.rule != 'ts' else ''}; evaluation with LCB, lambda {e.lam:g}, "
-            f"on the first {o.curve_episodes} paired episodes of {e.steps} steps on the training plans."
+            f"{f' (weight {o.weight:g})' if o.rule != 'ts' else ''}, feedback eq. (8) over {window} steps; "
+            f"evaluation with LCB, lambda {e.lam:g}, on the first {o.curve_episodes} paired episodes of "
+            f"{e.steps} steps on the training plans."
         )
-        table = render_online_curve(curve, settings)
+        table = render_online_curve(curve, settings, start.curve, start.offline_row)
         last = curve.iloc[-1]
         meta = {
             "NLL after the last round - round 0 (nats)": float(last["diff"]),
@@ -147,5 +224,7 @@ def _online_curve(profile: Profile) -> dg.AssetsDefinition:
 
 
 def build(profile: Profile) -> list[dg.AssetsDefinition]:
-    """The online learning state and its curve."""
-    return [_online_vbll(profile), _online_curve(profile)]
+    """Each online run's learning state and its curve."""
+    return [
+        a for start in ONLINE_STARTS for a in (_online_vbll(profile, start), _online_curve(profile, start))
+    ]

@@ -157,10 +157,18 @@ def test_editing_lambda_requests_exactly_the_lambda_dependent_assets(smoke, lam_
         # Nothing materialized yet: `dagster dev` must never start the training by itself.
         ("none", set()),
         # eval_vbll missing: it is not started, and every table reading it waits (~any_deps_missing);
-        # the diagnostics and online VBLL's curve do not read it.
+        # the diagnostics and the online curves do not read it.
         (
             "all_but_eval_vbll",
-            (LAMBDA_READERS | {"selector_diagnostics", "online_vbll_curve", "rule_selector_diagnostics"})
+            (
+                LAMBDA_READERS
+                | {
+                    "selector_diagnostics",
+                    "online_vbll_curve",
+                    "online_vbll_cf_curve",
+                    "rule_selector_diagnostics",
+                }
+            )
             - {"eval_vbll"},
         ),
     ],

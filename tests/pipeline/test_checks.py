@@ -66,7 +66,7 @@ def test_every_check_is_declared_by_the_factory_of_its_asset(stage):
 def test_one_check_per_checkpoint_and_evaluation_and_only_the_rows_warning_is_not_blocking():
     evals = {f"{s.asset_name}_complete" for s in all_methods(SMOKE.evaluation)}
     # with ours: Oracle-rule, VBLL-CF-rule, Online-VBLL-rule, VBLL-CF
-    assert len(evals) == 25 and evals <= set(BY_NAME)
+    assert len(evals) == 26 and evals <= set(BY_NAME)
     assert {"diffusion_checkpoint_loss_fell", "mattdiff_checkpoint_loss_fell"} <= set(BY_NAME)
     assert {"table_iv_complete", "figure_1_png", "table_i_distinct_rows"} <= set(BY_NAME)
     assert "selector_diagnostics_complete" in BY_NAME

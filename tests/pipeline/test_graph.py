@@ -50,7 +50,7 @@ def test_every_table_row_has_an_evaluation_asset(smoke_defs):
     layouts = table_layouts(load_profile(profile_path("smoke")).evaluation)
     rows = {spec.asset_name for layout in layouts.values() for spec in layout}
     assert {k for k in keys if k.startswith("eval_")} == rows
-    assert len(rows) == 15 + 4 + 2 + 4  # Table I and ours, Table II's UCB and TS, Table III's four lambdas
+    assert len(rows) == 15 + 5 + 2 + 4  # Table I and ours, Table II's UCB and TS, Table III's four lambdas
     assert {
         "floorplans",
         "expert_demonstrations",

@@ -84,14 +84,37 @@ def test_an_episode_learns_only_from_its_own_decisions(heads):
     mean0, std0 = state.scores(phi)
     state.pending = (phi, 1)
     target = float(mean0[0, 1]) + 3.0
-    state.learn(target)
+    state.learn(np.full(4, -target))  # eq. (8): the mean of -NLL over the steps that ran
     mean1, std1 = state.scores(phi)
     assert abs(target - mean1[0, 1]) < abs(target - mean0[0, 1])
     assert std1[0, 1] < std0[0, 1]
     np.testing.assert_array_equal(mean1[0, [0, 2]], mean0[0, [0, 2]])
     assert state.rows[0][:3] == (0, 1, target)
     with pytest.raises(RuntimeError, match="no pending decision"):
-        state.learn(0.0)
+        state.learn(np.zeros(4))
+
+
+def test_a_long_window_learns_each_decision_once_its_steps_have_run(heads):
+    """Window 8 with 4-step outcomes: decision d learns -mean(NLL of the 8 steps after it) once they ran,
+    whichever heads chose the later steps; the decision the episode's end cuts short is never learned."""
+    state = _EpisodeHeads(heads, window=8)
+    rng = np.random.default_rng(4)
+    phis = rng.standard_normal((3, heads.d)).astype(np.float32)
+    nlls = rng.uniform(5.0, 20.0, (3, 4))
+    for d in range(3):
+        state.pending = (phis[d], d % 3)
+        state.learn(nlls[d])
+        assert [row[0] for row in state.rows] == list(range(d))  # decision d - 1 completes with decision d
+    assert [(i, k) for i, k, _, _ in state.rows] == [(0, 0), (1, 1)]
+    assert state.rows[0][2] == horizon_reward(nlls[:2].reshape(-1), 8)
+    assert state.rows[1][2] == horizon_reward(nlls[1:].reshape(-1), 8)
+    # the heads moved exactly as two short-window updates with those rewards would move them
+    short = _EpisodeHeads(heads)
+    for d in range(2):
+        short.pending = (phis[d], d % 3)
+        short.learn(np.array([-state.rows[d][2]]))
+    np.testing.assert_array_equal(short.mu, state.mu)
+    np.testing.assert_array_equal(short.Sigma, state.Sigma)
 
 
 def test_deployment_scores_are_eq_14_and_the_epistemic_part_of_eq_15(heads):
@@ -186,6 +209,27 @@ def test_observations_concat_in_episode_then_decision_order():
         Observations.concat([])
 
 
-def test_the_decider_refuses_an_unknown_rule(heads, policy):
+def test_the_decider_refuses_an_unknown_rule_or_window(heads, policy):
     with pytest.raises(ValueError, match="online rule"):
         OnlineVBLLDecider(heads, policy, "greedy", 1.0)
+    for window in (0, True, 2.5):
+        with pytest.raises(ValueError, match="feedback window"):
+            OnlineVBLLDecider(heads, policy, "lcb", 1.0, window)
+
+
+def test_long_window_feedback_is_the_eq_8_reward_of_the_steps_that_followed(heads, policy, plan):
+    H, T = 8, HORIZONS.T_act
+    decider = OnlineVBLLDecider(heads, policy, "ucb", 1.0, window=H)
+    jobs = [
+        EpisodeJob(plan, s, decider, "rule", WORLD, HORIZONS, EXPERTS, STEPS)
+        for s in deployment_seeds(7, 1, 2)
+    ]
+    results, seen = deploy_batch(jobs)
+    learned = (STEPS - H) // T + 1  # decisions whose H steps fit in the episode
+    assert len(seen) == 2 * learned and not decider._episodes
+    for (_, steps), e in zip(results, (0, 1), strict=True):
+        mine = seen.episode == e
+        assert list(seen.decision[mine]) == list(range(learned))
+        for d, k, r in zip(seen.decision[mine], seen.k[mine], seen.reward[mine], strict=True):
+            assert (steps.iloc[d * T : (d + 1) * T]["k"] == k).all()
+            assert r == horizon_reward(steps.iloc[d * T : d * T + H]["nll"].to_numpy(), H)

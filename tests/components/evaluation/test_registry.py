@@ -52,7 +52,7 @@ def test_table_i_has_the_papers_rows_in_order():
 def test_every_method_once_with_table_ii_and_iii():
     specs = all_methods(EvaluationParams(lambdas=(0.0, 0.1, 1.0, 3.0)))
     keys = [s.key for s in specs]
-    assert len(keys) == len(set(keys)) == 15 + 4 + 2 + 4  # Table I, ours, Table II's two, Table III's four
+    assert len(keys) == len(set(keys)) == 15 + 5 + 2 + 4  # Table I, ours, Table II's two, Table III's four
     assert {"eval_vbll_ucb", "eval_vbll_ts", "eval_vbll_lam_0", "eval_vbll_lam_0p1", "eval_vbll_lam_3"} <= {
         s.asset_name for s in specs
     }
@@ -69,6 +69,8 @@ def test_only_uncertainty_aware_rows_read_evaluation_lam():
         "VBLL-CF (ours)",
         "VBLL-CF-rule (ours)",
         "Online-VBLL-rule (ours)",
+        "Online-VBLL-CF-rule (ours)",
+        "Online-VBLL-CF-rule (ours)",
     }
 
 
@@ -81,6 +83,7 @@ def test_our_rows_are_marked_and_wired():
         "oracle_rule",
         "vbll_cf_rule",
         "online_vbll_rule",
+        "online_vbll_cf_rule",
     ] + [s.key for s in table_i()][5:] + ["vbll_cf"]
     assert online.ours and online.name == "Online-VBLL-rule (ours)" and online.learning == "online"
     assert (online.execution, online.chooser, online.rule, online.lam, online.selector_asset) == (
@@ -90,6 +93,12 @@ def test_our_rows_are_marked_and_wired():
         0.5,
         "online_vbll",
     )
+    online_cf = by_row["online_vbll_cf_rule"]
+    assert online_cf.ours and online_cf.name == "Online-VBLL-CF-rule (ours)"
+    assert (online_cf.labels, online_cf.learning, online_cf.execution, online_cf.lam) == (
+        "counterfactual", "online", "rule", 0.5,
+    )  # fmt: skip
+    assert online_cf.selector_asset == "online_vbll_cf"  # its own learning state, not VBLL-CF's heads
     assert by_row["vbll_rule"].learning == "offline" and by_row["vbll_rule"].selector_asset == "vbll_heads"
     assert cf_rule.ours and cf_rule.name == "VBLL-CF-rule (ours)"
     assert (cf_rule.execution, cf_rule.chooser, cf_rule.rule, cf_rule.lam, cf_rule.selector_asset) == (
@@ -99,12 +108,12 @@ def test_our_rows_are_marked_and_wired():
         0.5,
         "vbll_cf_heads",
     )
-    # held out: the paper's rows, VBLL-CF-rule and Online-VBLL-rule, not the oracle nor VBLL-CF
+    # held out: the paper's rows, VBLL-CF-rule and both online rows, not the oracle nor VBLL-CF
     held = [s.key for s in registry.table_i_heldout()]
     assert (
         held
         == [s.key for s in table_i()][:5]
-        + ["vbll_cf_rule", "online_vbll_rule"]
+        + ["vbll_cf_rule", "online_vbll_rule", "online_vbll_cf_rule"]
         + [s.key for s in table_i()][5:]
     )
     assert oracle.ours and cf.ours and not by_row["vbll"].ours

@@ -23,6 +23,7 @@ def test_every_table_layout_and_report_asset_has_one_record():
         "policy_diagnostics",
         "world_fidelity",
         "online_vbll_curve",
+        "online_vbll_cf_curve",
         "rule_selector_diagnostics",
     }
     assert all(key == rec.asset for key, rec in records.RECORDS.items())

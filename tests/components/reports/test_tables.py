@@ -90,6 +90,7 @@ def test_render_table_leaves_the_specs_of_ours_unranked_and_takes_its_record(res
         "Oracle-rule (ours)",
         "VBLL-CF-rule (ours)",
         "Online-VBLL-rule (ours)",
+        "Online-VBLL-CF-rule (ours)",
         "VBLL-CF (ours)",
     }
     rec = records.record("table_i")
@@ -207,7 +208,12 @@ def test_layouts_render_in_the_papers_blocks_and_labels():
     [(_, rows_iii)] = tables.layout_blocks(registry.table_iii((0.0, 0.1, 1.0, 3.0)))
     ours = [[label for label, _ in rows] for _, rows in tables.layout_blocks(registry.table_i_ours())]
     assert [n[: len(p)] for n, p in zip(ours, names, strict=True)] == names
-    assert ours[0][-3:] == ["Oracle-rule (ours)", "VBLL-CF-rule (ours)", "Online-VBLL-rule (ours)"]
+    assert ours[0][-4:] == [
+        "Oracle-rule (ours)",
+        "VBLL-CF-rule (ours)",
+        "Online-VBLL-rule (ours)",
+        "Online-VBLL-CF-rule (ours)",
+    ]
     assert ours[2][-1] == "VBLL-CF (ours)"
     assert len(ours[1]) == 7
     assert [r[0] for r in rows_iii] == ["0 (Greedy)", "0.1", "1", "3"]
@@ -249,7 +255,7 @@ def test_paper_comparison_on_real_csv(results, shared_data):
     res = {spec.name: results["A"].assign(**shares) for spec in ours}
     cmp = tables.paper_comparison(tables.render_table(ours, res), path)
     paper_rows = ~cmp["method"].str.endswith(" (ours)")
-    assert len(cmp) == 19 and paper_rows.sum() == 15
+    assert len(cmp) == 20 and paper_rows.sum() == 15
     assert cmp.loc[~paper_rows, "paper_rmse_mean"].isna().all()
     assert cmp.set_index("method").loc["VBLL", "paper_nll_mean"] == pytest.approx(14.06)
 
