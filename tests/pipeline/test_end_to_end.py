@@ -90,7 +90,7 @@ def test_every_table_and_the_figure_materialize(workspace):
     png = (root / "store" / "figure_1" / "current" / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     claims = _table(root, "claims")
-    c7 = ["C7a (ours)", "C7b (ours)", "C7c (ours)"]
+    c7 = ["C7a (ours)", "C7b (ours)", "C7c (ours)", "C7d (ours)"]
     assert list(claims["id"]) == ["C1", "C2", "C3", "C4", "C5", "C6", *c7]
     # Two paired episodes decide nothing, whatever the intervals say.
     # C1 compares rule-based rows only, so it pairs their rule_episodes; every other claim a learned row's.

@@ -117,5 +117,5 @@ def test_the_whole_graph_with_a_heldout_plan_materializes_in_process(tmp_path):
     )
     # Table I decides C1-C3 and C6, and our C7 for VBLL-rule, VBLL-CF-rule and Online-VBLL-rule; one
     # episode decides nothing.
-    ids = ["C1", "C2", "C3", "C6", "C7a (ours)", "C7b (ours)", "C7c (ours)"]
+    ids = ["C1", "C2", "C3", "C6", "C7a (ours)", "C7b (ours)", "C7c (ours)", "C7d (ours)"]
     assert list(claims["id"]) == ids and set(claims["verdict"]) == {"unresolved"}
