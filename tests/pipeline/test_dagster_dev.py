@@ -91,7 +91,7 @@ def test_dagster_dev_serves_the_whole_graph(tmp_path):
             "table_i",
             "figure_1",
         } <= keys
-        assert len([k for k in keys if k.startswith("eval_")]) == 25
+        assert len([k for k in keys if k.startswith("eval_")]) == 26
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         try:
