@@ -40,7 +40,8 @@ selectors:
   # Three of the 30 worlds per expert kept out of every selector's training, for selector_diagnostics.
   heldout_episodes: 3
   # Online VBLL (ours): three rounds of ten deployment episodes (on their own seeds), the curve on the first
-  # ten paired evaluation episodes; about 12 CPU minutes with its two evaluation rows.
+  # ten paired evaluation episodes; about 12 CPU minutes with its two evaluation rows, and as much again for
+  # Online VBLL-CF (9.4 CPU minutes for its learning state, curve and two rows, AMD EPYC, 2026-12-24).
   online:
     rounds: 3
     episodes_per_round: 10
