@@ -14,6 +14,7 @@ import torch
 
 from components.branching.branching import horizon_reward
 from components.evaluation.online import (
+    DEPLOYMENT_COLUMNS,
     Observations,
     OnlineRun,
     OnlineVBLLDecider,
@@ -22,7 +23,7 @@ from components.evaluation.online import (
     deployment_seeds,
     run_online,
 )
-from components.evaluation.rollout import EpisodeJob, RolloutSetting, paired_seeds
+from components.evaluation.rollout import EpisodeJob, RolloutSetting, paired_seeds, run_lockstep
 from components.models.policy import ExpertConditionedPolicy
 from components.selectors.registry import fit_selector
 from components.world.floorplan import load_houseexpo
@@ -188,8 +189,11 @@ def test_online_run_round_trips_through_its_folder(heads, tmp_path):
     np.testing.assert_array_equal(back.selector.mu, updated.mu)
     np.testing.assert_array_equal(back.features, phi)
     pd.testing.assert_frame_equal(back.observations, obs)
+    pd.testing.assert_frame_equal(back.deployments, deployments)
     with pytest.raises(ValueError, match="feature rows"):
         OnlineRun((heads,), obs, phi[:2], deployments)
+    with pytest.raises(ValueError, match="at least the offline heads"):
+        OnlineRun((), obs, phi, deployments)
 
 
 def test_observations_concat_in_episode_then_decision_order():
@@ -233,3 +237,45 @@ def test_long_window_feedback_is_the_eq_8_reward_of_the_steps_that_followed(head
         for d, k, r in zip(seen.decision[mine], seen.k[mine], seen.reward[mine], strict=True):
             assert (steps.iloc[d * T : (d + 1) * T]["k"] == k).all()
             assert r == horizon_reward(steps.iloc[d * T : d * T + H]["nll"].to_numpy(), H)
+
+
+def test_taking_observations_skips_episodes_without_rows(heads, policy, plan):
+    decider = OnlineVBLLDecider(heads, policy, "ucb", 1.0)
+    jobs = [
+        EpisodeJob(plan, s, decider, "rule", WORLD, HORIZONS, EXPERTS, STEPS)
+        for s in deployment_seeds(7, 1, 2)
+    ]
+    run_lockstep(jobs)
+    seen = decider.take_observations([5, 1, 0])  # episode 5 never ran
+    assert list(zip(seen.episode, seen.decision, strict=True)) == [
+        (e, d) for e in (0, 1) for d in range(STEPS // HORIZONS.T_act)
+    ]
+    assert seen.episode.dtype == np.int64 and len(decider.take_observations([0, 1])) == 0  # taken once
+
+
+def test_run_online_refuses_a_setting_without_experts_or_plans(heads, policy, plan):
+    kw = dict(rounds=1, episodes_per_round=1, rule="ucb", weight=1.0, seed=5, steps=STEPS, lockstep=1)
+    with pytest.raises(ValueError, match="deploys under rule execution"):
+        run_online(heads, policy, (plan,), RolloutSetting(WORLD, HORIZONS, None), **kw)
+    with pytest.raises(ValueError, match="at least one plan"):
+        run_online(heads, policy, (), SETTING, **kw)
+
+
+@pytest.mark.slow
+def test_run_online_passes_its_rule_weight_and_window_and_names_its_frames(heads, policy, plan):
+    """UCB with a large weight departs from the greedy choice, LCB with weight 0 never does; a long window
+    learns the decisions whose window fits; the frames have their documented columns and a plain index."""
+    logs = []
+    kw = dict(rounds=1, episodes_per_round=2, seed=5, steps=STEPS, lockstep=2, window=8)
+    run = run_online(heads, policy, (plan,), SETTING, rule="ucb", weight=50.0, log=logs.append, **kw)
+    learned = (STEPS - 8) // HORIZONS.T_act + 1
+    assert list(run.observations.columns) == ["round", "episode", "decision", "k", "reward"]
+    assert list(run.observations.index) == list(range(2 * learned))
+    assert run.observations.groupby("episode").size().tolist() == [learned, learned]
+    assert list(run.deployments.columns[: len(DEPLOYMENT_COLUMNS) + 1]) == ["round", *DEPLOYMENT_COLUMNS]
+    assert any(c.startswith("selected_") for c in run.deployments.columns) and len(run.deployments) == 2
+    assert (run.deployments["rule_changed_share"] > 0).any()
+    nll = run.deployments["nll"].mean()
+    assert logs == [f"online VBLL round 1/1: {2 * learned} decisions, deployment NLL {nll:.2f}"]
+    greedy = run_online(heads, policy, (plan,), SETTING, rule="lcb", weight=0.0, **kw)
+    assert (greedy.deployments["rule_changed_share"] == 0).all()
