@@ -70,7 +70,6 @@ def test_only_uncertainty_aware_rows_read_evaluation_lam():
         "VBLL-CF-rule (ours)",
         "Online-VBLL-rule (ours)",
         "Online-VBLL-CF-rule (ours)",
-        "Online-VBLL-CF-rule (ours)",
     }
 
 
