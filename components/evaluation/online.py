@@ -3,9 +3,12 @@
 Deployment, round r = 1..R: `episodes_per_round` rule-execution episodes on seeds of their own
 (`deployment_seeds`, disjoint from the evaluation and demonstration seeds: the profile refuses equal roots),
 choosing the expert every T_act steps with the heads after round r - 1 and the deployment rule
-(`selectors.online.rule`, `weight`). After each decision the chosen expert's eq. (8) reward over the T_act
-steps that ran (`Outcome.reward`: bandit feedback, nothing is branched, as a robot would have it) updates the
-episode's own copy of that head in closed form (`rank_one_update`), and the episode's later decisions use it.
+(`selectors.online.rule`, `weight`). After each decision the chosen expert's eq. (8) reward (bandit feedback,
+nothing is branched, as a robot would have it) updates the episode's own copy of that head in closed form
+(`rank_one_update`), and the episode's later decisions use it. The reward's window is the one the heads were
+fitted on: the T_act steps the decision ran (the paper's labels), or the h steps that followed it, whichever
+experts the later decisions chose, learned once they have run (heads fitted on h-step counterfactual labels;
+`_EpisodeHeads`). Overlapping h-step windows of consecutive decisions are updated on as independent rewards.
 At the end of the round every episode's observations update the round's heads at once
 (`VBLLHeads.updated`, the same conjugate posterior from the same prior), in (episode, decision) order: the
 round's heads depend on neither the lockstep batches, the executor nor the order episodes ran in.

@@ -66,9 +66,11 @@ class OnlineStart:
     prefix: str
     """Code-version prefix of the learning state."""
     description: str
+    """The learning state's description in the UI."""
 
     @property
     def curve(self) -> str:
+        """The learning curve's asset."""
         return f"{self.asset}_curve"
 
     def window(self, params: ParamsView) -> int | None:
