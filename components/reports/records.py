@@ -16,6 +16,18 @@ __all__ = ["BOOTSTRAP", "RECORDS", "TableRecord", "record"]
 
 BOOTSTRAP = ("evaluation.bootstrap_samples", "evaluation.bootstrap_seed")
 """The params of every paired-bootstrap interval (Table I's side table, the claims)."""
+ONLINE_CURVE_PARAMS = (
+    "selectors.online.curve_episodes",
+    "evaluation.lam",
+    "world",
+    "horizons",
+    "experts",
+    "evaluation.steps",
+    "evaluation.seed",
+    "evaluation.lockstep",
+    *BOOTSTRAP,
+)
+"""What both online curves read: every round's heads evaluated with LCB on the same paired episodes."""
 
 
 @dataclass(frozen=True)
@@ -227,17 +239,7 @@ _RECORDS = (
         "`selectors.online`, evaluated with LCB on the same first paired evaluation episodes, their NLL and "
         "paired difference from round 0 (the offline heads) with a bootstrap interval, beside the NLL of "
         "each round's deployment episodes.",
-        (
-            "selectors.online.curve_episodes",
-            "evaluation.lam",
-            "world",
-            "horizons",
-            "experts",
-            "evaluation.steps",
-            "evaluation.seed",
-            "evaluation.lockstep",
-            *BOOTSTRAP,
-        ),
+        ONLINE_CURVE_PARAMS,
         "onl2",
         group="selectors",
         kinds=("markdown", "png"),
@@ -251,17 +253,7 @@ _RECORDS = (
         "the heads after each deployment round evaluated with LCB on the same first paired evaluation "
         "episodes, their NLL and paired difference from round 0 (VBLL-CF-rule's heads) with a bootstrap "
         "interval.",
-        (
-            "selectors.online.curve_episodes",
-            "evaluation.lam",
-            "world",
-            "horizons",
-            "experts",
-            "evaluation.steps",
-            "evaluation.seed",
-            "evaluation.lockstep",
-            *BOOTSTRAP,
-        ),
+        ONLINE_CURVE_PARAMS,
         "onlcf1",
         group="selectors",
         kinds=("markdown", "png"),
