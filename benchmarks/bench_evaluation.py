@@ -29,7 +29,10 @@ Prints (`name: value unit`):
     tables identical: yes
     machine: ...
 
-Run: `python benchmarks/bench_evaluation.py [--episodes 20] [--steps 200] [--threads 1]`.
+    With `--baseline-lockstep N` (N > 1) the baseline is lockstep batches of N instead of the per-episode
+    loop, and its lines say `lockstep N` (e.g. batches of 20 against one batch of 40).
+Run: `python benchmarks/bench_evaluation.py [--episodes 20] [--steps 200] [--threads 1]
+[--baseline-lockstep 1]`.
 Aim: a lockstep speedup of at least 8 x at E = 20 on one thread.
 """
 
@@ -88,7 +91,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=20, help="E, paired episodes")
     parser.add_argument("--steps", type=int, default=200, help="simulator steps per episode")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument(
+        "--baseline-lockstep",
+        type=int,
+        default=1,
+        help="episodes per batch of the baseline run (1: the per-episode loop; 20 against --episodes 40)",
+    )
     args = parser.parse_args(argv)
+    if not 1 <= args.baseline_lockstep <= args.episodes:
+        parser.error(
+            f"--baseline-lockstep must be in 1..--episodes ({args.episodes}), got {args.baseline_lockstep}"
+        )
     torch.set_num_threads(args.threads)
     profile = load_profile(profile_path(args.profile))
     plans = tuple(load_floorplans(profile.floorplans)[:1])
@@ -101,7 +114,9 @@ def main(argv: list[str] | None = None) -> None:
     # The VBLL heads' predictive matrix is built on first use: build it before either run is timed.
     decider.chooser.selector.scores(np.zeros((1, profile.models.encoder.d), dtype=np.float32))
     results, hours, cpu_hours = {}, {}, {}
-    for mode, lockstep in (("per-episode loop", 1), ("lockstep", args.episodes)):
+    base = "per-episode loop" if args.baseline_lockstep == 1 else f"lockstep {args.baseline_lockstep}"
+    report("baseline_lockstep", args.baseline_lockstep, "episodes")
+    for mode, lockstep in ((base, args.baseline_lockstep), ("lockstep", args.episodes)):
         p = profile.evaluation.model_copy(
             update={"episodes": args.episodes, "steps": args.steps, "lockstep": lockstep}
         )
@@ -110,15 +125,18 @@ def main(argv: list[str] | None = None) -> None:
         results[mode] = evaluate_method(spec.name, decider, "learned", plans, setting, p)
         hours[mode], cpu_hours[mode] = (time.perf_counter() - t0) / 3600, (time.process_time() - c0) / 3600
         report(f"learned episodes per hour, {mode}", args.episodes / hours[mode], "episodes/h")
-    report("lockstep speedup", hours["per-episode loop"] / hours["lockstep"], "x")
+    report("lockstep speedup", hours[base] / hours["lockstep"], "x")
     # Process CPU time: less disturbed than wall time when other processes share the cores.
     for mode in hours:
         report(f"learned episodes per CPU hour, {mode}", args.episodes / cpu_hours[mode], "episodes/h")
-    report("lockstep speedup, CPU time", cpu_hours["per-episode loop"] / cpu_hours["lockstep"], "x")
-    for mode, name in (("per-episode loop", "per_episode"), ("lockstep", "lockstep")):
+    report("lockstep speedup, CPU time", cpu_hours[base] / cpu_hours["lockstep"], "x")
+    for mode, name in (
+        (base, "per_episode" if args.baseline_lockstep == 1 else "baseline"),
+        ("lockstep", "lockstep"),
+    ):
         report(f"{name}_decision_ms", float(results[mode].episodes["decision_ms_mean"].mean()), "ms")
 
-    loop, lock = results["per-episode loop"], results["lockstep"]
+    loop, lock = results[base], results["lockstep"]
     timing, step_timing = list(TIMING_COLUMNS), list(STEP_TIMING_COLUMNS)
     pd.testing.assert_frame_equal(loop.episodes.drop(columns=timing), lock.episodes.drop(columns=timing))
     pd.testing.assert_frame_equal(loop.steps.drop(columns=step_timing), lock.steps.drop(columns=step_timing))

@@ -6,9 +6,11 @@ choosing the expert every T_act steps with the heads after round r - 1 and the d
 (`selectors.online.rule`, `weight`). After each decision the chosen expert's eq. (8) reward (bandit feedback,
 nothing is branched, as a robot would have it) updates the episode's own copy of that head in closed form
 (`rank_one_update`), and the episode's later decisions use it. The reward's window is the one the heads were
-fitted on: the T_act steps the decision ran (the paper's labels), or the h steps that followed it, whichever
-experts the later decisions chose, learned once they have run (heads fitted on h-step counterfactual labels;
-`_EpisodeHeads`). Overlapping h-step windows of consecutive decisions are updated on as independent rewards.
+fitted on (`feedback_window`): the T_act steps the decision ran (the paper's labels), or, for heads fitted
+on h-step counterfactual labels, the h steps of the chosen expert alone: the decision holds its expert for h
+steps (the later decisions inside them keep it and learn nothing), so the observed reward is a draw of the
+very label the head predicts (`branching.counterfactual_labels`: expert k driving all h steps) and no two
+rewards share a step (`_EpisodeHeads`).
 At the end of the round every episode's observations update the round's heads at once
 (`VBLLHeads.updated`, the same conjugate posterior from the same prior), in (episode, decision) order: the
 round's heads depend on neither the lockstep batches, the executor nor the order episodes ran in.
@@ -51,6 +53,26 @@ from components.selectors import rules
 from components.selectors.registry import load_selector, save_selector
 from components.selectors.vbll import VBLLHeads, rank_one_update
 from components.world.grid import FloorPlan
+
+
+def feedback_window(labels: str, counterfactual_label: str, counterfactual_horizon: int) -> int | None:
+    """The window online feedback averages for heads fitted on `labels` (`run_online`'s `window`): the one
+    their training labels averaged.
+
+    Args:
+        labels: the heads' labels, 'demonstration' (eq. (8) over the T_act steps the demonstrating expert
+            ran) or 'counterfactual' (each expert branched: `selectors.counterfactual_label`'s window).
+        counterfactual_label: 'short' (T_act steps) or 'long' (`counterfactual_horizon` steps).
+        counterfactual_horizon: H, steps of a long label (`data.counterfactual_horizon`).
+
+    Returns:
+        None for a T_act window, else H.
+    """
+    if labels not in ("demonstration", "counterfactual"):
+        raise ValueError(f"labels must be 'demonstration' or 'counterfactual', got {labels!r}")
+    if labels == "counterfactual" and counterfactual_label == "long":
+        return int(counterfactual_horizon)
+    return None
 
 
 def deployment_seeds(seed: int, round_: int, n: int) -> list[EpisodeSeeds]:
@@ -105,9 +127,12 @@ class _EpisodeHeads:
     """One deployment episode's own posterior: the round's heads, updated after each of its decisions.
 
     `window` None: a decision's reward is eq. (8) over the T_act steps it ran (fewer at the episode's end),
-    learned as soon as they have run. `window` h: eq. (8) over the h steps that followed it, whichever experts
-    the later decisions chose (what heads fitted on h-step labels predict), learned once h steps have run; a
-    decision the episode's end cuts short is never learned.
+    learned as soon as they have run. `window` h: a learning decision holds its expert for h steps (`held`:
+    the decisions that start inside them keep it and are not learned), and eq. (8) over those h steps, all
+    driven by that expert, is learned once they have run: a bandit draw of the h-step counterfactual label
+    the heads were fitted on (an earlier version learned every decision on the h steps that followed it,
+    whichever experts the later decisions chose: a label the heads do not predict, on overlapping windows). A
+    window the episode's end cuts short is never learned.
     """
 
     def __init__(self, heads: VBLLHeads, window: int | None = None) -> None:
@@ -119,8 +144,13 @@ class _EpisodeHeads:
         self.rows: list[tuple[int, int, float, np.ndarray]] = []
         self.pending: tuple[np.ndarray, int] | None = None
         self.decisions = 0
-        self.waiting: list[tuple[int, np.ndarray, int, list[np.ndarray]]] = []
-        """Decisions whose window has not run out yet: (decision index, phi, k, the NLLs since), in order."""
+        self.open: tuple[int, np.ndarray, int, list[np.ndarray]] | None = None
+        """The learning decision whose window is running: (decision index, phi, k, the NLLs since)."""
+
+    @property
+    def held(self) -> int | None:
+        """The expert a running window holds (`window` h), else None: the next decision is free."""
+        return None if self.open is None else self.open[2]
 
     def scores(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For one context ``phi (D,)``: eq. (14)'s mean and the epistemic std sqrt(phi_s^T Sigma_k phi_s),
@@ -146,12 +176,16 @@ class _EpisodeHeads:
         if self.window is None:
             self._update(index, phi, k, horizon_reward(nll_t, len(nll_t)))
             return
-        self.waiting.append((index, phi, k, []))
-        for _, _, _, seen in self.waiting:
-            seen.append(nll_t)
-        while self.waiting and sum(len(x) for x in self.waiting[0][3]) >= self.window:
-            index, phi, k, seen = self.waiting.pop(0)
-            self._update(index, phi, k, horizon_reward(np.concatenate(seen), self.window))
+        if self.open is None:
+            self.open = (index, phi, k, [])
+        elif k != self.open[2]:
+            raise RuntimeError(f"decision {index} chose expert {k} inside a window held by {self.open[2]}")
+        seen = self.open[3]
+        seen.append(nll_t)
+        if sum(len(x) for x in seen) >= self.window:
+            start, phi0, k0, _ = self.open
+            self.open = None
+            self._update(start, phi0, k0, horizon_reward(np.concatenate(seen), self.window))
 
     def _update(self, index: int, phi: np.ndarray, k: int, reward: float) -> None:
         """One decision's reward: update the chosen head in closed form (`rank_one_update`); keep the row."""
@@ -174,7 +208,8 @@ class OnlineVBLLDecider(Decider):
         policy: the conditioned checkpoint, for its frozen encoder features phi_W(o).
         rule: 'lcb', 'ucb' or 'ts'.
         weight: lambda of 'lcb' / 'ucb'.
-        window: the steps a decision's reward averages over (`_EpisodeHeads`): None = the T_act steps it ran.
+        window: the steps a decision's reward averages over (`_EpisodeHeads`): None = the T_act steps it ran;
+            h = the h steps it holds its expert for.
     """
 
     def __init__(
@@ -202,7 +237,9 @@ class OnlineVBLLDecider(Decider):
         for b, c in enumerate(contexts):
             state = self._episodes.setdefault(c.episode, _EpisodeHeads(self.heads, self.window))
             mean, std = state.scores(phi[b])
-            k = int(rules.select(self.rule, mean, std, self.weight, c.rng)[0])
+            k = state.held
+            if k is None:
+                k = int(rules.select(self.rule, mean, std, self.weight, c.rng)[0])
             state.pending = (phi[b].copy(), k)
             out.append(Decision(k, None, bool(rules.greedy_changed(mean, np.array([k]))[0])))
         return out
@@ -328,7 +365,8 @@ def run_online(
         steps: simulator steps per deployment episode (`evaluation.steps`).
         lockstep: episodes advanced together (`evaluation.lockstep`; the heads do not depend on it).
         window: the steps each decision's reward averages (`_EpisodeHeads`; None: its own T_act steps, the
-            window of the paper's demonstration labels; h: the window of heads fitted on h-step labels).
+            window of the paper's demonstration labels; h: the window of heads fitted on h-step labels, each
+            learning decision holding its expert for it).
     """
     if setting.experts is None:
         raise ValueError("online VBLL deploys under rule execution: the setting needs the experts params")

@@ -249,12 +249,12 @@ _RECORDS = (
         "Online VBLL-CF under rule execution: NLL against deployment rounds (ours)",
         "Online VBLL-CF",
         "Online VBLL-CF's learning curve (issue 23, ours): online VBLL started from VBLL-CF's heads "
-        "(counterfactual labels), each decision's feedback over the window those heads were fitted on; "
-        "the heads after each deployment round evaluated with LCB on the same first paired evaluation "
-        "episodes, their NLL and paired difference from round 0 (VBLL-CF-rule's heads) with a bootstrap "
-        "interval.",
+        "(counterfactual labels), each learning decision's feedback over the window those heads were "
+        "fitted on, its expert held for that window; the heads after each deployment round evaluated with "
+        "LCB on the same first paired evaluation episodes, their NLL and paired difference from round 0 "
+        "(VBLL-CF-rule's heads) with a bootstrap interval.",
         ONLINE_CURVE_PARAMS,
-        "onlcf1",
+        "onlcf2",
         group="selectors",
         kinds=("markdown", "png"),
     ),

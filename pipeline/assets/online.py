@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import dagster as dg
 
 from components.evaluation.deciders import Models, make_decider
-from components.evaluation.online import OnlineRun, run_online
+from components.evaluation.online import OnlineRun, feedback_window, run_online
 from components.evaluation.registry import (
     MethodSpec,
     by_key,
@@ -76,10 +76,9 @@ class OnlineStart:
     def window(self, params: ParamsView) -> int | None:
         """The steps a decision's reward averages (`run_online`): the window the heads were fitted on."""
         if self.spec.labels == "demonstration":
-            return None  # the paper's labels: eq. (8) over the T_act steps the demonstrating expert ran
-        if params.selectors.counterfactual_label == "long":
-            return params.data.counterfactual_horizon
-        return None  # VBLL-CF on short labels: the T_act window too
+            return None  # reads no counterfactual params: online VBLL's code version does not hash them
+        s = params.selectors
+        return feedback_window(self.spec.labels, s.counterfactual_label, params.data.counterfactual_horizon)
 
 
 ONLINE_STARTS = (
@@ -101,11 +100,11 @@ ONLINE_STARTS = (
         online_vbll_cf_rule(),
         vbll_cf_rule().name,
         ("selectors.counterfactual_label", "data.counterfactual_horizon"),
-        "onlcf1",
+        "onlcf2",
         "Online VBLL-CF (ours): the VBLL-CF heads (counterfactual labels) deployed as online VBLL is, each "
-        "decision's feedback eq. (8) over the window the heads were fitted on (the H = "
-        "`data.counterfactual_horizon` steps that followed it with long labels, whichever experts ran them); "
-        "the heads after every round and every observation.",
+        "learning decision's feedback eq. (8) over the window the heads were fitted on (with long labels it "
+        "holds its expert for the H = `data.counterfactual_horizon` steps a label covers, so the feedback is "
+        "a draw of that label); the heads after every round and every observation.",
     ),
 )
 """The online runs: from VBLL's heads (the paper's labels) and from VBLL-CF's (counterfactual labels)."""
@@ -205,10 +204,12 @@ def _online_curve(profile: Profile, start: OnlineStart) -> dg.AssetsDefinition:
                 context.log.info(f"round {r}: NLL {evaluations[-1].episodes['nll'].mean():.3f}")
         curve = online_curve(run, evaluations, e.bootstrap_samples, e.bootstrap_seed)
         window = start.window(params) or params.horizons.T_act
+        held = " (each learning decision holds its expert for them)" if window > params.horizons.T_act else ""
         settings = (
             f"Settings: {o.rounds} round(s) of {run.deployments.groupby('round').size().iloc[0]} "
             f"deployment episodes, deployment rule {o.rule}"
-            f"{f' (weight {o.weight:g})' if o.rule != 'ts' else ''}, feedback eq. (8) over {window} steps; "
+            f"{f' (weight {o.weight:g})' if o.rule != 'ts' else ''}, feedback eq. (8) over {window} steps"
+            f"{held}; "
             f"evaluation with LCB, lambda {e.lam:g}, on the first {o.curve_episodes} paired episodes of "
             f"{e.steps} steps on the training plans."
         )

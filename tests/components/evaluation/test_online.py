@@ -21,6 +21,7 @@ from components.evaluation.online import (
     _EpisodeHeads,
     deploy_batch,
     deployment_seeds,
+    feedback_window,
     run_online,
 )
 from components.evaluation.rollout import EpisodeJob, RolloutSetting, paired_seeds, run_lockstep
@@ -95,27 +96,50 @@ def test_an_episode_learns_only_from_its_own_decisions(heads):
         state.learn(np.zeros(4))
 
 
-def test_a_long_window_learns_each_decision_once_its_steps_have_run(heads):
-    """Window 8 with 4-step outcomes: decision d learns -mean(NLL of the 8 steps after it) once they ran,
-    whichever heads chose the later steps; the decision the episode's end cuts short is never learned."""
+def test_a_long_window_holds_its_expert_and_learns_its_steps_once_they_have_run(heads):
+    """Window 8 with 4-step outcomes: decision 0 holds its expert through decision 1 and learns
+    -mean(NLL of those 8 steps) when decision 1's steps have run; decision 1 learns nothing of its own;
+    decision 2 opens the next window, which the episode's end cuts short, so it is never learned."""
     state = _EpisodeHeads(heads, window=8)
     rng = np.random.default_rng(4)
     phis = rng.standard_normal((3, heads.d)).astype(np.float32)
     nlls = rng.uniform(5.0, 20.0, (3, 4))
-    for d in range(3):
-        state.pending = (phis[d], d % 3)
-        state.learn(nlls[d])
-        assert [row[0] for row in state.rows] == list(range(d))  # decision d - 1 completes with decision d
-    assert [(i, k) for i, k, _, _ in state.rows] == [(0, 0), (1, 1)]
+    assert state.held is None
+    state.pending = (phis[0], 2)
+    state.learn(nlls[0])
+    assert state.held == 2 and not state.rows
+    state.pending = (phis[1], 2)
+    state.learn(nlls[1])
+    assert state.held is None and [(i, k) for i, k, _, _ in state.rows] == [(0, 2)]
     assert state.rows[0][2] == horizon_reward(nlls[:2].reshape(-1), 8)
-    assert state.rows[1][2] == horizon_reward(nlls[1:].reshape(-1), 8)
-    # the heads moved exactly as two short-window updates with those rewards would move them
+    np.testing.assert_array_equal(state.rows[0][3], phis[0])  # the holding decision's context
+    state.pending = (phis[2], 1)
+    state.learn(nlls[2])
+    assert state.held == 1 and len(state.rows) == 1
+    # the heads moved exactly as one short-window update with that reward would move them
     short = _EpisodeHeads(heads)
-    for d in range(2):
-        short.pending = (phis[d], d % 3)
-        short.learn(np.array([-state.rows[d][2]]))
+    short.pending = (phis[0], 2)
+    short.learn(np.array([-state.rows[0][2]]))
     np.testing.assert_array_equal(short.mu, state.mu)
     np.testing.assert_array_equal(short.Sigma, state.Sigma)
+
+
+def test_the_feedback_window_is_the_one_the_heads_labels_averaged():
+    assert feedback_window("demonstration", "long", 20) is None  # the paper's labels: T_act steps
+    assert feedback_window("counterfactual", "long", 20) == 20
+    assert feedback_window("counterfactual", "short", 20) is None
+    with pytest.raises(ValueError, match="labels must be"):
+        feedback_window("oracle", "long", 20)
+
+
+def test_a_decision_inside_a_held_window_must_keep_its_expert(heads):
+    state = _EpisodeHeads(heads, window=8)
+    phi = np.zeros(heads.d, dtype=np.float32)
+    state.pending = (phi, 0)
+    state.learn(np.zeros(4))
+    state.pending = (phi, 1)
+    with pytest.raises(RuntimeError, match="inside a window held by 0"):
+        state.learn(np.zeros(4))
 
 
 def test_deployment_scores_are_eq_14_and_the_epistemic_part_of_eq_15(heads):
@@ -221,7 +245,7 @@ def test_the_decider_refuses_an_unknown_rule_or_window(heads, policy):
             OnlineVBLLDecider(heads, policy, "lcb", 1.0, window)
 
 
-def test_long_window_feedback_is_the_eq_8_reward_of_the_steps_that_followed(heads, policy, plan):
+def test_long_window_feedback_is_the_eq_8_reward_of_the_steps_its_expert_held(heads, policy, plan):
     H, T = 8, HORIZONS.T_act
     decider = OnlineVBLLDecider(heads, policy, "ucb", 1.0, window=H)
     jobs = [
@@ -229,13 +253,13 @@ def test_long_window_feedback_is_the_eq_8_reward_of_the_steps_that_followed(head
         for s in deployment_seeds(7, 1, 2)
     ]
     results, seen = deploy_batch(jobs)
-    learned = (STEPS - H) // T + 1  # decisions whose H steps fit in the episode
+    learned = STEPS // H  # windows that fit in the episode, one every H / T decisions
     assert len(seen) == 2 * learned and not decider._episodes
     for (_, steps), e in zip(results, (0, 1), strict=True):
         mine = seen.episode == e
-        assert list(seen.decision[mine]) == list(range(learned))
+        assert list(seen.decision[mine]) == list(range(0, learned * H // T, H // T))
         for d, k, r in zip(seen.decision[mine], seen.k[mine], seen.reward[mine], strict=True):
-            assert (steps.iloc[d * T : (d + 1) * T]["k"] == k).all()
+            assert (steps.iloc[d * T : d * T + H]["k"] == k).all()  # one expert drove the whole window
             assert r == horizon_reward(steps.iloc[d * T : d * T + H]["nll"].to_numpy(), H)
 
 
@@ -264,11 +288,11 @@ def test_run_online_refuses_a_setting_without_experts_or_plans(heads, policy, pl
 @pytest.mark.slow
 def test_run_online_passes_its_rule_weight_and_window_and_names_its_frames(heads, policy, plan):
     """UCB with a large weight departs from the greedy choice, LCB with weight 0 never does; a long window
-    learns the decisions whose window fits; the frames have their documented columns and a plain index."""
+    learns one decision per window that fits; the frames have their documented columns and a plain index."""
     logs = []
     kw = dict(rounds=1, episodes_per_round=2, seed=5, steps=STEPS, lockstep=2, window=8)
     run = run_online(heads, policy, (plan,), SETTING, rule="ucb", weight=50.0, log=logs.append, **kw)
-    learned = (STEPS - 8) // HORIZONS.T_act + 1
+    learned = STEPS // 8
     assert list(run.observations.columns) == ["round", "episode", "decision", "k", "reward"]
     assert list(run.observations.index) == list(range(2 * learned))
     assert run.observations.groupby("episode").size().tolist() == [learned, learned]
