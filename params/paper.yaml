@@ -47,7 +47,9 @@ selectors:
     episodes_per_round: 10
     curve_episodes: 10
 evaluation:
-  episodes: 20
+  # 40 paired episodes per learned row (issue 22 item 3: a 0.3-nat gap needs about that many at our paired
+  # spread); 20 until 2026-12-24. About 24 more CPU minutes (a learned episode about 3.4 s in lockstep).
+  episodes: 40
   rule_episodes: 50
   # Visited-state diagnostics (ours): each selecting rule row's first 10 paired episodes, probed.
   rule_diagnostics_episodes: 10
