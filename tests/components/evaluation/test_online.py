@@ -142,6 +142,27 @@ def test_a_decision_inside_a_held_window_must_keep_its_expert(heads):
         state.learn(np.zeros(4))
 
 
+def test_the_epistemic_width_narrows_below_one_standardized_unit_with_data(heads):
+    """After many rewards at one context the width there is sqrt(phi_s^T Sigma_k phi_s), far below 1 in
+    standardized units: nothing floors it (a floor would keep optimism alive for good)."""
+    state = _EpisodeHeads(heads)
+    phi = np.random.default_rng(6).standard_normal(heads.d).astype(np.float32)
+    for _ in range(200):
+        state.pending = (phi, 0)
+        state.learn(np.full(4, 12.0))
+    _, std = state.scores(phi)
+    phi_s = state.std.features(phi[None, :])[0].astype(np.float64)
+    width_s = float(np.sqrt(phi_s @ state.Sigma[0] @ phi_s))
+    assert width_s < 0.2
+    np.testing.assert_allclose(std[0, 0], state.std.r_scale[0] * width_s, rtol=1e-6)
+
+
+def test_an_outcome_before_any_decision_is_refused(heads):
+    for window in (None, 8):
+        with pytest.raises(RuntimeError, match="no pending decision"):
+            _EpisodeHeads(heads, window).learn(np.zeros(4))
+
+
 def test_deployment_scores_are_eq_14_and_the_epistemic_part_of_eq_15(heads):
     """The mean is VBLL's eq. (14); the width leaves out the noise variance (it never shrinks with data)."""
     phi = np.random.default_rng(3).standard_normal((1, heads.d)).astype(np.float32)
@@ -275,6 +296,16 @@ def test_taking_observations_skips_episodes_without_rows(heads, policy, plan):
         (e, d) for e in (0, 1) for d in range(STEPS // HORIZONS.T_act)
     ]
     assert seen.episode.dtype == np.int64 and len(decider.take_observations([0, 1])) == 0  # taken once
+
+
+def test_run_online_numbers_the_observations_of_every_round_from_zero(heads, policy, plan):
+    run = run_online(
+        heads, policy, (plan,), SETTING, rounds=2, episodes_per_round=1, rule="ucb", weight=1.0, seed=5,
+        steps=8, lockstep=1,
+    )  # fmt: skip
+    assert run.rounds == 2 and list(run.observations["round"]) == [1, 1, 2, 2]
+    assert list(run.observations.index) == [0, 1, 2, 3]
+    assert list(run.deployments.index) == [0, 1]
 
 
 def test_run_online_refuses_a_setting_without_experts_or_plans(heads, policy, plan):
