@@ -50,7 +50,7 @@ TABLES = _titled(
     "online_vbll_cf_curve",
 )
 (CLAIMS,) = _titled("claims")
-HELDOUT = _titled("claims_heldout", "table_i_heldout")
+HELDOUT = _titled("claims_heldout", "table_i_heldout", "rule_selector_diagnostics_heldout")
 DIAGNOSTICS = "selector_diagnostics"
 ABLATION = ("mechanism_ablation", "C1 with each MATT-Diff v1 mechanism switched off (ours)")
 """The mechanism ablation's section, in a profile that builds it (`pipeline/assets/ablation.py`)."""
@@ -159,7 +159,8 @@ def export(
     """The Markdown document for the assets under `store`.
 
     Args:
-        heldout: the profile evaluates held-out plans: include their claims and Table I.
+        heldout: the profile evaluates held-out plans: include their claims, Table I and the rule-execution
+            selectors' diagnostics.
         ablation: the profile builds `mechanism_ablation`: include it after the tables.
         stages: asset key -> stage label for the stage timings (none when None).
         picture_files: picture name (`PICTURES`) -> file name beside the document to show it from; None
@@ -189,6 +190,7 @@ def export(
         parts += _rendered(store, *ABLATION)
     if heldout:
         parts += _rendered(store, *HELDOUT[1])
+        parts += _rendered(store, *HELDOUT[2])
     diag = load_artifact(store / DIAGNOSTICS, expected_kind="selector_diagnostics")
     version = read_manifest(store / DIAGNOSTICS).get("code_version")
     parts += [
@@ -266,6 +268,8 @@ def stage_labels(defs, profile) -> dict[str, str]:
             group = "training" if name.endswith("_checkpoint") else "encoder features"
         elif name.endswith("_diagnostics"):
             group = name.replace("_", " ")  # selector, rule selector and policy diagnostics
+        elif name.endswith("_diagnostics" + HELDOUT_SUFFIX):
+            group = name.removesuffix(HELDOUT_SUFFIX).replace("_", " ") + ", held-out plans"
         elif name.startswith("online_vbll"):
             group = "online VBLL"  # its deployment rounds and learning curve
         else:

@@ -16,6 +16,19 @@ __all__ = ["BOOTSTRAP", "RECORDS", "TableRecord", "record"]
 
 BOOTSTRAP = ("evaluation.bootstrap_samples", "evaluation.bootstrap_seed")
 """The params of every paired-bootstrap interval (Table I's side table, the claims)."""
+RULE_DIAGNOSTICS_PARAMS = (
+    "evaluation.rule_diagnostics_episodes",
+    "evaluation.rule_diagnostics_every",
+    "evaluation.lam",
+    "evaluation.seed",
+    "evaluation.steps",
+    "world",
+    "horizons",
+    "experts",
+    "selectors.heldout_episodes",
+)
+"""What both rule_selector_diagnostics records read (the training plans' and the held-out plans')."""
+
 ONLINE_CURVE_PARAMS = (
     "selectors.online.curve_episodes",
     "evaluation.lam",
@@ -217,19 +230,20 @@ _RECORDS = (
         "evaluation episodes and every few decisions each expert planner is branched from the reached state; "
         "regret and accuracy per row, by third of the episode, the (best, chosen) confusion, and how far the "
         "visited states lie from the demonstrations each head was fitted on.",
-        (
-            "evaluation.rule_diagnostics_episodes",
-            "evaluation.rule_diagnostics_every",
-            "evaluation.lam",
-            "evaluation.seed",
-            "evaluation.steps",
-            "world",
-            "horizons",
-            "experts",
-            "selectors.heldout_episodes",
-        ),
+        RULE_DIAGNOSTICS_PARAMS,
         "rdiag1",
         group="evaluation",
+    ),
+    TableRecord(
+        "rule_selector_diagnostics_heldout",
+        "Rule-execution selectors on the states they visit, held-out plans (ours)",
+        "Rule-execution selectors held-out",
+        "rule_selector_diagnostics on the held-out plans (issue 23, ours): every selecting rule row drives "
+        "its own paired held-out episodes, probed the same way; how far those states lie from the training "
+        "plans' demonstrations is the shift a held-out plan adds.",
+        RULE_DIAGNOSTICS_PARAMS,
+        "rdiagh1",
+        group="heldout",
     ),
     TableRecord(
         "online_vbll_curve",

@@ -102,6 +102,7 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
         diagnostics,
         checks.diagnostics_complete([s.name for s in specs]),
         _rule_selector_diagnostics(profile),
+        *([_rule_selector_diagnostics(profile, heldout=True)] if has_heldout(profile) else []),
         _policy_diagnostics(profile),
     ]
 
@@ -111,8 +112,10 @@ def selecting_rule_rows() -> list:
     return [s for s in table_i_ours() if s.execution == "rule" and s.selector_asset]
 
 
-def _rule_selector_diagnostics(profile: Profile) -> dg.AssetsDefinition:
-    """`rule_selector_diagnostics`: every selecting rule row on the states its own episodes visit."""
+def _rule_selector_diagnostics(profile: Profile, heldout: bool = False) -> dg.AssetsDefinition:
+    """`rule_selector_diagnostics`: every selecting rule row on the states its own episodes visit, on the
+    training plans, or (`heldout`, `rule_selector_diagnostics_heldout`) on the held-out plans, their features
+    measured against the same training-plan demonstrations."""
     specs = selecting_rule_rows()
     selector_assets = sorted({s.selector_asset for s in specs})
     ins = {
@@ -121,7 +124,7 @@ def _rule_selector_diagnostics(profile: Profile) -> dg.AssetsDefinition:
         "demonstration_features": dg.AssetIn(),
         "diffusion_checkpoint": dg.AssetIn(),
     } | {name: dg.AssetIn() for name in selector_assets}
-    rec = record("rule_selector_diagnostics")
+    rec = record("rule_selector_diagnostics" + (HELDOUT_SUFFIX if heldout else ""))
 
     @record_asset(profile, rec, reads=(), ins=ins)
     def rule_selector_diagnostics(
@@ -137,27 +140,30 @@ def _rule_selector_diagnostics(profile: Profile) -> dg.AssetsDefinition:
         selectors = {name: fitted[name].selector for name in selector_assets}
         setting = RolloutSetting(params.world, params.horizons, params.experts)
         seeds = tuple(paired_seeds(e, e.rule_diagnostics_episodes))
-        episodes = ProbeEpisodes(floorplans.plans, seeds, setting, e.steps, e.rule_diagnostics_every)
+        plans = floorplans.heldout if heldout else floorplans.plans
+        where = "held-out" if heldout else "training"
+        episodes = ProbeEpisodes(plans, seeds, setting, e.steps, e.rule_diagnostics_every)
         long_window = int(demos.meta["counterfactual_horizon"])
         bound = [s.bind(e) for s in specs]
         visited = visited_states(bound, selectors, diffusion_checkpoint.policy, episodes, long_window)
         experts = tuple(demos.meta["experts"])
         K = len(experts)
-        heldout = params.selectors.heldout_episodes
-        train = training_mask(features, demos, heldout)
+        held_episodes = params.selectors.heldout_episodes
+        train = training_mask(features, demos, held_episodes)
         shift = feature_shift(
             visited,
             {s.name: selectors[s.selector_asset] for s in specs},
             features.phi[train],
             features.expert[train],
-            heldout_states(features, demos, heldout).phi,
+            heldout_states(features, demos, held_episodes).phi,
             experts,
         )
         regrets = regret_table(visited, K, experts)
         settings = (
             f"Settings: the first {e.rule_diagnostics_episodes} paired episodes of {e.steps} steps of each "
-            f"row on the training plans, every {e.rule_diagnostics_every}-th decision probed (LCB, lambda "
-            f"{e.lam:g}); held-out demonstrations: the last {heldout} episode(s) of every (plan, expert)."
+            f"row on the {where} plans, every {e.rule_diagnostics_every}-th decision probed (LCB, lambda "
+            f"{e.lam:g}); held-out demonstrations: the last {held_episodes} episode(s) of every "
+            "(plan, expert)."
         )
         table = render_visited(
             regrets, confusion(visited, K, long_window), shift, experts, long_window, settings

@@ -25,6 +25,7 @@ def test_every_table_layout_and_report_asset_has_one_record():
         "online_vbll_curve",
         "online_vbll_cf_curve",
         "rule_selector_diagnostics",
+        "rule_selector_diagnostics_heldout",
     }
     assert all(key == rec.asset for key, rec in records.RECORDS.items())
     for field in ("title", "short"):
