@@ -34,7 +34,9 @@ models:
     steps: 2200
     batch_size: 64
     # bf16 autocast named explicitly, not 'auto': the same params must train the same way on every
-    # machine (a CPU without AVX512-BF16/AMX emulates it, slower).
+    # machine. On a CPU without AVX512-BF16/AMX torch would emulate it, 24 x slower than fp32 (29.0 against
+    # 1.2 s per step on an AVX2-only AMD EPYC, 2026-12-24), so training refuses to start there: set 'auto'
+    # (fp32 on such a CPU) in a copy of this profile, knowing the graph then exceeds its 90 minutes.
     precision: bf16
 selectors:
   # Three of the 30 worlds per expert kept out of every selector's training, for selector_diagnostics.

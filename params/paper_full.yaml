@@ -28,7 +28,9 @@ models:
     lr: 0.0003
     warmup_steps: 800
     # bf16 autocast named explicitly, not 'auto': the same params must train the same way on every
-    # machine (a CPU without AVX512-BF16/AMX emulates it, slower).
+    # machine. On a CPU without AVX512-BF16/AMX torch would emulate it, 24 x slower than fp32 (29.0 against
+    # 1.2 s per step on an AVX2-only AMD EPYC, 2026-12-24), so CPU training refuses to start there (a GPU is
+    # unaffected): set 'auto' (fp32 on such a CPU) in a copy of this profile.
     precision: bf16
 evaluation:
   episodes: 32

@@ -40,7 +40,9 @@ models:
     steps: 1500
     batch_size: 64
     # bf16 autocast named explicitly, not 'auto': the same params must train the same way on every
-    # machine (a CPU without AVX512-BF16/AMX emulates it, slower).
+    # machine. On a CPU without AVX512-BF16/AMX torch would emulate it, 24 x slower than fp32 (29.0 against
+    # 1.2 s per step on an AVX2-only AMD EPYC, 2026-12-24), so training refuses to start there: set 'auto'
+    # (fp32 on such a CPU) in a copy of this profile, knowing the graph then exceeds its 90 minutes.
     precision: bf16
 selectors:
   # Three of the 30 worlds per expert kept out of every selector's training, for selector_diagnostics.
@@ -51,6 +53,7 @@ selectors:
     episodes_per_round: 10
     curve_episodes: 10
 evaluation:
+  # 20 paired episodes per learned row, as in its run of 2026-12-22 (params/paper.yaml went to 40 later).
   episodes: 20
   rule_episodes: 50
   # Visited-state diagnostics (ours): each selecting rule row's first 10 paired episodes, probed.

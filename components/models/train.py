@@ -210,6 +210,7 @@ def train_policy(
     device: torch.device | str = "cpu",
     log: Callable[[int, float], None] | None = None,
     loader_workers: int = 0,
+    allow_emulated_bf16: bool = False,
 ) -> TrainResult:
     """Minimize eq. (6) `eq:diffusion_loss` over the demonstrations with AdamW and an EMA of the weights.
 
@@ -226,15 +227,28 @@ def train_policy(
         log: called as log(step, loss) about 20 times over the run.
         loader_workers: DataLoader worker processes that load the items (0 = in this process); where the
             loading runs, never which batches: the result does not depend on it.
+        allow_emulated_bf16: train in bf16 on a CPU without bf16 instructions anyway (see Raises).
 
     Returns:
         TrainResult with EMA and raw state dicts on CPU, the rebuild config and the per-step loss curve.
 
     Raises:
-        ValueError: on malformed items, or when the loss becomes non-finite (naming the step).
+        ValueError: on malformed items, when the loss becomes non-finite (naming the step), or, before any
+            step, when `train.precision` is 'bf16' on a CPU without bf16 instructions and
+            `allow_emulated_bf16` is False: torch then emulates bf16 in software, the same arithmetic but
+            24 x slower than fp32 at paper sizes on an AVX2-only AMD EPYC (BENCHMARKS.md), so a profile
+            sized for bf16 would run for many hours instead of failing at once.
     """
     tp = p.train
     device = torch.device(device)
+    precision = resolve_precision(tp.precision, device)
+    if precision == "bf16" and device.type == "cpu" and not allow_emulated_bf16 and not cpu_has_bf16():
+        raise ValueError(
+            "models.train.precision is 'bf16', but this CPU has neither the avx512_bf16 nor the amx_bf16 "
+            "flag (/proc/cpuinfo): torch would emulate bf16, about 24 x slower than fp32 at paper sizes "
+            "(benchmarks/bench_training.py). Set models.train.precision to 'auto' (fp32 on this CPU) or "
+            "'fp32' in the profile, or run on a CPU with bf16 instructions or a GPU."
+        )
     S, J, F = _input_shapes(dataset)
     config = {
         "format_version": FORMAT_VERSION,
@@ -258,7 +272,6 @@ def train_policy(
     noise_gen = torch.Generator(device=device).manual_seed(int(seeds[2]))
     redraw_gen = torch.Generator().manual_seed(int(seeds[3]))
 
-    precision = resolve_precision(tp.precision, device)
     config["train_precision"] = precision  # what ran ('auto' resolved on this machine)
     model = policy_from_config(config, init_gen).to(device)
     ema = copy.deepcopy(model).requires_grad_(False)

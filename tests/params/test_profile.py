@@ -109,7 +109,9 @@ def test_the_paper_profile_can_decide_the_claims():
 
 def test_the_v1_profile_is_the_paper_profile_in_the_v1_world():
     """paper_v1 runs the paper profile's graph and counts; only the world differs, every v1 switch on, and
-    the training budget: fewer optimizer steps, to fit 90 minutes on the slower CPU (params/paper_v1.yaml)."""
+    the budgets: fewer optimizer steps, to fit 90 minutes on the slower CPU, and at most as many paired
+    episodes per learned row (paper went to 40 for issue 22; paper_v1 keeps the 20 of its run)
+    (params/paper_v1.yaml)."""
     paper, v1 = load_profile(profile_path("paper")), load_profile(profile_path("paper_v1"))
     assert paper.world.variant.is_described
     assert all(v1.world.variant.switches.values())
@@ -118,9 +120,9 @@ def test_the_v1_profile_is_the_paper_profile_in_the_v1_world():
     budget = {"train": {"steps"}}
     assert v1.models.model_dump(exclude=budget) == paper.models.model_dump(exclude=budget)
     assert v1.models.train.steps < paper.models.train.steps
-    assert v1.evaluation.model_dump(exclude={"ablation_episodes"}) == paper.evaluation.model_dump(
-        exclude={"ablation_episodes"}
-    )
+    own = {"ablation_episodes", "episodes"}
+    assert v1.evaluation.model_dump(exclude=own) == paper.evaluation.model_dump(exclude=own)
+    assert 10 <= v1.evaluation.episodes <= paper.evaluation.episodes
     assert paper.evaluation.ablation_episodes == 0 < v1.evaluation.ablation_episodes
     assert v1.world.model_dump(exclude={"variant", "sensor"}) == paper.world.model_dump(
         exclude={"variant", "sensor"}

@@ -211,9 +211,15 @@ BF16_LOSS_RTOL = 0.15
 def test_bf16_training_reaches_the_fp32_loss(trained: TrainResult) -> None:
     """Same seed, data and 500 steps as `trained` (fp32): the bf16-autocast run ends at the same loss within
     BF16_LOSS_RTOL, and both fall below half the starting loss. On a CPU without bf16 instructions torch
-    emulates bf16, slower but the same arithmetic, so the test runs everywhere."""
+    emulates bf16, slower but the same arithmetic (allowed here: the golden model is small), so the test
+    runs everywhere."""
     bf16 = train_policy(
-        gm.SyntheticDemos(192), _with_precision(500, "bf16"), gm.HORIZONS, gm.ROBOT, conditioned=True
+        gm.SyntheticDemos(192),
+        _with_precision(500, "bf16"),
+        gm.HORIZONS,
+        gm.ROBOT,
+        conditioned=True,
+        allow_emulated_bf16=True,
     )
     assert trained.config["train_precision"] == "fp32" and bf16.config["train_precision"] == "bf16"
     fp32_end, bf16_end = np.mean(trained.losses[-50:]), np.mean(bf16.losses[-50:])
@@ -221,6 +227,42 @@ def test_bf16_training_reaches_the_fp32_loss(trained: TrainResult) -> None:
     assert abs(bf16_end - fp32_end) <= BF16_LOSS_RTOL * fp32_end
     assert bf16.losses != trained.losses  # autocast really ran in bf16
     assert all(v.dtype == torch.float32 for v in bf16.ema_state.values() if v.is_floating_point())
+
+
+def test_bf16_on_a_cpu_without_bf16_instructions_is_refused_before_any_step(monkeypatch) -> None:
+    """Emulated bf16 is about 24 x slower than fp32 at paper sizes: a profile that names bf16 fails at once on
+    such a CPU, naming the param, unless emulation is asked for; 'auto' falls back to fp32 there."""
+    import components.models.train as train_mod
+
+    monkeypatch.setattr(train_mod, "cpu_has_bf16", lambda: False)
+    steps: list[int] = []
+    with pytest.raises(ValueError, match=r"models\.train\.precision is 'bf16'.*avx512_bf16"):
+        train_policy(
+            gm.SyntheticDemos(40),
+            _with_precision(2, "bf16"),
+            gm.HORIZONS,
+            gm.ROBOT,
+            conditioned=True,
+            log=lambda step, loss: steps.append(step),
+        )
+    assert steps == []
+    emulated = train_policy(
+        gm.SyntheticDemos(40),
+        _with_precision(2, "bf16"),
+        gm.HORIZONS,
+        gm.ROBOT,
+        conditioned=True,
+        allow_emulated_bf16=True,
+    )
+    auto = train_policy(
+        gm.SyntheticDemos(40), _with_precision(2, "auto"), gm.HORIZONS, gm.ROBOT, conditioned=True
+    )
+    assert emulated.config["train_precision"] == "bf16" and auto.config["train_precision"] == "fp32"
+    monkeypatch.setattr(train_mod, "cpu_has_bf16", lambda: True)
+    native = train_policy(
+        gm.SyntheticDemos(40), _with_precision(2, "bf16"), gm.HORIZONS, gm.ROBOT, conditioned=True
+    )
+    assert native.config["train_precision"] == "bf16" and native.losses == emulated.losses
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU on this machine")
