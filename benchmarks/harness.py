@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from components.reports.machine import cpu_model
+from components.reports.machine import cpu_features, cpu_model
 
 __all__ = ["BRIEF_FIT", "machine_description", "report", "time_call"]
 
@@ -23,8 +23,9 @@ same whatever the fitted values, and with N_k < d the closed form would otherwis
 
 
 def machine_description() -> str:
-    """One line naming the CPU model (`components.reports.machine.cpu_model`, as Table IV does), the core
-    count, the load, and the numpy and torch versions."""
+    """One line naming the CPU model (`components.reports.machine.cpu_model`, as Table IV does) and its
+    features (`cpu_features`: AVX2, AVX-512, bf16 instructions), the core count, the load, and the numpy
+    and torch versions."""
     cpu = cpu_model()
     try:
         import torch
@@ -37,7 +38,7 @@ def machine_description() -> str:
         load = f"load {one:.2f} {five:.2f} {fifteen:.2f}"
     except OSError:
         load = "load unknown"
-    return f"{cpu}, {os.cpu_count()} cores, {load}, numpy {np.__version__}, {torch_part}"
+    return f"{cpu} ({cpu_features()}), {os.cpu_count()} cores, {load}, numpy {np.__version__}, {torch_part}"
 
 
 def time_call(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict[str, float]:

@@ -39,6 +39,7 @@ from params.world import RobotParams
 
 __all__ = [
     "CONFIG_FILE",
+    "cpu_flags",
     "cpu_has_bf16",
     "resolve_precision",
     "CheckpointError",
@@ -86,22 +87,31 @@ class TrainResult:
     """EMA weights after each of `train.snapshot_steps` optimizer steps (CPU tensors), by step."""
 
 
+def cpu_flags(cpuinfo: str | None = None) -> frozenset[str]:
+    """The CPU's feature flags, from the `flags` lines of /proc/cpuinfo.
+
+    Args:
+        cpuinfo: the text of /proc/cpuinfo (read from the file when None; no file, e.g. not Linux: none).
+    """
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return frozenset()
+    flags: set[str] = set()
+    for line in cpuinfo.splitlines():
+        if line.startswith("flags"):
+            flags.update(line.split(":", 1)[1].split())
+    return frozenset(flags)
+
+
 def cpu_has_bf16(cpuinfo: str | None = None) -> bool:
     """Whether the CPU has bf16 instructions: the `amx_bf16` or `avx512_bf16` flag of /proc/cpuinfo.
 
     Args:
         cpuinfo: the text of /proc/cpuinfo (read from the file when None; no file, e.g. not Linux: False).
     """
-    if cpuinfo is None:
-        try:
-            cpuinfo = Path("/proc/cpuinfo").read_text()
-        except OSError:
-            return False
-    flags = set()
-    for line in cpuinfo.splitlines():
-        if line.startswith("flags"):
-            flags.update(line.split(":", 1)[1].split())
-    return bool(flags & {"amx_bf16", "avx512_bf16"})
+    return bool(cpu_flags(cpuinfo) & {"amx_bf16", "avx512_bf16"})
 
 
 def resolve_precision(precision: str, device: torch.device | str) -> str:

@@ -6,6 +6,17 @@ import platform
 
 import torch
 
+from components.models.train import cpu_flags
+
+FEATURE_NAMES = (
+    ("avx2", "AVX2"),
+    ("avx512f", "AVX-512"),
+    ("avx512_bf16", "AVX512-BF16"),
+    ("amx_bf16", "AMX-BF16"),
+)
+"""The /proc/cpuinfo flags that decide this project's speed (vector width; native bf16 for training), with
+the names the benchmarks print."""
+
 
 def cpu_model() -> str:
     """The CPU's model name from /proc/cpuinfo, else what `platform` knows (e.g. 'x86_64')."""
@@ -25,3 +36,15 @@ def machine_name() -> str:
     if torch.cuda.is_available():
         return f"{torch.cuda.get_device_name(0)} (CUDA), torch {torch.__version__}"
     return f"{cpu_model()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}"
+
+
+def cpu_features(cpuinfo: str | None = None) -> str:
+    """The FEATURE_NAMES the CPU has, e.g. 'AVX2, AVX-512, AVX512-BF16, no AMX-BF16': the same model name
+    covers machines with and without AVX-512 (both 2-core 'AMD EPYC' VMs of this project), and bf16
+    training is 24 x slower without bf16 instructions, so every benchmark line names them.
+
+    Args:
+        cpuinfo: the text of /proc/cpuinfo (read from the file when None).
+    """
+    flags = cpu_flags(cpuinfo)
+    return ", ".join(name if flag in flags else f"no {name}" for flag, name in FEATURE_NAMES)

@@ -18,6 +18,7 @@ from components.evaluation import registry
 from components.evaluation.diagnostics import SelectorScores
 from components.evaluation.rollout import MethodEvaluation
 from components.experts.experts import EXPERT_NAMES
+from components.models.train import cpu_has_bf16
 from components.reports import machine, report
 from components.reports.artifact import SelectorDiagnostics
 from components.reports.figures import calibration_figure
@@ -192,6 +193,19 @@ def test_machine_name_names_the_cpu_and_torch():
     assert f"torch {torch.__version__}" in name
     if not torch.cuda.is_available():
         assert name.startswith(cpu) and f"{torch.get_num_threads()} torch threads" in name
+
+
+def test_cpu_features_name_each_flag_present_or_absent():
+    """Two machines with one model name differ in their flags; the line names what each has."""
+    avx2_only = "model name\t: AMD EPYC\nflags\t\t: fpu fma avx f16c avx2\n"
+    avx512 = "flags\t\t: avx2 avx512f avx512bw avx512_bf16\n"
+    amx = "flags\t\t: avx2 avx512f avx512_bf16 amx_bf16 amx_tile\n"
+    assert machine.cpu_features(avx2_only) == "AVX2, no AVX-512, no AVX512-BF16, no AMX-BF16"
+    assert machine.cpu_features(avx512) == "AVX2, AVX-512, AVX512-BF16, no AMX-BF16"
+    assert machine.cpu_features(amx) == "AVX2, AVX-512, AVX512-BF16, AMX-BF16"
+    assert machine.cpu_features("") == "no AVX2, no AVX-512, no AVX512-BF16, no AMX-BF16"
+    here = machine.cpu_features()
+    assert ("no AVX512-BF16" in here and "no AMX-BF16" in here) is not cpu_has_bf16()
 
 
 def test_selector_report_stores_the_scores_with_their_calibration_figure(tmp_path):
