@@ -41,6 +41,7 @@ __all__ = [
     "CONFIG_FILE",
     "cpu_flags",
     "cpu_has_bf16",
+    "emulated_bf16_refusal",
     "resolve_precision",
     "CheckpointError",
     "LOSS_FILE",
@@ -112,6 +113,23 @@ def cpu_has_bf16(cpuinfo: str | None = None) -> bool:
         cpuinfo: the text of /proc/cpuinfo (read from the file when None; no file, e.g. not Linux: False).
     """
     return bool(cpu_flags(cpuinfo) & {"amx_bf16", "avx512_bf16"})
+
+
+def emulated_bf16_refusal(precision: str, device: torch.device | str) -> str | None:
+    """Why training at `precision` on `device` is refused, or None: bf16 on a CPU without bf16 instructions,
+    which torch emulates in software (the same arithmetic, 24 x slower than fp32 at paper sizes on an
+    AVX2-only AMD EPYC, BENCHMARKS.md). `train_policy` raises it before any step; `pipeline.preflight`
+    prints it before a run starts."""
+    device = torch.device(device)
+    if device.type != "cpu" or resolve_precision(precision, device) != "bf16" or cpu_has_bf16():
+        return None
+    return (
+        "models.train.precision is 'bf16', but this CPU has neither the avx512_bf16 nor the amx_bf16 flag "
+        "(/proc/cpuinfo): torch would emulate bf16, about 24 x slower than fp32 at paper sizes "
+        "(benchmarks/bench_training.py). Set models.train.precision to 'auto' (fp32 on this CPU) or 'fp32' "
+        "in a copy of the profile (MATT_PROFILE=path/to/copy.yaml), or run on a CPU with bf16 instructions "
+        "or a GPU."
+    )
 
 
 def resolve_precision(precision: str, device: torch.device | str) -> str:
@@ -252,13 +270,9 @@ def train_policy(
     tp = p.train
     device = torch.device(device)
     precision = resolve_precision(tp.precision, device)
-    if precision == "bf16" and device.type == "cpu" and not allow_emulated_bf16 and not cpu_has_bf16():
-        raise ValueError(
-            "models.train.precision is 'bf16', but this CPU has neither the avx512_bf16 nor the amx_bf16 "
-            "flag (/proc/cpuinfo): torch would emulate bf16, about 24 x slower than fp32 at paper sizes "
-            "(benchmarks/bench_training.py). Set models.train.precision to 'auto' (fp32 on this CPU) or "
-            "'fp32' in the profile, or run on a CPU with bf16 instructions or a GPU."
-        )
+    refusal = emulated_bf16_refusal(tp.precision, device)
+    if refusal is not None and not allow_emulated_bf16:
+        raise ValueError(refusal)
     S, J, F = _input_shapes(dataset)
     config = {
         "format_version": FORMAT_VERSION,
