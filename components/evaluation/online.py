@@ -100,7 +100,8 @@ class Observations:
     k: np.ndarray
     """(N,) chosen expert."""
     reward: np.ndarray
-    """(N,) eq. (8) reward of the T_act steps that ran, nats."""
+    """(N,) eq. (8) reward over the decision's feedback window (the T_act steps it ran, or the h steps it held
+    its expert: `_EpisodeHeads`), nats."""
     phi: np.ndarray
     """(N, D) frozen encoder features at the decision."""
 

@@ -241,6 +241,46 @@ def test_online_run_round_trips_through_its_folder(heads, tmp_path):
         OnlineRun((), obs, phi, deployments)
 
 
+def test_no_observations_have_the_fields_and_dtypes_of_real_ones():
+    """A round without learned decisions yields `Observations.empty`: concatenated with real rows it changes
+    neither their dtypes nor their values."""
+    none = Observations.empty(5)
+    assert len(none) == 0
+    for name in ("episode", "decision", "k"):
+        field = getattr(none, name)
+        assert field.shape == (0,) and field.dtype == np.int64, name
+    assert none.reward.shape == (0,) and none.reward.dtype == np.float64
+    assert none.phi.shape == (0, 5) and none.phi.dtype == np.float32
+    real = Observations(
+        np.array([1, 0], np.int64),
+        np.array([0, 3], np.int64),
+        np.array([2, 1], np.int64),
+        np.array([-12.5, -11.0]),
+        np.ones((2, 5), np.float32),
+    )
+    cat = Observations.concat([none, real])
+    assert [getattr(cat, f).dtype for f in ("episode", "decision", "k", "reward", "phi")] == [
+        np.int64,
+        np.int64,
+        np.int64,
+        np.float64,
+        np.float32,
+    ]
+    assert list(cat.decision) == [3, 0] and list(cat.k) == [1, 2]
+
+
+def test_an_online_folder_whose_round_is_not_vbll_heads_is_refused(heads, tmp_path, monkeypatch):
+    import components.evaluation.online as online
+
+    phi = np.zeros((0, heads.d), np.float32)
+    obs = pd.DataFrame({"round": [], "episode": [], "decision": [], "k": [], "reward": []})
+    OnlineRun((heads, heads), obs, phi, pd.DataFrame({"round": [], "episode": [], "nll": []})).save(tmp_path)
+    real = online.load_selector
+    monkeypatch.setattr(online, "load_selector", lambda f: object() if f.name == "round_1" else real(f))
+    with pytest.raises(ValueError, match=rf"{tmp_path.name}: every round must hold VBLL heads"):
+        OnlineRun.load(tmp_path)
+
+
 def test_observations_concat_in_episode_then_decision_order():
     def part(e, d):
         n = len(d)
