@@ -234,35 +234,28 @@ def test_bf16_on_a_cpu_without_bf16_instructions_is_refused_before_any_step(monk
     such a CPU, naming the param, unless emulation is asked for; 'auto' falls back to fp32 there."""
     import components.models.train as train_mod
 
-    monkeypatch.setattr(train_mod, "cpu_has_bf16", lambda: False)
-    steps: list[int] = []
-    with pytest.raises(ValueError, match=r"models\.train\.precision is 'bf16'.*avx512_bf16"):
-        train_policy(
+    def two_steps(precision: str, **kwargs) -> TrainResult:
+        return train_policy(
             gm.SyntheticDemos(40),
-            _with_precision(2, "bf16"),
+            _with_precision(2, precision),
             gm.HORIZONS,
             gm.ROBOT,
             conditioned=True,
-            log=lambda step, loss: steps.append(step),
+            **kwargs,
         )
+
+    monkeypatch.setattr(train_mod, "cpu_has_bf16", lambda: False)
+    steps: list[int] = []
+    with pytest.raises(ValueError, match=r"models\.train\.precision is 'bf16'.*avx512_bf16"):
+        two_steps("bf16", log=lambda step, loss: steps.append(step))
     assert steps == []
-    emulated = train_policy(
-        gm.SyntheticDemos(40),
-        _with_precision(2, "bf16"),
-        gm.HORIZONS,
-        gm.ROBOT,
-        conditioned=True,
-        allow_emulated_bf16=True,
-    )
-    auto = train_policy(
-        gm.SyntheticDemos(40), _with_precision(2, "auto"), gm.HORIZONS, gm.ROBOT, conditioned=True
-    )
+    emulated = two_steps("bf16", allow_emulated_bf16=True)
+    auto = two_steps("auto")
     assert emulated.config["train_precision"] == "bf16" and auto.config["train_precision"] == "fp32"
+    # The same machine told it has the flags: the check refuses nothing and changes no arithmetic.
     monkeypatch.setattr(train_mod, "cpu_has_bf16", lambda: True)
-    native = train_policy(
-        gm.SyntheticDemos(40), _with_precision(2, "bf16"), gm.HORIZONS, gm.ROBOT, conditioned=True
-    )
-    assert native.config["train_precision"] == "bf16" and native.losses == emulated.losses
+    flagged = two_steps("bf16")
+    assert flagged.config["train_precision"] == "bf16" and flagged.losses == emulated.losses
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU on this machine")
