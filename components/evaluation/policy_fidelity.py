@@ -244,34 +244,35 @@ def separation(errors: ActionErrors, K: int, n_boot: int, seed: int) -> dict[str
     frame = pd.DataFrame(errors.errors, columns=[f"e{j}" for j in range(K)])
     frame["hit"], frame["n"], frame["expert"], frame["episode"] = hit, 1.0, errors.expert, errors.episode
     per = frame.groupby(["expert", "episode"], sort=True).sum(numeric_only=True).reset_index()
-    cols = [f"e{j}" for j in range(K)]
-
-    def score(weights: np.ndarray) -> tuple[float, float]:
-        M = np.empty((K, K))
-        for i in range(K):
-            sel = per["expert"].to_numpy() == i
-            w = weights[sel]
-            M[i] = (per.loc[sel, cols].to_numpy() * w[:, None]).sum(axis=0) / (
-                per.loc[sel, "n"].to_numpy() * w
-            ).sum()
-        hits = (per["hit"].to_numpy() * weights).sum() / (per["n"].to_numpy() * weights).sum()
-        return float(diagonal_rows(M).mean()), float(hits)
-
-    observed = score(np.ones(len(per)))
-    rng = np.random.default_rng(seed)
+    X = per[[f"e{j}" for j in range(K)]].to_numpy()
+    n, hits = per["n"].to_numpy(), per["hit"].to_numpy()
     groups = [np.flatnonzero(per["expert"].to_numpy() == i) for i in range(K)]
-    boot = np.empty((n_boot, 2))
+
+    def scores(W: np.ndarray) -> np.ndarray:
+        """(B, 2) separation and hit share under each row of episode weights W (B, len(per)), all resamples
+        in one pass: every sum runs over the same elements in the same order as for one weight vector, so
+        each row is the value a resample alone gives, to the bit."""
+        M = np.empty((len(W), K, K))
+        for i, g in enumerate(groups):
+            w = np.ascontiguousarray(W[:, g])
+            M[:, i] = (X[g][None] * w[:, :, None]).sum(axis=1) / (n[g][None] * w).sum(axis=1)[:, None]
+        diag = np.diagonal(M, axis1=1, axis2=2)
+        separation = ((M.sum(axis=2) - diag) / (K - 1) - diag).mean(axis=1)  # diagonal_rows, per resample
+        return np.stack([separation, (hits[None] * W).sum(axis=1) / (n[None] * W).sum(axis=1)], axis=1)
+
+    observed = scores(np.ones((1, len(per))))[0]
+    rng = np.random.default_rng(seed)
+    W = np.zeros((n_boot, len(per)))
     for b in range(n_boot):
-        w = np.zeros(len(per))
         for g in groups:
-            np.add.at(w, g[rng.integers(0, len(g), len(g))], 1.0)
-        boot[b] = score(w)
+            np.add.at(W[b], g[rng.integers(0, len(g), len(g))], 1.0)
+    boot = scores(W)
     lo, hi = np.percentile(boot, [2.5, 97.5], axis=0)
     return {
-        "separation": observed[0],
+        "separation": float(observed[0]),
         "separation_lo": float(lo[0]),
         "separation_hi": float(hi[0]),
-        "hit_share": observed[1],
+        "hit_share": float(observed[1]),
         "hit_share_lo": float(lo[1]),
         "hit_share_hi": float(hi[1]),
         "chance": 1.0 / K,
