@@ -92,3 +92,28 @@ def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
     )
     terminalreporter.section("shared data missing")
     terminalreporter.write_line(f"{n} test(s) skipped: {message}")
+
+
+LONGEST_FILES = (
+    "tests/pipeline/test_end_to_end.py",
+    "tests/tools/test_conditioning_experiment.py",
+    "tests/pipeline/test_heldout.py",
+    "tests/components/data/test_collect_independence.py",
+    "tests/components/evaluation/test_process_independence.py",
+    "tests/pipeline/test_dagster_dev.py",
+)
+"""Test files that keep one pytest-xdist worker busy for minutes (`./dev test --durations=30` on 2 cores).
+`--dist loadfile` hands out files in collection order, so these go first: collected in path order, the
+end-to-end file started late and the other workers sat idle at the end while it ran (about 10 min)."""
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Collect LONGEST_FILES first, in that order; every other test keeps its place (a stable sort)."""
+    rank = {name: i for i, name in enumerate(LONGEST_FILES)}
+
+    def key(item: pytest.Item) -> int:
+        path = Path(str(item.path)).resolve()
+        relative = path.relative_to(_REPO_ROOT).as_posix() if path.is_relative_to(_REPO_ROOT) else ""
+        return rank.get(relative, len(LONGEST_FILES))
+
+    items.sort(key=key)
