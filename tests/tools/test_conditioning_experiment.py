@@ -67,7 +67,7 @@ def test_concurrent_experiments_append_whole_rows_after_one_header(tmp_path):
 @pytest.mark.slow
 def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
     """The smoke profile's demonstrations, 20 training steps with condition dropout and a snapshot at step 10
-    (a learning curve of two points), two guidance weights."""
+    (a learning curve of two points), two guidance weights, one sampled action sequence per probe."""
     from components.artifacts import save_artifact
     from components.data.collect import collect_demonstrations
     from components.world.plan_set import load_plan_set
@@ -87,6 +87,8 @@ def test_a_tiny_variant_trains_scores_and_logs(tmp_path, capsys):
         "models.policy.condition_dropout=0.2",
         "--set",
         "models.train.counterfactual_repeats=2",
+        "--set",  # one action sequence per (state, condition): the test checks the plumbing, not the scores
+        "evaluation.policy_diagnostics_samples=1",
         "--guidance",
         "1",
         "2",
