@@ -44,6 +44,12 @@ time of a test leaves out the set-up of a module-scoped fixture charged to anoth
 demonstrations take up to 4 s to record), so a mutant that builds one itself would time out with 1 s:
 mutmut's limit is (measured time + TIMEOUT_CONSTANT) x TIMEOUT_MULTIPLIER seconds of wall clock."""
 
+TIMEOUT_CONSTANT_BY_MODULE = {"components/evaluation/online.py": 60.0}
+"""Modules whose tests share a module fixture far longer than TIMEOUT_CONSTANT: test_online.py's offline heads
+and deployments take 20 s to set up alone on a 2-core EPYC (about 40 s with two mutants at once), so with
+10 s every mutant whose tests built that fixture stopped as a timeout, a false kill (2026-12-24: all 12 of
+`_EpisodeHeads.learn`, the first 6 of `OnlineVBLLDecider.decide_batch`)."""
+
 MODULES: dict[str, tuple[str, ...]] = {
     "components/tracking/rewards.py": ("tests/components/tracking/test_rewards.py",),
     "components/tracking/kalman.py": ("tests/components/tracking/test_kalman.py",),
@@ -162,7 +168,7 @@ def _write_settings(folder: Path, module: str, tests: tuple[str, ...]) -> None:
             f"pytest_add_cli_args_test_selection = {_toml_list(tests)}",
             f"pytest_add_cli_args = {_toml_list(['-p', 'no:cacheprovider', '-x', *deselect])}",
             f"timeout_multiplier = {TIMEOUT_MULTIPLIER}",
-            f"timeout_constant = {TIMEOUT_CONSTANT}",
+            f"timeout_constant = {TIMEOUT_CONSTANT_BY_MODULE.get(module, TIMEOUT_CONSTANT)}",
             "",
         ]
     )

@@ -126,6 +126,37 @@ def test_errors_match_a_hand_computation():
     np.testing.assert_allclose(plain.errors[:, 0], got.errors[:, 1], rtol=1e-6)
 
 
+
+class NoisyPolicy(ConstantPolicy):
+    """ConstantPolicy plus noise drawn from the generator it is handed, recording what each call was given."""
+
+    def sample_from_features(self, phi, k, generator, sampler, ddim_steps, **extra):
+        self.calls.append((None if k is None else int(k[0]), sampler, ddim_steps, extra.get("guidance")))
+        a = torch.zeros(phi.shape[0], T_PRED, 2)
+        a[:, :, 0] = self.speeds[0 if k is None else int(k[0])]
+        return a + torch.randn(a.shape, generator=generator)
+
+
+def test_the_seeded_noise_sampler_steps_and_guidance_reach_the_policy():
+    """The sampler, its steps and the guidance weight are passed as given (guidance only to the conditioned
+    policy, and only when it guides), and the noise comes from the seeded generator: the same seed gives the
+    same errors, another seed others."""
+    demos = _demos()
+    rows = probe_rows(demos, heldout=1, every=3)
+
+    def errors(seed: int, guidance: float, conditioned: bool = True) -> tuple[np.ndarray, list]:
+        policy = NoisyPolicy([10.0, 20.0, 30.0], conditioned)
+        got = action_errors(policy, demos, rows, 2, seed, "ddim", 3, batch_size=4, guidance=guidance)
+        return got.errors, policy.calls
+
+    first, calls = errors(0, 2.0)
+    assert {c[1:] for c in calls} == {("ddim", 3, 2.0)} and {c[0] for c in calls} == {0, 1, 2}
+    np.testing.assert_array_equal(errors(0, 2.0)[0], first)
+    assert not np.array_equal(errors(1, 2.0)[0], first)
+    assert {c[1:] for c in errors(0, 1.0)[1]} == {("ddim", 3, None)}  # w = 1: the plain conditioned policy
+    assert {c for c in errors(0, 2.0, conditioned=False)[1]} == {(None, "ddim", 3, None)}
+
+
 def _errors(diag: float, off: float, per_episode: int = 5, episodes: int = 4, seed: int = 0) -> ActionErrors:
     rng = np.random.default_rng(seed)
     K = 3
