@@ -126,7 +126,6 @@ def test_errors_match_a_hand_computation():
     np.testing.assert_allclose(plain.errors[:, 0], got.errors[:, 1], rtol=1e-6)
 
 
-
 class NoisyPolicy(ConstantPolicy):
     """ConstantPolicy plus noise drawn from the generator it is handed, recording what each call was given."""
 
