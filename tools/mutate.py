@@ -5,6 +5,7 @@
     ./dev mutate --list                           # the modules and the tests each is run against
     ./dev mutate --survivors MODULE               # re-test the last run's survivors and untested mutants
     ./dev mutate --confirm MODULE                 # each survivor against the module's whole test files
+    ./dev mutate --plain MODULE [--only GLOB]     # unrun mutants and timeouts, plain pytest (no forks)
 
 mutmut (https://github.com/boxed/mutmut) reads its settings from pyproject.toml in the folder it runs in,
 and those settings name the one module to mutate and the tests to run. So each module gets a scratch copy
@@ -342,6 +343,59 @@ def confirm_survivors(module: str, select: str | None = None) -> dict[str, int]:
     return report(folder, module)
 
 
+PLAIN_TIMEOUT_S = 600
+"""Wall-clock limit of one mutant's plain pytest run (`run_plain`); a run that reaches it is a timeout."""
+
+
+def run_plain(module: str, max_children: int, only: str | None = None) -> dict[str, int]:
+    """Run every mutant of `module`'s last run that has no verdict (not run, or a timeout), or only those
+    whose names match the fnmatch pattern `only`, as a plain pytest of the module's test files with the
+    mutant switched on, `max_children` at a time; record killed (a test failed) or survived.
+
+    For modules whose mutants hang in mutmut's forked runner but fail in a plain pytest (online.py:
+    `OnlineVBLLDecider.decide_batch__mutmut_1`, `phi = None`, times out there and fails in 31 s here): each
+    run is a fresh process, as in `confirm_survivors`, so nothing is inherited from a parent that already
+    ran the tests.
+    """
+    import fnmatch
+    from concurrent.futures import ThreadPoolExecutor
+
+    tests_run = _tests_of(module)
+    folder = _earlier_run(module)
+    meta = _meta(folder, module)
+    data = json.loads(meta.read_text())
+    codes = data["exit_code_by_key"]
+    unjudged = [n for n, c in codes.items() if c in (None, 24, -24, 152)]
+    todo = [n for n in unjudged if only is None or fnmatch.fnmatch(n, only)]
+    tree = folder / "mutants"
+    _refresh(module, folder, tree)
+    command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests_run]
+
+    def with_mutant(name: str) -> int | None:
+        env = {**os.environ, "PYTHONPATH": str(tree), "MUTANT_UNDER_TEST": name}
+        env |= {"TORCH_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        try:
+            done = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True,
+                                  timeout=PLAIN_TIMEOUT_S)  # fmt: skip
+        except subprocess.TimeoutExpired:
+            return None
+        if done.returncode not in (0, 1):  # 2-5: pytest could not run, not a verdict
+            print(done.stdout[-2000:], done.stderr[-2000:], sep="\n", file=sys.stderr)
+            raise SystemExit(f"mutate: pytest could not run {name} (exit {done.returncode})")
+        return done.returncode
+
+    if with_mutant("") != 0:  # a failure without any mutant would count as a kill of every mutant
+        raise SystemExit(f"mutate: the test files of {module} fail (or time out) without a mutant")
+    print(f"mutate: {len(todo)} mutants of {module} in plain pytest, {max_children} at a time")
+    with ThreadPoolExecutor(max(1, max_children)) as pool:
+        for name, code in zip(todo, pool.map(with_mutant, todo), strict=True):
+            codes[name] = -24 if code is None else {0: 0, 1: 1}[code]
+            print(f"  {name}: {'timeout' if code is None else ('killed' if code == 1 else 'survived')}",
+                  flush=True)  # fmt: skip
+            meta.write_text(json.dumps(data))  # after each verdict, so a stopped run keeps what it did
+    return report(folder, module)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("modules", nargs="*", help="module paths (default: all of MODULES, in order)")
@@ -358,6 +412,12 @@ def main(argv: list[str] | None = None) -> int:
         help="run each survivor of the last run against the whole test files of its module",
     )
     parser.add_argument("-k", dest="select", default=None, help="with --confirm: pytest -k expression")
+    parser.add_argument(
+        "--plain",
+        action="store_true",
+        help="run the mutants without a verdict (not run, timeouts) in plain pytest, not mutmut's forks",
+    )
+    parser.add_argument("--only", default=None, help="with --plain: a glob over mutant names")
     args = parser.parse_args(argv)
     if args.list:
         for module, tests in MODULES.items():
@@ -366,6 +426,8 @@ def main(argv: list[str] | None = None) -> int:
     for module in args.modules or list(MODULES):
         if args.confirm:
             confirm_survivors(module, args.select)
+        elif args.plain:
+            run_plain(module, args.max_children, args.only)
         else:
             (rerun_survivors if args.survivors else run)(module, args.max_children)
     return 0
