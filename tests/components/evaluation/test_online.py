@@ -306,9 +306,12 @@ def test_the_decider_refuses_an_unknown_rule_or_window(heads, policy):
             OnlineVBLLDecider(heads, policy, "lcb", 1.0, window)
 
 
-def test_long_window_feedback_is_the_eq_8_reward_of_the_steps_its_expert_held(heads, policy, plan):
+@pytest.mark.parametrize("rule", ["ucb", "ts"])
+def test_long_window_feedback_is_the_eq_8_reward_of_the_steps_its_expert_held(heads, policy, plan, rule):
+    """Thompson sampling draws anew at every decision, so only the hold keeps its expert inside a window
+    (UCB on an unchanged posterior would choose the same expert anyway)."""
     H, T = 8, HORIZONS.T_act
-    decider = OnlineVBLLDecider(heads, policy, "ucb", 1.0, window=H)
+    decider = OnlineVBLLDecider(heads, policy, rule, 1.0, window=H)
     jobs = [
         EpisodeJob(plan, s, decider, "rule", WORLD, HORIZONS, EXPERTS, STEPS)
         for s in deployment_seeds(7, 1, 2)
