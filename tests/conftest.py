@@ -103,8 +103,8 @@ LONGEST_FILES = (
     "tests/pipeline/test_dagster_dev.py",
 )
 """Test files that keep one pytest-xdist worker busy for minutes (`./dev test --durations=30` on 2 cores).
-`--dist loadfile` hands out files in collection order, so these go first: collected in path order, the
-end-to-end file started late and the other workers sat idle at the end while it ran (about 10 min)."""
+`--dist loadfile` hands out whole files in collection order, so these go first: a file of ten minutes
+handed out late leaves the other workers idle at the end while it runs (the end-to-end file: about 10 min)."""
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

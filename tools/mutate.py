@@ -47,9 +47,10 @@ mutmut's limit is (measured time + TIMEOUT_CONSTANT) x TIMEOUT_MULTIPLIER second
 
 TIMEOUT_CONSTANT_BY_MODULE = {"components/evaluation/online.py": 60.0}
 """Modules whose tests share a module fixture far longer than TIMEOUT_CONSTANT: test_online.py's offline heads
-and deployments take 20 s to set up alone on a 2-core EPYC (about 40 s with two mutants at once), so with
-10 s every mutant whose tests built that fixture stopped as a timeout, a false kill (2026-12-24: all 12 of
-`_EpisodeHeads.learn`, the first 6 of `OnlineVBLLDecider.decide_batch`)."""
+and deployments take 20 s to set up alone on a 2-core EPYC (about 40 s with two mutants at once). This alone
+did not end online.py's timeouts (2026-12-24: `OnlineVBLLDecider.decide_batch`'s first mutants still timed
+out at 60 s): its raising mutants hang in mutmut's forked runner and fail in a plain pytest, so its
+mutants without a verdict go through `run_plain` (`./dev mutate --plain`)."""
 
 MODULES: dict[str, tuple[str, ...]] = {
     "components/tracking/rewards.py": ("tests/components/tracking/test_rewards.py",),
