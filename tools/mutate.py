@@ -367,7 +367,7 @@ def run_plain(module: str, max_children: int, only: str | None = None) -> dict[s
     data = json.loads(meta.read_text())
     codes = data["exit_code_by_key"]
     unjudged = [n for n, c in codes.items() if c in (None, 24, -24, 152)]
-    todo = [n for n in unjudged if only is None or fnmatch.fnmatch(n, only)]
+    to_run = [n for n in unjudged if only is None or fnmatch.fnmatch(n, only)]
     tree = folder / "mutants"
     _refresh(module, folder, tree)
     command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests_run]
@@ -387,9 +387,9 @@ def run_plain(module: str, max_children: int, only: str | None = None) -> dict[s
 
     if with_mutant("") != 0:  # a failure without any mutant would count as a kill of every mutant
         raise SystemExit(f"mutate: the test files of {module} fail (or time out) without a mutant")
-    print(f"mutate: {len(todo)} mutants of {module} in plain pytest, {max_children} at a time")
+    print(f"mutate: {len(to_run)} mutants of {module} in plain pytest, {max_children} at a time")
     with ThreadPoolExecutor(max(1, max_children)) as pool:
-        for name, code in zip(todo, pool.map(with_mutant, todo), strict=True):
+        for name, code in zip(to_run, pool.map(with_mutant, to_run), strict=True):
             codes[name] = -24 if code is None else {0: 0, 1: 1}[code]
             print(f"  {name}: {'timeout' if code is None else ('killed' if code == 1 else 'survived')}",
                   flush=True)  # fmt: skip
