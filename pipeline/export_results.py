@@ -5,6 +5,11 @@
     python -m pipeline.export_results --both-worlds results/paper_profile.md results/paper_v1_profile.md
                                                      # -> results/claims_both_worlds.md
 
+`--partial` exports a run that materialized only part of the graph (e.g. the rule-execution block alone): a
+section whose asset is not in the store is listed as missing instead of stopping the export, and when the
+`claims` assets are not there, the claims whose rows are all in the store are decided on them by the same
+code the assets run (`components.reports.claims.claims_table`), under a heading that says so.
+
 `--both-worlds` reads two exports back (the world the paper's text describes, then MATT-Diff v1's) and writes
 the claims of both side by side (`components/reports/worlds.py`); it needs no store.
 
@@ -28,7 +33,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from components.artifacts import load_artifact, read_manifest
+from components.artifacts import CURRENT, load_artifact, read_manifest
+from components.reports.claims import claims_table
 from components.reports.records import RECORDS
 from params import PROJECT_ROOT
 
@@ -60,6 +66,49 @@ def _rendered(store: Path, key: str, title: str) -> list[str]:
     table = load_artifact(store / key, expected_kind="rendered_table")
     version = read_manifest(store / key).get("code_version")
     parts = [f"## {title}", "", f"(asset `{key}`, code version `{version}`)", "", table.markdown, ""]
+    for name, body in table.extras.items():
+        parts += [f"**{name}**", "", body, ""]
+    return parts
+
+
+def materialized(store: Path, key: str) -> bool:
+    """Whether `key` has a current version under `store`."""
+    return (store / key / CURRENT).exists()
+
+
+PARTIAL_CLAIMS = (
+    "decided by `claims_table` on the evaluations of a partial run; the claims asset was not materialized"
+)
+"""What the heading of claims decided by the export itself says (`--partial`)."""
+
+
+def partial_claims(store: Path, key: str, title: str, evaluation, setting: str) -> list[str]:
+    """The claims section of `key` ('claims' or 'claims_heldout') decided on the evaluation assets in `store`
+    for that stage (held-out ones end in '_heldout'): every claim whose rows are all there (`claims_table`).
+
+    Args:
+        evaluation: the profile's evaluation params (lambdas, bootstrap samples and seed).
+    """
+    from components.evaluation.rollout import MethodEvaluation
+
+    heldout = key.endswith("_heldout")
+    results = {}
+    for folder in sorted(p for p in store.iterdir() if materialized(store, p.name)):
+        if folder.name.startswith("eval_") and folder.name.endswith("_heldout") == heldout:
+            if read_manifest(folder).get("kind") == MethodEvaluation.KIND:
+                ev = load_artifact(folder, expected_kind=MethodEvaluation.KIND)
+                results[ev.method] = ev.episodes
+    if not results:
+        return [
+            f"## {title}",
+            "",
+            f"(no evaluation of this stage in the store: `{key}` cannot be decided)",
+            "",
+        ]
+    e = evaluation
+    table, _ = claims_table(results, e.lambdas, e.bootstrap_samples, e.bootstrap_seed, setting)
+    rows = ", ".join(sorted(results))
+    parts = [f"## {title}", "", f"({PARTIAL_CLAIMS}; rows: {rows})", "", table.markdown, ""]
     for name, body in table.extras.items():
         parts += [f"**{name}**", "", body, ""]
     return parts
@@ -134,11 +183,14 @@ PICTURES = {"fig1": ("figure_1", "figure.png"), "calibration": (DIAGNOSTICS, "ca
 """Picture name -> (asset, file in its current version) that the document shows."""
 
 
-def pictures(store: Path) -> dict[str, bytes]:
-    """The PNG bytes of every picture of `PICTURES`, read from the store."""
+def pictures(store: Path, partial: bool = False) -> dict[str, bytes]:
+    """The PNG bytes of every picture of `PICTURES`, read from the store (`partial`: of those whose asset
+    was materialized)."""
     out = {}
     for name, (key, file) in PICTURES.items():
         path = store / key / "current" / file
+        if partial and not materialized(store, key):
+            continue
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no {file} in the current version of {key}; materialize {key}")
         out[name] = path.read_bytes()
@@ -155,6 +207,7 @@ def export(
     ablation: bool = False,
     apart: tuple[str, ...] = (),
     by_run: bool = False,
+    partial=None,
 ) -> str:
     """The Markdown document for the assets under `store`.
 
@@ -169,7 +222,21 @@ def export(
             own after the graph's, so the graph's span is not stretched to the other run.
         by_run: time the assets of each Dagster run (the manifests' `run_id`) in a table of their own, the
             run that made the most assets first (the graph's), then the others in the order they started.
+        partial: the profile's evaluation params to export a partial run with (`--partial`): sections whose
+            asset is missing are named in a list at the end, the claims are decided here when their assets
+            are missing (`partial_claims`), the timings cover what was materialized; None: every asset must
+            be there.
     """
+    missing: list[str] = []
+
+    def section(key: str, title: str) -> list[str]:
+        if partial is None or materialized(store, key):
+            return _rendered(store, key, title)
+        if key.startswith("claims"):
+            setting = "held-out plans" if key.endswith("_heldout") else "training plans"
+            return partial_claims(store, key, title, partial, setting)
+        missing.append(key)
+        return []
 
     def picture(name: str, alt: str) -> str:
         key, file = PICTURES[name]
@@ -178,39 +245,53 @@ def export(
         return f"![{alt}]({picture_files[name]})"
 
     parts = [f"# Results of the `{profile_name}` profile", ""]
-    device = machine(store)
+    if partial is not None:
+        parts += [
+            "A partial run: only part of the graph was materialized (the end lists what is left out).",
+            "",
+        ]
+    device = machine(store) if partial is None or materialized(store, "table_iv") else None
     if device:
         parts += [f"Machine: {device} (Table IV's device; every asset of the run materialized there).", ""]
-    parts += _rendered(store, *CLAIMS)
+    parts += section(*CLAIMS)
     if heldout:
-        parts += _rendered(store, *HELDOUT[0])
+        parts += section(*HELDOUT[0])
     for key, title in TABLES:
-        parts += _rendered(store, key, title)
+        parts += section(key, title)
     if ablation:
-        parts += _rendered(store, *ABLATION)
+        parts += section(*ABLATION)
     if heldout:
-        parts += _rendered(store, *HELDOUT[1])
-        parts += _rendered(store, *HELDOUT[2])
-    diag = load_artifact(store / DIAGNOSTICS, expected_kind="selector_diagnostics")
-    version = read_manifest(store / DIAGNOSTICS).get("code_version")
-    parts += [
-        f"## {RECORDS[DIAGNOSTICS].title}",
-        "",
-        f"(asset `{DIAGNOSTICS}`, code version `{version}`; the legend under the table names each column)",
-        "",
-        diag.to_markdown(),
-        picture("calibration", "Calibration: central predictive interval against observed coverage"),
-        "",
-    ]
-    figure = load_artifact(store / "figure_1", expected_kind="figure")
-    parts += [
-        f"## {RECORDS['figure_1'].title}",
-        "",
-        figure.caption,
-        "",
-        picture("fig1", "Fig. 1: trajectories of one paired episode"),
-        "",
-    ]
+        parts += section(*HELDOUT[1])
+        parts += section(*HELDOUT[2])
+    if partial is None or materialized(store, DIAGNOSTICS):
+        diag = load_artifact(store / DIAGNOSTICS, expected_kind="selector_diagnostics")
+        version = read_manifest(store / DIAGNOSTICS).get("code_version")
+        parts += [
+            f"## {RECORDS[DIAGNOSTICS].title}",
+            "",
+            f"(asset `{DIAGNOSTICS}`, code version `{version}`; the legend under the table names each "
+            "column)",
+            "",
+            diag.to_markdown(),
+            picture("calibration", "Calibration: central predictive interval against observed coverage"),
+            "",
+        ]
+    else:
+        missing.append(DIAGNOSTICS)
+    if partial is None or materialized(store, "figure_1"):
+        figure = load_artifact(store / "figure_1", expected_kind="figure")
+        parts += [
+            f"## {RECORDS['figure_1'].title}",
+            "",
+            figure.caption,
+            "",
+            picture("fig1", "Fig. 1: trajectories of one paired episode"),
+            "",
+        ]
+    else:
+        missing.append("figure_1")
+    if stages and partial is not None:
+        stages = {k: v for k, v in stages.items() if materialized(store, k)}
     if stages:
         missing = sorted(set(apart) - set(stages.values()))
         if missing:
@@ -243,6 +324,9 @@ def export(
                 stage_timings(store, own).to_markdown(),
                 "",
             ]
+    if missing:
+        names = ", ".join(f"`{m}`" for m in missing)
+        parts += ["## Not materialized in this partial run", "", f"Sections left out: {names}.", ""]
     if notes:
         parts += [notes.strip(), ""]
     return "\n".join(parts)
@@ -303,6 +387,12 @@ def main(argv: list[str] | None = None) -> int:
         help="time the assets of each Dagster run in a table of their own (the graph's run first)",
     )
     parser.add_argument(
+        "--partial",
+        action="store_true",
+        help="export a run that materialized part of the graph: missing sections are listed, not an error, "
+        "and missing claims are decided on the evaluations in the store",
+    )
+    parser.add_argument(
         "--both-worlds",
         nargs=2,
         type=Path,
@@ -331,10 +421,11 @@ def main(argv: list[str] | None = None) -> int:
         ablation=bool(ablation.build(PROFILE)),
         apart=tuple(args.apart),
         by_run=args.by_run,
+        partial=PROFILE.evaluation if args.partial else None,
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     # Every file is written to a temporary name first and renamed, the document last.
-    for name, data in pictures(STORE).items():
+    for name, data in pictures(STORE, args.partial).items():
         tmp = out.parent / (files[name] + ".tmp")
         tmp.write_bytes(data)
         tmp.replace(out.parent / files[name])

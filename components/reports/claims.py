@@ -29,7 +29,16 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
-from components.evaluation.registry import MethodSpec, by_key
+from components.evaluation.registry import (
+    MethodSpec,
+    by_key,
+    oracle_rule,
+    table_i,
+    table_i_ours,
+    table_ii,
+    table_iii,
+)
+from components.reports.artifact import RenderedTable
 from components.reports.render import escape_latex
 from components.reports.stats import (
     FIXED_RULE_ROWS,
@@ -44,8 +53,10 @@ __all__ = [
     "WRONG_SIDE",
     "Claim",
     "Comparison",
+    "ORACLE_SHARE",
     "claims_latex",
     "claims_markdown",
+    "claims_table",
     "decide_claims",
     "oracle_gap_markdown",
     "oracle_gap_shares",
@@ -54,6 +65,9 @@ __all__ = [
 ]
 
 Verdict = Literal["holds", "refuted", "unresolved"]
+
+ORACLE_SHARE = "C7 (ours): share of the oracle gap each selecting rule row captures"
+"""The title of the claims table's section that holds `oracle_gap_markdown`."""
 
 
 @dataclass(frozen=True)
@@ -446,3 +460,40 @@ def claims_latex(claims: pd.DataFrame, setting: str) -> str:
         lines.append(f"{r['id']} & {r['verdict']} & {r['n_paired']} & {escape_latex(r['intervals'])} \\\\")
     lines += ["\\bottomrule", "\\end{tabular}", "\\end{table}"]
     return "\n".join(lines) + "\n"
+
+
+def claims_table(
+    results: Mapping[str, pd.DataFrame],
+    lambdas: Sequence[float],
+    n_boot: int,
+    seed: int,
+    setting: str,
+) -> tuple[RenderedTable, pd.DataFrame]:
+    """Every claim whose rows are all in `results`, decided on them: the paper's (on its own Table I-III
+    layouts, without our rows) and C7 (ours, one per selecting rule row, when the fixed rule rows are there),
+    with the raw comparisons and the oracle-gap shares as extra sections.
+
+    The `claims` assets call it on every row of their stage; `pipeline.partial_claims` on whatever rows a
+    partial run left in a store, so a claim is decided the same way wherever its rows came from.
+
+    Returns:
+        the rendered table (Markdown, CSV, LaTeX, extras) and the decided claims (`decide_claims`).
+    """
+    every = paper_claims(table_i(), table_ii(), table_iii(tuple(lambdas)))
+    # The held-out stage evaluates Table I's rows only, so C4 and C5 (Tables II and III) drop out there.
+    claims = [c for c in every if all({x.better, x.worse} <= set(results) for x in c.comparisons)]
+    selecting = [s.name for s in table_i_ours() if s.execution == "rule" and s.selector_asset]
+    ours = selection_claims(results, selecting) if set(FIXED_RULE_ROWS) <= set(results) else ()
+    decided, details = decide_claims([*claims, *ours], results, n_boot, seed)
+    extras = {"raw comparisons": details.to_markdown(index=False, floatfmt=".3f")}
+    shares = oracle_gap_shares(results, ours, oracle_rule().name, n_boot, seed)
+    if len(shares):
+        extras[ORACLE_SHARE] = oracle_gap_markdown(shares)
+    table = RenderedTable(
+        "claims",
+        claims_markdown(decided, details, setting),
+        decided.to_csv(index=False),
+        claims_latex(decided, setting),
+        extras,
+    )
+    return table, decided

@@ -16,25 +16,13 @@ from components.evaluation.registry import (
     all_methods,
     episode_counts,
     figure_1_methods,
-    oracle_rule,
     table_layouts,
 )
-from components.evaluation.registry import table_i as table_i_layout
 from components.evaluation.registry import table_i_heldout as table_i_heldout_layout
-from components.evaluation.registry import table_i_ours as table_i_ours_layout
-from components.evaluation.registry import table_ii as table_ii_layout
 from components.evaluation.registry import table_iii as table_iii_layout
 from components.evaluation.registry import world_fidelity as world_fidelity_layout
 from components.reports.artifact import Figure, RenderedTable
-from components.reports.claims import (
-    claims_latex,
-    claims_markdown,
-    decide_claims,
-    oracle_gap_markdown,
-    oracle_gap_shares,
-    paper_claims,
-    selection_claims,
-)
+from components.reports.claims import claims_table
 from components.reports.fidelity import (
     REFERENCE_CSV,
     paper_nll,
@@ -54,7 +42,7 @@ from components.reports.report import (
     settings_line,
     ui_sections,
 )
-from components.reports.stats import FIXED_RULE_ROWS, bootstrap_markdown, bootstrap_table, oracle_gap
+from components.reports.stats import bootstrap_markdown, bootstrap_table, oracle_gap
 from components.reports.tables import layout_blocks, rule_changed_markdown
 from components.world.plan_set import FloorPlanSet
 from params import Profile
@@ -68,7 +56,6 @@ SETTINGS = ("evaluation.steps",)
 BOOTSTRAP_TITLE = "paired bootstrap 95 % interval of NLL(method) - NLL(VBLL)"
 RULE_CHANGED = "share of decisions where the rule changed the greedy choice (ours)"
 ORACLE_GAP = "oracle gap: the best fixed rule row against Oracle-rule (ours)"
-ORACLE_SHARE = "C7 (ours): share of the oracle gap each selecting rule row captures"
 FIDELITY_MAP, FIDELITY_HELDOUT = "training map", "held-out plans"
 """The settings of `world_fidelity`, in its order."""
 
@@ -112,28 +99,9 @@ def _asset(
 
 
 def _claims(rec: TableRecord, params: ParamsView, results, setting: str) -> dg.Output[RenderedTable]:
-    """The claims whose rows were all evaluated, decided on `results`."""
+    """The claims whose rows were all evaluated, decided on `results` (`claims_table`)."""
     e = params.evaluation
-    # The paper's claims are about the paper's rows: its own Table I layout, without ours.
-    every = paper_claims(table_i_layout(), table_ii_layout(), table_iii_layout(e.lambdas))
-    # The held-out stage evaluates Table I's rows only, so C4 and C5 (Tables II and III) drop out there.
-    claims = [c for c in every if all({x.better, x.worse} <= set(results) for x in c.comparisons)]
-    # C7 (ours): each rule row that selects with a learned selector against the best fixed expert.
-    selecting = [s.name for s in table_i_ours_layout() if s.execution == "rule" and s.selector_asset]
-    ours = selection_claims(results, selecting) if set(FIXED_RULE_ROWS) <= set(results) else ()
-    boot = (e.bootstrap_samples, e.bootstrap_seed)
-    decided, details = decide_claims([*claims, *ours], results, *boot)
-    extras = {"raw comparisons": details.to_markdown(index=False, floatfmt=".3f")}
-    shares = oracle_gap_shares(results, ours, oracle_rule().name, *boot)
-    if len(shares):
-        extras[ORACLE_SHARE] = oracle_gap_markdown(shares)
-    table = RenderedTable(
-        "claims",
-        claims_markdown(decided, details, setting),
-        decided.to_csv(index=False),
-        claims_latex(decided, setting),
-        extras,
-    )
+    table, decided = claims_table(results, e.lambdas, e.bootstrap_samples, e.bootstrap_seed, setting)
     verdicts = {f"{r['id']}: {r['statement']}": r["verdict"] for _, r in decided.iterrows()}
     return _output(rec, table, **verdicts)
 

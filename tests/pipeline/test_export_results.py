@@ -1,5 +1,8 @@
 """Exporting a materialized profile's tables into one Markdown file."""
 
+import re
+
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -145,3 +148,54 @@ def test_pictures_are_read_from_the_store_and_linked_beside_the_document(tmp_pat
     (tmp_path / "figure_1" / "current" / "figure.png").unlink()
     with pytest.raises(FileNotFoundError, match="figure.png.*materialize figure_1"):
         pictures(tmp_path)
+
+
+def _rule_block(tmp_path, n=12):
+    """The three fixed rule rows, VBLL-CF-rule 0.5 nats below Track-rule and the oracle 1 nat below, on `n`
+    paired seeds (noise of 0.05 nats), as a partial run of the rule-execution block would leave them."""
+    from components.evaluation.rollout import MethodEvaluation
+
+    rng = np.random.default_rng(0)
+    base = 12 + rng.normal(0, 1, n)
+    rows = {
+        "eval_track_rule": ("Track-rule", base),
+        "eval_reacq_rule": ("Reacq-rule", base + 0.8),
+        "eval_explore_rule": ("Explore-rule", base + 1.5),
+        "eval_vbll_cf_rule": ("VBLL-CF-rule (ours)", base - 0.5),
+        "eval_oracle_rule": ("Oracle-rule (ours)", base - 1.0),
+    }
+    for key, (name, nll) in rows.items():
+        episodes = pd.DataFrame({"seed": [f"s{i}" for i in range(n)], "nll": nll + rng.normal(0, 0.05, n)})
+        save_artifact(MethodEvaluation(name, episodes, pd.DataFrame({"step": [0]})), tmp_path / key)
+
+
+def test_partial_export_decides_the_claims_of_the_rows_it_has_and_names_what_is_missing(tmp_path):
+    from params.evaluation import EvaluationParams
+    from pipeline.export_results import PARTIAL_CLAIMS
+
+    _rule_block(tmp_path)
+    key, title = TABLES[-1]  # one rendered table of the run
+    save_artifact(RenderedTable(key, f"| {key} |", "a\n1\n", "", {}), tmp_path / key)
+    text = export(tmp_path, "paper_fp32", partial=EvaluationParams())
+    assert "A partial run" in text and PARTIAL_CLAIMS in text and f"| {key} |" in text
+    # Only C7 can be decided on the rule block, and VBLL-CF-rule's 0.5 nats over 12 episodes decide it.
+    assert "C7a (ours)" in text and "VBLL-CF-rule (ours) beats the best fixed expert (Track-rule)" in text
+    claim = next(line for line in text.splitlines() if line.startswith("| C7a (ours) | VBLL-CF"))
+    assert "**holds** | 12 |" in claim and "| C1 |" not in text
+    # The oracle-gap share: about 0.5 of the 1-nat gap.
+    share = re.search(
+        r"\| C7a \(ours\) \| VBLL-CF-rule \(ours\) \| Track-rule \| 12 \| ([+-][0-9.]+) \[", text
+    )
+    assert share and 0.4 < float(share.group(1)) < 0.6
+    missing = text.split("## Not materialized in this partial run")[1]
+    assert "`table_i`" in missing and "`figure_1`" in missing and "`selector_diagnostics`" in missing
+    assert f"`{key}`" not in missing
+
+
+def test_partial_export_of_a_store_without_the_stage_says_its_claims_are_not_decided(tmp_path):
+    from params.evaluation import EvaluationParams
+
+    _rule_block(tmp_path)
+    text = export(tmp_path, "paper_fp32", heldout=True, partial=EvaluationParams())
+    held = text.split(f"## {HELDOUT[0][1]}")[1].split("## ")[0]
+    assert "no evaluation of this stage in the store" in held and "C7" not in held

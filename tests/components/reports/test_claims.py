@@ -583,3 +583,24 @@ def test_the_oracle_gap_share_is_zero_at_the_best_fixed_row_and_one_at_the_oracl
         )
         == 0
     )
+
+
+def test_claims_table_decides_every_claim_whose_rows_are_there_and_only_those():
+    from components.reports.claims import ORACLE_SHARE, claims_table
+
+    lambdas = (0.0, 0.1, 1.0, 3.0)  # the paper profile's sweep
+    results = _c7_results(-0.5)
+    results["Random-rule"] = results["Explore-rule"].assign(nll=lambda d: d["nll"] + 0.3)
+    table, decided = claims_table(results, lambdas, 500, 0, "training plans")
+    # VBLL-rule and every paper rule row are there, so C1 is decided beside C7; nothing learned is there.
+    assert decided["id"].tolist() == ["C1", "C7a (ours)", "C7b (ours)"]
+    assert decided["verdict"].tolist() == ["refuted", "refuted", "holds"]
+    assert set(table.extras) == {"raw comparisons", ORACLE_SHARE}
+    assert "| C7b (ours) | VBLL-CF-rule (ours) | Track-rule | 12 |" in table.extras[ORACLE_SHARE]
+    assert table.csv == decided.to_csv(index=False) and "training plans" in table.markdown
+    # Without the oracle there is no share; without a fixed row no C7 (and no C1, which needs it too).
+    no_oracle = {k: v for k, v in results.items() if k != "Oracle-rule (ours)"}
+    assert set(claims_table(no_oracle, lambdas, 500, 0, "x")[0].extras) == {"raw comparisons"}
+    no_reacq = {k: v for k, v in results.items() if k != "Reacq-rule"}
+    with pytest.raises(ValueError, match="empty"):
+        claims_table(no_reacq, lambdas, 500, 0, "x")
