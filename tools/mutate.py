@@ -300,6 +300,31 @@ def rerun_survivors(module: str, max_children: int) -> dict[str, int]:
     return report(folder, module)
 
 
+def _pytest_with_mutant(
+    tree: Path, command: list[str], name: str, timeout_s: float | None = None
+) -> tuple[int | None, str]:
+    """Run `command` (a pytest) in the scratch copy's `tree` with mutant `name` switched on ("" for none),
+    one torch thread; return its exit code (0 passed, 1 a test failed: a kill), None if it reached
+    `timeout_s`, and the tail of its output. Used by `confirm_survivors` and `run_plain`, which judge a
+    mutant in a fresh process.
+
+    Raises:
+        SystemExit: pytest could not run (exit 2-5), which is no verdict on the mutant.
+    """
+    env = {**os.environ, "PYTHONPATH": str(tree), "MUTANT_UNDER_TEST": name}
+    env |= {"TORCH_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    try:
+        done = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return None, ""
+    output = f"{done.stdout[-2000:]}\n{done.stderr[-2000:]}"
+    if done.returncode not in (0, 1):
+        print(output, file=sys.stderr)
+        what = name or "without a mutant"
+        raise SystemExit(f"mutate: pytest could not run {what} (exit {done.returncode})")
+    return done.returncode, output
+
+
 def confirm_survivors(module: str, select: str | None = None) -> dict[str, int]:
     """Run every survivor of `module`'s last run against the module's whole test files, mutant active.
 
@@ -322,23 +347,16 @@ def confirm_survivors(module: str, select: str | None = None) -> dict[str, int]:
     command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests_run]
     command += ["-k", select] if select else []
 
-    def with_mutant(name: str) -> subprocess.CompletedProcess:
-        env = {**os.environ, "PYTHONPATH": str(tree), "MUTANT_UNDER_TEST": name, "TORCH_NUM_THREADS": "1"}
-        return subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True)
-
-    clean = with_mutant("")  # a failure without any mutant would count as a kill of every survivor
-    if clean.returncode != 0:
-        print(clean.stdout[-2000:], clean.stderr[-2000:], sep="\n", file=sys.stderr)
-        raise SystemExit(f"mutate: {tests} of {module} fail without a mutant (exit {clean.returncode})")
+    clean, output = _pytest_with_mutant(tree, command, "")
+    if clean != 0:  # a failure without any mutant would count as a kill of every survivor
+        print(output, file=sys.stderr)
+        raise SystemExit(f"mutate: {tests} of {module} fail without a mutant (exit {clean})")
     for name in survivors:
-        done = with_mutant(name)
-        if done.returncode == 1:  # a test failed (2-5: pytest could not run, not a kill)
+        code, _ = _pytest_with_mutant(tree, command, name)
+        if code == 1:
             data["exit_code_by_key"][name] = 1
             killed += 1
-        elif done.returncode != 0:
-            print(done.stdout[-2000:], done.stderr[-2000:], sep="\n", file=sys.stderr)
-            raise SystemExit(f"mutate: pytest could not run {name} (exit {done.returncode})")
-        print(f"  {name}: {'killed by' if done.returncode == 1 else 'survives'} {tests}")
+        print(f"  {name}: {'killed by' if code == 1 else 'survives'} {tests}")
     meta.write_text(json.dumps(data))
     print(f"ran {len(survivors)} survivors of {module} against {tests}: {killed} killed")
     return report(folder, module)
@@ -373,17 +391,7 @@ def run_plain(module: str, max_children: int, only: str | None = None) -> dict[s
     command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests_run]
 
     def with_mutant(name: str) -> int | None:
-        env = {**os.environ, "PYTHONPATH": str(tree), "MUTANT_UNDER_TEST": name}
-        env |= {"TORCH_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-        try:
-            done = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True,
-                                  timeout=PLAIN_TIMEOUT_S)  # fmt: skip
-        except subprocess.TimeoutExpired:
-            return None
-        if done.returncode not in (0, 1):  # 2-5: pytest could not run, not a verdict
-            print(done.stdout[-2000:], done.stderr[-2000:], sep="\n", file=sys.stderr)
-            raise SystemExit(f"mutate: pytest could not run {name} (exit {done.returncode})")
-        return done.returncode
+        return _pytest_with_mutant(tree, command, name, PLAIN_TIMEOUT_S)[0]
 
     if with_mutant("") != 0:  # a failure without any mutant would count as a kill of every mutant
         raise SystemExit(f"mutate: the test files of {module} fail (or time out) without a mutant")
