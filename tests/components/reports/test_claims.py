@@ -604,3 +604,96 @@ def test_claims_table_decides_every_claim_whose_rows_are_there_and_only_those():
     no_reacq = {k: v for k, v in results.items() if k != "Reacq-rule"}
     with pytest.raises(ValueError, match="empty"):
         claims_table(no_reacq, lambdas, 500, 0, "x")
+
+
+def test_c7_takes_its_best_fixed_row_from_the_fixed_rows_it_is_given_and_says_so():
+    from components.reports.claims import best_fixed, selection_claims
+
+    results = _c7_results(-0.5)
+    fixed = ("Reacq-rule", "Explore-rule")  # Track-rule left out: Reacq-rule is the best of these
+    assert best_fixed(results, "VBLL-CF-rule (ours)", fixed) == "Reacq-rule"
+    (c7,) = selection_claims(results, ["VBLL-CF-rule (ours)"], fixed)
+    assert c7.comparisons == (Comparison("VBLL-CF-rule (ours)", "Reacq-rule"),)
+    assert c7.statement == "VBLL-CF-rule (ours) beats the best fixed expert (Reacq-rule) under rule execution"
+
+
+def test_oracle_gap_shares_are_seeded_and_name_their_rows():
+    from components.reports.claims import oracle_gap_shares, selection_claims
+
+    results = _c7_results(-0.5)
+    c7 = selection_claims(results, ["VBLL-rule", "VBLL-CF-rule (ours)"])
+    first = oracle_gap_shares(results, c7, "Oracle-rule (ours)", 300, 7)
+    assert first.columns.tolist() == [
+        *("id", "row", "best", "oracle", "n_paired"),
+        *("share", "ci_lo", "ci_hi", "left_out"),
+    ]
+    assert (first["oracle"] == "Oracle-rule (ours)").all() and (first["best"] == "Track-rule").all()
+    pd.testing.assert_frame_equal(first, oracle_gap_shares(results, c7, "Oracle-rule (ours)", 300, 7))
+    other = oracle_gap_shares(results, c7, "Oracle-rule (ours)", 300, 8)
+    assert not np.allclose(first[["ci_lo", "ci_hi"]], other[["ci_lo", "ci_hi"]])
+
+
+def test_the_oracle_gap_markdown_is_the_documented_text():
+    from components.reports.claims import oracle_gap_markdown
+
+    def row(id_, name, n, share, lo, hi, out):
+        return dict(
+            id=id_, row=name, best="Track-rule", oracle="Oracle-rule (ours)", n_paired=n, share=share,
+            ci_lo=lo, ci_hi=hi, left_out=out,
+        )  # fmt: skip
+
+    shares = pd.DataFrame(
+        [
+            row("C7a (ours)", "VBLL-rule", 20, -0.6, -0.912, -0.301, 0),
+            row("C7b (ours)", "VBLL-CF-rule (ours)", 12, 0.444, -0.8, 1.204, 3),
+            row("C7c (ours)", "Online-VBLL-rule (ours)", 20, np.nan, np.nan, np.nan, 0),
+        ]
+    )
+    assert oracle_gap_markdown(shares) == "\n".join(
+        [
+            "Share of the oracle gap each C7 row captures: mean(NLL(best fixed) - NLL(row)) / "
+            "mean(NLL(best fixed) - NLL(Oracle-rule)) on the episodes all three share, with its bootstrap "
+            "95 % interval (1: as good as the oracle; 0: as the best fixed row; negative: worse).",
+            "",
+            "| Claim | Row | Best fixed | Paired with the oracle | Share of the oracle gap [95 %] |",
+            "|---|---|---|:---:|---:|",
+            "| C7a (ours) | VBLL-rule | Track-rule | 20 | -0.60 [-0.91, -0.30] |",
+            "| C7b (ours) | VBLL-CF-rule (ours) | Track-rule | 12 | +0.44 [-0.80, +1.20] (3 resamples "
+            "without a positive gap left out) |",
+            "| C7c (ours) | Online-VBLL-rule (ours) | Track-rule | 20 | - (the oracle does not beat the best "
+            "fixed row on these episodes: no gap to share) |",
+        ]
+    )
+
+
+def test_claims_table_is_seeded_and_renders_every_part_of_the_claims():
+    from components.reports.claims import ORACLE_SHARE, claims_latex, claims_table
+
+    lambdas = (0.0, 0.1, 1.0, 3.0)
+    results = _c7_results(-0.3)
+    results["Random-rule"] = results["Explore-rule"].assign(nll=lambda d: d["nll"] + 0.3)
+    table, decided = claims_table(results, lambdas, 300, 3, "training plans")
+    again, _ = claims_table(results, lambdas, 300, 3, "training plans")
+    assert again == table
+    other, _ = claims_table(results, lambdas, 300, 4, "training plans")
+    assert other.csv != table.csv and other.extras[ORACLE_SHARE] != table.extras[ORACLE_SHARE]
+    assert table.name == "claims" and table.latex == claims_latex(decided, "training plans")
+    raw = table.extras["raw comparisons"].splitlines()
+    # No index column; a header, a rule and one line per comparison (C1's four, C7a's, C7b's).
+    assert raw[0].startswith("| id ") and len(raw) == 2 + 6
+    numbers = [x.strip() for x in next(r for r in raw if r.startswith("| C7b")).split("|")[5:10]]
+    assert all(len(x.split(".")[1]) == 3 for x in numbers), numbers  # means, difference, interval
+
+
+def test_claims_table_decides_a_claim_whose_rows_are_exactly_the_results():
+    from components.reports.claims import claims_table
+
+    lambdas = (0.0, 0.1, 1.0, 3.0)
+    every = paper_claims(registry.table_i(), registry.table_ii(), registry.table_iii(lambdas))
+    (c3,) = [c for c in every if c.id == "C3"]
+    ((better, worse),) = [(x.better, x.worse) for x in c3.comparisons]
+    rng = np.random.default_rng(2)
+    base = 14.0 + rng.normal(0.0, 0.3, 12)
+    results = {better: _episodes(base - 0.4), worse: _episodes(base + rng.normal(0.0, 0.05, 12))}
+    _, decided = claims_table(results, lambdas, 300, 0, "x")
+    assert decided["id"].tolist() == ["C3"] and decided["verdict"].tolist() == ["holds"]
