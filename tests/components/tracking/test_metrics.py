@@ -312,6 +312,15 @@ def test_step_nlls_refuses_a_step_without_targets():
         metrics.step_nlls(mu, Sigma, x, exist)
 
 
+def test_step_nlls_names_the_series_shapes_it_expects():
+    rng = np.random.default_rng(4)
+    mu, Sigma, x, exist, _ = _episode(rng, 5, 3)
+    with pytest.raises(ValueError, match=r"mu must have shape \(T, J, 2\) = \(5, 3, 2\) px, got \(5, 2\)"):
+        metrics.step_nlls(mu[:, 0], Sigma, x, exist)
+    with pytest.raises(ValueError, match=r"exist must be a bool array of shape \(T, J,\)"):
+        metrics.step_nlls(mu, Sigma, x, exist[0])
+
+
 def test_metric_params_are_used():
     Sigma = np.tile(np.diag([1e8, 1.0]), (3, 2, 1, 1))
     mu = np.zeros((3, 2, 2))
