@@ -70,6 +70,7 @@ MODULES: dict[str, tuple[str, ...]] = {
     "components/data/collect.py": ("tests/components/data/test_collect.py",),
     "components/selectors/vbll.py": (
         "tests/components/selectors/test_vbll.py",
+        "tests/components/selectors/test_vbll_closed_form.py",
         "tests/components/selectors/test_vbll_online.py",
     ),
     "components/branching/branching.py": ("tests/components/branching/test_branching.py",),

@@ -245,3 +245,31 @@ def test_the_noise_variance_stops_at_its_floor(monkeypatch) -> None:
     monkeypatch.setattr(vbll, "NOISE_FLOOR", 1e-6)
     free = fit_vbll_heads(phi, r, k, VBLLParams(), seed=0, standardization=SHARED)
     assert np.all(free.sigma_eta2 < 0.3 * np.array(floors))  # the optimum itself lies well below that floor
+
+
+def test_one_head_refuses_each_bad_shape_and_solves_a_single_sample() -> None:
+    """Each shape check stands alone and names what it got; one sample is a valid head."""
+    p = VBLLParams()
+    message = r"need phi \(N, D\) and r \(N,\) with N >= 1, got \(4, 3\) and \(5,\)"
+    with pytest.raises(ValueError, match=message):
+        closed_form_head(np.zeros((4, 3)), np.zeros(5), p)  # r of another length, N > 0
+    with pytest.raises(ValueError, match=r"got \(4,\) and \(4,\)"):
+        closed_form_head(np.zeros(4), np.zeros(4), p)  # phi one-dimensional, r matching its length
+    with pytest.raises(ValueError, match=r"got \(0, 3\) and \(0,\)"):
+        closed_form_head(np.zeros((0, 3)), np.zeros(0), p)
+    mu, Sigma, sigma_eta2, iterations = closed_form_head(np.array([[1.0, 0.5, -0.2]]), np.array([0.8]), p)
+    assert mu.shape == (3,) and Sigma.shape == (3, 3) and iterations >= 1
+    assert np.isfinite(mu).all() and sigma_eta2 >= vbll.NOISE_FLOOR * 0.8**2
+
+
+def test_the_noise_floor_is_computed_in_float64_from_float32_rewards(monkeypatch) -> None:
+    """A head held at its floor NOISE_FLOOR x mean r^2 (raised here above the optimum, as in the test
+    above): float32 rewards and their exact float64 copies give the same floor and head bit for bit."""
+    monkeypatch.setattr(vbll, "NOISE_FLOOR", 0.5)
+    rng = np.random.default_rng(7)
+    phi = rng.standard_normal((6, 12))
+    r = (rng.standard_normal(6) * 3.0 + 0.1).astype(np.float32)
+    got = closed_form_head(phi, r, VBLLParams())
+    want = closed_form_head(phi, r.astype(np.float64), VBLLParams())
+    assert got[2] == want[2] == 0.5 * float(np.mean(r.astype(np.float64) ** 2))
+    np.testing.assert_array_equal(got[0], want[0])

@@ -150,3 +150,48 @@ def test_heads_update_refuses_bad_inputs():
         heads.updated(phi, np.array([0.0, np.nan]), np.array([0, 1]))
     with pytest.raises(ValueError, match="phi must be"):
         heads.updated(np.zeros((2, 5), np.float32), np.zeros(2), np.array([0, 1]))
+
+
+def test_each_bad_shape_is_refused_on_its_own_and_named():
+    """Every shape check stands alone (a right prior does not excuse a wrong r), and the messages say what
+    was got and what the expert indices may be."""
+    with pytest.raises(ValueError, match=r"got \(3,\), \(3, 3\), \(2, 3\), \(3,\)$"):
+        gaussian_posterior(np.zeros(3), np.eye(3), np.zeros((2, 3)), np.zeros(3), 1.0)
+    with pytest.raises(ValueError, match=r"need phi \(N, D\) and r \(N,\), got \(4, 3\) and \(5,\)"):
+        conjugate_posterior(np.zeros((4, 3)), np.zeros(5), 1.0, 1.0)
+    heads = _heads(np.random.default_rng(1))
+    phi = np.zeros((2, 4), np.float32)
+    with pytest.raises(ValueError, match=r"need r \(N,\), k \(N,\) in 0\.\.2 for phi \(N, D\) = \(2, 4\)"):
+        heads.updated(phi, np.zeros(3), np.array([0, 1]))  # r wrong, k right
+    with pytest.raises(ValueError, match=r"^phi and r must be finite$"):
+        heads.updated(phi, np.array([0.0, np.inf]), np.array([0, 1]))
+
+
+def test_updated_heads_keep_the_fitted_heads_dtype():
+    heads = _heads(np.random.default_rng(2))
+    rng = np.random.default_rng(3)
+    new = heads.updated(
+        rng.standard_normal((5, 4)).astype(np.float32), rng.normal(-12, 2, 5), np.zeros(5, int)
+    )
+    assert new.mu.dtype == heads.mu.dtype == np.float32 and new.Sigma.dtype == np.float32
+
+
+def test_the_posteriors_compute_in_float64_from_float32_features():
+    """The heads' features arrive as float32 (Standardizer.features); Phi^T Phi must still be summed in
+    float64, so float32 features and their exact float64 copies give the same posterior bit for bit."""
+    rng = np.random.default_rng(6)
+    phi = (rng.standard_normal((200, 5)) * 30.0).astype(np.float32)
+    r = rng.standard_normal(200)
+    m0, P0 = rng.standard_normal(5), np.eye(5) * 2.0
+    for a, b in zip(
+        gaussian_posterior(m0, P0, phi, r, 0.3),
+        gaussian_posterior(m0, P0, phi.astype(np.float64), r, 0.3),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(
+        conjugate_posterior(phi, r, 1.0, 0.3),
+        conjugate_posterior(phi.astype(np.float64), r, 1.0, 0.3),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b)
