@@ -187,3 +187,18 @@ def test_a_whole_profile_check_names_its_keys_without_printing_the_profile(tmp_p
     with pytest.raises(ProfileError) as err:
         load_profile(path)
     assert "got {" not in str(err.value)
+
+
+def test_the_fp32_experiment_profile_is_the_paper_profile_at_precision_auto():
+    """docs/experiments/paper_fp32.yaml (the rule-execution block of docs/experiments/c7_fp32_avx2.md, run
+    on a CPU without bf16) must stay params/paper.yaml with one change, or its reading says nothing of the
+    paper profile."""
+    from params import PROJECT_ROOT
+
+    paper = load_profile(profile_path("paper"))
+    fp32 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32.yaml")
+    assert paper.models.train.precision == "bf16" and fp32.models.train.precision == "auto"
+    precision = {"models": {"train": {"precision"}}}
+    assert fp32.model_dump(exclude=precision | {"name": True}) == paper.model_dump(
+        exclude=precision | {"name": True}
+    )
