@@ -195,7 +195,8 @@ def selection_claims(
 ) -> tuple[Claim, ...]:
     """C7 (ours), one claim per selecting rule row r present in `results`: r has a lower NLL than the best
     fixed-expert rule row (`best_fixed`), "a learned selector beats the best fixed expert under rule
-    execution". Labelled C7a, C7b, ... in the order of `selecting`.
+    execution". Labelled C7a, C7b, ... by the row's place in `selecting`, present or not, so a row keeps its
+    label in a partial run that lacks an earlier one.
 
     Raises:
         ValueError: if a fixed row is missing from `results`.
@@ -203,9 +204,10 @@ def selection_claims(
     missing = [m for m in fixed if m not in results]
     if missing:
         raise ValueError(f"C7 needs the fixed rule rows {missing}")
-    rows = [r for r in selecting if r in results]
     out = []
-    for letter, row in zip("abcdefgh", rows, strict=False):
+    for letter, row in zip("abcdefgh", selecting, strict=False):
+        if row not in results:
+            continue
         best = best_fixed(results, row, fixed)
         out.append(
             Claim(

@@ -178,13 +178,14 @@ def test_partial_export_decides_the_claims_of_the_rows_it_has_and_names_what_is_
     save_artifact(RenderedTable(key, f"| {key} |", "a\n1\n", "", {}), tmp_path / key)
     text = export(tmp_path, "paper_fp32", partial=EvaluationParams())
     assert "A partial run" in text and PARTIAL_CLAIMS in text and f"| {key} |" in text
-    # Only C7 can be decided on the rule block, and VBLL-CF-rule's 0.5 nats over 12 episodes decide it.
-    assert "C7a (ours)" in text and "VBLL-CF-rule (ours) beats the best fixed expert (Track-rule)" in text
-    claim = next(line for line in text.splitlines() if line.startswith("| C7a (ours) | VBLL-CF"))
+    # Only C7 can be decided on the rule block (VBLL-CF-rule keeps its label C7b without VBLL-rule), and
+    # VBLL-CF-rule's 0.5 nats over 12 episodes decide it.
+    assert "C7b (ours)" in text and "VBLL-CF-rule (ours) beats the best fixed expert (Track-rule)" in text
+    claim = next(line for line in text.splitlines() if line.startswith("| C7b (ours) | VBLL-CF"))
     assert "**holds** | 12 |" in claim and "| C1 |" not in text
     # The oracle-gap share: about 0.5 of the 1-nat gap.
     share = re.search(
-        r"\| C7a \(ours\) \| VBLL-CF-rule \(ours\) \| Track-rule \| 12 \| ([+-][0-9.]+) \[", text
+        r"\| C7b \(ours\) \| VBLL-CF-rule \(ours\) \| Track-rule \| 12 \| ([+-][0-9.]+) \[", text
     )
     assert share and 0.4 < float(share.group(1)) < 0.6
     missing = text.split("## Not materialized in this partial run")[1]

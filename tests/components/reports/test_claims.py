@@ -543,6 +543,12 @@ def test_c7_compares_each_selecting_row_with_the_best_fixed_row():
     results = _c7_results(-0.5)
     c7 = selection_claims(results, ["VBLL-rule", "VBLL-CF-rule (ours)", "Absent-rule"])
     assert [c.id for c in c7] == ["C7a (ours)", "C7b (ours)"]
+    # A row keeps its letter when an earlier one is missing (a partial run): no C7b here, VBLL-CF is C7c.
+    later = selection_claims(results, ["VBLL-rule", "Absent-rule", "VBLL-CF-rule (ours)"])
+    assert [(c.id, c.comparisons[0].better) for c in later] == [
+        ("C7a (ours)", "VBLL-rule"),
+        ("C7c (ours)", "VBLL-CF-rule (ours)"),
+    ]
     assert [c.comparisons for c in c7] == [
         (Comparison("VBLL-rule", "Track-rule"),),
         (Comparison("VBLL-CF-rule (ours)", "Track-rule"),),
