@@ -293,9 +293,9 @@ def export(
     if stages and partial is not None:
         stages = {k: v for k, v in stages.items() if materialized(store, k)}
     if stages:
-        missing = sorted(set(apart) - set(stages.values()))
-        if missing:
-            raise ValueError(f"--apart names stages the graph does not have: {missing}")
+        unknown = sorted(set(apart) - set(stages.values()))  # not `missing`: that lists the absent sections
+        if unknown:
+            raise ValueError(f"--apart names stages the graph does not have: {unknown}")
         graph = {k: v for k, v in stages.items() if v not in apart}
         runs = runs_of(store, graph) if by_run else [graph]
         parts += [

@@ -175,8 +175,12 @@ def test_partial_export_decides_the_claims_of_the_rows_it_has_and_names_what_is_
 
     _rule_block(tmp_path)
     key, title = TABLES[-1]  # one rendered table of the run
-    save_artifact(RenderedTable(key, f"| {key} |", "a\n1\n", "", {}), tmp_path / key)
-    text = export(tmp_path, "paper_fp32", partial=EvaluationParams())
+    timing = {"started_at": "2026-12-25T04:00:00+00:00", "wall_s": 60.0, "cpu_s": 50.0}
+    save_artifact(RenderedTable(key, f"| {key} |", "a\n1\n", "", {}), tmp_path / key, timing)
+    # With stage timings (every real export has them), the missing sections must still be listed.
+    text = export(
+        tmp_path, "paper_fp32", partial=EvaluationParams(), stages={key: "tables", "table_i": "tables"}
+    )
     assert "A partial run" in text and PARTIAL_CLAIMS in text and f"| {key} |" in text
     # Only C7 can be decided on the rule block (VBLL-CF-rule keeps its label C7b without VBLL-rule), and
     # VBLL-CF-rule's 0.5 nats over 12 episodes decide it.
