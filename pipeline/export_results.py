@@ -425,14 +425,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     out.parent.mkdir(parents=True, exist_ok=True)
     # Every file is written to a temporary name first and renamed, the document last.
-    for name, data in pictures(STORE, args.partial).items():
+    written = pictures(STORE, args.partial)  # a partial run may lack some: name only those written
+    for name, data in written.items():
         tmp = out.parent / (files[name] + ".tmp")
         tmp.write_bytes(data)
         tmp.replace(out.parent / files[name])
     tmp = out.with_suffix(out.suffix + ".tmp")
     tmp.write_text(text)
     tmp.replace(out)
-    print(f"wrote {out} and {', '.join(files.values())}")
+    print(f"wrote {out}" + "".join(f", {files[name]}" for name in written))
     return 0
 
 
