@@ -475,8 +475,9 @@ def claims_table(
     layouts, without our rows) and C7 (ours, one per selecting rule row, when the fixed rule rows are there),
     with the raw comparisons and the oracle-gap shares as extra sections.
 
-    The `claims` assets call it on every row of their stage; `pipeline.partial_claims` on whatever rows a
-    partial run left in a store, so a claim is decided the same way wherever its rows came from.
+    The `claims` assets call it on every row of their stage; `pipeline.export_results.partial_claims` on
+    whatever rows a partial run left in a store, so a claim is decided the same way wherever its rows came
+    from.
 
     Returns:
         the rendered table (Markdown, CSV, LaTeX, extras) and the decided claims (`decide_claims`).
