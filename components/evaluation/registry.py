@@ -417,10 +417,12 @@ def table_i_ours() -> TableLayout:
 
 
 def table_i_heldout() -> TableLayout:
-    """Table I on the held-out plans: the paper's rows, VBLL-CF-rule and both online rows (ours; deployed on
-    the training plans only). Oracle-rule (branching every expert at every decision, the longest evaluation)
-    and VBLL-CF run on the training map only."""
-    return _with_ours(table_i(), ((vbll_cf_rule(), online_vbll_rule(), online_vbll_cf_rule()), (), ()))
+    """Table I on the held-out plans: the paper's rows and the rule rows of ours, Oracle-rule, VBLL-CF-rule
+    and both online rows (deployed on the training plans only), so the held-out claims C7 have their oracle
+    gap too. VBLL-CF (learned execution, whose policy barely follows its condition) runs on the training map
+    only."""
+    rule_rows = (oracle_rule(), vbll_cf_rule(), online_vbll_rule(), online_vbll_cf_rule())
+    return _with_ours(table_i(), (rule_rows, (), ()))
 
 
 def selector_methods() -> list[MethodSpec]:

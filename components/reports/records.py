@@ -147,9 +147,10 @@ _RECORDS = (
         "table_i_heldout",
         "Table I on the held-out plans (ours)",
         "Table I held-out",
-        "Table I's layout on the held-out plans (ours: the paper evaluates on its training map only).",
-        ("evaluation.lam", *BOOTSTRAP),
-        "tab2",
+        "Table I's layout on the held-out plans (ours: the paper evaluates on its training map only), with "
+        "the oracle gap of Oracle-rule there.",
+        ("evaluation.lam", "evaluation.oracle_horizon", *BOOTSTRAP),
+        "tab3",
         group="heldout",
         settings=True,
     ),
@@ -157,9 +158,10 @@ _RECORDS = (
         "claims_heldout",
         "Claims on the held-out plans (ours)",
         "Claims held-out",
-        "The claims that Table I decides (C1, C2, C3, C6, and C7 of ours), on the held-out plans.",
+        "The claims that Table I decides (C1, C2, C3, C6, and C7 of ours, with the share of the oracle gap "
+        "each C7 row captures), on the held-out plans.",
         ("evaluation.lambdas", *BOOTSTRAP),
-        "clm2",
+        "clm3",
         group="heldout",
     ),
     TableRecord(
@@ -172,7 +174,7 @@ _RECORDS = (
         "experts, how often a switch ended a standstill. On the training map, and on the held-out plans when "
         "the profile has them.",
         ("evaluation.paper_tables_csv", "horizons.T_act", "world.variant", *BOOTSTRAP),
-        "wfid1",
+        "wfid2",
         settings=True,
         caption="World fidelity: behaviour of the rule-based rows.",
         label="tab:world_fidelity",

@@ -49,12 +49,14 @@ PRIORITY = {
     "diffusion_checkpoint": 20,
     "mattdiff_checkpoint": 20,
     "demonstration_features": 15,
+    "eval_oracle_rule_heldout": 5,
 }
 """Run order among ready steps (the `dagster/priority` op tag; higher first, default 0), not a result: the
 critical path plans -> demonstrations -> training -> learned evaluations starts first, and the single
 longest task (Oracle-rule, branching every expert at each decision) starts beside it, so the many short
 rule-based evaluations fill the idle core instead of delaying training. Selector heads come before the
-evaluations that read them."""
+evaluations that read them; the held-out Oracle-rule, the second-longest task, comes after them (ahead of
+training it would hold a core the critical path needs) and before the short rule-based evaluations."""
 SELECTOR_PRIORITY = 10
 
 

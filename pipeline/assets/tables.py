@@ -98,6 +98,13 @@ def _asset(
     )
 
 
+def _oracle_gap(layout: TableLayout, results, e) -> str:
+    """The oracle gap of `layout`'s Oracle-rule row against its best fixed rule row (`oracle_gap`; e: the
+    asset's view of `evaluation`)."""
+    oracle = next(s for s in layout if s.chooser == "oracle")
+    return oracle_gap(results, oracle.name, e.oracle_horizon, e.bootstrap_samples, e.bootstrap_seed)
+
+
 def _claims(rec: TableRecord, params: ParamsView, results, setting: str) -> dg.Output[RenderedTable]:
     """The claims whose rows were all evaluated, decided on `results` (`claims_table`)."""
     e = params.evaluation
@@ -119,7 +126,7 @@ def _heldout(profile: Profile, t1: TableLayout) -> list[dg.AssetsDefinition]:
         boot = bootstrap_table(results, "VBLL", "nll", e.bootstrap_samples, e.bootstrap_seed)
         plans = ", ".join(p.name for p in floorplans.heldout)
         settings = _settings(e, t1, e.lam).removesuffix(".") + f"; held-out plans: {plans}."
-        extras = {BOOTSTRAP_TITLE: bootstrap_markdown(boot)}
+        extras = {BOOTSTRAP_TITLE: bootstrap_markdown(boot), ORACLE_GAP: _oracle_gap(t1, results, e)}
         return _output(rec_t1, render_paper_table(t1, results, None, settings, extras))
 
     @_asset(profile, rec_claims, ins)
@@ -132,7 +139,7 @@ def _heldout(profile: Profile, t1: TableLayout) -> list[dg.AssetsDefinition]:
 
 def _world_fidelity(profile: Profile) -> dg.AssetsDefinition:
     """`world_fidelity`: its rows' evaluations on the training map and, when the profile has held-out plans,
-    their held-out twins (the rows of Table I: Oracle-rule runs on the training map only)."""
+    their held-out twins (its rows that `table_i_heldout` evaluates there)."""
     layout, rec = world_fidelity_layout(), record("world_fidelity")
     twins = [s for s in layout if s in set(table_i_heldout_layout())] if has_heldout(profile) else []
     ins = {**_ins(layout), **{s.asset_name + HELDOUT_SUFFIX: dg.AssetIn() for s in twins}}
@@ -179,13 +186,10 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
         paper = paper_csv(e.paper_tables_csv, "evaluation.paper_tables_csv")
         settings = _settings(e, t1, e.lam)
         uncertain = [s.name for s in t1 if s.rule in ("lcb", "ucb", "ts")]
-        oracle = next(s for s in t1 if s.chooser == "oracle")
         extras = {
             BOOTSTRAP_TITLE: bootstrap_markdown(boot),
             RULE_CHANGED: rule_changed_markdown(results, uncertain),
-            ORACLE_GAP: oracle_gap(
-                results, oracle.name, e.oracle_horizon, e.bootstrap_samples, e.bootstrap_seed
-            ),
+            ORACLE_GAP: _oracle_gap(t1, results, e),
         }
         return _output(
             recs["table_i"], render_paper_table(t1, results, paper, settings, extras), rows=len(t1)
@@ -248,6 +252,6 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
         checks.figure_png(),
         claims,
         _world_fidelity(profile),
-        # The held-out stage evaluates the paper's Table I rows and VBLL-CF-rule (not the oracle: minutes).
+        # The held-out stage evaluates the paper's Table I rows and our rule rows (not VBLL-CF).
         *(_heldout(profile, table_i_heldout_layout()) if has_heldout(profile) else []),
     ]

@@ -9,7 +9,9 @@ import pytest
 
 from components.artifacts import load_artifact
 from components.evaluation.registry import table_i_heldout, world_fidelity
+from components.reports.claims import ORACLE_SHARE
 from params import load_profile, profile_path
+from pipeline.assets.tables import ORACLE_GAP
 from pipeline.definitions import build_definitions
 from pipeline.io_manager import ArtifactIOManager
 from pipeline.resources import EpisodeEngine
@@ -41,19 +43,20 @@ def test_the_smoke_graph_has_no_heldout_stage(tmp_path):
 def test_heldout_plans_add_every_table_i_method_and_their_tables(tmp_path):
     graph = _graph(_with_heldout(), tmp_path)
     keys = {k.to_user_string() for k in graph.get_all_asset_keys()}
-    layout = table_i_heldout()  # the paper's rows and VBLL-CF-rule (ours)
+    layout = table_i_heldout()  # the paper's rows and our rule rows
     expected = {f"{s.asset_name}_heldout" for s in layout}
     assert expected <= keys and len(expected) == len(layout)
     for name in ("table_i_heldout", "claims_heldout"):
         deps = {k.to_user_string() for k in graph.get(dg.AssetKey(name)).parent_keys}
         assert deps == expected | {"floorplans"}
-    # world_fidelity adds the held-out twins of its rows (Oracle-rule runs on the training map only).
+    # world_fidelity adds the held-out twins of its rows, Oracle-rule's included.
     fidelity = {k.to_user_string() for k in graph.get(dg.AssetKey("world_fidelity")).parent_keys}
     rows = world_fidelity()
     assert fidelity == {s.asset_name for s in rows} | {
         f"{s.asset_name}_heldout" for s in rows if s in set(layout)
     }
-    assert "eval_oracle_rule" in fidelity and "eval_oracle_rule_heldout" not in keys
+    assert {"eval_oracle_rule", "eval_oracle_rule_heldout"} <= fidelity
+    assert "eval_vbll_cf" in keys and "eval_vbll_cf_heldout" not in keys
     # A held-out evaluation reads the same models as its training-plan twin.
     for s in layout:
         twin = {k.to_user_string() for k in graph.get(dg.AssetKey(s.asset_name)).parent_keys}
@@ -112,10 +115,13 @@ def test_the_whole_graph_with_a_heldout_plan_materializes_in_process(tmp_path):
     frame = pd.read_csv(io.StringIO(table.csv))
     assert list(frame["method"]) == [r.label for r in table_i_heldout().rows]
     assert "held-out plans: procedural-2" in table.extras["settings"]
-    claims = pd.read_csv(
-        io.StringIO(load_artifact(tmp_path / "claims_heldout", expected_kind="rendered_table").csv)
-    )
-    # Table I decides C1-C3 and C6, and our C7 for VBLL-rule, VBLL-CF-rule and Online-VBLL-rule; one
+    assert "Oracle-rule (ours) (H = 4 steps)" in table.extras[ORACLE_GAP]
+    rendered = load_artifact(tmp_path / "claims_heldout", expected_kind="rendered_table")
+    claims = pd.read_csv(io.StringIO(rendered.csv))
+    # Table I decides C1-C3 and C6, and our C7 for VBLL-rule, VBLL-CF-rule and both online rows; one
     # episode decides nothing.
     ids = ["C1", "C2", "C3", "C6", "C7a (ours)", "C7b (ours)", "C7c (ours)", "C7d (ours)"]
     assert list(claims["id"]) == ids and set(claims["verdict"]) == {"unresolved"}
+    # The held-out oracle gives every C7 row its share of the oracle gap there.
+    shares = rendered.extras[ORACLE_SHARE]
+    assert all(f"| {c} |" in shares for c in ids[4:])

@@ -107,12 +107,12 @@ def test_our_rows_are_marked_and_wired():
         0.5,
         "vbll_cf_heads",
     )
-    # held out: the paper's rows, VBLL-CF-rule and both online rows, not the oracle nor VBLL-CF
+    # held out: the paper's rows and every rule row of ours (the oracle included), not VBLL-CF
     held = [s.key for s in registry.table_i_heldout()]
     assert (
         held
         == [s.key for s in table_i()][:5]
-        + ["vbll_cf_rule", "online_vbll_rule", "online_vbll_cf_rule"]
+        + ["oracle_rule", "vbll_cf_rule", "online_vbll_rule", "online_vbll_cf_rule"]
         + [s.key for s in table_i()][5:]
     )
     assert oracle.ours and cf.ours and not by_row["vbll"].ours
