@@ -84,12 +84,16 @@ PARTIAL_CLAIMS = (
 
 def partial_claims(store: Path, key: str, title: str, evaluation, setting: str) -> list[str]:
     """The claims section of `key` ('claims' or 'claims_heldout') decided on the evaluation assets in `store`
-    for that stage (held-out ones end in '_heldout'): every claim whose rows are all there (`claims_table`).
+    for that stage (held-out ones end in '_heldout'): every claim whose rows are all there (`claims_table`),
+    and the oracle gap when Oracle-rule and the fixed rule rows are there (`oracle_gap`).
 
     Args:
-        evaluation: the profile's evaluation params (lambdas, bootstrap samples and seed).
+        evaluation: the profile's evaluation params (lambdas, bootstrap samples and seed, oracle horizon).
     """
+    from components.evaluation.registry import oracle_rule
     from components.evaluation.rollout import MethodEvaluation
+    from components.reports.stats import FIXED_RULE_ROWS, oracle_gap
+    from pipeline.assets.tables import ORACLE_GAP
 
     heldout = key.endswith("_heldout")
     results = {}
@@ -109,7 +113,14 @@ def partial_claims(store: Path, key: str, title: str, evaluation, setting: str) 
     table, _ = claims_table(results, e.lambdas, e.bootstrap_samples, e.bootstrap_seed, setting)
     rows = ", ".join(sorted(results))
     parts = [f"## {title}", "", f"({PARTIAL_CLAIMS}; rows: {rows})", "", table.markdown, ""]
-    for name, body in table.extras.items():
+    extras = dict(table.extras)
+    # The oracle gap is Table I's extra; a partial run without that table still has its rows.
+    oracle = oracle_rule().name
+    if {oracle, *FIXED_RULE_ROWS} <= set(results):
+        extras[ORACLE_GAP] = oracle_gap(
+            results, oracle, e.oracle_horizon, e.bootstrap_samples, e.bootstrap_seed
+        )
+    for name, body in extras.items():
         parts += [f"**{name}**", "", body, ""]
     return parts
 

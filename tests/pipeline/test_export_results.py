@@ -165,7 +165,10 @@ def _rule_block(tmp_path, n=12):
         "eval_oracle_rule": ("Oracle-rule (ours)", base - 1.0),
     }
     for key, (name, nll) in rows.items():
-        episodes = pd.DataFrame({"seed": [f"s{i}" for i in range(n)], "nll": nll + rng.normal(0, 0.05, n)})
+        nll = nll + rng.normal(0, 0.05, n)
+        episodes = pd.DataFrame(
+            {"seed": [f"s{i}" for i in range(n)], "nll": nll, "rmse": 1.0, "entropy": nll}
+        )
         save_artifact(MethodEvaluation(name, episodes, pd.DataFrame({"step": [0]})), tmp_path / key)
 
 
@@ -192,6 +195,9 @@ def test_partial_export_decides_the_claims_of_the_rows_it_has_and_names_what_is_
         r"\| C7b \(ours\) \| VBLL-CF-rule \(ours\) \| Track-rule \| 12 \| ([+-][0-9.]+) \[", text
     )
     assert share and 0.4 < float(share.group(1)) < 0.6
+    # The oracle gap, Table I's extra, from the rows themselves: Track-rule is best, the oracle 1 nat below.
+    gap = re.search(r"Gap NLL\(Track-rule\) - NLL\(oracle\) = ([+-][0-9.]+) nats", text)
+    assert gap and 0.9 < float(gap.group(1)) < 1.1 and "(H = 20 steps)" in text
     missing = text.split("## Not materialized in this partial run")[1]
     assert "`table_i`" in missing and "`figure_1`" in missing and "`selector_diagnostics`" in missing
     assert f"`{key}`" not in missing
