@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import re
 from collections import deque
 
 import numpy as np
@@ -20,6 +21,7 @@ import pytest
 from components.branching.branching import (
     branch,
     branch_experts,
+    counterfactual_labels,
     counterfactual_rewards,
     horizon_reward,
     takeover_experts,
@@ -266,3 +268,24 @@ def test_takeover_experts_leave_the_drivers_stream_alone(plan):
         x.rng.random(8)
         assert x.rng.bit_generator is not expert.rng.bit_generator
     assert expert.rng.bit_generator.state == before
+
+
+@pytest.mark.parametrize("n_actions", [0, 3, 25])
+def test_counterfactual_labels_are_the_rewards_and_first_actions_of_one_branch_per_expert(plan, n_actions):
+    env, expert = state_at(plan, 1, 20)
+    experts = takeover_experts(env, expert, EXPERTS, WORLD)
+    windows = (HORIZONS.T_act, 20)
+    rewards, actions = counterfactual_labels(env, experts, windows, n_actions)
+    # The rewards do not depend on how many actions are kept (25 > 20 branches longer, the same windows).
+    np.testing.assert_array_equal(rewards, counterfactual_rewards(env, experts, windows))
+    assert actions.shape == (K, n_actions, 2) and actions.dtype == np.float64
+    for k, x in enumerate(experts):
+        np.testing.assert_array_equal(actions[k], branch(env, x, max(n_actions, 1)).actions[:n_actions])
+
+
+@pytest.mark.parametrize("n_actions", [-1, 2.0, True, "3"])
+def test_counterfactual_labels_refuse_a_bad_action_count(plan, n_actions):
+    env, expert = state_at(plan, 0, 2)
+    experts = takeover_experts(env, expert, EXPERTS, WORLD)
+    with pytest.raises(ValueError, match=rf"n_actions must be an int >= 0, got {re.escape(repr(n_actions))}"):
+        counterfactual_labels(env, experts, (HORIZONS.T_act,), n_actions)
