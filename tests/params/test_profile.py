@@ -202,3 +202,15 @@ def test_the_fp32_experiment_profile_is_the_paper_profile_at_precision_auto():
     assert fp32.model_dump(exclude=precision | {"name": True}) == paper.model_dump(
         exclude=precision | {"name": True}
     )
+
+
+def test_the_longer_oracle_profile_is_the_fp32_profile_with_the_oracle_changed_only():
+    """docs/experiments/paper_fp32_oracle_h60.yaml changes Oracle-rule's look-ahead and episode count only, so
+    every other row of its run is the fp32 experiment's."""
+    from params import PROJECT_ROOT
+
+    fp32 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32.yaml")
+    h60 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32_oracle_h60.yaml")
+    assert (h60.evaluation.oracle_horizon, h60.evaluation.oracle_episodes) == (60, 10)
+    oracle = {"evaluation": {"oracle_horizon", "oracle_episodes"}, "name": True}
+    assert h60.model_dump(exclude=oracle) == fp32.model_dump(exclude=oracle)

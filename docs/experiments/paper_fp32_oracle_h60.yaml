@@ -1,0 +1,63 @@
+# Experiment profile (not a paper profile): docs/experiments/paper_fp32.yaml with a three times longer
+# look-ahead for Oracle-rule, evaluation.oracle_horizon: 60 (not 20), on its first 10 paired episodes
+# (evaluation.oracle_episodes: 10, not 20; a look-ahead step costs about as much as an episode step, so an
+# episode costs about three times as much). Issue 23: does a longer look-ahead find a gain over Track-rule
+# that the 20-step oracle does not? Every other value is paper_fp32.yaml's, and of the rule block's assets
+# only Oracle-rule (and its held-out twin) reads these two, so in a copy of that store the others stay fresh.
+floorplans:
+  source: png
+  png_paths: ["../shared/data/mattdiff_maps/0a1a5807d65749c1194ce1840354be39.png"]
+  # Held-out evaluation: five real HouseExpo plans of about the training map's free area (1.2-2.0 M
+  # cells at 100 px/m), never used for demonstrations.
+  houseexpo_dir: ../shared/data/houseexpo
+  heldout_houseexpo_ids:
+    - 0a1b29dba355df2ab02630133187bfab
+    - 717c73fd00a2948be83ee7e054d2e7ba
+    - c6d16f35e1ba1a1086b45df0a94edbe4
+    - 7e80c5f4c9905bc273560854d8abe916
+    - 0aeb502469942cef9a7503c2c5fb4b0d
+world:
+  observation:
+    crop_px: 256
+    map_px: 64
+data:
+  # 30 paired worlds per expert, 500 steps each (MATT-Diff's episode length, params/paper_full.yaml).
+  episodes_per_expert: 30
+  steps_per_episode: 500
+  seed: 0
+  counterfactual_every: 25
+  counterfactual_horizon: 20
+models:
+  train:
+    # The longest training that fits the 90 minutes beside everything else: about 16 CPU minutes per
+    # checkpoint, the two checkpoints side by side (about 3 epochs of the 45 000 samples).
+    steps: 2200
+    batch_size: 64
+    # bf16 autocast named explicitly, not 'auto': the same params must train the same way on every
+    # machine. On a CPU without AVX512-BF16/AMX torch would emulate it, 24 x slower than fp32 (29.0 against
+    # 1.2 s per step on an AVX2-only AMD EPYC, 2026-12-24), so training refuses to start there: set 'auto'
+    # (fp32 on such a CPU) in a copy of this profile, knowing the graph then exceeds its 90 minutes.
+    precision: auto
+selectors:
+  # Three of the 30 worlds per expert kept out of every selector's training, for selector_diagnostics.
+  heldout_episodes: 3
+  # Online VBLL (ours): three rounds of ten deployment episodes (on their own seeds), the curve on the first
+  # ten paired evaluation episodes; about 12 CPU minutes with its two evaluation rows, and as much again for
+  # Online VBLL-CF (9.4 CPU minutes for its learning state, curve and two rows, AMD EPYC, 2026-12-24).
+  online:
+    rounds: 3
+    episodes_per_round: 10
+    curve_episodes: 10
+evaluation:
+  # 40 paired episodes per learned row (issue 22 item 3: a 0.3-nat gap needs about that many at our paired
+  # spread); 20 until 2026-12-24. About 24 more CPU minutes (a learned episode about 3.4 s in lockstep).
+  episodes: 40
+  rule_episodes: 50
+  # Visited-state diagnostics (ours): each selecting rule row's first 10 paired episodes, probed.
+  rule_diagnostics_episodes: 10
+  oracle_episodes: 10
+  steps: 1000
+  seed: 1000
+  lam: 1.0
+  oracle_horizon: 60
+  lambdas: [0.0, 0.1, 1.0, 3.0]
