@@ -55,6 +55,8 @@ evaluation:
   rule_episodes: 50
   # Visited-state diagnostics (ours): each selecting rule row's first 10 paired episodes, probed.
   rule_diagnostics_episodes: 10
+  # Oracle-rule runs on the map and (since 2026-12-25) on the held-out plans: 18.3 and 27.9 CPU minutes for
+  # its 20 episodes each on an AVX2-only AMD EPYC (docs/experiments/paper_fp32_rule_block.md).
   oracle_episodes: 10
   steps: 1000
   seed: 1000
