@@ -58,6 +58,9 @@ evaluation:
   rule_episodes: 50
   # Visited-state diagnostics (ours): each selecting rule row's first 10 paired episodes, probed.
   rule_diagnostics_episodes: 10
+  # Oracle-state diagnostics (ours): every selecting rule row's choices on Oracle-rule's first 5 paired
+  # episodes, probed (an Oracle-rule episode each, on the map and on the held-out plans).
+  oracle_diagnostics_episodes: 5
   # C1 in the v1 world with each mechanism switched off in turn (mechanism_ablation): 8 worlds x 5 rule
   # rows x 10 paired episodes, the fewest a verdict takes, to fit the 90 minutes.
   ablation_episodes: 10

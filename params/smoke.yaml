@@ -55,6 +55,8 @@ evaluation:
   # (tables, checks, claims pairing the common episodes) run end to end.
   rule_episodes: 3
   rule_diagnostics_episodes: 2
+  # Oracle-state diagnostics (ours): the first paired episode of Oracle-rule, probed.
+  oracle_diagnostics_episodes: 1
   oracle_episodes: 2
   steps: 120
   seed: 1000

@@ -52,11 +52,17 @@ TABLES = _titled(
     "world_fidelity",
     "policy_diagnostics",
     "rule_selector_diagnostics",
+    "oracle_state_diagnostics",
     "online_vbll_curve",
     "online_vbll_cf_curve",
 )
 (CLAIMS,) = _titled("claims")
-HELDOUT = _titled("claims_heldout", "table_i_heldout", "rule_selector_diagnostics_heldout")
+HELDOUT = _titled(
+    "claims_heldout",
+    "table_i_heldout",
+    "rule_selector_diagnostics_heldout",
+    "oracle_state_diagnostics_heldout",
+)
 DIAGNOSTICS = "selector_diagnostics"
 ABLATION = ("mechanism_ablation", "C1 with each MATT-Diff v1 mechanism switched off (ours)")
 """The mechanism ablation's section, in a profile that builds it (`pipeline/assets/ablation.py`)."""
@@ -272,8 +278,8 @@ def export(
     if ablation:
         parts += section(*ABLATION)
     if heldout:
-        parts += section(*HELDOUT[1])
-        parts += section(*HELDOUT[2])
+        for key, title in HELDOUT[1:]:
+            parts += section(key, title)
     if partial is None or materialized(store, DIAGNOSTICS):
         diag = load_artifact(store / DIAGNOSTICS, expected_kind="selector_diagnostics")
         version = read_manifest(store / DIAGNOSTICS).get("code_version")

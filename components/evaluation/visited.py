@@ -18,8 +18,9 @@ the head's epistemic std there against at held-out demonstration states.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
@@ -27,7 +28,8 @@ import torch
 
 from components.evaluation.deciders import Models, RuleDecider, make_decider, obs_batch
 from components.evaluation.diagnostics import ProbeEpisodes
-from components.evaluation.registry import MethodSpec
+from components.evaluation.oracle import OracleDecider
+from components.evaluation.registry import MethodSpec, oracle_rule
 from components.evaluation.rollout import Decision, DecisionContext, EpisodeDecider, episode_plan, run_episode
 from components.models import batch_invariant as bi
 from components.models.policy import ExpertConditionedPolicy
@@ -83,6 +85,65 @@ class VisitedStateProbe(EpisodeDecider):
         return decision
 
 
+class OracleStateProbe(EpisodeDecider):
+    """Oracle-rule drives; on probed decisions every selecting rule row's choice at the oracle's state is
+    recorded beside the oracle's own, and not executed.
+
+    The question it answers (issue 23): would the row choose well on the states a better policy reaches? Each
+    row decides on a copy of the context's method stream (LCB draws nothing, a sampling rule would), and the
+    counterfactual branches copy the simulator, so the episode is Oracle-rule's own evaluation episode.
+    """
+
+    def __init__(
+        self,
+        oracle: OracleDecider,
+        shadows: Mapping[str, tuple[RuleDecider, Selector]],
+        policy: ExpertConditionedPolicy,
+        every: int,
+        windows: Sequence[int],
+        T_act: int,
+    ) -> None:
+        if every < 1:
+            raise ValueError(f"probe interval must be >= 1 decision, got {every}")
+        self.oracle, self.shadows, self.policy = oracle, dict(shadows), policy
+        self.every, self.windows, self.T_act = int(every), tuple(int(w) for w in windows), int(T_act)
+        self.rows: list[dict] = []
+        self.phi: list[np.ndarray] = []
+        self._decisions = 0
+
+    def decide(self, context: DecisionContext) -> Decision:
+        """The oracle's decision; on probed decisions also every expert's branch rewards and each row's
+        choice."""
+        decision = self.oracle.decide(context)
+        if self._decisions % self.every == 0:
+            rewards = context.simulator.counterfactual_rewards(self.windows)
+            with torch.inference_mode():
+                phi = self.policy.features(obs_batch([context.obs], self.policy.device))
+            phi = phi.detach().cpu().numpy().astype(np.float32)
+            base = {"episode": context.episode, "t": self._decisions * self.T_act}
+            for w, window in enumerate(self.windows):
+                for j in range(rewards.shape[0]):
+                    base[f"r{j}_w{window}"] = float(rewards[j, w])
+            nan = {f"{x}{j}": float("nan") for x in ("mean", "std") for j in range(rewards.shape[0])}
+            self.rows.append({**base, **nan, "method": ORACLE, "k": decision.k})
+            self.phi.append(phi[0])
+            for name, (decider, selector) in self.shadows.items():
+                (shadow,) = decider.decide_batch([replace(context, rng=copy.deepcopy(context.rng))])
+                mean, std = selector.scores(bi.pad_rows(phi))
+                row = {**base, "method": name, "k": shadow.k}
+                for j in range(rewards.shape[0]):
+                    row[f"mean{j}"] = float(mean[0, j])
+                    row[f"std{j}"] = float(std[0, j]) if std is not None else float("nan")
+                self.rows.append(row)
+                self.phi.append(phi[0])
+        self._decisions += 1
+        return decision
+
+
+ORACLE = oracle_rule().name
+"""The method name of the oracle's own decisions in `oracle_states` (its regret over its look-ahead is 0)."""
+
+
 @dataclass(frozen=True)
 class VisitedStates:
     """Every probed decision of every selecting rule row."""
@@ -95,6 +156,11 @@ class VisitedStates:
     """The reward windows, steps (T_act, H)."""
     steps: int
     """Steps per episode (for the thirds)."""
+
+    def only(self, methods: Sequence[str]) -> VisitedStates:
+        """The decisions of `methods` alone, re-indexed, with their features (e.g. the rows with heads)."""
+        mine = self.decisions["method"].isin(list(methods)).to_numpy()
+        return replace(self, decisions=self.decisions[mine].reset_index(drop=True), phi=self.phi[mine])
 
 
 def visited_states(
@@ -132,6 +198,50 @@ def visited_states(
             frames.append(pd.DataFrame(probe.rows).assign(method=spec.name))
             phis += probe.phi
     return VisitedStates(pd.concat(frames, ignore_index=True), np.stack(phis), windows, episodes.steps)
+
+
+def oracle_states(
+    specs: Sequence[MethodSpec],
+    selectors: Mapping[str, Selector],
+    policy: ExpertConditionedPolicy,
+    episodes: ProbeEpisodes,
+    long_window: int,
+    horizon: int,
+) -> VisitedStates:
+    """Run Oracle-rule's probed episodes (look-ahead `horizon`), every selecting rule row choosing beside it.
+
+    Per probed decision, one row for the oracle (method `ORACLE`, its own choice, no scores) and one per spec
+    (the expert the row would have chosen at that state, its scores): `regret_table` then scores every row's
+    choices on the oracle's states, the oracle's own over the window `horizon` being 0 when it equals
+    `long_window`.
+
+    Args:
+        specs, selectors, policy, episodes, long_window: as `visited_states`.
+        horizon: Oracle-rule's look-ahead H, steps (`evaluation.oracle_horizon`).
+    """
+    setting = episodes.setting
+    windows = (setting.horizons.T_act, int(long_window))
+    shadows = {}
+    for spec in specs:
+        if spec.execution != "rule" or spec.selector_asset is None:
+            raise ValueError(f"{spec.name}: oracle-state diagnostics need a selecting rule row")
+        selector = selectors[spec.selector_asset]
+        decider = make_decider(spec, Models(conditioned=policy, selector=selector), None)
+        shadows[spec.name] = (decider, selector)
+    frames, phis = [], []
+    for s in episodes.seeds:
+        probe = OracleStateProbe(
+            OracleDecider(horizon), shadows, policy, episodes.every, windows, setting.horizons.T_act
+        )
+        plan = episode_plan(episodes.plans, s.index)
+        run_episode(plan, s, probe, "rule", setting.world, setting.horizons, setting.experts, episodes.steps)
+        frames.append(pd.DataFrame(probe.rows))
+        phis += probe.phi
+    # Grouped by method in the order of the rows (the oracle first), as `visited_states` gives them.
+    order = {m: i for i, m in enumerate([ORACLE, *shadows])}
+    d = pd.concat(frames, ignore_index=True)
+    idx = np.argsort(d["method"].map(order).to_numpy(), kind="stable")
+    return VisitedStates(d.iloc[idx].reset_index(drop=True), np.stack(phis)[idx], windows, episodes.steps)
 
 
 def _rewards(frame: pd.DataFrame, window: int, K: int) -> np.ndarray:

@@ -28,6 +28,12 @@ RULE_DIAGNOSTICS_PARAMS = (
     "selectors.heldout_episodes",
 )
 """What both rule_selector_diagnostics records read (the training plans' and the held-out plans')."""
+ORACLE_DIAGNOSTICS_PARAMS = (
+    *(x for x in RULE_DIAGNOSTICS_PARAMS if x != "evaluation.rule_diagnostics_episodes"),
+    "evaluation.oracle_diagnostics_episodes",
+    "evaluation.oracle_horizon",
+)
+"""What both oracle_state_diagnostics records read: the same probes, on Oracle-rule's episodes."""
 
 ONLINE_CURVE_PARAMS = (
     "selectors.online.curve_episodes",
@@ -245,6 +251,28 @@ _RECORDS = (
         "plans' demonstrations is the shift a held-out plan adds.",
         RULE_DIAGNOSTICS_PARAMS,
         "rdiagh1",
+        group="heldout",
+    ),
+    TableRecord(
+        "oracle_state_diagnostics",
+        "Rule-execution selectors on Oracle-rule's states (ours)",
+        "Rule-execution selectors on Oracle-rule's states",
+        "Would the selectors choose well where a better policy goes (issue 23, ours)? Oracle-rule drives its "
+        "own paired evaluation episodes; at every few decisions each expert planner is branched from the "
+        "reached state and every selecting rule row's choice there is scored, without acting: regret and "
+        "accuracy per row beside the oracle's own, the confusion and the feature shift.",
+        ORACLE_DIAGNOSTICS_PARAMS,
+        "odiag1",
+        group="evaluation",
+    ),
+    TableRecord(
+        "oracle_state_diagnostics_heldout",
+        "Rule-execution selectors on Oracle-rule's states, held-out plans (ours)",
+        "Rule-execution selectors on Oracle-rule's states held-out",
+        "oracle_state_diagnostics on the held-out plans (issue 23, ours): Oracle-rule's paired held-out "
+        "episodes, probed the same way.",
+        ORACLE_DIAGNOSTICS_PARAMS,
+        "odiagh1",
         group="heldout",
     ),
     TableRecord(

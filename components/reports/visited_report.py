@@ -51,6 +51,22 @@ def _shift_markdown(shift: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+VISITED_INTRO = (
+    "Selecting rule rows scored on the states they visit themselves (ours): at every probed decision of the "
+    "row's own paired evaluation episodes every expert planner is branched from the reached state, giving "
+    "each expert's counterfactual eq. (8) reward."
+)
+"""What `rule_selector_diagnostics` probes."""
+ORACLE_STATES_INTRO = (
+    "Selecting rule rows scored on the states Oracle-rule (ours) visits (ours): Oracle-rule drives its own "
+    "paired evaluation episodes, and at every probed decision every expert planner is branched from the "
+    "reached state, giving each expert's counterfactual eq. (8) reward, while each row chooses from its "
+    "scores at that state without acting; the Oracle-rule row is the oracle's own choice (regret 0 over its "
+    "look-ahead window)."
+)
+"""What `oracle_state_diagnostics` probes."""
+
+
 def render_visited(
     regrets: pd.DataFrame,
     conf: pd.DataFrame,
@@ -58,14 +74,19 @@ def render_visited(
     experts: Sequence[str],
     long_window: int,
     settings: str,
+    intro: str = VISITED_INTRO,
+    name: str = "rule_selector_diagnostics",
 ) -> RenderedTable:
-    """Regret per row and window, the (best, chosen) confusion on the long window, and the feature shift."""
+    """Regret per row and window, the (best, chosen) confusion on the long window, and the feature shift.
+
+    Args:
+        intro: the paragraph that says whose states were probed (`VISITED_INTRO`, `ORACLE_STATES_INTRO`).
+        name: the table's name (its asset, without the held-out suffix).
+    """
     lines = [
-        "Selecting rule rows scored on the states they visit themselves (ours): at every probed decision of "
-        "the row's own paired evaluation episodes every expert planner is branched from the reached state, "
-        "giving each expert's counterfactual eq. (8) reward; regret = best reward - the chosen expert's "
-        "(0 is perfect), accuracy = share of decisions that chose a best expert. 'chosen / best': the share "
-        "of decisions choosing each expert and the share of states where it was the best.",
+        intro + " Regret = best reward - the chosen expert's (0 is perfect), accuracy = share of decisions "
+        "that chose a best expert. 'chosen / best': the share of decisions choosing each expert and the "
+        "share of states where it was the best.",
         "",
         _regret_markdown(regrets, experts),
         "",
@@ -92,4 +113,4 @@ def render_visited(
     }
     csv = regrets.to_csv(index=False)
     latex = regrets.to_latex(index=False, float_format="%.3f")
-    return RenderedTable("rule_selector_diagnostics", "\n".join(lines), csv, latex, extras)
+    return RenderedTable(name, "\n".join(lines), csv, latex, extras)

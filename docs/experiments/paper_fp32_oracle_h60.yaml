@@ -55,6 +55,9 @@ evaluation:
   rule_episodes: 50
   # Visited-state diagnostics (ours): each selecting rule row's first 10 paired episodes, probed.
   rule_diagnostics_episodes: 10
+  # Oracle-state diagnostics (ours): every selecting rule row's choices on Oracle-rule's first 5 paired
+  # episodes, probed (an Oracle-rule episode each, on the map and on the held-out plans).
+  oracle_diagnostics_episodes: 5
   # Oracle-rule runs on the map and (since 2026-12-25) on the held-out plans: 18.3 and 27.9 CPU minutes for
   # its 20 episodes each on an AVX2-only AMD EPYC (docs/experiments/paper_fp32_rule_block.md).
   oracle_episodes: 10

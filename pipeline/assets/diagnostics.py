@@ -1,6 +1,7 @@
 """Diagnostics assets (ours, not the paper's): `selector_diagnostics`, every selector against counterfactual
-labels; `rule_selector_diagnostics`, the selecting rule rows on the states they visit themselves; and
-`policy_diagnostics`, whether the diffusion policy acts like the expert it is conditioned on."""
+labels; `rule_selector_diagnostics`, the selecting rule rows on the states they visit themselves;
+`oracle_state_diagnostics`, their choices on the states Oracle-rule visits; and `policy_diagnostics`, whether
+the diffusion policy acts like the expert it is conditioned on."""
 
 import dagster as dg
 import pandas as pd
@@ -24,14 +25,20 @@ from components.evaluation.policy_fidelity import (
 )
 from components.evaluation.registry import by_name, selector_methods, table_i, table_i_ours
 from components.evaluation.rollout import RolloutSetting, paired_seeds
-from components.evaluation.visited import confusion, feature_shift, regret_table, visited_states
+from components.evaluation.visited import (
+    confusion,
+    feature_shift,
+    oracle_states,
+    regret_table,
+    visited_states,
+)
 from components.models.checkpoint import FrozenFeatures, PolicyCheckpoint
 from components.reports.artifact import RenderedTable, SelectorDiagnostics
 from components.reports.markdown import markdown_image
 from components.reports.policy_report import curve_row, imitation_gaps, render_policy_diagnostics
 from components.reports.records import record
 from components.reports.report import selector_report
-from components.reports.visited_report import render_visited
+from components.reports.visited_report import ORACLE_STATES_INTRO, VISITED_INTRO, render_visited
 from components.selectors.training import training_mask
 from components.world.plan_set import FloorPlanSet
 from params import Profile
@@ -103,6 +110,8 @@ def build(profile: Profile) -> list[dg.AssetsDefinition | dg.AssetChecksDefiniti
         checks.diagnostics_complete([s.name for s in specs]),
         _rule_selector_diagnostics(profile),
         *([_rule_selector_diagnostics(profile, heldout=True)] if has_heldout(profile) else []),
+        _rule_selector_diagnostics(profile, on_oracle=True),
+        *([_rule_selector_diagnostics(profile, True, True)] if has_heldout(profile) else []),
         _policy_diagnostics(profile),
     ]
 
@@ -112,10 +121,13 @@ def selecting_rule_rows() -> list:
     return [s for s in table_i_ours() if s.execution == "rule" and s.selector_asset]
 
 
-def _rule_selector_diagnostics(profile: Profile, heldout: bool = False) -> dg.AssetsDefinition:
+def _rule_selector_diagnostics(
+    profile: Profile, heldout: bool = False, on_oracle: bool = False
+) -> dg.AssetsDefinition:
     """`rule_selector_diagnostics`: every selecting rule row on the states its own episodes visit, on the
     training plans, or (`heldout`, `rule_selector_diagnostics_heldout`) on the held-out plans, their features
-    measured against the same training-plan demonstrations."""
+    measured against the same training-plan demonstrations. `on_oracle` (`oracle_state_diagnostics` and its
+    held-out twin): the same rows' choices on the states Oracle-rule's own episodes visit."""
     specs = selecting_rule_rows()
     selector_assets = sorted({s.selector_asset for s in specs})
     ins = {
@@ -124,7 +136,8 @@ def _rule_selector_diagnostics(profile: Profile, heldout: bool = False) -> dg.As
         "demonstration_features": dg.AssetIn(),
         "diffusion_checkpoint": dg.AssetIn(),
     } | {name: dg.AssetIn() for name in selector_assets}
-    rec = record("rule_selector_diagnostics" + (HELDOUT_SUFFIX if heldout else ""))
+    name = "oracle_state_diagnostics" if on_oracle else "rule_selector_diagnostics"
+    rec = record(name + (HELDOUT_SUFFIX if heldout else ""))
 
     @record_asset(profile, rec, reads=(), ins=ins)
     def rule_selector_diagnostics(
@@ -139,19 +152,24 @@ def _rule_selector_diagnostics(profile: Profile, heldout: bool = False) -> dg.As
         demos, features = expert_demonstrations, demonstration_features
         selectors = {name: fitted[name].selector for name in selector_assets}
         setting = RolloutSetting(params.world, params.horizons, params.experts)
-        seeds = tuple(paired_seeds(e, e.rule_diagnostics_episodes))
+        n_episodes = e.oracle_diagnostics_episodes if on_oracle else e.rule_diagnostics_episodes
+        seeds = tuple(paired_seeds(e, n_episodes))
         plans = floorplans.heldout if heldout else floorplans.plans
         where = "held-out" if heldout else "training"
         episodes = ProbeEpisodes(plans, seeds, setting, e.steps, e.rule_diagnostics_every)
         long_window = int(demos.meta["counterfactual_horizon"])
         bound = [s.bind(e) for s in specs]
-        visited = visited_states(bound, selectors, diffusion_checkpoint.policy, episodes, long_window)
+        policy = diffusion_checkpoint.policy
+        if on_oracle:
+            visited = oracle_states(bound, selectors, policy, episodes, long_window, e.oracle_horizon)
+        else:
+            visited = visited_states(bound, selectors, policy, episodes, long_window)
         experts = tuple(demos.meta["experts"])
         K = len(experts)
         held_episodes = params.selectors.heldout_episodes
         train = training_mask(features, demos, held_episodes)
         shift = feature_shift(
-            visited,
+            visited.only([s.name for s in specs]),  # the oracle's own row has no heads
             {s.name: selectors[s.selector_asset] for s in specs},
             features.phi[train],
             features.expert[train],
@@ -159,14 +177,15 @@ def _rule_selector_diagnostics(profile: Profile, heldout: bool = False) -> dg.As
             experts,
         )
         regrets = regret_table(visited, K, experts)
+        whose = f"Oracle-rule (H = {e.oracle_horizon} steps)" if on_oracle else "each row"
         settings = (
-            f"Settings: the first {e.rule_diagnostics_episodes} paired episodes of {e.steps} steps of each "
-            f"row on the {where} plans, every {e.rule_diagnostics_every}-th decision probed (LCB, lambda "
-            f"{e.lam:g}); held-out demonstrations: the last {held_episodes} episode(s) of every "
-            "(plan, expert)."
+            f"Settings: the first {n_episodes} paired episodes of {e.steps} steps of {whose} on the {where} "
+            f"plans, every {e.rule_diagnostics_every}-th decision probed (LCB, lambda {e.lam:g}); held-out "
+            f"demonstrations: the last {held_episodes} episode(s) of every (plan, expert)."
         )
+        intro = ORACLE_STATES_INTRO if on_oracle else VISITED_INTRO
         table = render_visited(
-            regrets, confusion(visited, K, long_window), shift, experts, long_window, settings
+            regrets, confusion(visited, K, long_window), shift, experts, long_window, settings, intro, name
         )
         long = regrets[regrets["window"] == long_window]
         facts = {

@@ -23,11 +23,12 @@ LAMBDA_CODE_VERSION_CHANGED = LAMBDA_READERS | {
     "online_vbll_curve",
     "online_vbll_cf_curve",
     "rule_selector_diagnostics",
+    "oracle_state_diagnostics",
 }
 """Assets whose code version changes: Tables I and II also print lambda in their settings line; the selector
 diagnostics apply each selector's LCB rule, both online curves evaluate every round's heads with LCB, and
-the visited-state diagnostics drive the selecting rule rows. No layout carries lambda, so nothing else reads
-it."""
+the visited-state and oracle-state diagnostics apply the selecting rule rows' LCB. No layout carries lambda,
+so nothing else reads it."""
 LAMBDA_STALE = LAMBDA_CODE_VERSION_CHANGED | {"table_iv", "figure_1", "claims", "world_fidelity"}
 """Everything stale after the edit: Table IV, Fig. 1, the claims and the world fidelity table read the lambda
 readers' evaluations; Table III has fixed lambdas."""

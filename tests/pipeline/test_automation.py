@@ -167,6 +167,7 @@ def test_editing_lambda_requests_exactly_the_lambda_dependent_assets(smoke, lam_
                     "online_vbll_curve",
                     "online_vbll_cf_curve",
                     "rule_selector_diagnostics",
+                    "oracle_state_diagnostics",
                 }
             )
             - {"eval_vbll"},

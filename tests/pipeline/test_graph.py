@@ -137,7 +137,11 @@ def _code_versions(tmp_path: Path, old: str = "", new: str = "") -> dict[str, st
         ("  vbll:\n    epochs: 100\n", "  vbll:\n    epochs: 7\n", {"vbll_heads", "vbll_cf_heads"}),
         ("  steps_per_episode: 200\n", "  steps_per_episode: 150\n", {"expert_demonstrations"}),
         ("  counterfactual_every: 25\n", "  counterfactual_every: 10\n", {"expert_demonstrations"}),
-        ("  oracle_horizon: 20\n", "  oracle_horizon: 8\n", {"eval_oracle_rule", "table_i"}),
+        (
+            "  oracle_horizon: 20\n",
+            "  oracle_horizon: 8\n",
+            {"eval_oracle_rule", "table_i", "oracle_state_diagnostics"},
+        ),
         ("    ddim_steps: 8\n", "    ddim_steps: 4\n", "learned"),
     ],
 )

@@ -14,15 +14,19 @@ from components.evaluation.diagnostics import ProbeEpisodes
 from components.evaluation.registry import by_key, table_i_ours
 from components.evaluation.rollout import RolloutSetting, evaluate_method, paired_seeds
 from components.evaluation.visited import (
+    ORACLE,
+    OracleStateProbe,
     VisitedStates,
     confusion,
     feature_shift,
     nearest_distance,
+    oracle_states,
     regret_table,
     visited_states,
 )
 from components.models.policy import ExpertConditionedPolicy
 from components.selectors.registry import fit_selector
+from components.selectors.rules import lcb_score, lcb_selection
 from components.world.floorplan import load_houseexpo
 from components.world.observation import TARGET_FEATURES
 from params.evaluation import EvaluationParams
@@ -86,6 +90,46 @@ def _visited(rewards, k, t, steps=120):
     for j in range(3):
         frame[f"r{j}_w4"] = rewards[:, j]
     return VisitedStates(frame, np.zeros((n, 2), np.float32), (4,), steps)
+
+
+def test_on_the_oracles_states_the_episode_is_the_oracles_and_the_rows_only_choose(policy, heads, plan):
+    p = EvaluationParams(rule_episodes=2, oracle_episodes=2, steps=24, seed=11, lockstep=1, oracle_horizon=8)
+    rows = by_key(table_i_ours())
+    oracle = rows["oracle_rule"].bind(p)
+    own = evaluate_method(oracle.name, make_decider(oracle, Models(), None), "rule", (plan,), SETTING, p)
+    vbll = rows["vbll_rule"].bind(p)
+    episodes = ProbeEpisodes((plan,), tuple(paired_seeds(p, 2)), SETTING, p.steps, every=2)
+    visited = oracle_states([vbll], {"vbll_heads": heads}, policy, episodes, long_window=8, horizon=8)
+    d = visited.decisions
+    assert list(d["method"].unique()) == [ORACLE, vbll.name] and len(visited.phi) == len(d)
+    mine, row = d[d["method"] == ORACLE], d[d["method"] == vbll.name]
+    decisions = p.steps // HORIZONS.T_act
+    assert len(mine) == len(row) == 2 * ((decisions + 1) // 2)
+    # the probed episode is Oracle-rule's own evaluation episode: the same choices at the probed steps
+    steps = own.steps.set_index(["episode", "t"])["k"]
+    assert [steps[(e, t + 1)] for e, t in zip(mine["episode"], mine["t"], strict=True)] == list(mine["k"])
+    # the oracle's choice is a best one over its look-ahead (= the long window here): its regret there is 0
+    r = mine[[f"r{j}_w8" for j in range(3)]].to_numpy()
+    assert (r[np.arange(len(r)), mine["k"].to_numpy()] == r.max(1)).all()
+    table = regret_table(visited, 3, EXPERT_NAMES).set_index(["method", "window"])
+    assert table.loc[(ORACLE, 8), "regret"] == 0.0 and table.loc[(ORACLE, 8), "accuracy"] == 1.0
+    # the row chose by LCB (lambda 1) on its scores at the same state, the same rewards beside it
+    mean = row[[f"mean{j}" for j in range(3)]].to_numpy()
+    std = row[[f"std{j}" for j in range(3)]].to_numpy()
+    assert list(lcb_selection(lcb_score(mean, std, vbll.lam))) == list(row["k"])
+    same = ["episode", "t", *(f"r{j}_w{w}" for j in range(3) for w in (4, 8))]
+    pd.testing.assert_frame_equal(mine[same].reset_index(drop=True), row[same].reset_index(drop=True))
+    np.testing.assert_array_equal(visited.phi[mine.index], visited.phi[row.index])
+    # `only` keeps the row's decisions and their features, re-indexed
+    alone = visited.only([vbll.name])
+    assert list(alone.decisions.index) == list(range(len(row)))
+    np.testing.assert_array_equal(alone.phi, visited.phi[row.index])
+    pd.testing.assert_frame_equal(alone.decisions, row.reset_index(drop=True))
+
+
+def test_an_oracle_state_probe_refuses_a_probe_interval_below_1(policy, heads):
+    with pytest.raises(ValueError, match="probe interval must be >= 1 decision, got 0"):
+        OracleStateProbe(None, {}, policy, 0, (4, 8), 4)
 
 
 def test_regret_accuracy_thirds_and_confusion_by_hand():

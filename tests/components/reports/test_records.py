@@ -26,6 +26,8 @@ def test_every_table_layout_and_report_asset_has_one_record():
         "online_vbll_cf_curve",
         "rule_selector_diagnostics",
         "rule_selector_diagnostics_heldout",
+        "oracle_state_diagnostics",
+        "oracle_state_diagnostics_heldout",
     }
     assert all(key == rec.asset for key, rec in records.RECORDS.items())
     for field in ("title", "short"):
