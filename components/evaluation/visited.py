@@ -249,9 +249,9 @@ def _rewards(frame: pd.DataFrame, window: int, K: int) -> np.ndarray:
 
 
 def regret_table(visited: VisitedStates, K: int, experts: Sequence[str]) -> pd.DataFrame:
-    """Per (row, window): probed decisions, regret, accuracy, and per expert the share of decisions that chose
-    it and the share of states where it was the best (ties to the lowest k), plus the regret by third of the
-    episode."""
+    """Per (row, window): probed decisions, regret, accuracy, the share of states with a unique best expert
+    and with every expert tied, and per expert the share of decisions that chose it and the share of states
+    where it was the best (ties to the lowest k), plus the regret by third of the episode."""
     rows = []
     d = visited.decisions
     third = np.minimum((d["t"].to_numpy() * 3) // visited.steps, 2)
@@ -261,12 +261,16 @@ def regret_table(visited: VisitedStates, K: int, experts: Sequence[str]) -> pd.D
             r = _rewards(block, window, K)
             chosen = r[np.arange(len(r)), block["k"].to_numpy()]
             regret = r.max(1) - chosen
+            top = r == r.max(1, keepdims=True)
             row = {
                 "method": method,
                 "window": window,
                 "decisions": len(r),
                 "regret": float(regret.mean()),
                 "accuracy": float((regret <= 0).mean()),
+                # On a tie every tied choice is correct; when all tie, no choice changes the window's NLL.
+                "unique_best": float((top.sum(1) == 1).mean()),
+                "all_tied": float(top.all(1).mean()),
             }
             best = r.argmax(1)
             for j, name in enumerate(experts):

@@ -140,6 +140,12 @@ def test_regret_accuracy_thirds_and_confusion_by_hand():
     assert (row["regret_early"], row["regret_middle"], row["regret_late"]) == (0.0, 1.0, 0.0)
     # best (ties to the lowest k): explore, reacquire, explore, reacquire
     assert row["chose_explore"] == 0.5 and row["best_explore"] == 0.5 and row["best_reacquire"] == 0.5
+    # one best at the first two states, two tied at the others; no state has all three tied
+    assert row["unique_best"] == 0.5 and row["all_tied"] == 0.0
+    (tied,) = regret_table(
+        _visited([[-2, -2, -2], [-1, -2, -3]], k=[2, 0], t=[0, 4]), 3, EXPERT_NAMES
+    ).to_dict("records")
+    assert (tied["unique_best"], tied["all_tied"], tied["accuracy"]) == (0.5, 0.5, 1.0)
     conf = confusion(v, 3, 4).set_index(["best", "chosen"])
     assert conf.loc[(1, 0), "count"] == 1 and conf.loc[(1, 0), "regret_sum"] == 1.0
     assert conf["count"].sum() == 4 and conf["regret_sum"].sum() == pytest.approx(1.0)
