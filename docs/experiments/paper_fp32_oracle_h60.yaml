@@ -58,8 +58,8 @@ evaluation:
   # Oracle-state diagnostics (ours): every selecting rule row's choices on Oracle-rule's first 5 paired
   # episodes, probed (an Oracle-rule episode each, on the map and on the held-out plans).
   oracle_diagnostics_episodes: 5
-  # Oracle-rule runs on the map and (since 2026-12-25) on the held-out plans: 18.3 and 27.9 CPU minutes for
-  # its 20 episodes each on an AVX2-only AMD EPYC (docs/experiments/paper_fp32_rule_block.md).
+  # Oracle-rule runs on the map and on the held-out plans: at H = 60, 18.9 and 23.8 CPU minutes for these 10
+  # episodes each on an AVX2-only AMD EPYC, loaded (docs/experiments/paper_fp32_oracle_h60.md).
   oracle_episodes: 10
   steps: 1000
   seed: 1000
