@@ -20,17 +20,21 @@ class OracleDecider(EpisodeDecider):
 
     At each re-planning step, every expert's planner is branched from the current simulator state for
     `horizon` steps (`context.simulator.branches`, which copies both), and the expert with the highest
-    eq. (8) reward over those steps is executed for T_act steps. Ties go to the lowest k. The look-ahead
-    runs past the episode's last step when the episode ends within it (the simulator has no end).
+    eq. (8) reward over those steps is executed for T_act steps. Ties go to the lowest k (`ties`). The
+    look-ahead runs past the episode's last step when the episode ends within it (the simulator has no end).
 
     Args:
         horizon: look-ahead H, steps (`evaluation.oracle_horizon`).
+        ties: which expert a tie goes to: 'lowest' k (explore; the row's rule) or 'highest' k (track; an
+            experiment of tools/oracle_ties.py, which asks how much of the oracle's gain is its tie rule).
     """
 
-    def __init__(self, horizon: int) -> None:
+    def __init__(self, horizon: int, ties: str = "lowest") -> None:
         if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
             raise ValueError(f"oracle horizon must be a positive int, got {horizon!r}")
-        self.horizon = int(horizon)
+        if ties not in ("lowest", "highest"):
+            raise ValueError(f"oracle ties must go to the 'lowest' or 'highest' k, got {ties!r}")
+        self.horizon, self.ties = int(horizon), ties
 
     def decide(self, context: DecisionContext) -> Decision:
         """The expert whose H-step branch scores best; its planner then acts (rule-based execution).
@@ -41,4 +45,6 @@ class OracleDecider(EpisodeDecider):
             Decision(k, None).
         """
         rewards = [b.reward() for b in context.simulator.branches(self.horizon)]
+        if self.ties == "highest":
+            return Decision(len(rewards) - 1 - int(np.argmax(rewards[::-1])), None)
         return Decision(int(np.argmax(rewards)), None)

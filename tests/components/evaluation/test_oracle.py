@@ -108,3 +108,38 @@ def test_bad_oracle_horizons_are_refused():
     for bad in (0, True, 2.0, -1):
         with pytest.raises(ValueError, match=f"^oracle horizon must be a positive int, got {bad!r}$"):
             OracleDecider(bad)
+
+
+class _Branch:
+    def __init__(self, r: float) -> None:
+        self.r = r
+
+    def reward(self) -> float:
+        return self.r
+
+
+class _Simulator:
+    def __init__(self, rewards) -> None:
+        self.rewards = rewards
+
+    def branches(self, horizon: int):
+        return [_Branch(r) for r in self.rewards]
+
+
+@pytest.mark.parametrize(
+    ("rewards", "lowest", "highest"),
+    [
+        ((-2.0, -2.0, -2.0), 0, 2),
+        ((-3.0, -1.0, -1.0), 1, 2),
+        ((-1.0, -1.0, -4.0), 0, 1),
+        ((-5.0, -1.0, -3.0), 1, 1),
+    ],
+)
+def test_oracle_ties_go_to_the_lowest_k_or_on_request_the_highest(rewards, lowest, highest):
+    from types import SimpleNamespace
+
+    context = SimpleNamespace(simulator=_Simulator(rewards))
+    assert OracleDecider(4).decide(context).k == lowest
+    assert OracleDecider(4, ties="highest").decide(context).k == highest
+    with pytest.raises(ValueError, match="'lowest' or 'highest' k, got 'track'"):
+        OracleDecider(4, ties="track")
