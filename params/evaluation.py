@@ -48,7 +48,8 @@ class EvaluationParams(Section):
     rule_selector_diagnostics (ours) [R]."""
     oracle_diagnostics_episodes: int = Field(3, ge=1)
     """Paired episodes (the first ones) Oracle-rule drives, probed every rule_diagnostics_every decisions, for
-    oracle_state_diagnostics (ours): every selecting rule row's choice on the oracle's states. Each costs an
+    oracle_state_diagnostics (ours): every selecting rule row's choice on the oracle's states. Up to
+    oracle_episodes they are eval_oracle_rule's own episodes, past it further paired seeds. Each costs an
     Oracle-rule episode and the probes [R]."""
     rule_diagnostics_every: int = Field(10, ge=1)
     """Decisions between the probes of rule_selector_diagnostics: each probe branches every expert for the

@@ -6,6 +6,8 @@ episodes, and every `every`-th decision is probed: each expert planner is branch
 reached (`SimulatorView.counterfactual_rewards`, copies only), which gives every expert's eq. (8) reward over
 T_act and the long window H. Branching changes neither the simulator, the planners nor the method stream, so
 the probed episode is exactly the row's own evaluation episode (tests/components/evaluation/test_visited.py).
+`oracle_states` probes Oracle-rule's episodes the same way, each row choosing at the oracle's states without
+acting (`OracleStateProbe`).
 
 Per probed decision: the chosen expert, the counterfactual best, the regret max_k r_k - r_chosen, the
 selector's mean and std, the step and the frozen features. `visited_report` summarizes them: regret and
@@ -68,21 +70,38 @@ class VisitedStateProbe(EpisodeDecider):
         rewards = context.simulator.counterfactual_rewards(self.windows) if probed else None
         (decision,) = self.decider.decide_batch([context])
         if probed:
-            with torch.inference_mode():
-                phi = self.policy.features(obs_batch([context.obs], self.policy.device))
-            phi = phi.detach().cpu().numpy().astype(np.float32)
-            mean, std = self.selector.scores(bi.pad_rows(phi))
+            _, phi = _features(self.policy, context)
             row = {"episode": context.episode, "t": self._decisions * self.T_act, "k": decision.k}
-            for w, window in enumerate(self.windows):
-                for j in range(rewards.shape[0]):
-                    row[f"r{j}_w{window}"] = float(rewards[j, w])
-            for j in range(rewards.shape[0]):
-                row[f"mean{j}"] = float(mean[0, j])
-                row[f"std{j}"] = float(std[0, j]) if std is not None else float("nan")
+            row |= _reward_cells(rewards, self.windows) | _score_cells(self.selector, phi, rewards.shape[0])
             self.rows.append(row)
             self.phi.append(phi[0])
         self._decisions += 1
         return decision
+
+
+def _features(policy: ExpertConditionedPolicy, context: DecisionContext) -> tuple[torch.Tensor, np.ndarray]:
+    """The frozen encoder features of the context's observation: the tensor a chooser reads, and float32."""
+    with torch.inference_mode():
+        phi = policy.features(obs_batch([context.obs], policy.device))
+    return phi, phi.detach().cpu().numpy().astype(np.float32)
+
+
+def _reward_cells(rewards: np.ndarray, windows: Sequence[int]) -> dict[str, float]:
+    """r<j>_w<window>: every expert's counterfactual reward (K, len(windows)) as row cells."""
+    return {
+        f"r{j}_w{window}": float(rewards[j, w])
+        for w, window in enumerate(windows)
+        for j in range(len(rewards))
+    }
+
+
+def _score_cells(selector: Selector | None, phi: np.ndarray, K: int) -> dict[str, float]:
+    """mean<j>, std<j>: the selector's scores at the state (NaN without a selector or an std)."""
+    if selector is None:
+        return {f"{x}{j}": float("nan") for x in ("mean", "std") for j in range(K)}
+    mean, std = selector.scores(bi.pad_rows(phi))
+    cells = {f"mean{j}": float(mean[0, j]) for j in range(K)}
+    return cells | {f"std{j}": float(std[0, j]) if std is not None else float("nan") for j in range(K)}
 
 
 class OracleStateProbe(EpisodeDecider):
@@ -117,24 +136,16 @@ class OracleStateProbe(EpisodeDecider):
         decision = self.oracle.decide(context)
         if self._decisions % self.every == 0:
             rewards = context.simulator.counterfactual_rewards(self.windows)
-            with torch.inference_mode():
-                phi = self.policy.features(obs_batch([context.obs], self.policy.device))
-            phi = phi.detach().cpu().numpy().astype(np.float32)
+            phi_t, phi = _features(self.policy, context)
+            K = rewards.shape[0]
             base = {"episode": context.episode, "t": self._decisions * self.T_act}
-            for w, window in enumerate(self.windows):
-                for j in range(rewards.shape[0]):
-                    base[f"r{j}_w{window}"] = float(rewards[j, w])
-            nan = {f"{x}{j}": float("nan") for x in ("mean", "std") for j in range(rewards.shape[0])}
-            self.rows.append({**base, **nan, "method": ORACLE, "k": decision.k})
+            base |= _reward_cells(rewards, self.windows)
+            self.rows.append({**base, **_score_cells(None, phi, K), "method": ORACLE, "k": decision.k})
             self.phi.append(phi[0])
             for name, (decider, selector) in self.shadows.items():
-                (shadow,) = decider.decide_batch([replace(context, rng=copy.deepcopy(context.rng))])
-                mean, std = selector.scores(bi.pad_rows(phi))
-                row = {**base, "method": name, "k": shadow.k}
-                for j in range(rewards.shape[0]):
-                    row[f"mean{j}"] = float(mean[0, j])
-                    row[f"std{j}"] = float(std[0, j]) if std is not None else float("nan")
-                self.rows.append(row)
+                # The row's own chooser on the features already computed, on a copy of the method stream.
+                ((k, _),) = decider.chooser.choose(lambda: phi_t, [copy.deepcopy(context.rng)])
+                self.rows.append({**base, **_score_cells(selector, phi, K), "method": name, "k": k})
                 self.phi.append(phi[0])
         self._decisions += 1
         return decision
