@@ -13,6 +13,10 @@ trajectories and the same measurement noise: rewards of different experts differ
 do. The original simulator and expert are never touched, and a branch of expert k equals continuing the
 original with expert k (tests/components/branching/test_branching.py).
 
+That future is the episode's own: a branch knows the target motion and noise that will happen. With a
+`future_seed` the branch draws both from other streams (`TrackingEnv.clone(future_seed)`), a future a
+controller could expect without knowing the episode's draws; branches with one seed again share it.
+
 Its own floor, above the experts and below the data (`components/` imports only downward): it reads the
 world and the experts, and both the demonstrations and the evaluation build on it.
 
@@ -93,13 +97,15 @@ def horizon_reward(nll_t: np.ndarray, h: int) -> float:
     return float(reward_labels(np.concatenate([[np.nan], nll_t[:h]]), h)[0])
 
 
-def branch(env: TrackingEnv, expert: Expert, H: int) -> Branch:
+def branch(env: TrackingEnv, expert: Expert, H: int, future_seed: int | None = None) -> Branch:
     """Run a copy of `expert` on a copy of `env` for H steps; neither original changes.
 
     Args:
         env: the simulator at step t.
         expert: the expert whose future is wanted, in its current state (bound to `env` or not).
         H: steps to run, >= 1.
+        future_seed: None: the episode's own target motion and sensor noise; an int: those of
+            `TrackingEnv.clone(future_seed)`.
 
     Returns:
         The branch: actions, the H states reached and their NLL.
@@ -109,7 +115,7 @@ def branch(env: TrackingEnv, expert: Expert, H: int) -> Branch:
     """
     if isinstance(H, bool) or not isinstance(H, int | np.integer) or H < 1:
         raise ValueError(f"branch horizon H must be a positive int, got {H!r}")
-    sim = env.clone()
+    sim = env.clone(future_seed)
     driver = expert.clone(env, sim)
     metrics = env.world.metrics
     actions, snapshots = [], []
@@ -124,20 +130,23 @@ def branch(env: TrackingEnv, expert: Expert, H: int) -> Branch:
     return Branch(int(expert.k), np.stack(actions), trace, nll)
 
 
-def branch_experts(env: TrackingEnv, experts: Sequence[Expert], H: int) -> list[Branch]:
-    """`branch` of every expert from the same state, in the order given.
+def branch_experts(
+    env: TrackingEnv, experts: Sequence[Expert], H: int, future_seed: int | None = None
+) -> list[Branch]:
+    """`branch` of every expert from the same state, in the order given, all with one future.
 
     Args:
         env: the simulator at step t.
         experts: one expert per k, e.g. the K planners of a rule-based rollout.
         H: steps per branch.
+        future_seed: None: the episode's own future; an int: one other future, shared by every branch.
 
     Returns:
         One Branch per expert.
     """
     if not experts:
         raise ValueError("branch_experts needs at least one expert")
-    return [branch(env, x, H) for x in experts]
+    return [branch(env, x, H, future_seed) for x in experts]
 
 
 def counterfactual_rewards(

@@ -4,6 +4,13 @@ At every re-planning step, every expert's planner is branched for H steps from t
 (`components/branching/branching.py`), and the expert whose branch scores the best eq. (8)
 `eq:reward_target` reward is executed for T_act steps. An upper bound on what choosing among the experts can
 gain under rule-based execution, for that look-ahead.
+
+The branches see the episode's own future: the target motion and sensor noise that will happen
+(`branching.py`), which no selector can know. `futures` = M > 0 (ours, an experiment of
+tools/oracle_variants.py) scores each expert by its mean reward over M other futures from the same state
+instead: the best choice in expectation, given the full state (true target positions included), without
+knowing the draws to come. The difference between the two splits the oracle's gain into what choosing
+gains and what foreknowledge gains.
 """
 
 from __future__ import annotations
@@ -26,25 +33,39 @@ class OracleDecider(EpisodeDecider):
     Args:
         horizon: look-ahead H, steps (`evaluation.oracle_horizon`).
         ties: which expert a tie goes to: 'lowest' k (explore; the row's rule) or 'highest' k (track; an
-            experiment of tools/oracle_ties.py, which asks how much of the oracle's gain is its tie rule).
+            experiment of tools/oracle_variants.py, which asks how much of the oracle's gain is its tie rule).
+        futures: 0 (the row): branch into the episode's own future. M >= 1: branch every expert into M
+            other futures (seeds from the episode's method stream, one future shared by the K experts) and
+            score each by its mean reward over them.
     """
 
-    def __init__(self, horizon: int, ties: str = "lowest") -> None:
+    def __init__(self, horizon: int, ties: str = "lowest", futures: int = 0) -> None:
         if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
             raise ValueError(f"oracle horizon must be a positive int, got {horizon!r}")
         if ties not in ("lowest", "highest"):
             raise ValueError(f"oracle ties must go to the 'lowest' or 'highest' k, got {ties!r}")
-        self.horizon, self.ties = int(horizon), ties
+        if isinstance(futures, bool) or not isinstance(futures, int | np.integer) or futures < 0:
+            raise ValueError(f"oracle futures must be an int >= 0, got {futures!r}")
+        self.horizon, self.ties, self.futures = int(horizon), ties, int(futures)
 
     def decide(self, context: DecisionContext) -> Decision:
         """The expert whose H-step branch scores best; its planner then acts (rule-based execution).
 
-        Reads neither the observation nor the method stream: the oracle reads the simulator and draws nothing.
+        Reads no observation. With `futures` 0 it draws nothing; with M it draws the M futures' seeds from
+        the method stream.
 
         Returns:
             Decision(k, None).
         """
-        rewards = [b.reward() for b in context.simulator.branches(self.horizon)]
+        if self.futures == 0:
+            rewards = [b.reward() for b in context.simulator.branches(self.horizon)]
+        else:
+            seeds = context.rng.integers(0, 2**63 - 1, size=self.futures)
+            # every expert's mean over the same M futures (one sum, the same order for each expert)
+            per_future = np.array(
+                [[b.reward() for b in context.simulator.branches(self.horizon, int(s))] for s in seeds]
+            )
+            rewards = list(per_future.mean(axis=0))
         if self.ties == "highest":
             return Decision(len(rewards) - 1 - int(np.argmax(rewards[::-1])), None)
         return Decision(int(np.argmax(rewards)), None)

@@ -79,9 +79,10 @@ class SimulatorView:
         """K under rule-based execution, 0 under learned execution."""
         return len(self._planners)
 
-    def branches(self, H: int) -> list[Branch]:
-        """Every planner's H-step future from the current state, index k (`branch_experts`)."""
-        return branch_experts(self._env, self._planners, H)
+    def branches(self, H: int, future_seed: int | None = None) -> list[Branch]:
+        """Every planner's H-step future from the current state, index k (`branch_experts`): the episode's
+        own future, or with `future_seed` one other future shared by every planner."""
+        return branch_experts(self._env, self._planners, H, future_seed)
 
     def counterfactual_rewards(self, windows: Sequence[int]) -> np.ndarray:
         """(K, W) every planner's eq. (8) reward over each window, nats (`counterfactual_rewards`)."""

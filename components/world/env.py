@@ -45,7 +45,8 @@ be kept by reference; `seen` and `visits` are read-only views updated in place (
 Branching [R] (DESIGN.md section 7): `clone()` is an exact, independent copy of the episode state (robot,
 targets, beliefs, seen mask, visits, observation history, both random streams), sharing the static plan
 arrays (`STATIC`); stepping the clone never touches the original, and the clone's future target motion
-and sensor noise are the original's (`components/branching/branching.py`).
+and sensor noise are the original's (`components/branching/branching.py`), unless `clone(future_seed)`
+gives it another future.
 """
 
 from __future__ import annotations
@@ -425,22 +426,39 @@ class TrackingEnv:
         view.flags.writeable = False
         return view
 
-    def clone(self) -> TrackingEnv:
+    def clone(self, future_seed: int | None = None) -> TrackingEnv:
         """An exact, independent copy of the episode state that shares the static plan arrays.
 
         Every attribute outside `STATIC` is deep-copied (random generators included, so the copy draws the
         same future target motion and sensor noise); the `STATIC` ones are shared by reference. Stepping,
         observing or reading `seen` on either never changes the other.
 
+        Args:
+            future_seed: None (the default) keeps the episode's own target-motion and sensor streams: the
+                copy's future is the episode's. An int replaces both by streams of
+                `SeedSequence(future_seed)`: the same state with another future, one a controller that
+                does not know the episode's draws could expect (clones with one seed share that future,
+                so experts branched with it see the same target motion and noise).
+
         Returns:
             A TrackingEnv in exactly this state.
+
+        Raises:
+            ValueError: if future_seed is neither None nor a non-negative int.
         """
+        if future_seed is not None and (
+            isinstance(future_seed, bool) or not isinstance(future_seed, int | np.integer) or future_seed < 0
+        ):
+            raise ValueError(f"future_seed must be None or an int >= 0, got {future_seed!r}")
         new = object.__new__(TrackingEnv)
         state = self.__dict__
         memo = {id(state[name]): state[name] for name in self.STATIC}
         new.__dict__.update(
             {name: v if name in self.STATIC else copy.deepcopy(v, memo) for name, v in state.items()}
         )
+        if future_seed is not None:
+            motion, sensor = np.random.SeedSequence(int(future_seed)).spawn(2)
+            new._rng_motion, new._rng_sensor = np.random.default_rng(motion), np.random.default_rng(sensor)
         return new
 
     def snapshot(self) -> EnvSnapshot:

@@ -1,4 +1,4 @@
-"""tools/oracle_ties.py: with the row's own tie rule it reproduces the profile's Oracle-rule episodes; the
+"""tools/oracle_variants.py: with the row's own tie rule it reproduces the profile's Oracle-rule episodes; the
 saved evaluation is one `tools/compare_evaluations.py` reads; a bad episode count is refused."""
 
 import pandas as pd
@@ -11,7 +11,7 @@ from components.evaluation.rollout import MethodEvaluation, RolloutSetting, eval
 from components.world.plan_set import load_plan_set
 from params import load_profile, profile_path
 from tools.compare_evaluations import compare
-from tools.oracle_ties import main, run
+from tools.oracle_variants import main, run
 
 SMOKE = load_profile(profile_path("smoke"))
 
