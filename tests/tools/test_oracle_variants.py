@@ -11,7 +11,7 @@ from components.evaluation.rollout import MethodEvaluation, RolloutSetting, eval
 from components.world.plan_set import load_plan_set
 from params import load_profile, profile_path
 from tools.compare_evaluations import compare
-from tools.oracle_variants import main, run
+from tools.oracle_variants import main, run, variant_name
 
 SMOKE = load_profile(profile_path("smoke"))
 
@@ -52,3 +52,22 @@ def test_an_episode_count_outside_the_oracles_is_refused(store, tmp_path):
         run("smoke", store, "highest", 3, False, tmp_path / "x")
     with pytest.raises(ValueError, match="no held-out plans"):
         run("smoke", store, "highest", 1, True, tmp_path / "x")
+
+
+def test_a_futures_variant_is_saved_under_its_name_and_pairs_with_the_row(store, tmp_path):
+    r = run("smoke", store, "lowest", 1, False, tmp_path / "f2", futures=2)
+    saved = load_artifact(tmp_path / "f2", expected_kind=MethodEvaluation.KIND)
+    assert saved.method == "Oracle-rule, mean over 2 other futures (ours)" and r["episodes"] == 1
+    run("smoke", store, "lowest", 1, False, tmp_path / "own")
+    assert compare(tmp_path / "own", tmp_path / "f2")["paired_episodes"] == 1
+    with pytest.raises(ValueError, match="oracle futures must be an int >= 0, got -1"):
+        run("smoke", store, "lowest", 1, False, tmp_path / "bad", futures=-1)
+    assert not (tmp_path / "bad").exists()
+
+
+def test_variant_names_say_what_differs_from_the_row():
+    assert variant_name("lowest", 0) == "Oracle-rule (ours)"
+    assert variant_name("highest", 0) == "Oracle-rule, ties to the highest k (ours)"
+    assert (
+        variant_name("highest", 4) == "Oracle-rule, ties to the highest k, mean over 4 other futures (ours)"
+    )

@@ -119,6 +119,47 @@ def test_clones_draw_the_same_target_motion_and_noise(plan):
     assert a._rng_motion.bit_generator.state == b._rng_motion.bit_generator.state
 
 
+def test_a_future_seed_gives_the_same_state_another_shared_future(plan):
+    """clone(future_seed): the state is copied exactly; clones with one seed draw one future whatever they
+    do, another seed or the episode's own streams another; the original's streams are untouched."""
+    env, _ = state_at(plan, 2, 8)
+    streams = (env._rng_motion.bit_generator.state, env._rng_sensor.bit_generator.state)
+    a, b, c, own = env.clone(11), env.clone(11), env.clone(12), env.clone()
+    assert_same(
+        {n: v for n, v in _episode_state(a).items() if not n.startswith("_rng")},
+        {n: v for n, v in _episode_state(env).items() if not n.startswith("_rng")},
+    )
+    for t in range(15):
+        a.step(np.array([10.0, 0.5]))
+        b.step(np.array([0.0, -1.0 if t % 2 else 1.0]))
+        c.step(np.array([10.0, 0.5]))
+        own.step(np.array([10.0, 0.5]))
+    np.testing.assert_array_equal(a.x_true, b.x_true)
+    assert a._rng_sensor.bit_generator.state == b._rng_sensor.bit_generator.state
+    live = env.exist
+    assert not np.allclose(a.x_true[live], c.x_true[live]) and not np.allclose(
+        a.x_true[live], own.x_true[live]
+    )
+    assert (env._rng_motion.bit_generator.state, env._rng_sensor.bit_generator.state) == streams
+    for bad in (-1, 1.5, True, "3"):
+        with pytest.raises(
+            ValueError, match=re.escape(f"future_seed must be None or an int >= 0, got {bad!r}")
+        ):
+            env.clone(bad)
+
+
+def test_branches_with_one_future_seed_share_it_and_differ_from_the_episodes(plan):
+    env, expert = state_at(plan, 0, 30)
+    planners = takeover_experts(env, expert, EXPERTS, WORLD)
+    seeded, again, own = (branch_experts(env, planners, 20, s) for s in (5, 5, None))
+    for x, y in zip(seeded, again, strict=True):
+        np.testing.assert_array_equal(x.nll_t, y.nll_t)
+    for x in seeded[1:]:
+        np.testing.assert_array_equal(x.trace.x_true, seeded[0].trace.x_true)
+    assert not np.allclose(seeded[0].trace.x_true[:, env.exist], own[0].trace.x_true[:, env.exist])
+    np.testing.assert_array_equal(branch(env, planners[1], 20, 5).nll_t, seeded[1].nll_t)
+
+
 @pytest.mark.parametrize("k", range(K))
 def test_branching_the_same_expert_twice_is_identical(plan, k):
     env, expert = state_at(plan, k, 30)

@@ -122,7 +122,7 @@ class _Simulator:
     def __init__(self, rewards) -> None:
         self.rewards = rewards
 
-    def branches(self, horizon: int):
+    def branches(self, horizon: int, future_seed=None):
         return [_Branch(r) for r in self.rewards]
 
 
@@ -143,3 +143,39 @@ def test_oracle_ties_go_to_the_lowest_k_or_on_request_the_highest(rewards, lowes
     assert OracleDecider(4, ties="highest").decide(context).k == highest
     with pytest.raises(ValueError, match="'lowest' or 'highest' k, got 'track'"):
         OracleDecider(4, ties="track")
+
+
+def test_with_m_futures_the_oracle_executes_the_argmax_of_the_mean_over_them(plan):
+    """futures = M: the seeds are the method stream's next M draws, every expert is branched into each
+    future, and the argmax of the mean is executed; with 0 the oracle draws nothing from the stream."""
+    chose_other, differs = False, False
+    for k, steps in ((0, 40), (2, 40), (1, 120), (2, 120)):
+        env, expert = state_at(plan, k, steps)
+        planners = takeover_experts(env, expert, EXPERTS, WORLD)
+        view = SimulatorView(env, planners)
+        seeds = np.random.default_rng(9).integers(0, 2**63 - 1, size=3)
+        by_hand = np.array([[branch(env, x, 8, int(sd)).reward() for x in planners] for sd in seeds])
+        rng = np.random.default_rng(9)
+        d = OracleDecider(8, futures=3).decide(DecisionContext(0, env.observation(), rng, view))
+        assert d.k == int(np.argmax(by_hand.mean(axis=0))) and d.actions is None
+        assert rng.bit_generator.state == _after(9, 3)
+        untouched = np.random.default_rng(9)
+        own = OracleDecider(8).decide(DecisionContext(0, env.observation(), untouched, view))
+        assert untouched.bit_generator.state == np.random.default_rng(9).bit_generator.state
+        chose_other |= d.k != 0
+        differs |= bool(np.any(by_hand[0] != [branch(env, x, 8).reward() for x in planners])) or own.k != d.k
+    assert chose_other, "every state chose expert 0: the test cannot tell argmax from a constant"
+    assert differs, "the other futures scored as the episode's own: the seeds did not take"
+
+
+def _after(seed: int, draws: int) -> dict:
+    rng = np.random.default_rng(seed)
+    rng.integers(0, 2**63 - 1, size=draws)
+    return rng.bit_generator.state
+
+
+def test_bad_oracle_future_counts_are_refused():
+    assert OracleDecider(4, futures=2).futures == 2 and OracleDecider(4).futures == 0
+    for bad in (-1, True, 1.0, "2"):
+        with pytest.raises(ValueError, match=f"^oracle futures must be an int >= 0, got {bad!r}$"):
+            OracleDecider(4, futures=bad)
