@@ -259,10 +259,15 @@ def _rewards(frame: pd.DataFrame, window: int, K: int) -> np.ndarray:
     return frame[[f"r{j}_w{window}" for j in range(K)]].to_numpy()
 
 
+def _mean(x: np.ndarray) -> float:
+    return float(np.mean(x)) if len(x) else float("nan")
+
+
 def regret_table(visited: VisitedStates, K: int, experts: Sequence[str]) -> pd.DataFrame:
     """Per (row, window): probed decisions, regret, accuracy, the share of states with a unique best expert
-    and with every expert tied, and per expert the share of decisions that chose it and the share of states
-    where it was the best (ties to the lowest k), plus the regret by third of the episode."""
+    and with every expert tied, the regret where not every expert ties and the accuracy where one is best,
+    and per expert the share of decisions that chose it and the share of states where it was the best (ties
+    to the lowest k), plus the regret by third of the episode."""
     rows = []
     d = visited.decisions
     third = np.minimum((d["t"].to_numpy() * 3) // visited.steps, 2)
@@ -282,6 +287,10 @@ def regret_table(visited: VisitedStates, K: int, experts: Sequence[str]) -> pd.D
                 # On a tie every tied choice is correct; when all tie, no choice changes the window's NLL.
                 "unique_best": float((top.sum(1) == 1).mean()),
                 "all_tied": float(top.all(1).mean()),
+                # The same two scores on the states where the choice can matter: regret where not every
+                # expert ties, accuracy where exactly one is best (NaN where there are none).
+                "regret_untied": _mean(regret[~top.all(1)]),
+                "accuracy_unique": _mean(regret[top.sum(1) == 1] <= 0),
             }
             best = r.argmax(1)
             for j, name in enumerate(experts):

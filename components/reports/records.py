@@ -239,7 +239,7 @@ _RECORDS = (
         "regret and accuracy per row, by third of the episode, the (best, chosen) confusion, and how far the "
         "visited states lie from the demonstrations each head was fitted on.",
         RULE_DIAGNOSTICS_PARAMS,
-        "rdiag2",
+        "rdiag3",
         group="evaluation",
     ),
     TableRecord(
@@ -250,7 +250,7 @@ _RECORDS = (
         "its own paired held-out episodes, probed the same way; how far those states lie from the training "
         "plans' demonstrations is the shift a held-out plan adds.",
         RULE_DIAGNOSTICS_PARAMS,
-        "rdiagh2",
+        "rdiagh3",
         group="heldout",
     ),
     TableRecord(
@@ -262,7 +262,7 @@ _RECORDS = (
         "reached state and every selecting rule row's choice there is scored, without acting: regret and "
         "accuracy per row beside the oracle's own, the confusion and the feature shift.",
         ORACLE_DIAGNOSTICS_PARAMS,
-        "odiag2",
+        "odiag3",
         group="evaluation",
     ),
     TableRecord(
@@ -272,7 +272,7 @@ _RECORDS = (
         "oracle_state_diagnostics on the held-out plans (issue 23, ours): Oracle-rule's paired held-out "
         "episodes, probed the same way.",
         ORACLE_DIAGNOSTICS_PARAMS,
-        "odiagh2",
+        "odiagh3",
         group="heldout",
     ),
     TableRecord(

@@ -12,15 +12,18 @@ from components.reports.artifact import RenderedTable
 def _regret_markdown(regrets: pd.DataFrame, experts: Sequence[str]) -> str:
     head = (
         "| Row | Window (steps) | Decisions | Regret (nats) ↓ | Accuracy ↑ | Unique best / all tied | "
-        "Regret early / middle / late | " + " | ".join(f"{n}: chosen / best" for n in experts) + " |"
+        "Regret untied ↓ | Accuracy unique ↑ | Regret early / middle / late | "
+        + " | ".join(f"{n}: chosen / best" for n in experts)
+        + " |"
     )
-    lines = [head, "|---|" + "---:|" * (6 + len(experts))]
+    lines = [head, "|---|" + "---:|" * (8 + len(experts))]
     for _, r in regrets.iterrows():
         thirds = " / ".join(f"{r[f'regret_{p}']:.3f}" for p in ("early", "middle", "late"))
         shares = " | ".join(f"{r[f'chose_{n}']:.2f} / {r[f'best_{n}']:.2f}" for n in experts)
         lines.append(
             f"| {r['method']} | {int(r['window'])} | {int(r['decisions'])} | {r['regret']:.3f} | "
-            f"{r['accuracy']:.3f} | {r['unique_best']:.2f} / {r['all_tied']:.2f} | {thirds} | {shares} |"
+            f"{r['accuracy']:.3f} | {r['unique_best']:.2f} / {r['all_tied']:.2f} | "
+            f"{r['regret_untied']:.3f} | {r['accuracy_unique']:.3f} | {thirds} | {shares} |"
         )
     return "\n".join(lines)
 
@@ -86,8 +89,10 @@ def render_visited(
         intro + " Regret = best reward - the chosen expert's (0 is perfect), accuracy = share of decisions "
         "that chose a best expert. 'Unique best / all tied': the share of states with one best expert, and "
         "with every expert's reward equal (no choice changes the window's NLL: no expert detects a target in "
-        "it). 'chosen / best': the share of decisions choosing each expert and the share of states where it "
-        "was the best (ties to the lowest k, explore).",
+        "it). 'Regret untied': the regret over the states where not every expert ties; 'accuracy unique': "
+        "the share choosing the best where exactly one expert is best (the plain accuracy counts every tie "
+        "as correct). 'chosen / best': the share of decisions choosing each expert and the share of states "
+        "where it was the best (ties to the lowest k, explore).",
         "",
         _regret_markdown(regrets, experts),
         "",

@@ -146,6 +146,16 @@ def test_regret_accuracy_thirds_and_confusion_by_hand():
         _visited([[-2, -2, -2], [-1, -2, -3]], k=[2, 0], t=[0, 4]), 3, EXPERT_NAMES
     ).to_dict("records")
     assert (tied["unique_best"], tied["all_tied"], tied["accuracy"]) == (0.5, 0.5, 1.0)
+    # where the choice matters: every state of v is untied; one best at the first two, one of them missed
+    assert row["regret_untied"] == pytest.approx(0.25) and row["accuracy_unique"] == 0.5
+    # the all-tied state drops out of the untied regret; the unique-best one was chosen right
+    assert (tied["regret_untied"], tied["accuracy_unique"]) == (0.0, 1.0)
+    (missed,) = regret_table(
+        _visited([[-2, -2, -2], [-1, -3, -3], [-4, -1, -1]], k=[1, 2, 0], t=[0, 4, 8]), 3, EXPERT_NAMES
+    ).to_dict("records")
+    assert missed["regret_untied"] == pytest.approx((2 + 3) / 2) and missed["accuracy_unique"] == 0.0
+    (none,) = regret_table(_visited([[-2, -2, -2]], k=[0], t=[0]), 3, EXPERT_NAMES).to_dict("records")
+    assert np.isnan(none["regret_untied"]) and np.isnan(none["accuracy_unique"])
     conf = confusion(v, 3, 4).set_index(["best", "chosen"])
     assert conf.loc[(1, 0), "count"] == 1 and conf.loc[(1, 0), "regret_sum"] == 1.0
     assert conf["count"].sum() == 4 and conf["regret_sum"].sum() == pytest.approx(1.0)
