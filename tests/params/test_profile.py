@@ -214,3 +214,15 @@ def test_the_longer_oracle_profile_is_the_fp32_profile_with_the_oracle_changed_o
     assert (h60.evaluation.oracle_horizon, h60.evaluation.oracle_episodes) == (60, 10)
     oracle = {"evaluation": {"oracle_horizon", "oracle_episodes"}, "name": True}
     assert h60.model_dump(exclude=oracle) == fp32.model_dump(exclude=oracle)
+
+
+def test_the_long_label_profile_is_the_fp32_profile_with_the_label_window_changed_only():
+    """docs/experiments/paper_fp32_cf60.yaml changes the counterfactual label window only, so its demonstrations
+    are the fp32 experiment's up to the long-window rewards."""
+    from params import PROJECT_ROOT
+
+    fp32 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32.yaml")
+    cf60 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32_cf60.yaml")
+    assert (fp32.data.counterfactual_horizon, cf60.data.counterfactual_horizon) == (20, 60)
+    window = {"data": {"counterfactual_horizon"}, "name": True}
+    assert cf60.model_dump(exclude=window) == fp32.model_dump(exclude=window)
