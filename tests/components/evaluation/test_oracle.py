@@ -123,6 +123,7 @@ class _Simulator:
         self.rewards = rewards
 
     def branches(self, horizon: int, future_seed=None):
+        self.asked = [*getattr(self, "asked", []), (horizon, future_seed)]
         return [_Branch(r) for r in self.rewards]
 
 
@@ -179,3 +180,15 @@ def test_bad_oracle_future_counts_are_refused():
     for bad in (-1, True, 1.0, "2"):
         with pytest.raises(ValueError, match=f"^oracle futures must be an int >= 0, got {bad!r}$"):
             OracleDecider(4, futures=bad)
+
+
+def test_each_future_is_branched_with_the_next_seed_of_the_method_stream():
+    from types import SimpleNamespace
+
+    sim = _Simulator((-3.0, -1.0, -2.0))
+    d = OracleDecider(6, futures=3).decide(SimpleNamespace(simulator=sim, rng=np.random.default_rng(2)))
+    seeds = np.random.default_rng(2).integers(0, 2**63 - 1, size=3)
+    assert sim.asked == [(6, int(s)) for s in seeds] and d.k == 1
+    own = _Simulator((-3.0, -1.0, -2.0))
+    OracleDecider(6).decide(SimpleNamespace(simulator=own, rng=None))
+    assert own.asked == [(6, None)]
