@@ -13,6 +13,10 @@ profile's `eval_oracle_rule` (or `_heldout`: the same seeds, plans, look-ahead a
 - `--futures M` (M >= 1): every expert is scored by its mean reward over M futures drawn from other streams
   (`OracleDecider(futures=M)`): the best choice in expectation, without knowing the episode's draws. What
   the row gains beyond this is foreknowledge, which no selector can take.
+- `--knows belief` (with `--futures M`): each future also starts from targets drawn from what the robot
+  knows (`belief_targets`: its beliefs, the slots it has detected, the cells it has seen), not the true
+  ones: a model-predictive selector a robot with a model of the targets could run (ours). What the
+  `--futures M` oracle gains beyond it is knowing where the targets are.
 
 It saves the evaluation as the asset would, into `--out`, so that `tools/compare_evaluations.py` pairs it with
 the row's own run or with Track-rule. The floor plans are read from the profile's store (`--store`, the
@@ -33,16 +37,25 @@ from components.world.plan_set import FloorPlanSet
 from params import load_profile, profile_path
 
 
-def variant_name(ties: str, futures: int) -> str:
+def variant_name(ties: str, futures: int, knows: str = "state") -> str:
     """The saved evaluation's row name: Oracle-rule with what differs from the row."""
-    parts = ([f"ties to the {ties} k"] if ties != "lowest" else []) + (
-        [f"mean over {futures} other futures"] if futures else []
+    parts = (
+        ([f"ties to the {ties} k"] if ties != "lowest" else [])
+        + ([f"mean over {futures} other futures"] if futures else [])
+        + (["targets drawn from the robot's beliefs"] if knows == "belief" else [])
     )
     return "Oracle-rule" + (f", {', '.join(parts)}" if parts else "") + " (ours)"
 
 
 def run(
-    profile_arg: str, store: Path, ties: str, episodes: int, heldout: bool, out: Path, futures: int = 0
+    profile_arg: str,
+    store: Path,
+    ties: str,
+    episodes: int,
+    heldout: bool,
+    out: Path,
+    futures: int = 0,
+    knows: str = "state",
 ) -> dict[str, float]:
     """Evaluate the oracle variant on the profile's paired episodes and save it to `out`; its mean NLL,
     episodes and CPU seconds."""
@@ -52,14 +65,14 @@ def run(
         raise ValueError(
             f"--episodes must be in 1..evaluation.oracle_episodes ({e.oracle_episodes}), got {episodes}"
         )
-    decider = OracleDecider(e.oracle_horizon, ties=ties, futures=futures)  # refuses bad --ties / --futures
+    decider = OracleDecider(e.oracle_horizon, ties=ties, futures=futures, knows=knows)  # refuses bad flags
     plans: FloorPlanSet = load_artifact(store / "floorplans", expected_kind=FloorPlanSet.KIND)
     chosen = plans.heldout if heldout else plans.plans
     if not chosen:
         raise ValueError(f"{store / 'floorplans'} has no {'held-out' if heldout else 'training'} plans")
     cpu = time.process_time()
     result = evaluate_method(
-        variant_name(ties, futures),
+        variant_name(ties, futures, knows),
         decider,
         "rule",
         chosen,
@@ -82,12 +95,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--store", type=Path, required=True, help="the profile's assets store (floorplans)")
     parser.add_argument("--ties", choices=("lowest", "highest"), default="lowest")
     parser.add_argument("--futures", type=int, default=0, help="0: the episode's own future; M: M others")
+    parser.add_argument(
+        "--knows", choices=("state", "belief"), default="state", help="belief: needs --futures"
+    )
     parser.add_argument("--episodes", type=int, required=True, help="first paired episodes to run")
     parser.add_argument("--heldout", action="store_true", help="the held-out plans (default: training plans)")
     parser.add_argument("--out", type=Path, required=True, help="folder to save the evaluation in")
     args = parser.parse_args(argv)
-    r = run(args.profile, args.store, args.ties, args.episodes, args.heldout, args.out, args.futures)
-    tag = f"oracle_ties_{args.ties}_futures_{args.futures}"
+    r = run(
+        args.profile, args.store, args.ties, args.episodes, args.heldout, args.out, args.futures, args.knows
+    )
+    tag = f"oracle_ties_{args.ties}_futures_{args.futures}_knows_{args.knows}"
     print(f"{tag}_nll: {r['nll']:.3f} nats over {int(r['episodes'])} episodes")
     print(f"{tag}_cpu: {r['cpu_s'] / 60:.1f} CPU min ({cpu_model()})")
     return 0

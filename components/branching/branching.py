@@ -16,6 +16,8 @@ original with expert k (tests/components/branching/test_branching.py).
 That future is the episode's own: a branch knows the target motion and noise that will happen. With a
 `future_seed` the branch draws both from other streams (`TrackingEnv.clone(future_seed)`), a future a
 controller could expect without knowing the episode's draws; branches with one seed again share it.
+A branch also knows where every target truly is; with `targets` it starts from other targets instead, e.g.
+ones drawn from what the robot knows (`belief_targets`: its beliefs, detections and views).
 
 Its own floor, above the experts and below the data (`components/` imports only downward): it reads the
 world and the experts, and both the demonstrations and the evaluation build on it.
@@ -45,6 +47,7 @@ from params.world import WorldParams
 
 __all__ = [
     "Branch",
+    "belief_targets",
     "branch",
     "branch_experts",
     "counterfactual_labels",
@@ -97,7 +100,13 @@ def horizon_reward(nll_t: np.ndarray, h: int) -> float:
     return float(reward_labels(np.concatenate([[np.nan], nll_t[:h]]), h)[0])
 
 
-def branch(env: TrackingEnv, expert: Expert, H: int, future_seed: int | None = None) -> Branch:
+def branch(
+    env: TrackingEnv,
+    expert: Expert,
+    H: int,
+    future_seed: int | None = None,
+    targets: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Branch:
     """Run a copy of `expert` on a copy of `env` for H steps; neither original changes.
 
     Args:
@@ -106,6 +115,7 @@ def branch(env: TrackingEnv, expert: Expert, H: int, future_seed: int | None = N
         H: steps to run, >= 1.
         future_seed: None: the episode's own target motion and sensor noise; an int: those of
             `TrackingEnv.clone(future_seed)`.
+        targets: None: the true targets; (x_true, exist): these instead (`TrackingEnv.clone`).
 
     Returns:
         The branch: actions, the H states reached and their NLL.
@@ -115,7 +125,7 @@ def branch(env: TrackingEnv, expert: Expert, H: int, future_seed: int | None = N
     """
     if isinstance(H, bool) or not isinstance(H, int | np.integer) or H < 1:
         raise ValueError(f"branch horizon H must be a positive int, got {H!r}")
-    sim = env.clone(future_seed)
+    sim = env.clone(future_seed, targets)
     driver = expert.clone(env, sim)
     metrics = env.world.metrics
     actions, snapshots = [], []
@@ -131,7 +141,11 @@ def branch(env: TrackingEnv, expert: Expert, H: int, future_seed: int | None = N
 
 
 def branch_experts(
-    env: TrackingEnv, experts: Sequence[Expert], H: int, future_seed: int | None = None
+    env: TrackingEnv,
+    experts: Sequence[Expert],
+    H: int,
+    future_seed: int | None = None,
+    targets: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> list[Branch]:
     """`branch` of every expert from the same state, in the order given, all with one future.
 
@@ -140,13 +154,14 @@ def branch_experts(
         experts: one expert per k, e.g. the K planners of a rule-based rollout.
         H: steps per branch.
         future_seed: None: the episode's own future; an int: one other future, shared by every branch.
+        targets: None: the true targets; (x_true, exist): these, for every branch.
 
     Returns:
         One Branch per expert.
     """
     if not experts:
         raise ValueError("branch_experts needs at least one expert")
-    return [branch(env, x, H, future_seed) for x in experts]
+    return [branch(env, x, H, future_seed, targets) for x in experts]
 
 
 def counterfactual_rewards(
@@ -227,3 +242,59 @@ def takeover_experts(
         x.reset(env)
         out.append(x)
     return out
+
+
+BELIEF_DRAWS = 32
+"""Gaussian draws per remembered target before its belief mean stands in (`belief_targets`)."""
+
+
+def belief_targets(env: TrackingEnv, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Targets drawn from what the robot knows (ours): a world a selector could imagine without the truth.
+
+    The robot knows its beliefs N(mu_j, Sigma_j), which slots it has ever detected, the cells it has ever
+    seen, and the count rule (`world.targets`). So: the count is uniform over n_min .. n_max, at least one
+    past the highest slot ever detected (slots fill from 0, so a detected slot j means n > j); a slot ever
+    detected is drawn from its belief, keeping the first of `BELIEF_DRAWS` draws that lands on a free cell
+    (the belief mean's nearest free cell centre when none does); a slot never detected is drawn uniformly
+    from the cell centres with the spawn clearance that were never seen (the targets move about a pixel a
+    step, so one in a seen cell would have been detected: an approximation), or outside the current view
+    when every such cell has been seen. Not the true posterior over targets, which would weigh every past
+    view; the spawn's pairwise and robot distances are not imposed.
+
+    Args:
+        env: the simulator at a decision (read only: beliefs, detections, `seen`, `fov`, the plan).
+        rng: the stream to draw from.
+
+    Returns:
+        x_true (J, 2) px (NaN where a slot does not exist) and exist (J,) bool, for `TrackingEnv.clone`.
+    """
+    p = env.world.targets
+    known = env.last_detect_t >= 0
+    lowest = max(p.n_min, int(np.flatnonzero(known).max()) + 1 if known.any() else 0)
+    n = int(rng.integers(lowest, p.n_max + 1))
+    exist = np.arange(env.J) < n
+    x_true = np.full((env.J, 2), np.nan)
+    free = env._free
+    H, W = free.shape
+    spawnable = env._clearance >= p.clearance_px
+    unseen = np.flatnonzero(spawnable & ~env.seen)
+    cells = unseen if unseen.size else np.flatnonzero(spawnable & ~env.fov)
+    if cells.size == 0:
+        cells = np.flatnonzero(spawnable)
+    for j in range(n):
+        if known[j]:
+            draws = rng.multivariate_normal(env.mu[j], env.Sigma[j], size=BELIEF_DRAWS)
+            col, row = np.floor(draws[:, 0]).astype(np.int64), np.floor(draws[:, 1]).astype(np.int64)
+            inside = (col >= 0) & (col < W) & (row >= 0) & (row < H)
+            ok = inside & free[np.clip(row, 0, H - 1), np.clip(col, 0, W - 1)]
+            x_true[j] = draws[np.argmax(ok)] if ok.any() else _nearest_free_centre(free, env.mu[j])
+        else:
+            row, col = divmod(int(cells[rng.integers(cells.size)]), W)
+            x_true[j] = (col + 0.5, row + 0.5)
+    return x_true, exist
+
+
+def _nearest_free_centre(free: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    rows, cols = np.nonzero(free)
+    i = int(np.argmin((cols + 0.5 - xy[0]) ** 2 + (rows + 0.5 - xy[1]) ** 2))
+    return np.array([cols[i] + 0.5, rows[i] + 0.5])

@@ -32,7 +32,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from components.branching.branching import Branch, branch_experts, counterfactual_rewards, horizon_reward
+from components.branching.branching import (
+    Branch,
+    belief_targets,
+    branch_experts,
+    counterfactual_rewards,
+    horizon_reward,
+)
 from components.executors import EpisodeError, EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, Expert, K, make_expert
 from components.seeding import children
@@ -79,10 +85,17 @@ class SimulatorView:
         """K under rule-based execution, 0 under learned execution."""
         return len(self._planners)
 
-    def branches(self, H: int, future_seed: int | None = None) -> list[Branch]:
+    def branches(
+        self, H: int, future_seed: int | None = None, targets: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> list[Branch]:
         """Every planner's H-step future from the current state, index k (`branch_experts`): the episode's
-        own future, or with `future_seed` one other future shared by every planner."""
-        return branch_experts(self._env, self._planners, H, future_seed)
+        own future, or with `future_seed` one other future shared by every planner; from the true targets,
+        or from `targets` (`belief_targets`)."""
+        return branch_experts(self._env, self._planners, H, future_seed, targets)
+
+    def belief_targets(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Targets drawn from what the robot knows at this step (`branching.belief_targets`)."""
+        return belief_targets(self._env, rng)
 
     def counterfactual_rewards(self, windows: Sequence[int]) -> np.ndarray:
         """(K, W) every planner's eq. (8) reward over each window, nats (`counterfactual_rewards`)."""

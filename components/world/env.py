@@ -426,7 +426,9 @@ class TrackingEnv:
         view.flags.writeable = False
         return view
 
-    def clone(self, future_seed: int | None = None) -> TrackingEnv:
+    def clone(
+        self, future_seed: int | None = None, targets: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> TrackingEnv:
         """An exact, independent copy of the episode state that shares the static plan arrays.
 
         Every attribute outside `STATIC` is deep-copied (random generators included, so the copy draws the
@@ -439,12 +441,16 @@ class TrackingEnv:
                 `SeedSequence(future_seed)`: the same state with another future, one a controller that
                 does not know the episode's draws could expect (clones with one seed share that future,
                 so experts branched with it see the same target motion and noise).
+            targets: None (the default) keeps the true targets. (x_true (J, 2) px, exist (J,) bool) puts
+                other ones in their place (NaN where a slot does not exist), e.g. targets drawn from the
+                robot's beliefs (`branching.belief_targets`); everything the robot has recorded (beliefs,
+                detections, views) stays as it is.
 
         Returns:
-            A TrackingEnv in exactly this state.
+            A TrackingEnv in exactly this state (with `targets`: but for the targets).
 
         Raises:
-            ValueError: if future_seed is neither None nor a non-negative int.
+            ValueError: if future_seed is neither None nor a non-negative int, or targets are malformed.
         """
         if future_seed is not None and (
             isinstance(future_seed, bool) or not isinstance(future_seed, int | np.integer) or future_seed < 0
@@ -459,6 +465,17 @@ class TrackingEnv:
         if future_seed is not None:
             motion, sensor = np.random.SeedSequence(int(future_seed)).spawn(2)
             new._rng_motion, new._rng_sensor = np.random.default_rng(motion), np.random.default_rng(sensor)
+        if targets is not None:
+            x_true = np.array(targets[0], dtype=np.float64)
+            exist = np.array(targets[1])
+            if x_true.shape != (self.J, 2) or exist.shape != (self.J,) or exist.dtype != np.bool_:
+                raise ValueError(
+                    f"targets must be (x_true ({self.J}, 2) px, exist ({self.J},) bool), got "
+                    f"{x_true.shape} and {exist.dtype} {exist.shape}"
+                )
+            if not np.isfinite(x_true[exist]).all() or not np.isnan(x_true[~exist]).all():
+                raise ValueError("targets: x_true must be finite where a target exists and NaN elsewhere")
+            new.x_true, new.exist, new.n_targets = x_true, exist, int(exist.sum())
         return new
 
     def snapshot(self) -> EnvSnapshot:

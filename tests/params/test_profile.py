@@ -217,8 +217,8 @@ def test_the_longer_oracle_profile_is_the_fp32_profile_with_the_oracle_changed_o
 
 
 def test_the_long_label_profile_is_the_fp32_profile_with_the_label_window_changed_only():
-    """docs/experiments/paper_fp32_cf60.yaml changes the counterfactual label window only, so its demonstrations
-    are the fp32 experiment's up to the long-window rewards."""
+    """docs/experiments/paper_fp32_cf60.yaml changes the counterfactual label window only, so its
+    demonstrations are the fp32 experiment's up to the long-window rewards."""
     from params import PROJECT_ROOT
 
     fp32 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32.yaml")

@@ -122,7 +122,7 @@ class _Simulator:
     def __init__(self, rewards) -> None:
         self.rewards = rewards
 
-    def branches(self, horizon: int, future_seed=None):
+    def branches(self, horizon: int, future_seed=None, targets=None):
         self.asked = [*getattr(self, "asked", []), (horizon, future_seed)]
         return [_Branch(r) for r in self.rewards]
 
