@@ -60,6 +60,8 @@ def test_a_futures_variant_is_saved_under_its_name_and_pairs_with_the_row(store,
     assert saved.method == "Oracle-rule, mean over 2 other futures (ours)" and r["episodes"] == 1
     run("smoke", store, "lowest", 1, False, tmp_path / "own")
     assert compare(tmp_path / "own", tmp_path / "f2")["paired_episodes"] == 1
+    with pytest.raises(ValueError, match="needs futures >= 1"):
+        run("smoke", store, "lowest", 1, False, tmp_path / "bad", knows="belief")
     with pytest.raises(ValueError, match="oracle futures must be an int >= 0, got -1"):
         run("smoke", store, "lowest", 1, False, tmp_path / "bad", futures=-1)
     assert not (tmp_path / "bad").exists()

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from components.branching.branching import (
+    belief_targets,
     branch,
     branch_experts,
     counterfactual_labels,
@@ -158,6 +159,86 @@ def test_branches_with_one_future_seed_share_it_and_differ_from_the_episodes(pla
         np.testing.assert_array_equal(x.trace.x_true, seeded[0].trace.x_true)
     assert not np.allclose(seeded[0].trace.x_true[:, env.exist], own[0].trace.x_true[:, env.exist])
     np.testing.assert_array_equal(branch(env, planners[1], 20, 5).nll_t, seeded[1].nll_t)
+
+
+def test_a_clone_with_other_targets_keeps_everything_the_robot_recorded(plan):
+    env, _ = state_at(plan, 2, 30)
+    x = np.full((env.J, 2), np.nan)
+    x[:2] = [[40.5, 50.5], [60.5, 70.5]]
+    exist = np.arange(env.J) < 2
+    twin = env.clone(targets=(x, exist))
+    np.testing.assert_array_equal(twin.x_true, x)
+    assert list(twin.exist) == list(exist) and twin.n_targets == 2
+    np.testing.assert_array_equal(twin.mu, env.mu)
+    np.testing.assert_array_equal(twin.seen, env.seen)
+    assert env.n_targets == int(env.exist.sum()) and not np.array_equal(
+        env.x_true, twin.x_true, equal_nan=True
+    )
+    x[0] = 0.0  # the clone holds its own copy
+    assert twin.x_true[0, 0] == 40.5
+    bad = [
+        ((x[:3], exist), "targets must be"),
+        ((x, exist.astype(int)), "targets must be"),
+        ((np.where(exist[:, None], x, 1.0), exist), "NaN elsewhere"),
+        ((np.full((env.J, 2), np.nan), exist), "finite where a target exists"),
+    ]
+    for targets, message in bad:
+        with pytest.raises(ValueError, match=message):
+            env.clone(targets=targets)
+
+
+def _knowing_only(env: TrackingEnv) -> TrackingEnv:
+    """The same recorded state with other true targets: what belief_targets may not read."""
+    x = np.full((env.J, 2), np.nan)
+    x[: env.J] = [[30.5 + 7 * j, 40.5 + 3 * j] for j in range(env.J)]
+    return env.clone(targets=(x, np.ones(env.J, dtype=bool)))
+
+
+def test_belief_targets_follow_the_robots_knowledge_not_the_truth(plan):
+    env, _ = state_at(plan, 2, 150)
+    known = env.last_detect_t >= 0
+    assert known.any() and not known.all(), "the state must hold both detected and undetected slots"
+    p = WORLD.targets
+    lowest = max(p.n_min, int(np.flatnonzero(known).max()) + 1)
+    counts, spawnable = set(), env._clearance >= p.clearance_px
+    for seed in range(40):
+        x, exist = belief_targets(env, np.random.default_rng(seed))
+        n = int(exist.sum())
+        counts.add(n)
+        assert list(exist) == [j < n for j in range(env.J)] and lowest <= n <= p.n_max
+        assert np.isnan(x[~exist]).all() and np.isfinite(x[exist]).all()
+        cells = np.floor(x[exist]).astype(int)
+        assert env._free[cells[:, 1], cells[:, 0]].all()
+        fresh = exist & ~known  # never detected: on an unseen cell centre with the spawn clearance
+        c = cells[fresh[exist]]
+        assert (spawnable[c[:, 1], c[:, 0]] & ~env.seen[c[:, 1], c[:, 0]]).all()
+        np.testing.assert_array_equal(x[fresh] % 1.0, 0.5)
+        # the same draws whatever the true targets are
+        x2, exist2 = belief_targets(_knowing_only(env), np.random.default_rng(seed))
+        np.testing.assert_array_equal(x2, x)
+        assert list(exist2) == list(exist)
+    assert counts == set(range(lowest, p.n_max + 1))
+
+
+def test_a_remembered_target_is_drawn_from_its_belief_or_placed_at_the_nearest_free_cell(plan):
+    env, _ = state_at(plan, 2, 150)
+    j = int(np.flatnonzero(env.last_detect_t >= 0)[0])
+    twin = env.clone()
+    free = np.argwhere(env._free)[len(np.argwhere(env._free)) // 2]  # (row, col) of a free cell
+    twin.mu = env.mu.copy()
+    twin.Sigma = env.Sigma.copy()
+    twin.mu[j] = [free[1] + 0.3, free[0] + 0.6]
+    twin.Sigma[j] = np.eye(2) * 1e-6
+    x, _ = belief_targets(twin, np.random.default_rng(0))
+    np.testing.assert_allclose(x[j], twin.mu[j], atol=0.01)
+    wall = np.argwhere(~env._free)
+    inner = wall[(wall[:, 0] > 5) & (wall[:, 1] > 5)][0]
+    twin.mu[j] = [inner[1] + 0.5, inner[0] + 0.5]  # inside an obstacle, no spread: the nearest free centre
+    x, _ = belief_targets(twin, np.random.default_rng(0))
+    rows, cols = np.nonzero(env._free)
+    d = np.hypot(cols + 0.5 - twin.mu[j, 0], rows + 0.5 - twin.mu[j, 1])
+    assert np.hypot(*(x[j] - twin.mu[j])) == pytest.approx(d.min())
+    assert env._free[int(x[j, 1]), int(x[j, 0])]
 
 
 @pytest.mark.parametrize("k", range(K))

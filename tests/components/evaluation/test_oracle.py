@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from components.branching.branching import branch, takeover_experts
+from components.branching.branching import belief_targets, branch, takeover_experts
 from components.evaluation.oracle import OracleDecider
 from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
@@ -192,3 +192,36 @@ def test_each_future_is_branched_with_the_next_seed_of_the_method_stream():
     own = _Simulator((-3.0, -1.0, -2.0))
     OracleDecider(6).decide(SimpleNamespace(simulator=own, rng=None))
     assert own.asked == [(6, None)]
+
+
+def test_knowing_the_belief_each_future_starts_from_targets_drawn_from_its_seed(plan):
+    """knows='belief': future m's targets are `belief_targets` on the third child of its seed, shared by
+    the K experts; the decision is the argmax of the mean, and it does not change with the true targets."""
+    env, expert = state_at(plan, 2, 150)
+    planners = takeover_experts(env, expert, EXPERTS, WORLD)
+    seeds = np.random.default_rng(5).integers(0, 2**63 - 1, size=2)
+    by_hand = []
+    for sd in seeds:
+        targets = belief_targets(env, np.random.default_rng(np.random.SeedSequence(int(sd)).spawn(3)[2]))
+        by_hand.append([branch(env, x, 8, int(sd), targets).reward() for x in planners])
+    oracle = OracleDecider(8, futures=2, knows="belief")
+    d = oracle.decide(
+        DecisionContext(0, env.observation(), np.random.default_rng(5), SimulatorView(env, planners))
+    )
+    assert d.k == int(np.argmax(np.mean(by_hand, axis=0)))
+    state = [[branch(env, x, 8, int(sd)).reward() for x in planners] for sd in seeds]
+    assert not np.array_equal(state, by_hand), "the belief's targets scored as the true ones"
+    other = env.clone(targets=(np.where(env.exist[:, None], env.x_true + 3.0, np.nan), env.exist))
+    twins = [x.clone(env, other) for x in planners]
+    again = oracle.decide(
+        DecisionContext(0, other.observation(), np.random.default_rng(5), SimulatorView(other, twins))
+    )
+    assert again.k == d.k
+
+
+def test_an_oracle_must_know_the_state_or_the_belief_and_imagine_with_the_belief():
+    assert OracleDecider(4, futures=1, knows="belief").knows == "belief" and OracleDecider(4).knows == "state"
+    with pytest.raises(ValueError, match="'state' or the 'belief', got 'truth'"):
+        OracleDecider(4, futures=1, knows="truth")
+    with pytest.raises(ValueError, match="needs futures >= 1"):
+        OracleDecider(4, knows="belief")
