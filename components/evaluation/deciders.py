@@ -159,6 +159,48 @@ class LearnedDecider(Decider):
         ]
 
 
+class HeldDecider(Decider):
+    """A rule-execution decider whose every choice holds for `hold` decisions (ours, issue 23).
+
+    The counterfactual labels score "expert k drives the next H steps"; a rule row re-chooses every T_act
+    steps, so its experts take turns that no label describes (the learned rule rows switch expert at about
+    a third of their decisions, Oracle-rule at one in twenty). Holding each choice for hold = H / T_act
+    decisions executes what the labels scored. At the first decision of an episode, and then at every
+    hold-th, the inner decider chooses (one batch of the episodes due); in between the episode's last
+    choice runs again, and the inner decider is not asked (it draws nothing from the method stream then).
+
+    Keeps one counter per `context.episode`, so one instance serves one evaluation (a fresh one per run).
+
+    Args:
+        inner: a rule-execution decider (its decisions carry no actions).
+        hold: decisions each choice holds, >= 1 (1: the inner decider itself).
+    """
+
+    def __init__(self, inner: Decider, hold: int) -> None:
+        if isinstance(hold, bool) or not isinstance(hold, int | np.integer) or hold < 1:
+            raise ValueError(f"hold must be a positive int of decisions, got {hold!r}")
+        self.inner, self.hold = inner, int(hold)
+        self._held: dict[int, tuple[int, int]] = {}  # episode -> (k, decisions left before the next choice)
+
+    def decide_batch(self, contexts: Sequence[DecisionContext]) -> list[Decision]:
+        """The held choice of every episode in the middle of a hold; a fresh one for the others."""
+        due = [c for c in contexts if self._held.get(c.episode, (0, 0))[1] == 0]
+        fresh = iter(self.inner.decide_batch(due) if due else [])
+        out = []
+        for c in contexts:
+            k, left = self._held.get(c.episode, (0, 0))
+            if left == 0:
+                d = next(fresh)
+                if d.actions is not None or d.k is None:
+                    raise ValueError("HeldDecider holds rule-execution choices only (k, no actions)")
+                self._held[c.episode] = (d.k, self.hold - 1)
+            else:
+                d = Decision(k, None)
+                self._held[c.episode] = (k, left - 1)
+            out.append(d)
+        return out
+
+
 def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams | None) -> Decider:
     """The decider of one registered method; raises naming the model the method lacks.
 

@@ -1,0 +1,97 @@
+"""A selecting rule row with every choice held for several decisions (issue 23, ours).
+
+    python tools/held_selector.py --profile docs/experiments/paper_fp32.yaml --store /work/store_fp32 \
+        --row vbll_cf_rule --hold 5 --episodes 50 --out /work/store_hold/eval_vbll_cf_rule [--heldout]
+
+A rule row re-chooses its expert every T_act steps; its heads were fitted on labels that score one expert
+driving for H steps (`data.counterfactual_horizon`). This runs the profile's row `--row` (a method key of
+the registry, e.g. vbll_cf_rule, vbll_rule) on its own paired episodes (the first `--episodes`, the same
+seeds, plans and evaluation code as its `eval_<row>` asset) with each choice held for `--hold` decisions
+(`HeldDecider`; hold = H / T_act executes what the labels scored), from the store's selector heads and
+checkpoint, and saves the evaluation as the asset would, into `--out`, for `tools/compare_evaluations.py` and
+`tools/gain_table.py`. Prints `name: value unit` lines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from components.artifacts import load_artifact, save_artifact
+from components.evaluation.deciders import HeldDecider, Models, make_decider
+from components.evaluation.registry import all_methods, by_key
+from components.evaluation.rollout import RolloutSetting, evaluate_method
+from components.models.checkpoint import PolicyCheckpoint
+from components.reports.machine import cpu_model
+from components.selectors.artifact import FittedSelector
+from components.world.plan_set import FloorPlanSet
+from params import load_profile, profile_path
+
+
+def run(
+    profile_arg: str, store: Path, row: str, hold: int, episodes: int, heldout: bool, out: Path
+) -> dict[str, float]:
+    """Evaluate the held row on the profile's paired episodes and save it to `out`; its mean NLL, episodes
+    and CPU seconds."""
+    profile = load_profile(Path(profile_arg) if Path(profile_arg).suffix else profile_path(profile_arg))
+    e = profile.evaluation
+    specs = by_key(all_methods(e))
+    if row not in specs:
+        raise ValueError(f"--row {row!r} is no method key of the profile's registry")
+    spec = specs[row].bind(e)
+    if spec.execution != "rule" or spec.selector_asset is None:
+        raise ValueError(f"--row {row!r} is not a selecting rule row (rule execution with selector heads)")
+    available = getattr(e, spec.episodes_field)
+    if not 1 <= episodes <= available:
+        raise ValueError(
+            f"--episodes must be in 1..evaluation.{spec.episodes_field} ({available}), got {episodes}"
+        )
+    plans: FloorPlanSet = load_artifact(store / "floorplans", expected_kind=FloorPlanSet.KIND)
+    chosen = plans.heldout if heldout else plans.plans
+    if not chosen:
+        raise ValueError(f"{store / 'floorplans'} has no {'held-out' if heldout else 'training'} plans")
+    heads: FittedSelector = load_artifact(store / spec.selector_asset, expected_kind=FittedSelector.KIND)
+    ckpt: PolicyCheckpoint = load_artifact(
+        store / "diffusion_checkpoint", expected_kind=PolicyCheckpoint.KIND
+    )
+    decider = HeldDecider(
+        make_decider(spec, Models(conditioned=ckpt.policy, selector=heads.selector), None), hold
+    )
+    cpu = time.process_time()
+    result = evaluate_method(
+        f"{spec.name}, each choice held {hold} decisions",
+        decider,
+        "rule",
+        chosen,
+        RolloutSetting(profile.world, profile.horizons, profile.experts),
+        e,
+        episodes=episodes,
+    )
+    cpu = time.process_time() - cpu
+    save_artifact(result, out, {"cpu_s": round(cpu, 1)})
+    return {
+        "nll": float(result.episodes["nll"].mean()),
+        "episodes": float(len(result.episodes)),
+        "cpu_s": cpu,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--profile", required=True, help="profile name or YAML path")
+    parser.add_argument("--store", type=Path, required=True, help="the profile's assets store")
+    parser.add_argument("--row", required=True, help="a selecting rule row's method key, e.g. vbll_cf_rule")
+    parser.add_argument("--hold", type=int, required=True, help="decisions each choice holds")
+    parser.add_argument("--episodes", type=int, required=True, help="first paired episodes to run")
+    parser.add_argument("--heldout", action="store_true", help="the held-out plans (default: training plans)")
+    parser.add_argument("--out", type=Path, required=True, help="folder to save the evaluation in")
+    args = parser.parse_args(argv)
+    r = run(args.profile, args.store, args.row, args.hold, args.episodes, args.heldout, args.out)
+    print(f"{args.row}_hold_{args.hold}_nll: {r['nll']:.3f} nats over {int(r['episodes'])} episodes")
+    print(f"{args.row}_hold_{args.hold}_cpu: {r['cpu_s'] / 60:.1f} CPU min ({cpu_model()})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
