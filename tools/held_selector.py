@@ -20,20 +20,22 @@ from pathlib import Path
 
 from components.artifacts import load_artifact, save_artifact
 from components.evaluation.deciders import HeldDecider, Models, make_decider
-from components.evaluation.registry import all_methods, by_key
-from components.evaluation.rollout import RolloutSetting, evaluate_method
+from components.evaluation.registry import MethodSpec, all_methods, by_key
+from components.evaluation.rollout import MethodEvaluation, RolloutSetting, evaluate_method
 from components.models.checkpoint import PolicyCheckpoint
 from components.reports.machine import cpu_model
 from components.selectors.artifact import FittedSelector
 from components.world.plan_set import FloorPlanSet
-from params import load_profile, profile_path
+from params import Profile, load_profile, profile_path
 
 
-def run(
-    profile_arg: str, store: Path, row: str, hold: int, episodes: int, heldout: bool, out: Path
-) -> dict[str, float]:
-    """Evaluate the held row on the profile's paired episodes and save it to `out`; its mean NLL, episodes
-    and CPU seconds."""
+def held_row(profile_arg: str, row: str, episodes: int) -> tuple[Profile, MethodSpec]:
+    """The profile and its bound selecting rule row `row`, with `episodes` checked against its count.
+
+    Raises:
+        ValueError: a key that is no method of the registry, a row that is not a selecting rule row, or an
+            episode count outside the row's.
+    """
     profile = load_profile(Path(profile_arg) if Path(profile_arg).suffix else profile_path(profile_arg))
     e = profile.evaluation
     specs = by_key(all_methods(e))
@@ -47,6 +49,31 @@ def run(
         raise ValueError(
             f"--episodes must be in 1..evaluation.{spec.episodes_field} ({available}), got {episodes}"
         )
+    return profile, spec
+
+
+def evaluate_held(
+    profile: Profile, spec: MethodSpec, models: Models, plans: tuple, hold: int, episodes: int
+) -> MethodEvaluation:
+    """The row's first `episodes` paired episodes on `plans` with each choice held `hold` decisions."""
+    decider = HeldDecider(make_decider(spec, models, None), hold)
+    return evaluate_method(
+        f"{spec.name}, each choice held {hold} decisions",
+        decider,
+        "rule",
+        plans,
+        RolloutSetting(profile.world, profile.horizons, profile.experts),
+        profile.evaluation,
+        episodes=episodes,
+    )
+
+
+def run(
+    profile_arg: str, store: Path, row: str, hold: int, episodes: int, heldout: bool, out: Path
+) -> dict[str, float]:
+    """Evaluate the held row from the store's heads and checkpoint and save it to `out`; its mean NLL,
+    episodes and CPU seconds."""
+    profile, spec = held_row(profile_arg, row, episodes)
     plans: FloorPlanSet = load_artifact(store / "floorplans", expected_kind=FloorPlanSet.KIND)
     chosen = plans.heldout if heldout else plans.plans
     if not chosen:
@@ -55,19 +82,9 @@ def run(
     ckpt: PolicyCheckpoint = load_artifact(
         store / "diffusion_checkpoint", expected_kind=PolicyCheckpoint.KIND
     )
-    decider = HeldDecider(
-        make_decider(spec, Models(conditioned=ckpt.policy, selector=heads.selector), None), hold
-    )
+    models = Models(conditioned=ckpt.policy, selector=heads.selector)
     cpu = time.process_time()
-    result = evaluate_method(
-        f"{spec.name}, each choice held {hold} decisions",
-        decider,
-        "rule",
-        chosen,
-        RolloutSetting(profile.world, profile.horizons, profile.experts),
-        e,
-        episodes=episodes,
-    )
+    result = evaluate_held(profile, spec, models, chosen, hold, episodes)
     cpu = time.process_time() - cpu
     save_artifact(result, out, {"cpu_s": round(cpu, 1)})
     return {
