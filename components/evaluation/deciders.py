@@ -163,13 +163,15 @@ class HeldDecider(Decider):
     """A rule-execution decider whose every choice holds for `hold` decisions (ours, issue 23).
 
     The counterfactual labels score "expert k drives the next H steps"; a rule row re-chooses every T_act
-    steps, so its experts take turns that no label describes (the learned rule rows switch expert at about
-    a third of their decisions, Oracle-rule at one in twenty). Holding each choice for hold = H / T_act
-    decisions executes what the labels scored. At the first decision of an episode, and then at every
-    hold-th, the inner decider chooses (one batch of the episodes due); in between the episode's last
-    choice runs again, and the inner decider is not asked (it draws nothing from the method stream then).
+    steps, so its experts take turns that no label describes (the learned rule rows switch expert far more
+    often than Oracle-rule: docs/experiments/c7_fp32_avx2.md, where holding was tried and did not help).
+    Holding each choice for hold = H / T_act decisions executes what the labels scored. At the first
+    decision of an episode, and then at every hold-th, the inner decider chooses (one batch of the episodes
+    due); in between the episode's last choice runs again, and the inner decider is not asked (it draws
+    nothing from the method stream then).
 
     Keeps one counter per `context.episode`, so one instance serves one evaluation (a fresh one per run).
+    `observe` is not forwarded, so an inner decider that learns during an evaluation is refused.
 
     Args:
         inner: a rule-execution decider (its decisions carry no actions).
@@ -179,6 +181,8 @@ class HeldDecider(Decider):
     def __init__(self, inner: Decider, hold: int) -> None:
         if isinstance(hold, bool) or not isinstance(hold, int | np.integer) or hold < 1:
             raise ValueError(f"hold must be a positive int of decisions, got {hold!r}")
+        if type(inner).observe is not Decider.observe:
+            raise ValueError(f"HeldDecider cannot hold a decider that learns online ({type(inner).__name__})")
         self.inner, self.hold = inner, int(hold)
         self._held: dict[int, tuple[int, int]] = {}  # episode -> (k, decisions left before the next choice)
 

@@ -1,6 +1,6 @@
 """HeldDecider (components/evaluation/deciders.py): the inner decider chooses at an episode's first decision
 and every hold-th after, only for the episodes due; in between the last choice runs again; hold 1 is the
-inner decider; decisions with actions and bad holds are refused."""
+inner decider; decisions with actions, bad holds and online learners are refused."""
 
 from __future__ import annotations
 
@@ -57,9 +57,16 @@ def test_hold_one_is_the_inner_decider():
         ]
 
 
-def test_actions_and_bad_holds_are_refused():
+class Learning(Counting):
+    def observe(self, outcomes):
+        return None
+
+
+def test_actions_bad_holds_and_online_learners_are_refused():
     with pytest.raises(ValueError, match="rule-execution choices only"):
         HeldDecider(Counting(actions=True), 2).decide_batch([_ctx(0)])
     for bad in (0, -1, True, 2.0):
         with pytest.raises(ValueError, match=f"hold must be a positive int of decisions, got {bad!r}"):
             HeldDecider(Counting(), bad)
+    with pytest.raises(ValueError, match=r"cannot hold a decider that learns online \(Learning\)"):
+        HeldDecider(Learning(), 2)
