@@ -274,9 +274,9 @@ def belief_targets(env: TrackingEnv, rng: np.random.Generator) -> tuple[np.ndarr
     n = int(rng.integers(lowest, p.n_max + 1))
     exist = np.arange(env.J) < n
     x_true = np.full((env.J, 2), np.nan)
-    free = env._free
+    free = env.plan.free
     H, W = free.shape
-    spawnable = env._clearance >= p.clearance_px
+    spawnable = env.clearance >= p.clearance_px
     unseen = np.flatnonzero(spawnable & ~env.seen)
     cells = unseen if unseen.size else np.flatnonzero(spawnable & ~env.fov)
     if cells.size == 0:

@@ -382,6 +382,12 @@ class TrackingEnv:
         return box[0] - p, box[1] - p, box[2] - p, box[3] - p
 
     @property
+    def clearance(self) -> np.ndarray:
+        """(H, W) px from every cell centre to the nearest obstacle (`targets.clearance_map` of the plan;
+        read-only, shared by every episode on the plan): where targets may spawn."""
+        return self._clearance
+
+    @property
     def seen_count(self) -> int:
         """Number of cells of `seen` (the plan's cells ever inside the field of view)."""
         self._mark_seen()
