@@ -245,7 +245,7 @@ def takeover_experts(
 
 
 BELIEF_DRAWS = 32
-"""Gaussian draws per remembered target before its belief mean stands in (`belief_targets`)."""
+"""Gaussian draws per remembered target before the free cell centre nearest its mean stands in."""
 
 
 def belief_targets(env: TrackingEnv, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
