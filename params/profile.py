@@ -92,6 +92,11 @@ def profile_path(name: str) -> Path:
     return PARAMS_DIR / f"{name}.yaml"
 
 
+def profile_file(choice: str) -> Path:
+    """The params file a choice names: a YAML path as given, anything else a profile under params/."""
+    return Path(choice) if choice.endswith((".yaml", ".yml")) else profile_path(choice)
+
+
 def resolve_path(p: Path) -> Path:
     """Resolve a params path: relative paths are from the project root."""
     return p if p.is_absolute() else (PROJECT_ROOT / p).resolve()

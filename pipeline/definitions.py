@@ -26,7 +26,7 @@ import torch  # noqa: E402
 
 torch.set_num_threads(int(THREADS))
 
-from params import PROJECT_ROOT, load_profile, profile_path  # noqa: E402
+from params import PROJECT_ROOT, load_profile, profile_file  # noqa: E402
 from pipeline import sensors  # noqa: E402
 from pipeline.assets import (  # noqa: E402
     ablation,
@@ -42,12 +42,7 @@ from pipeline.assets import (  # noqa: E402
 from pipeline.io_manager import ArtifactIOManager  # noqa: E402
 from pipeline.resources import EpisodeEngine  # noqa: E402
 
-
-def _profile_file(choice: str) -> Path:
-    return Path(choice) if choice.endswith((".yaml", ".yml")) else profile_path(choice)
-
-
-PROFILE = load_profile(_profile_file(os.environ.get("MATT_PROFILE", "smoke")))
+PROFILE = load_profile(profile_file(os.environ.get("MATT_PROFILE", "smoke")))
 STORE = Path(os.environ.get("MATT_ASSETS_STORE", PROJECT_ROOT / "assets_store" / PROFILE.name))
 WORKERS = int(os.environ.get("MATT_WORKERS", "1"))
 """`MATT_WORKERS`, default 1: the DataLoader processes beside the trainer (1 means none: the trainer loads

@@ -15,18 +15,22 @@ checkpoint, and saves the evaluation as the asset would, into `--out`, for `tool
 from __future__ import annotations
 
 import argparse
-import time
+import sys
 from pathlib import Path
 
-from components.artifacts import load_artifact, save_artifact
-from components.evaluation.deciders import HeldDecider, Models, make_decider
-from components.evaluation.registry import MethodSpec, all_methods, by_key
-from components.evaluation.rollout import MethodEvaluation, RolloutSetting, evaluate_method
-from components.models.checkpoint import PolicyCheckpoint
-from components.reports.machine import cpu_model
-from components.selectors.artifact import FittedSelector
-from components.world.plan_set import FloorPlanSet
-from params import Profile, load_profile, profile_path
+# run as a script, the project root is not on the path; the shared tools module is imported from it
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from components.artifacts import load_artifact  # noqa: E402
+from components.evaluation.deciders import HeldDecider, Models, make_decider  # noqa: E402
+from components.evaluation.registry import MethodSpec, all_methods, by_key  # noqa: E402
+from components.evaluation.rollout import MethodEvaluation  # noqa: E402
+from components.models.checkpoint import PolicyCheckpoint  # noqa: E402
+from components.reports.machine import cpu_model  # noqa: E402
+from components.selectors.artifact import FittedSelector  # noqa: E402
+from params import Profile, load_profile, profile_file  # noqa: E402
+from tools.rule_run import evaluate_rule, run_and_save, store_plans  # noqa: E402
 
 
 def held_row(profile_arg: str, row: str, episodes: int) -> tuple[Profile, MethodSpec]:
@@ -36,7 +40,7 @@ def held_row(profile_arg: str, row: str, episodes: int) -> tuple[Profile, Method
         ValueError: a key that is no method of the registry, a row that is not a selecting rule row, or an
             episode count outside the row's.
     """
-    profile = load_profile(Path(profile_arg) if Path(profile_arg).suffix else profile_path(profile_arg))
+    profile = load_profile(profile_file(profile_arg))
     e = profile.evaluation
     specs = by_key(all_methods(e))
     if row not in specs:
@@ -57,15 +61,7 @@ def evaluate_held(
 ) -> MethodEvaluation:
     """The row's first `episodes` paired episodes on `plans` with each choice held `hold` decisions."""
     decider = HeldDecider(make_decider(spec, models, None), hold)
-    return evaluate_method(
-        f"{spec.name}, each choice held {hold} decisions",
-        decider,
-        "rule",
-        plans,
-        RolloutSetting(profile.world, profile.horizons, profile.experts),
-        profile.evaluation,
-        episodes=episodes,
-    )
+    return evaluate_rule(f"{spec.name}, each choice held {hold} decisions", decider, plans, profile, episodes)
 
 
 def run(
@@ -74,24 +70,13 @@ def run(
     """Evaluate the held row from the store's heads and checkpoint and save it to `out`; its mean NLL,
     episodes and CPU seconds."""
     profile, spec = held_row(profile_arg, row, episodes)
-    plans: FloorPlanSet = load_artifact(store / "floorplans", expected_kind=FloorPlanSet.KIND)
-    chosen = plans.heldout if heldout else plans.plans
-    if not chosen:
-        raise ValueError(f"{store / 'floorplans'} has no {'held-out' if heldout else 'training'} plans")
+    chosen = store_plans(store, heldout)
     heads: FittedSelector = load_artifact(store / spec.selector_asset, expected_kind=FittedSelector.KIND)
     ckpt: PolicyCheckpoint = load_artifact(
         store / "diffusion_checkpoint", expected_kind=PolicyCheckpoint.KIND
     )
     models = Models(conditioned=ckpt.policy, selector=heads.selector)
-    cpu = time.process_time()
-    result = evaluate_held(profile, spec, models, chosen, hold, episodes)
-    cpu = time.process_time() - cpu
-    save_artifact(result, out, {"cpu_s": round(cpu, 1)})
-    return {
-        "nll": float(result.episodes["nll"].mean()),
-        "episodes": float(len(result.episodes)),
-        "cpu_s": cpu,
-    }
+    return run_and_save(lambda: evaluate_held(profile, spec, models, chosen, hold, episodes), out)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,15 +26,17 @@ the row's own run or with Track-rule. The floor plans are read from the profile'
 from __future__ import annotations
 
 import argparse
-import time
+import sys
 from pathlib import Path
 
-from components.artifacts import load_artifact, save_artifact
-from components.evaluation.oracle import OracleDecider
-from components.evaluation.rollout import RolloutSetting, evaluate_method
-from components.reports.machine import cpu_model
-from components.world.plan_set import FloorPlanSet
-from params import load_profile, profile_path
+# run as a script, the project root is not on the path; the shared tools module is imported from it
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from components.evaluation.oracle import OracleDecider  # noqa: E402
+from components.reports.machine import cpu_model  # noqa: E402
+from params import load_profile, profile_file  # noqa: E402
+from tools.rule_run import evaluate_rule, run_and_save, store_plans  # noqa: E402
 
 
 def variant_name(ties: str, futures: int, knows: str = "state") -> str:
@@ -59,34 +61,16 @@ def run(
 ) -> dict[str, float]:
     """Evaluate the oracle variant on the profile's paired episodes and save it to `out`; its mean NLL,
     episodes and CPU seconds."""
-    profile = load_profile(Path(profile_arg) if Path(profile_arg).suffix else profile_path(profile_arg))
+    profile = load_profile(profile_file(profile_arg))
     e = profile.evaluation
     if not 1 <= episodes <= e.oracle_episodes:
         raise ValueError(
             f"--episodes must be in 1..evaluation.oracle_episodes ({e.oracle_episodes}), got {episodes}"
         )
     decider = OracleDecider(e.oracle_horizon, ties=ties, futures=futures, knows=knows)  # refuses bad flags
-    plans: FloorPlanSet = load_artifact(store / "floorplans", expected_kind=FloorPlanSet.KIND)
-    chosen = plans.heldout if heldout else plans.plans
-    if not chosen:
-        raise ValueError(f"{store / 'floorplans'} has no {'held-out' if heldout else 'training'} plans")
-    cpu = time.process_time()
-    result = evaluate_method(
-        variant_name(ties, futures, knows),
-        decider,
-        "rule",
-        chosen,
-        RolloutSetting(profile.world, profile.horizons, profile.experts),
-        e,
-        episodes=episodes,
-    )
-    cpu = time.process_time() - cpu
-    save_artifact(result, out, {"cpu_s": round(cpu, 1)})
-    return {
-        "nll": float(result.episodes["nll"].mean()),
-        "episodes": float(len(result.episodes)),
-        "cpu_s": cpu,
-    }
+    chosen = store_plans(store, heldout)
+    name = variant_name(ties, futures, knows)
+    return run_and_save(lambda: evaluate_rule(name, decider, chosen, profile, episodes), out)
 
 
 def main(argv: list[str] | None = None) -> int:

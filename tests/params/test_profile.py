@@ -1,8 +1,10 @@
 """Params load: both profiles validate; bad files fail at load time naming the file and the key."""
 
+from pathlib import Path
+
 import pytest
 
-from params import ProfileError, load_profile, profile_path
+from params import ProfileError, load_profile, profile_file, profile_path
 
 
 @pytest.mark.parametrize("name", ["smoke", "paper", "paper_full", "paper_v1"])
@@ -78,6 +80,14 @@ def test_missing_and_malformed_files(tmp_path):
     bad.write_text("world: [unclosed\n")
     with pytest.raises(ProfileError, match="not valid YAML"):
         load_profile(bad)
+
+
+def test_a_choice_names_a_yaml_path_or_a_profile_under_params():
+    assert profile_file("paper") == profile_path("paper")
+    assert profile_file("docs/experiments/paper_fp32.yaml") == Path("docs/experiments/paper_fp32.yaml")
+    assert profile_file("x.yml") == Path("x.yml")
+    with pytest.raises(ProfileError, match=r"params/nope\.yaml: params file not found"):
+        load_profile(profile_file("nope"))
 
 
 def test_the_gpu_profile_has_mattdiffs_budget():

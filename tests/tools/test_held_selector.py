@@ -3,6 +3,10 @@ episodes and asks the heads less often; rows that are not selecting rule rows an
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -62,7 +66,10 @@ def test_hold_one_is_the_registrys_row_and_a_longer_hold_changes_the_choices(set
     # the held row's expert changes only at every 4th decision
     changes = np.flatnonzero(k_held[1:] != k_held[:-1]) + 1
     assert all(c % (4 * T) == 0 for c in changes)
-    assert not np.array_equal(k_own, k_held) or len(np.flatnonzero(k_own[1:] != k_own[:-1])) == 0
+    # the row's own choices change between those points, so holding them must change the episode
+    own_changes = np.flatnonzero(k_own[1:] != k_own[:-1]) + 1
+    assert any(c % (4 * T) != 0 for c in own_changes), "fixture heads never switch off the held grid"
+    assert not np.array_equal(k_own, k_held)
 
 
 def test_rows_that_hold_nothing_and_bad_counts_are_refused(tmp_path):
@@ -75,3 +82,12 @@ def test_rows_that_hold_nothing_and_bad_counts_are_refused(tmp_path):
     with pytest.raises(ValueError, match="not a selecting rule row"):
         run(SMOKE_ARG, tmp_path, "vbll", 5, 1, False, tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def test_it_runs_as_a_script_from_the_project_root():
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run(
+        [sys.executable, "tools/held_selector.py", "--help"], cwd=root, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    assert "--hold" in done.stdout
