@@ -21,3 +21,9 @@ class DataParams(Section):
     counterfactual labels: every expert's eq. (8) reward from that state, by branching (ours); 0: none [R]."""
     counterfactual_horizon: int = Field(20, ge=1)
     """Long window H, steps, of the counterfactual labels; the short window is horizons.T_act [R]."""
+    counterfactual_futures: int = Field(0, ge=0)
+    """0: the long labels are each expert's reward in the demonstration's own future from the true targets.
+    M >= 1 (ours, an experiment): each is the expert's mean reward over M other futures from targets drawn
+    from the robot's beliefs (`belief_future_rewards`, the model-predictive selector's score), so the heads
+    fitted on them learn what a selector without foreknowledge can expect. The short labels and the
+    branches' actions stay the demonstration's own [R]."""

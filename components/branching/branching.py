@@ -47,6 +47,7 @@ from params.world import WorldParams
 
 __all__ = [
     "Branch",
+    "belief_future_rewards",
     "belief_targets",
     "branch",
     "branch_experts",
@@ -292,6 +293,36 @@ def belief_targets(env: TrackingEnv, rng: np.random.Generator) -> tuple[np.ndarr
             row, col = divmod(int(cells[rng.integers(cells.size)]), W)
             x_true[j] = (col + 0.5, row + 0.5)
     return x_true, exist
+
+
+def belief_future_rewards(
+    env: TrackingEnv, experts: Sequence[Expert], horizon: int, seeds: Sequence[int]
+) -> np.ndarray:
+    """Every expert's mean eq. (8) reward over other futures from targets the robot imagines (ours).
+
+    The score of the model-predictive selector, `OracleDecider(futures=M, knows='belief')`, as a label: for
+    each seed one future (`TrackingEnv.clone(seed)`: target motion and sensor noise) started from targets
+    drawn by `belief_targets` from the third child of that seed (its first two are the future's own streams),
+    shared by every expert; each expert's H-step reward averaged over the futures in seed order. Reads no
+    true target position, and no draw of the episode's own future.
+
+    Args:
+        env: the simulator at step t.
+        experts: one expert per k, in their current states (`branch` copies them).
+        horizon: steps per branch, >= 1.
+        seeds: the futures' seeds, at least one.
+
+    Returns:
+        (K,) mean reward per expert, nats.
+    """
+    if len(seeds) == 0:
+        raise ValueError("belief_future_rewards needs at least one future seed")
+    per_future = []
+    for s in seeds:
+        stream = np.random.default_rng(np.random.SeedSequence(int(s)).spawn(3)[2])
+        targets = belief_targets(env, stream)
+        per_future.append([b.reward() for b in branch_experts(env, experts, horizon, int(s), targets)])
+    return np.mean(per_future, axis=0)
 
 
 def _nearest_free_centre(free: np.ndarray, xy: np.ndarray) -> np.ndarray:

@@ -17,6 +17,10 @@ T_act and over the long window H, with the first T_pred actions each expert took
 expert would do from this very state, the counterfactual training samples of `PolicySamples`). Branches
 leave the episode untouched, so every other column is the same with or without them, and the
 demonstrator's own short-window label equals the row's `reward` (its actions, the recorded ones).
+With `DataParams.counterfactual_futures` = M > 0 (an experiment, ours) the long label is instead each
+expert's mean reward over M other futures from imagined targets (`belief_future_rewards`, the
+model-predictive selector's score), their seeds from the episode's label stream (`label_futures_stream`),
+which no other draw reads.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from components.branching.branching import counterfactual_labels, takeover_experts
+from components.branching.branching import belief_future_rewards, counterfactual_labels, takeover_experts
 from components.data.dataset import ARRAYS, CF_ACTIONS, CF_FLAG, Demonstrations, cf_columns
 from components.executors import EpisodeExecutor, LocalExecutor
 from components.experts.experts import EXPERT_NAMES, K, make_expert
@@ -79,6 +83,22 @@ def frame_to_uint8(frame: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(frame * 255.0), 0, 255).astype(np.uint8)
 
 
+LABEL_FUTURES_KEY = 0x1ABE1
+"""Spawn-key word that sets the label stream of `label_futures_stream` apart from the episode's other ones."""
+
+
+def label_futures_stream(spec: EpisodeSpec) -> np.random.Generator:
+    """The stream the seeds of an episode's long-label futures come from (`counterfactual_futures` > 0).
+
+    A child of the expert's stream under a key its own spawns never reach, built without spawning (which
+    would change the stream's later children), so the episode's other draws are those of a run without it.
+    """
+    s = spec.expert_seed
+    return np.random.default_rng(
+        np.random.SeedSequence(s.entropy, spawn_key=(*s.spawn_key, LABEL_FUTURES_KEY), pool_size=s.pool_size)
+    )
+
+
 def counterfactual_steps(steps: int, every: int, horizons: HorizonParams) -> set[int]:
     """Steps t that get counterfactual labels: t = 0, every, 2 every, ... that start a training sample."""
     if every == 0:
@@ -95,6 +115,7 @@ def record_episode(
     steps: int,
     cf_every: int = 0,
     cf_horizon: int | None = None,
+    cf_futures: int = 0,
 ) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
     """Run one expert for `steps` steps in the episode's world and record every state and action.
 
@@ -102,6 +123,8 @@ def record_episode(
         cf_every: label every n-th step with counterfactual rewards (`counterfactual_steps`); 0: none.
         cf_horizon: long window H of those labels, steps; required when cf_every > 0 (no default, so that
             a direct call cannot silently label with a window other than the params' one).
+        cf_futures: 0: the long labels are each expert's reward in the episode's own future; M >= 1: its
+            mean over M other futures from imagined targets (`belief_future_rewards`).
 
     Returns:
         (table, arrays): `steps` rows with the dataset's scalar columns (and the counterfactual columns
@@ -116,6 +139,7 @@ def record_episode(
     rows: list[dict] = []
     frames, targets, target_mask, snapshots, cf_actions = [], [], [], [], []
     cf_at = counterfactual_steps(steps, cf_every, horizons)
+    futures_rng = label_futures_stream(spec) if cf_futures else None
     short, long = cf_columns(EXPERT_NAMES, False), cf_columns(EXPERT_NAMES, True)
     for _ in range(steps):
         obs = env.observation()
@@ -126,6 +150,9 @@ def record_episode(
         if env.t in cf_at:
             branched = takeover_experts(env, expert, experts, world)
             r, a = counterfactual_labels(env, branched, (horizons.T_act, cf_horizon), horizons.T_pred)
+            if futures_rng is not None:
+                seeds = futures_rng.integers(0, 2**63 - 1, size=cf_futures)
+                r[:, 1] = belief_future_rewards(env, branched, cf_horizon, [int(x) for x in seeds])
             cf |= dict(zip(short, r[:, 0], strict=True)) | dict(zip(long, r[:, 1], strict=True))
             cf_actions.append(a.astype(np.float32))
         action = np.asarray(expert.act(env), dtype=np.float64)
@@ -200,7 +227,16 @@ def collect_demonstrations(
         raise ValueError("collect_demonstrations: no floor plan given")
     specs = episode_specs(plans, p)
     jobs = [
-        (s, world, horizons, experts, p.steps_per_episode, p.counterfactual_every, p.counterfactual_horizon)
+        (
+            s,
+            world,
+            horizons,
+            experts,
+            p.steps_per_episode,
+            p.counterfactual_every,
+            p.counterfactual_horizon,
+            p.counterfactual_futures,
+        )
         for s in specs
     ]
     bar = tqdm(total=len(jobs), desc="demonstrations", unit="episode")
@@ -235,6 +271,8 @@ def collect_demonstrations(
         "counterfactual_every": p.counterfactual_every,
         "counterfactual_horizon": p.counterfactual_horizon,
     }
+    if p.counterfactual_futures:
+        meta["counterfactual_futures"] = p.counterfactual_futures
     return Demonstrations(steps, arrays, meta)
 
 

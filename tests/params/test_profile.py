@@ -236,3 +236,15 @@ def test_the_long_label_profile_is_the_fp32_profile_with_the_label_window_change
     assert (fp32.data.counterfactual_horizon, cf60.data.counterfactual_horizon) == (20, 60)
     window = {"data": {"counterfactual_horizon"}, "name": True}
     assert cf60.model_dump(exclude=window) == fp32.model_dump(exclude=window)
+
+
+def test_the_belief_label_profile_is_the_fp32_profile_with_the_label_futures_changed_only():
+    """docs/experiments/paper_fp32_cfb4.yaml changes what the long labels average over only, so its
+    demonstrations are the fp32 experiment's up to the long-window rewards."""
+    from params import PROJECT_ROOT
+
+    fp32 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32.yaml")
+    cfb4 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32_cfb4.yaml")
+    assert (fp32.data.counterfactual_futures, cfb4.data.counterfactual_futures) == (0, 4)
+    futures = {"data": {"counterfactual_futures"}, "name": True}
+    assert cfb4.model_dump(exclude=futures) == fp32.model_dump(exclude=futures)

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from components.branching.branching import (
+    belief_future_rewards,
     belief_targets,
     branch,
     branch_experts,
@@ -218,6 +219,27 @@ def test_belief_targets_follow_the_robots_knowledge_not_the_truth(plan):
         np.testing.assert_array_equal(x2, x)
         assert list(exist2) == list(exist)
     assert counts == set(range(lowest, p.n_max + 1))
+
+
+def test_belief_future_rewards_average_each_experts_branches_from_imagined_targets(plan):
+    """Seed by seed: targets from `belief_targets` on the seed's third child, one future shared by the K
+    experts, the mean over seeds in order; the true targets are never read; no seed is refused."""
+    env, expert = state_at(plan, 2, 150)
+    experts = takeover_experts(env, expert, EXPERTS, WORLD)
+    seeds = [11, 2**40 + 3, 7]
+    by_hand = []
+    for sd in seeds:
+        targets = belief_targets(env, np.random.default_rng(np.random.SeedSequence(sd).spawn(3)[2]))
+        by_hand.append([branch(env, x, 8, sd, targets).reward() for x in experts])
+    got = belief_future_rewards(env, experts, 8, seeds)
+    assert got.shape == (K,)
+    np.testing.assert_array_equal(got, np.mean(by_hand, axis=0))
+    assert not np.array_equal(got, np.mean(by_hand[:2], axis=0)), "the third future did not count"
+    other = _knowing_only(env)
+    twins = [x.clone(env, other) for x in experts]
+    np.testing.assert_array_equal(belief_future_rewards(other, twins, 8, seeds), got)
+    with pytest.raises(ValueError, match="at least one future seed"):
+        belief_future_rewards(env, experts, 8, [])
 
 
 def test_a_remembered_target_is_drawn_from_its_belief_or_placed_at_the_nearest_free_cell(plan):

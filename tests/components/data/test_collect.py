@@ -7,16 +7,19 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from components.branching.branching import belief_future_rewards, takeover_experts
 from components.data.collect import (
     collect_demonstrations,
     counterfactual_steps,
     episode_specs,
     frame_to_uint8,
+    label_futures_stream,
     record_episode,
     summarize,
 )
-from components.data.dataset import ARRAYS, STEP_COLUMNS, Demonstrations, PolicySamples
+from components.data.dataset import ARRAYS, STEP_COLUMNS, Demonstrations, PolicySamples, cf_columns
 from components.executors import DaskExecutor
+from components.experts.experts import EXPERT_NAMES, make_expert
 from components.tracking.metrics import step_metrics
 from components.tracking.rewards import reward_labels
 from components.world.env import TrackingEnv
@@ -377,3 +380,49 @@ def test_demonstrations_without_counterfactual_labels_hold_no_counterfactual_act
     assert "cf_actions" not in demos.arrays
     with pytest.raises(ValueError, match="no counterfactual actions"):
         demos.counterfactual_actions(np.zeros(0, dtype=np.int64))
+
+
+def test_long_labels_over_imagined_futures_change_nothing_else_and_are_the_selectors_score(plan):
+    """counterfactual_futures = 2: every column and array but the long labels is the one-future dataset's;
+    the first labelled state's long labels are `belief_future_rewards` at the episode's start with the first
+    two seeds of its label stream (recomputed here from fresh seed sequences: spawning advances them)."""
+    spec_of = lambda: episode_specs((plan,), DATA)[0]  # noqa: E731
+    args = (WORLD, HORIZONS, ExpertParams(), 24)
+    own, own_arrays = record_episode(spec_of(), *args, cf_every=8, cf_horizon=10)
+    table, arrays = record_episode(spec_of(), *args, cf_every=8, cf_horizon=10, cf_futures=2)
+    long = cf_columns(EXPERT_NAMES, True)
+    assert len(long) == 3
+    rest = [c for c in table.columns if c not in long]
+    pd.testing.assert_frame_equal(table[rest], own[rest])
+    for name, a in own_arrays.items():
+        np.testing.assert_array_equal(arrays[name], a)
+    labelled = table["cf"].to_numpy()
+    assert labelled.sum() == 2 and not np.array_equal(table[long][labelled], own[long][labelled])
+    spec = spec_of()
+    env = TrackingEnv(spec.plan, WORLD, HORIZONS, spec.env_seed)
+    driver = make_expert(spec.expert, ExpertParams(), WORLD, np.random.default_rng(spec.expert_seed))
+    driver.reset(env)
+    seeds = label_futures_stream(spec).integers(0, 2**63 - 1, size=2)
+    expected = belief_future_rewards(
+        env, takeover_experts(env, driver, ExpertParams(), WORLD), 10, [int(s) for s in seeds]
+    )
+    np.testing.assert_array_equal(table.loc[0, long].to_numpy(np.float64), expected)
+
+
+def test_the_label_stream_is_the_episodes_own_and_spawns_nothing(plan):
+    a, b = episode_specs((plan,), DATA)[:2]
+    before = a.expert_seed.n_children_spawned
+    first = label_futures_stream(a).integers(0, 2**63 - 1, size=4)
+    assert a.expert_seed.n_children_spawned == before
+    np.testing.assert_array_equal(label_futures_stream(a).integers(0, 2**63 - 1, size=4), first)
+    assert not np.array_equal(label_futures_stream(b).integers(0, 2**63 - 1, size=4), first)
+    # not the expert's own planner stream
+    assert not np.array_equal(np.random.default_rng(a.expert_seed).integers(0, 2**63 - 1, size=4), first)
+
+
+def test_the_dataset_records_how_many_futures_its_long_labels_average(plan):
+    data = CF_DATA.model_copy(
+        update={"episodes_per_expert": 1, "steps_per_episode": 24, "counterfactual_futures": 1}
+    )
+    d = collect_demonstrations((plan,), WORLD, HORIZONS, ExpertParams(), data)
+    assert d.meta["counterfactual_futures"] == 1

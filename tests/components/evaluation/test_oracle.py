@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from components.branching.branching import belief_targets, branch, takeover_experts
+from components.branching.branching import belief_future_rewards, belief_targets, branch, takeover_experts
 from components.evaluation.oracle import OracleDecider
 from components.evaluation.rollout import (
     STEP_TIMING_COLUMNS,
@@ -217,6 +217,23 @@ def test_knowing_the_belief_each_future_starts_from_targets_drawn_from_its_seed(
         DecisionContext(0, other.observation(), np.random.default_rng(5), SimulatorView(other, twins))
     )
     assert again.k == d.k
+
+
+def test_the_belief_oracle_executes_the_argmax_of_the_label_collections_score(plan):
+    """Cross-check of the two users of the belief futures: the decider and the demonstrations' long labels
+    (`belief_future_rewards`) score the same experts alike for the same seeds."""
+    chose = set()
+    for k, steps in ((0, 40), (2, 150), (1, 120)):
+        env, expert = state_at(plan, k, steps)
+        planners = takeover_experts(env, expert, EXPERTS, WORLD)
+        seeds = [int(s) for s in np.random.default_rng(4).integers(0, 2**63 - 1, size=2)]
+        view = SimulatorView(env, planners)
+        d = OracleDecider(8, futures=2, knows="belief").decide(
+            DecisionContext(0, env.observation(), np.random.default_rng(4), view)
+        )
+        assert d.k == int(np.argmax(belief_future_rewards(env, planners, 8, seeds)))
+        chose.add(d.k)
+    assert len(chose) > 1, "every state chose one expert: the test cannot tell argmax from a constant"
 
 
 def test_an_oracle_must_know_the_state_or_the_belief_and_imagine_with_the_belief():
