@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from components.branching.branching import (
+    BELIEF_DRAWS,
     belief_future_rewards,
     belief_targets,
     branch,
@@ -221,6 +222,111 @@ def test_belief_targets_follow_the_robots_knowledge_not_the_truth(plan):
     assert counts == set(range(lowest, p.n_max + 1))
 
 
+def _fake_env(free, *, mu, Sigma=None, last_detect_t, seen=None, fov=None, clearance=None, n=(3, 3)):
+    """The fields `belief_targets` reads, on a hand-made grid (rows, cols): every rule can be pinned."""
+    from types import SimpleNamespace
+
+    free = np.asarray(free, dtype=bool)
+    J = len(last_detect_t)
+    targets = WORLD.targets.model_copy(update={"n_min": n[0], "n_max": n[1], "clearance_px": 2.0})
+    return SimpleNamespace(
+        world=SimpleNamespace(targets=targets),
+        last_detect_t=np.asarray(last_detect_t),
+        J=J,
+        plan=SimpleNamespace(free=free),
+        clearance=np.where(free, 2.0, 0.0) if clearance is None else np.asarray(clearance, dtype=float),
+        seen=np.zeros_like(free) if seen is None else np.asarray(seen, dtype=bool),
+        fov=np.zeros_like(free) if fov is None else np.asarray(fov, dtype=bool),
+        mu=np.asarray(mu, dtype=float),
+        Sigma=np.tile(np.eye(2) * 1e-6, (J, 1, 1)) if Sigma is None else np.asarray(Sigma, dtype=float),
+    )
+
+
+def _ring_grid(n: int = 8) -> np.ndarray:
+    """Free everywhere but the second and second-to-last rows and columns: a clipped index that is off by
+    one reads a blocked cell."""
+    free = np.ones((n, n), dtype=bool)
+    free[[1, n - 2], :] = False
+    free[:, [1, n - 2]] = False
+    return free
+
+
+@pytest.mark.parametrize(
+    "xy, expected",
+    [
+        ((0.9, 3.9), (0.9, 3.9)),  # column 0 and row 3: inside, free, kept
+        ((3.9, 0.9), (3.9, 0.9)),  # row 0
+        ((7.9, 3.9), (7.9, 3.9)),  # the last column
+        ((3.9, 7.9), (3.9, 7.9)),  # the last row
+        ((-0.5, 3.5), (0.5, 3.5)),  # left of the grid: the nearest free centre
+        ((3.5, -0.5), (3.5, 0.5)),  # above it
+        ((8.5, 3.5), (7.5, 3.5)),  # right of it (a clip to W would index past the edge)
+        ((3.5, 8.5), (3.5, 7.5)),  # below it
+    ],
+)
+def test_a_belief_draw_is_kept_only_on_a_free_cell_inside_the_plan(xy, expected):
+    env = _fake_env(_ring_grid(), mu=[xy, (3.5, 3.5), (4.5, 4.5)], last_detect_t=[0, 5, 9])
+    x, exist = belief_targets(env, np.random.default_rng(0))
+    assert exist.all()  # slot 2 was detected, so n = 3
+    # a slot last detected at t = 0 counts as detected: drawn from its belief, not placed on a cell centre
+    np.testing.assert_allclose(x[0], expected, atol=0.01)
+
+
+def test_a_belief_keeps_its_first_draw_on_a_free_cell():
+    free = np.zeros((6, 6), dtype=bool)
+    free[:, 3:] = True
+    env = _fake_env(free, mu=[(3.0, 3.0)], Sigma=[np.eye(2) * 0.5], last_detect_t=[2], n=(1, 1))
+    draws = np.random.default_rng(4).multivariate_normal(env.mu[0], env.Sigma[0], size=BELIEF_DRAWS)
+    ok = free[np.floor(draws[:, 1]).astype(int), np.floor(draws[:, 0]).astype(int)]
+    assert not ok[0] and ok.any(), "the first draw must be blocked and a later one free"
+    x, _ = belief_targets(env, np.random.default_rng(4))
+    np.testing.assert_array_equal(x[0], draws[np.argmax(ok)])
+
+
+def test_a_never_detected_slot_lands_on_the_centre_of_an_unseen_spawnable_cell_or_the_fallbacks():
+    free = np.ones((5, 5), dtype=bool)
+    clearance = np.full((5, 5), 1.0)
+    clearance[3, 1] = 2.0  # the only spawnable cell: exactly the spawn clearance
+    clearance[1, 4] = 2.0
+    seen = np.zeros((5, 5), dtype=bool)
+    seen[1, 4] = True  # seen: not a candidate while an unseen one remains
+    env = _fake_env(free, mu=[(0.0, 0.0)], last_detect_t=[-1], clearance=clearance, seen=seen, n=(1, 1))
+    for seed in range(5):
+        x, exist = belief_targets(env, np.random.default_rng(seed))
+        assert exist.all()
+        np.testing.assert_array_equal(x[0], (1.5, 3.5))
+    # every spawnable cell seen: those outside the current view; then any spawnable cell
+    seen[:] = True
+    fov = np.zeros((5, 5), dtype=bool)
+    fov[3, 1] = True
+    env = _fake_env(
+        free, mu=[(0.0, 0.0)], last_detect_t=[-1], clearance=clearance, seen=seen, fov=fov, n=(1, 1)
+    )
+    for seed in range(10):
+        np.testing.assert_array_equal(belief_targets(env, np.random.default_rng(seed))[0][0], (4.5, 1.5))
+    fov[1, 4] = True
+    env = _fake_env(
+        free, mu=[(0.0, 0.0)], last_detect_t=[-1], clearance=clearance, seen=seen, fov=fov, n=(1, 1)
+    )
+    got = {tuple(belief_targets(env, np.random.default_rng(s))[0][0]) for s in range(20)}
+    assert got == {(1.5, 3.5), (4.5, 1.5)}
+
+
+def test_with_nothing_detected_the_count_is_drawn_from_n_min_up():
+    env = _fake_env(np.ones((6, 6), dtype=bool), mu=np.zeros((4, 2)), last_detect_t=[-1] * 4, n=(2, 4))
+    counts = {int(belief_targets(env, np.random.default_rng(s))[1].sum()) for s in range(40)}
+    assert counts == {2, 3, 4}
+
+
+@pytest.mark.parametrize("xy, expected", [((3.4, 2.5), (2.5, 2.5)), ((3.6, 2.5), (4.5, 2.5))])
+def test_the_nearest_free_cell_centre_is_measured_from_cell_centres(xy, expected):
+    free = np.zeros((5, 6), dtype=bool)
+    free[2, [2, 4]] = True
+    env = _fake_env(free, mu=[xy], last_detect_t=[1], n=(1, 1))
+    # the belief's draws sit between the two free cells, on a blocked one: the nearest centre stands in
+    np.testing.assert_array_equal(belief_targets(env, np.random.default_rng(0))[0][0], expected)
+
+
 def test_belief_future_rewards_average_each_experts_branches_from_imagined_targets(plan):
     """Seed by seed: targets from `belief_targets` on the seed's third child, one future shared by the K
     experts, the mean over seeds in order; the true targets are never read; no seed is refused."""
@@ -238,7 +344,7 @@ def test_belief_future_rewards_average_each_experts_branches_from_imagined_targe
     other = _knowing_only(env)
     twins = [x.clone(env, other) for x in experts]
     np.testing.assert_array_equal(belief_future_rewards(other, twins, 8, seeds), got)
-    with pytest.raises(ValueError, match="at least one future seed"):
+    with pytest.raises(ValueError, match="^belief_future_rewards needs at least one future seed$"):
         belief_future_rewards(env, experts, 8, [])
 
 
