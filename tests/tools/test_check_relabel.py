@@ -64,7 +64,11 @@ def test_a_change_beyond_the_long_labels_is_named(sets):
     arrays[CF_ACTIONS][0, 0, 0, 0] += 1.0
     with pytest.raises(ValueError, match="array 'cf_actions' differs"):
         compare_relabelled(short, dataclasses.replace(long, arrays=arrays))
-    with pytest.raises(ValueError, match=r"the meta differs beyond counterfactual_horizon: \['T_act'\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"the meta differs beyond what the long labels are \(counterfactual_horizon, "
+        r"counterfactual_futures\): \['T_act'\]",
+    ):
         compare_relabelled(short, dataclasses.replace(long, meta={**long.meta, "T_act": 5}))
     unlabelled = dataclasses.replace(
         short, steps=short.steps.drop(columns=cf_columns(short.meta["experts"], True))
@@ -81,6 +85,15 @@ def test_the_cli_reads_saved_sets_and_fails_on_a_difference(sets, tmp_path, caps
     assert main([str(tmp_path / "a"), str(tmp_path / "b")]) == 0
     out = capsys.readouterr().out
     assert "all_tied_h6:" in out and "all_tied_h30:" in out and "bit for bit equal" in out
+    # sets with the same window but labels over imagined futures: named by both, each told apart
+    futures = dataclasses.replace(long, meta={**long.meta, "counterfactual_futures": 4})
+    (tmp_path / "f").mkdir()
+    futures.save(tmp_path / "f")
+    assert main([str(tmp_path / "b"), str(tmp_path / "f")]) == 0
+    out = capsys.readouterr().out
+    assert "all_tied_h30:" in out and "all_tied_h30_futures4:" in out
+    assert main([str(tmp_path / "b"), str(tmp_path / "b")]) == 0
+    assert "all_tied_a_h30:" in capsys.readouterr().out
     (tmp_path / "c").mkdir()
     dataclasses.replace(long, meta={**long.meta, "T_act": 5}).save(tmp_path / "c")
     assert main([str(tmp_path / "a"), str(tmp_path / "c")]) == 1
