@@ -9,7 +9,9 @@ the registry, e.g. vbll_cf_rule, vbll_rule) on its own paired episodes (the firs
 seeds, plans and evaluation code as its `eval_<row>` asset) with each choice held for `--hold` decisions
 (`HeldDecider`; hold = H / T_act executes what the labels scored), from the store's selector heads and
 checkpoint, and saves the evaluation as the asset would, into `--out`, for `tools/compare_evaluations.py` and
-`tools/gain_table.py`. Prints `name: value unit` lines.
+`tools/gain_table.py`. `--lam X` runs the row at LCB weight X instead of the profile's `evaluation.lam`
+(with `--hold 1`: the row itself at another lambda, rule execution's counterpart of Table III). Prints
+`name: value unit` lines.
 """
 
 from __future__ import annotations
@@ -33,14 +35,20 @@ from params import Profile, load_profile, profile_file  # noqa: E402
 from tools.rule_run import evaluate_rule, run_and_save, store_plans  # noqa: E402
 
 
-def held_row(profile_arg: str, row: str, episodes: int) -> tuple[Profile, MethodSpec]:
-    """The profile and its bound selecting rule row `row`, with `episodes` checked against its count.
+def held_row(
+    profile_arg: str, row: str, episodes: int, lam: float | None = None
+) -> tuple[Profile, MethodSpec]:
+    """The profile (with `evaluation.lam` = `lam` when given, validated as a profile file's would be) and its
+    bound selecting rule row `row`, with `episodes` checked against its count.
 
     Raises:
-        ValueError: a key that is no method of the registry, a row that is not a selecting rule row, or an
-            episode count outside the row's.
+        ValueError: a key that is no method of the registry, a row that is not a selecting rule row, an
+            episode count outside the row's, or a `lam` the profile refuses.
     """
     profile = load_profile(profile_file(profile_arg))
+    if lam is not None:
+        evaluation = type(profile.evaluation).model_validate({**profile.evaluation.model_dump(), "lam": lam})
+        profile = profile.model_copy(update={"evaluation": evaluation})
     e = profile.evaluation
     specs = by_key(all_methods(e))
     if row not in specs:
@@ -59,17 +67,26 @@ def held_row(profile_arg: str, row: str, episodes: int) -> tuple[Profile, Method
 def evaluate_held(
     profile: Profile, spec: MethodSpec, models: Models, plans: tuple, hold: int, episodes: int
 ) -> MethodEvaluation:
-    """The row's first `episodes` paired episodes on `plans` with each choice held `hold` decisions."""
+    """The row's first `episodes` paired episodes on `plans` with each choice held `hold` decisions; the
+    evaluation's name says the hold and the rule's lambda."""
     decider = HeldDecider(make_decider(spec, models, None), hold)
-    return evaluate_rule(f"{spec.name}, each choice held {hold} decisions", decider, plans, profile, episodes)
+    name = f"{spec.name}, each choice held {hold} decisions, lambda {spec.lam:g}"
+    return evaluate_rule(name, decider, plans, profile, episodes)
 
 
 def run(
-    profile_arg: str, store: Path, row: str, hold: int, episodes: int, heldout: bool, out: Path
+    profile_arg: str,
+    store: Path,
+    row: str,
+    hold: int,
+    episodes: int,
+    heldout: bool,
+    out: Path,
+    lam: float | None = None,
 ) -> dict[str, float]:
-    """Evaluate the held row from the store's heads and checkpoint and save it to `out`; its mean NLL,
-    episodes and CPU seconds."""
-    profile, spec = held_row(profile_arg, row, episodes)
+    """Evaluate the held row (at LCB weight `lam`, default the profile's) from the store's heads and
+    checkpoint and save it to `out`; its mean NLL, episodes and CPU seconds."""
+    profile, spec = held_row(profile_arg, row, episodes, lam)
     chosen = store_plans(store, heldout)
     heads: FittedSelector = load_artifact(store / spec.selector_asset, expected_kind=FittedSelector.KIND)
     ckpt: PolicyCheckpoint = load_artifact(
@@ -88,8 +105,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, required=True, help="first paired episodes to run")
     parser.add_argument("--heldout", action="store_true", help="the held-out plans (default: training plans)")
     parser.add_argument("--out", type=Path, required=True, help="folder to save the evaluation in")
+    parser.add_argument(
+        "--lam", type=float, default=None, help="the rule's lambda (default: the profile's evaluation.lam)"
+    )
     args = parser.parse_args(argv)
-    r = run(args.profile, args.store, args.row, args.hold, args.episodes, args.heldout, args.out)
+    r = run(args.profile, args.store, args.row, args.hold, args.episodes, args.heldout, args.out, args.lam)
     print(f"{args.row}_hold_{args.hold}_nll: {r['nll']:.3f} nats over {int(r['episodes'])} episodes")
     print(f"{args.row}_hold_{args.hold}_cpu: {r['cpu_s'] / 60:.1f} CPU min ({cpu_model()})")
     return 0

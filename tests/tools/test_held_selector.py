@@ -59,7 +59,7 @@ def test_hold_one_is_the_registrys_row_and_a_longer_hold_changes_the_choices(set
     one = evaluate_held(profile, spec, models, plans, 1, 1)
     cols = ["seed", "nll", "rmse", "entropy"]
     pd.testing.assert_frame_equal(one.episodes[cols], own.episodes[cols])
-    assert one.method == f"{spec.name}, each choice held 1 decisions"
+    assert one.method == f"{spec.name}, each choice held 1 decisions, lambda {profile.evaluation.lam:g}"
     held = evaluate_held(profile, spec, models, plans, 4, 1)
     k_own, k_held = own.steps["k"].to_numpy(), held.steps["k"].to_numpy()
     T = profile.horizons.T_act
@@ -70,6 +70,17 @@ def test_hold_one_is_the_registrys_row_and_a_longer_hold_changes_the_choices(set
     own_changes = np.flatnonzero(k_own[1:] != k_own[:-1]) + 1
     assert any(c % (4 * T) != 0 for c in own_changes), "fixture heads never switch off the held grid"
     assert not np.array_equal(k_own, k_held)
+
+
+def test_another_lambda_is_bound_to_the_row_and_a_bad_one_refused():
+    profile, spec = held_row(SMOKE_ARG, "vbll_cf_rule", 1, lam=3.0)
+    assert (profile.evaluation.lam, spec.lam) == (3.0, 3.0)
+    assert (
+        held_row(SMOKE_ARG, "vbll_cf_rule", 1)[1].lam
+        == held_row(SMOKE_ARG, "vbll_cf_rule", 1)[0].evaluation.lam
+    )
+    with pytest.raises(ValueError, match="lam"):
+        held_row(SMOKE_ARG, "vbll_cf_rule", 1, lam=-1.0)
 
 
 def test_rows_that_hold_nothing_and_bad_counts_are_refused(tmp_path):
