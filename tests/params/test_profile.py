@@ -226,25 +226,21 @@ def test_the_longer_oracle_profile_is_the_fp32_profile_with_the_oracle_changed_o
     assert h60.model_dump(exclude=oracle) == fp32.model_dump(exclude=oracle)
 
 
-def test_the_long_label_profile_is_the_fp32_profile_with_the_label_window_changed_only():
-    """docs/experiments/paper_fp32_cf60.yaml changes the counterfactual label window only, so its
-    demonstrations are the fp32 experiment's up to the long-window rewards."""
+@pytest.mark.parametrize(
+    "name, field, values",
+    [
+        ("paper_fp32_cf60", "counterfactual_horizon", (20, 60)),
+        ("paper_fp32_cfb4", "counterfactual_futures", (0, 4)),
+    ],
+)
+def test_the_label_profiles_are_the_fp32_profile_with_one_label_value_changed(name, field, values):
+    """docs/experiments/paper_fp32_cf60.yaml changes the counterfactual label window only and
+    paper_fp32_cfb4.yaml what the long labels average over only, so their demonstrations are the fp32
+    experiment's up to the long-window rewards."""
     from params import PROJECT_ROOT
 
     fp32 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32.yaml")
-    cf60 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32_cf60.yaml")
-    assert (fp32.data.counterfactual_horizon, cf60.data.counterfactual_horizon) == (20, 60)
-    window = {"data": {"counterfactual_horizon"}, "name": True}
-    assert cf60.model_dump(exclude=window) == fp32.model_dump(exclude=window)
-
-
-def test_the_belief_label_profile_is_the_fp32_profile_with_the_label_futures_changed_only():
-    """docs/experiments/paper_fp32_cfb4.yaml changes what the long labels average over only, so its
-    demonstrations are the fp32 experiment's up to the long-window rewards."""
-    from params import PROJECT_ROOT
-
-    fp32 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32.yaml")
-    cfb4 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32_cfb4.yaml")
-    assert (fp32.data.counterfactual_futures, cfb4.data.counterfactual_futures) == (0, 4)
-    futures = {"data": {"counterfactual_futures"}, "name": True}
-    assert cfb4.model_dump(exclude=futures) == fp32.model_dump(exclude=futures)
+    other = load_profile(PROJECT_ROOT / "docs" / "experiments" / f"{name}.yaml")
+    assert (getattr(fp32.data, field), getattr(other.data, field)) == values
+    changed = {"data": {field}, "name": True}
+    assert other.model_dump(exclude=changed) == fp32.model_dump(exclude=changed)

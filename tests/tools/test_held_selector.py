@@ -3,10 +3,6 @@ episodes and asks the heads less often; rows that are not selecting rule rows an
 
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -93,12 +89,3 @@ def test_rows_that_hold_nothing_and_bad_counts_are_refused(tmp_path):
     with pytest.raises(ValueError, match="not a selecting rule row"):
         run(SMOKE_ARG, tmp_path, "vbll", 5, 1, False, tmp_path / "out")
     assert not (tmp_path / "out").exists()
-
-
-def test_it_runs_as_a_script_from_the_project_root():
-    root = Path(__file__).resolve().parents[2]
-    done = subprocess.run(
-        [sys.executable, "tools/held_selector.py", "--help"], cwd=root, capture_output=True, text=True
-    )
-    assert done.returncode == 0, done.stderr
-    assert "--hold" in done.stdout

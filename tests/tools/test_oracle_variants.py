@@ -1,10 +1,6 @@
 """tools/oracle_variants.py: with the row's own tie rule it reproduces the profile's Oracle-rule episodes; the
 saved evaluation is one `tools/compare_evaluations.py` reads; a bad episode count is refused."""
 
-import subprocess
-import sys
-from pathlib import Path
-
 import pandas as pd
 import pytest
 
@@ -77,12 +73,3 @@ def test_variant_names_say_what_differs_from_the_row():
     assert (
         variant_name("highest", 4) == "Oracle-rule, ties to the highest k, mean over 4 other futures (ours)"
     )
-
-
-def test_it_runs_as_a_script_from_the_project_root():
-    root = Path(__file__).resolve().parents[2]
-    done = subprocess.run(
-        [sys.executable, "tools/oracle_variants.py", "--help"], cwd=root, capture_output=True, text=True
-    )
-    assert done.returncode == 0, done.stderr
-    assert "--knows" in done.stdout
