@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from params.base import Section
 
@@ -27,3 +27,12 @@ class DataParams(Section):
     from the robot's beliefs (`belief_future_rewards`, the model-predictive selector's score), so the heads
     fitted on them learn what a selector without foreknowledge can expect. The short labels and the
     branches' actions stay the demonstration's own [R]."""
+
+    @model_validator(mode="after")
+    def _futures_need_labels(self) -> DataParams:
+        if self.counterfactual_futures and not self.counterfactual_every:
+            raise ValueError(
+                f"data.counterfactual_futures ({self.counterfactual_futures}) needs counterfactual labels "
+                "(data.counterfactual_every > 0)"
+            )
+        return self

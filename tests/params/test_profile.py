@@ -62,6 +62,11 @@ def test_shipped_profiles_load(name):
             "data:\n  counterfactual_every: 0\nmodels:\n  train:\n    counterfactual_repeats: 2\n",
             "models.train.counterfactual_repeats (2) needs counterfactual labels",
         ),
+        (
+            "data:\n  counterfactual_every: 0\n  counterfactual_futures: 4\n",
+            "data.counterfactual_futures (4) needs counterfactual labels",
+        ),
+        ("data:\n  counterfactual_futures: -1\n", "data.counterfactual_futures"),
     ],
 )
 def test_bad_values_name_file_and_key(tmp_path, body, key):
