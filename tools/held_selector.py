@@ -10,7 +10,9 @@ seeds, plans and evaluation code as its `eval_<row>` asset) with each choice hel
 (`HeldDecider`; hold = H / T_act executes what the labels scored), from the store's selector heads and
 checkpoint, and saves the evaluation as the asset would, into `--out`, for `tools/compare_evaluations.py` and
 `tools/gain_table.py`. `--lam X` runs the row at LCB weight X instead of the profile's `evaluation.lam`
-(with `--hold 1`: the row itself at another lambda, rule execution's counterpart of Table III). Prints
+(with `--hold 1`: the row itself at another lambda, rule execution's counterpart of Table III), and
+`--sticky` with its LCB leaving the current expert only when the newcomer's lower bound beats the current
+one's upper bound (`StickyLCBDecider`). Prints
 `name: value unit` lines.
 """
 
@@ -25,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from components.artifacts import load_artifact  # noqa: E402
-from components.evaluation.deciders import HeldDecider, Models, make_decider  # noqa: E402
+from components.evaluation.deciders import HeldDecider, Models, StickyLCBDecider, make_decider  # noqa: E402
 from components.evaluation.registry import MethodSpec, all_methods, by_key  # noqa: E402
 from components.evaluation.rollout import MethodEvaluation  # noqa: E402
 from components.models.checkpoint import PolicyCheckpoint  # noqa: E402
@@ -65,13 +67,31 @@ def held_row(
 
 
 def evaluate_held(
-    profile: Profile, spec: MethodSpec, models: Models, plans: tuple, hold: int, episodes: int
+    profile: Profile,
+    spec: MethodSpec,
+    models: Models,
+    plans: tuple,
+    hold: int,
+    episodes: int,
+    sticky: bool = False,
 ) -> MethodEvaluation:
-    """The row's first `episodes` paired episodes on `plans` with each choice held `hold` decisions; the
-    evaluation's name says the hold and the rule's lambda."""
-    decider = HeldDecider(make_decider(spec, models, None), hold)
-    name = f"{spec.name}, each choice held {hold} decisions, lambda {spec.lam:g}"
-    return evaluate_rule(name, decider, plans, profile, episodes)
+    """The row's first `episodes` paired episodes on `plans` with each choice held `hold` decisions (with
+    `sticky`, its LCB switching only when the intervals part: `StickyLCBDecider`); the evaluation's name
+    says the hold, the rule and its lambda.
+
+    Raises:
+        ValueError: `sticky` for a row whose rule is not LCB or whose heads learn online.
+    """
+    if sticky and (spec.rule != "lcb" or spec.learning != "offline"):
+        raise ValueError(f"--sticky needs an offline LCB row, not {spec.name}")
+    inner = (
+        StickyLCBDecider(models.selector, models.conditioned, spec.lam)
+        if sticky
+        else make_decider(spec, models, None)
+    )
+    rule = ", sticky LCB" if sticky else ""
+    name = f"{spec.name}, each choice held {hold} decisions{rule}, lambda {spec.lam:g}"
+    return evaluate_rule(name, HeldDecider(inner, hold), plans, profile, episodes)
 
 
 def run(
@@ -83,6 +103,7 @@ def run(
     heldout: bool,
     out: Path,
     lam: float | None = None,
+    sticky: bool = False,
 ) -> dict[str, float]:
     """Evaluate the held row (at LCB weight `lam`, default the profile's) from the store's heads and
     checkpoint and save it to `out`; its mean NLL, episodes and CPU seconds."""
@@ -93,7 +114,7 @@ def run(
         store / "diffusion_checkpoint", expected_kind=PolicyCheckpoint.KIND
     )
     models = Models(conditioned=ckpt.policy, selector=heads.selector)
-    return run_and_save(lambda: evaluate_held(profile, spec, models, chosen, hold, episodes), out)
+    return run_and_save(lambda: evaluate_held(profile, spec, models, chosen, hold, episodes, sticky), out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -108,8 +129,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--lam", type=float, default=None, help="the rule's lambda (default: the profile's evaluation.lam)"
     )
+    parser.add_argument(
+        "--sticky", action="store_true", help="switch only when the intervals part (StickyLCBDecider)"
+    )
     args = parser.parse_args(argv)
-    r = run(args.profile, args.store, args.row, args.hold, args.episodes, args.heldout, args.out, args.lam)
+    r = run(
+        args.profile,
+        args.store,
+        args.row,
+        args.hold,
+        args.episodes,
+        args.heldout,
+        args.out,
+        args.lam,
+        args.sticky,
+    )
     print(f"{args.row}_hold_{args.hold}_nll: {r['nll']:.3f} nats over {int(r['episodes'])} episodes")
     print(f"{args.row}_hold_{args.hold}_cpu: {r['cpu_s'] / 60:.1f} CPU min ({cpu_model()})")
     return 0

@@ -205,6 +205,54 @@ class HeldDecider(Decider):
         return out
 
 
+class StickyLCBDecider(Decider):
+    """LCB under rule execution that leaves the current expert only for a clearly better one (ours, issue 23).
+
+    The first decision of an episode is eq. (16)-(17)'s LCB choice. After it, the LCB choice k replaces the
+    current expert c only when k's lower bound beats c's upper bound, mean_k - lam std_k > mean_c + lam
+    std_c: the intervals no longer overlap. The learned rule rows lose most where they leave a tracked
+    target for a worse expert on a narrow LCB difference (docs/experiments/c7_fp32_avx2.md, "Where the
+    regret is"); holding every choice froze their good switches too, so this keeps the switches the
+    scores are sure of. Keeps one current expert per `context.episode` (a fresh instance per run).
+
+    Args:
+        selector: the heads (mean and std per expert).
+        policy: the encoder of the features phi_W(o) the heads read.
+        lam: the LCB weight lambda >= 0 (`evaluation.lam`); with 0 the rule is Greedy that switches on any
+            better mean.
+    """
+
+    def __init__(self, selector: Selector, policy: ExpertConditionedPolicy, lam: float) -> None:
+        if isinstance(lam, bool) or not isinstance(lam, int | float) or lam < 0:
+            raise ValueError(f"lam must be a number >= 0, got {lam!r}")
+        self.selector, self.policy, self.lam = selector, policy, float(lam)
+        self._current: dict[int, int] = {}
+
+    def decide_batch(self, contexts: Sequence[DecisionContext]) -> list[Decision]:
+        """One decision per episode: the LCB choice if it clears the current expert's interval, else the
+        current expert again."""
+        with torch.inference_mode():
+            phi = self.policy.features(obs_batch([c.obs for c in contexts], self.policy.device))
+        phi = phi.detach().cpu().numpy()
+        B = phi.shape[0]
+        mean, std = self.selector.scores(bi.pad_rows(phi))
+        if std is None:
+            raise ValueError("StickyLCBDecider needs heads with a predictive std")
+        lower, upper = (
+            rules.lcb_score(mean[:B], std[:B], self.lam),
+            rules.ucb_score(mean[:B], std[:B], self.lam),
+        )
+        out = []
+        for b, c in enumerate(contexts):
+            k = int(rules.lcb_selection(lower[b : b + 1])[0])
+            current = self._current.get(c.episode)
+            if current is not None and k != current and not lower[b, k] > upper[b, current]:
+                k = current
+            self._current[c.episode] = k
+            out.append(Decision(k, None, bool(k != int(np.argmax(mean[b])))))
+        return out
+
+
 def make_decider(spec: MethodSpec, models: Models, sampling: DiffusionParams | None) -> Decider:
     """The decider of one registered method; raises naming the model the method lacks.
 

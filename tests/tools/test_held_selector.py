@@ -79,6 +79,23 @@ def test_another_lambda_is_bound_to_the_row_and_a_bad_one_refused():
         held_row(SMOKE_ARG, "vbll_cf_rule", 1, lam=-1.0)
 
 
+def test_the_sticky_row_switches_less_and_is_refused_for_rules_it_does_not_have(setup):
+    profile, spec, models, plans = setup
+    own = evaluate_held(profile, spec, models, plans, 1, 1)
+    sticky = evaluate_held(profile, spec, models, plans, 1, 1, sticky=True)
+    assert sticky.method == f"{spec.name}, each choice held 1 decisions, sticky LCB, lambda {spec.lam:g}"
+    T = profile.horizons.T_act
+
+    def switches(ev) -> int:
+        k = ev.steps["k"].to_numpy()[::T]
+        return int((k[1:] != k[:-1]).sum())
+
+    assert switches(sticky) < switches(own)
+    online = held_row(SMOKE_ARG, "online_vbll_rule", 1)[1]
+    with pytest.raises(ValueError, match="--sticky needs an offline LCB row"):
+        evaluate_held(profile, online, models, plans, 1, 1, sticky=True)
+
+
 def test_rows_that_hold_nothing_and_bad_counts_are_refused(tmp_path):
     with pytest.raises(ValueError, match="no method key"):
         held_row(SMOKE_ARG, "nope", 1)
