@@ -1,5 +1,5 @@
-"""What the tools that run a rule-execution row outside the pipeline share (issue 23, ours): the profile from
-a name or a path, the plans from a store, and one evaluation run, timed and saved as its asset would be."""
+"""What the tools that run a rule-execution row outside the pipeline share (issue 23, ours): the plans from a
+store, and one evaluation run, timed and saved as its asset would be."""
 
 from __future__ import annotations
 

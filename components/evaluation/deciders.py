@@ -78,6 +78,21 @@ class RandomChooser:
         return [(int(rng.integers(K)), None) for rng in rngs]
 
 
+def batch_scores(selector: Selector, phi: torch.Tensor) -> tuple[np.ndarray, np.ndarray | None]:
+    """The heads' (mean, std) per expert for a batch of features, scored on at least `MIN_GEMM_ROWS` rows
+    (zero-padded), so each episode's scores do not depend on the batch (`batch_invariant.py`)."""
+    phi = phi.detach().cpu().numpy()
+    B = phi.shape[0]
+    mean, std = selector.scores(bi.pad_rows(phi))
+    return mean[:B], None if std is None else std[:B]
+
+
+def encode(policy: ExpertConditionedPolicy, obs: Sequence[Observation]) -> torch.Tensor:
+    """phi_W(o) of a batch of observations, without autograd."""
+    with torch.inference_mode():
+        return policy.features(obs_batch(obs, policy.device))
+
+
 class SelectorChooser:
     """Score every expert on phi_W(o) and apply the method's rule (LCB eq. (16)-(17), UCB, TS, Greedy).
 
@@ -92,10 +107,7 @@ class SelectorChooser:
 
     def choose(self, phi_fn: PhiFn, rngs: Sequence[np.random.Generator]) -> list[tuple[int, bool]]:
         """Per episode: argmax of the rule's score, and whether it differs from argmax of the mean."""
-        phi = phi_fn().detach().cpu().numpy()
-        B = phi.shape[0]
-        mean, std = self.selector.scores(bi.pad_rows(phi))
-        mean, std = mean[:B], None if std is None else std[:B]
+        mean, std = batch_scores(self.selector, phi_fn())
         out = []
         for b, rng in enumerate(rngs):
             m, sd = mean[b : b + 1], None if std is None else std[b : b + 1]
@@ -118,8 +130,7 @@ class RuleDecider(Decider):
         obs, rngs = [c.obs for c in contexts], [c.rng for c in contexts]
 
         def phi_fn() -> torch.Tensor:
-            with torch.inference_mode():
-                return self.policy.features(obs_batch(obs, self.policy.device))
+            return encode(self.policy, obs)
 
         return [Decision(k, None, changed) for k, changed in self.chooser.choose(phi_fn, rngs)]
 
@@ -231,17 +242,10 @@ class StickyLCBDecider(Decider):
     def decide_batch(self, contexts: Sequence[DecisionContext]) -> list[Decision]:
         """One decision per episode: the LCB choice if it clears the current expert's interval, else the
         current expert again."""
-        with torch.inference_mode():
-            phi = self.policy.features(obs_batch([c.obs for c in contexts], self.policy.device))
-        phi = phi.detach().cpu().numpy()
-        B = phi.shape[0]
-        mean, std = self.selector.scores(bi.pad_rows(phi))
+        mean, std = batch_scores(self.selector, encode(self.policy, [c.obs for c in contexts]))
         if std is None:
             raise ValueError("StickyLCBDecider needs heads with a predictive std")
-        lower, upper = (
-            rules.lcb_score(mean[:B], std[:B], self.lam),
-            rules.ucb_score(mean[:B], std[:B], self.lam),
-        )
+        lower, upper = rules.lcb_score(mean, std, self.lam), rules.ucb_score(mean, std, self.lam)
         out = []
         for b, c in enumerate(contexts):
             k = int(rules.lcb_selection(lower[b : b + 1])[0])
