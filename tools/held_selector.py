@@ -12,8 +12,8 @@ checkpoint, and saves the evaluation as the asset would, into `--out`, for `tool
 `tools/gain_table.py`. `--lam X` runs the row at LCB weight X instead of the profile's `evaluation.lam`
 (with `--hold 1`: the row itself at another lambda, rule execution's counterpart of Table III), and
 `--sticky` with its LCB leaving the current expert only when the newcomer's lower bound beats the current
-one's upper bound (`StickyLCBDecider`). Prints
-`name: value unit` lines.
+one's upper bound (`StickyLCBDecider`), `--epistemic` with the heads' std of their means alone, without the
+noise term of eq. (15) (`VBLLHeads.epistemic`). Prints `name: value unit` lines.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from components.evaluation.rollout import MethodEvaluation  # noqa: E402
 from components.models.checkpoint import PolicyCheckpoint  # noqa: E402
 from components.reports.machine import cpu_model  # noqa: E402
 from components.selectors.artifact import FittedSelector  # noqa: E402
+from components.selectors.vbll import VBLLHeads  # noqa: E402
 from params import Profile, load_profile, profile_file  # noqa: E402
 from tools.rule_run import evaluate_rule, run_and_save, store_plans  # noqa: E402
 
@@ -74,10 +75,12 @@ def evaluate_held(
     hold: int,
     episodes: int,
     sticky: bool = False,
+    epistemic: bool = False,
 ) -> MethodEvaluation:
     """The row's first `episodes` paired episodes on `plans` with each choice held `hold` decisions (with
-    `sticky`, its LCB switching only when the intervals part: `StickyLCBDecider`); the evaluation's name
-    says the hold, the rule and its lambda.
+    `sticky`, its LCB switching only when the intervals part: `StickyLCBDecider`; with `epistemic`, on the
+    std of the heads' means: `models.selector` is already `VBLLHeads.epistemic`'s); the evaluation's name
+    says the hold, the rule, the std and its lambda.
 
     Raises:
         ValueError: `sticky` for a row whose rule is not LCB or whose heads learn online.
@@ -89,7 +92,7 @@ def evaluate_held(
         if sticky
         else make_decider(spec, models, None)
     )
-    rule = ", sticky LCB" if sticky else ""
+    rule = (", sticky LCB" if sticky else "") + (", epistemic std" if epistemic else "")
     name = f"{spec.name}, each choice held {hold} decisions{rule}, lambda {spec.lam:g}"
     return evaluate_rule(name, HeldDecider(inner, hold), plans, profile, episodes)
 
@@ -104,17 +107,30 @@ def run(
     out: Path,
     lam: float | None = None,
     sticky: bool = False,
+    epistemic: bool = False,
 ) -> dict[str, float]:
-    """Evaluate the held row (at LCB weight `lam`, default the profile's) from the store's heads and
-    checkpoint and save it to `out`; its mean NLL, episodes and CPU seconds."""
+    """Evaluate the held row (at LCB weight `lam`, default the profile's; with `epistemic`, its rule on the
+    std of the heads' means) from the store's heads and checkpoint and save it to `out`; its mean NLL,
+    episodes and CPU seconds.
+
+    Raises:
+        ValueError: `epistemic` for a row whose heads are not VBLL's.
+    """
     profile, spec = held_row(profile_arg, row, episodes, lam)
     chosen = store_plans(store, heldout)
     heads: FittedSelector = load_artifact(store / spec.selector_asset, expected_kind=FittedSelector.KIND)
     ckpt: PolicyCheckpoint = load_artifact(
         store / "diffusion_checkpoint", expected_kind=PolicyCheckpoint.KIND
     )
-    models = Models(conditioned=ckpt.policy, selector=heads.selector)
-    return run_and_save(lambda: evaluate_held(profile, spec, models, chosen, hold, episodes, sticky), out)
+    selector = heads.selector
+    if epistemic:
+        if not isinstance(selector, VBLLHeads):
+            raise ValueError(f"--epistemic needs VBLL heads, {spec.selector_asset} holds {selector.name!r}")
+        selector = selector.epistemic()
+    models = Models(conditioned=ckpt.policy, selector=selector)
+    return run_and_save(
+        lambda: evaluate_held(profile, spec, models, chosen, hold, episodes, sticky, epistemic), out
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,6 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--sticky", action="store_true", help="switch only when the intervals part (StickyLCBDecider)"
     )
+    parser.add_argument(
+        "--epistemic", action="store_true", help="the rule on the std of the heads' means (VBLL heads only)"
+    )
     args = parser.parse_args(argv)
     r = run(
         args.profile,
@@ -143,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         args.out,
         args.lam,
         args.sticky,
+        args.epistemic,
     )
     print(f"{args.row}_hold_{args.hold}_nll: {r['nll']:.3f} nats over {int(r['episodes'])} episodes")
     print(f"{args.row}_hold_{args.hold}_cpu: {r['cpu_s'] / 60:.1f} CPU min ({cpu_model()})")

@@ -119,18 +119,28 @@ class SelectorChooser:
 Chooser = FixedChooser | RandomChooser | SelectorChooser
 
 
-class RuleDecider(Decider):
-    """Rule-based execution: choose k, then expert k's planner acts for T_act steps."""
+Featurize = Callable[[Sequence[Observation]], torch.Tensor]
+"""The features a selector reads at a decision, from the batch's observations: (B,) -> (B, d)."""
 
-    def __init__(self, chooser: Chooser, policy: ExpertConditionedPolicy | None) -> None:
-        self.chooser, self.policy = chooser, policy
+
+class RuleDecider(Decider):
+    """Rule-based execution: choose k, then expert k's planner acts for T_act steps.
+
+    The chooser reads phi_W(o) of `policy`'s encoder, or what `featurize` makes of the observations when
+    given (heads fitted on other features: tools/feature_heads.py, ours).
+    """
+
+    def __init__(
+        self, chooser: Chooser, policy: ExpertConditionedPolicy | None, featurize: Featurize | None = None
+    ) -> None:
+        self.chooser, self.policy, self.featurize = chooser, policy, featurize
 
     def decide_batch(self, contexts: Sequence[DecisionContext]) -> list[Decision]:
         """One decision per episode of a lockstep batch; the encoder (if needed) runs once on the batch."""
         obs, rngs = [c.obs for c in contexts], [c.rng for c in contexts]
 
         def phi_fn() -> torch.Tensor:
-            return encode(self.policy, obs)
+            return encode(self.policy, obs) if self.featurize is None else self.featurize(obs)
 
         return [Decision(k, None, changed) for k, changed in self.chooser.choose(phi_fn, rngs)]
 

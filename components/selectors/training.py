@@ -18,7 +18,12 @@ from components.data.dataset import Demonstrations
 from components.models.checkpoint import FrozenFeatures
 from params.selectors import SelectorParams, StandardizationParams
 
-__all__ = ["counterfactual_standardization", "counterfactual_training_set", "training_mask"]
+__all__ = [
+    "counterfactual_standardization",
+    "counterfactual_training_rows",
+    "counterfactual_training_set",
+    "training_mask",
+]
 
 
 def training_mask(features: FrozenFeatures, demos: Demonstrations, heldout: int) -> np.ndarray:
@@ -39,6 +44,20 @@ def counterfactual_standardization(p: SelectorParams) -> StandardizationParams:
     return p.standardization.model_copy(update={"rewards": p.counterfactual_standardization})
 
 
+def counterfactual_training_rows(demos: Demonstrations, heldout: int) -> np.ndarray:
+    """The labelled demonstration rows outside the `heldout` held-out episodes per (plan, expert), in row
+    order.
+
+    Raises:
+        ValueError: if the demonstrations carry no counterfactual labels in the training episodes.
+    """
+    rows = demos.counterfactual_rows()
+    rows = rows[~np.isin(demos.steps["episode"].to_numpy()[rows], demos.heldout_episodes(heldout))]
+    if rows.size == 0:
+        raise ValueError("no counterfactual labels in the training episodes (data.counterfactual_every)")
+    return rows
+
+
 def counterfactual_training_set(
     features: FrozenFeatures, demos: Demonstrations, heldout: int, long: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -57,10 +76,7 @@ def counterfactual_training_set(
     Raises:
         ValueError: if the demonstrations carry no counterfactual labels in the training episodes.
     """
-    rows = demos.counterfactual_rows()
-    rows = rows[~np.isin(demos.steps["episode"].to_numpy()[rows], demos.heldout_episodes(heldout))]
-    if rows.size == 0:
-        raise ValueError("no counterfactual labels in the training episodes (data.counterfactual_every)")
+    rows = counterfactual_training_rows(demos, heldout)
     idx = features.rows_at(rows)
     r = demos.counterfactual_rewards(rows, long)
     M, K = r.shape

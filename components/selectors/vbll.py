@@ -37,6 +37,7 @@ printed. Per-head centring ('per_head', DEVIATION [R]) and raw nats ('none') rem
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -310,6 +311,13 @@ class VBLLHeads:
     def scores(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eq. (14)-(15) for contexts ``phi (B, D)``: ``predict(self, phi)``."""
         return predict(self, phi)
+
+    def epistemic(self) -> VBLLHeads:
+        """These heads with sigma_eta,k^2 = 0, whose `scores` give eq. (15) without the noise term: the std of
+        each head's mean alone, phi_s^T Sigma_k phi_s, in nats (ours, issue 23). Eq. (16)'s LCB on the
+        predictive std penalizes the head whose rewards are noisiest, whatever is known of its mean; on this
+        std it penalizes what the heads do not know (docs/experiments/c7_fp32_avx2.md, fourth session)."""
+        return dataclasses.replace(self, sigma_eta2=np.zeros_like(self.sigma_eta2))
 
     def updated(self, phi: np.ndarray, r: np.ndarray, k: np.ndarray) -> VBLLHeads:
         """The heads after observing rewards ``r (N,)`` nats of experts ``k (N,)`` at features ``phi (N, D)``:

@@ -13,7 +13,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize(
-    "script, option", [("held_selector.py", "--hold"), ("oracle_variants.py", "--knows")]
+    "script, option",
+    [("held_selector.py", "--hold"), ("oracle_variants.py", "--knows"), ("feature_heads.py", "--features")],
 )
 def test_it_runs_as_a_script_from_the_project_root(script, option):
     done = subprocess.run(

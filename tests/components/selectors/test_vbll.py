@@ -615,3 +615,19 @@ def test_fitted_heads_are_float32(solver: str) -> None:
     p = VBLLParams(solver=solver, epochs=2, batch_size=30)
     heads = fit_vbll_heads(phi, r, k, p, seed=0, standardization=SHARED)
     assert heads.mu.dtype == heads.Sigma.dtype == heads.sigma_eta2.dtype == np.float32
+
+
+@pytest.mark.parametrize("rewards", ["shared", "per_head"])
+def test_epistemic_heads_keep_the_mean_and_drop_only_the_noise_term(rewards: str) -> None:
+    phi, r, k, _ = _linear_data(1)
+    standardization = StandardizationParams(rewards=rewards)
+    heads = fit_vbll_heads(phi, r, k, VBLLParams(), seed=0, standardization=standardization)
+    epistemic = heads.epistemic()
+    mean, std = heads.scores(phi[:20])
+    e_mean, e_std = epistemic.scores(phi[:20])
+    np.testing.assert_array_equal(e_mean, mean)
+    # eq. (15) in nats: var = r_scale^2 (phi_s^T Sigma phi_s + sigma_eta^2)
+    noise = heads.standardizer.r_scale**2 * heads.sigma_eta2
+    np.testing.assert_allclose(std**2 - e_std**2, np.broadcast_to(noise, std.shape), rtol=1e-4)
+    assert (e_std > 0).all() and (e_std < std).all()
+    assert (epistemic.mu is heads.mu) and (heads.sigma_eta2 > 0).all()
