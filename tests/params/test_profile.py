@@ -249,3 +249,26 @@ def test_the_label_profiles_are_the_fp32_profile_with_one_label_value_changed(na
     assert (getattr(fp32.data, field), getattr(other.data, field)) == values
     changed = {"data": {field}, "name": True}
     assert other.model_dump(exclude=changed) == fp32.model_dump(exclude=changed)
+
+
+def test_the_six_plan_profile_is_the_fp32_profile_with_its_demonstrations_on_six_other_plans():
+    """docs/experiments/paper_fp32_plans6.yaml moves the demonstrations to six HouseExpo training plans with
+    as many worlds per expert, and keeps the held-out plans and evaluation seeds, so its held-out rows pair
+    with paper_fp32.yaml's."""
+    from params import PROJECT_ROOT
+
+    fp32 = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32.yaml")
+    six = load_profile(PROJECT_ROOT / "docs" / "experiments" / "paper_fp32_plans6.yaml")
+    f = six.floorplans
+    assert f.source == "houseexpo" and len(f.houseexpo_ids) == 6
+    assert not set(f.houseexpo_ids) & set(f.heldout_houseexpo_ids)
+    assert f.heldout_houseexpo_ids == fp32.floorplans.heldout_houseexpo_ids
+    assert six.data.episodes_per_expert * 6 == fp32.data.episodes_per_expert
+    assert (six.selectors.heldout_episodes, fp32.selectors.heldout_episodes) == (1, 3)
+    changed = {
+        "floorplans": {"source", "houseexpo_ids", "png_paths"},
+        "data": {"episodes_per_expert"},
+        "selectors": {"heldout_episodes"},
+        "name": True,
+    }
+    assert six.model_dump(exclude=changed) == fp32.model_dump(exclude=changed)

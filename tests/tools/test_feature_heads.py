@@ -18,7 +18,7 @@ from components.selectors.state_features import TRACKING_FEATURE_NAMES, demonstr
 from components.selectors.training import counterfactual_training_rows
 from components.world.floorplan import load_houseexpo
 from components.world.observation import TARGET_FEATURES
-from tools.feature_heads import featurizer, fit_heads
+from tools.feature_heads import featurizer, fit_heads, training_choices
 from tools.held_selector import held_row
 from tools.rule_run import evaluate_rule
 
@@ -71,8 +71,12 @@ def test_both_puts_the_tracking_features_beside_the_encoders(setup):
     heads.scores(np.zeros((1, d + D), np.float32))
     with pytest.raises(ValueError):
         heads.scores(np.zeros((1, d), np.float32))
-    with pytest.raises(ValueError, match="--features"):
+    with pytest.raises(ValueError, match="--features must be one of"):
         fit_heads(profile, demos, encoder, "encoder")
+    with pytest.raises(ValueError, match="needs the demonstrations' encoder features"):
+        fit_heads(profile, demos, None, "both")
+    # the tracking features alone need no encoder
+    assert fit_heads(profile, demos, None, "tracking").d == D
 
 
 @pytest.mark.parametrize("features", ["tracking", "both"])
@@ -97,3 +101,26 @@ def test_the_row_reads_the_features_of_its_own_observations(setup, features):
     mean, std = heads.scores(torch.cat(seen).numpy())
     lcb = (mean - spec.lam * std)[: len(ks)]
     assert (lcb[np.arange(len(ks)), ks] >= lcb.max(axis=1) - 1e-4).all()
+
+
+def test_training_choices_count_the_rules_choices_and_regret_by_hand(setup):
+    profile, _, demos, encoder, _, _ = setup
+    heads = fit_heads(profile, demos, encoder, "tracking")
+    out = training_choices(profile, demos, encoder, heads, "tracking")
+    rows = counterfactual_training_rows(demos, profile.selectors.heldout_episodes)
+    x = demonstration_tracking_features(demos, rows, profile.world.sensor, profile.world.beliefs)
+    r = demos.counterfactual_rewards(rows, True)
+    mean, std = heads.scores(x)
+    lam = profile.evaluation.lam
+    k = np.argmax(mean - lam * std, axis=1)
+    assert out["states"] == len(rows)
+    assert out[f"lam_{lam:g}_predictive_regret"] == pytest.approx((r.max(1) - r[np.arange(len(r)), k]).mean())
+    assert out[f"lam_{lam:g}_predictive_track_share"] == pytest.approx((k == 2).mean())
+    assert out["track_predictive_std"] == pytest.approx(std[:, 2].mean())
+    assert out["track_epistemic_std"] < out["track_predictive_std"]
+    # at lambda 0 the std does not enter
+    for name in ("explore", "reacquire", "track"):
+        assert out[f"lam_0_predictive_{name}_share"] == out[f"lam_0_epistemic_{name}_share"]
+    assert sum(
+        out[f"lam_{lam:g}_epistemic_{n}_share"] for n in ("explore", "reacquire", "track")
+    ) == pytest.approx(1)
