@@ -117,7 +117,9 @@ def featurizer(profile: Profile, policy: ExpertConditionedPolicy | None, feature
 def training_choices(
     profile: Profile, demos: Demonstrations, encoder: FrozenFeatures | None, heads: VBLLHeads, features: str
 ) -> dict[str, float]:
-    """How the heads choose on their own labelled training states: per head the mean predictive std and
+    """How the heads choose on their own labelled training states: the states' labels where a target is seen
+    and where none is (mean per expert, nats, and where each expert is the unique best); per head the mean
+    predictive std and
     the mean std of its mean (nats), and at lambda 0 and the profile's lambda, on the predictive and on the
     epistemic std, each expert's share of the choices and the mean regret against the labels' best (nats)."""
     p = profile.selectors
@@ -127,6 +129,15 @@ def training_choices(
     mean, std = heads.scores(x)
     _, std_mean = heads.epistemic().scores(x)
     out: dict[str, float] = {"states": float(len(rows))}
+    # the labels where a target is seen at the state and where none is (the first tracking feature)
+    seen = demonstration_tracking_features(demos, rows, profile.world.sensor, profile.world.beliefs)[:, 0] > 0
+    top = np.sort(r, axis=1)
+    unique_best = np.where(top[:, -1] > top[:, -2], np.argmax(r, axis=1), -1)
+    for part, mask in (("seen_now", seen), ("none_seen", ~seen)):
+        out[f"{part}_states"] = float(mask.sum())
+        for j, name in enumerate(demos.meta["experts"]):
+            out[f"{part}_{name}_mean_label"] = float(r[mask, j].mean()) if mask.any() else float("nan")
+            out[f"{part}_{name}_unique_best"] = float((unique_best[mask] == j).sum())
     for j, name in enumerate(demos.meta["experts"]):
         out[f"{name}_predictive_std"] = float(std[:, j].mean())
         out[f"{name}_epistemic_std"] = float(std_mean[:, j].mean())
@@ -198,7 +209,11 @@ def main(argv: list[str] | None = None) -> int:
             encoder = load_artifact(args.store / "demonstration_features", expected_kind=FrozenFeatures.KIND)
         heads = fit_heads(profile, demos, encoder, args.features)
         for key, value in training_choices(profile, demos, encoder, heads, args.features).items():
-            unit = "states" if key == "states" else ("share" if key.endswith("_share") else "nats")
+            unit = "nats"
+            if key.endswith(("states", "unique_best")):
+                unit = "states"
+            elif key.endswith("_share"):
+                unit = "share"
             print(f"{args.features}_{key}: {value:.3f} {unit}")
         return 0
     r = run(args.profile, args.store, args.features, args.episodes, args.heldout, args.out, args.epistemic)
