@@ -88,6 +88,7 @@ MODULES: dict[str, tuple[str, ...]] = {
     "components/selectors/neuralcb.py": ("tests/components/selectors/test_baselines.py",),
     "components/selectors/registry.py": ("tests/components/selectors/test_baselines.py",),
     "components/selectors/training.py": ("tests/components/selectors/test_training.py",),
+    "components/selectors/state_features.py": ("tests/components/selectors/test_state_features.py",),
     "components/selectors/artifact.py": ("tests/components/selectors/test_artifact.py",),
     "components/plan_cache.py": ("tests/components/test_plan_cache.py",),
     "components/evaluation/policy_fidelity.py": ("tests/components/evaluation/test_policy_fidelity.py",),

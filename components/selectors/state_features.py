@@ -87,7 +87,8 @@ def tracking_features(
     seen = since < 0.5  # (B, T_obs, J)
     last_valid, last_since = target_mask[:, -1], since[:, -1]
     n_valid = last_valid.sum(axis=1)
-    fresh = np.where(n_valid > 0, np.min(np.minimum(last_since, lost_steps), axis=1) / lost_steps, 1.0)
+    # a masked slot's inf is capped at the steps to lost: 1.0 when no belief is valid
+    fresh = np.min(np.minimum(last_since, lost_steps), axis=1) / lost_steps
     mean_since = np.where(
         n_valid > 0,
         np.where(last_valid, np.minimum(last_since, lost_steps), 0.0).sum(axis=1)
