@@ -1,7 +1,7 @@
 """StickyLCBDecider (components/evaluation/deciders.py): the first choice is eq. (16)-(17)'s LCB argmax; after
 it the LCB choice replaces the current expert only when its lower bound beats the current one's upper
 bound; each episode keeps its own current expert; lambda 0 switches on any better mean; bad lambdas and
-heads without a std are refused."""
+heads without a std are refused. RuleDecider's chooser reads its `featurize` in place of the encoder."""
 
 from __future__ import annotations
 
@@ -86,3 +86,26 @@ def test_bad_lambdas_and_heads_without_a_std_are_refused():
     d = StickyLCBDecider(Scripted(SCENARIOS, with_std=False), Policy(), 1.0)
     with pytest.raises(ValueError, match="needs heads with a predictive std"):
         d.decide_batch([_ctx(0, 1)])
+
+
+def test_a_rule_decider_reads_its_featurize_in_place_of_the_encoder():
+    """RuleDecider with `featurize`: the chooser scores what it returns for the batch's observations; without
+    it, the policy's encoder features."""
+    seen = []
+
+    def featurize(obs):
+        seen.append(list(obs))
+        return torch.tensor([[float(s) + 2.0] for s in obs], dtype=torch.float32)  # scenario s -> s + 2
+
+    chooser = deciders.SelectorChooser(Scripted(SCENARIOS), "lcb", 1.0)
+    with_features = deciders.RuleDecider(chooser, None, featurize)
+    own = deciders.RuleDecider(chooser, Policy())
+    contexts = [_ctx(0, 1), _ctx(1, 2)]
+    for c in contexts:
+        c.rng = np.random.default_rng(0)
+    out = with_features.decide_batch(contexts)
+    assert seen == [[1, 2]]
+    # the features name scenarios 3 and 4: LCB track at both, and at 4 the mean's best is explore
+    assert [d.k for d in out] == [2, 2] and [d.rule_changed for d in out] == [False, True]
+    # the encoder's features name scenarios 1 and 2: reacquire, then track
+    assert [d.k for d in own.decide_batch(contexts)] == [1, 2]
