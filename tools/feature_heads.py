@@ -42,6 +42,7 @@ from components.selectors.state_features import (  # noqa: E402
     observation_tracking_features,
 )
 from components.selectors.training import (  # noqa: E402
+    counterfactual_samples,
     counterfactual_standardization,
     counterfactual_training_rows,
 )
@@ -88,16 +89,10 @@ def fit_heads(
     p = profile.selectors
     rows = counterfactual_training_rows(demos, p.heldout_episodes)
     x = training_features(profile, demos, encoder, rows, features)
-    r = demos.counterfactual_rewards(rows, p.counterfactual_label == "long")
-    M, K = r.shape
-    return fit_selector(
-        "vbll",
-        np.repeat(x, K, axis=0),
-        r.reshape(-1),
-        np.tile(np.arange(K, dtype=np.int64), M),
-        p,
-        standardization=counterfactual_standardization(p),
+    phi, r, k = counterfactual_samples(
+        x, demos.counterfactual_rewards(rows, p.counterfactual_label == "long")
     )
+    return fit_selector("vbll", phi, r, k, p, standardization=counterfactual_standardization(p))
 
 
 def featurizer(profile: Profile, policy: ExpertConditionedPolicy | None, features: str):

@@ -19,6 +19,7 @@ from components.models.checkpoint import FrozenFeatures
 from params.selectors import SelectorParams, StandardizationParams
 
 __all__ = [
+    "counterfactual_samples",
     "counterfactual_standardization",
     "counterfactual_training_rows",
     "counterfactual_training_set",
@@ -77,7 +78,13 @@ def counterfactual_training_set(
         ValueError: if the demonstrations carry no counterfactual labels in the training episodes.
     """
     rows = counterfactual_training_rows(demos, heldout)
-    idx = features.rows_at(rows)
-    r = demos.counterfactual_rewards(rows, long)
+    return counterfactual_samples(
+        features.phi[features.rows_at(rows)], demos.counterfactual_rewards(rows, long)
+    )
+
+
+def counterfactual_samples(x: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The K samples of each labelled state: ``x (M, D)`` features and ``r (M, K)`` labels (nats) to
+    ``x (M K, D)``, ``r (M K,)``, ``k (M K,)`` int64, state-major (sample m K + k is expert k at state m)."""
     M, K = r.shape
-    return np.repeat(features.phi[idx], K, axis=0), r.reshape(-1), np.tile(np.arange(K, dtype=np.int64), M)
+    return np.repeat(x, K, axis=0), r.reshape(-1), np.tile(np.arange(K, dtype=np.int64), M)
