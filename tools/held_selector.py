@@ -19,6 +19,7 @@ noise term of eq. (15) (`VBLLHeads.epistemic`). Prints `name: value unit` lines.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -79,12 +80,17 @@ def evaluate_held(
 ) -> MethodEvaluation:
     """The row's first `episodes` paired episodes on `plans` with each choice held `hold` decisions (with
     `sticky`, its LCB switching only when the intervals part: `StickyLCBDecider`; with `epistemic`, on the
-    std of the heads' means: `models.selector` is already `VBLLHeads.epistemic`'s); the evaluation's name
-    says the hold, the rule, the std and its lambda.
+    std of the heads' means: `VBLLHeads.epistemic`); the evaluation's name says the hold, the rule, the std
+    and its lambda.
 
     Raises:
-        ValueError: `sticky` for a row whose rule is not LCB or whose heads learn online.
+        ValueError: `sticky` for a row whose rule is not LCB or whose heads learn online; `epistemic` for
+            heads that are not VBLL's.
     """
+    if epistemic:
+        if not isinstance(models.selector, VBLLHeads):
+            raise ValueError(f"--epistemic needs VBLL heads, {spec.selector_asset} holds another selector")
+        models = dataclasses.replace(models, selector=models.selector.epistemic())
     if sticky and (spec.rule != "lcb" or spec.learning != "offline"):
         raise ValueError(f"--sticky needs an offline LCB row, not {spec.name}")
     inner = (
@@ -111,23 +117,14 @@ def run(
 ) -> dict[str, float]:
     """Evaluate the held row (at LCB weight `lam`, default the profile's; with `epistemic`, its rule on the
     std of the heads' means) from the store's heads and checkpoint and save it to `out`; its mean NLL,
-    episodes and CPU seconds.
-
-    Raises:
-        ValueError: `epistemic` for a row whose heads are not VBLL's.
-    """
+    episodes and CPU seconds."""
     profile, spec = held_row(profile_arg, row, episodes, lam)
     chosen = store_plans(store, heldout)
     heads: FittedSelector = load_artifact(store / spec.selector_asset, expected_kind=FittedSelector.KIND)
     ckpt: PolicyCheckpoint = load_artifact(
         store / "diffusion_checkpoint", expected_kind=PolicyCheckpoint.KIND
     )
-    selector = heads.selector
-    if epistemic:
-        if not isinstance(selector, VBLLHeads):
-            raise ValueError(f"--epistemic needs VBLL heads, {spec.selector_asset} holds {selector.name!r}")
-        selector = selector.epistemic()
-    models = Models(conditioned=ckpt.policy, selector=selector)
+    models = Models(conditioned=ckpt.policy, selector=heads.selector)
     return run_and_save(
         lambda: evaluate_held(profile, spec, models, chosen, hold, episodes, sticky, epistemic), out
     )

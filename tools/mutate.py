@@ -90,10 +90,10 @@ MODULES: dict[str, tuple[str, ...]] = {
     "components/selectors/training.py": ("tests/components/selectors/test_training.py",),
     "components/selectors/state_features.py": ("tests/components/selectors/test_state_features.py",),
     "components/evaluation/deciders.py": (
+        "tests/components/evaluation/test_deciders.py",
         "tests/components/evaluation/test_held.py",
         "tests/components/evaluation/test_sticky.py",
         "tests/components/evaluation/test_rollout.py",
-        "tests/components/evaluation/test_lockstep.py",
     ),
     "components/selectors/artifact.py": ("tests/components/selectors/test_artifact.py",),
     "components/plan_cache.py": ("tests/components/test_plan_cache.py",),

@@ -44,7 +44,8 @@ TRACKING_FEATURE_NAMES = (
 """What each column of `tracking_features` is, in order."""
 
 _FAR = 4.0
-"""Distance feature (sensing radii) when no belief is valid: beyond every belief the crop could hold."""
+"""Cap of the nearest valid belief's distance (sensing radii), and its value when no belief is valid, so one
+far belief does not dominate the standardized feature."""
 
 
 def tracking_features(

@@ -96,13 +96,18 @@ def test_the_sticky_row_switches_less_and_is_refused_for_rules_it_does_not_have(
         evaluate_held(profile, online, models, plans, 1, 1, sticky=True)
 
 
-def test_the_epistemic_row_runs_the_heads_it_is_given_and_names_it(setup):
+def test_the_epistemic_row_is_the_row_on_the_epistemic_heads_and_names_it(setup):
     profile, spec, models, plans = setup
-    epistemic = Models(conditioned=models.conditioned, selector=models.selector.epistemic())
-    ev = evaluate_held(profile, spec, epistemic, plans, 1, 1, epistemic=True)
+    ev = evaluate_held(profile, spec, models, plans, 1, 1, epistemic=True)
     assert ev.method == f"{spec.name}, each choice held 1 decisions, epistemic std, lambda {spec.lam:g}"
+    epistemic = Models(conditioned=models.conditioned, selector=models.selector.epistemic())
     plain = evaluate_held(profile, spec, epistemic, plans, 1, 1)
-    pd.testing.assert_frame_equal(ev.steps.drop(columns="infer_ms"), plain.steps.drop(columns="infer_ms"))
+    cols = ["seed", "nll", "rmse", "entropy"]
+    pd.testing.assert_frame_equal(ev.episodes[cols], plain.episodes[cols])
+    np.testing.assert_array_equal(ev.steps["k"].to_numpy(), plain.steps["k"].to_numpy())
+    with pytest.raises(ValueError, match="--epistemic needs VBLL heads"):
+        evaluate_held(profile, spec, Models(conditioned=models.conditioned, selector=object()), plans, 1, 1,
+                      epistemic=True)  # fmt: skip
 
 
 def test_rows_that_hold_nothing_and_bad_counts_are_refused(tmp_path):
