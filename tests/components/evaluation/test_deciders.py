@@ -1,7 +1,8 @@
 """make_decider and the choosers (components/evaluation/deciders.py) without a simulator: each method gets
 the decider its spec names, with the models and sampler it asked for, and each missing or wrong model is
 refused by name; the selector chooser's rules read the episode's stream and a missing std; HeldDecider and
-StickyLCBDecider refuse what they cannot hold, and the sticky rule's bounds are strict."""
+StickyLCBDecider refuse what they cannot hold, and the sticky rule's bounds are strict; the learned decider
+encodes once, chooses, and samples each row from its own stream's generator (with a recording policy)."""
 
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from components.evaluation.deciders import (
 from components.evaluation.oracle import OracleDecider
 from components.evaluation.registry import all_methods, by_key
 from components.evaluation.rollout import Decider, Decision
+from components.world.observation import Observation
 from params import load_profile, profile_file
 
 PROFILE = load_profile(profile_file("smoke"))
@@ -148,3 +150,70 @@ def test_sticky_switches_only_when_the_lower_bound_is_strictly_above_and_per_epi
     # lower bound 0.9 clears track's upper 0.6: switch
     assert [x.k for x in d.decide_batch(ctx(1, 0))] == [1, 1]
     assert [x.k for x in d.decide_batch(ctx(2, 0))] == [2, 1]
+
+
+class RecordingPolicy:
+    """A policy that records what the learned decider hands it: features are the batch's first map pixel,
+    actions are each row's generator draws times its expert, so every argument shows in the result."""
+
+    device = "cpu"
+
+    def __init__(self) -> None:
+        self.calls = []
+
+    def features(self, batch):
+        self.calls.append(("features", {key: (v.dtype, tuple(v.shape)) for key, v in batch.items()}))
+        return batch["map"].reshape(len(batch["map"]), -1)[:, :1].float()
+
+    def sample_from_features(self, phi, k, generators, sampler, ddim_steps):
+        self.calls.append(("sample", None if k is None else k.tolist(), sampler, ddim_steps))
+        rows = [torch.rand(3, 2, generator=g, dtype=torch.float32) for g in generators]
+        scale = torch.ones(len(rows)) if k is None else k.float() + 1.0
+        return torch.stack(rows) * scale[:, None, None] + phi[:, :1, None]
+
+
+def _obs(value: float, T: int = 2, S: int = 4, J: int = 3) -> Observation:
+    return Observation(
+        np.full((T, 4, S, S), value, np.float32), np.zeros((T, J, 7), np.float32), np.zeros((T, J), bool)
+    )
+
+
+def test_obs_batch_stacks_each_field_with_its_dtype():
+    batch = deciders.obs_batch([_obs(0.25), _obs(0.5)])
+    assert set(batch) == {"map", "targets", "target_mask"}
+    assert batch["map"].shape == (2, 2, 4, 4, 4) and batch["map"].dtype == torch.float32
+    assert batch["targets"].shape == (2, 2, 3, 7) and batch["target_mask"].dtype == torch.bool
+    assert batch["map"][1].max().item() == 0.5 and batch["map"].device.type == "cpu"
+
+
+def test_torch_generator_is_seeded_from_the_stream_reproducibly():
+    a, b = np.random.default_rng(3), np.random.default_rng(3)
+    ga, gb = deciders.torch_generator(a), deciders.torch_generator(b)
+    assert torch.equal(torch.rand(4, generator=ga), torch.rand(4, generator=gb))
+    assert ga.initial_seed() == np.random.default_rng(3).integers(0, 2**63 - 1)
+    assert ga.initial_seed() != deciders.torch_generator(a).initial_seed()  # the stream moved
+
+
+@pytest.mark.parametrize("with_chooser", [True, False])
+def test_the_learned_decider_encodes_once_chooses_and_samples_per_row(with_chooser):
+    policy = RecordingPolicy()
+    heads = Heads("vbll", [0.0, 1.0, 0.9], [0.1, 2.0, 0.1])  # LCB track, greedy reacquire
+    chooser = SelectorChooser(heads, "lcb", 1.0) if with_chooser else None
+    d = LearnedDecider(chooser, policy, "ddim", 5)
+    rngs = [np.random.default_rng(11), np.random.default_rng(12)]
+    contexts = [SimpleNamespace(episode=e, obs=_obs(0.1 * (e + 1)), rng=r) for e, r in enumerate(rngs)]
+    out = d.decide_batch(contexts)
+    assert [c[0] for c in policy.calls] == ["features", "sample"]
+    assert policy.calls[0][1]["map"] == (torch.float32, (2, 2, 4, 4, 4))
+    _, ks, sampler, steps = policy.calls[1]
+    assert (sampler, steps) == ("ddim", 5)
+    # each row's noise from a generator seeded by its own stream, after the chooser's draws
+    seeds = [np.random.default_rng(s).integers(0, 2**63 - 1) for s in (11, 12)]
+    for b, decision in enumerate(out):
+        g = torch.Generator().manual_seed(int(seeds[b]))
+        k_b = 2 if with_chooser else None
+        want = torch.rand(3, 2, generator=g) * (1.0 if k_b is None else k_b + 1.0) + 0.1 * (b + 1)
+        assert decision.actions.dtype == np.float64 and decision.actions.shape == (3, 2)
+        np.testing.assert_allclose(decision.actions, want.numpy(), rtol=1e-6)
+        assert decision.k == k_b and decision.rule_changed == (True if with_chooser else None)
+    assert ks == ([2, 2] if with_chooser else None)
