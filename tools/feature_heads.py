@@ -38,6 +38,7 @@ from components.models.policy import ExpertConditionedPolicy  # noqa: E402
 from components.reports.machine import cpu_model  # noqa: E402
 from components.selectors.registry import fit_selector  # noqa: E402
 from components.selectors.state_features import (  # noqa: E402
+    TRACKING_FEATURE_NAMES,
     demonstration_tracking_features,
     observation_tracking_features,
 )
@@ -124,8 +125,9 @@ def training_choices(
     mean, std = heads.scores(x)
     _, std_mean = heads.epistemic().scores(x)
     out: dict[str, float] = {"states": float(len(rows))}
-    # the labels where a target is seen at the state and where none is (the first tracking feature)
-    seen = demonstration_tracking_features(demos, rows, profile.world.sensor, profile.world.beliefs)[:, 0] > 0
+    # the labels where a target is seen at the state and where none is (the first tracking feature; the
+    # tracking features are x's last columns for either feature set)
+    seen = x[:, -len(TRACKING_FEATURE_NAMES)] > 0
     top = np.sort(r, axis=1)
     unique_best = np.where(top[:, -1] > top[:, -2], np.argmax(r, axis=1), -1)
     for part, mask in (("seen_now", seen), ("none_seen", ~seen)):
@@ -146,6 +148,19 @@ def training_choices(
     return out
 
 
+def load_store(
+    store: Path, features: str
+) -> tuple[Demonstrations, FrozenFeatures | None, ExpertConditionedPolicy | None]:
+    """The store's demonstrations, and for `features` 'both' its encoder features and conditioned policy
+    (tracking features alone need no checkpoint)."""
+    demos = load_artifact(store / "expert_demonstrations", expected_kind=Demonstrations.KIND)
+    if features != "both":
+        return demos, None, None
+    encoder = load_artifact(store / "demonstration_features", expected_kind=FrozenFeatures.KIND)
+    ckpt = load_artifact(store / "diffusion_checkpoint", expected_kind=PolicyCheckpoint.KIND)
+    return demos, encoder, ckpt.policy
+
+
 def run(
     profile_arg: str,
     store: Path,
@@ -158,13 +173,7 @@ def run(
     """Fit the heads on the store's demonstrations, evaluate them under rule execution (with `epistemic`, on
     the std of their means) and save the evaluation to `out`; its mean NLL, episodes and CPU seconds."""
     profile, spec = held_row(profile_arg, ROW, episodes)
-    demos: Demonstrations = load_artifact(store / "expert_demonstrations", expected_kind=Demonstrations.KIND)
-    # the encoder only where its features are read: tracking features alone need no checkpoint
-    encoder, policy = None, None
-    if features == "both":
-        encoder = load_artifact(store / "demonstration_features", expected_kind=FrozenFeatures.KIND)
-        ckpt = load_artifact(store / "diffusion_checkpoint", expected_kind=PolicyCheckpoint.KIND)
-        policy = ckpt.policy
+    demos, encoder, policy = load_store(store, features)
     plans = store_plans(store, heldout)
     heads = fit_heads(profile, demos, encoder, features)
     if epistemic:
@@ -198,10 +207,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--out and --episodes are required unless --training-states")
     if args.training_states:
         profile, _ = held_row(args.profile, ROW, 1)
-        demos = load_artifact(args.store / "expert_demonstrations", expected_kind=Demonstrations.KIND)
-        encoder = None
-        if args.features == "both":
-            encoder = load_artifact(args.store / "demonstration_features", expected_kind=FrozenFeatures.KIND)
+        demos, encoder, _ = load_store(args.store, args.features)
         heads = fit_heads(profile, demos, encoder, args.features)
         for key, value in training_choices(profile, demos, encoder, heads, args.features).items():
             unit = "nats"
