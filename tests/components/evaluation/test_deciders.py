@@ -1,7 +1,7 @@
 """make_decider and the choosers (components/evaluation/deciders.py) without a simulator: each method gets
 the decider its spec names, with the models and sampler it asked for, and each missing or wrong model is
-refused by name; the selector chooser's rules read the episode's stream and a missing std; HeldDecider and
-StickyLCBDecider refuse what they cannot hold, and the sticky rule's bounds are strict; the learned decider
+refused by name; the selector chooser's rules read the episode's stream and a missing std; the sticky
+rule's bounds are strict (its refusals and HeldDecider's: test_sticky.py, test_held.py); the learned decider
 encodes once, chooses, and samples each row from its own stream's generator (with a recording policy)."""
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ import torch
 
 from components.evaluation import deciders
 from components.evaluation.deciders import (
-    HeldDecider,
     LearnedDecider,
     Models,
     RuleDecider,
@@ -24,7 +23,6 @@ from components.evaluation.deciders import (
 )
 from components.evaluation.oracle import OracleDecider
 from components.evaluation.registry import all_methods, by_key
-from components.evaluation.rollout import Decider, Decision
 from components.world.observation import Observation
 from params import load_profile, profile_file
 
@@ -103,23 +101,6 @@ def test_the_chooser_reads_the_episodes_stream_a_missing_std_and_a_missing_lambd
     wide = Heads("vbll", [0.0, 1.0, 0.9], [0.1, 2.0, 0.1])
     assert SelectorChooser(wide, "lcb", None).choose(phi, [None])[0] == (1, False)
     assert SelectorChooser(wide, "lcb", 1.0).choose(phi, [None])[0] == (2, True)
-
-
-def test_held_and_sticky_refuse_what_they_cannot_hold(monkeypatch):
-    class Acting(Decider):
-        def decide_batch(self, contexts):
-            return [Decision(0, np.zeros((4, 2)))] * len(contexts)
-
-    ctx = [SimpleNamespace(episode=0, obs=0, rng=None)]
-    with pytest.raises(
-        ValueError, match=r"^HeldDecider holds rule-execution choices only \(k, no actions\)$"
-    ):
-        HeldDecider(Acting(), 2).decide_batch(ctx)
-    monkeypatch.setattr(deciders, "obs_batch", lambda obs, device: list(obs))
-    policy = SimpleNamespace(device="cpu", features=lambda batch: torch.zeros(len(batch), 1))
-    sticky = StickyLCBDecider(Heads("moe", [0, 0, 0], None), policy, 1.0)
-    with pytest.raises(ValueError, match=r"^StickyLCBDecider needs heads with a predictive std$"):
-        sticky.decide_batch(ctx)
 
 
 def test_sticky_switches_only_when_the_lower_bound_is_strictly_above_and_per_episode(monkeypatch):

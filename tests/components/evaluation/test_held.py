@@ -63,7 +63,9 @@ class Learning(Counting):
 
 
 def test_actions_bad_holds_and_online_learners_are_refused():
-    with pytest.raises(ValueError, match="rule-execution choices only"):
+    with pytest.raises(
+        ValueError, match=r"^HeldDecider holds rule-execution choices only \(k, no actions\)$"
+    ):
         HeldDecider(Counting(actions=True), 2).decide_batch([_ctx(0)])
     for bad in (0, -1, True, 2.0):
         with pytest.raises(ValueError, match=f"hold must be a positive int of decisions, got {bad!r}"):

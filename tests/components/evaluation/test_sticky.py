@@ -84,7 +84,7 @@ def test_bad_lambdas_and_heads_without_a_std_are_refused():
         with pytest.raises(ValueError, match=f"lam must be a number >= 0, got {bad!r}"):
             StickyLCBDecider(Scripted(SCENARIOS), Policy(), bad)
     d = StickyLCBDecider(Scripted(SCENARIOS, with_std=False), Policy(), 1.0)
-    with pytest.raises(ValueError, match="needs heads with a predictive std"):
+    with pytest.raises(ValueError, match="^StickyLCBDecider needs heads with a predictive std$"):
         d.decide_batch([_ctx(0, 1)])
 
 
