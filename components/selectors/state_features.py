@@ -51,7 +51,7 @@ far belief does not dominate the standardized feature."""
 def tracking_features(
     targets: np.ndarray,
     target_mask: np.ndarray,
-    frames: np.ndarray,
+    newest_map: np.ndarray,
     sensor: SensorParams,
     beliefs: BeliefParams,
 ) -> np.ndarray:
@@ -60,7 +60,8 @@ def tracking_features(
     Args:
         targets: (B, T_obs, J, F) target-slot features (`observation.target_features`), oldest frame first.
         target_mask: (B, T_obs, J) bool, valid slots.
-        frames: (B, T_obs, 4, S, S) map crops in [0, 1] (channel 0 seen free, 1 unseen free).
+        newest_map: (B, 4, S, S) the newest frame's map crop in [0, 1] (channel 0 seen free, 1 unseen
+            free); the older frames' maps are not read.
         sensor: the sensor the features were made with (radius normalizes distances, the sector's angle).
         beliefs: the belief parameters (P0 normalizes stds, Q_x is the per-step variance growth).
 
@@ -70,14 +71,14 @@ def tracking_features(
     Raises:
         ValueError: shapes that do not agree.
     """
-    if targets.ndim != 4 or target_mask.shape != targets.shape[:3] or frames.ndim != 5:
+    if targets.ndim != 4 or target_mask.shape != targets.shape[:3] or newest_map.ndim != 4:
         raise ValueError(
-            f"tracking_features: targets (B, T_obs, J, F), target_mask (B, T_obs, J) and frames "
-            f"(B, T_obs, 4, S, S) must agree, got {targets.shape}, {target_mask.shape}, {frames.shape}"
+            f"tracking_features: targets (B, T_obs, J, F), target_mask (B, T_obs, J) and newest_map "
+            f"(B, 4, S, S) must agree, got {targets.shape}, {target_mask.shape}, {newest_map.shape}"
         )
-    if frames.shape[:2] != targets.shape[:2]:
+    if len(newest_map) != len(targets):
         raise ValueError(
-            f"tracking_features: frames {frames.shape} and targets {targets.shape} differ in B, T"
+            f"tracking_features: newest_map {newest_map.shape} and targets {targets.shape} differ in B"
         )
     J = targets.shape[2]
     q_x = beliefs.Q_diag[0]
@@ -101,7 +102,7 @@ def tracking_features(
     nearest = np.minimum(dist.min(axis=1), _FAR)
     bearing = np.abs(np.arctan2(targets[:, -1, :, 3], targets[:, -1, :, 4]))
     in_sector = last_valid & (dist <= 1.0) & (bearing <= 0.5 * sensor.fov_rad)
-    seen_free, unseen_free = frames[:, -1, 0].mean(axis=(1, 2)), frames[:, -1, 1].mean(axis=(1, 2))
+    seen_free, unseen_free = newest_map[:, 0].mean(axis=(1, 2)), newest_map[:, 1].mean(axis=(1, 2))
     free = seen_free + unseen_free
     unseen_share = np.where(free > 0, unseen_free / np.maximum(free, 1e-12), 0.0)
     return np.stack(
@@ -126,11 +127,12 @@ def demonstration_tracking_features(
     `PolicySamples` feeds the encoder), (len(rows), D) float32."""
     h = demos.history_rows(np.asarray(rows, dtype=np.int64))
     a = demos.arrays
-    frames = np.asarray(a["frames"][h], dtype=np.float32) / 255.0
+    # the newest frame's map only: the older ones are not read
+    newest_map = np.asarray(a["frames"][h[:, -1]], dtype=np.float32) / 255.0
+    targets = np.asarray(a["targets"][h], dtype=np.float32)
     return tracking_features(
-        np.asarray(a["targets"][h], dtype=np.float32), np.asarray(a["target_mask"][h], dtype=bool), frames,
-        sensor, beliefs,
-    )  # fmt: skip
+        targets, np.asarray(a["target_mask"][h], dtype=bool), newest_map, sensor, beliefs
+    )
 
 
 def observation_tracking_features(
@@ -139,5 +141,5 @@ def observation_tracking_features(
     """`tracking_features` of a batch of deployment observations, (B, D) float32."""
     return tracking_features(
         np.stack([o.targets for o in obs]), np.stack([o.target_mask for o in obs]),
-        np.stack([o.map for o in obs]), sensor, beliefs,
+        np.stack([o.map[-1] for o in obs]), sensor, beliefs,
     )  # fmt: skip

@@ -134,10 +134,9 @@ def test_one_belief_and_a_half_seen_crop_by_hand():
     b = 0.2
     std_x, std_y = math.sqrt(10 * 90.0) / beliefs.P0_std_px[0], math.sqrt(30 * 20.0) / beliefs.P0_std_px[1]
     targets[0, :, 2] = [0.5 * math.cos(b), 0.5 * math.sin(b), 0.5, math.sin(b), math.cos(b), std_x, std_y]
-    frames = np.zeros((1, T_obs, 4, 8, 8), np.float32)
-    frames[0, -1, 0, :6] = 1.0  # 48 seen free pixels
-    frames[0, -1, 1, 6:] = 1.0  # 16 unseen free pixels
-    frames[0, :-1, 1] = 1.0  # older frames: all unseen (only the newest counts)
+    frames = np.zeros((1, 4, 8, 8), np.float32)  # the newest frame's map
+    frames[0, 0, :6] = 1.0  # 48 seen free pixels
+    frames[0, 1, 6:] = 1.0  # 16 unseen free pixels
     f = tracking_features(targets, mask, frames, WORLD.sensor, beliefs)[0]
     want = [0, 1 / J, 0, 10 / lost_steps, 10 / lost_steps, 0.5, 1 / J, 0.25]
     np.testing.assert_allclose(f, want, rtol=1e-5, atol=1e-7)
@@ -160,12 +159,14 @@ def test_one_belief_and_a_half_seen_crop_by_hand():
 
 def test_shapes_are_checked():
     targets, mask = np.zeros((2, 6, 6, 7), np.float32), np.zeros((2, 6, 6), bool)
-    frames = np.zeros((2, 6, 4, 8, 8), np.float32)
+    frames = np.zeros((2, 4, 8, 8), np.float32)
     out = tracking_features(targets, mask, frames, WORLD.sensor, WORLD.beliefs)
     assert out.shape == (2, D) and out.dtype == np.float32
     # nothing valid, nothing free: the documented empty values
     np.testing.assert_array_equal(out[0], [0, 0, 0, 1, 1, 4, 0, 0])
     with pytest.raises(ValueError, match="must agree"):
         tracking_features(targets, mask[:, :, :3], frames, WORLD.sensor, WORLD.beliefs)
+    with pytest.raises(ValueError, match="must agree"):  # every frame's map, not the newest one's
+        tracking_features(targets, mask, np.zeros((2, 6, 4, 8, 8), np.float32), WORLD.sensor, WORLD.beliefs)
     with pytest.raises(ValueError, match="differ"):
         tracking_features(targets, mask, frames[:1], WORLD.sensor, WORLD.beliefs)
